@@ -1,0 +1,106 @@
+"""``dmf-cpva``: the command-line front end (simulate, modal, study, track, report, bags).
+
+Every failure the user can cause (bad config, file, signal, bag) ends with one line
+``dmf-cpva: error: ...`` and exit status 2, never a traceback.
+"""
+import argparse
+import math
+import os
+import sys
+
+from .errors import DmfCpvaError
+from .units import RPM_TO_RAD_S
+
+
+def _cmd_simulate(args):
+    from .config import load_config
+    from .model.chain import simulate
+    cfg = load_config(args.config)
+    if args.profile == 'steady' and args.rpm is None:
+        args.rpm = cfg.profiles['steady']['rpm']
+    if args.rpm is not None and not (args.rpm > 0 and math.isfinite(args.rpm)):
+        raise DmfCpvaError(f'--rpm {args.rpm}: expected a positive speed')
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise DmfCpvaError(f'--duration {args.duration}: expected a positive time in s')
+    print(f'{cfg.name}: {cfg.n} inertias, {len(cfg.absorbers)} absorber(s), profile '
+          f'{args.profile}', flush=True)
+    res = simulate(cfg, args.profile, rpm=args.rpm, duration=args.duration)
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    res.save(args.out)
+    span = res.t[-1] - res.t[0] + (res.t[1] - res.t[0])
+    print(f'wrote {args.out}: {len(res.t)} samples at {res.rate:.0f} Hz of '
+          f'{", ".join(res.names)}')
+    print(f'simulated {span:.3f} s in {res.wall_time:.3f} s wall')
+
+
+def _cmd_modal(args):
+    from .config import load_config
+    from .model.analysis import natural_frequencies, resonance_speeds
+    from .model.chain import Model
+    model = Model(load_config(args.config))
+    freqs, _ = natural_frequencies(model, (args.rpm or 0.0) * RPM_TO_RAD_S, stick=args.stick)
+    for f in freqs:
+        print(f'{f:.4f}')
+    if args.resonances:
+        for mode, rpm, f in resonance_speeds(model, args.order, stick=args.stick):
+            print(f'# mode {mode}: order {args.order:g} resonance at {rpm:.0f} rpm ({f:.2f} Hz)',
+                  file=sys.stderr)
+
+
+def _cmd_study(args):
+    from .study import PAPER_TABLE4, format_table, run_study
+    overall, second, rl_rows = run_study(args.out, config_dir=args.config_dir,
+                                         plots=not args.no_plots)
+    print(format_table('Table 4: overall amplitude, model (paper)', overall, PAPER_TABLE4))
+    print()
+    print(format_table('Table 5: 2nd-order amplitude, model (the paper\'s Table 5 values were '
+                       'lost with its tables)', second))
+    print()
+    print('R + l study (R = 4 l): J10 2nd-order amplitude')
+    for r_sum, amp in rl_rows:
+        print(f'  R + l = {r_sum * 1000:6.1f} mm   {amp:8.2f} rad/s^2')
+    print(f'wrote {args.out}/table4.csv, table5.csv, rl_study.csv and figures')
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog='dmf-cpva', description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest='command', required=True)
+    s = sub.add_parser('simulate', help='integrate one chain for one operating profile')
+    s.add_argument('config')
+    s.add_argument('--profile', choices=('idle', 'steady', 'runup'), default='steady')
+    s.add_argument('--rpm', type=float, help='steady speed [rpm]')
+    s.add_argument('--duration', type=float, help='simulated time [s]')
+    s.add_argument('--out', required=True, help='output .npz')
+    s.set_defaults(func=_cmd_simulate)
+    s = sub.add_parser('modal', help='natural frequencies of the linearised chain [Hz]')
+    s.add_argument('config')
+    s.add_argument('--rpm', type=float, default=0.0, help='mean speed for the pendulum stiffness')
+    s.add_argument('--stick', action='store_true', help='add the stuck-friction stiffness k_h A')
+    s.add_argument('--resonances', action='store_true', help='also list order resonances')
+    s.add_argument('--order', type=float, default=2.0)
+    s.set_defaults(func=_cmd_modal)
+    s = sub.add_parser('study', help="the paper's simulation study: Tables 4, 5, R + l")
+    s.add_argument('--out', required=True, help='output directory')
+    s.add_argument('--config-dir', help='directory of the chain configs (default: config/)')
+    s.add_argument('--no-plots', action='store_true')
+    s.set_defaults(func=_cmd_study)
+    return p
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        args.func(args)
+    except DmfCpvaError as err:
+        print(f'dmf-cpva: error: {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('dmf-cpva: interrupted', file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""Post-processing of time histories: overall amplitude, spectra, order amplitudes, modes.
+
+Amplitudes follow the paper: half peak-to-peak of angular acceleration [rad/s^2]; for a single
+harmonic that equals its peak amplitude.
+"""
+import math
+
+import numpy as np
+
+from ..errors import SignalError
+
+
+def half_peak_to_peak(x):
+    """(max - min) / 2 of a signal."""
+    x = np.asarray(x, dtype=float)
+    if x.size == 0 or not np.all(np.isfinite(x)):
+        raise SignalError('half_peak_to_peak: empty or non-finite signal')
+    return 0.5 * (x.max() - x.min())
+
+
+def whole_revolutions(theta, n_rev_unit=2.0):
+    """Index range [i0, i1) of the longest tail of ``theta`` [rad] spanning a whole multiple of
+    ``n_rev_unit`` revolutions (2 for a four-stroke cycle)."""
+    span = theta[-1] - theta[0]
+    unit = 2.0 * math.pi * n_rev_unit
+    n_units = math.floor(span / unit)
+    if n_units < 1:
+        raise SignalError(f'record covers {span / (2 * math.pi):.2f} revolutions; '
+                          f'need at least {n_rev_unit:g}')
+    start = theta[-1] - n_units * unit
+    i0 = int(np.searchsorted(theta, start))
+    return i0, len(theta)
+
+
+def order_amplitude(theta, x, order):
+    """Amplitude of order ``order`` in ``x`` over the reference angle ``theta`` [rad]:
+    (2 / Theta) |integral x exp(-i order theta) dtheta|, exact for a signal periodic in angle
+    when Theta covers whole periods (choose it with :func:`whole_revolutions`)."""
+    theta = np.asarray(theta, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if theta.shape != x.shape or theta.size < 4:
+        raise SignalError('order_amplitude: theta and x must be equal-length arrays')
+    d = np.diff(theta)
+    if np.any(d <= 0):
+        raise SignalError('order_amplitude: the reference angle must increase')
+    g = x * np.exp(-1j * order * theta)
+    integral = np.sum(0.5 * (g[1:] + g[:-1]) * d)
+    return 2.0 * abs(integral) / (theta[-1] - theta[0])
+
+
+def amplitude_spectrum(t, x):
+    """Single-sided amplitude spectrum (peak units) of uniformly sampled x: (freq [Hz], amp).
+    Rectangular window: exact for whole periods."""
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    dt = t[1] - t[0]
+    spec = np.fft.rfft(x - x.mean()) / n
+    amp = 2.0 * np.abs(spec)
+    return np.fft.rfftfreq(n, dt), amp
+
+
+def order_spectrum(theta, x, max_order=12.0, resolution=0.5):
+    """Amplitudes at orders resolution, 2 resolution, ... max_order over whole periods."""
+    orders = np.arange(resolution, max_order + resolution / 2, resolution)
+    return orders, np.array([order_amplitude(theta, x, k) for k in orders])
+
+
+def steady_amplitudes(result, channel, order=2.0, settle=0.0, cycle_revs=2.0, ref=None):
+    """Overall half peak-to-peak and order amplitude of the acceleration of ``channel``
+    after ``settle`` seconds, over whole engine cycles of the reference inertia ``ref``."""
+    ref = channel if ref is None else ref
+    sel = result.t >= settle
+    theta = result.q[sel, ref]
+    i0, i1 = whole_revolutions(theta, cycle_revs)
+    acc = result.a[sel, channel][i0:i1]
+    return half_peak_to_peak(acc), order_amplitude(theta[i0:i1], acc, order)
+
+
+def natural_frequencies(model, omega=0.0, stick=False):
+    """Undamped natural frequencies [Hz] (rigid-body modes dropped) and mass-normalised mode
+    shapes (columns) of the chain linearised at mean speed ``omega`` [rad/s]."""
+    from scipy.linalg import eigh
+    M, K, _ = model.linear_matrices(omega=omega, stick=stick)
+    vals, vecs = eigh(K, M)
+    keep = vals > 1e-6 * max(1.0, vals.max())
+    return np.sqrt(vals[keep]) / (2.0 * math.pi), vecs[:, keep]
+
+
+def resonance_speeds(model, order=2.0, rpm_range=(300.0, 7000.0), stick=False, n=600):
+    """Speeds [rpm] where a natural frequency equals ``order`` times the rotation frequency."""
+    rpms = np.linspace(rpm_range[0], rpm_range[1], n)
+    rows = []
+    for rpm in rpms:
+        f, _ = natural_frequencies(model, rpm * math.pi / 30.0, stick)
+        rows.append(f)
+    n_modes = min(len(r) for r in rows)
+    freqs = np.array([r[:n_modes] for r in rows])
+    excite = order * rpms / 60.0
+    out = []
+    for k in range(n_modes):
+        d = freqs[:, k] - excite
+        for j in np.nonzero(np.sign(d[:-1]) != np.sign(d[1:]))[0]:
+            frac = d[j] / (d[j] - d[j + 1])
+            out.append((k + 1, rpms[j] + frac * (rpms[j + 1] - rpms[j]),
+                        freqs[j, k] + frac * (freqs[j + 1, k] - freqs[j, k])))
+    return out

@@ -1,0 +1,333 @@
+"""The chain model: a validated config assembled into arrays for the compiled kernel,
+initial conditions, chunked integration and the result object.
+
+Contract of :meth:`Model.run`: integrate from ``t0`` for ``duration`` seconds with a fixed RK4
+step ``dt`` (chosen from the fastest linear mode unless given), store the state every
+``1 / output_rate`` seconds, and raise :class:`SolverError` on a non-finite state or a runaway
+speed, naming the time.  The model is stateful only through :attr:`Model.state` so that a live
+node can integrate chunk after chunk.
+"""
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from ..errors import ConfigError, SolverError
+from ..units import RAD_S_TO_RPM, RPM_TO_RAD_S
+from . import kernel
+from .engine import Excitation
+
+EMPTY_I = np.zeros(0, dtype=np.int64)
+
+
+@dataclass
+class Result:
+    """Time history of one integration.  Shapes: (n_samples,) or (n_samples, n_inertias)."""
+
+    t: np.ndarray           # [s]
+    q: np.ndarray           # angles [rad]
+    w: np.ndarray           # speeds [rad/s]
+    a: np.ndarray           # accelerations [rad/s^2]
+    phi: np.ndarray         # pendulum swing [rad], (n_samples, n_absorbers)
+    phid: np.ndarray        # swing rate [rad/s]
+    z: np.ndarray           # Bouc-Wen state [rad], (n_samples, n_dmf)
+    t_dmf: np.ndarray       # DMF transmitted torque [N*m], (n_samples, n_dmf)
+    imep: np.ndarray        # governed IMEP [Pa]
+    w_ref: np.ndarray       # profile reference speed [rad/s]
+    names: tuple
+    wall_time: float = 0.0  # integration wall time [s]
+
+    @property
+    def rate(self):
+        return 1.0 / (self.t[1] - self.t[0]) if len(self.t) > 1 else float('nan')
+
+    def channel(self, name):
+        return self.names.index(name)
+
+    def save(self, path):
+        np.savez_compressed(path, t=self.t, q=self.q, w=self.w, a=self.a, phi=self.phi,
+                            phid=self.phid, z=self.z, t_dmf=self.t_dmf, imep=self.imep,
+                            w_ref=self.w_ref, names=np.array(self.names),
+                            wall_time=self.wall_time)
+
+    @classmethod
+    def concat(cls, parts):
+        f = {k: np.concatenate([getattr(p, k) for p in parts])
+             for k in ('t', 'q', 'w', 'a', 'phi', 'phid', 'z', 't_dmf', 'imep', 'w_ref')}
+        return cls(names=parts[0].names, wall_time=sum(p.wall_time for p in parts), **f)
+
+
+def profile_table(config, kind, rpm=None, duration=None):
+    """Reference profile for the governor: (times [s], speeds [rad/s], wander amp, wander Hz,
+    default duration [s])."""
+    if kind == 'idle':
+        p = config.profiles['idle']
+        w = p['rpm'] * RPM_TO_RAD_S
+        return (np.array([0.0, 1.0]), np.array([w, w]), p['wander_rpm'] * RPM_TO_RAD_S,
+                p['wander_hz'], duration or p['duration'])
+    if kind == 'runup':
+        p = config.profiles['runup']
+        w0, w1 = p['start_rpm'] * RPM_TO_RAD_S, p['end_rpm'] * RPM_TO_RAD_S
+        t1 = p['settle']
+        t2 = t1 + p['ramp_time']
+        total = t2 + p['hold_end']
+        return (np.array([0.0, t1, t2, t2 + 1.0]), np.array([w0, w0, w1, w1]), 0.0, 0.0,
+                duration or total)
+    if kind == 'steady':
+        p = config.profiles['steady']
+        w = (rpm if rpm is not None else p['rpm']) * RPM_TO_RAD_S
+        return np.array([0.0, 1.0]), np.array([w, w]), 0.0, 0.0, duration or p['duration']
+    raise ConfigError(f'profile {kind!r}: expected idle, steady or runup')
+
+
+class Model:
+    """A chain config assembled for integration.  See module docstring."""
+
+    def __init__(self, config):
+        self.config = config
+        self.n = config.n
+        self.names = tuple(x.name for x in config.inertias)
+        self.na = len(config.absorbers)
+        self.dmfs = [c for c in config.couplings if c.kind == 'dmf']
+        self.nd = len(self.dmfs)
+        self.n_state = 2 * self.n + 2 * self.na + self.nd + 2
+        self.n_aux = kernel.N_AUX_FIXED + self.nd
+        self.excitation = Excitation(config.engine) if config.engine else None
+        self._arrays = self._assemble()
+        self.set_profile(np.array([0.0, 1.0]), np.zeros(2))
+        self.state = None
+        self.t = 0.0
+
+    # -- assembly ---------------------------------------------------------------------------
+    def _assemble(self):
+        cfg = self.config
+        J = np.array([x.J for x in cfg.inertias])
+        cabs = np.array([x.c_abs for x in cfg.inertias])
+        shafts = [c for c in cfg.couplings if c.kind == 'shaft']
+        s_i = np.array([c.i for c in shafts], dtype=np.int64)
+        s_j = np.array([c.j for c in shafts], dtype=np.int64)
+        s_k = np.array([c.params['K'] for c in shafts], dtype=float)
+        s_c = np.array([c.params['c'] for c in shafts], dtype=float)
+        keys = ('K1', 'K2', 'knee_angle', 'K_centrifugal', 'stop_angle', 'K_stop', 'c', 'k_h',
+                'A', 'b', 'g', 'n')
+        d_i = np.array([c.i for c in self.dmfs], dtype=np.int64)
+        d_j = np.array([c.j for c in self.dmfs], dtype=np.int64)
+        d_p = np.array([[c.params[k] for k in keys] for c in self.dmfs],
+                       dtype=float).reshape(self.nd, len(keys))
+        a_c = np.array([a.carrier for a in cfg.absorbers], dtype=np.int64)
+        a_p = np.array([[a.m, a.R, a.l, a.I, a.Ca, 1.0 if a.body_turns else 0.0]
+                        for a in cfg.absorbers], dtype=float).reshape(self.na, 6)
+        e_par = np.zeros(6)
+        g_par = np.zeros(9)
+        if self.excitation is not None:
+            eng = cfg.engine
+            e_cyl = np.array(eng.cylinders, dtype=np.int64)
+            e_phase = np.array(eng.firing_phases())
+            e_tab = self.excitation.tables()
+            e_par[:] = (1.0, eng.m_osc, eng.friction, (e_tab.shape[1] - 1) / eng.cycle_angle,
+                        eng.imep_min, eng.imep_max)
+        else:
+            e_cyl, e_phase, e_tab = EMPTY_I, np.zeros(0), np.zeros((3, 2))
+        j_total = J.sum() + sum(a.I + a.m * (a.R + a.l) ** 2 for a in cfg.absorbers)
+        self.j_total = j_total
+        if cfg.governor is not None:
+            gov = cfg.governor
+            fric = cfg.engine.friction * cfg.engine.n_cyl
+            g_par[:] = (1.0, gov.inertia, gov.kp, gov.ki, gov.tau, j_total,
+                        self.excitation.torque_per_imep, cabs.sum(), fric)
+        l_i = np.array([x.inertia for x in cfg.loads], dtype=np.int64)
+        l_p = np.array([[x.T0, x.c1, x.c2] for x in cfg.loads],
+                       dtype=float).reshape(len(cfg.loads), 3)
+        x_i = np.array([x.inertia for x in cfg.torques], dtype=np.int64)
+        x_p = np.array([[x.mean, x.amplitude, x.order, x.frequency, x.phase]
+                        for x in cfg.torques], dtype=float).reshape(len(cfg.torques), 5)
+        return [J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab,
+                e_par, g_par, l_i, l_p, x_i, x_p]
+
+    def set_profile(self, times, speeds, wander_amp=0.0, wander_hz=0.0):
+        """Replace the governor's reference: piecewise linear (times [s], speeds [rad/s])."""
+        times = np.asarray(times, dtype=float)
+        speeds = np.asarray(speeds, dtype=float)
+        if times.ndim != 1 or len(times) < 2 or np.any(np.diff(times) <= 0):
+            raise ConfigError('profile: times must increase, at least two points')
+        if not (np.all(np.isfinite(speeds)) and len(speeds) == len(times)):
+            raise ConfigError('profile: speeds must be finite, one per time')
+        self._profile = (times, speeds, np.array([wander_amp, wander_hz], dtype=float))
+
+    def params(self):
+        return tuple(self._arrays) + self._profile
+
+    # -- linearisation ------------------------------------------------------------------------
+    def linear_matrices(self, omega=0.0, stick=False):
+        """Mass, stiffness and damping matrices linearised at mean speed ``omega`` [rad/s].
+
+        DOFs: the N inertias, then one swing per absorber.  DMF: K1 + K_centrifugal omega^2,
+        plus k_h A when ``stick`` (friction not slipping, small amplitude).  A pendulum
+        contributes stiffness m R l omega^2 on its swing.
+        """
+        n, na = self.n, self.na
+        dof = n + na
+        M = np.zeros((dof, dof))
+        K = np.zeros((dof, dof))
+        C = np.zeros((dof, dof))
+        for k, x in enumerate(self.config.inertias):
+            M[k, k] = x.J
+            C[k, k] = x.c_abs
+        for c in self.config.couplings:
+            if c.kind == 'shaft':
+                kk, cc = c.params['K'], c.params['c']
+            else:
+                p = c.params
+                kk = p['K1'] + p['K_centrifugal'] * omega ** 2 + (p['k_h'] * p['A'] if stick
+                                                                  else 0.0)
+                cc = p['c']
+            for mat, val in ((K, kk), (C, cc)):
+                mat[c.i, c.i] += val
+                mat[c.j, c.j] += val
+                mat[c.i, c.j] -= val
+                mat[c.j, c.i] -= val
+        for k, a in enumerate(self.config.absorbers):
+            c, p = a.carrier, n + k
+            s = 1.0 if a.body_turns else 0.0
+            M[c, c] += a.I + a.m * (a.R + a.l) ** 2
+            M[c, p] += a.m * (a.l ** 2 + a.R * a.l) + s * a.I
+            M[p, c] = M[c, p]
+            M[p, p] = a.m * a.l ** 2 + s * a.I
+            K[p, p] = a.m * a.R * a.l * omega ** 2
+            C[p, p] = a.Ca
+        return M, K, C
+
+    def omega_max(self):
+        """Fastest undamped linear mode [rad/s]."""
+        from scipy.linalg import eigh
+        M, K, _ = self.linear_matrices(omega=0.0, stick=True)
+        vals = eigh(K, M, eigvals_only=True)
+        return math.sqrt(max(vals.max(), 0.0))
+
+    def stable_step(self, method):
+        """Largest stable fixed step [s] of ``method`` for the linearised chain.
+
+        verlet (central difference with explicit damping): min over modes of
+        2 (sqrt(1 + zeta^2) - zeta) / omega_n; rk4: 2.78 / omega_n (its imaginary-axis limit).
+        """
+        from scipy.linalg import eig
+        M, K, C = self.linear_matrices(omega=0.0, stick=True)
+        d = M.shape[0]
+        A = np.block([[np.zeros((d, d)), np.eye(d)],
+                      [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+        lam = eig(A, right=False)
+        wn = np.abs(lam)
+        keep = wn > 1e-6
+        wn, zeta = wn[keep], -lam.real[keep] / wn[keep]
+        if not len(wn):
+            return math.inf
+        if method == 'rk4':
+            return float(np.min(2.78 / wn))
+        return float(np.min(2.0 * (np.sqrt(1.0 + zeta ** 2) - zeta) / wn))
+
+    def default_dt(self, method=None):
+        """Step [s]: a whole fraction of the output period, at most ``solver.dt_max``; for
+        plain RK4 also within its stability limit ``stability_factor / omega_max``."""
+        s = self.config.solver
+        method = method or s['method']
+        dt = min(s['dt_max'], s['stability_factor'] * self.stable_step(method))
+        per = 1.0 / s['output_rate']
+        steps = max(1, math.ceil(per / dt - 1e-9))
+        return per / steps
+
+    # -- initial state ------------------------------------------------------------------------
+    def initial_state(self, omega0):
+        """All inertias at ``omega0`` [rad/s], shafts pre-wound by the steady mean torques."""
+        y = np.zeros(self.n_state)
+        n = self.n
+        y[n:2 * n] = omega0
+        cfg = self.config
+        drag = np.array([x.c_abs * omega0 for x in cfg.inertias])
+        for ld in cfg.loads:
+            drag[ld.inertia] += ld.T0 + ld.c1 * omega0 + ld.c2 * omega0 * abs(omega0)
+        if cfg.engine is not None:
+            for c in cfg.engine.cylinders:
+                drag[c] += cfg.engine.friction * math.tanh(omega0)
+        if cfg.engine is not None and cfg.governor is not None:
+            drive = np.zeros(n)
+            cyl = list(cfg.engine.cylinders)
+            drive[cyl] = drag.sum() / len(cyl)
+            T = drive - drag
+            M, K, _ = self.linear_matrices(omega0)
+            Kn = K[:n, :n].copy()
+            # gauge: fix the mean angle, solve the singular static problem by least squares
+            q = np.linalg.lstsq(Kn, T, rcond=None)[0]
+            y[:n] = q - q[0]
+            # engine mean torque as governor integral start
+            g = self._arrays[15]
+            y[-2] = omega0
+            y[-1] = 0.0
+            if g[0] > 0:
+                y[-1] = 0.0
+        else:
+            y[-2] = omega0
+        return y
+
+    # -- integration --------------------------------------------------------------------------
+    def reset(self, omega0, t0=0.0):
+        self.state = self.initial_state(omega0)
+        self.t = t0
+
+    def run(self, duration, dt=None, output_rate=None, method=None):
+        """Integrate ``duration`` seconds from the current state; return a :class:`Result`.
+
+        ``method``: 'verlet' (default: Stormer-Verlet, one right-hand side per step) or 'rk4'
+        (classic RK4, four per step, for references); both fixed-step."""
+        import time
+        if self.state is None:
+            raise SolverError('model has no state: call reset(omega0) first')
+        if not (duration > 0 and math.isfinite(duration)):
+            raise SolverError(f'duration {duration!r} s must be positive')
+        method = method or self.config.solver['method']
+        if method not in ('verlet', 'rk4'):
+            raise SolverError(f'method {method!r}: expected verlet or rk4')
+        rate = output_rate or self.config.solver['output_rate']
+        dt = dt or self.default_dt(method)
+        stride = max(1, int(round(1.0 / (rate * dt))))
+        n_steps = int(round(duration / dt))
+        n_steps -= n_steps % stride
+        n_out = n_steps // stride
+        out_t = np.empty(n_out)
+        out_y = np.empty((n_out, self.n_state))
+        out_a = np.empty((n_out, self.n))
+        out_aux = np.empty((n_out, self.n_aux))
+        w_max = self.config.solver['max_speed_rpm'] * RPM_TO_RAD_S
+        integrator = kernel.integrate_verlet if method == 'verlet' else kernel.integrate
+        t_wall = time.perf_counter()
+        status, t_end = integrator(self.state, self.t, dt, n_steps, stride, w_max,
+                                   out_t, out_y, out_a, out_aux, self.params())
+        wall = time.perf_counter() - t_wall
+        if status == 1:
+            raise SolverError(f'integration diverged: non-finite state at t = {t_end:.6f} s '
+                              f'(dt = {dt:.3g} s); check stiffness, inertias and the profile')
+        if status == 2:
+            raise SolverError(f'integration diverged: a speed passed '
+                              f'{self.config.solver["max_speed_rpm"]:g} rpm at t = {t_end:.6f} s')
+        self.t = self.t + n_steps * dt
+        return self._result(out_t, out_y, out_a, out_aux, wall)
+
+    def _result(self, t, y, a, aux, wall):
+        n, na, nd = self.n, self.na, self.nd
+        return Result(t=t, q=y[:, :n], w=y[:, n:2 * n], a=a, phi=y[:, 2 * n:2 * n + na],
+                      phid=y[:, 2 * n + na:2 * n + 2 * na],
+                      z=y[:, 2 * n + 2 * na:2 * n + 2 * na + nd],
+                      t_dmf=aux[:, kernel.N_AUX_FIXED:], imep=aux[:, 0], w_ref=aux[:, 1],
+                      names=self.names, wall_time=wall)
+
+
+def simulate(config, profile, rpm=None, duration=None, output_rate=None, dt=None):
+    """Build a model, run one profile from its start speed and return the Result."""
+    model = Model(config)
+    times, speeds, amp, hz, default_duration = profile_table(config, profile, rpm, duration)
+    model.set_profile(times, speeds, amp, hz)
+    model.reset(speeds[0])
+    return model.run(duration or default_duration, dt=dt, output_rate=output_rate)
+
+
+def rpm_of(omega):
+    return omega * RAD_S_TO_RPM

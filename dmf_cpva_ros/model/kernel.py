@@ -1,0 +1,346 @@
+"""The compiled right-hand side and fixed-step RK4 integrator (numba, no Python in the loop).
+
+State vector ``y`` for N inertias, Na absorbers, Nd DMF couplings::
+
+    y[0:N]            angles q_i [rad]
+    y[N:2N]           speeds w_i [rad/s]
+    y[2N:2N+Na]       pendulum swing phi_k [rad] (relative to the carrier)
+    y[2N+Na:2N+2Na]   swing rate phi_k' [rad/s]
+    y[2N+2Na:+Nd]     Bouc-Wen hysteresis state z_d [rad]
+    y[-2], y[-1]      governor: filtered speed [rad/s] and integral of the speed error [rad]
+
+Absorber k (carrier c, s = 0 bifilar, 1 simple), with M11 = J_c + I + m (R^2 + l^2 + 2 R l cos phi),
+M12 = m (l^2 + R l cos phi) + s I, M22 = m l^2 + s I::
+
+    M11 a'' + M12 phi'' = T_c + m R l sin phi (2 a' phi' + phi'^2)
+    M12 a'' + M22 phi'' = -m R l a'^2 sin phi - Ca phi'
+
+solved in closed form by eliminating phi'' (any number of absorbers per carrier).  DMF coupling
+between primary i and secondary j, x = q_i - q_j::
+
+    T_dmf = K(Omega_i) x [two-stage, stops] + k_h z + c x'
+    z'    = A x' - b |x'| |z|^(n-1) z - g x' |z|^n
+
+The ``P`` tuple is built by :func:`dmf_cpva_ros.model.chain.Model.params`.
+"""
+import math
+
+import numba as nb
+import numpy as np
+
+N_AUX_FIXED = 2  # aux[0] = IMEP [Pa], aux[1] = reference speed [rad/s], then one T_dmf per DMF
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def profile_ref(t, prof_t, prof_w, prof_par):
+    """Reference speed and its rate at time t: piecewise linear + slow sinusoidal wander."""
+    n = prof_t.shape[0]
+    if t <= prof_t[0]:
+        w, dw = prof_w[0], 0.0
+    elif t >= prof_t[n - 1]:
+        w, dw = prof_w[n - 1], 0.0
+    else:
+        k = 0
+        while prof_t[k + 1] < t:
+            k += 1
+        span = prof_t[k + 1] - prof_t[k]
+        dw = (prof_w[k + 1] - prof_w[k]) / span
+        w = prof_w[k] + dw * (t - prof_t[k])
+    amp, freq = prof_par[0], prof_par[1]
+    if amp != 0.0:
+        arg = 2.0 * math.pi * freq * t
+        w += amp * math.sin(arg)
+        dw += amp * 2.0 * math.pi * freq * math.cos(arg)
+    return w, dw
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def rhs(t, y, dy, aux, wk, P):
+    (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
+     g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
+    n = J.shape[0]
+    na = a_c.shape[0]
+    nd = d_i.shape[0]
+    i_phi = 2 * n
+    i_phid = 2 * n + na
+    i_z = 2 * n + 2 * na
+    i_g = i_z + nd
+    # wk[0:n] torques, wk[n:2n] effective masses, then per absorber M12, M22, G2
+    for k in range(n):
+        wk[k] = -cabs[k] * y[n + k]
+        wk[n + k] = J[k]
+        dy[k] = y[n + k]
+
+    # governor -> IMEP
+    w_ref, dw_ref = profile_ref(t, prof_t, prof_w, prof_par)
+    imep = 0.0
+    if g_par[0] > 0.0:
+        gi = int(g_par[1])
+        kp, ki, tau, j_tot, tpi = g_par[2], g_par[3], g_par[4], g_par[5], g_par[6]
+        w_f = y[i_g]
+        t_ff = j_tot * dw_ref + g_par[7] * w_ref
+        if g_par[8] != 0.0:
+            t_ff += g_par[8] * math.tanh(w_ref)
+        for k in range(l_i.shape[0]):
+            t_ff += l_p[k, 0] + l_p[k, 1] * w_ref + l_p[k, 2] * w_ref * abs(w_ref)
+        err = w_ref - w_f
+        imep = (t_ff + kp * err + ki * y[i_g + 1]) / tpi
+        dy[i_g] = (y[n + gi] - w_f) / tau
+        dy[i_g + 1] = err
+        if imep > e_par[5]:
+            imep = e_par[5]
+            if err > 0.0:
+                dy[i_g + 1] = 0.0
+        elif imep < e_par[4]:
+            imep = e_par[4]
+            if err < 0.0:
+                dy[i_g + 1] = 0.0
+    else:
+        dy[i_g] = 0.0
+        dy[i_g + 1] = 0.0
+    aux[0] = imep
+    aux[1] = w_ref
+
+    # engine cylinders: tables over one cycle (T_mot, T_unit per Pa IMEP, G = s' s''),
+    # linear interpolation on a fine grid of the band-limited series
+    if e_par[0] > 0.0:
+        m_osc, fric, inv_h = e_par[1], e_par[2], e_par[3]
+        nt = e_tab.shape[1] - 1
+        for c in range(e_cyl.shape[0]):
+            k_in = e_cyl[c]
+            u = (y[k_in] - e_phase[c]) * inv_h
+            u -= nt * math.floor(u / nt)
+            i0 = int(u)
+            if i0 >= nt:
+                i0 = nt - 1
+            fr = u - i0
+            t0 = e_tab[0, i0] + fr * (e_tab[0, i0 + 1] - e_tab[0, i0])
+            tu = e_tab[1, i0] + fr * (e_tab[1, i0 + 1] - e_tab[1, i0])
+            tg = e_tab[2, i0] + fr * (e_tab[2, i0 + 1] - e_tab[2, i0])
+            wc = y[n + k_in]
+            wk[k_in] += t0 + imep * tu - m_osc * wc * wc * tg
+            if fric != 0.0:
+                wk[k_in] -= fric * math.tanh(wc)
+
+    # linear shafts
+    for k in range(s_i.shape[0]):
+        a = s_i[k]
+        b = s_j[k]
+        tq = s_k[k] * (y[a] - y[b]) + s_c[k] * (y[n + a] - y[n + b])
+        wk[a] -= tq
+        wk[b] += tq
+
+    # DMF couplings: K1,K2,knee,Kc,stop,Kstop,c,kh,A,b,g,n
+    for k in range(nd):
+        a = d_i[k]
+        b = d_j[k]
+        x = y[a] - y[b]
+        xd = y[n + a] - y[n + b]
+        wa = y[n + a]
+        k1 = d_p[k, 0] + d_p[k, 3] * wa * wa
+        ax = abs(x)
+        sg_x = 1.0 if x >= 0.0 else -1.0
+        knee = d_p[k, 2]
+        if d_p[k, 1] > 0.0 and ax > knee:
+            spring = sg_x * (k1 * knee + d_p[k, 1] * (ax - knee))
+        else:
+            spring = k1 * x
+        if d_p[k, 5] > 0.0 and ax > d_p[k, 4]:
+            spring += sg_x * d_p[k, 5] * (ax - d_p[k, 4])
+        z = y[i_z + k]
+        nn = d_p[k, 11]
+        az = abs(z)
+        if nn == 1.0:
+            dz = d_p[k, 8] * xd - d_p[k, 9] * abs(xd) * z - d_p[k, 10] * xd * az
+        else:
+            azn1 = az ** (nn - 1.0)
+            dz = (d_p[k, 8] * xd - d_p[k, 9] * abs(xd) * azn1 * z
+                  - d_p[k, 10] * xd * azn1 * az)
+        dy[i_z + k] = dz
+        tq = spring + d_p[k, 7] * z + d_p[k, 6] * xd
+        aux[N_AUX_FIXED + k] = tq
+        wk[a] -= tq
+        wk[b] += tq
+
+    # loads and external torques
+    for k in range(l_i.shape[0]):
+        wl = y[n + l_i[k]]
+        wk[l_i[k]] -= l_p[k, 0] + l_p[k, 1] * wl + l_p[k, 2] * wl * abs(wl)
+    for k in range(x_i.shape[0]):
+        tx = x_p[k, 0]
+        if x_p[k, 1] != 0.0:
+            if x_p[k, 2] > 0.0:
+                tx += x_p[k, 1] * math.sin(x_p[k, 2] * y[x_i[k]] + x_p[k, 4])
+            else:
+                tx += x_p[k, 1] * math.sin(2.0 * math.pi * x_p[k, 3] * t + x_p[k, 4])
+        wk[x_i[k]] += tx
+
+    # absorbers: eliminate phi'' into the carrier equation
+    o12 = 2 * n
+    for k in range(na):
+        c = a_c[k]
+        m, R, l, I, ca, s = a_p[k, 0], a_p[k, 1], a_p[k, 2], a_p[k, 3], a_p[k, 4], a_p[k, 5]
+        phi = y[i_phi + k]
+        phid = y[i_phid + k]
+        cp = math.cos(phi)
+        sp = math.sin(phi)
+        wc = y[n + c]
+        mrl = m * R * l
+        M11 = I + m * (R * R + l * l + 2.0 * R * l * cp)
+        M12 = m * (l * l + R * l * cp) + s * I
+        M22 = m * l * l + s * I
+        G1 = mrl * sp * (2.0 * wc * phid + phid * phid)
+        G2 = -mrl * wc * wc * sp - ca * phid
+        wk[n + c] += M11 - M12 * M12 / M22
+        wk[c] += G1 - M12 * G2 / M22
+        wk[o12 + 3 * k] = M12
+        wk[o12 + 3 * k + 1] = M22
+        wk[o12 + 3 * k + 2] = G2
+        dy[i_phi + k] = phid
+    for k in range(n):
+        dy[n + k] = wk[k] / wk[n + k]
+    for k in range(na):
+        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + a_c[k]])
+                          / wk[o12 + 3 * k + 1])
+
+
+@nb.njit(cache=True, error_model='numpy')
+def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P):
+    """Advance ``y`` in place by ``n_steps`` RK4 steps of ``dt``; store every ``stride``-th
+    state (before the step) with its acceleration and aux values.
+
+    Returns (status, t_reached): status 0 ok, 1 non-finite state, 2 speed above ``w_max``.
+    """
+    ns = y.shape[0]
+    n = P[0].shape[0]
+    na_ = P[9].shape[0]
+    k1 = np.empty(ns)
+    k2 = np.empty(ns)
+    k3 = np.empty(ns)
+    k4 = np.empty(ns)
+    yt = np.empty(ns)
+    aux = np.empty(out_aux.shape[1])
+    aux_d = np.empty(out_aux.shape[1])
+    wk = np.empty(2 * n + 3 * na_ + 1)
+    t = t0
+    row = 0
+    for step in range(n_steps):
+        rhs(t, y, k1, aux, wk, P)
+        if step % stride == 0:
+            out_t[row] = t
+            for q in range(ns):
+                out_y[row, q] = y[q]
+            for q in range(n):
+                out_a[row, q] = k1[n + q]
+            for q in range(aux.shape[0]):
+                out_aux[row, q] = aux[q]
+            ok = True
+            for q in range(ns):
+                if not math.isfinite(y[q]):
+                    ok = False
+            if not ok:
+                return 1, t
+            for q in range(n):
+                if abs(y[n + q]) > w_max:
+                    return 2, t
+            row += 1
+        h2 = 0.5 * dt
+        for q in range(ns):
+            yt[q] = y[q] + h2 * k1[q]
+        rhs(t + h2, yt, k2, aux_d, wk, P)
+        for q in range(ns):
+            yt[q] = y[q] + h2 * k2[q]
+        rhs(t + h2, yt, k3, aux_d, wk, P)
+        for q in range(ns):
+            yt[q] = y[q] + dt * k3[q]
+        rhs(t + dt, yt, k4, aux_d, wk, P)
+        for q in range(ns):
+            y[q] += dt / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
+        t = t0 + (step + 1) * dt
+    for q in range(ns):
+        if not math.isfinite(y[q]):
+            return 1, t
+    return 0, t
+
+
+@nb.njit(cache=True)
+def rhs_vector(t, y, P, n_aux):
+    """Allocate-and-return form of :func:`rhs` for scipy's solve_ivp (benchmarks, tests)."""
+    dy = np.empty(y.shape[0])
+    aux = np.empty(n_aux)
+    n = P[0].shape[0]
+    wk = np.empty(2 * n + 3 * P[9].shape[0] + 1)
+    rhs(t, y, dy, aux, wk, P)
+    return dy
+
+
+# ---------------------------------------------------------------------------------------------
+# Stormer-Verlet (kick-drift-kick) with a predicted velocity for the velocity-dependent forces:
+# one right-hand side per step, second order, stable up to the damped central-difference
+# limit dt < 2 (sqrt(1 + zeta^2) - zeta) / omega of the fastest mode.  Per step:
+#   V+ = V + h/2 a(V)            X' = X + h V+           Z* = Z + h g
+#   V* = V+ + h/2 a  (predicted) a', g' = f(t + h, X', V*, Z*)
+#   V' = V+ + h/2 a'             Z' = Z + h/2 (g + g')
+# Positions X = (q, phi), velocities V = (w, phi'), first-order states Z = (z, governor).
+# ---------------------------------------------------------------------------------------------
+@nb.njit(cache=True, error_model='numpy')
+def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P):
+    """Same contract as :func:`integrate`, with the Stormer-Verlet scheme above."""
+    ns = y.shape[0]
+    n = P[0].shape[0]
+    na_ = P[9].shape[0]
+    i_z = 2 * n + 2 * na_
+    f = np.empty(ns)
+    vh = np.empty(ns)
+    z0 = np.empty(ns)
+    g0 = np.empty(ns)
+    aux = np.empty(out_aux.shape[1])
+    wk = np.empty(2 * n + 3 * na_ + 1)
+    h = dt
+    t = t0
+    rhs(t, y, f, aux, wk, P)
+    row = 0
+    for step in range(n_steps):
+        if step % stride == 0:
+            out_t[row] = t
+            for q in range(ns):
+                out_y[row, q] = y[q]
+            for q in range(n):
+                out_a[row, q] = f[n + q]
+            for q in range(aux.shape[0]):
+                out_aux[row, q] = aux[q]
+            for q in range(ns):
+                if not math.isfinite(y[q]):
+                    return 1, t
+            for q in range(n):
+                if abs(y[n + q]) > w_max:
+                    return 2, t
+            row += 1
+        # kick + drift: inertias (q, w) then swings (phi, phi')
+        for q in range(n):
+            vh[q] = y[n + q] + 0.5 * h * f[n + q]
+            y[q] += h * vh[q]
+            y[n + q] = vh[q] + 0.5 * h * f[n + q]
+        for k in range(na_):
+            p = 2 * n + k
+            v = p + na_
+            vh[v] = y[v] + 0.5 * h * f[v]
+            y[p] += h * vh[v]
+            y[v] = vh[v] + 0.5 * h * f[v]
+        for q in range(i_z, ns):
+            z0[q] = y[q]
+            g0[q] = f[q]
+            y[q] = z0[q] + h * f[q]
+        t = t0 + (step + 1) * h
+        rhs(t, y, f, aux, wk, P)
+        for q in range(n):
+            y[n + q] = vh[q] + 0.5 * h * f[n + q]
+        for k in range(na_):
+            v = 2 * n + na_ + k
+            y[v] = vh[v] + 0.5 * h * f[v]
+        for q in range(i_z, ns):
+            y[q] = z0[q] + 0.5 * h * (g0[q] + f[q])
+    for q in range(ns):
+        if not math.isfinite(y[q]):
+            return 1, t
+    return 0, t

@@ -1,0 +1,202 @@
+"""The paper's simulation study (sections 4-5): Tables 4 and 5, the R + l study, figures.
+
+Idle: the 10-DOF chains at 800 rpm; driving: the 11-DOF chains at 1000-3000 rpm; each steady
+run is judged after its settling time over whole engine cycles of the primary flywheel.
+"""
+import csv
+import os
+import sys
+import time
+
+import numpy as np
+
+from .config import build_config, read_raw
+from .model.analysis import amplitude_spectrum, steady_amplitudes
+from .model.chain import simulate
+
+DAMPERS = ('dmf', 'simple', 'bifilar')
+SPEEDS = (800, 1000, 1500, 2000, 2500, 3000)
+RL_RANGE = (0.132, 0.154)
+
+# MODEL.md section 8 (the paper's Table 4, overall; Table 5 is not in the surviving text)
+PAPER_TABLE4 = {
+    800: (210, 90, 53, 30), 1000: (1350, 800, 495, 152), 1500: (1065, 250, 165, 80),
+    2000: (1030, 115, 92, 31), 2500: (1030, 95, 85, 23), 3000: (1030, 96, 85, 21),
+}
+
+
+def default_config_dir():
+    here = os.path.dirname(os.path.abspath(__file__))
+    for cand in (os.path.join(here, '..', 'config'),
+                 os.path.join(here, '..', '..', '..', '..', 'share', 'dmf_cpva_ros', 'config')):
+        if os.path.isfile(os.path.join(cand, 'idle_dmf.yaml')):
+            return os.path.abspath(cand)
+    return os.path.abspath(os.path.join(here, '..', 'config'))
+
+
+def chain_path(config_dir, rpm, damper):
+    cond = 'idle' if rpm < 900 else 'driving'
+    return os.path.join(config_dir, f'{cond}_{damper}.yaml')
+
+
+def load_chain(path, absorber_override=None):
+    raw = read_raw(path)
+    if absorber_override:
+        raw['absorbers'] = [dict(raw['absorbers'][0], **absorber_override)]
+    return build_config(raw, path)
+
+
+def steady_point(config, rpm, duration=None, settle=None, keep=False):
+    """Simulate a steady speed; return (J8 overall, J8 2nd, J10 overall, J10 2nd[, result])."""
+    prof = config.profiles['steady']
+    duration = duration or prof['duration']
+    settle = prof['settle'] if settle is None else settle
+    res = simulate(config, 'steady', rpm=rpm, duration=duration)
+    eng, gbx = config.role('engine'), config.role('gearbox')
+    order = config.engine.main_order if config.engine else 2.0
+    j8 = steady_amplitudes(res, eng, order, settle, ref=eng)
+    j10 = steady_amplitudes(res, gbx, order, settle, ref=eng)
+    out = (j8[0], j8[1], j10[0], j10[1])
+    return out + (res,) if keep else out
+
+
+def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0, rl_points=12):
+    """Run the whole study; write the CSVs and figures into ``out_dir``; return the tables."""
+    config_dir = config_dir or default_config_dir()
+    progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    os.makedirs(out_dir, exist_ok=True)
+    total = len(SPEEDS) * len(DAMPERS) + rl_points
+    done = 0
+    t_start = time.perf_counter()
+    overall, second, runs = {}, {}, {}
+    for rpm in SPEEDS:
+        for damper in DAMPERS:
+            cfg = load_chain(chain_path(config_dir, rpm, damper))
+            j8o, j8s, j10o, j10s, res = steady_point(cfg, rpm, keep=True)
+            overall[rpm, damper] = (j8o, j10o)
+            second[rpm, damper] = (j8s, j10s)
+            runs[rpm, damper] = (cfg, res)
+            done += 1
+            progress(f'[{done:2d}/{total}] {rpm:5d} rpm {damper:8s} J8 {j8o:8.1f}  '
+                     f'J10 {j10o:7.1f} rad/s^2 overall, J10 2nd {j10s:7.1f}  '
+                     f'({time.perf_counter() - t_start:.1f} s)')
+    rl_rows = []
+    base = chain_path(config_dir, rl_rpm, 'bifilar')
+    for r_sum in np.linspace(RL_RANGE[0], RL_RANGE[1], rl_points):
+        l = r_sum / 5.0
+        cfg = load_chain(base, {'R': 4.0 * l, 'l': l})
+        amp = steady_point(cfg, rl_rpm)[3]
+        rl_rows.append((r_sum, amp))
+        done += 1
+        progress(f'[{done:2d}/{total}] R + l = {r_sum * 1000:.1f} mm at {rl_rpm:.0f} rpm: '
+                 f'J10 2nd order {amp:.2f} rad/s^2')
+    write_table(os.path.join(out_dir, 'table4.csv'), overall)
+    write_table(os.path.join(out_dir, 'table5.csv'), second)
+    with open(os.path.join(out_dir, 'rl_study.csv'), 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(['r_plus_l_m', 'j10_amplitude_rad_s2'])
+        for r_sum, amp in rl_rows:
+            w.writerow([f'{r_sum:.5f}', f'{amp:.4f}'])
+    if plots:
+        progress('writing figures ...')
+        write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm)
+    return overall, second, rl_rows
+
+
+def write_table(path, table):
+    with open(path, 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar'])
+        for rpm in SPEEDS:
+            w.writerow([rpm, f'{table[rpm, "dmf"][0]:.3f}'] +
+                       [f'{table[rpm, d][1]:.3f}' for d in DAMPERS])
+
+
+def format_table(title, table, paper=None):
+    lines = [title, f'{"rpm":>5}  {"J8":>15}  {"J10 DMF":>15}  {"J10 simple":>15}  '
+             f'{"J10 bifilar":>15}']
+    for rpm in SPEEDS:
+        vals = [table[rpm, 'dmf'][0]] + [table[rpm, d][1] for d in DAMPERS]
+        cells = []
+        for k, v in enumerate(vals):
+            ref = f' ({paper[rpm][k]:g})' if paper else ''
+            cells.append(f'{v:8.1f}{ref:>7}')
+        lines.append(f'{rpm:5d}  ' + '  '.join(c.rjust(15) for c in cells))
+    if paper:
+        lines.append('       model (paper), rad/s^2, half peak-to-peak')
+    return '\n'.join(lines)
+
+
+def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    colours = {'dmf': 'tab:green', 'simple': 'tab:red', 'bifilar': 'black'}
+    for rpm in SPEEDS:
+        cfg, res = runs[rpm, 'dmf']
+        eng, gbx = cfg.role('engine'), cfg.role('gearbox')
+        t_end = res.t[-1]
+        sel = res.t > t_end - 0.25
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(res.t[sel], res.a[sel, eng], color='tab:blue', lw=0.8, label='J8 primary')
+        for damper in DAMPERS:
+            c2, r2 = runs[rpm, damper]
+            s2 = r2.t > t_end - 0.25
+            ax.plot(r2.t[s2], r2.a[s2, c2.role('gearbox')], color=colours[damper], lw=0.9,
+                    label=f'J10 {damper}')
+        ax.set_xlabel('time [s]')
+        ax.set_ylabel('angular acceleration [rad/s$^2$]')
+        ax.set_title(f'{rpm} rpm: J8 and J10 angular acceleration (paper Figs. 6, 8-12)')
+        ax.legend(loc='upper right', fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(os.path.join(out_dir, f'time_{rpm}rpm.png'), dpi=90)
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(8, 4))
+        settle = cfg.profiles['steady']['settle']
+        s3 = res.t >= settle
+        f, amp = amplitude_spectrum(res.t[s3], res.a[s3, eng])
+        ax.plot(f, amp, color='tab:blue', lw=0.8, label='J8 primary')
+        for damper in DAMPERS:
+            c2, r2 = runs[rpm, damper]
+            s4 = r2.t >= settle
+            f2, a2 = amplitude_spectrum(r2.t[s4], r2.a[s4, c2.role('gearbox')])
+            ax.plot(f2, a2, color=colours[damper], lw=0.9, label=f'J10 {damper}')
+        ax.set_xlim(0, min(800, 12 * rpm / 60))
+        ax.set_xlabel('frequency [Hz]')
+        ax.set_ylabel('amplitude [rad/s$^2$]')
+        ax.set_title(f'{rpm} rpm: FFT of angular acceleration (order 2 at {2 * rpm / 60:.1f} Hz)')
+        ax.legend(loc='upper right', fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(os.path.join(out_dir, f'fft_{rpm}rpm.png'), dpi=90)
+        plt.close(fig)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, table, label in ((axes[0], overall, 'overall'), (axes[1], second, '2nd order')):
+        ax.semilogy(SPEEDS, [table[r, 'dmf'][0] for r in SPEEDS], 'o-', color='tab:blue',
+                    label='J8 (DMF)')
+        for damper in DAMPERS:
+            ax.semilogy(SPEEDS, [table[r, damper][1] for r in SPEEDS], 'o-',
+                        color=colours[damper], label=f'J10 {damper}')
+        if label == 'overall':
+            ax.semilogy(SPEEDS, [PAPER_TABLE4[r][3] for r in SPEEDS], 'x--', color='grey',
+                        label='paper J10 bifilar')
+            ax.semilogy(SPEEDS, [PAPER_TABLE4[r][1] for r in SPEEDS], '+--', color='lightgreen',
+                        label='paper J10 DMF')
+        ax.set_xlabel('engine speed [rpm]')
+        ax.set_ylabel(f'{label} amplitude [rad/s$^2$]')
+        ax.grid(alpha=0.3, which='both')
+        ax.legend(fontsize=8)
+    fig.suptitle('Tables 4 and 5: amplitude against speed (800 rpm: idle chain)')
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, 'tables_4_5.png'), dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot([r * 1000 for r, _ in rl_rows], [a for _, a in rl_rows], 'o-k')
+    ax.set_xlabel('R + l [mm] (R = 4 l)')
+    ax.set_ylabel('J10 2nd-order amplitude [rad/s$^2$]')
+    ax.set_title(f'Fig. 19 analog: pendulum geometry at {rl_rpm:.0f} rpm')
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, 'fig19_rl_study.png'), dpi=90)
+    plt.close(fig)

@@ -1,0 +1,33 @@
+"""ament_python package setup for dmf_cpva_ros."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'dmf_cpva_ros'
+
+# Every executable that `ros2 run dmf_cpva_ros <exe>` resolves; the tests check them all.
+CONSOLE_SCRIPTS = [
+    'dmf-cpva = dmf_cpva_ros.cli:main',
+    'powertrain_sim = dmf_cpva_ros.nodes.powertrain_sim:main',
+    'order_tracker = dmf_cpva_ros.nodes.order_tracker:main',
+    'bag_recorder = dmf_cpva_ros.nodes.bag_recorder:main',
+    'bag_player = dmf_cpva_ros.nodes.bag_player:main',
+]
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.csv')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='dmf_cpva_ros developers',
+    maintainer_email='dev@dmf-cpva-ros.invalid',
+    description='DMF + bifilar CPVA powertrain model, order tracking and ROS 2 node suite',
+    license='Apache-2.0',
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)
