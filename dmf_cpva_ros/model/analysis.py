@@ -48,6 +48,23 @@ def order_amplitude(theta, x, order):
     return 2.0 * abs(integral) / (theta[-1] - theta[0])
 
 
+def order_track(theta, x, order, revs=2.0, step_revs=0.5):
+    """Order amplitude in sliding windows of ``revs`` revolutions of ``theta``, stepped by
+    ``step_revs``: (centre angle index, amplitude).  For run-ups of simulated (exact) angles."""
+    theta = np.asarray(theta, dtype=float)
+    win = 2.0 * math.pi * revs
+    starts = np.arange(theta[0], theta[-1] - win, 2.0 * math.pi * step_revs)
+    centres, amps = [], []
+    for a in starts:
+        i0 = int(np.searchsorted(theta, a))
+        i1 = int(np.searchsorted(theta, a + win))
+        if i1 - i0 < 8:
+            continue
+        amps.append(order_amplitude(theta[i0:i1], x[i0:i1], order))
+        centres.append((i0 + i1) // 2)
+    return np.array(centres, dtype=int), np.array(amps)
+
+
 def amplitude_spectrum(t, x):
     """Single-sided amplitude spectrum (peak units) of uniformly sampled x: (freq [Hz], amp).
     Rectangular window: exact for whole periods."""

@@ -207,8 +207,8 @@ class Model:
     def stable_step(self, method):
         """Largest stable fixed step [s] of ``method`` for the linearised chain.
 
-        verlet (central difference with explicit damping): min over modes of
-        2 (sqrt(1 + zeta^2) - zeta) / omega_n; rk4: 2.78 / omega_n (its imaginary-axis limit).
+        verlet (explicit velocity predictor): min over modes of
+        2 (sqrt(1 + 4 zeta^2) - 2 zeta) / omega_n; rk4: 2.78 / omega_n (imaginary-axis limit).
         """
         from scipy.linalg import eig
         M, K, C = self.linear_matrices(omega=0.0, stick=True)
@@ -223,7 +223,7 @@ class Model:
             return math.inf
         if method == 'rk4':
             return float(np.min(2.78 / wn))
-        return float(np.min(2.0 * (np.sqrt(1.0 + zeta ** 2) - zeta) / wn))
+        return float(np.min(2.0 * (np.sqrt(1.0 + 4.0 * zeta ** 2) - 2.0 * zeta) / wn))
 
     def default_dt(self, method=None):
         """Step [s]: a whole fraction of the output period, at most ``solver.dt_max``; for

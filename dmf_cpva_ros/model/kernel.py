@@ -55,6 +55,16 @@ def profile_ref(t, prof_t, prof_w, prof_par):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
+def bouc_wen_rate(xd, z, A, b, g, n):
+    """Improved Bouc-Wen: z' = A x' - b |x'| |z|^(n-1) z - g x' |z|^n."""
+    az = abs(z)
+    if n == 1.0:
+        return A * xd - b * abs(xd) * z - g * xd * az
+    azn1 = az ** (n - 1.0)
+    return A * xd - b * abs(xd) * azn1 * z - g * xd * azn1 * az
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
 def rhs(t, y, dy, aux, wk, P):
     (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
      g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
@@ -148,15 +158,7 @@ def rhs(t, y, dy, aux, wk, P):
         if d_p[k, 5] > 0.0 and ax > d_p[k, 4]:
             spring += sg_x * d_p[k, 5] * (ax - d_p[k, 4])
         z = y[i_z + k]
-        nn = d_p[k, 11]
-        az = abs(z)
-        if nn == 1.0:
-            dz = d_p[k, 8] * xd - d_p[k, 9] * abs(xd) * z - d_p[k, 10] * xd * az
-        else:
-            azn1 = az ** (nn - 1.0)
-            dz = (d_p[k, 8] * xd - d_p[k, 9] * abs(xd) * azn1 * z
-                  - d_p[k, 10] * xd * azn1 * az)
-        dy[i_z + k] = dz
+        dy[i_z + k] = bouc_wen_rate(xd, z, d_p[k, 8], d_p[k, 9], d_p[k, 10], d_p[k, 11])
         tq = spring + d_p[k, 7] * z + d_p[k, 6] * xd
         aux[N_AUX_FIXED + k] = tq
         wk[a] -= tq
@@ -224,9 +226,10 @@ def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P
     wk = np.empty(2 * n + 3 * na_ + 1)
     t = t0
     row = 0
+    n_rows = out_t.shape[0]
     for step in range(n_steps):
         rhs(t, y, k1, aux, wk, P)
-        if step % stride == 0:
+        if step % stride == 0 and row < n_rows:
             out_t[row] = t
             for q in range(ns):
                 out_y[row, q] = y[q]
@@ -276,8 +279,9 @@ def rhs_vector(t, y, P, n_aux):
 
 # ---------------------------------------------------------------------------------------------
 # Stormer-Verlet (kick-drift-kick) with a predicted velocity for the velocity-dependent forces:
-# one right-hand side per step, second order, stable up to the damped central-difference
-# limit dt < 2 (sqrt(1 + zeta^2) - zeta) / omega of the fastest mode.  Per step:
+# one right-hand side per step, second order; for a mode (omega, zeta) stable while
+# dt < 2 (sqrt(1 + 4 zeta^2) - 2 zeta) / omega (the explicit predictor doubles the damping term
+# of the central-difference limit).  Per step:
 #   V+ = V + h/2 a(V)            X' = X + h V+           Z* = Z + h g
 #   V* = V+ + h/2 a  (predicted) a', g' = f(t + h, X', V*, Z*)
 #   V' = V+ + h/2 a'             Z' = Z + h/2 (g + g')
@@ -300,8 +304,9 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
     t = t0
     rhs(t, y, f, aux, wk, P)
     row = 0
+    n_rows = out_t.shape[0]
     for step in range(n_steps):
-        if step % stride == 0:
+        if step % stride == 0 and row < n_rows:
             out_t[row] = t
             for q in range(ns):
                 out_y[row, q] = y[q]

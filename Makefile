@@ -1,0 +1,41 @@
+# Two commands do all the set-up on a fresh machine (Debian 12, Python 3.11):
+#   make demo   - builds .venv from the pinned requirements and runs the main job
+#   make test   - builds .venv the same way and runs the whole test suite
+# ROS 2 Jazzy comes from PyPI wheels pinned in requirements.txt; discovery stays on this machine.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+OUT ?= out
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 42
+export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
+export ROS_LOG_DIR := $(CURDIR)/$(OUT)/ros_log
+export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
+export MPLBACKEND := Agg
+
+.PHONY: demo test study bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt setup.py package.xml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --disable-pip-version-check -r requirements.txt
+	$(BIN)/pip install -q --disable-pip-version-check --no-deps -e .
+	touch $@
+
+demo: $(STAMP)
+	$(BIN)/dmf-cpva study --out $(OUT)/study
+
+study: $(STAMP)
+	$(BIN)/dmf-cpva study --out $(OUT)/study
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q test
+
+bench: $(STAMP)
+	$(BIN)/python scripts/bench_integrator.py
+
+clean:
+	rm -rf $(VENV) $(OUT) build install log

@@ -1,0 +1,91 @@
+"""Engine excitation against exact properties."""
+import math
+
+import numpy as np
+import pytest
+
+from dmf_cpva_ros.config import load_config
+from dmf_cpva_ros.model.engine import Excitation
+
+from conftest import config_path
+
+
+def engine_torque_orders(cfg, imep, omega, n=4096):
+    ex = Excitation(cfg.engine)
+    cycle = cfg.engine.cycle_angle
+    theta = np.arange(n) * cycle / n
+    one = ex.torque(theta, imep, omega)
+    total = sum(ex.torque(theta - ph, imep, omega) for ph in cfg.engine.firing_phases())
+    to_order = cycle / (2 * math.pi)       # FFT bin k over one cycle = order k / to_order
+    return (np.fft.rfft(one) / n, np.fft.rfft(total) / n, to_order, ex)
+
+
+@pytest.mark.parametrize('imep,rpm', [(2e5, 800), (8e5, 2500)])
+def test_four_cylinder_keeps_only_orders_2_4_6_8(imep, rpm):
+    """I4, firing 1-3-4-2 at 180 deg: only orders 2, 4, 6, 8 ... survive, each four times
+    one cylinder's harmonic of that order."""
+    cfg = load_config(config_path('driving_dmf.yaml'))
+    one, total, to_order, _ = engine_torque_orders(cfg, imep, rpm * math.pi / 30)
+    scale = np.abs(total[1:]).max()
+    for k in range(1, int(12 * to_order) + 1):
+        order = k / to_order
+        if abs(order / 2 - round(order / 2)) < 1e-9:
+            assert abs(total[k]) == pytest.approx(4 * abs(one[k]), rel=1e-6)
+        else:
+            assert abs(total[k]) < 1e-9 * scale, f'order {order} survives'
+
+
+def test_three_cylinder_main_order_is_one_and_a_half():
+    cfg = load_config(config_path('driving_dmf.yaml'), {
+        'engine': {'cylinders': ['cyl1', 'cyl2', 'cyl3'], 'firing_order': [1, 3, 2]}})
+    assert cfg.engine.main_order == pytest.approx(1.5)
+    one, total, to_order, _ = engine_torque_orders(cfg, 6e5, 200.0)
+    scale = np.abs(total[1:]).max()
+    for k in range(1, int(12 * to_order) + 1):
+        order = k / to_order
+        if abs(order / 1.5 - round(order / 1.5)) < 1e-9:
+            assert abs(total[k]) == pytest.approx(3 * abs(one[k]), rel=1e-6)
+        else:
+            assert abs(total[k]) < 1e-9 * scale
+
+
+@pytest.mark.parametrize('imep', [1e5, 5e5, 1.2e6])
+def test_mean_torque_is_imep_times_displacement_over_4pi(imep):
+    """Four-stroke: mean indicated torque = IMEP Vd / (4 pi), Vd the total displacement;
+    the inertia torque has no mean."""
+    cfg = load_config(config_path('driving_dmf.yaml'))
+    one, total, _, ex = engine_torque_orders(cfg, imep, 300.0)
+    vd = cfg.engine.displacement
+    assert vd == pytest.approx(4 * math.pi / 4 * 0.075 ** 2 * 0.0848)
+    assert total[0].real == pytest.approx(imep * vd / (4 * math.pi), rel=1e-3)
+
+
+def test_inertia_torque_series_matches_model_md():
+    """-m s' s'' w^2 ~ m r^2 w^2 [(lam/4) sin t - 1/2 sin 2t - (3 lam/4) sin 3t] to O(lam^2)."""
+    cfg = load_config(config_path('driving_dmf.yaml'), {'engine': {'conrod': 4.0}})
+    ex = Excitation(cfg.engine)
+    theta = np.linspace(0, 2 * math.pi, 721)
+    r, lam = ex.r, ex.lam
+    _, ds, dds = ex.kinematics(theta)
+    approx = r ** 2 * (lam / 4 * np.sin(theta) - 0.5 * np.sin(2 * theta)
+                       - 3 * lam / 4 * np.sin(3 * theta))
+    np.testing.assert_allclose(-ds * dds, approx, atol=2 * lam ** 2 * r ** 2)
+
+
+def test_table_cycle_reproduces_parametric_cycle(tmp_path):
+    """A pressure table sampled from the parametric cycle gives the same torque."""
+    cfg = load_config(config_path('driving_dmf.yaml'))
+    ex = Excitation(cfg.engine)
+    deg = np.linspace(0, 720, 2881)[:-1]
+    th = np.radians(deg)
+    th = np.where(th >= 2 * math.pi, th - 4 * math.pi, th)
+    p_grid = np.interp(th, np.sort(ex.theta), (ex.p_mot + 9e5 * ex.dp_unit)[np.argsort(ex.theta)])
+    path = tmp_path / 'p.csv'
+    np.savetxt(path, np.column_stack([deg, p_grid]), delimiter=',', header='crank_deg,p_Pa',
+               comments='')
+    cfg_t = load_config(config_path('driving_dmf.yaml'),
+                        {'engine': {'cycle': {'model': 'table', 'table': str(path)}}})
+    ex_t = Excitation(cfg_t.engine)
+    t_par = ex.torque(th, 9e5, 0.0)
+    t_tab = ex_t.torque(th, 9e5, 0.0)
+    assert np.max(np.abs(t_tab - t_par)) < 0.02 * np.max(np.abs(t_par))

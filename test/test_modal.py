@@ -1,0 +1,50 @@
+"""Modal analysis against closed forms."""
+import math
+
+import numpy as np
+import pytest
+
+from dmf_cpva_ros.model.analysis import natural_frequencies, resonance_speeds
+from dmf_cpva_ros.model.chain import Model
+
+from chains import two_inertia_dmf, uniform_chain
+
+
+@pytest.mark.parametrize('n', [2, 5, 9])
+def test_uniform_free_free_chain(n):
+    """Free-free chain of n equal inertias J and shafts K:
+    omega_k = 2 sqrt(K / J) sin(k pi / (2 n)), k = 1 .. n-1."""
+    J, K = 0.01, 2.0e4
+    freqs, shapes = natural_frequencies(Model(uniform_chain(n, J, K)))
+    k = np.arange(1, n)
+    exact = 2.0 * np.sqrt(K / J) * np.sin(k * math.pi / (2 * n)) / (2 * math.pi)
+    np.testing.assert_allclose(np.sort(freqs), exact, rtol=1e-9)
+    assert shapes.shape == (n, n - 1)
+
+
+def test_two_inertia_dmf_mode():
+    """DMF pair: omega^2 = K (J1 + J2) / (J1 J2); with stuck friction K -> K1 + k_h A."""
+    J1, J2, K, kh = 0.14, 0.08, 600.0, 200.0
+    model = Model(two_inertia_dmf(J1, J2, K, k_h=kh))
+    f_slip, _ = natural_frequencies(model)
+    f_stick, _ = natural_frequencies(model, stick=True)
+    assert f_slip[0] == pytest.approx(math.sqrt(K * (J1 + J2) / (J1 * J2)) / (2 * math.pi))
+    assert f_stick[0] == pytest.approx(
+        math.sqrt((K + kh) * (J1 + J2) / (J1 * J2)) / (2 * math.pi))
+
+
+def test_default_dmf_mode_below_idle_order():
+    """MODEL.md: the DMF mode of the default idle chain lies below the 2nd order at idle."""
+    from conftest import config_path
+    from dmf_cpva_ros.config import load_config
+    f, _ = natural_frequencies(Model(load_config(config_path('idle_dmf.yaml'))))
+    assert 15.0 < f[0] < 25.0 < f[1]
+
+
+def test_resonance_speed_of_two_inertia_mode():
+    """Order-2 resonance of a fixed 20 Hz mode at 60 * 20 / 2 = 600 rpm."""
+    J = 0.1
+    K = (2 * math.pi * 20.0) ** 2 * J / 2.0
+    hits = resonance_speeds(Model(uniform_chain(2, J, K)), order=2.0, rpm_range=(300, 2000))
+    assert len(hits) == 1
+    assert hits[0][1] == pytest.approx(600.0, rel=1e-3)
