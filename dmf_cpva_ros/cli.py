@@ -63,6 +63,43 @@ def _cmd_study(args):
     print(f'wrote {args.out}/table4.csv, table5.csv, rl_study.csv and figures')
 
 
+def _cmd_track(args):
+    import numpy as np
+    from .measure.io import plot_order_cut, read_signal_csv, write_track_csv
+    from .measure.tacho import reconstruct_speed
+    from .tracking import track
+    if args.order <= 0:
+        raise DmfCpvaError(f'--order {args.order}: expected a positive order')
+    if os.path.isdir(args.input):
+        from .bag.reader import read_speed_topic
+        if not args.topic:
+            raise DmfCpvaError(f'{args.input} is a bag directory: --topic is required')
+        t, omega, flags = read_speed_topic(args.input, args.topic, channel=args.channel)
+        kind = f'bag {args.input} topic {args.topic}'
+    else:
+        kind, t, omega, flags = read_signal_csv(args.input)
+        if kind == 'edges':
+            if not args.teeth:
+                raise DmfCpvaError(f'{args.input} holds tooth-edge times: --teeth is required')
+            pitches = None
+            if args.calibration:
+                pitches = np.loadtxt(args.calibration, delimiter=',', skiprows=1, ndmin=2)[:, 1]
+            t, omega, flags = reconstruct_speed(t, args.teeth, pitches=pitches)
+            kind = f'{len(t)} speed samples from tooth edges ({args.teeth} teeth)'
+        else:
+            kind = f'{len(t)} speed samples'
+    res = track(t, omega, orders=(args.order,), method=args.method, flags=flags,
+                revs=args.revs)
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    write_track_csv(args.out, res, args.order)
+    png = os.path.splitext(args.out)[0] + '.png'
+    plot_order_cut(png, res, args.order, f'{os.path.basename(args.input)}: order {args.order:g}')
+    n_flag = int(np.sum(res.flags != 0))
+    print(f'{kind}: {len(res.t)} estimates of order {args.order:g} ({args.method}), '
+          f'{n_flag} flagged; wrote {args.out} and {png}')
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog='dmf-cpva', description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest='command', required=True)
@@ -85,6 +122,17 @@ def build_parser():
     s.add_argument('--config-dir', help='directory of the chain configs (default: config/)')
     s.add_argument('--no-plots', action='store_true')
     s.set_defaults(func=_cmd_study)
+    s = sub.add_parser('track', help='order tracking of a tooth-edge CSV, speed CSV or bag')
+    s.add_argument('input', help='CSV (t_s | t_s,omega_rad_s) or a bag directory')
+    s.add_argument('--order', type=float, default=2.0)
+    s.add_argument('--teeth', type=int, help='teeth of the wheel (tooth-edge input)')
+    s.add_argument('--calibration', help='CSV tooth,pitch_rad from calibrate (tooth-edge input)')
+    s.add_argument('--topic', help='speed topic in a bag directory')
+    s.add_argument('--channel', type=int, default=0, help='channel of a multi-channel topic')
+    s.add_argument('--method', choices=('angle', 'vold_kalman', 'streaming'), default='angle')
+    s.add_argument('--revs', type=float, default=2.0, help='window in revolutions')
+    s.add_argument('--out', required=True, help='output CSV (a PNG is written beside it)')
+    s.set_defaults(func=_cmd_track)
     return p
 
 

@@ -1,0 +1,77 @@
+"""Reading the measured-signal formats the ``track`` command accepts.
+
+- tooth-edge CSV: header ``t_s`` (optionally ``t_s,tooth``), one edge time [s] per row;
+- speed CSV: header ``t_s,omega_rad_s`` (optionally a third column ``flags``), uniform samples.
+"""
+import csv
+import os
+
+import numpy as np
+
+from ..errors import SignalError
+
+
+def read_signal_csv(path):
+    """Return ('edges', times, None) or ('speed', t, omega, flags) from a CSV file."""
+    if not os.path.isfile(path):
+        raise SignalError(f'{path}: no such file')
+    try:
+        with open(path, newline='', encoding='utf-8') as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows = list(reader)
+    except (OSError, UnicodeDecodeError) as err:
+        raise SignalError(f'{path}: cannot read: {err}') from None
+    if header is None:
+        raise SignalError(f'{path}: empty file')
+    header = [h.strip() for h in header]
+    if header[:1] != ['t_s']:
+        raise SignalError(f'{path}: header {",".join(header)!r}; expected t_s (tooth edges) or '
+                          f't_s,omega_rad_s (speeds)')
+    if not rows:
+        raise SignalError(f'{path}: no data rows after the header')
+    try:
+        data = np.array([[float(x) for x in r] for r in rows if r], dtype=float)
+    except ValueError as err:
+        raise SignalError(f'{path}: a value is not a number ({err})') from None
+    if data.ndim != 2 or data.shape[1] != len(header):
+        raise SignalError(f'{path}: every row needs {len(header)} columns')
+    if not np.all(np.isfinite(data[:, 0])):
+        k = int(np.nonzero(~np.isfinite(data[:, 0]))[0][0])
+        raise SignalError(f'{path}: row {k + 2}: t_s is not finite')
+    if header in (['t_s'], ['t_s', 'tooth']):
+        return 'edges', data[:, 0], None, None
+    if header[:2] == ['t_s', 'omega_rad_s']:
+        flags = data[:, 2].astype(np.int64) if len(header) > 2 else None
+        return 'speed', data[:, 0], data[:, 1], flags
+    raise SignalError(f'{path}: header {",".join(header)!r}; expected t_s or t_s,omega_rad_s')
+
+
+def write_track_csv(path, result, order):
+    col = result.orders.index(float(order))
+    with open(path, 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(['t_s', 'rpm', 'amplitude_rad_s2', 'flags'])
+        for t, rpm, amp, fl in zip(result.t, result.rpm, result.amplitude[:, col], result.flags):
+            w.writerow([f'{t:.6f}', f'{rpm:.2f}', f'{amp:.6g}', int(fl)])
+
+
+def plot_order_cut(path, result, order, title):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    col = result.orders.index(float(order))
+    amp = result.amplitude[:, col]
+    ok = result.flags == 0
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(result.rpm[ok], amp[ok], '.', ms=2, color='tab:blue', label=f'order {order:g}')
+    if (~ok).any():
+        ax.plot(result.rpm[~ok], amp[~ok], 'x', ms=4, color='tab:red', label='flagged')
+    ax.set_xlabel('speed [rpm]')
+    ax.set_ylabel(f'order {order:g} amplitude [rad/s$^2$]')
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

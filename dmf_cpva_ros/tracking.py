@@ -1,0 +1,420 @@
+"""Order tracking of angular acceleration from uniformly sampled speed (2 kHz tacho output).
+
+One result type, three methods behind :func:`track`:
+
+``angle``      offline computed order tracking: the acceleration is resampled onto a uniform
+               grid of the reference angle and each block of ``revs`` revolutions is
+               Fourier-transformed (order sections); blocks hop by ``hop_revs``.
+``vold_kalman`` offline reference: synchronous demodulation by exp(-i k theta) followed by the
+               zero-phase two-pole smoothing of the Vold-Kalman filter (banded least squares),
+               bandwidth ``vk_bandwidth`` [Hz].
+``streaming``  causal, constant memory (:class:`StreamingTracker`): a sliding DFT in the angle
+               domain over exactly ``revs`` revolutions (2 cancels every integer and half order
+               at steady speed), one estimate every ``hop`` seconds.
+
+``window='hann'`` (unit-mean Hann weighting over the revolutions) trades the exact cancellation
+of neighbouring orders for far less leakage from non-order tones: with ``revs`` = 8 a tone
+more than 3 / T away from the order (T the window length) leaks under 1 %.
+
+Acceleration is the time derivative of the speed by a 7-point, 6th-order central difference:
+gain sin-series error 0.08 % at 233 Hz (order 4 at 3500 rpm) with fs = 2 kHz, against 9 % for
+a 2-point difference.  Amplitudes are half peak-to-peak of the order component [rad/s^2].
+Each estimate carries the centre time of its window, the mean speed over it [rpm] and a flag
+word (bit 0 dropout, bit 1 no signal / gap, bit 2 bad input, bit 3 below minimum speed); an
+estimate whose window touches a flagged sample is flagged, never silently bridged.
+"""
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .errors import SignalError
+from .measure.tacho import FLAG_BAD_INPUT, FLAG_BELOW_MIN, FLAG_NO_SIGNAL
+from .units import RAD_S_TO_RPM
+
+# 6th-order central difference: f'(0) ~ sum c_j f(j h) / h, j = -3..3
+D7 = np.array([-1.0, 9.0, -45.0, 0.0, 45.0, -9.0, 1.0]) / 60.0
+
+
+@dataclass
+class TrackResult:
+    """Order amplitudes over time.  amplitude: (n, n_orders) [rad/s^2]."""
+
+    t: np.ndarray
+    rpm: np.ndarray
+    amplitude: np.ndarray
+    flags: np.ndarray
+    orders: tuple
+
+    def order(self, k):
+        return self.amplitude[:, self.orders.index(k)]
+
+    @property
+    def valid(self):
+        return self.flags == 0
+
+    @classmethod
+    def empty(cls, orders):
+        return cls(np.zeros(0), np.zeros(0), np.zeros((0, len(orders))),
+                   np.zeros(0, dtype=np.int64), tuple(orders))
+
+    @classmethod
+    def concat(cls, parts, orders):
+        parts = [p for p in parts if len(p.t)]
+        if not parts:
+            return cls.empty(orders)
+        return cls(np.concatenate([p.t for p in parts]), np.concatenate([p.rpm for p in parts]),
+                   np.concatenate([p.amplitude for p in parts]),
+                   np.concatenate([p.flags for p in parts]), tuple(orders))
+
+
+def check_speed_signal(t, omega):
+    t = np.asarray(t, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    if t.ndim != 1 or t.shape != omega.shape:
+        raise SignalError('speed signal: t and omega must be 1-D arrays of equal length')
+    if t.size == 0:
+        raise SignalError('speed signal: empty')
+    if not np.all(np.isfinite(t)):
+        raise SignalError(f'speed signal: non-finite time at sample {int(np.argmin(np.isfinite(t)))}')
+    d = np.diff(t)
+    if np.any(d <= 0):
+        k = int(np.nonzero(d <= 0)[0][0])
+        kind = 'duplicate' if d[k] == 0 else 'non-monotonic'
+        raise SignalError(f'speed signal: {kind} time stamp at sample {k + 1} '
+                          f'(t = {t[k + 1]:.6f} s after {t[k]:.6f} s)')
+    if not np.all(np.isfinite(omega)):
+        k = int(np.nonzero(~np.isfinite(omega))[0][0])
+        raise SignalError(f'speed signal: non-finite speed at sample {k} (t = {t[k]:.6f} s)')
+    return t, omega
+
+
+def differentiate(omega, fs):
+    """Central 7-point derivative; the first and last 3 samples are NaN."""
+    a = np.full(len(omega), np.nan)
+    if len(omega) >= 7:
+        a[3:-3] = np.convolve(omega, D7[::-1], mode='valid') * fs
+    return a
+
+
+def angle_of(t, omega):
+    """Angle [rad] by trapezoidal integration of the speed, 0 at the first sample."""
+    th = np.zeros(len(t))
+    th[1:] = np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t))
+    return th
+
+
+def attenuation(j8, j10):
+    """Attenuation J8 -> J10 in percent: 100 (1 - A10 / A8)."""
+    return 100.0 * (1.0 - np.asarray(j10) / np.asarray(j8))
+
+
+# ---------------------------------------------------------------------------------------------
+# offline trackers
+# ---------------------------------------------------------------------------------------------
+def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flags=None,
+          omega_ref=None, fs=None, min_speed=0.0, vk_bandwidth=2.0, hop=0.01, window='rect'):
+    """Order amplitudes of d(omega)/dt; see module docstring.  ``omega_ref``: the speed whose
+    angle defines the orders (default: ``omega`` itself); ``flags``: per-sample flags from the
+    tacho; ``min_speed`` [rad/s]: samples below are flagged."""
+    t, omega = check_speed_signal(t, omega)
+    orders = tuple(float(k) for k in orders)
+    if not orders or any(k <= 0 for k in orders):
+        raise SignalError(f'orders {orders}: expected positive orders')
+    ref = omega if omega_ref is None else check_speed_signal(t, omega_ref)[1]
+    fs = fs or 1.0 / np.median(np.diff(t))
+    flags = np.zeros(len(t), dtype=np.int64) if flags is None else np.asarray(flags).astype(
+        np.int64)
+    flags = flags | np.where(ref < min_speed, FLAG_BELOW_MIN, 0)
+    theta = angle_of(t, ref)
+    if theta[-1] - theta[0] < 2.0 * math.pi * revs:
+        raise SignalError(f'speed signal covers {(theta[-1] - theta[0]) / (2 * math.pi):.2f} '
+                          f'revolutions, fewer than the {revs:g}-revolution window')
+    if window not in ('rect', 'hann'):
+        raise SignalError(f'window {window!r}: expected rect or hann')
+    if method == 'streaming':
+        tracker = StreamingTracker(orders, revs=revs, hop=hop, fs=fs, window=window)
+        out = [tracker.push(t, omega, flags, omega_ref=ref)]
+        return TrackResult.concat(out, orders)
+    acc = differentiate(omega, fs)
+    flags = flags.copy()
+    flags[:3] |= FLAG_NO_SIGNAL
+    flags[-3:] |= FLAG_NO_SIGNAL
+    acc = np.nan_to_num(acc)
+    if method == 'angle':
+        return _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window)
+    if method == 'vold_kalman':
+        return _track_vk(t, ref, theta, acc, flags, orders, fs, vk_bandwidth)
+    raise SignalError(f'method {method!r}: expected angle, vold_kalman or streaming')
+
+
+def _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window, spr=256):
+    """Computed order tracking: resample onto spr samples per revolution, FFT per block
+    (rectangular, or Hann with unit mean so that an order on a bin keeps its amplitude)."""
+    from scipy.interpolate import CubicSpline
+    n_block = int(round(spr * revs))
+    dth = 2.0 * math.pi / spr
+    grid = np.arange(theta[3], theta[-4], dth)
+    a_grid = CubicSpline(theta, acc)(grid)
+    t_grid = np.interp(grid, theta, t)
+    bad = np.cumsum(np.concatenate([[0], flags != 0]))          # flagged samples so far
+    hop = max(1, int(round(spr * hop_revs)))
+    starts = np.arange(0, len(grid) - n_block + 1, hop)
+    if not len(starts):
+        return TrackResult.empty(orders)
+    # block DFTs at the wanted orders from running sums: O(N) whatever the hop.  Hann:
+    # w = 1 - cos(d (th - th_s)), d = 1 / revs, adds the sums at orders k -+ d.
+    th_s = grid[starts]
+    d = 1.0 / revs
+    amp = []
+    for k in orders:
+        def block_sum(x):
+            c = np.concatenate([[0.0], np.cumsum(a_grid * np.exp(-1j * x * grid))])
+            return c[starts + n_block] - c[starts]
+        total = block_sum(k)
+        if window == 'hann':
+            total = (total - 0.5 * np.exp(-1j * d * th_s) * block_sum(k - d)
+                     - 0.5 * np.exp(1j * d * th_s) * block_sum(k + d))
+        amp.append(2.0 * np.abs(total) / n_block)
+    amp = np.stack(amp, axis=1)
+    t0 = t_grid[starts]
+    t1 = t_grid[starts + n_block - 1] + (t_grid[1] - t_grid[0] if len(t_grid) > 1 else 0)
+    i0 = np.searchsorted(t, t0, side='right') - 1
+    i1 = np.searchsorted(t, t1, side='left') + 1
+    n_bad = bad[np.minimum(i1, len(t))] - bad[np.maximum(i0, 0)]
+    fl = np.zeros(len(starts), dtype=np.int64)
+    for k in range(len(starts)):
+        if n_bad[k]:
+            fl[k] = np.bitwise_or.reduce(flags[max(i0[k], 0):min(i1[k], len(t))])
+    rpm = (2.0 * math.pi * revs) / (t1 - t0) * RAD_S_TO_RPM
+    return TrackResult(0.5 * (t0 + t1), rpm, amp, fl, orders)
+
+
+def _track_vk(t, ref, theta, acc, flags, orders, fs, bandwidth):
+    """Vold-Kalman-type reference: x e^{-i k theta} smoothed by (I + r^2 D2^T D2)^-1, zero phase;
+    amplitude 2 |c|.  r from the -3 dB bandwidth B: r = 1 / (2 sin(pi B / fs))^2."""
+    from scipy.linalg import solveh_banded
+    n = len(t)
+    r = 1.0 / (2.0 * math.sin(math.pi * bandwidth / fs)) ** 2
+    r2 = r * r
+    # D2^T D2 for the second difference: bands (1, -4, 6, -4, 1) with edge corrections
+    main = np.full(n, 6.0)
+    main[[0, -1]] = 1.0
+    main[[1, -2]] = 5.0
+    off1 = np.full(n - 1, -4.0)
+    off1[[0, -1]] = -2.0
+    off2 = np.ones(n - 2)
+    ab = np.zeros((3, n))
+    ab[2] = 1.0 + r2 * main
+    ab[1, 1:] = r2 * off1
+    ab[0, 2:] = r2 * off2
+    amp = []
+    for k in orders:
+        demod = acc * np.exp(-1j * k * theta)
+        c = solveh_banded(ab, demod.real) + 1j * solveh_banded(ab, demod.imag)
+        amp.append(2.0 * np.abs(c))
+    amp = np.stack(amp, axis=1)
+    step = max(1, int(round(fs * 0.01)))
+    sel = np.arange(0, n, step)
+    # mean speed over +-1 revolution around each estimate
+    th = theta[sel]
+    lo = np.interp(np.maximum(th - 2 * math.pi, theta[0]), theta, t)
+    hi = np.interp(np.minimum(th + 2 * math.pi, theta[-1]), theta, t)
+    span = np.minimum(th + 2 * math.pi, theta[-1]) - np.maximum(th - 2 * math.pi, theta[0])
+    rpm = span / np.maximum(hi - lo, 1e-12) * RAD_S_TO_RPM
+    # flag estimates within 1 / bandwidth of a flagged sample
+    reach = int(fs / bandwidth)
+    bad = np.convolve((flags != 0).astype(float), np.ones(2 * reach + 1), mode='same') > 0
+    fl = np.where(bad[sel], np.bitwise_or.reduce(flags) if flags.any() else 0, 0)
+    return TrackResult(t[sel], rpm, amp[sel], fl.astype(np.int64), orders)
+
+
+# ---------------------------------------------------------------------------------------------
+# streaming tracker
+# ---------------------------------------------------------------------------------------------
+class StreamingTracker:
+    """Causal angle-domain sliding DFT over ``revs`` revolutions, estimates every ``hop`` s.
+
+    Memory is bounded by ``max_window`` seconds of samples (the window at ``min_rpm``).  Push
+    batches of (t, omega[, flags]); each push returns the estimates completed by it.  A gap in
+    the time stamps larger than 1.5 sample periods, a flagged sample or a speed below
+    ``min_speed`` flags every estimate whose window contains it; a time stamp that does not
+    increase is dropped and flagged.  After the bad stretch the estimates are clean again as
+    soon as the window has slid past it (``revs`` revolutions).
+    """
+
+    def __init__(self, orders=(2.0,), revs=2.0, hop=0.01, fs=2000.0, min_speed=0.0,
+                 min_rpm=200.0, window='rect'):
+        self.orders = tuple(float(k) for k in orders)
+        if not self.orders or any(k <= 0 for k in self.orders):
+            raise SignalError(f'orders {orders}: expected positive orders')
+        if not (revs > 0 and hop > 0 and fs > 0):
+            raise SignalError('streaming tracker: revs, hop and fs must be positive')
+        self.revs = float(revs)
+        self.window = 2.0 * math.pi * self.revs
+        self.hop = float(hop)
+        self.fs = float(fs)
+        self.min_speed = float(min_speed)
+        self.min_rpm = float(min_rpm)
+        if window not in ('rect', 'hann'):
+            raise SignalError(f'window {window!r}: expected rect or hann')
+        self.window_kind = window
+        self.k = np.array(self.orders)
+        cap = int(self.revs * 60.0 / min_rpm * fs) + 64
+        self.cap = cap
+        self._t = np.zeros(0)
+        self._w = np.zeros(0)
+        self._f = np.zeros(0, dtype=np.int64)
+        self._th = np.zeros(0)
+        self._a_t = np.zeros(0)          # acceleration samples (delayed by 3)
+        self._a = np.zeros(0)
+        self._a_th = np.zeros(0)
+        self._a_f = np.zeros(0, dtype=np.int64)
+        self._next_out = None
+        self._acc_next = 3
+        self._ref_last = 0.0
+        self.samples = 0
+
+    def reset(self):
+        self.__init__(self.orders, self.revs, self.hop, self.fs, self.min_speed, self.min_rpm,
+                      self.window_kind)
+
+    def push(self, t, omega, flags=None, omega_ref=None):
+        t = np.asarray(t, dtype=float).ravel()
+        omega = np.asarray(omega, dtype=float).ravel()
+        if t.shape != omega.shape:
+            raise SignalError('streaming tracker: t and omega differ in length')
+        flags = (np.zeros(len(t), dtype=np.int64) if flags is None
+                 else np.asarray(flags, dtype=np.int64).ravel().copy())
+        ref = omega if omega_ref is None else np.asarray(omega_ref, dtype=float).ravel()
+        if not len(t):
+            return TrackResult.empty(self.orders)
+        # bad values: flag and hold the last good speed so the window arithmetic stays finite
+        bad = ~(np.isfinite(t) & np.isfinite(omega) & np.isfinite(ref))
+        last_t = self._t[-1] if len(self._t) else -math.inf
+        keep = np.ones(len(t), dtype=bool)
+        for i in range(len(t)):                         # drop non-increasing stamps
+            if not np.isfinite(t[i]) or t[i] <= last_t:
+                keep[i] = False
+                continue
+            last_t = t[i]
+        if not keep.all():
+            # mark the next kept sample as following bad input
+            dropped = np.nonzero(~keep)[0]
+            for i in dropped:
+                nxt = np.nonzero(keep[i:])[0]
+                if len(nxt):
+                    flags[i + nxt[0]] |= FLAG_BAD_INPUT
+        t, omega, ref, flags, bad = t[keep], omega[keep], ref[keep], flags[keep], bad[keep]
+        if not len(t):
+            return TrackResult.empty(self.orders)
+        omega = np.where(bad, np.nan, omega)
+        flags = flags | np.where(bad, FLAG_BAD_INPUT, 0)
+        # fill bad speeds with the previous good one (flagged anyway)
+        prev = self._w[-1] if len(self._w) else np.nan
+        for i in np.nonzero(~np.isfinite(omega))[0]:
+            omega[i] = omega[i - 1] if i else prev
+        ref = np.where(bad, omega, ref)
+        if not np.isfinite(omega[0]):
+            omega = np.where(np.isfinite(omega), omega, 0.0)
+            ref = np.where(np.isfinite(ref), ref, 0.0)
+        flags |= np.where(ref < self.min_speed, FLAG_BELOW_MIN, 0)
+        # gaps in the time stamps, angle of the reference (trapezoid; across a gap it is only
+        # an estimate, and flagged)
+        if len(self._t):
+            tt = np.concatenate([self._t[-1:], t])
+            rr = np.concatenate([[self._ref_last], ref])
+            th0 = self._th[-1]
+        else:
+            tt = np.concatenate([t[:1], t])
+            rr = np.concatenate([ref[:1], ref])
+            th0 = 0.0
+        dt = np.diff(tt)
+        flags |= np.where(dt > 1.5 / self.fs, FLAG_NO_SIGNAL, 0)
+        th = th0 + np.cumsum(0.5 * (rr[1:] + rr[:-1]) * dt)
+        self._ref_last = ref[-1]
+        self._t = np.concatenate([self._t, t])
+        self._w = np.concatenate([self._w, omega])
+        self._f = np.concatenate([self._f, flags])
+        self._th = np.concatenate([self._th, th])
+        self.samples += len(t)
+        return self._update()
+
+    def _update(self):
+        # acceleration for raw samples [lo, hi): each needs 3 neighbours on both sides
+        lo, hi = self._acc_next, len(self._w) - 3
+        if hi > lo:
+            seg = self._w[lo - 3:hi + 3]
+            a = np.convolve(seg, D7[::-1], mode='valid') * self.fs
+            f = np.zeros(hi - lo, dtype=np.int64)
+            for j in range(7):
+                f |= self._f[lo - 3 + j:hi - 3 + j]
+            self._a_t = np.concatenate([self._a_t, self._t[lo:hi]])
+            self._a = np.concatenate([self._a, a])
+            self._a_th = np.concatenate([self._a_th, self._th[lo:hi]])
+            self._a_f = np.concatenate([self._a_f, f])
+            self._acc_next = hi
+        out = self._estimates()
+        self._trim()
+        return out
+
+    def _estimates(self):
+        if len(self._a_t) < 8:
+            return TrackResult.empty(self.orders)
+        if self._next_out is None:
+            self._next_out = self._a_t[0]
+        rows_t, rows_rpm, rows_amp, rows_f = [], [], [], []
+        th = self._a_th
+        while self._next_out <= self._a_t[-1]:
+            i1 = int(np.searchsorted(self._a_t, self._next_out, side='right')) - 1
+            th_end = th[i1]
+            th_start = th_end - self.window
+            if th_start >= th[0]:
+                i0 = int(np.searchsorted(th, th_start, side='right')) - 1
+                amp, t0 = self._window_dft(i0, i1, th_start)
+                t1 = self._a_t[i1]
+                rows_t.append(0.5 * (t0 + t1))
+                rows_rpm.append(self.window / (t1 - t0) * RAD_S_TO_RPM)
+                rows_amp.append(amp)
+                rows_f.append(int(np.bitwise_or.reduce(self._a_f[i0:i1 + 1])))
+            self._next_out += self.hop
+        if not rows_t:
+            return TrackResult.empty(self.orders)
+        return TrackResult(np.array(rows_t), np.array(rows_rpm), np.array(rows_amp),
+                           np.array(rows_f, dtype=np.int64), self.orders)
+
+    def _window_dft(self, i0, i1, th_start):
+        """(2 / Theta) |integral a e^{-i k th} dth| from th_start to th[i1], trapezoidal, with the
+        first partial interval interpolated."""
+        th = self._a_th[i0:i1 + 1]
+        a = self._a[i0:i1 + 1]
+        t = self._a_t[i0:i1 + 1]
+        frac = (th_start - th[0]) / (th[1] - th[0]) if th[1] > th[0] else 0.0
+        a0 = a[0] + frac * (a[1] - a[0])
+        t0 = t[0] + frac * (t[1] - t[0])
+        th = np.concatenate([[th_start], th[1:]])
+        a = np.concatenate([[a0], a[1:]])
+        if self.window_kind == 'hann':
+            a = a * (1.0 - np.cos(2.0 * math.pi * (th - th_start) / self.window))
+        g = a[None, :] * np.exp(-1j * self.k[:, None] * th[None, :])
+        integral = np.sum(0.5 * (g[:, 1:] + g[:, :-1]) * np.diff(th)[None, :], axis=1)
+        return 2.0 * np.abs(integral) / self.window, t0
+
+    def _trim(self):
+        # keep what the next window can reach, bounded by the capacity
+        if len(self._a_th) > 2:
+            th_need = self._a_th[-1] - self.window * 1.05
+            cut = max(0, int(np.searchsorted(self._a_th, th_need)) - 2)
+            cut = max(cut, len(self._a_t) - self.cap)
+            if cut > 0:
+                self._a_t = self._a_t[cut:]
+                self._a = self._a[cut:]
+                self._a_th = self._a_th[cut:]
+                self._a_f = self._a_f[cut:]
+        cut = self._acc_next - 3          # keep the stencil of the next acceleration sample
+        if cut > 0:
+            self._t = self._t[cut:]
+            self._w = self._w[cut:]
+            self._f = self._f[cut:]
+            self._th = self._th[cut:]
+            self._acc_next -= cut

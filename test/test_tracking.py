@@ -1,0 +1,182 @@
+"""Order tracking against synthetic signals with analytically known order amplitudes."""
+import math
+
+import numpy as np
+import pytest
+
+from dmf_cpva_ros.errors import SignalError
+from dmf_cpva_ros.tracking import StreamingTracker, TrackResult, attenuation, track
+
+from signals import runup, steady
+
+METHODS = ['angle', 'vold_kalman', 'streaming']
+
+
+def interior(res, t0, t1):
+    return (res.t > t0) & (res.t < t1)
+
+
+@pytest.mark.parametrize('method', METHODS)
+@pytest.mark.parametrize('rpm', [750, 2000, 3500])
+def test_steady_speed_several_orders(method, rpm):
+    """omega = W + sum b_k cos(k W t): order-k acceleration amplitude k W b_k, within 1 %
+    in every window, beside orders 1 and 1.5."""
+    t, _, omega, truth = steady(rpm, 4.0, [(2, 1.0, 0.3), (4, 0.3, 1.0), (1, 0.2, 0.0),
+                                           (1.5, 0.1, 0.5)])
+    res = track(t, omega, orders=(2.0, 4.0), method=method)
+    sel = interior(res, 0.5, 3.5)
+    assert sel.sum() > 10
+    assert np.all(res.flags[sel] == 0)
+    for k in (2, 4):
+        err = np.abs(res.order(k)[sel] / truth[k] - 1)
+        assert err.max() < 0.01, f'order {k}: {100 * err.max():.2f} %'
+    assert np.abs(res.rpm[sel] / rpm - 1).max() < 2e-3
+
+
+@pytest.mark.parametrize('method', METHODS)
+@pytest.mark.parametrize('rpm', [750, 3500])
+def test_steady_speed_with_noise(method, rpm):
+    """White speed noise of 0.01 rad/s rms (about twice the 20 MHz counter's): the mean of
+    the estimates stays within 1 %, and no single window is off by more than 5 %."""
+    t, _, omega, truth = steady(rpm, 6.0, [(2, 1.0, 0.3), (4, 0.3, 1.0)], noise=0.01)
+    res = track(t, omega, orders=(2.0, 4.0), method=method)
+    sel = interior(res, 0.5, 5.5)
+    for k in (2, 4):
+        est = res.order(k)[sel]
+        assert abs(est.mean() / truth[k] - 1) < 0.01
+        assert np.abs(est / truth[k] - 1).max() < 0.05
+
+
+def test_differentiator_loss_at_order_4_and_3500_rpm():
+    """The 7-point derivative keeps order 4 at 3500 rpm (233 Hz at 2 kHz) within 0.5 %, where
+    a 2-point difference loses 9 %."""
+    t, _, omega, truth = steady(3500, 2.0, [(4, 0.2, 0.0)])
+    res = track(t, omega, orders=(4.0,), method='angle')
+    sel = interior(res, 0.2, 1.8)
+    assert np.abs(res.order(4)[sel] / truth[4] - 1).max() < 0.005
+    two_point = np.gradient(omega) * 2000.0           # (w[n+1] - w[n-1]) / (2 T)
+    W = 3500 * math.pi / 30
+    amp2 = 2 * abs(np.mean(two_point[1:-1] * np.exp(-4j * W * t[1:-1])))
+    assert amp2 / truth[4] == pytest.approx(math.sin(4 * W / 2000) / (4 * W / 2000), rel=2e-3)
+    assert amp2 / truth[4] < 0.92
+
+
+@pytest.mark.parametrize('rpm', [750, 1500, 3500])
+def test_streaming_and_offline_agree_at_steady_speed(rpm):
+    """Same samples (with speed noise), same 2-revolution windows: the streaming estimates
+    agree with the offline order sections within 1 % each, and with the VK reference within
+    1 % on average."""
+    t, _, omega, truth = steady(rpm, 4.0, [(2, 1.5, 0.0), (6, 0.1, 0.0)], noise=0.01)
+    live = track(t, omega, method='streaming')
+    off = track(t, omega, method='angle', hop_revs=0.05)
+    vk = track(t, omega, method='vold_kalman')
+    sel = interior(live, 0.5, 3.5)
+    nearest = np.abs(off.t[None, :] - live.t[sel][:, None]).argmin(axis=1)
+    assert np.abs(off.t[nearest] - live.t[sel]).max() < 0.2 * 60 / rpm
+    assert np.abs(live.order(2)[sel] / off.order(2)[nearest] - 1).max() < 0.01
+    vsel = interior(vk, 0.5, 3.5)
+    assert abs(live.order(2)[sel].mean() / vk.order(2)[vsel].mean() - 1) < 0.01
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_runup_through_a_resonance(method):
+    """1000 -> 3500 rpm in 17 s through a resonance at 2200 rpm (zeta 0.05): every estimate,
+    the peak included, within 2 % (default 2-revolution windows; VK 2 Hz)."""
+    t, _, omega, a_true, rpm = runup()
+    res = track(t, omega, method=method)
+    truth = np.interp(res.t, t, a_true)
+    rpm_at = np.interp(res.t, t, rpm)
+    sel = (rpm_at > 1050) & (rpm_at < 3450)
+    err = np.abs(res.order(2)[sel] / truth[sel] - 1)
+    assert err.max() < 0.02, f'{100 * err.max():.2f} % at {rpm_at[sel][np.argmax(err)]:.0f} rpm'
+    assert res.order(2)[sel].max() == pytest.approx(truth[sel].max(), rel=0.02)
+
+
+@pytest.mark.parametrize('method,opts', [
+    ('angle', {'revs': 8.0, 'window': 'hann'}),
+    ('streaming', {'revs': 8.0, 'window': 'hann'}),
+    ('vold_kalman', {}),
+])
+def test_runup_past_a_fixed_frequency_tone(method, opts):
+    """The same run-up with a 90 Hz tone of half the order's level at its crossing (2700 rpm):
+    within 2 % wherever the tone is more than 3 resolutions away from order 2 (3 / T for a
+    window of T seconds, 3 bandwidths for VK)."""
+    t, _, omega, a_true, rpm = runup(tone_hz=90.0, tone_amp=150.0)
+    res = track(t, omega, method=method, **opts)
+    truth = np.interp(res.t, t, a_true)
+    rpm_at = np.interp(res.t, t, rpm)
+    resolution = 2.0 if method == 'vold_kalman' else rpm_at / 60.0 / opts['revs']
+    apart = np.abs(2 * rpm_at / 60.0 - 90.0) > 3 * resolution
+    sel = (rpm_at > 1050) & (rpm_at < 3450) & apart
+    err = np.abs(res.order(2)[sel] / truth[sel] - 1)
+    assert err.max() < 0.02, f'{100 * err.max():.2f} % at {rpm_at[sel][np.argmax(err)]:.0f} rpm'
+    # the peak is caught: within 2 % of the true peak
+    assert res.order(2)[sel].max() == pytest.approx(truth[sel].max(), rel=0.02)
+
+
+def test_streaming_latency_is_one_revolution_plus_10_ms():
+    fs = 2000.0
+    t, _, omega, _ = steady(750, 2.0, [(2, 1.0, 0.0)], fs=fs)
+    tracker = StreamingTracker((2.0,), hop=0.005, fs=fs)
+    lat = []
+    batch = 10
+    for i in range(0, len(t), batch):
+        out = tracker.push(t[i:i + batch], omega[i:i + batch])
+        lat.extend(t[min(i + batch, len(t)) - 1] - out.t)
+    t_rev = 60.0 / 750
+    assert len(lat) > 100
+    assert max(lat) <= t_rev + 0.010
+
+
+def test_streaming_memory_is_bounded():
+    t, _, omega, _ = steady(800, 20.0, [(2, 1.0, 0.0)])
+    tracker = StreamingTracker((2.0,))
+    sizes = []
+    for i in range(0, len(t), 100):
+        tracker.push(t[i:i + 100], omega[i:i + 100])
+        sizes.append(len(tracker._a_t) + len(tracker._t))
+    assert max(sizes[50:]) <= max(sizes[10:50]) + 10
+    assert max(sizes) <= tracker.cap + 16
+
+
+def test_attenuation_percent():
+    assert attenuation(200.0, 20.0) == pytest.approx(90.0)
+
+
+@pytest.mark.parametrize('case,match', [
+    ('duplicate', r'duplicate time stamp at sample 5'),
+    ('reversed', r'non-monotonic time stamp at sample 5'),
+    ('nan', r'non-finite speed at sample 7'),
+    ('empty', r'empty'),
+    ('short', r'covers 0\.\d+ revolutions, fewer than the 2-revolution window'),
+])
+def test_bad_speed_signals_get_clear_errors(case, match):
+    t, _, omega, _ = steady(1000, 1.0, [(2, 1.0, 0.0)])
+    if case == 'duplicate':
+        t[5] = t[4]
+    elif case == 'reversed':
+        t[5] = t[3]
+    elif case == 'nan':
+        omega[7] = np.nan
+    elif case == 'empty':
+        t, omega = t[:0], omega[:0]
+    elif case == 'short':
+        t, omega = t[:100], omega[:100]
+    with pytest.raises(SignalError, match=match):
+        track(t, omega)
+
+
+def test_streaming_flags_gaps_and_recovers():
+    """A 50 ms hole in the stream flags the windows that contain it; two revolutions later the
+    estimates are clean and accurate again."""
+    t, _, omega, truth = steady(1200, 3.0, [(2, 1.0, 0.0)])
+    hole = (t > 1.0) & (t < 1.05)
+    tracker = StreamingTracker((2.0,))
+    res = TrackResult.concat([tracker.push(t[~hole][i:i + 50], omega[~hole][i:i + 50])
+                              for i in range(0, (~hole).sum(), 50)], (2.0,))
+    t_rev = 60 / 1200
+    around = (res.t > 1.0) & (res.t < 1.05)
+    assert np.all(res.flags[around] != 0)
+    after = res.t > 1.05 + 2 * t_rev + 0.01
+    assert np.all(res.flags[after] == 0)
+    assert np.abs(res.order(2)[after] / truth[2] - 1).max() < 0.01
