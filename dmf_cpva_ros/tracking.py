@@ -45,6 +45,7 @@ class TrackResult:
     amplitude: np.ndarray
     flags: np.ndarray
     orders: tuple
+    overall: np.ndarray = None     # half peak-to-peak of the acceleration in the window
 
     def order(self, k):
         return self.amplitude[:, self.orders.index(k)]
@@ -56,16 +57,19 @@ class TrackResult:
     @classmethod
     def empty(cls, orders):
         return cls(np.zeros(0), np.zeros(0), np.zeros((0, len(orders))),
-                   np.zeros(0, dtype=np.int64), tuple(orders))
+                   np.zeros(0, dtype=np.int64), tuple(orders), np.zeros(0))
 
     @classmethod
     def concat(cls, parts, orders):
         parts = [p for p in parts if len(p.t)]
         if not parts:
             return cls.empty(orders)
+        overall = [p.overall if p.overall is not None else np.full(len(p.t), np.nan)
+                   for p in parts]
         return cls(np.concatenate([p.t for p in parts]), np.concatenate([p.rpm for p in parts]),
                    np.concatenate([p.amplitude for p in parts]),
-                   np.concatenate([p.flags for p in parts]), tuple(orders))
+                   np.concatenate([p.flags for p in parts]), tuple(orders),
+                   np.concatenate(overall))
 
 
 def check_speed_signal(t, omega):
@@ -363,7 +367,7 @@ class StreamingTracker:
             return TrackResult.empty(self.orders)
         if self._next_out is None:
             self._next_out = self._a_t[0]
-        rows_t, rows_rpm, rows_amp, rows_f = [], [], [], []
+        rows_t, rows_rpm, rows_amp, rows_f, rows_o = [], [], [], [], []
         th = self._a_th
         while self._next_out <= self._a_t[-1]:
             i1 = int(np.searchsorted(self._a_t, self._next_out, side='right')) - 1
@@ -377,11 +381,13 @@ class StreamingTracker:
                 rows_rpm.append(self.window / (t1 - t0) * RAD_S_TO_RPM)
                 rows_amp.append(amp)
                 rows_f.append(int(np.bitwise_or.reduce(self._a_f[i0:i1 + 1])))
+                seg = self._a[i0:i1 + 1]
+                rows_o.append(0.5 * (seg.max() - seg.min()))
             self._next_out += self.hop
         if not rows_t:
             return TrackResult.empty(self.orders)
         return TrackResult(np.array(rows_t), np.array(rows_rpm), np.array(rows_amp),
-                           np.array(rows_f, dtype=np.int64), self.orders)
+                           np.array(rows_f, dtype=np.int64), self.orders, np.array(rows_o))
 
     def _window_dft(self, i0, i1, th_start):
         """(2 / Theta) |integral a e^{-i k th} dth| from th_start to th[i1], trapezoidal, with the

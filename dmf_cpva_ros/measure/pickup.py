@@ -61,12 +61,13 @@ class WheelSpec:
         return np.diff(np.append(a, a[0] + 2.0 * math.pi))
 
 
-def edge_times(t, theta, omega, wheel, rng=None):
+def edge_times(t, theta, omega, wheel, rng=None, armed=False, state=None):
     """Times [s] at which ``theta`` (unwrapped, increasing) crosses the wheel's teeth, and the
     tooth index of each edge.  ``theta``, ``omega`` sampled at ``t``; the crossing is solved on
     the cubic Hermite interpolant of (theta, omega), accurate to O(dt^4).
 
-    Returns (times, tooth_index), edges the pickup did not see removed.
+    Returns (times, tooth_index), edges the pickup did not see removed.  For chunked use pass
+    ``state`` (a dict): the trigger's armed state is kept in it from chunk to chunk.
     """
     t = np.asarray(t, dtype=float)
     theta = np.asarray(theta, dtype=float)
@@ -106,7 +107,11 @@ def edge_times(t, theta, omega, wheel, rng=None):
         s = np.clip(s - f / np.where(np.abs(df) > 1e-300, df, 1e-300), 0.0, 1.0)
     times = t[j] + s * h
     speed = omega[j] + s * (omega[j + 1] - omega[j])
-    seen = pickup_detects(speed, wheel)
+    if state is not None:
+        armed = state.get('armed', armed)
+    seen = pickup_detects(speed, wheel, armed)
+    if state is not None and len(seen):
+        state['armed'] = bool(seen[-1])
     if rng is None:
         rng = np.random.default_rng(wheel.seed + 1)
     if wheel.missing_probability > 0:

@@ -1,0 +1,196 @@
+"""rosbag2 (Jazzy) bag writer: ``NAME/metadata.yaml`` (version 9) + ``NAME/NAME_0.mcap``.
+
+MCAP profile ``ros2``, one ``ros2msg`` schema per type, ``cdr`` channels carrying
+``offered_qos_profiles`` and ``topic_type_hash`` metadata, messages stored as the raw wire
+bytes given (``sequence`` 0, ``log_time`` = receive time, ``publish_time`` = send time, ns),
+``rosbag2`` metadata records at open and close, chunked with message / chunk / metadata
+indexes.  The file is flushed after every completed chunk, so a recorder killed with SIGKILL
+loses at most the chunk being filled; ``dmf-cpva bag repair`` rebuilds the rest.
+"""
+import os
+
+import yaml
+from mcap.writer import CompressionType, Writer
+
+from ..errors import BagError
+from .msgdefs import definition, type_hash
+
+INF_SEC = 9223372036
+INF_NSEC = 854775807
+DEFAULT_QOS = [{
+    'history': 'unknown', 'depth': 0, 'reliability': 'reliable', 'durability': 'volatile',
+    'deadline': {'sec': INF_SEC, 'nsec': INF_NSEC},
+    'lifespan': {'sec': INF_SEC, 'nsec': INF_NSEC},
+    'liveliness': 'automatic',
+    'liveliness_lease_duration': {'sec': INF_SEC, 'nsec': INF_NSEC},
+    'avoid_ros_namespace_conventions': False,
+}]
+COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD,
+               'lz4': CompressionType.LZ4}
+LIBRARY = 'dmf_cpva_ros bag writer (mcap-python)'
+
+
+def qos_yaml(profiles):
+    """The v9 channel-metadata string: a YAML sequence with string policies."""
+    return yaml.safe_dump(profiles, default_flow_style=False, sort_keys=False).rstrip('\n')
+
+
+class BagWriter:
+    """Write a rosbag2 bag directory.  ``__init__`` only validates; use as a context manager
+    or call :meth:`open` / :meth:`close`.
+
+    >>> with BagWriter('out/run1') as bag:
+    ...     bag.add_topic('/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
+    ...     bag.write('/dmf/speeds', raw_cdr, recv_ns)
+    """
+
+    def __init__(self, path, chunk_size=768 * 1024, compression='none', overwrite=False,
+                 custom_data=None):
+        self.path = os.path.abspath(str(path))
+        self.name = os.path.basename(self.path.rstrip('/'))
+        if not self.name:
+            raise BagError(f'{path}: not a usable bag directory name')
+        if os.path.exists(self.path) and not overwrite:
+            raise BagError(f'{self.path} exists already, not overwriting')
+        if compression not in COMPRESSION:
+            raise BagError(f'compression {compression!r}: expected one of {sorted(COMPRESSION)}')
+        if chunk_size < 1024:
+            raise BagError(f'chunk_size {chunk_size}: expected at least 1024 bytes')
+        self.chunk_size = int(chunk_size)
+        self.compression = compression
+        self.custom_data = dict(custom_data or {})
+        self.file_name = f'{self.name}_0.mcap'
+        self._fh = None
+        self._writer = None
+        self._schemas = {}
+        self._topics = {}           # name -> dict(type, qos, hash, channel_id, count)
+        self._start = None
+        self._end = None
+        self.message_count = 0
+        self.closed = False
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def open(self):
+        try:
+            os.makedirs(self.path, exist_ok=True)
+            self._fh = open(os.path.join(self.path, self.file_name), 'wb')
+        except OSError as err:
+            raise BagError(f'{self.path}: cannot create the bag: {err.strerror}') from None
+        self._writer = Writer(self._fh, chunk_size=self.chunk_size,
+                              compression=COMPRESSION[self.compression])
+        self._writer.start(profile='ros2', library=LIBRARY)
+        self._writer.add_metadata('rosbag2', {'serialized_metadata': self._metadata_yaml(
+            inner=True, opening=True)})
+        self._flush()
+        return self
+
+    def __enter__(self):
+        return self.open()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def add_topic(self, topic, type_name, qos_profiles=None, type_description_hash=None):
+        """Register a topic; the schema text and hash come from the installed definitions."""
+        if self._writer is None:
+            raise BagError('bag is not open')
+        if topic in self._topics:
+            return
+        if type_name not in self._schemas:
+            text = definition(type_name)
+            self._schemas[type_name] = self._writer.register_schema(
+                name=type_name, encoding='ros2msg', data=text.encode('utf-8'))
+        qos = qos_profiles or DEFAULT_QOS
+        thash = type_hash(type_name) if type_description_hash is None else type_description_hash
+        cid = self._writer.register_channel(
+            topic=topic, message_encoding='cdr', schema_id=self._schemas[type_name],
+            metadata={'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': thash})
+        self._topics[topic] = {'type': type_name, 'qos': qos, 'hash': thash, 'channel': cid,
+                               'count': 0}
+
+    def write(self, topic, data, recv_ns, send_ns=None):
+        """Store one serialized (CDR) message; times in integer nanoseconds."""
+        info = self._topics.get(topic)
+        if info is None:
+            raise BagError(f'topic {topic!r} was not added to the bag')
+        recv_ns = int(recv_ns)
+        before = self._fh.tell()
+        try:
+            self._writer.add_message(info['channel'], log_time=recv_ns, data=bytes(data),
+                                     publish_time=int(send_ns if send_ns is not None else recv_ns),
+                                     sequence=0)
+            if self._fh.tell() != before:           # a chunk was completed: make it durable
+                self._flush()
+        except OSError as err:
+            raise BagError(f'{self.path}: writing failed ({err.strerror}); the bag holds every '
+                           f'chunk before this one') from None
+        info['count'] += 1
+        self.message_count += 1
+        self._start = recv_ns if self._start is None else min(self._start, recv_ns)
+        self._end = recv_ns if self._end is None else max(self._end, recv_ns)
+
+    def _flush(self):
+        self._fh.flush()
+
+    def close(self):
+        """Finish the MCAP (summary, indexes) and write metadata.yaml.  Idempotent."""
+        if self.closed or self._writer is None:
+            return
+        self.closed = True
+        try:
+            self._writer.add_metadata('rosbag2', {'serialized_metadata': self._metadata_yaml(
+                inner=True)})
+            self._writer.finish()
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        except OSError as err:
+            raise BagError(f'{self.path}: finishing failed ({err.strerror}); run '
+                           f'"dmf-cpva bag repair {self.path}"') from None
+        finally:
+            self._fh.close()
+        with open(os.path.join(self.path, 'metadata.yaml'), 'w', encoding='utf-8') as fh:
+            fh.write(self._metadata_yaml())
+
+    # -- metadata -------------------------------------------------------------------------------
+    def _metadata_yaml(self, inner=False, opening=False):
+        return metadata_yaml(self._topics, self._start, self._end, self.message_count,
+                             self.file_name, self.custom_data, inner=inner, opening=opening)
+
+
+def metadata_yaml(topics, start, end, count, file_name, custom_data=None, inner=False,
+                  opening=False):
+    """BagMetadata version 9 as rosbag2 writes it (``inner``: without the top-level key, as in
+    the MCAP ``rosbag2`` metadata record)."""
+    start_ns = (9223372036854775807 if opening or start is None else int(start))
+    duration = 0 if opening or start is None else int(end - start)
+    count = 0 if opening else int(count)
+    info = {
+        'version': 9,
+        'storage_identifier': 'mcap',
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start_ns},
+        'message_count': count,
+        'topics_with_message_count': [{
+            'topic_metadata': {
+                'name': name,
+                'type': t['type'],
+                'serialization_format': 'cdr',
+                'offered_qos_profiles': t['qos'],
+                'type_description_hash': t['hash'],
+            },
+            'message_count': 0 if opening else t['count'],
+        } for name, t in topics.items()],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [file_name],
+        'files': [{
+            'path': file_name,
+            'starting_time': {'nanoseconds_since_epoch': start_ns},
+            'duration': {'nanoseconds': duration},
+            'message_count': count,
+        }],
+        'custom_data': custom_data or None,
+        'ros_distro': os.environ.get('ROS_DISTRO', 'jazzy'),
+    }
+    doc = info if inner else {'rosbag2_bagfile_information': info}
+    return yaml.safe_dump(doc, default_flow_style=False, sort_keys=False)

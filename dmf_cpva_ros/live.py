@@ -1,0 +1,163 @@
+"""The live simulator core: model + pickups + tacho, advanced chunk by chunk (no rclpy).
+
+:class:`LiveSimulator` integrates the chain in short chunks, emulates the two magnetic pickups
+(133 teeth on the primary flywheel, 60 on the gearbox input shaft, configurable) and the tacho
+reconstruction, and hands out fixed-size batches of 2 kHz samples with exact time stamps, as
+the vehicle test's SCADAS would record them, plus the model's true J8 / J10 accelerations on
+the same grid for validation.  The ``powertrain_sim`` node only paces and publishes these.
+"""
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .errors import ConfigError
+from .measure.pickup import WheelSpec, edge_times
+from .measure.tacho import TachoChannel
+from .model.chain import Model, profile_table
+from .units import RPM_TO_RAD_S
+
+
+@dataclass
+class Batch:
+    t: np.ndarray          # [s], n samples at fs
+    omega: np.ndarray      # (2, n) primary, gearbox [rad/s]
+    flags: np.ndarray      # (2, n)
+    accel_t: np.ndarray    # true accelerations' times [s]
+    accel: np.ndarray      # (2, m) a_J8, a_J10 [rad/s^2]
+    edges: tuple           # (primary edge times, gearbox edge times) since the last batch
+
+
+class LiveSimulator:
+    """See module docstring.  ``profile``: idle | runup | steady | command."""
+
+    def __init__(self, config, profile='runup', rpm=None, duration=None, wheels=None,
+                 fs=2000.0, chunk=0.05, command_ramp_rpm_s=500.0):
+        if profile not in ('idle', 'runup', 'steady', 'command'):
+            raise ConfigError(f'profile {profile!r}: expected idle, runup, steady or command')
+        self.config = config
+        self.fs = float(fs)
+        self.chunk = float(chunk)
+        self.model = Model(config)
+        self.eng = config.role('engine')
+        self.gbx = config.role('gearbox')
+        kind = 'steady' if profile == 'command' else profile
+        times, speeds, amp, hz, default = profile_table(config, kind, rpm, duration)
+        self.profile = profile
+        self.duration = (duration if duration else (math.inf if profile in ('steady', 'command')
+                                                    else default))
+        self.model.set_profile(times, speeds, amp, hz)
+        self._prof = (times, speeds, amp, hz)
+        self.model.reset(speeds[0])
+        self.ramp = command_ramp_rpm_s * RPM_TO_RAD_S
+        self.wheels = wheels or (WheelSpec(teeth=133, clock_hz=20e6, seed=1),
+                                 WheelSpec(teeth=60, clock_hz=20e6, seed=2))
+        self.tacho = [None, None]
+        self._trigger = [{}, {}]
+        self._rng = [np.random.default_rng(w.seed + 11) for w in self.wheels]
+        self._last = None                    # last model sample (t, q8, w8, q10, w10)
+        self._out = [[], [], [], [], []]     # t, w8, w10, f8, f10 pending
+        self._acc = [[], [], []]
+        self._edges = [[], []]
+        self.t_model = 0.0
+
+    # -- run-time command -------------------------------------------------------------------
+    def command(self, rpm):
+        """Ramp the governed speed from where it is now to ``rpm`` at the command ramp rate."""
+        if not (rpm > 0 and math.isfinite(rpm)):
+            raise ConfigError(f'rpm {rpm!r}: expected a positive speed')
+        w_now = float(np.interp(self.t_model, self._prof[0], self._prof[1]))
+        w_new = rpm * RPM_TO_RAD_S
+        t_ramp = max(abs(w_new - w_now) / self.ramp, 1e-3)
+        t0 = self.t_model
+        times = np.array([0.0, t0, t0 + t_ramp, t0 + t_ramp + 1.0]) if t0 > 0 else \
+            np.array([0.0, t_ramp, t_ramp + 1.0])
+        speeds = np.array([w_now, w_now, w_new, w_new]) if t0 > 0 else \
+            np.array([w_now, w_new, w_new])
+        self._prof = (times, speeds, 0.0, 0.0)
+        self.model.set_profile(times, speeds)
+
+    @property
+    def finished(self):
+        return self.t_model >= self.duration
+
+    # -- stepping -----------------------------------------------------------------------------
+    def _advance(self):
+        span = min(self.chunk, self.duration - self.t_model)
+        if span < 2.0 / self.config.solver['output_rate']:
+            self.t_model = self.duration
+            return False
+        res = self.model.run(span)
+        self.t_model = self.model.t
+        if len(res.t) < 1:
+            return False
+        t = res.t
+        cols = (res.q[:, self.eng], res.w[:, self.eng], res.q[:, self.gbx], res.w[:, self.gbx])
+        if self._last is not None:
+            t = np.concatenate([[self._last[0]], t])
+            cols = tuple(np.concatenate([[self._last[k + 1]], c]) for k, c in enumerate(cols))
+        self._last = (t[-1],) + tuple(c[-1] for c in cols)
+        for ch, (q, w) in enumerate(((cols[0], cols[1]), (cols[2], cols[3]))):
+            edges, tooth = edge_times(t, q, w, self.wheels[ch], rng=self._rng[ch],
+                                      state=self._trigger[ch])
+            if not len(edges):
+                continue
+            self._edges[ch].append(edges)
+            if self.tacho[ch] is None:
+                self.tacho[ch] = TachoChannel(self.wheels[ch].teeth, fs=self.fs,
+                                              tooth0=int(tooth[0]))
+            self._out_channel(ch, *self.tacho[ch].push(edges))
+        # true accelerations on the fs grid
+        k = np.round(res.t * self.fs)
+        on_grid = np.abs(res.t * self.fs - k) < 1e-6
+        self._acc[0].append(res.t[on_grid])
+        self._acc[1].append(res.a[on_grid, self.eng])
+        self._acc[2].append(res.a[on_grid, self.gbx])
+        return True
+
+    def _out_channel(self, ch, t, w, f):
+        if ch == 0:
+            self._out[0].append(t)
+            self._out[1].append(w)
+            self._out[3].append(f)
+        else:
+            self._out[2].append((t, w, f))
+
+    def _aligned(self):
+        """Join the two tacho outputs on their common 2 kHz grid."""
+        t0 = np.concatenate(self._out[0]) if self._out[0] else np.zeros(0)
+        w0 = np.concatenate(self._out[1]) if self._out[1] else np.zeros(0)
+        f0 = np.concatenate(self._out[3]) if self._out[3] else np.zeros(0, dtype=np.int64)
+        g = self._out[2]
+        t1 = np.concatenate([x[0] for x in g]) if g else np.zeros(0)
+        w1 = np.concatenate([x[1] for x in g]) if g else np.zeros(0)
+        f1 = np.concatenate([x[2] for x in g]) if g else np.zeros(0, dtype=np.int64)
+        return (t0, w0, f0), (t1, w1, f1)
+
+    def next_batch(self, n):
+        """Advance until ``n`` aligned samples of both channels exist; None at the end."""
+        while True:
+            (t0, w0, f0), (t1, w1, f1) = self._aligned()
+            if len(t0) and len(t1):
+                k0 = np.round(t0 * self.fs).astype(np.int64)
+                k1 = np.round(t1 * self.fs).astype(np.int64)
+                start = max(k0[0], k1[0])
+                a0, a1 = k0 >= start, k1 >= start
+                t0, w0, f0, k0 = t0[a0], w0[a0], f0[a0], k0[a0]
+                t1, w1, f1, k1 = t1[a1], w1[a1], f1[a1], k1[a1]
+                m = min(len(k0), len(k1))
+                if m >= n:
+                    assert np.all(k0[:n] == k1[:n]), 'tacho grids out of step'
+                    batch_t = k0[:n] / self.fs
+                    self._out = [[t0[n:]], [w0[n:]], [(t1[n:], w1[n:], f1[n:])], [f0[n:]], []]
+                    self._out[2] = [(t1[n:], w1[n:], f1[n:])]
+                    acc_t = np.concatenate(self._acc[0])
+                    sel = acc_t <= batch_t[-1] + 0.5 / self.fs
+                    acc = np.vstack([np.concatenate(self._acc[1]), np.concatenate(self._acc[2])])
+                    self._acc = [[acc_t[~sel]], [acc[0, ~sel]], [acc[1, ~sel]]]
+                    edges = tuple(np.concatenate(e) if e else np.zeros(0) for e in self._edges)
+                    self._edges = [[], []]
+                    return Batch(batch_t, np.vstack([w0[:n], w1[:n]]),
+                                 np.vstack([f0[:n], f1[:n]]), acc_t[sel], acc[:, sel], edges)
+            if not self._advance():
+                return None

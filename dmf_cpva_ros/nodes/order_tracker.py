@@ -1,0 +1,266 @@
+"""``order_tracker``: live order tracking of the primary-flywheel and gearbox-shaft speeds.
+
+Subscribes to ``/dmf/speeds`` (``input: speeds``) or, for a real bench, to the raw tooth-edge
+times ``/dmf/primary/edges`` and ``/dmf/gearbox/edges`` (``input: edges``; the tacho
+reconstruction then runs here).  Publishes one ``/dmf/orders`` estimate every ``hop`` seconds
+(default 20 ms = 50 Hz): time, rpm, flags, overall amplitudes and, per order, the J8 and J10
+amplitudes and the attenuation J8 -> J10 [%]; and ``/diagnostics`` once a second (dropped
+samples, gaps, flagged estimates, speed below the minimum, incompatible QoS).
+
+Parameters: orders [2.0], revs 2.0, hop 0.02, window rect | hann, min_rpm 300,
+reference primary | own, input speeds | edges, teeth_primary 133, teeth_gearbox 60,
+damper (label for the report: dmf | bifilar), report auto | idle | runup | none,
+exit_on_idle [s] (0: never; else print the report and exit after that long without data),
+report_csv (path; '' for none).
+"""
+import math
+import sys
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+
+from .. import topics
+from ..errors import DmfCpvaError, SignalError
+from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
+from ..report import estimates_from_rows, format_report
+from ..tracking import StreamingTracker, attenuation
+from ..units import RPM_TO_RAD_S
+from .common import STATUS_QOS, STREAM_QOS, run_node
+
+FS = 2000.0
+
+
+class OrderTracker(Node):
+    label = 'order_tracker'
+
+    def __init__(self):
+        super().__init__('order_tracker')
+        self.declare_parameter('orders', [2.0])
+        self.declare_parameter('revs', 2.0)
+        self.declare_parameter('hop', 0.02)
+        self.declare_parameter('window', 'rect')
+        self.declare_parameter('min_rpm', 300.0)
+        self.declare_parameter('reference', 'primary')
+        self.declare_parameter('input', 'speeds')
+        self.declare_parameter('teeth_primary', 133)
+        self.declare_parameter('teeth_gearbox', 60)
+        self.declare_parameter('damper', '')
+        self.declare_parameter('report', 'auto')
+        self.declare_parameter('exit_on_idle', 0.0)
+        self.declare_parameter('report_csv', '')
+        err = self._validate({p: self.get_parameter(p).value for p in (
+            'orders', 'revs', 'hop', 'window', 'min_rpm', 'reference', 'input', 'report')})
+        if err:
+            raise DmfCpvaError(err)
+        self.add_on_set_parameters_callback(self._on_params)
+        self.orders = tuple(float(k) for k in self.get_parameter('orders').value)
+        self._make_trackers()
+        events = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible)
+        self.incompatible_qos = 0
+        if self.get_parameter('input').value == 'speeds':
+            self.create_subscription(Float64MultiArray, topics.SPEEDS, self._on_speeds,
+                                     STREAM_QOS, event_callbacks=events)
+        else:
+            self.tacho = {}
+            for ch, name in enumerate(('primary', 'gearbox')):
+                self.create_subscription(Float64MultiArray, topics.EDGES[name],
+                                         lambda m, c=ch: self._on_edges(c, m), STREAM_QOS,
+                                         event_callbacks=events)
+            self._edge_out = [[], []]
+        self.pub_orders = self.create_publisher(Float64MultiArray, topics.ORDERS, STREAM_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, STATUS_QOS)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(0.1, self._check_idle)
+        self.rows = []
+        self.samples = 0
+        self.dropped = 0
+        self.bad = 0
+        self.gaps = 0
+        self.flagged = 0
+        self.below_min = 0
+        self.last_t = None
+        self.last_rpm = float('nan')
+        self.last_wall = None
+        self.t_start = time.monotonic()
+        self.done = False
+        self.get_logger().info(f'tracking orders {", ".join(f"{k:g}" for k in self.orders)} '
+                               f'over {self.get_parameter("revs").value:g} revolutions')
+
+    # -- parameters --------------------------------------------------------------------------
+    @staticmethod
+    def _validate(values):
+        checks = {
+            'orders': (lambda v: len(v) > 0 and all(isinstance(k, float) and 0 < k <= 24
+                                                    for k in v), 'a list of orders in (0, 24]'),
+            'revs': (lambda v: 0.5 <= v <= 64, 'revolutions in [0.5, 64]'),
+            'hop': (lambda v: 0.001 <= v <= 0.05, 'seconds in [0.001, 0.05] (>= 20 Hz)'),
+            'window': (lambda v: v in ('rect', 'hann'), 'rect or hann'),
+            'min_rpm': (lambda v: 0 <= v < 3000, 'a speed in [0, 3000) rpm'),
+            'reference': (lambda v: v in ('primary', 'own'), 'primary or own'),
+            'input': (lambda v: v in ('speeds', 'edges'), 'speeds or edges'),
+            'report': (lambda v: v in ('auto', 'idle', 'runup', 'none'),
+                       'auto, idle, runup or none'),
+        }
+        for name, value in values.items():
+            if name not in checks:
+                continue
+            ok, expect = checks[name]
+            try:
+                good = ok(list(value) if name == 'orders' else value)
+            except TypeError:
+                good = False
+            if not good:
+                return f'parameter {name} = {value!r}: expected {expect}'
+        return None
+
+    def _on_params(self, params):
+        values = {p.name: p.value for p in params}
+        err = self._validate(values)
+        if err:
+            return SetParametersResult(successful=False, reason=err)
+        if {'orders', 'revs', 'window', 'input', 'reference'} & set(values):
+            return SetParametersResult(successful=False,
+                                       reason='orders, revs, window, input and reference are '
+                                              'fixed while running; restart the node')
+        return SetParametersResult(successful=True)
+
+    def _make_trackers(self):
+        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        kw = dict(orders=self.orders, revs=g('revs'), hop=g('hop'), fs=FS,
+                  min_speed=g('min_rpm') * RPM_TO_RAD_S, window=g('window'))
+        self.trackers = [StreamingTracker(**kw), StreamingTracker(**kw)]
+
+    # -- input --------------------------------------------------------------------------------
+    def _on_incompatible(self, event):
+        self.incompatible_qos += 1
+        self.get_logger().warn(f'incompatible QoS with a publisher of {topics.SPEEDS}: policy '
+                               f'{event.last_policy_kind}; no data will flow')
+
+    def _on_speeds(self, msg):
+        try:
+            data = np.frombuffer(msg.data, dtype=float)
+            dims = msg.layout.dim
+            if len(dims) != 2 or dims[0].size * dims[1].size != data.size:
+                raise SignalError(f'{topics.SPEEDS}: layout does not match the data')
+            t, omega, flags = topics.unpack_speeds(data.reshape(dims[0].size, dims[1].size))
+            self._ingest(t, omega, flags)
+        except SignalError as err:
+            self.bad += 1
+            self.get_logger().error(f'dropped a message: {err}', throttle_duration_sec=5.0)
+
+    def _on_edges(self, ch, msg):
+        if ch not in self.tacho:
+            self.tacho[ch] = TachoChannel(self.get_parameter(
+                'teeth_primary' if ch == 0 else 'teeth_gearbox').value, fs=FS)
+        t, w, f = self.tacho[ch].push(np.frombuffer(msg.data, dtype=float))
+        self._edge_out[ch].append((t, w, f))
+        # feed the samples both channels have
+        a = [np.concatenate([x[k] for x in self._edge_out[c]]) if self._edge_out[c] else
+             np.zeros(0) for c in (0, 1) for k in range(3)]
+        t0, w0, f0, t1, w1, f1 = a
+        if not (len(t0) and len(t1)):
+            return
+        k0, k1 = np.round(t0 * FS).astype(int), np.round(t1 * FS).astype(int)
+        common = np.intersect1d(k0, k1)
+        if not len(common):
+            return
+        i0, i1 = np.isin(k0, common), np.isin(k1, common)
+        self._ingest(t0[i0], np.vstack([w0[i0], w1[i1]]), np.vstack([f0[i0], f1[i1]]))
+        last = common[-1]
+        self._edge_out = [[(t0[k0 > last], w0[k0 > last], f0[k0 > last])],
+                          [(t1[k1 > last], w1[k1 > last], f1[k1 > last])]]
+
+    def _ingest(self, t, omega, flags):
+        self.last_wall = time.monotonic()
+        if self.last_t is not None and len(t):
+            missing = int(round((t[0] - self.last_t) * FS)) - 1
+            if missing > 0:
+                self.dropped += missing
+                self.gaps += 1
+            elif missing < 0:
+                self.bad += 1
+        if len(t):
+            self.last_t = t[-1]
+        self.samples += len(t)
+        ref = omega[0] if self.get_parameter('reference').value == 'primary' else None
+        out = [self.trackers[0].push(t, omega[0], flags[0]),
+               self.trackers[1].push(t, omega[1], flags[1],
+                                     omega_ref=ref if ref is not None else omega[1])]
+        n = min(len(out[0].t), len(out[1].t))
+        for i in range(n):
+            fl = int(out[0].flags[i]) | int(out[1].flags[i])
+            row = [out[0].t[i], out[0].rpm[i], fl, out[0].overall[i], out[1].overall[i]]
+            for j in range(len(self.orders)):
+                a8, a10 = out[0].amplitude[i, j], out[1].amplitude[i, j]
+                row += [a8, a10, float(attenuation(a8, a10)) if a8 > 0 else float('nan')]
+            self.rows.append(row)
+            self.pub_orders.publish(topics.pack_order_estimate(row))
+            self.flagged += fl != 0
+            self.below_min += (fl & FLAG_BELOW_MIN) != 0
+            self.last_rpm = out[0].rpm[i]
+
+    # -- status ------------------------------------------------------------------------------
+    def _publish_diagnostics(self):
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        st = DiagnosticStatus(name='order_tracker: input', hardware_id='dmf_cpva_ros')
+        if self.incompatible_qos:
+            st.level, st.message = DiagnosticStatus.ERROR, 'incompatible QoS: no data'
+        elif self.dropped or self.bad:
+            st.level, st.message = DiagnosticStatus.WARN, 'samples lost or malformed'
+        elif self.samples == 0:
+            st.level, st.message = DiagnosticStatus.WARN, 'waiting for data'
+        else:
+            st.level, st.message = DiagnosticStatus.OK, 'receiving'
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ('samples', self.samples), ('dropped_samples', self.dropped), ('gaps', self.gaps),
+            ('malformed_or_reordered', self.bad), ('incompatible_qos', self.incompatible_qos))]
+        tr = DiagnosticStatus(name='order_tracker: estimates', hardware_id='dmf_cpva_ros')
+        tr.level = DiagnosticStatus.WARN if self.below_min or self.flagged else DiagnosticStatus.OK
+        tr.message = 'some estimates flagged' if self.flagged else 'clean'
+        tr.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ('estimates', len(self.rows)), ('flagged', self.flagged),
+            ('below_min_speed', self.below_min),
+            ('rpm', f'{self.last_rpm:.1f}' if math.isfinite(self.last_rpm) else 'nan'))]
+        arr.status = [st, tr]
+        self.pub_diag.publish(arr)
+
+    def _check_idle(self):
+        """exit_on_idle: stop that long after the last data (or 10 s longer if none came)."""
+        limit = self.get_parameter('exit_on_idle').value
+        last = self.last_wall if self.last_wall is not None else self.t_start + 10.0
+        if limit > 0 and time.monotonic() - last > limit:
+            self.done = True
+
+    def spin(self):
+        import rclpy
+        while rclpy.ok() and not self.done:
+            rclpy.spin_once(self, timeout_sec=0.05)
+
+    def close(self):
+        self._publish_diagnostics()
+        print(f'order_tracker: {self.samples} samples, {self.dropped} dropped, {self.gaps} gaps, '
+              f'{len(self.rows)} estimates ({self.flagged} flagged)', flush=True)
+        mode = self.get_parameter('report').value
+        path = self.get_parameter('report_csv').value
+        if path and self.rows:
+            from ..topics import order_fields
+            np.savetxt(path, np.array(self.rows), delimiter=',',
+                       header=','.join(order_fields(self.orders)), comments='')
+        if mode != 'none' and self.rows and 2.0 in self.orders:
+            est = estimates_from_rows(self.rows, self.orders)
+            print(format_report(est, self.get_parameter('damper').value,
+                                'auto' if mode == 'auto' else mode), flush=True)
+
+
+def main(args=None):
+    sys.exit(run_node(OrderTracker, args, __doc__))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,101 @@
+"""The vehicle-test attenuation tables (paper Tables 6-11) from tracked estimates; no rclpy.
+
+Idle (Tables 6, 7, 10): attenuation J8 -> J10 of the overall and of the 2nd-order amplitude,
+from the mean amplitudes over the clean estimates.  Run-up (Tables 8, 9, 11): 2nd-order
+attenuation at 1000 ... 3400 rpm, from the clean estimates within +-``band`` rpm.
+"""
+import numpy as np
+
+PAPER_IDLE = {'dmf': {'overall': 53.0, 'order2': 50.0},
+              'bifilar': {'overall': 70.5, 'order2': 76.0}}
+RUNUP_RPM = (1000, 1500, 2000, 2500, 3000, 3400)
+PAPER_RUNUP = {'dmf': dict(zip(RUNUP_RPM, (62.0, 60.0, 71.0, 71.0, 68.0, 68.0))),
+               'bifilar': dict(zip(RUNUP_RPM, (82.5, 80.8, 85.6, 91.1, 91.2, 92.0)))}
+TABLE_NO = {('idle', 'dmf'): 6, ('idle', 'bifilar'): 7, ('runup', 'bifilar'): 8,
+            ('runup', 'dmf'): 9}
+
+
+def attenuation_pct(a8, a10):
+    return 100.0 * (1.0 - a10 / a8) if a8 > 0 else float('nan')
+
+
+def idle_table(est):
+    """est: dict of arrays with keys flags, overall_J8, overall_J10, o2_J8, o2_J10."""
+    ok = est['flags'] == 0
+    if not ok.any():
+        return None
+    return {
+        'rpm': float(np.mean(est['rpm'][ok])),
+        'overall': (float(np.mean(est['overall_J8'][ok])), float(np.mean(est['overall_J10'][ok]))),
+        'order2': (float(np.mean(est['o2_J8'][ok])), float(np.mean(est['o2_J10'][ok]))),
+    }
+
+
+def runup_table(est, rpms=RUNUP_RPM, band=30.0):
+    ok = est['flags'] == 0
+    rows = {}
+    for rpm in rpms:
+        sel = ok & (np.abs(est['rpm'] - rpm) <= band)
+        if sel.sum() >= 2:
+            rows[rpm] = (float(np.mean(est['o2_J8'][sel])), float(np.mean(est['o2_J10'][sel])))
+    return rows
+
+
+def detect_condition(est):
+    ok = est['flags'] == 0
+    if not ok.any():
+        return 'idle'
+    rpm = est['rpm'][ok]
+    return 'runup' if np.ptp(rpm) > 800 else 'idle'
+
+
+def format_report(est, damper='', condition='auto'):
+    """Text table: model amplitudes and attenuation beside the paper's (where it has one)."""
+    if condition == 'auto':
+        condition = detect_condition(est)
+    paper_key = damper if damper in PAPER_IDLE else None
+    lines = []
+    title = {'idle': 'idle', 'runup': 'run-up 2nd order'}[condition]
+    no = TABLE_NO.get((condition, damper))
+    lines.append(f'Table {no if no else "6-11"} analog ({damper or "unknown damper"}, {title}):'
+                 f' attenuation J8 -> J10')
+    if condition == 'idle':
+        tab = idle_table(est)
+        if tab is None:
+            return '\n'.join(lines + ['  no clean estimates'])
+        lines.append(f'  mean speed {tab["rpm"]:.0f} rpm')
+        lines.append(f'  {"":9s} {"J8 rad/s^2":>11s} {"J10 rad/s^2":>12s} {"model %":>8s} '
+                     f'{"paper %":>8s} {"diff":>6s}')
+        for key, label in (('overall', 'overall'), ('order2', '2nd order')):
+            a8, a10 = tab[key]
+            pct = attenuation_pct(a8, a10)
+            paper = PAPER_IDLE[paper_key][key] if paper_key else float('nan')
+            lines.append(f'  {label:9s} {a8:11.1f} {a10:12.2f} {pct:8.1f} {paper:8.1f} '
+                         f'{pct - paper:+6.1f}')
+    else:
+        rows = runup_table(est)
+        lines.append(f'  {"rpm":>5s} {"J8 rad/s^2":>11s} {"J10 rad/s^2":>12s} {"model %":>8s} '
+                     f'{"paper %":>8s} {"diff":>6s}')
+        for rpm in RUNUP_RPM:
+            paper = PAPER_RUNUP[paper_key][rpm] if paper_key else float('nan')
+            if rpm not in rows:
+                lines.append(f'  {rpm:5d} {"-":>11s} {"-":>12s} {"-":>8s} {paper:8.1f}')
+                continue
+            a8, a10 = rows[rpm]
+            pct = attenuation_pct(a8, a10)
+            lines.append(f'  {rpm:5d} {a8:11.1f} {a10:12.2f} {pct:8.1f} {paper:8.1f} '
+                         f'{pct - paper:+6.1f}')
+    return '\n'.join(lines)
+
+
+def estimates_from_rows(rows, orders=(2.0,)):
+    """/dmf/orders messages (each a field vector) -> dict of arrays with short keys."""
+    from .topics import order_fields
+    names = order_fields(orders)
+    data = np.array(rows, dtype=float).reshape(-1, len(names))
+    out = {'t': data[:, 0], 'rpm': data[:, 1], 'flags': data[:, 2].astype(np.int64),
+           'overall_J8': data[:, 3], 'overall_J10': data[:, 4]}
+    for j, k in enumerate(orders):
+        out[f'o{k:g}_J8'] = data[:, 5 + 3 * j]
+        out[f'o{k:g}_J10'] = data[:, 6 + 3 * j]
+    return out

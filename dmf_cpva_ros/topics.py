@@ -1,0 +1,57 @@
+"""The topic contract in one place (names, types, row layouts); pure numpy, no rclpy.
+
+Every stream is a ``std_msgs/msg/Float64MultiArray`` whose ``layout.dim`` is
+``[('row', R, R*N), ('sample', N, N)]``; rows are listed here and in the README.
+"""
+import numpy as np
+
+from .bag.cdr import encode_f64_array, encode_rows
+from .errors import SignalError
+
+FLOAT_ARRAY = 'std_msgs/msg/Float64MultiArray'
+SPEEDS = '/dmf/speeds'            # rows: t_s, omega_primary, omega_gearbox, flags_p, flags_g
+TRUE_ACCEL = '/dmf/true_accel'    # rows: t_s, a_J8, a_J10 [rad/s^2] from the model itself
+ORDERS = '/dmf/orders'            # one estimate per message, see ORDER_FIELDS
+EDGES = {'primary': '/dmf/primary/edges', 'gearbox': '/dmf/gearbox/edges'}
+DIAGNOSTICS = '/diagnostics'
+CLOCK = '/clock'
+SPEED_ROWS = ('t_s', 'omega_primary_rad_s', 'omega_gearbox_rad_s', 'flags_primary',
+              'flags_gearbox')
+ACCEL_ROWS = ('t_s', 'a_J8_rad_s2', 'a_J10_rad_s2')
+
+
+def pack_speeds(t, omega_p, omega_g, flags_p, flags_g):
+    return encode_rows(np.vstack([t, omega_p, omega_g, flags_p, flags_g]))
+
+
+def unpack_speeds(rows):
+    """rows (5, N) -> t (N,), omega (2, N), flags (2, N) int."""
+    rows = np.asarray(rows)
+    if rows.ndim != 2 or rows.shape[0] != len(SPEED_ROWS):
+        raise SignalError(f'{SPEEDS}: expected {len(SPEED_ROWS)} rows '
+                          f'({", ".join(SPEED_ROWS)}), got shape {rows.shape}')
+    return rows[0], rows[1:3], rows[3:5].astype(np.int64)
+
+
+def pack_accel(t, a8, a10):
+    return encode_rows(np.vstack([t, a8, a10]))
+
+
+def order_fields(orders):
+    names = ['t_s', 'rpm', 'flags', 'overall_J8_rad_s2', 'overall_J10_rad_s2']
+    for k in orders:
+        names += [f'o{k:g}_J8_rad_s2', f'o{k:g}_J10_rad_s2', f'o{k:g}_attenuation_pct']
+    return names
+
+
+def pack_order_estimate(values):
+    values = np.asarray(values, dtype=float)
+    return encode_f64_array(values, (('field', values.size, values.size),))
+
+
+def unpack_order_estimate(data, orders):
+    names = order_fields(orders)
+    if len(data) != len(names):
+        raise SignalError(f'{ORDERS}: {len(data)} fields, expected {len(names)} for orders '
+                          f'{orders}')
+    return dict(zip(names, data))
