@@ -1,5 +1,6 @@
 # Two commands do all the set-up on a fresh machine (Debian 12, Python 3.11):
-#   make demo   - builds .venv from the pinned requirements and runs the main job
+#   make demo   - builds .venv from the pinned requirements and runs the main job: the live
+#                 ROS 2 demo (simulator, tracker, recorder as processes; Tables 6-11 printed)
 #   make test   - builds .venv the same way and runs the whole test suite
 # ROS 2 Jazzy comes from PyPI wheels pinned in requirements.txt; discovery stays on this machine.
 SHELL := /bin/bash
@@ -15,7 +16,7 @@ export ROS_LOG_DIR := $(CURDIR)/$(OUT)/ros_log
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export MPLBACKEND := Agg
 
-.PHONY: demo test study bench venv clean
+.PHONY: demo test study bags bench venv clean
 
 venv: $(STAMP)
 
@@ -26,7 +27,10 @@ $(STAMP): requirements.txt setup.py package.xml
 	touch $@
 
 demo: $(STAMP)
-	$(BIN)/dmf-cpva study --out $(OUT)/study
+	$(BIN)/dmf-cpva vehicle-tests --out $(OUT)/vehicle_tests
+
+bags: $(STAMP)
+	$(BIN)/dmf-cpva vehicle-tests --out bags
 
 study: $(STAMP)
 	$(BIN)/dmf-cpva study --out $(OUT)/study
@@ -36,6 +40,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench_integrator.py
+	$(BIN)/python scripts/bench_tracking.py
+	$(BIN)/python scripts/bench_live.py --minutes 1
 
 clean:
 	rm -rf $(VENV) $(OUT) build install log

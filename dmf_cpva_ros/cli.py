@@ -100,6 +100,42 @@ def _cmd_track(args):
           f'{n_flag} flagged; wrote {args.out} and {png}')
 
 
+def _cmd_bag(args):
+    if args.bag_command == 'repair':
+        from .bag.repair import salvage
+        report = salvage(args.path, args.out, overwrite=args.force)
+        print(report.summary())
+    else:
+        from .bag.reader import BagReader
+        bag = BagReader(args.path)
+        counts = {}
+        for topic, _, _, _, _ in bag.messages():
+            counts[topic] = counts.get(topic, 0) + 1
+        info = bag.info
+        print(f'{bag.path}: rosbag2 v{info["version"]}, {info["storage_identifier"]}, '
+              f'{info["message_count"]} messages, '
+              f'{info["duration"]["nanoseconds"] / 1e9:.3f} s')
+        for topic, type_name in sorted(bag.topics.items()):
+            print(f'  {topic:24s} {type_name:36s} {counts.get(topic, 0):8d} read')
+
+
+def _cmd_vehicle_tests(args):
+    from .pipeline import vehicle_tests
+    from .study import default_config_dir
+    if args.rate < 0:
+        raise DmfCpvaError(f'--rate {args.rate}: expected >= 0 (0: as fast as possible)')
+    print('vehicle tests (paper section 6) through the live ROS 2 pipeline: simulator, tracker '
+          'and recorder as separate processes', flush=True)
+    vehicle_tests(args.out, args.config_dir or default_config_dir(), rate=args.rate,
+                  progress=lambda m: print(m, flush=True), domain=args.domain)
+
+
+def _cmd_replay(args):
+    from .pipeline import replay
+    text, _ = replay(args.bag, args.damper, domain=args.domain, rate=args.rate)
+    print(text)
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog='dmf-cpva', description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest='command', required=True)
@@ -133,6 +169,28 @@ def build_parser():
     s.add_argument('--revs', type=float, default=2.0, help='window in revolutions')
     s.add_argument('--out', required=True, help='output CSV (a PNG is written beside it)')
     s.set_defaults(func=_cmd_track)
+    s = sub.add_parser('vehicle-tests', help='record the four vehicle-test bags live and print '
+                                             'the attenuation tables (Tables 6-11)')
+    s.add_argument('--out', required=True, help='directory for the four bags')
+    s.add_argument('--rate', type=float, default=0.0, help='real-time factor (0: fast)')
+    s.add_argument('--config-dir')
+    s.add_argument('--domain', type=int, help='ROS_DOMAIN_ID (default: from the environment)')
+    s.set_defaults(func=_cmd_vehicle_tests)
+    s = sub.add_parser('replay', help='replay a bag through order_tracker and print its table')
+    s.add_argument('bag')
+    s.add_argument('--damper', default='', help='dmf | bifilar: the paper column to compare')
+    s.add_argument('--rate', type=float, default=0.0, help='replay rate (0: 20 x)')
+    s.add_argument('--domain', type=int)
+    s.set_defaults(func=_cmd_replay)
+    s = sub.add_parser('bag', help='inspect or repair a bag directory')
+    bsub = s.add_subparsers(dest='bag_command', required=True)
+    b = bsub.add_parser('info', help='topics, types and message counts (reads every message)')
+    b.add_argument('path')
+    b = bsub.add_parser('repair', help='salvage every intact message into a new valid bag')
+    b.add_argument('path', help='bag directory (or .mcap file) to salvage')
+    b.add_argument('--out', help='new bag directory (default: PATH_repaired)')
+    b.add_argument('--force', action='store_true', help='overwrite --out if it exists')
+    s.set_defaults(func=_cmd_bag)
     return p
 
 

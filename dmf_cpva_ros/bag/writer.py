@@ -7,6 +7,7 @@ bytes given (``sequence`` 0, ``log_time`` = receive time, ``publish_time`` = sen
 indexes.  The file is flushed after every completed chunk, so a recorder killed with SIGKILL
 loses at most the chunk being filled; ``dmf-cpva bag repair`` rebuilds the rest.
 """
+import json
 import os
 
 import yaml
@@ -28,6 +29,7 @@ DEFAULT_QOS = [{
 COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD,
                'lz4': CompressionType.LZ4}
 LIBRARY = 'dmf_cpva_ros bag writer (mcap-python)'
+TOPICS_RECORD = 'dmf_cpva_ros.topic'
 
 
 def qos_yaml(profiles):
@@ -107,6 +109,11 @@ class BagWriter:
             metadata={'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': thash})
         self._topics[topic] = {'type': type_name, 'qos': qos, 'hash': thash, 'channel': cid,
                                'count': 0}
+        # The channel record sits inside the chunk being filled; a copy outside the chunks lets
+        # ``bag repair`` recover the topic even if that chunk is lost.
+        self._writer.add_metadata(TOPICS_RECORD, {topic: json.dumps({
+            'channel_id': cid, 'type': type_name, 'qos': qos, 'hash': thash})})
+        self._flush()
 
     def write(self, topic, data, recv_ns, send_ns=None):
         """Store one serialized (CDR) message; times in integer nanoseconds."""

@@ -1,0 +1,134 @@
+"""Salvage a damaged or unfinished bag: every intact message into a new, valid bag.
+
+Walks the MCAP file record by record without trusting its summary or metadata.yaml (both are
+missing after a SIGKILL or a full disk): schemas and channels are collected, each chunk is
+decompressed and CRC-checked, a damaged chunk is skipped (its messages counted as lost), and
+the walk stops at the first unreadable record (a truncated tail).  The salvaged messages are
+written with :class:`BagWriter`, which also writes metadata.yaml.
+
+    dmf-cpva bag repair BAG_DIR [--out NEW_DIR]
+"""
+from dataclasses import dataclass, field
+import glob
+import json
+import os
+
+import yaml
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from ..errors import BagError
+from .writer import TOPICS_RECORD, BagWriter
+
+
+@dataclass
+class RepairReport:
+    source: str
+    output: str
+    messages: int = 0
+    chunks: int = 0
+    bad_chunks: int = 0
+    lost_in_bad_chunks: int = 0
+    truncated: bool = False
+    stop_reason: str = ''
+    per_topic: dict = field(default_factory=dict)
+
+    def summary(self):
+        lines = [f'salvaged {self.messages} messages from {self.source} into {self.output}',
+                 f'  chunks read {self.chunks}, damaged and skipped {self.bad_chunks}']
+        if self.truncated:
+            lines.append(f'  the file ends early: {self.stop_reason}')
+        for topic, n in sorted(self.per_topic.items()):
+            lines.append(f'  {topic}: {n}')
+        return '\n'.join(lines)
+
+
+def find_mcap(path):
+    if os.path.isfile(path) and path.endswith('.mcap'):
+        return [path]
+    files = sorted(glob.glob(os.path.join(path, '*.mcap')))
+    if not files:
+        raise BagError(f'{path}: no .mcap file to repair')
+    return files
+
+
+def salvage(path, out=None, overwrite=False):
+    """Rebuild ``path`` (bag directory or .mcap file) into ``out`` (default ``path`` +
+    '_repaired'); return a :class:`RepairReport`."""
+    path = os.path.abspath(path)
+    files = find_mcap(path)
+    base = path[:-5] if path.endswith('.mcap') else path.rstrip('/')
+    out = os.path.abspath(out or base + '_repaired')
+    report = RepairReport(source=path, output=out)
+    schemas, channels, messages, copies = {}, {}, [], {}
+
+    def take(rec):
+        if isinstance(rec, Metadata) and rec.name == TOPICS_RECORD:
+            for topic, text in rec.metadata.items():
+                try:
+                    info = json.loads(text)
+                    copies[int(info['channel_id'])] = dict(info, topic=topic)
+                except (ValueError, KeyError, TypeError):
+                    pass
+        elif isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            messages.append(rec)
+
+    for f in files:
+        try:
+            fh = open(f, 'rb')
+        except OSError as err:
+            raise BagError(f'{f}: cannot read: {err.strerror}') from None
+        with fh:
+            reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30)
+            try:
+                for rec in reader.records:
+                    if isinstance(rec, Chunk):
+                        report.chunks += 1
+                        try:
+                            inner = breakup_chunk(rec, validate_crc=True)
+                        except Exception as err:  # noqa: BLE001 - any damage inside a chunk
+                            inner = None
+                            report.bad_chunks += 1
+                            report.stop_reason = f'damaged chunk skipped ({err})'
+                        for r in inner or ():
+                            take(r)
+                    else:
+                        take(rec)
+            except Exception as err:  # noqa: BLE001 - a truncated or garbled tail ends the walk
+                report.truncated = True
+                report.stop_reason = f'{type(err).__name__}: {err}' if str(err) else \
+                    type(err).__name__
+    topics = {}                          # channel id -> (topic, type, qos, hash)
+    for cid, info in copies.items():
+        topics[cid] = (info['topic'], info['type'], info.get('qos'), info.get('hash', ''))
+    for cid, ch in channels.items():
+        schema = schemas.get(ch.schema_id)
+        if schema is None:
+            continue
+        qos = None
+        text = ch.metadata.get('offered_qos_profiles')
+        if text:
+            try:
+                qos = yaml.safe_load(text)
+            except yaml.YAMLError:
+                qos = None
+        topics[cid] = (ch.topic, schema.name, qos if isinstance(qos, list) else None,
+                       ch.metadata.get('topic_type_hash', ''))
+    if not topics:
+        raise BagError(f'{path}: no intact channel record; nothing to salvage')
+    messages.sort(key=lambda m: m.log_time)
+    with BagWriter(out, overwrite=overwrite) as bag:
+        for cid, (topic, type_name, qos, thash) in sorted(topics.items()):
+            bag.add_topic(topic, type_name, qos_profiles=qos, type_description_hash=thash)
+        for m in messages:
+            if m.channel_id not in topics:
+                continue
+            topic = topics[m.channel_id][0]
+            bag.write(topic, m.data, m.log_time, m.publish_time)
+            report.per_topic[topic] = report.per_topic.get(topic, 0) + 1
+            report.messages += 1
+    return report
