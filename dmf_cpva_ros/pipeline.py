@@ -125,6 +125,7 @@ def replay(bag, damper, profile='auto', domain=None, rate=0.0, log_dir=None, tim
            record=None):
     """bag_player -> order_tracker (-> bag_recorder if ``record``); returns the report."""
     log_dir = log_dir or tempfile.mkdtemp(prefix='dmf_replay_')
+    os.makedirs(log_dir, exist_ok=True)
     env = ros_env(domain, os.path.join(log_dir, 'ros'))
     procs = []
     if record:

@@ -1,0 +1,210 @@
+"""Launch-free process tests: the nodes run as separate processes from their console scripts,
+with localhost discovery and a unique ROS_DOMAIN_ID per test (conftest.ros_env)."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from dmf_cpva_ros import pipeline
+from dmf_cpva_ros.bag.reader import BagReader, read_rows
+from dmf_cpva_ros.bag.repair import salvage
+from dmf_cpva_ros.topics import unpack_speeds
+from dmf_cpva_ros.tracking import track
+
+from conftest import config_path
+
+FS = 2000.0
+
+
+def domain_of(env):
+    return int(env['ROS_DOMAIN_ID'])
+
+
+@pytest.fixture(scope='module')
+def live_run(tmp_path_factory):
+    """One idle run (DMF + bifilar, 4 s) through sim -> tracker + recorder processes."""
+    tmp = tmp_path_factory.mktemp('live')
+    bag = str(tmp / 'idle_bifilar')
+    domain = 150 + os.getpid() % 40
+    text, logs = pipeline.run_vehicle_test(config_path('idle_bifilar.yaml'), 'idle', 'bifilar',
+                                           bag, domain=domain, duration=4.0,
+                                           log_dir=str(tmp / 'logs'))
+    return bag, text, logs, tmp
+
+
+def speeds_of(bag):
+    _, batches, labels = read_rows(bag, '/dmf/speeds')
+    return unpack_speeds(np.concatenate(batches, axis=1)), batches
+
+
+def test_speeds_arrive_without_gaps(live_run):
+    bag, text, logs, _ = live_run
+    (t, omega, flags), batches = speeds_of(bag)
+    assert all(b.shape == (5, 100) for b in batches)
+    np.testing.assert_allclose(np.diff(t), 1.0 / FS, rtol=0, atol=1e-9)
+    assert not flags.any()
+    sim_log = open(logs['powertrain_sim']).read()
+    published = int(sim_log.split('profile finished: ')[1].split()[0])
+    assert len(t) == published
+    assert f'order_tracker: {published} samples, 0 dropped, 0 gaps' in text
+    assert 700 < omega[0].mean() * 30 / np.pi < 800
+
+
+def test_live_tracker_agrees_with_the_offline_tracker(live_run):
+    """The node's estimates (2-rev streaming windows on the J8 angle) against the offline
+    order sections of the same recorded samples, interpolated to the same times: within 1 %
+    once the start-up transient of the simulation (amplitude falling fourfold in 0.5 s, which
+    interpolation between sections cannot follow) is over."""
+    bag, _, logs, _ = live_run
+    (t, omega, _), _ = speeds_of(bag)
+    live = np.genfromtxt(os.path.join(os.path.dirname(logs['order_tracker']), 'orders.csv'),
+                         delimiter=',', names=True)
+    ok = live['flags'] == 0
+    for ch, col in ((0, 'o2_J8_rad_s2'), (1, 'o2_J10_rad_s2')):
+        off = track(t, omega[ch], method='angle', omega_ref=omega[0], hop_revs=0.05)
+        sel = ok & (live['t_s'] > 1.0) & (live['t_s'] < off.t[-1])
+        ref = np.interp(live['t_s'][sel], off.t, off.order(2))
+        err = np.abs(live[col][sel] / ref - 1)
+        assert sel.sum() > 100
+        assert np.median(err) < 0.002 and err.max() < 0.01, f'{col}: {100 * err.max():.2f} %'
+
+
+def test_bag_opens_with_independent_readers(live_run):
+    bag, _, _, _ = live_run
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    ours = [(tp, raw) for tp, _, raw, _, _ in BagReader(bag).messages()]
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as r:
+        theirs = [(c.topic, raw) for c, _, raw in r.messages()]
+        for c, _, raw in r.messages():
+            store.deserialize_cdr(raw, c.msgtype)
+    assert sorted(theirs) == sorted(ours)
+    mcap_file = [f for f in os.listdir(bag) if f.endswith('.mcap')][0]
+    with open(os.path.join(bag, mcap_file), 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == 'ros2'
+        decoded = [(ch.topic, msg.data) for _, ch, msg, _ in reader.iter_decoded_messages()]
+    assert sorted(decoded) == sorted(ours)
+
+
+def test_record_replay_track_reproduces_the_table(live_run):
+    bag, text, _, tmp = live_run
+    again = str(tmp / 'replayed')
+    text2, _ = pipeline.replay(bag, 'bifilar', profile='idle', domain=190 + os.getpid() % 40,
+                               rate=10.0, record=again, log_dir=str(tmp / 'replay_logs'))
+    table = [ln for ln in text.splitlines() if 'order' in ln or 'overall' in ln]
+    table2 = [ln for ln in text2.splitlines() if 'order' in ln or 'overall' in ln]
+    assert table == table2 and len(table) >= 2
+    orig = [raw for tp, _, raw, _, _ in BagReader(bag).messages(['/dmf/speeds'])]
+    rec = [raw for tp, _, raw, _, _ in BagReader(again).messages(['/dmf/speeds'])]
+    assert rec == orig
+
+
+def run_node(name, env, *args, timeout=60):
+    return subprocess.run(pipeline.executable(name) + list(args), env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize('name,args,match', [
+    ('powertrain_sim', ['-p', 'rate:=-1.0'], 'parameter rate = -1.0: expected a real-time'),
+    ('powertrain_sim', ['-p', 'profile:=sprint'], "parameter profile = 'sprint': expected one"),
+    ('powertrain_sim', ['-p', 'config:=/nonexistent.yaml'], 'config file not found'),
+    ('order_tracker', ['-p', 'hop:=0.5'], 'parameter hop = 0.5: expected seconds'),
+    ('bag_player', ['-p', 'bag:=/nonexistent'], 'not a bag directory'),
+    ('bag_recorder', [], 'parameter output: expected the bag directory'),
+])
+def test_bad_parameters_fail_clearly(ros_env, name, args, match):
+    proc = run_node(name, ros_env, '--ros-args', *args)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert match in proc.stderr
+    assert 'Traceback' not in proc.stderr
+
+
+def test_runtime_parameter_changes_are_validated(ros_env):
+    """A live simulator accepts a valid speed command, refuses an out-of-range one and a
+    change that would need a restart, with the reason."""
+    code = r'''
+import os, sys, time, rclpy
+from rclpy.parameter import Parameter
+from rcl_interfaces.srv import SetParameters
+rclpy.init()
+node = rclpy.create_node('probe')
+cli = node.create_client(SetParameters, '/powertrain_sim/set_parameters')
+assert cli.wait_for_service(timeout_sec=20.0), 'no service'
+def set_(name, value):
+    req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    fut = cli.call_async(req)
+    rclpy.spin_until_future_complete(node, fut, timeout_sec=10.0)
+    r = fut.result().results[0]
+    print(name, value, r.successful, r.reason, flush=True)
+set_('rpm', 1500.0)
+set_('rpm', 9000.0)
+set_('teeth_primary', 90)
+set_('rate', 2.0)
+rclpy.shutdown()
+'''
+    sim = subprocess.Popen(pipeline.executable('powertrain_sim') + [
+        '--ros-args', '-p', 'profile:=command', '-p', 'rpm:=1000.0', '-p', 'duration:=30.0',
+        '-p', f'config:={config_path("driving_bifilar.yaml")}'], env=ros_env,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        probe = subprocess.run([sys.executable, '-c', code], env=ros_env, capture_output=True,
+                               text=True, timeout=60)
+    finally:
+        sim.send_signal(signal.SIGINT)
+        out = sim.communicate(timeout=20)[0]
+    lines = probe.stdout.splitlines()
+    assert probe.returncode == 0, probe.stderr
+    assert lines[0].startswith('rpm 1500.0 True')
+    assert lines[1].startswith('rpm 9000.0 False parameter rpm = 9000.0: expected a speed in')
+    assert lines[2].startswith('teeth_primary 90 False teeth_primary is fixed while running')
+    assert lines[3].startswith('rate 2.0 True')
+    assert 'commanded 1500 rpm' in out
+    assert sim.returncode == 0
+
+
+def test_sigint_leaves_a_complete_bag_and_sigkill_a_repairable_one(ros_env, tmp_path):
+    """Recorder stopped by SIGINT: a complete, readable bag.  Killed by SIGKILL: no
+    metadata.yaml, but ``bag repair`` recovers a contiguous prefix of the speeds that ends at
+    most one chunk (here 64 KiB, about half a second of streams) before the kill."""
+    sim = subprocess.Popen(pipeline.executable('powertrain_sim') + [
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'rate:=1.0',
+        '-p', f'config:={config_path("driving_bifilar.yaml")}'], env=ros_env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bags = {}
+    try:
+        recs = {}
+        for how in ('int', 'kill'):
+            bags[how] = str(tmp_path / how)
+            recs[how] = subprocess.Popen(pipeline.executable('bag_recorder') + [
+                '--ros-args', '-p', f'output:={bags[how]}', '-p', 'chunk_size:=65536',
+                '-p', 'topics:=["/dmf/speeds","/dmf/true_accel","/clock"]'], env=ros_env,
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        time.sleep(8.0)
+        recs['kill'].send_signal(signal.SIGKILL)
+        t_kill = time.time_ns()
+        recs['int'].send_signal(signal.SIGINT)
+        out = recs['int'].communicate(timeout=20)[0]
+        recs['kill'].wait(10)
+    finally:
+        sim.send_signal(signal.SIGINT)
+        sim.wait(20)
+    assert recs['int'].returncode == 0, out
+    assert 'bag_recorder: wrote' in out
+    (t, _, _), _ = speeds_of(bags['int'])
+    assert len(t) > 4000                       # at least 2 s of the 8 s (start-up of three)
+    assert not os.path.exists(os.path.join(bags['kill'], 'metadata.yaml'))
+    with pytest.raises(Exception, match='metadata.yaml is missing'):
+        BagReader(bags['kill'])
+    report = salvage(bags['kill'])
+    (t2, _, _), _ = speeds_of(report.output)
+    np.testing.assert_allclose(np.diff(t2), 1.0 / FS, atol=1e-9)
+    log_ns, _, _ = read_rows(report.output, '/dmf/speeds')
+    assert (t_kill - log_ns[-1]) * 1e-9 < 1.0
