@@ -230,7 +230,10 @@ class Model:
         plain RK4 also within its stability limit ``stability_factor / omega_max``."""
         s = self.config.solver
         method = method or s['method']
-        dt = min(s['dt_max'], s['stability_factor'] * self.stable_step(method))
+        cache = self.__dict__.setdefault('_stable_cache', {})
+        if method not in cache:                      # an eigenproblem: once per method
+            cache[method] = self.stable_step(method)
+        dt = min(s['dt_max'], s['stability_factor'] * cache[method])
         per = 1.0 / s['output_rate']
         steps = max(1, math.ceil(per / dt - 1e-9))
         return per / steps

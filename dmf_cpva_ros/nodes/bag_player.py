@@ -58,14 +58,18 @@ class BagPlayer(Node):
                                f'{", ".join(wanted)} at {g("rate"):g} x')
 
     def _wait(self, deadline):
+        """Serve the node (timeout 0) while more than 20 ms remain, sleep to 1 ms before the
+        deadline, then busy-wait: sub-millisecond timing without starving the executor."""
         import rclpy
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
                 return
-            if left > 0.002:
-                rclpy.spin_once(self, timeout_sec=min(left - 0.0015, 0.05))
-            # busy-wait the last 1.5 ms for sub-millisecond timing
+            if left > 0.020:
+                rclpy.spin_once(self, timeout_sec=0.0)
+                time.sleep(min(left - 0.015, 0.01))
+            elif left > 0.001:
+                time.sleep(left - 0.001)
 
     def spin(self):
         import rclpy
