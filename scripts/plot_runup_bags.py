@@ -1,0 +1,36 @@
+#!/usr/bin/env python3
+"""Figure 40 analog from the recorded run-up bags: 2nd-order amplitude of J8 and J10 against
+rpm, DMF against DMF + bifilar CPVA (offline angle-domain tracking of /dmf/speeds, both
+channels on the primary-flywheel angle).  Usage: plot_runup_bags.py [BAGS_DIR] [OUT.png]"""
+import os
+import sys
+
+import matplotlib
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
+from dmf_cpva_ros.bag.reader import read_speed_topic  # noqa: E402
+from dmf_cpva_ros.tracking import track  # noqa: E402
+
+bags = sys.argv[1] if len(sys.argv) > 1 else 'bags'
+out = sys.argv[2] if len(sys.argv) > 2 else 'docs/fig40_runup_bags.png'
+fig, ax = plt.subplots(figsize=(8, 4.5))
+for name, colour in (('runup_dmf', 'tab:green'), ('runup_bifilar', 'black')):
+    path = os.path.join(bags, name)
+    t, w8, _ = read_speed_topic(path, '/dmf/speeds', 0)
+    _, w10, _ = read_speed_topic(path, '/dmf/speeds', 1)
+    r8 = track(t, w8, hop_revs=1.0)
+    r10 = track(t, w10, omega_ref=w8, hop_revs=1.0)
+    label = name.split('_')[1].upper() if 'dmf' in name else 'DMF + bifilar'
+    if 'dmf' in name:
+        ax.semilogy(r8.rpm, r8.order(2), color='tab:blue', lw=1, label='J8 (DMF run)')
+    ax.semilogy(r10.rpm, r10.order(2), color=colour, lw=1.2, label=f'J10 {label}')
+ax.set_xlabel('engine speed [rpm]')
+ax.set_ylabel('2nd-order amplitude [rad/s$^2$]')
+ax.set_title('Run-up 1000 -> 3500 rpm in 17 s, through the 133/60-tooth pickup chain')
+ax.grid(alpha=0.3, which='both')
+ax.legend()
+fig.tight_layout()
+fig.savefig(out, dpi=90)
+print(f'wrote {out}')
