@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from .config import build_config, read_raw
-from .model.analysis import amplitude_spectrum, steady_amplitudes
+from .model.analysis import amplitude_spectrum, steady_amplitudes, whole_revolutions
 from .model.chain import simulate
 
 DAMPERS = ('dmf', 'simple', 'bifilar')
@@ -132,45 +132,44 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     colours = {'dmf': 'tab:green', 'simple': 'tab:red', 'bifilar': 'black'}
-    for rpm in SPEEDS:
+    def per_damper(rpm, path, xlabel, ylabel, title, curve, xlim=None):
+        """J8 of the DMF run and J10 of every damper, one figure."""
+        fig, ax = plt.subplots(figsize=(8, 4))
         cfg, res = runs[rpm, 'dmf']
-        eng, gbx = cfg.role('engine'), cfg.role('gearbox')
-        t_end = res.t[-1]
-        sel = res.t > t_end - 0.25
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.plot(res.t[sel], res.a[sel, eng], color='tab:blue', lw=0.8, label='J8 primary')
+        ax.plot(*curve(cfg, res, cfg.role('engine')), color='tab:blue', lw=0.8,
+                label='J8 primary')
         for damper in DAMPERS:
             c2, r2 = runs[rpm, damper]
-            s2 = r2.t > t_end - 0.25
-            ax.plot(r2.t[s2], r2.a[s2, c2.role('gearbox')], color=colours[damper], lw=0.9,
+            ax.plot(*curve(c2, r2, c2.role('gearbox')), color=colours[damper], lw=0.9,
                     label=f'J10 {damper}')
-        ax.set_xlabel('time [s]')
-        ax.set_ylabel('angular acceleration [rad/s$^2$]')
-        ax.set_title(f'{rpm} rpm: J8 and J10 angular acceleration (paper Figs. 6, 8-12)')
+        if xlim:
+            ax.set_xlim(*xlim)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
         ax.legend(loc='upper right', fontsize=8)
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(os.path.join(out_dir, f'time_{rpm}rpm.png'), dpi=90)
+        fig.savefig(os.path.join(out_dir, path), dpi=90)
         plt.close(fig)
-        fig, ax = plt.subplots(figsize=(8, 4))
-        settle = cfg.profiles['steady']['settle']
-        s3 = res.t >= settle
-        f, amp = amplitude_spectrum(res.t[s3], res.a[s3, eng])
-        ax.plot(f, amp, color='tab:blue', lw=0.8, label='J8 primary')
-        for damper in DAMPERS:
-            c2, r2 = runs[rpm, damper]
-            s4 = r2.t >= settle
-            f2, a2 = amplitude_spectrum(r2.t[s4], r2.a[s4, c2.role('gearbox')])
-            ax.plot(f2, a2, color=colours[damper], lw=0.9, label=f'J10 {damper}')
-        ax.set_xlim(0, min(800, 12 * rpm / 60))
-        ax.set_xlabel('frequency [Hz]')
-        ax.set_ylabel('amplitude [rad/s$^2$]')
-        ax.set_title(f'{rpm} rpm: FFT of angular acceleration (order 2 at {2 * rpm / 60:.1f} Hz)')
-        ax.legend(loc='upper right', fontsize=8)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(os.path.join(out_dir, f'fft_{rpm}rpm.png'), dpi=90)
-        plt.close(fig)
+
+    def last_quarter_second(cfg, res, ch):
+        sel = res.t > res.t[-1] - 0.25
+        return res.t[sel], res.a[sel, ch]
+
+    def spectrum(cfg, res, ch):
+        # whole engine cycles of the primary: the orders fall on bins, no leakage
+        sel = res.t >= cfg.profiles['steady']['settle']
+        i0, i1 = whole_revolutions(res.q[sel, cfg.role('engine')])
+        return amplitude_spectrum(res.t[sel][i0:i1], res.a[sel, ch][i0:i1])
+
+    for rpm in SPEEDS:
+        per_damper(rpm, f'time_{rpm}rpm.png', 'time [s]', 'angular acceleration [rad/s$^2$]',
+                   f'{rpm} rpm: J8 and J10 angular acceleration (paper Figs. 6, 8-12)',
+                   last_quarter_second)
+        per_damper(rpm, f'fft_{rpm}rpm.png', 'frequency [Hz]', 'amplitude [rad/s$^2$]',
+                   f'{rpm} rpm: FFT of angular acceleration (order 2 at {2 * rpm / 60:.1f} Hz)',
+                   spectrum, xlim=(0, min(800, 12 * rpm / 60)))
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for ax, table, label in ((axes[0], overall, 'overall'), (axes[1], second, '2nd order')):
         ax.semilogy(SPEEDS, [table[r, 'dmf'][0] for r in SPEEDS], 'o-', color='tab:blue',

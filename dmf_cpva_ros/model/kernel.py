@@ -206,6 +206,25 @@ def rhs(t, y, dy, aux, wk, P):
                           / wk[o12 + 3 * k + 1])
 
 
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def store_row(row, t, y, deriv, aux, n, w_max, out_t, out_y, out_a, out_aux):
+    """Store state, acceleration and aux at ``row``; 0 ok, 1 non-finite, 2 runaway speed."""
+    out_t[row] = t
+    for q in range(y.shape[0]):
+        out_y[row, q] = y[q]
+    for q in range(n):
+        out_a[row, q] = deriv[n + q]
+    for q in range(aux.shape[0]):
+        out_aux[row, q] = aux[q]
+    for q in range(y.shape[0]):
+        if not math.isfinite(y[q]):
+            return 1
+    for q in range(n):
+        if abs(y[n + q]) > w_max:
+            return 2
+    return 0
+
+
 @nb.njit(cache=True, error_model='numpy')
 def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P):
     """Advance ``y`` in place by ``n_steps`` RK4 steps of ``dt``; store every ``stride``-th
@@ -230,22 +249,9 @@ def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P
     for step in range(n_steps):
         rhs(t, y, k1, aux, wk, P)
         if step % stride == 0 and row < n_rows:
-            out_t[row] = t
-            for q in range(ns):
-                out_y[row, q] = y[q]
-            for q in range(n):
-                out_a[row, q] = k1[n + q]
-            for q in range(aux.shape[0]):
-                out_aux[row, q] = aux[q]
-            ok = True
-            for q in range(ns):
-                if not math.isfinite(y[q]):
-                    ok = False
-            if not ok:
-                return 1, t
-            for q in range(n):
-                if abs(y[n + q]) > w_max:
-                    return 2, t
+            status = store_row(row, t, y, k1, aux, n, w_max, out_t, out_y, out_a, out_aux)
+            if status:
+                return status, t
             row += 1
         h2 = 0.5 * dt
         for q in range(ns):
@@ -307,19 +313,9 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
     n_rows = out_t.shape[0]
     for step in range(n_steps):
         if step % stride == 0 and row < n_rows:
-            out_t[row] = t
-            for q in range(ns):
-                out_y[row, q] = y[q]
-            for q in range(n):
-                out_a[row, q] = f[n + q]
-            for q in range(aux.shape[0]):
-                out_aux[row, q] = aux[q]
-            for q in range(ns):
-                if not math.isfinite(y[q]):
-                    return 1, t
-            for q in range(n):
-                if abs(y[n + q]) > w_max:
-                    return 2, t
+            status = store_row(row, t, y, f, aux, n, w_max, out_t, out_y, out_a, out_aux)
+            if status:
+                return status, t
             row += 1
         # kick + drift: inertias (q, w) then swings (phi, phi')
         for q in range(n):
