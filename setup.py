@@ -22,6 +22,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.csv')),
+        ('share/' + PACKAGE + '/config/calibrated', glob('config/calibrated/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -136,6 +136,35 @@ def _cmd_replay(args):
     print(text)
 
 
+def _cmd_calibrate(args):
+    from . import calibration as cal
+    from .study import default_config_dir
+    config_dir = args.config_dir or default_config_dir()
+    out = args.out or os.path.join(config_dir, 'calibrated')
+    print(f'fitting {len(cal.NAMES)} parameters to the fit points (idle, '
+          f'{", ".join(map(str, cal.FIT_RPM))} rpm; held out: '
+          f'{", ".join(map(str, cal.HELD_OUT_RPM))} rpm) ...', flush=True)
+    values, history, targets, raws = cal.fit(config_dir, max_evals=args.max_evals)
+    pred = cal.steady_attenuations(cal.apply(raws, values), cal.FIT_RPM + cal.HELD_OUT_RPM)
+    paper = cal.paper_targets(cal.FIT_RPM + cal.HELD_OUT_RPM)
+    print(cal.describe(values))
+    print(f'{"point":22s} {"paper %":>8s} {"model %":>8s} {"diff":>6s}')
+    for key in sorted(pred):
+        role = 'held out' if any(key[0] == f'runup_{r}' for r in cal.HELD_OUT_RPM) else 'fit'
+        print(f'{key[0] + " " + key[1]:22s} {paper[key]:8.1f} {pred[key]:8.1f} '
+              f'{pred[key] - paper[key]:+6.1f}  {role}')
+    paths = cal.write_calibrated(raws, values, out,
+                                 note=f'{len(history)} evaluations, rms {history[-1][1]:.2f} '
+                                      f'%-points at the fit points')
+    print(f'wrote {", ".join(paths)}')
+
+
+def _cmd_report(args):
+    from .paper_report import run_report
+    run_report(args.out, config_dir=args.config_dir, use_default=args.default)
+    print(f'wrote {args.out}/report.md, {args.out}/attenuation.csv and the figures')
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog='dmf-cpva', description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest='command', required=True)
@@ -169,6 +198,16 @@ def build_parser():
     s.add_argument('--revs', type=float, default=2.0, help='window in revolutions')
     s.add_argument('--out', required=True, help='output CSV (a PNG is written beside it)')
     s.set_defaults(func=_cmd_track)
+    s = sub.add_parser('calibrate', help='fit the unknown parameters to the test fit points')
+    s.add_argument('--out', help='directory of the calibrated chains (default config/calibrated)')
+    s.add_argument('--config-dir')
+    s.add_argument('--max-evals', type=int, default=80)
+    s.set_defaults(func=_cmd_calibrate)
+    s = sub.add_parser('report', help='the paper end to end: report.md, figures, attenuation.csv')
+    s.add_argument('--out', required=True)
+    s.add_argument('--config-dir')
+    s.add_argument('--default', action='store_true', help='ignore config/calibrated/')
+    s.set_defaults(func=_cmd_report)
     s = sub.add_parser('vehicle-tests', help='record the four vehicle-test bags live and print '
                                              'the attenuation tables (Tables 6-11)')
     s.add_argument('--out', required=True, help='directory for the four bags')

@@ -424,3 +424,35 @@ class StreamingTracker:
             self._f = self._f[cut:]
             self._th = self._th[cut:]
             self._acc_next -= cut
+
+
+class DualTracker:
+    """The primary-flywheel (J8) and gearbox-input (J10) channels tracked together, as the
+    ``order_tracker`` node and the report do: both on the engine angle by default
+    (``reference='primary'``), so their windows coincide and the attenuation J8 -> J10 is
+    formed estimate by estimate.  :meth:`push` returns rows of :func:`topics.order_fields`.
+    """
+
+    def __init__(self, orders=(2.0,), revs=2.0, hop=0.02, fs=2000.0, min_speed=0.0,
+                 window='rect', reference='primary'):
+        if reference not in ('primary', 'own'):
+            raise SignalError(f'reference {reference!r}: expected primary or own')
+        self.orders = tuple(float(k) for k in orders)
+        self.reference = reference
+        kw = dict(orders=self.orders, revs=revs, hop=hop, fs=fs, min_speed=min_speed,
+                  window=window)
+        self.trackers = (StreamingTracker(**kw), StreamingTracker(**kw))
+
+    def push(self, t, omega, flags):
+        ref = omega[0] if self.reference == 'primary' else omega[1]
+        out = (self.trackers[0].push(t, omega[0], flags[0]),
+               self.trackers[1].push(t, omega[1], flags[1], omega_ref=ref))
+        rows = []
+        for i in range(min(len(out[0].t), len(out[1].t))):
+            row = [out[0].t[i], out[0].rpm[i], int(out[0].flags[i]) | int(out[1].flags[i]),
+                   out[0].overall[i], out[1].overall[i]]
+            for j in range(len(self.orders)):
+                a8, a10 = out[0].amplitude[i, j], out[1].amplitude[i, j]
+                row += [a8, a10, float(attenuation(a8, a10)) if a8 > 0 else float('nan')]
+            rows.append(row)
+        return rows

@@ -28,7 +28,7 @@ from .. import topics
 from ..errors import DmfCpvaError, SignalError
 from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
 from ..report import estimates_from_rows, format_report
-from ..tracking import StreamingTracker, attenuation
+from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
 from .common import STATUS_QOS, STREAM_QOS, run_node
 
@@ -131,9 +131,9 @@ class OrderTracker(Node):
 
     def _make_trackers(self):
         g = lambda n: self.get_parameter(n).value  # noqa: E731
-        kw = dict(orders=self.orders, revs=g('revs'), hop=g('hop'), fs=FS,
-                  min_speed=g('min_rpm') * RPM_TO_RAD_S, window=g('window'))
-        self.trackers = [StreamingTracker(**kw), StreamingTracker(**kw)]
+        self.tracker = DualTracker(self.orders, revs=g('revs'), hop=g('hop'), fs=FS,
+                                   min_speed=g('min_rpm') * RPM_TO_RAD_S, window=g('window'),
+                                   reference=g('reference'))
 
     # -- input --------------------------------------------------------------------------------
     def _on_incompatible(self, event):
@@ -187,22 +187,13 @@ class OrderTracker(Node):
         if len(t):
             self.last_t = t[-1]
         self.samples += len(t)
-        ref = omega[0] if self.get_parameter('reference').value == 'primary' else None
-        out = [self.trackers[0].push(t, omega[0], flags[0]),
-               self.trackers[1].push(t, omega[1], flags[1],
-                                     omega_ref=ref if ref is not None else omega[1])]
-        n = min(len(out[0].t), len(out[1].t))
-        for i in range(n):
-            fl = int(out[0].flags[i]) | int(out[1].flags[i])
-            row = [out[0].t[i], out[0].rpm[i], fl, out[0].overall[i], out[1].overall[i]]
-            for j in range(len(self.orders)):
-                a8, a10 = out[0].amplitude[i, j], out[1].amplitude[i, j]
-                row += [a8, a10, float(attenuation(a8, a10)) if a8 > 0 else float('nan')]
+        for row in self.tracker.push(t, omega, flags):
+            fl = row[2]
             self.rows.append(row)
             self.pub_orders.publish(topics.pack_order_estimate(row))
             self.flagged += fl != 0
             self.below_min += (fl & FLAG_BELOW_MIN) != 0
-            self.last_rpm = out[0].rpm[i]
+            self.last_rpm = row[1]
 
     # -- status ------------------------------------------------------------------------------
     def _publish_diagnostics(self):
