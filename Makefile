@@ -16,7 +16,7 @@ export ROS_LOG_DIR := $(CURDIR)/$(OUT)/ros_log
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export MPLBACKEND := Agg
 
-.PHONY: demo test study bags bench venv clean
+.PHONY: demo test study report bags bench venv clean
 
 venv: $(STAMP)
 
@@ -28,6 +28,9 @@ $(STAMP): requirements.txt setup.py package.xml
 
 demo: $(STAMP)
 	$(BIN)/dmf-cpva vehicle-tests --out $(OUT)/vehicle_tests
+
+report: $(STAMP)
+	$(BIN)/dmf-cpva report --out $(OUT)/report
 
 bags: $(STAMP)
 	$(BIN)/dmf-cpva vehicle-tests --out bags
