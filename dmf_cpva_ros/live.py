@@ -60,6 +60,8 @@ class LiveSimulator:
         self._acc = [[], [], []]
         self._edges = [[], []]
         self.t_model = 0.0
+        self.time_offset = 0.0      # added to every published time (repeated profiles)
+        self.last_time = None       # time of the last sample handed out
 
     # -- run-time command -------------------------------------------------------------------
     def command(self, rpm):
@@ -157,7 +159,10 @@ class LiveSimulator:
                     self._acc = [[acc_t[~sel]], [acc[0, ~sel]], [acc[1, ~sel]]]
                     edges = tuple(np.concatenate(e) if e else np.zeros(0) for e in self._edges)
                     self._edges = [[], []]
-                    return Batch(batch_t, np.vstack([w0[:n], w1[:n]]),
-                                 np.vstack([f0[:n], f1[:n]]), acc_t[sel], acc[:, sel], edges)
+                    off = self.time_offset
+                    self.last_time = batch_t[-1] + off
+                    return Batch(batch_t + off, np.vstack([w0[:n], w1[:n]]),
+                                 np.vstack([f0[:n], f1[:n]]), acc_t[sel] + off, acc[:, sel],
+                                 tuple(e + off for e in edges))
             if not self._advance():
                 return None

@@ -93,6 +93,38 @@ def check_speed_signal(t, omega):
     return t, omega
 
 
+def sanitize(t, omega, ref, flags, last_t=-math.inf, last_w=np.nan):
+    """Make a speed stream usable instead of refusing it: drop samples whose time stamp does
+    not increase (duplicates, time reversal) and flag the next kept one; replace a non-finite
+    speed by the previous good one and flag it.  Returns (t, omega, ref, flags)."""
+    t = np.asarray(t, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    flags = np.asarray(flags, dtype=np.int64).copy()
+    tt = np.where(np.isfinite(t), t, -math.inf)
+    before = np.maximum.accumulate(np.concatenate([[last_t], tt]))[:-1]
+    keep = tt > before
+    if not keep.all():
+        # the kept sample after a dropped one carries the flag
+        idx = np.nonzero(keep)[0]
+        after = np.searchsorted(idx, np.nonzero(~keep)[0])
+        after = after[after < len(idx)]
+        flags[idx[after]] |= FLAG_BAD_INPUT
+    t, omega, ref, flags = t[keep], omega[keep], ref[keep], flags[keep]
+    bad = ~(np.isfinite(omega) & np.isfinite(ref))
+    if bad.any():
+        flags |= np.where(bad, FLAG_BAD_INPUT, 0)
+        good = np.where(bad, np.nan, omega)
+        # forward fill from the previous good value (flagged anyway)
+        idx = np.where(~bad, np.arange(len(good)), -1)
+        np.maximum.accumulate(idx, out=idx)
+        fill = np.where(idx >= 0, good[np.maximum(idx, 0)], last_w)
+        omega = np.where(bad, fill, omega)
+        omega = np.where(np.isfinite(omega), omega, 0.0)
+        ref = np.where(bad, omega, ref)
+    return t, omega, ref, flags
+
+
 def differentiate(omega, fs):
     """Central 7-point derivative; the first and last 3 samples are NaN."""
     a = np.full(len(omega), np.nan)
@@ -117,10 +149,21 @@ def attenuation(j8, j10):
 # offline trackers
 # ---------------------------------------------------------------------------------------------
 def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flags=None,
-          omega_ref=None, fs=None, min_speed=0.0, vk_bandwidth=2.0, hop=0.01, window='rect'):
+          omega_ref=None, fs=None, min_speed=0.0, vk_bandwidth=2.0, hop=0.01, window='rect',
+          strict=True):
     """Order amplitudes of d(omega)/dt; see module docstring.  ``omega_ref``: the speed whose
     angle defines the orders (default: ``omega`` itself); ``flags``: per-sample flags from the
-    tacho; ``min_speed`` [rad/s]: samples below are flagged."""
+    tacho; ``min_speed`` [rad/s]: samples below are flagged.  ``strict`` (default) refuses a
+    bad signal with a :class:`SignalError` naming the problem; ``strict=False`` keeps going:
+    bad samples are dropped or held and flagged (:func:`sanitize`), as the streaming tracker
+    always does."""
+    if not strict:
+        # keep going on bad samples: sanitise, flag, and mark gaps in the time stamps
+        t = np.asarray(t, dtype=float)
+        omega = np.asarray(omega, dtype=float)
+        ref0 = omega if omega_ref is None else np.asarray(omega_ref, dtype=float)
+        fl0 = np.zeros(len(t), dtype=np.int64) if flags is None else np.asarray(flags)
+        t, omega, omega_ref, flags = sanitize(t, omega, ref0, fl0)
     t, omega = check_speed_signal(t, omega)
     orders = tuple(float(k) for k in orders)
     if not orders or any(k <= 0 for k in orders):
@@ -130,6 +173,10 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
     flags = np.zeros(len(t), dtype=np.int64) if flags is None else np.asarray(flags).astype(
         np.int64)
     flags = flags | np.where(ref < min_speed, FLAG_BELOW_MIN, 0)
+    # missing samples (a hole in the time stamps) are flagged, never bridged silently
+    if len(t) > 2:
+        step = np.median(np.diff(t))
+        flags[1:] |= np.where(np.diff(t) > 1.5 * step, FLAG_NO_SIGNAL, 0)
     theta = angle_of(t, ref)
     if theta[-1] - theta[0] < 2.0 * math.pi * revs:
         raise SignalError(f'speed signal covers {(theta[-1] - theta[0]) / (2 * math.pi):.2f} '
@@ -293,35 +340,11 @@ class StreamingTracker:
         ref = omega if omega_ref is None else np.asarray(omega_ref, dtype=float).ravel()
         if not len(t):
             return TrackResult.empty(self.orders)
-        # bad values: flag and hold the last good speed so the window arithmetic stays finite
-        bad = ~(np.isfinite(t) & np.isfinite(omega) & np.isfinite(ref))
         last_t = self._t[-1] if len(self._t) else -math.inf
-        keep = np.ones(len(t), dtype=bool)
-        for i in range(len(t)):                         # drop non-increasing stamps
-            if not np.isfinite(t[i]) or t[i] <= last_t:
-                keep[i] = False
-                continue
-            last_t = t[i]
-        if not keep.all():
-            # mark the next kept sample as following bad input
-            dropped = np.nonzero(~keep)[0]
-            for i in dropped:
-                nxt = np.nonzero(keep[i:])[0]
-                if len(nxt):
-                    flags[i + nxt[0]] |= FLAG_BAD_INPUT
-        t, omega, ref, flags, bad = t[keep], omega[keep], ref[keep], flags[keep], bad[keep]
+        last_w = self._w[-1] if len(self._w) else np.nan
+        t, omega, ref, flags = sanitize(t, omega, ref, flags, last_t, last_w)
         if not len(t):
             return TrackResult.empty(self.orders)
-        omega = np.where(bad, np.nan, omega)
-        flags = flags | np.where(bad, FLAG_BAD_INPUT, 0)
-        # fill bad speeds with the previous good one (flagged anyway)
-        prev = self._w[-1] if len(self._w) else np.nan
-        for i in np.nonzero(~np.isfinite(omega))[0]:
-            omega[i] = omega[i - 1] if i else prev
-        ref = np.where(bad, omega, ref)
-        if not np.isfinite(omega[0]):
-            omega = np.where(np.isfinite(omega), omega, 0.0)
-            ref = np.where(np.isfinite(ref), ref, 0.0)
         flags |= np.where(ref < self.min_speed, FLAG_BELOW_MIN, 0)
         # gaps in the time stamps, angle of the reference (trapezoid; across a gap it is only
         # an estimate, and flagged)

@@ -14,28 +14,27 @@ import sys
 import time
 
 import numpy as np
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from .. import topics as tp
 from ..bag.reader import BagReader
 from ..errors import DmfCpvaError
-from .common import STREAM_QOS, message_class, run_node
+from .common import ParamNode, STREAM_QOS, message_class, run_node
 
 
-class BagPlayer(Node):
+class BagPlayer(ParamNode):
     label = 'bag_player'
 
     def __init__(self):
         super().__init__('bag_player')
-        self.declare_parameter('bag', '')
-        self.declare_parameter('topics', [''])
-        self.declare_parameter('rate', 1.0)
-        self.declare_parameter('loop', False)
-        self.declare_parameter('clock', False)
-        self.declare_parameter('wait_for', 0)
-        self.declare_parameter('start_delay', 0.5)
-        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        self.declare('bag', '')
+        self.declare('topics', [''])
+        self.declare('rate', 1.0)
+        self.declare('loop', False)
+        self.declare('clock', False)
+        self.declare('wait_for', 0)
+        self.declare('start_delay', 0.5)
+        g = lambda n: self.param(n)  # noqa: E731
         if not g('bag'):
             raise DmfCpvaError('parameter bag: expected a bag directory')
         if not g('rate') > 0:
@@ -73,7 +72,7 @@ class BagPlayer(Node):
 
     def spin(self):
         import rclpy
-        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        g = lambda n: self.param(n)  # noqa: E731
         first = next(iter(self.pubs.values()))
         t_wait = time.monotonic() + 10.0
         while g('wait_for') and first.get_subscription_count() < g('wait_for') and \

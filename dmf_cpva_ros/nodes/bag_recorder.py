@@ -16,28 +16,27 @@ import os
 import sys
 import time
 
-from rclpy.node import Node
 
 from .. import topics
 from ..bag.writer import BagWriter
 from ..errors import BagError, DmfCpvaError
-from .common import STREAM_QOS, message_class, qos_to_dicts, run_node
+from .common import ParamNode, STREAM_QOS, message_class, qos_to_dicts, run_node
 
 DEFAULT_TOPICS = [topics.SPEEDS, topics.TRUE_ACCEL, topics.ORDERS, topics.CLOCK]
 
 
-class BagRecorder(Node):
+class BagRecorder(ParamNode):
     label = 'bag_recorder'
 
     def __init__(self):
         super().__init__('bag_recorder')
-        self.declare_parameter('output', '')
-        self.declare_parameter('topics', DEFAULT_TOPICS)
-        self.declare_parameter('compression', 'none')
-        self.declare_parameter('chunk_size', 768 * 1024)
-        self.declare_parameter('max_duration', 0.0)
-        self.declare_parameter('exit_on_idle', 0.0)
-        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        self.declare('output', '')
+        self.declare('topics', DEFAULT_TOPICS)
+        self.declare('compression', 'none')
+        self.declare('chunk_size', 768 * 1024)
+        self.declare('max_duration', 0.0)
+        self.declare('exit_on_idle', 0.0)
+        g = lambda n: self.param(n)  # noqa: E731
         out = g('output')
         if not out:
             raise DmfCpvaError('parameter output: expected the bag directory to create')
@@ -75,10 +74,10 @@ class BagRecorder(Node):
             self.subs[topic] = self.create_subscription(
                 cls, topic, lambda raw, t=topic: self._on_msg(t, raw), qos, raw=True)
             self.get_logger().info(f'recording {topic} ({type_name})')
-        limit = self.get_parameter('max_duration').value
+        limit = self.param('max_duration')
         if limit > 0 and time.monotonic() - self.t_start > limit:
             self.done = True
-        idle = self.get_parameter('exit_on_idle').value
+        idle = self.param('exit_on_idle')
         last = self.last_msg if self.last_msg is not None else self.t_start + 10.0
         if idle > 0 and time.monotonic() - last > idle:
             self.done = True

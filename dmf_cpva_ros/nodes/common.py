@@ -12,7 +12,59 @@ from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,  # noqa
                        ReliabilityPolicy)
 
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+
 from ..errors import DmfCpvaError  # noqa: E402
+
+
+def coerce(name, value, default):
+    """A parameter value converted to the type of its default, or a clear DmfCpvaError.
+    (Parameters are declared with dynamic typing so that `-p rate:=2` is not refused for
+    being an integer; the check is ours.)"""
+    def fail(kind):
+        raise DmfCpvaError(f'parameter {name} = {value!r}: expected {kind}')
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            fail('true or false')
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail('a number')
+        return float(value)
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+            fail('an integer')
+        return int(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            fail('a string')
+        return value
+    if isinstance(default, (list, tuple)):
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
+            fail('a list')
+        items = list(value)
+        kind = type(default[0]) if default else str
+        if kind is float:
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+                fail('a list of numbers')
+            return [float(v) for v in items]
+        if not all(isinstance(v, str) for v in items):
+            fail('a list of strings')
+        return items
+    return value
+
+
+class ParamNode(Node):
+    """A Node whose parameters are declared once with a default that fixes their type."""
+
+    def declare(self, name, default):
+        self.__dict__.setdefault('_defaults', {})[name] = default
+        self.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=True))
+        coerce(name, self.get_parameter(name).value, default)     # fail early, clearly
+
+    def param(self, name):
+        return coerce(name, self.get_parameter(name).value, self._defaults[name])
 
 # Streams: reliable, deep history, so that a slow subscriber never loses a batch.
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -96,7 +148,7 @@ def run_node(factory, args=None, doc=''):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except DmfCpvaError as err:
-        print(f'{getattr(node, "label", "dmf_cpva_ros")}: error: {err}', file=sys.stderr)
+        print(f'{getattr(factory, "label", "dmf_cpva_ros")}: error: {err}', file=sys.stderr)
         code = 2
     finally:
         if node is not None:

@@ -11,7 +11,7 @@ Parameters: orders [2.0], revs 2.0, hop 0.02, window rect | hann, min_rpm 300,
 reference primary | own, input speeds | edges, teeth_primary 133, teeth_gearbox 60,
 damper (label for the report: dmf | bifilar), report auto | idle | runup | none,
 exit_on_idle [s] (0: never; else print the report and exit after that long without data),
-report_csv (path; '' for none).
+report_csv (path; '' for none), max_rows (estimates kept for the report, 200000 = 67 min).
 """
 import math
 import sys
@@ -21,7 +21,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from .. import topics
@@ -30,39 +29,40 @@ from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
 from ..report import estimates_from_rows, format_report
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
-from .common import STATUS_QOS, STREAM_QOS, run_node
+from .common import ParamNode, STATUS_QOS, STREAM_QOS, coerce, run_node
 
 FS = 2000.0
 
 
-class OrderTracker(Node):
+class OrderTracker(ParamNode):
     label = 'order_tracker'
 
     def __init__(self):
         super().__init__('order_tracker')
-        self.declare_parameter('orders', [2.0])
-        self.declare_parameter('revs', 2.0)
-        self.declare_parameter('hop', 0.02)
-        self.declare_parameter('window', 'rect')
-        self.declare_parameter('min_rpm', 300.0)
-        self.declare_parameter('reference', 'primary')
-        self.declare_parameter('input', 'speeds')
-        self.declare_parameter('teeth_primary', 133)
-        self.declare_parameter('teeth_gearbox', 60)
-        self.declare_parameter('damper', '')
-        self.declare_parameter('report', 'auto')
-        self.declare_parameter('exit_on_idle', 0.0)
-        self.declare_parameter('report_csv', '')
-        err = self._validate({p: self.get_parameter(p).value for p in (
+        self.declare('orders', [2.0])
+        self.declare('revs', 2.0)
+        self.declare('hop', 0.02)
+        self.declare('window', 'rect')
+        self.declare('min_rpm', 300.0)
+        self.declare('reference', 'primary')
+        self.declare('input', 'speeds')
+        self.declare('teeth_primary', 133)
+        self.declare('teeth_gearbox', 60)
+        self.declare('damper', '')
+        self.declare('report', 'auto')
+        self.declare('exit_on_idle', 0.0)
+        self.declare('report_csv', '')
+        self.declare('max_rows', 200000)
+        err = self._validate({p: self.param(p) for p in (
             'orders', 'revs', 'hop', 'window', 'min_rpm', 'reference', 'input', 'report')})
         if err:
             raise DmfCpvaError(err)
         self.add_on_set_parameters_callback(self._on_params)
-        self.orders = tuple(float(k) for k in self.get_parameter('orders').value)
+        self.orders = tuple(float(k) for k in self.param('orders'))
         self._make_trackers()
         events = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible)
         self.incompatible_qos = 0
-        if self.get_parameter('input').value == 'speeds':
+        if self.param('input') == 'speeds':
             self.create_subscription(Float64MultiArray, topics.SPEEDS, self._on_speeds,
                                      STREAM_QOS, event_callbacks=events)
         else:
@@ -76,7 +76,12 @@ class OrderTracker(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, STATUS_QOS)
         self.create_timer(1.0, self._publish_diagnostics)
         self.create_timer(0.1, self._check_idle)
-        self.rows = []
+        from collections import deque
+        keep = (self.param('report') != 'none' or
+                bool(self.param('report_csv')))
+        # estimates kept for the closing report: bounded, none at all without a report
+        self.rows = deque(maxlen=int(self.param('max_rows')) if keep else 0)
+        self.n_estimates = 0
         self.samples = 0
         self.dropped = 0
         self.bad = 0
@@ -89,7 +94,7 @@ class OrderTracker(Node):
         self.t_start = time.monotonic()
         self.done = False
         self.get_logger().info(f'tracking orders {", ".join(f"{k:g}" for k in self.orders)} '
-                               f'over {self.get_parameter("revs").value:g} revolutions')
+                               f'over {self.param("revs"):g} revolutions')
 
     # -- parameters --------------------------------------------------------------------------
     @staticmethod
@@ -119,7 +124,11 @@ class OrderTracker(Node):
         return None
 
     def _on_params(self, params):
-        values = {p.name: p.value for p in params}
+        try:
+            values = {p.name: coerce(p.name, p.value, self._defaults.get(p.name, p.value))
+                      for p in params}
+        except DmfCpvaError as err:
+            return SetParametersResult(successful=False, reason=str(err))
         err = self._validate(values)
         if err:
             return SetParametersResult(successful=False, reason=err)
@@ -130,7 +139,7 @@ class OrderTracker(Node):
         return SetParametersResult(successful=True)
 
     def _make_trackers(self):
-        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        g = lambda n: self.param(n)  # noqa: E731
         self.tracker = DualTracker(self.orders, revs=g('revs'), hop=g('hop'), fs=FS,
                                    min_speed=g('min_rpm') * RPM_TO_RAD_S, window=g('window'),
                                    reference=g('reference'))
@@ -155,8 +164,8 @@ class OrderTracker(Node):
 
     def _on_edges(self, ch, msg):
         if ch not in self.tacho:
-            self.tacho[ch] = TachoChannel(self.get_parameter(
-                'teeth_primary' if ch == 0 else 'teeth_gearbox').value, fs=FS)
+            self.tacho[ch] = TachoChannel(self.param(
+                'teeth_primary' if ch == 0 else 'teeth_gearbox'), fs=FS)
         t, w, f = self.tacho[ch].push(np.frombuffer(msg.data, dtype=float))
         self._edge_out[ch].append((t, w, f))
         # feed the samples both channels have
@@ -190,6 +199,7 @@ class OrderTracker(Node):
         for row in self.tracker.push(t, omega, flags):
             fl = row[2]
             self.rows.append(row)
+            self.n_estimates += 1
             self.pub_orders.publish(topics.pack_order_estimate(row))
             self.flagged += fl != 0
             self.below_min += (fl & FLAG_BELOW_MIN) != 0
@@ -215,7 +225,7 @@ class OrderTracker(Node):
         tr.level = DiagnosticStatus.WARN if self.below_min or self.flagged else DiagnosticStatus.OK
         tr.message = 'some estimates flagged' if self.flagged else 'clean'
         tr.values = [KeyValue(key=k, value=str(v)) for k, v in (
-            ('estimates', len(self.rows)), ('flagged', self.flagged),
+            ('estimates', self.n_estimates), ('flagged', self.flagged),
             ('below_min_speed', self.below_min),
             ('rpm', f'{self.last_rpm:.1f}' if math.isfinite(self.last_rpm) else 'nan'))]
         arr.status = [st, tr]
@@ -223,7 +233,7 @@ class OrderTracker(Node):
 
     def _check_idle(self):
         """exit_on_idle: stop that long after the last data (or 10 s longer if none came)."""
-        limit = self.get_parameter('exit_on_idle').value
+        limit = self.param('exit_on_idle')
         last = self.last_wall if self.last_wall is not None else self.t_start + 10.0
         if limit > 0 and time.monotonic() - last > limit:
             self.done = True
@@ -236,16 +246,16 @@ class OrderTracker(Node):
     def close(self):
         self._publish_diagnostics()
         print(f'order_tracker: {self.samples} samples, {self.dropped} dropped, {self.gaps} gaps, '
-              f'{len(self.rows)} estimates ({self.flagged} flagged)', flush=True)
-        mode = self.get_parameter('report').value
-        path = self.get_parameter('report_csv').value
+              f'{self.n_estimates} estimates ({self.flagged} flagged)', flush=True)
+        mode = self.param('report')
+        path = self.param('report_csv')
         if path and self.rows:
             from ..topics import order_fields
             np.savetxt(path, np.array(self.rows), delimiter=',',
                        header=','.join(order_fields(self.orders)), comments='')
         if mode != 'none' and self.rows and 2.0 in self.orders:
             est = estimates_from_rows(self.rows, self.orders)
-            print(format_report(est, self.get_parameter('damper').value,
+            print(format_report(est, self.param('damper'),
                                 'auto' if mode == 'auto' else mode), flush=True)
 
 

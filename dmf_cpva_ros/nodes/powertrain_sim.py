@@ -13,13 +13,13 @@ leaves the running simulation untouched)::
     rate, batch, teeth_primary, teeth_gearbox, clock_hz, spacing_error_rms [rad],
     missing_probability, publish_edges, exit_at_end
     wait_for  start only once this many subscribers listen on /dmf/speeds (30 s at most)
+    repeat    run the profile this many times back to back, time running on (0: forever)
 """
 import math
 import sys
 import time
 
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
@@ -29,7 +29,7 @@ from ..config import load_config
 from ..errors import DmfCpvaError
 from ..live import LiveSimulator
 from ..measure.pickup import WheelSpec
-from .common import STREAM_QOS, default_config, run_node
+from .common import ParamNode, STREAM_QOS, coerce, default_config, run_node
 
 CHECKS = {
     'rate': (lambda v: v >= 0 and math.isfinite(v), 'a real-time factor >= 0 (0: fast as possible)'),
@@ -43,37 +43,39 @@ CHECKS = {
     'duration': (lambda v: v >= 0, 'a duration >= 0 s'),
     'profile': (lambda v: v in ('idle', 'runup', 'steady', 'command'),
                 'one of idle, runup, steady, command'),
+    'repeat': (lambda v: v >= 0, 'a count >= 0 (0: repeat the profile forever)'),
 }
 RESTART = ('config', 'profile', 'duration', 'batch', 'teeth_primary', 'teeth_gearbox',
            'clock_hz', 'spacing_error_rms', 'missing_probability')
 
 
-class PowertrainSim(Node):
+class PowertrainSim(ParamNode):
     label = 'powertrain_sim'
 
     def __init__(self):
         super().__init__('powertrain_sim')
-        self.declare_parameter('config', default_config())
-        self.declare_parameter('profile', 'runup')
-        self.declare_parameter('rpm', 2000.0)
-        self.declare_parameter('duration', 0.0)
-        self.declare_parameter('rate', 1.0)
-        self.declare_parameter('batch', 100)
-        self.declare_parameter('teeth_primary', 133)
-        self.declare_parameter('teeth_gearbox', 60)
-        self.declare_parameter('clock_hz', 20.0e6)
-        self.declare_parameter('spacing_error_rms', 0.0)
-        self.declare_parameter('missing_probability', 0.0)
-        self.declare_parameter('publish_edges', False)
-        self.declare_parameter('exit_at_end', True)
-        self.declare_parameter('wait_for', 0)
+        self.declare('config', default_config())
+        self.declare('profile', 'runup')
+        self.declare('rpm', 2000.0)
+        self.declare('duration', 0.0)
+        self.declare('rate', 1.0)
+        self.declare('batch', 100)
+        self.declare('teeth_primary', 133)
+        self.declare('teeth_gearbox', 60)
+        self.declare('clock_hz', 20.0e6)
+        self.declare('spacing_error_rms', 0.0)
+        self.declare('missing_probability', 0.0)
+        self.declare('publish_edges', False)
+        self.declare('exit_at_end', True)
+        self.declare('wait_for', 0)
+        self.declare('repeat', 1)
         for name in CHECKS:
-            self._check(name, self.get_parameter(name).value)
+            self._check(name, self.param(name))
         self.pub_speeds = self.create_publisher(Float64MultiArray, topics.SPEEDS, STREAM_QOS)
         self.pub_accel = self.create_publisher(Float64MultiArray, topics.TRUE_ACCEL, STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, 10)
         self.pub_edges = None
-        if self.get_parameter('publish_edges').value:
+        if self.param('publish_edges'):
             self.pub_edges = [self.create_publisher(Float64MultiArray, topics.EDGES[c],
                                                     STREAM_QOS) for c in ('primary', 'gearbox')]
         self.sim = self._build()
@@ -82,13 +84,13 @@ class PowertrainSim(Node):
         self.samples = 0
         self._wall0 = None
         self._sim0 = 0.0
-        self._waiting = self.get_parameter('wait_for').value > 0
+        self._waiting = self.param('wait_for') > 0
         self._wait_until = time.monotonic() + 30.0
         self.add_on_set_parameters_callback(self._on_params)
         self.timer = self.create_timer(0.005, self._tick)
         p = self.sim
         self.get_logger().info(
-            f'{p.config.name}: profile {p.profile}, {self.get_parameter("rate").value:g} x real '
+            f'{p.config.name}: profile {p.profile}, {self.param("rate"):g} x real '
             f'time, {self.batch} samples per batch at {p.fs:g} Hz')
 
     # -- parameters ------------------------------------------------------------------------
@@ -98,12 +100,14 @@ class PowertrainSim(Node):
             raise DmfCpvaError(f'parameter {name} = {value!r}: expected {expect}')
 
     def _on_params(self, params):
+        values = {}
         for p in params:
-            if p.name in CHECKS:
-                try:
-                    self._check(p.name, p.value)
-                except DmfCpvaError as err:
-                    return SetParametersResult(successful=False, reason=str(err))
+            try:
+                values[p.name] = coerce(p.name, p.value, self._defaults.get(p.name, p.value))
+                if p.name in CHECKS:
+                    self._check(p.name, values[p.name])
+            except DmfCpvaError as err:
+                return SetParametersResult(successful=False, reason=str(err))
             if p.name in RESTART:
                 return SetParametersResult(
                     successful=False, reason=f'{p.name} is fixed while running; restart the node')
@@ -112,14 +116,14 @@ class PowertrainSim(Node):
                 if self.sim.profile != 'command':
                     return SetParametersResult(successful=False,
                                                reason='rpm is commanded only with profile command')
-                self.sim.command(p.value)
-                self.get_logger().info(f'commanded {p.value:g} rpm')
+                self.sim.command(values['rpm'])
+                self.get_logger().info(f'commanded {values["rpm"]:g} rpm')
             if p.name == 'rate':
                 self._wall0 = None                 # re-anchor the pacing
         return SetParametersResult(successful=True)
 
     def _build(self):
-        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        g = lambda n: self.param(n)  # noqa: E731
         cfg = load_config(g('config'))
         self.batch = int(g('batch'))
         wheels = (WheelSpec(teeth=int(g('teeth_primary')), clock_hz=g('clock_hz'),
@@ -133,10 +137,10 @@ class PowertrainSim(Node):
 
     # -- publishing ----------------------------------------------------------------------------
     def _tick(self):
-        rate = self.get_parameter('rate').value
+        rate = self.param('rate')
         wall = time.monotonic()
         if self._waiting:
-            want = self.get_parameter('wait_for').value
+            want = self.param('wait_for')
             if self.pub_speeds.get_subscription_count() < want and wall < self._wait_until:
                 return
             self._waiting = False
@@ -148,6 +152,8 @@ class PowertrainSim(Node):
             if rate > 0 and sim_t > self._sim0 + (time.monotonic() - self._wall0) * rate:
                 return
             b = self.sim.next_batch(self.batch)
+            if b is None:
+                b = self._again()
             if b is None:
                 self._finish()
                 return
@@ -165,12 +171,32 @@ class PowertrainSim(Node):
             self.batches += 1
             self.samples += len(b.t)
 
+    def _again(self):
+        """Start the next repetition of the profile: a new model run from the profile's start,
+        its time axis continuing where the last one ended (the tracker sees one stream)."""
+        repeat = self.param('repeat')
+        self.runs = getattr(self, 'runs', 1)
+        if repeat and self.runs >= repeat:
+            return None
+        self.runs += 1
+        last = self.sim.last_time
+        self.sim = self._build()
+        b = self.sim.next_batch(self.batch)
+        if b is None or last is None:
+            return b
+        # continue the time line with the next 2 kHz sample (no gap in the stream)
+        shift = last + 1.0 / self.sim.fs - b.t[0]
+        self.sim.time_offset = shift
+        b.t, b.accel_t = b.t + shift, b.accel_t + shift
+        b.edges = tuple(e + shift for e in b.edges)
+        return b
+
     def _finish(self):
         if self.done:
             return
         self.get_logger().info(f'profile finished: {self.samples} samples in {self.batches} '
                                f'batches ({self.samples / self.sim.fs:.2f} s simulated)')
-        if self.get_parameter('exit_at_end').value:
+        if self.param('exit_at_end'):
             self.done = True
         else:
             self.timer.cancel()
