@@ -203,6 +203,12 @@ def _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window, spr=
     """Computed order tracking: resample onto spr samples per revolution, FFT per block
     (rectangular, or Hann with unit mean so that an order on a bin keeps its amplitude)."""
     from scipy.interpolate import CubicSpline
+    # a stalled or backward-turning stretch (flagged below the minimum speed) has no angle
+    # grid of its own: resample only where the angle advances
+    adv = np.diff(np.maximum.accumulate(theta), prepend=-math.inf) > 1e-12
+    if not adv.all():
+        t, theta, acc = t[adv], np.maximum.accumulate(theta)[adv], acc[adv]
+        flags = flags[adv]
     n_block = int(round(spr * revs))
     dth = 2.0 * math.pi / spr
     grid = np.arange(theta[3], theta[-4], dth)

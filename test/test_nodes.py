@@ -208,3 +208,67 @@ def test_sigint_leaves_a_complete_bag_and_sigkill_a_repairable_one(ros_env, tmp_
     np.testing.assert_allclose(np.diff(t2), 1.0 / FS, atol=1e-9)
     log_ns, _, _ = read_rows(report.output, '/dmf/speeds')
     assert (t_kill - log_ns[-1]) * 1e-9 < 1.0
+
+
+def test_restarted_tracker_recovers_within_two_revolutions(ros_env, tmp_path):
+    """A tracker killed mid-stream and started again: its first estimates come within two
+    revolutions (+ one hop) of its first sample, and are clean."""
+    sim = subprocess.Popen(pipeline.executable('powertrain_sim') + [
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1200.0', '-p', 'rate:=1.0',
+        '-p', f'config:={config_path("driving_bifilar.yaml")}'], env=ros_env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    csv_path = tmp_path / 'second.csv'
+    try:
+        first = subprocess.Popen(pipeline.executable('order_tracker') + ['--ros-args'],
+                                 env=ros_env, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
+        time.sleep(5.0)
+        first.send_signal(signal.SIGKILL)
+        first.wait(10)
+        second = subprocess.Popen(pipeline.executable('order_tracker') + [
+            '--ros-args', '-p', f'report_csv:={csv_path}', '-p', 'report:=none'],
+            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        time.sleep(5.0)
+        second.send_signal(signal.SIGINT)
+        out = second.communicate(timeout=20)[0]
+    finally:
+        sim.send_signal(signal.SIGINT)
+        sim.wait(20)
+    assert second.returncode == 0, out
+    est = np.genfromtxt(csv_path, delimiter=',', names=True)
+    assert len(est) > 50
+    assert np.all(est['flags'] == 0)
+    t_rev = 60.0 / 1200.0
+    # an estimate carries its window's centre time: the first full 2-revolution window ends
+    # two revolutions after the first sample, so its centre lies one revolution after it
+    t_first = float(out.split('first sample at t = ')[1].split()[0])
+    assert est['t_s'][0] - t_first <= t_rev + 0.02 + 0.005
+
+
+def test_incompatible_qos_is_detected_and_reported(ros_env):
+    """A best-effort publisher cannot feed the reliable tracker subscription: the tracker says
+    so (log and /diagnostics) instead of waiting silently."""
+    code = r'''
+import time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node('best_effort_source')
+pub = node.create_publisher(Float64MultiArray, '/dmf/speeds',
+                            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+end = time.monotonic() + 4.0
+while time.monotonic() < end:
+    pub.publish(Float64MultiArray())
+    rclpy.spin_once(node, timeout_sec=0.1)
+rclpy.shutdown()
+'''
+    trk = subprocess.Popen(pipeline.executable('order_tracker') + ['--ros-args'], env=ros_env,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(1.0)
+    src = subprocess.run([sys.executable, '-c', code], env=ros_env, capture_output=True,
+                         text=True, timeout=60)
+    trk.send_signal(signal.SIGINT)
+    out = trk.communicate(timeout=20)[0]
+    assert src.returncode == 0, src.stderr
+    assert 'incompatible QoS with a publisher of /dmf/speeds' in out
+    assert 'order_tracker: 0 samples' in out

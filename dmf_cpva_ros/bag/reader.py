@@ -76,7 +76,8 @@ class BagReader:
                         yield (channel.topic, schema.name if schema else '', msg.data,
                                msg.log_time, msg.publish_time)
             except (McapError, ValueError, EOFError, OSError) as err:
-                raise BagError(f'{path}: damaged MCAP file ({err}); salvage the intact '
+                raise BagError(f'{path}: damaged MCAP file ({err or type(err).__name__}); '
+                               f'salvage the intact '
                                f'messages with "dmf-cpva bag repair {self.path}"') from None
 
 

@@ -1,5 +1,6 @@
 """Shared node plumbing: environment, QoS, the Jazzy main() pattern, parameter checks."""
 import importlib
+import math
 import os
 import signal
 import sys
@@ -33,7 +34,8 @@ def coerce(name, value, default):
             fail('a number')
         return float(value)
     if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not math.isfinite(value) or int(value) != value:
             fail('an integer')
         return int(value)
     if isinstance(default, str):

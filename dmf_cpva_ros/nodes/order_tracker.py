@@ -89,6 +89,7 @@ class OrderTracker(ParamNode):
         self.flagged = 0
         self.below_min = 0
         self.last_t = None
+        self.first_t = None
         self.last_rpm = float('nan')
         self.last_wall = None
         self.t_start = time.monotonic()
@@ -195,6 +196,8 @@ class OrderTracker(ParamNode):
                 self.bad += 1
         if len(t):
             self.last_t = t[-1]
+            if self.first_t is None:
+                self.first_t = t[0]
         self.samples += len(t)
         for row in self.tracker.push(t, omega, flags):
             fl = row[2]
@@ -244,9 +247,13 @@ class OrderTracker(ParamNode):
             rclpy.spin_once(self, timeout_sec=0.05)
 
     def close(self):
-        self._publish_diagnostics()
+        import rclpy
+        if rclpy.ok():                   # after SIGINT the context is already shut down
+            self._publish_diagnostics()
         print(f'order_tracker: {self.samples} samples, {self.dropped} dropped, {self.gaps} gaps, '
-              f'{self.n_estimates} estimates ({self.flagged} flagged)', flush=True)
+              f'{self.n_estimates} estimates ({self.flagged} flagged)'
+              + (f', first sample at t = {self.first_t:.4f} s' if self.first_t is not None
+                 else ''), flush=True)
         mode = self.param('report')
         path = self.param('report_csv')
         if path and self.rows:
