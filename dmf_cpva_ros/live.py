@@ -56,7 +56,7 @@ class LiveSimulator:
         self._trigger = [{}, {}]
         self._rng = [np.random.default_rng(w.seed + 11) for w in self.wheels]
         self._last = None                    # last model sample (t, q8, w8, q10, w10)
-        self._out = [[], [], [], [], []]     # t, w8, w10, f8, f10 pending
+        self._out = ([], [])                 # per channel: pending (t, omega, flags) pieces
         self._acc = [[], [], []]
         self._edges = [[], []]
         self.t_model = 0.0
@@ -118,23 +118,15 @@ class LiveSimulator:
         return True
 
     def _out_channel(self, ch, t, w, f):
-        if ch == 0:
-            self._out[0].append(t)
-            self._out[1].append(w)
-            self._out[3].append(f)
-        else:
-            self._out[2].append((t, w, f))
+        self._out[ch].append((t, w, f))
 
     def _aligned(self):
-        """Join the two tacho outputs on their common 2 kHz grid."""
-        t0 = np.concatenate(self._out[0]) if self._out[0] else np.zeros(0)
-        w0 = np.concatenate(self._out[1]) if self._out[1] else np.zeros(0)
-        f0 = np.concatenate(self._out[3]) if self._out[3] else np.zeros(0, dtype=np.int64)
-        g = self._out[2]
-        t1 = np.concatenate([x[0] for x in g]) if g else np.zeros(0)
-        w1 = np.concatenate([x[1] for x in g]) if g else np.zeros(0)
-        f1 = np.concatenate([x[2] for x in g]) if g else np.zeros(0, dtype=np.int64)
-        return (t0, w0, f0), (t1, w1, f1)
+        """Pending tacho output of both channels, each as (t, omega, flags) arrays."""
+        def join(pieces):
+            if not pieces:
+                return np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64)
+            return tuple(np.concatenate([p[k] for p in pieces]) for k in range(3))
+        return join(self._out[0]), join(self._out[1])
 
     def next_batch(self, n):
         """Advance until ``n`` aligned samples of both channels exist; None at the end."""
@@ -151,8 +143,7 @@ class LiveSimulator:
                 if m >= n:
                     assert np.all(k0[:n] == k1[:n]), 'tacho grids out of step'
                     batch_t = k0[:n] / self.fs
-                    self._out = [[t0[n:]], [w0[n:]], [(t1[n:], w1[n:], f1[n:])], [f0[n:]], []]
-                    self._out[2] = [(t1[n:], w1[n:], f1[n:])]
+                    self._out = ([(t0[n:], w0[n:], f0[n:])], [(t1[n:], w1[n:], f1[n:])])
                     acc_t = np.concatenate(self._acc[0])
                     sel = acc_t <= batch_t[-1] + 0.5 / self.fs
                     acc = np.vstack([np.concatenate(self._acc[1]), np.concatenate(self._acc[2])])

@@ -28,7 +28,6 @@ class RepairReport:
     messages: int = 0
     chunks: int = 0
     bad_chunks: int = 0
-    lost_in_bad_chunks: int = 0
     truncated: bool = False
     stop_reason: str = ''
     per_topic: dict = field(default_factory=dict)

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from ..errors import ConfigError, SolverError
-from ..units import RAD_S_TO_RPM, RPM_TO_RAD_S
+from ..units import RPM_TO_RAD_S
 from . import kernel
 from .engine import Excitation
 
@@ -255,20 +255,11 @@ class Model:
             drive = np.zeros(n)
             cyl = list(cfg.engine.cylinders)
             drive[cyl] = drag.sum() / len(cyl)
-            T = drive - drag
-            M, K, _ = self.linear_matrices(omega0)
-            Kn = K[:n, :n].copy()
-            # gauge: fix the mean angle, solve the singular static problem by least squares
-            q = np.linalg.lstsq(Kn, T, rcond=None)[0]
+            _, K, _ = self.linear_matrices(omega0)
+            # the static problem is singular (free chain): least squares, first angle at 0
+            q = np.linalg.lstsq(K[:n, :n], drive - drag, rcond=None)[0]
             y[:n] = q - q[0]
-            # engine mean torque as governor integral start
-            g = self._arrays[15]
-            y[-2] = omega0
-            y[-1] = 0.0
-            if g[0] > 0:
-                y[-1] = 0.0
-        else:
-            y[-2] = omega0
+        y[-2] = omega0          # governor: filtered speed starts at the speed, integral at 0
         return y
 
     # -- integration --------------------------------------------------------------------------
@@ -331,6 +322,3 @@ def simulate(config, profile, rpm=None, duration=None, output_rate=None, dt=None
     model.reset(speeds[0])
     return model.run(duration or default_duration, dt=dt, output_rate=output_rate)
 
-
-def rpm_of(omega):
-    return omega * RAD_S_TO_RPM
