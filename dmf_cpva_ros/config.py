@@ -206,7 +206,7 @@ SOLVER_SCHEMA = {
     'method': Field('', kind='str', default='verlet',
                     doc='verlet (one right-hand side per step) | rk4 (reference)'),
     'dt_max': _pos('s', 'largest fixed step', 1.0e-4),
-    'stability_factor': Field('-', lo=0.05, hi=1.0, default=0.9,
+    'stability_factor': Field('-', lo=0.05, hi=1.0, default=0.7,
                               doc='fraction of the method\'s linear stability limit used'),
     'output_rate': _pos('Hz', 'rate of the stored time history', 4000.0),
     'max_speed_rpm': _pos('rpm', 'abort when any inertia exceeds this', 12000.0),

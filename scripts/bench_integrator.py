@@ -64,11 +64,15 @@ def main():
 
     model, duration = make_model(cfg)
     model.run(0.05)                          # JIT warm-up (and cache load)
-    model, duration = make_model(cfg)
-    res = model.run(duration)
-    ours = res.wall_time
-    print(f'verlet  : {duration:.1f} s simulated in {ours:.3f} s wall = '
-          f'{duration / ours:7.1f} x real time (dt = {model.default_dt() * 1e6:.1f} us)',
+    walls = []
+    for _ in range(5):                       # the machine is shared: best and median of 5
+        model, duration = make_model(cfg)
+        res = model.run(duration)
+        walls.append(res.wall_time)
+    ours = min(walls)
+    print(f'verlet  : {duration:.1f} s simulated in {ours:.3f} s wall (best of 5; median '
+          f'{np.median(walls):.3f} s) = {duration / ours:7.1f} x real time '
+          f'(median {duration / np.median(walls):.0f} x; dt = {model.default_dt() * 1e6:.1f} us)',
           flush=True)
 
     print(f'reference: DOP853 rtol {args.ref_rtol:g} on the same right-hand side ...', flush=True)

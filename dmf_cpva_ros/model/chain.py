@@ -207,8 +207,8 @@ class Model:
     def stable_step(self, method):
         """Largest stable fixed step [s] of ``method`` for the linearised chain.
 
-        verlet (explicit velocity predictor): min over modes of
-        2 (sqrt(1 + 4 zeta^2) - 2 zeta) / omega_n; rk4: 2.78 / omega_n (imaginary-axis limit).
+        verlet (linear damping trapezoidal): 2 / omega_max, the undamped leapfrog limit;
+        rk4: 2.78 / omega_n (imaginary-axis limit).
         """
         from scipy.linalg import eig
         M, K, C = self.linear_matrices(omega=0.0, stick=True)
@@ -223,7 +223,7 @@ class Model:
             return math.inf
         if method == 'rk4':
             return float(np.min(2.78 / wn))
-        return float(np.min(2.0 * (np.sqrt(1.0 + 4.0 * zeta ** 2) - 2.0 * zeta) / wn))
+        return float(np.min(2.0 / wn))
 
     def default_dt(self, method=None):
         """Step [s]: a whole fraction of the output period, at most ``solver.dt_max``; for
@@ -237,6 +237,30 @@ class Model:
         per = 1.0 / s['output_rate']
         steps = max(1, math.ceil(per / dt - 1e-9))
         return per / steps
+
+    def _damping_propagator(self, dt):
+        """(B, 1/M0) for the Verlet kernel: B = (I + dt/2 M0^-1 C)^-1 with C the linear
+        dampers (shafts, absolute) and M0 each inertia plus its absorbers at phi = 0."""
+        cache = self.__dict__.setdefault('_prop_cache', {})
+        if dt not in cache:
+            n = self.n
+            m0 = np.array([x.J for x in self.config.inertias])
+            for a in self.config.absorbers:
+                s = 1.0 if a.body_turns else 0.0
+                m12 = a.m * (a.l ** 2 + a.R * a.l) + s * a.I
+                m0[a.carrier] += a.I + a.m * (a.R + a.l) ** 2 - m12 ** 2 / (a.m * a.l ** 2 + s * a.I)
+            C = np.diag([x.c_abs for x in self.config.inertias])
+            for c in self.config.couplings:
+                if c.kind == 'shaft':
+                    v = c.params['c']
+                    C[c.i, c.i] += v
+                    C[c.j, c.j] += v
+                    C[c.i, c.j] -= v
+                    C[c.j, c.i] -= v
+            inv_m0 = 1.0 / m0
+            B = np.linalg.inv(np.eye(n) + 0.5 * dt * inv_m0[:, None] * C)
+            cache[dt] = (np.ascontiguousarray(B), inv_m0)
+        return cache[dt]
 
     # -- initial state ------------------------------------------------------------------------
     def initial_state(self, omega0):
@@ -291,10 +315,16 @@ class Model:
         out_a = np.empty((n_out, self.n))
         out_aux = np.empty((n_out, self.n_aux))
         w_max = self.config.solver['max_speed_rpm'] * RPM_TO_RAD_S
-        integrator = kernel.integrate_verlet if method == 'verlet' else kernel.integrate
-        t_wall = time.perf_counter()
-        status, t_end = integrator(self.state, self.t, dt, n_steps, stride, w_max,
-                                   out_t, out_y, out_a, out_aux, self.params())
+        if method == 'verlet':
+            B, inv_m0 = self._damping_propagator(dt)
+            t_wall = time.perf_counter()
+            status, t_end = kernel.integrate_verlet(self.state, self.t, dt, n_steps, stride,
+                                                    w_max, out_t, out_y, out_a, out_aux,
+                                                    self.params(), B, inv_m0)
+        else:
+            t_wall = time.perf_counter()
+            status, t_end = kernel.integrate(self.state, self.t, dt, n_steps, stride, w_max,
+                                             out_t, out_y, out_a, out_aux, self.params())
         wall = time.perf_counter() - t_wall
         if status == 1:
             raise SolverError(f'integration diverged: non-finite state at t = {t_end:.6f} s '

@@ -284,17 +284,38 @@ def rhs_vector(t, y, P, n_aux):
 
 
 # ---------------------------------------------------------------------------------------------
-# Stormer-Verlet (kick-drift-kick) with a predicted velocity for the velocity-dependent forces:
-# one right-hand side per step, second order; for a mode (omega, zeta) stable while
-# dt < 2 (sqrt(1 + 4 zeta^2) - 2 zeta) / omega (the explicit predictor doubles the damping term
-# of the central-difference limit).  Per step:
+# Stormer-Verlet (kick-drift-kick), one right-hand side per step, second order.  The linear
+# dampers (shafts, absolute) are integrated by the trapezoidal rule - explicit in the first
+# half-kick, implicit in the second, through the precomputed B = (I + h/2 M0^-1 C)^-1 - so
+# that the step limit is the undamped leapfrog one, dt < 2 / omega_max, whatever the damping
+# of the stiff crank modes.  Velocity-dependent nonlinear forces (DMF, Bouc-Wen, pendulum)
+# use a predicted velocity.  Per step, a = a_nl - M0^-1 C V:
 #   V+ = V + h/2 a(V)            X' = X + h V+           Z* = Z + h g
-#   V* = V+ + h/2 a  (predicted) a', g' = f(t + h, X', V*, Z*)
-#   V' = V+ + h/2 a'             Z' = Z + h/2 (g + g')
+#   V* = V+ + h/2 a  (predicted) a', g' = f(t + h, X', V*, Z*),  a_nl' = a' + M0^-1 C V*
+#   V' = B (V+ + h/2 a_nl')      Z' = Z + h/2 (g + g')
 # Positions X = (q, phi), velocities V = (w, phi'), first-order states Z = (z, governor).
+# M0 holds each inertia plus its absorbers' effective inertia at phi = 0.
 # ---------------------------------------------------------------------------------------------
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def linear_damping(y, out, P, inv_m0):
+    """out = M0^-1 C w: the (positive) deceleration of every inertia by the linear dampers."""
+    cabs, s_i, s_j, s_c = P[1], P[2], P[3], P[5]
+    n = cabs.shape[0]
+    for k in range(n):
+        out[k] = cabs[k] * y[n + k]
+    for k in range(s_i.shape[0]):
+        a = s_i[k]
+        b = s_j[k]
+        tq = s_c[k] * (y[n + a] - y[n + b])
+        out[a] += tq
+        out[b] -= tq
+    for k in range(n):
+        out[k] *= inv_m0[k]
+
+
 @nb.njit(cache=True, error_model='numpy')
-def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P):
+def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P,
+                     B, inv_m0):
     """Same contract as :func:`integrate`, with the Stormer-Verlet scheme above."""
     ns = y.shape[0]
     n = P[0].shape[0]
@@ -304,6 +325,9 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
     vh = np.empty(ns)
     z0 = np.empty(ns)
     g0 = np.empty(ns)
+    d0 = np.empty(n)
+    d1 = np.empty(n)
+    r = np.empty(n)
     aux = np.empty(out_aux.shape[1])
     wk = np.empty(2 * n + 3 * na_ + 1)
     h = dt
@@ -334,10 +358,23 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
             y[q] = z0[q] + h * f[q]
         t = t0 + (step + 1) * h
         rhs(t, y, f, aux, wk, P)
+        # second half-kick, linear damping implicit
+        linear_damping(y, d0, P, inv_m0)
         for q in range(n):
-            y[n + q] = vh[q] + 0.5 * h * f[n + q]
+            r[q] = vh[q] + 0.5 * h * (f[n + q] + d0[q])
+        for q in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += B[q, c] * r[c]
+            y[n + q] = acc
+        linear_damping(y, d1, P, inv_m0)
+        for q in range(n):
+            f[n + q] += d0[q] - d1[q]         # the acceleration at the corrected velocity
         for k in range(na_):
             v = 2 * n + na_ + k
+            c = P[9][k]
+            # the swing sees the carrier's corrected acceleration: phi'' = (G2 - M12 a) / M22
+            f[v] -= wk[2 * n + 3 * k] / wk[2 * n + 3 * k + 1] * (d0[c] - d1[c])
             y[v] = vh[v] + 0.5 * h * f[v]
         for q in range(i_z, ns):
             y[q] = z0[q] + 0.5 * h * (g0[q] + f[q])
