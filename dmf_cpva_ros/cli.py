@@ -124,9 +124,15 @@ def _cmd_vehicle_tests(args):
     from .study import default_config_dir
     if args.rate < 0:
         raise DmfCpvaError(f'--rate {args.rate}: expected >= 0 (0: as fast as possible)')
+    config_dir = args.config_dir or default_config_dir()
+    calibrated = os.path.join(config_dir, 'calibrated')
+    if not args.default and os.path.isfile(os.path.join(calibrated, 'driving_bifilar.yaml')):
+        config_dir, which = calibrated, 'calibrated chains (config/calibrated, dmf-cpva calibrate)'
+    else:
+        which = 'default chains (config/)'
     print('vehicle tests (paper section 6) through the live ROS 2 pipeline: simulator, tracker '
-          'and recorder as separate processes', flush=True)
-    vehicle_tests(args.out, args.config_dir or default_config_dir(), rate=args.rate,
+          f'and recorder as separate processes; {which}', flush=True)
+    vehicle_tests(args.out, config_dir, rate=args.rate,
                   progress=lambda m: print(m, flush=True), domain=args.domain)
 
 
@@ -214,6 +220,7 @@ def build_parser():
     s.add_argument('--rate', type=float, default=0.0, help='real-time factor (0: fast)')
     s.add_argument('--config-dir')
     s.add_argument('--domain', type=int, help='ROS_DOMAIN_ID (default: from the environment)')
+    s.add_argument('--default', action='store_true', help='ignore config/calibrated/')
     s.set_defaults(func=_cmd_vehicle_tests)
     s = sub.add_parser('replay', help='replay a bag through order_tracker and print its table')
     s.add_argument('bag')

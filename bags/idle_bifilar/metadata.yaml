@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 710628327
+    nanoseconds: 656291533
   starting_time:
-    nanoseconds_since_epoch: 1797168627084911820
+    nanoseconds_since_epoch: 1797171477863200598
   message_count: 1197
   topics_with_message_count:
   - topic_metadata:
@@ -80,9 +80,9 @@ rosbag2_bagfile_information:
   files:
   - path: idle_bifilar_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797168627084911820
+      nanoseconds_since_epoch: 1797171477863200598
     duration:
-      nanoseconds: 710628327
+      nanoseconds: 656291533
     message_count: 1197
   custom_data:
     recorder: dmf_cpva_ros bag_recorder

@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 829697831
+    nanoseconds: 620373890
   starting_time:
-    nanoseconds_since_epoch: 1797168642393363058
+    nanoseconds_since_epoch: 1797171492466413415
   message_count: 1077
   topics_with_message_count:
   - topic_metadata:
@@ -80,9 +80,9 @@ rosbag2_bagfile_information:
   files:
   - path: runup_bifilar_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797168642393363058
+      nanoseconds_since_epoch: 1797171492466413415
     duration:
-      nanoseconds: 829697831
+      nanoseconds: 620373890
     message_count: 1077
   custom_data:
     recorder: dmf_cpva_ros bag_recorder

@@ -1,5 +1,5 @@
-# Calibrated chain (dmf-cpva calibrate): 199 evaluations, rms 2.61 %-points at the fit points
-# fitted values: dmf_K1 = 200.24, dmf_k_h = 5.0938, dmf_c = 6.0421, cpva_Ca = 0.04109, input_K = 6208.5, input_c = 2.1909, load_T0 = 60.616
+# Calibrated chain (dmf-cpva calibrate): 236 evaluations, rms 2.61 %-points at the fit points
+# fitted values: dmf_K1 = 200, dmf_k_h = 5.0028, dmf_c = 6.0472, cpva_Ca = 0.041152, input_K = 6229.4, input_c = 2.1933, load_T0 = 41.001
 name: driving_dmf_calibrated
 description: 11-DOF driving chain (gear engaged), DMF only
 roles: {engine: primary, gearbox: input_shaft}
@@ -46,19 +46,19 @@ couplings:
   c: 16.0
 - type: dmf
   between: [primary, secondary]
-  K1: 200.24376347221101
+  K1: 200.00000935821373
   K2: 0.0
   K_centrifugal: 0.0
-  c: 6.042120339592874
-  k_h: 5.093757632215657
+  c: 6.0472111310145555
+  k_h: 5.002781700327459
   A: 1.0
   b: 25.0
   g: 25.0
   n: 1.0
 - type: shaft
   between: [secondary, input_shaft]
-  K: 6208.521580418155
-  c: 2.1909194046778495
+  K: 6229.37418407442
+  c: 2.1932642714937245
 - type: shaft
   between: [input_shaft, vehicle]
   K: 200.0
@@ -79,7 +79,7 @@ engine:
     combustion_duration_deg: 60.0, wiebe_a: 5.0, wiebe_m: 2.0, max_order: 12}
 governor: {inertia: primary, kp: 2.0, ki: 10.0, tau: 0.1}
 loads:
-- {at: vehicle, T0: 60.6161105816149, c1: 0.0, c2: 0.0002}
+- {at: vehicle, T0: 41.000795668118805, c1: 0.0, c2: 0.0002}
 solver: {method: verlet, dt_max: 0.0001, stability_factor: 0.7, output_rate: 4000.0}
 profiles:
   idle: {rpm: 750.0, wander_rpm: 20.0, wander_hz: 0.3, duration: 20.0}
