@@ -118,7 +118,9 @@ def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, durati
     t0 = time.monotonic()
     for p in (sim, trk, rec):
         check(p, p.wait(max(10.0, timeout - (time.monotonic() - t0))))
-    return report_lines(trk.output()), {p.name: p.log for p in (sim, trk, rec)}
+    logs = {p.name: p.log for p in (sim, trk, rec)}
+    logs['orders'] = os.path.join(log_dir, 'orders.csv')
+    return report_lines(trk.output()), logs
 
 
 def replay(bag, damper, profile='auto', domain=None, rate=0.0, log_dir=None, timeout=300.0,
@@ -146,8 +148,11 @@ def replay(bag, damper, profile='auto', domain=None, rate=0.0, log_dir=None, tim
 
 def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
     """The four recordings of the paper's vehicle test, made by the live pipeline."""
+    import numpy as np
+    from .report import estimates_from_rows, format_summary
     os.makedirs(out_dir, exist_ok=True)
     reports = {}
+    estimates = {}
     for k, (name, cfg, profile, damper) in enumerate(VEHICLE_TESTS):
         bag = os.path.join(out_dir, name)
         if os.path.exists(bag):
@@ -155,9 +160,13 @@ def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
         progress(f'[{k + 1}/{len(VEHICLE_TESTS)}] {name}: powertrain_sim -> order_tracker + '
                  f'bag_recorder ...')
         t0 = time.monotonic()
-        text, _ = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper, bag,
-                                   domain=domain, rate=rate)
+        text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper, bag,
+                                      domain=domain, rate=rate)
         reports[name] = text
+        if os.path.isfile(logs['orders']):
+            rows = np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)
+            estimates[profile, damper] = estimates_from_rows(rows)
         progress(text)
         progress(f'    ({time.monotonic() - t0:.1f} s wall; bag {bag})')
+    progress(format_summary(estimates))
     return reports

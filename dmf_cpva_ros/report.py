@@ -99,3 +99,35 @@ def estimates_from_rows(rows, orders=(2.0,)):
         out[f'o{k:g}_J8'] = data[:, 5 + 3 * j]
         out[f'o{k:g}_J10'] = data[:, 6 + 3 * j]
     return out
+
+
+def format_summary(runs):
+    """Tables 10 and 11 analogs: DMF against DMF + bifilar side by side.  ``runs`` maps
+    (condition, damper) -> estimates (dict of arrays) for idle and runup."""
+    lines = ['Table 10 analog (idle): attenuation J8 -> J10 [%], model (paper)',
+             f'  {"":10s} {"DMF":>16s} {"DMF + bifilar":>16s}']
+    for key, label in (('overall', 'overall'), ('order2', '2nd order')):
+        cells = []
+        for damper in ('dmf', 'bifilar'):
+            est = runs.get(('idle', damper))
+            tab = idle_table(est) if est is not None else None
+            if tab is None:
+                cells.append(f'{"-":>16s}')
+                continue
+            pct = attenuation_pct(*tab[key])
+            cells.append(f'{pct:8.1f} ({PAPER_IDLE[damper][key]:5.1f})')
+        lines.append(f'  {label:10s} ' + ' '.join(cells))
+    lines.append('Table 11 analog (run-up, 2nd order): attenuation J8 -> J10 [%], model (paper)')
+    lines.append(f'  {"rpm":>10s} {"DMF":>16s} {"DMF + bifilar":>16s}')
+    tabs = {d: runup_table(runs[('runup', d)]) if ('runup', d) in runs else {}
+            for d in ('dmf', 'bifilar')}
+    for rpm in RUNUP_RPM:
+        cells = []
+        for damper in ('dmf', 'bifilar'):
+            if rpm in tabs[damper]:
+                pct = attenuation_pct(*tabs[damper][rpm])
+                cells.append(f'{pct:8.1f} ({PAPER_RUNUP[damper][rpm]:5.1f})')
+            else:
+                cells.append(f'{"-":>16s}')
+        lines.append(f'  {rpm:10d} ' + ' '.join(cells))
+    return '\n'.join(lines)

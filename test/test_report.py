@@ -86,3 +86,18 @@ def test_report_bifilar_beats_dmf_at_every_test_point(report):
     for (cond, rpm, damper), pct in model.items():
         if damper == 'bifilar':
             assert pct > model[cond, rpm, 'dmf'], (cond, rpm)
+
+
+def test_summary_tables_10_and_11_put_the_dampers_side_by_side():
+    from dmf_cpva_ros.paper_report import vehicle_test
+    from dmf_cpva_ros.report import format_summary, runup_table
+    runs = {('idle', d): vehicle_test(os.path.join(CONFIG, f'idle_{d}.yaml'), 'idle')['est']
+            for d in ('dmf', 'bifilar')}
+    runs['runup', 'bifilar'] = vehicle_test(os.path.join(CONFIG, 'driving_bifilar.yaml'),
+                                            'runup')['est']
+    text = format_summary(runs)
+    assert 'Table 10 analog' in text and 'Table 11 analog' in text
+    a8, a10 = runup_table(runs['runup', 'bifilar'])[2000]
+    line = [ln for ln in text.splitlines() if ln.strip().startswith('2000')][0]
+    assert f'{100 * (1 - a10 / a8):.1f} ( 85.6)' in line
+    assert line.split()[1] == '-'                       # no DMF run-up given
