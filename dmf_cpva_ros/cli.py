@@ -54,7 +54,7 @@ def _cmd_study(args):
                                          plots=not args.no_plots)
     print(format_table('Table 4: overall amplitude, model (paper)', overall, PAPER_TABLE4))
     print()
-    print(format_table('Table 5: 2nd-order amplitude, model (the paper\'s Table 5 values were '
+    print(format_table("Table 5: 2nd-order amplitude, model (the paper's Table 5 values were "
                        'lost with its tables)', second))
     print()
     print('R + l study (R = 4 l): J10 2nd-order amplitude')
@@ -65,6 +65,7 @@ def _cmd_study(args):
 
 def _cmd_track(args):
     import numpy as np
+
     from .measure.io import plot_order_cut, read_signal_csv, write_track_csv
     from .measure.tacho import reconstruct_speed
     from .tracking import track

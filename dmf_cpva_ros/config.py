@@ -169,7 +169,7 @@ CYCLE_SCHEMA = {
     'wiebe_m': _nonneg('-', 'Wiebe shape parameter', 2.0),
     'table': Field('', kind='str', default='', doc='CSV crank_deg,p_Pa (model: table)'),
     'max_order': Field('-', lo=1.0, hi=24.0, default=12.0,
-                       doc='highest engine order kept of one cylinder\'s torque'),
+                       doc="highest engine order kept of one cylinder's torque"),
 }
 ENGINE_SCHEMA = {
     'strokes': Field('-', lo=2, hi=4, kind='int', default=4, doc='2 or 4 stroke'),
@@ -207,7 +207,7 @@ SOLVER_SCHEMA = {
                     doc='verlet (one right-hand side per step) | rk4 (reference)'),
     'dt_max': _pos('s', 'largest fixed step', 1.0e-4),
     'stability_factor': Field('-', lo=0.05, hi=1.0, default=0.7,
-                              doc='fraction of the method\'s linear stability limit used'),
+                              doc="fraction of the method's linear stability limit used"),
     'output_rate': _pos('Hz', 'rate of the stored time history', 4000.0),
     'max_speed_rpm': _pos('rpm', 'abort when any inertia exceeds this', 12000.0),
 }

@@ -20,8 +20,14 @@ import numpy as np
 from . import calibration as cal
 from .config import load_config
 from .live import LiveSimulator
-from .report import PAPER_IDLE, PAPER_RUNUP, RUNUP_RPM, estimates_from_rows, idle_table, \
-    runup_table
+from .report import (
+    PAPER_IDLE,
+    PAPER_RUNUP,
+    RUNUP_RPM,
+    estimates_from_rows,
+    idle_table,
+    runup_table,
+)
 from .study import DAMPERS, PAPER_TABLE4, SPEEDS, default_config_dir, run_study
 from .tracking import DualTracker, differentiate, track
 from .units import RAD_S_TO_RPM
@@ -62,7 +68,8 @@ def run_figures(out, runs):
         label = f'{profile} {damper.upper() if damper == "dmf" else "DMF + bifilar"}'
         fig, axes = plt.subplots(3, 1, figsize=(9, 8.5))
         axes[0].plot(t, w[0] * RAD_S_TO_RPM, color='tab:red', lw=0.7, label='engine (J8)')
-        axes[0].plot(t, w[1] * RAD_S_TO_RPM, color='tab:green', lw=0.7, label='gearbox input (J10)')
+        axes[0].plot(t, w[1] * RAD_S_TO_RPM, color='tab:green', lw=0.7,
+                     label='gearbox input (J10)')
         axes[0].set_ylabel('speed [rpm]')
         axes[0].set_title(f'Fig. {fig_no} analog: speeds, {label}')
         acc8, acc10 = differentiate(w[0], 2000.0), differentiate(w[1], 2000.0)
@@ -159,7 +166,8 @@ def run_report(out, config_dir=None, calibrated_dir=None, use_default=False, pro
     os.makedirs(out, exist_ok=True)
     progress('1/3 simulation study (default chains) ...')
     overall, second, rl_rows = run_study(out, config_dir=config_dir, progress=progress)
-    progress(f'2/3 vehicle tests through the measurement chain ({"calibrated" if use_cal else "default"} chains) ...')
+    which = 'calibrated' if use_cal else 'default'
+    progress(f'2/3 vehicle tests through the measurement chain ({which} chains) ...')
     runs = {}
     for profile, damper, fig_no in RUNS:
         cond = 'idle' if profile == 'idle' else 'driving'
@@ -229,7 +237,7 @@ def markdown(overall, second, rl_rows, attn, files, f4041, values, defaults, bas
             v = overall[rpm, d][1]
             cells += [f'{v:.1f}', f'{p[k + 1]}', f'{v - p[k + 1]:+.1f}']
         L.append(f'| {rpm} | ' + ' | '.join(cells) + ' |')
-    L.append('\n## Table 5: 2nd-order amplitude, simulation (rad/s^2; the paper\'s values '
+    L.append("\n## Table 5: 2nd-order amplitude, simulation (rad/s^2; the paper's values "
              'did not survive)\n')
     L.append('| rpm | J8 | J10 DMF | J10 simple | J10 bifilar | attenuation bifilar % |')
     L.append('|---|---|---|---|---|---|')
@@ -268,7 +276,8 @@ def markdown(overall, second, rl_rows, attn, files, f4041, values, defaults, bas
     L.append('Fitted by `dmf-cpva calibrate` to the fit points only (idle overall and 2nd '
              'order, run-up 1000 / 2000 / 3000 rpm, DMF and bifilar), bounded least squares on '
              'steady simulations; the held-out speeds were never seen.  Values '
-             f'({"used" if use_cal else "not used: no config/calibrated/ found, defaults shown"}):\n')
+             + ('(used):\n' if use_cal else
+                '(not used: no config/calibrated/ found, defaults shown):\n'))
     L.append('| parameter | default | calibrated |')
     L.append('|---|---|---|')
     units = {p[0]: p[1] for p in cal.PARAMS}
@@ -286,7 +295,7 @@ def markdown(overall, second, rl_rows, attn, files, f4041, values, defaults, bas
     L.append('\n## Limits\n')
     L.append('- The paper lost its Tables 1-3; chain data and excitation are the documented '
              'assumptions of MODEL.md (default) or fitted (calibrated).  Absolute amplitudes '
-             'are not comparable with the paper\'s (its excitation was itself an estimate); '
+             "are not comparable with the paper's (its excitation was itself an estimate); "
              'attenuations and trends are.\n- The calibration is a least-squares fit of 7 '
              'parameters to 10 numbers; the held-out error, not the fit error, says how far to '
              'trust it.\n')

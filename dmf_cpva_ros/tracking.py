@@ -80,7 +80,8 @@ def check_speed_signal(t, omega):
     if t.size == 0:
         raise SignalError('speed signal: empty')
     if not np.all(np.isfinite(t)):
-        raise SignalError(f'speed signal: non-finite time at sample {int(np.argmin(np.isfinite(t)))}')
+        k = int(np.argmin(np.isfinite(t)))
+        raise SignalError(f'speed signal: non-finite time at sample {k}')
     d = np.diff(t)
     if np.any(d <= 0):
         k = int(np.nonzero(d <= 0)[0][0])

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
+from dmf_cpva_ros.config import load_config
 from dmf_cpva_ros.model.chain import Model, profile_table
 from dmf_cpva_ros.model.kernel import bouc_wen_rate
-from dmf_cpva_ros.config import load_config
 
 from conftest import config_path
 

@@ -37,8 +37,8 @@ def edit(raw, path, value):
 
 
 @pytest.mark.parametrize('path,value,match', [
-    (('inertias', 3, 'J'), -0.1, r"inertias\[3\]\.J: -0\.1 kg\*m\^2 is out of range; "
-                                 r"expected > 0 kg\*m\^2"),
+    (('inertias', 3, 'J'), -0.1, r'inertias\[3\]\.J: -0\.1 kg\*m\^2 is out of range; '
+                                 r'expected > 0 kg\*m\^2'),
     (('couplings', 0, 'K'), 0.0, r'couplings\[0\]\.K: 0\.0 N\*m/rad is out of range'),
     (('couplings', 7, 'b'), -1.0, r'couplings\[7\]\.b: -1\.0 1/rad\^n is out of range'),
     (('couplings', 7, 'n'), 0.5, r'couplings\[7\]\.n: 0\.5 - is out of range; expected >= 1'),

@@ -8,8 +8,12 @@ import pytest
 
 from dmf_cpva_ros.errors import SignalError
 from dmf_cpva_ros.measure.pickup import WheelSpec, edge_times
-from dmf_cpva_ros.measure.tacho import (FLAG_DROPOUT, TachoChannel, calibrate_pitches,
-                                        reconstruct_speed)
+from dmf_cpva_ros.measure.tacho import (
+    FLAG_DROPOUT,
+    TachoChannel,
+    calibrate_pitches,
+    reconstruct_speed,
+)
 from dmf_cpva_ros.tracking import track
 
 from signals import runup, steady

@@ -35,8 +35,9 @@ def test_two_inertia_dmf_mode():
 
 def test_default_dmf_mode_below_idle_order():
     """MODEL.md: the DMF mode of the default idle chain lies below the 2nd order at idle."""
-    from conftest import config_path
     from dmf_cpva_ros.config import load_config
+
+    from conftest import config_path
     f, _ = natural_frequencies(Model(load_config(config_path('idle_dmf.yaml'))))
     assert 15.0 < f[0] < 25.0 < f[1]
 

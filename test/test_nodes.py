@@ -130,7 +130,7 @@ def test_bad_parameters_fail_clearly(ros_env, name, args, match):
 def test_runtime_parameter_changes_are_validated(ros_env):
     """A live simulator accepts a valid speed command, refuses an out-of-range one and a
     change that would need a restart, with the reason."""
-    code = r'''
+    code = r"""
 import os, sys, time, rclpy
 from rclpy.parameter import Parameter
 from rcl_interfaces.srv import SetParameters
@@ -149,7 +149,7 @@ set_('rpm', 9000.0)
 set_('teeth_primary', 90)
 set_('rate', 2.0)
 rclpy.shutdown()
-'''
+"""
     sim = subprocess.Popen(pipeline.executable('powertrain_sim') + [
         '--ros-args', '-p', 'profile:=command', '-p', 'rpm:=1000.0', '-p', 'duration:=30.0',
         '-p', f'config:={config_path("driving_bifilar.yaml")}'], env=ros_env,
@@ -248,7 +248,7 @@ def test_restarted_tracker_recovers_within_two_revolutions(ros_env, tmp_path):
 def test_incompatible_qos_is_detected_and_reported(ros_env):
     """A best-effort publisher cannot feed the reliable tracker subscription: the tracker says
     so (log and /diagnostics) instead of waiting silently."""
-    code = r'''
+    code = r"""
 import time, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
@@ -261,7 +261,7 @@ while time.monotonic() < end:
     pub.publish(Float64MultiArray())
     rclpy.spin_once(node, timeout_sec=0.1)
 rclpy.shutdown()
-'''
+"""
     trk = subprocess.Popen(pipeline.executable('order_tracker') + ['--ros-args'], env=ros_env,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     time.sleep(1.0)

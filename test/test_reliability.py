@@ -7,18 +7,26 @@ revolutions, and every damaged bag must either open with a clear error or be sal
 import copy
 import math
 import os
-import shutil
 
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings, strategies as st
 
 from dmf_cpva_ros.bag.reader import BagReader, read_rows
 from dmf_cpva_ros.bag.repair import salvage
 from dmf_cpva_ros.bag.writer import BagWriter
-from dmf_cpva_ros.config import (ABSORBER_SCHEMA, DMF_SCHEMA, ENGINE_SCHEMA, INERTIA_SCHEMA,
-                                 SHAFT_SCHEMA, build_config, load_config, read_raw)
+from dmf_cpva_ros.config import (
+    ABSORBER_SCHEMA,
+    DMF_SCHEMA,
+    ENGINE_SCHEMA,
+    INERTIA_SCHEMA,
+    SHAFT_SCHEMA,
+    build_config,
+    load_config,
+    read_raw,
+)
 from dmf_cpva_ros.errors import BagError, ConfigError, DmfCpvaError
 from dmf_cpva_ros.nodes.common import coerce
 from dmf_cpva_ros.nodes.order_tracker import OrderTracker

@@ -1,10 +1,10 @@
 """Reading rosbag2 MCAP bag directories (ours or any rosbag2 Jazzy bag with cdr messages)."""
 import os
 
-import numpy as np
-import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+import numpy as np
+import yaml
 
 from ..errors import BagError
 from .cdr import decode_rows
@@ -86,7 +86,8 @@ def read_rows(path, topic):
     times, rows, labels = [], [], ()
     with BagReader(path) as bag:
         if topic not in bag.topics:
-            raise BagError(f'{path}: no topic {topic}; the bag has {", ".join(sorted(bag.topics))}')
+            raise BagError(f'{path}: no topic {topic}; the bag has '
+                           f'{", ".join(sorted(bag.topics))}')
         if bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')

@@ -13,9 +13,9 @@ import glob
 import json
 import os
 
-import yaml
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+import yaml
 
 from ..errors import BagError
 from .writer import TOPICS_RECORD, BagWriter
@@ -121,7 +121,7 @@ def salvage(path, out=None, overwrite=False):
         raise BagError(f'{path}: no intact channel record; nothing to salvage')
     messages.sort(key=lambda m: m.log_time)
     with BagWriter(out, overwrite=overwrite) as bag:
-        for cid, (topic, type_name, qos, thash) in sorted(topics.items()):
+        for _, (topic, type_name, qos, thash) in sorted(topics.items()):
             bag.add_topic(topic, type_name, qos_profiles=qos, type_description_hash=thash)
         for m in messages:
             if m.channel_id not in topics:

@@ -10,8 +10,8 @@ loses at most the chunk being filled; ``dmf-cpva bag repair`` rebuilds the rest.
 import json
 import os
 
-import yaml
 from mcap.writer import CompressionType, Writer
+import yaml
 
 from ..errors import BagError
 from .msgdefs import definition, type_hash

@@ -218,7 +218,7 @@ class Model:
         lam = eig(A, right=False)
         wn = np.abs(lam)
         keep = wn > 1e-6
-        wn, zeta = wn[keep], -lam.real[keep] / wn[keep]
+        wn = wn[keep]
         if not len(wn):
             return math.inf
         if method == 'rk4':
@@ -248,7 +248,8 @@ class Model:
             for a in self.config.absorbers:
                 s = 1.0 if a.body_turns else 0.0
                 m12 = a.m * (a.l ** 2 + a.R * a.l) + s * a.I
-                m0[a.carrier] += a.I + a.m * (a.R + a.l) ** 2 - m12 ** 2 / (a.m * a.l ** 2 + s * a.I)
+                m22 = a.m * a.l ** 2 + s * a.I
+                m0[a.carrier] += a.I + a.m * (a.R + a.l) ** 2 - m12 ** 2 / m22
             C = np.diag([x.c_abs for x in self.config.inertias])
             for c in self.config.couplings:
                 if c.kind == 'shaft':

@@ -8,7 +8,8 @@ lambda = r / L::
     V(theta)     = Vc + A s(theta),   dV/dtheta = A s'(theta)
     T_gas        = (p(theta) - p_intake) dV/dtheta                       (virtual work, exact)
     T_inertia    = -m_osc omega^2 s'(theta) s''(theta)
-                 ~ m_osc r^2 omega^2 [(lambda/4) sin theta - 1/2 sin 2 theta - (3 lambda/4) sin 3 theta]
+                 ~ m_osc r^2 omega^2 [(lambda/4) sin theta - 1/2 sin 2 theta
+                                      - (3 lambda/4) sin 3 theta]
     p(theta)     = p_mot(theta) + IMEP * dp_unit(theta)
 
 ``p_mot`` is the polytropic motored pressure (no net work) and ``dp_unit`` the combustion
@@ -72,7 +73,8 @@ class Excitation:
         root = np.sqrt(1.0 - lam ** 2 * sn ** 2)
         s = r * (1.0 - cs) + (r / lam) * (1.0 - root)
         ds = r * (sn + lam * sn * cs / root)
-        dds = r * (cs + lam * (cs ** 2 - sn ** 2) / root + lam ** 3 * sn ** 2 * cs ** 2 / root ** 3)
+        dds = r * (cs + lam * (cs ** 2 - sn ** 2) / root
+                   + lam ** 3 * sn ** 2 * cs ** 2 / root ** 3)
         return s, ds, dds
 
     def _closed(self, theta):

@@ -9,7 +9,8 @@ State vector ``y`` for N inertias, Na absorbers, Nd DMF couplings::
     y[2N+2Na:+Nd]     Bouc-Wen hysteresis state z_d [rad]
     y[-2], y[-1]      governor: filtered speed [rad/s] and integral of the speed error [rad]
 
-Absorber k (carrier c, s = 0 bifilar, 1 simple), with M11 = J_c + I + m (R^2 + l^2 + 2 R l cos phi),
+Absorber k (carrier c, s = 0 bifilar, 1 simple), with
+M11 = J_c + I + m (R^2 + l^2 + 2 R l cos phi),
 M12 = m (l^2 + R l cos phi) + s I, M22 = m l^2 + s I::
 
     M11 a'' + M12 phi'' = T_c + m R l sin phi (2 a' phi' + phi'^2)

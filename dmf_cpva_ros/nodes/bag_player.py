@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock
 from .. import topics as tp
 from ..bag.reader import BagReader
 from ..errors import DmfCpvaError
-from .common import ParamNode, STREAM_QOS, message_class, run_node
+from .common import STREAM_QOS, ParamNode, message_class, run_node
 
 
 class BagPlayer(ParamNode):

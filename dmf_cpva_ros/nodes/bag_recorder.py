@@ -12,15 +12,13 @@ complete bag; after SIGKILL every completed chunk is recoverable with
     max_duration [s] of recording, 0 = until stopped
     exit_on_idle [s]: stop that long after the last message (10 s more if none came); 0 = never
 """
-import os
 import sys
 import time
-
 
 from .. import topics
 from ..bag.writer import BagWriter
 from ..errors import BagError, DmfCpvaError
-from .common import ParamNode, STREAM_QOS, message_class, qos_to_dicts, run_node
+from .common import STREAM_QOS, ParamNode, message_class, qos_to_dicts, run_node
 
 DEFAULT_TOPICS = [topics.SPEEDS, topics.TRUE_ACCEL, topics.ORDERS, topics.CLOCK]
 

@@ -17,8 +17,8 @@ import math
 import sys
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import SubscriptionEventCallbacks
 from std_msgs.msg import Float64MultiArray
@@ -29,7 +29,7 @@ from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
 from ..report import estimates_from_rows, format_report
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
-from .common import ParamNode, STATUS_QOS, STREAM_QOS, coerce, run_node
+from .common import STATUS_QOS, STREAM_QOS, ParamNode, coerce, run_node
 
 FS = 2000.0
 

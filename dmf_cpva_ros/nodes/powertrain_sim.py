@@ -29,10 +29,11 @@ from ..config import load_config
 from ..errors import DmfCpvaError
 from ..live import LiveSimulator
 from ..measure.pickup import WheelSpec
-from .common import ParamNode, STREAM_QOS, coerce, default_config, run_node
+from .common import STREAM_QOS, ParamNode, coerce, default_config, run_node
 
 CHECKS = {
-    'rate': (lambda v: v >= 0 and math.isfinite(v), 'a real-time factor >= 0 (0: fast as possible)'),
+    'rate': (lambda v: v >= 0 and math.isfinite(v),
+             'a real-time factor >= 0 (0: fast as possible)'),
     'rpm': (lambda v: 300.0 <= v <= 7000.0, 'a speed in [300, 7000] rpm'),
     'batch': (lambda v: 10 <= v <= 2000, 'an integer in [10, 2000] samples'),
     'teeth_primary': (lambda v: 2 <= v <= 1000, 'an integer in [2, 1000]'),
