@@ -23,9 +23,8 @@ import yaml
 
 from .config import build_config, read_raw
 from .errors import ConfigError
-from .model.analysis import steady_amplitudes
-from .model.chain import simulate
 from .report import PAPER_IDLE, PAPER_RUNUP
+from .study import steady_point
 
 FIT_RPM = (1000, 2000, 3000)
 HELD_OUT_RPM = (1500, 2500, 3400)
@@ -109,22 +108,14 @@ def steady_attenuations(raws, speeds=FIT_RPM):
     out = {}
     for damper in ('dmf', 'bifilar'):
         cfg = build_config(raws[f'idle_{damper}'], f'idle_{damper}')
-        a8o, a8, a10o, a10 = _steady(cfg, IDLE_RPM)
+        a8o, a8, a10o, a10 = steady_point(cfg, IDLE_RPM, duration=2.6, settle=1.8)
         out['idle_overall', damper] = 100 * (1 - a10o / a8o)
         out['idle_order2', damper] = 100 * (1 - a10 / a8)
         cfg = build_config(raws[f'driving_{damper}'], f'driving_{damper}')
         for rpm in speeds:
-            _, a8, _, a10 = _steady(cfg, rpm)
+            _, a8, _, a10 = steady_point(cfg, rpm, duration=2.6, settle=1.8)
             out[f'runup_{rpm}', damper] = 100 * (1 - a10 / a8)
     return out
-
-
-def _steady(cfg, rpm):
-    res = simulate(cfg, 'steady', rpm=rpm, duration=2.6)
-    eng, gbx = cfg.role('engine'), cfg.role('gearbox')
-    j8 = steady_amplitudes(res, eng, 2.0, 1.8, ref=eng)
-    j10 = steady_amplitudes(res, gbx, 2.0, 1.8, ref=eng)
-    return j8[0], j8[1], j10[0], j10[1]
 
 
 def paper_targets(speeds=FIT_RPM):

@@ -18,7 +18,7 @@ from typing import Any, Optional
 import yaml
 
 from .errors import ConfigError
-from .units import DEG_TO_RAD, RPM_TO_RAD_S
+from .units import DEG_TO_RAD
 
 INF = math.inf
 
@@ -629,12 +629,3 @@ def _build_engine(raw, names, path):
     cycle['combustion_start'] = cycle.pop('combustion_start_deg') * DEG_TO_RAD
     cycle['combustion_duration'] = cycle.pop('combustion_duration_deg') * DEG_TO_RAD
     return Engine(cylinders=cylinders, firing_order=tuple(firing), cycle=cycle, **p)
-
-
-def profile_speed(config, kind, rpm=None):
-    """Reference mean speed [rad/s] at the start of a profile (for initial conditions)."""
-    if kind == 'idle':
-        return config.profiles['idle']['rpm'] * RPM_TO_RAD_S
-    if kind == 'runup':
-        return config.profiles['runup']['start_rpm'] * RPM_TO_RAD_S
-    return (rpm if rpm is not None else config.profiles['steady']['rpm']) * RPM_TO_RAD_S

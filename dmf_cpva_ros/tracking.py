@@ -50,10 +50,6 @@ class TrackResult:
     def order(self, k):
         return self.amplitude[:, self.orders.index(k)]
 
-    @property
-    def valid(self):
-        return self.flags == 0
-
     @classmethod
     def empty(cls, orders):
         return cls(np.zeros(0), np.zeros(0), np.zeros((0, len(orders))),
@@ -332,10 +328,6 @@ class StreamingTracker:
         self._acc_next = 3
         self._ref_last = 0.0
         self.samples = 0
-
-    def reset(self):
-        self.__init__(self.orders, self.revs, self.hop, self.fs, self.min_speed, self.min_rpm,
-                      self.window_kind)
 
     def push(self, t, omega, flags=None, omega_ref=None):
         t = np.asarray(t, dtype=float).ravel()

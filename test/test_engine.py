@@ -20,19 +20,25 @@ def engine_torque_orders(cfg, imep, omega, n=4096):
     return (np.fft.rfft(one) / n, np.fft.rfft(total) / n, to_order, ex)
 
 
+def assert_only_multiples_survive(one, total, to_order, main, n_cyl):
+    """Orders that are multiples of ``main`` are n_cyl times one cylinder's; all others
+    cancel (to 1e-9 of the largest)."""
+    scale = np.abs(total[1:]).max()
+    for k in range(1, int(12 * to_order) + 1):
+        order = k / to_order
+        if abs(order / main - round(order / main)) < 1e-9:
+            assert abs(total[k]) == pytest.approx(n_cyl * abs(one[k]), rel=1e-6)
+        else:
+            assert abs(total[k]) < 1e-9 * scale, f'order {order} survives'
+
+
 @pytest.mark.parametrize('imep,rpm', [(2e5, 800), (8e5, 2500)])
 def test_four_cylinder_keeps_only_orders_2_4_6_8(imep, rpm):
     """I4, firing 1-3-4-2 at 180 deg: only orders 2, 4, 6, 8 ... survive, each four times
     one cylinder's harmonic of that order."""
     cfg = load_config(config_path('driving_dmf.yaml'))
     one, total, to_order, _ = engine_torque_orders(cfg, imep, rpm * math.pi / 30)
-    scale = np.abs(total[1:]).max()
-    for k in range(1, int(12 * to_order) + 1):
-        order = k / to_order
-        if abs(order / 2 - round(order / 2)) < 1e-9:
-            assert abs(total[k]) == pytest.approx(4 * abs(one[k]), rel=1e-6)
-        else:
-            assert abs(total[k]) < 1e-9 * scale, f'order {order} survives'
+    assert_only_multiples_survive(one, total, to_order, 2.0, 4)
 
 
 def test_three_cylinder_main_order_is_one_and_a_half():
@@ -40,13 +46,7 @@ def test_three_cylinder_main_order_is_one_and_a_half():
         'engine': {'cylinders': ['cyl1', 'cyl2', 'cyl3'], 'firing_order': [1, 3, 2]}})
     assert cfg.engine.main_order == pytest.approx(1.5)
     one, total, to_order, _ = engine_torque_orders(cfg, 6e5, 200.0)
-    scale = np.abs(total[1:]).max()
-    for k in range(1, int(12 * to_order) + 1):
-        order = k / to_order
-        if abs(order / 1.5 - round(order / 1.5)) < 1e-9:
-            assert abs(total[k]) == pytest.approx(3 * abs(one[k]), rel=1e-6)
-        else:
-            assert abs(total[k]) < 1e-9 * scale
+    assert_only_multiples_survive(one, total, to_order, 1.5, 3)
 
 
 @pytest.mark.parametrize('imep', [1e5, 5e5, 1.2e6])

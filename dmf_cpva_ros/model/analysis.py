@@ -76,12 +76,6 @@ def amplitude_spectrum(t, x):
     return np.fft.rfftfreq(n, dt), amp
 
 
-def order_spectrum(theta, x, max_order=12.0, resolution=0.5):
-    """Amplitudes at orders resolution, 2 resolution, ... max_order over whole periods."""
-    orders = np.arange(resolution, max_order + resolution / 2, resolution)
-    return orders, np.array([order_amplitude(theta, x, k) for k in orders])
-
-
 def steady_amplitudes(result, channel, order=2.0, settle=0.0, cycle_revs=2.0, ref=None):
     """Overall half peak-to-peak and order amplitude of the acceleration of ``channel``
     after ``settle`` seconds, over whole engine cycles of the reference inertia ``ref``."""

@@ -50,11 +50,6 @@ class Result:
                             w_ref=self.w_ref, names=np.array(self.names),
                             wall_time=self.wall_time)
 
-    @classmethod
-    def concat(cls, parts):
-        f = {k: np.concatenate([getattr(p, k) for p in parts])
-             for k in ('t', 'q', 'w', 'a', 'phi', 'phid', 'z', 't_dmf', 'imep', 'w_ref')}
-        return cls(names=parts[0].names, wall_time=sum(p.wall_time for p in parts), **f)
 
 
 def profile_table(config, kind, rpm=None, duration=None):
@@ -196,13 +191,6 @@ class Model:
             K[p, p] = a.m * a.R * a.l * omega ** 2
             C[p, p] = a.Ca
         return M, K, C
-
-    def omega_max(self):
-        """Fastest undamped linear mode [rad/s]."""
-        from scipy.linalg import eigh
-        M, K, _ = self.linear_matrices(omega=0.0, stick=True)
-        vals = eigh(K, M, eigvals_only=True)
-        return math.sqrt(max(vals.max(), 0.0))
 
     def stable_step(self, method):
         """Largest stable fixed step [s] of ``method`` for the linearised chain.

@@ -15,7 +15,6 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import (  # noqa
     DurabilityPolicy,
     HistoryPolicy,
-    LivelinessPolicy,
     QoSProfile,
     ReliabilityPolicy,
 )
@@ -166,8 +165,3 @@ def run_node(factory, args=None, doc=''):
             node.destroy_node()
         rclpy.try_shutdown()
     return code
-
-
-def spin_until_shutdown(node):
-    while rclpy.ok() and not node.done:
-        rclpy.spin_once(node, timeout_sec=0.05)
