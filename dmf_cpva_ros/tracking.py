@@ -25,9 +25,11 @@ estimate whose window touches a flagged sample is flagged, never silently bridge
 """
 from dataclasses import dataclass
 import math
+import os
 
 import numpy as np
 
+from . import aot
 from .errors import SignalError
 from .measure.tacho import FLAG_BAD_INPUT, FLAG_BELOW_MIN, FLAG_NO_SIGNAL
 from .units import RAD_S_TO_RPM
@@ -295,18 +297,22 @@ def _arr(x, dtype):
     return x if x.flags.writeable else x.copy()
 
 
-# The compiled kernel (dmf_cpva_ros.tracking_kernel, numba) is loaded at the first push, not
-# when a tracker is built: a node subscribes at once, without numba's import in its start-up;
-# its first batch then waits for the load (about 0.5 s; on a cold cache the compilation).
-_KERNEL = []
+# The compiled kernel (dmf_cpva_ros.tracking_kernel) is loaded at the first push, not when a
+# tracker is built: a node subscribes at once.  It is built ahead of time on first use
+# (dmf_cpva_ros.aot), so that later processes load it without importing numba; its first
+# batch on a fresh machine waits for the compilation.
+PUSH = aot.Entry('dmf_cpva_ros.tracking_kernel', 'push',
+                 [os.path.join(os.path.dirname(os.path.abspath(__file__)), 'tracking_kernel.py')])
 
 
-def _kernel():
-    if not _KERNEL:
-        from . import tracking_kernel
-        tracking_kernel.warm()
-        _KERNEL.append(tracking_kernel)
-    return _KERNEL[0]
+def warm_kernel():
+    """Load (on a fresh machine: build) the compiled push for the argument types every
+    tracker passes, on an empty batch."""
+    z, zi = np.zeros(0), np.zeros(0, dtype=np.int64)
+    PUSH(z, z, z, zi, np.zeros((3, 7)), np.zeros(7, dtype=np.int64),
+         np.zeros(4, dtype=np.int64), np.zeros(2), np.zeros((3, 8)), np.zeros(8, dtype=np.int64),
+         np.zeros((1, 8), dtype=complex), np.zeros(1, dtype=complex), np.ones(1),
+         np.zeros(15))
 
 
 class StreamingTracker:
@@ -360,6 +366,7 @@ class StreamingTracker:
         self._g_last = np.zeros(len(self._freqs), dtype=complex)
         self._alloc(2 * cap + 512)
         self.samples = 0
+        self._push = None
 
     def _alloc(self, size):
         # acceleration samples (delayed by 3): rows t, a, angle; flags; running trapezoid sums
@@ -403,9 +410,11 @@ class StreamingTracker:
             return TrackResult.empty(self.orders)
         if self._si[2] + n > self.storage:
             self._make_room(n)
-        kept, o_t, o_rpm, o_amp, o_f, o_ov = _kernel().push(
-            t, omega, ref, flags, self._raw, self._raw_f, self._si, self._sf, self._buf,
-            self._bf, self._P, self._g_last, self._freqs, self._par)
+        args = (t, omega, ref, flags, self._raw, self._raw_f, self._si, self._sf, self._buf,
+                self._bf, self._P, self._g_last, self._freqs, self._par)
+        if self._push is None:      # one type check: every argument's type is fixed (_arr)
+            self._push = PUSH.resolve(*args)
+        kept, o_t, o_rpm, o_amp, o_f, o_ov = self._push(*args)
         self.samples += kept
         return TrackResult(o_t, o_rpm, o_amp, o_f, self.orders, o_ov)
 

@@ -203,12 +203,3 @@ def push(t, w, r, f, raw, raw_f, si, sf, buf, bf, P, g_last, freqs, par):
                                              int(par[5]))
     return kept, o_t, o_rpm, o_amp, o_f, o_ov
 
-
-def warm():
-    """Load (or, on a cold cache, compile) :func:`push` for the argument types the tracker
-    passes, on an empty batch."""
-    z, zi = np.zeros(0), np.zeros(0, dtype=np.int64)
-    push(z, z, z, zi, np.zeros((3, 7)), np.zeros(7, dtype=np.int64),
-         np.zeros(4, dtype=np.int64), np.zeros(2), np.zeros((3, 8)), np.zeros(8, dtype=np.int64),
-         np.zeros((1, 8), dtype=complex), np.zeros(1, dtype=complex), np.ones(1),
-         np.zeros(15))

@@ -9,9 +9,11 @@ counter clock (``clock_hz``), with optional timing noise and randomly missing ed
 """
 from dataclasses import dataclass, field
 import math
+import sys
 
 import numpy as np
 
+from .. import aot
 from ..errors import SignalError
 
 
@@ -158,14 +160,25 @@ _COMPILED = {}
 
 
 def _jit(fn):
-    """``fn`` compiled by numba (cache=True), on first use: importing this module stays free
-    of numba; the first call of a fresh cache compiles (about a second), later processes load
-    the cached machine code."""
+    """``fn`` compiled on first use (importing this module stays free of numba): ahead of time
+    (:mod:`dmf_cpva_ros.aot`: later processes load the built module without numba), or by
+    numba's JIT (cache=True) where that cannot be built.  The first call on a fresh machine
+    compiles (a few seconds)."""
     got = _COMPILED.get(fn)
     if got is None:
-        import numba
-        got = _COMPILED[fn] = numba.njit(cache=True, nogil=True, error_model='numpy')(fn)
+        got = _COMPILED[fn] = aot.Entry(fn.__module__, fn.__name__,
+                                        [sys.modules[fn.__module__].__file__],
+                                        factory=lambda: _numba_jit(fn),
+                                        flags={'error_model': 'numpy'})
     return got
+
+
+def _numba_jit(fn):
+    import numba
+    key = ('jit', fn)
+    if key not in _COMPILED:
+        _COMPILED[key] = numba.njit(cache=True, nogil=True, error_model='numpy')(fn)
+    return _COMPILED[key]
 
 
 _EDGE_ERRORS = {

@@ -9,17 +9,27 @@ node can integrate chunk after chunk.
 """
 from dataclasses import dataclass
 import math
+import os
 
 import numpy as np
 
 from ..errors import ConfigError, SolverError
 from ..units import RPM_TO_RAD_S
-from . import kernel
+from .. import aot
 from .engine import Excitation
 
 EMPTY_I = np.zeros(0, dtype=np.int64)
 METHODS = ('exp', 'verlet', 'rk4')
 EXP_POINTS = 16.0   # exp scheme: steps per period of the highest tracked frequency
+N_AUX_FIXED = 2     # = kernel.N_AUX_FIXED: aux[0] IMEP, aux[1] reference speed, then T_dmf
+
+# The integrators of kernel.py, ahead-of-time compiled on first use (dmf_cpva_ros/aot.py): a
+# process with them built never imports numba.  Each returns (status, time reached).
+_KERNEL_SOURCES = (os.path.join(os.path.dirname(os.path.abspath(__file__)), 'kernel.py'),)
+KERNELS = {method: aot.Entry('dmf_cpva_ros.model.kernel', name, _KERNEL_SOURCES,
+                             'Tuple((int64, float64))', flags={'error_model': 'numpy'})
+           for method, name in (('exp', 'integrate_exp'), ('verlet', 'integrate_verlet'),
+                                ('rk4', 'integrate'))}
 
 
 @dataclass
@@ -107,7 +117,7 @@ class Model:
         self.dmfs = [c for c in config.couplings if c.kind == 'dmf']
         self.nd = len(self.dmfs)
         self.n_state = 2 * self.n + 2 * self.na + self.nd + 2
-        self.n_aux = kernel.N_AUX_FIXED + self.nd
+        self.n_aux = N_AUX_FIXED + self.nd
         self.excitation = Excitation(config.engine) if config.engine else None
         self._arrays = self._assemble()
         self.set_profile(np.array([0.0, 1.0]), np.zeros(2))
@@ -493,18 +503,18 @@ class Model:
         if method == 'exp':
             prop = self._exp_propagator(dt)
             t_wall = time.perf_counter()
-            status, t_end = kernel.integrate_exp(self.state, self.t, dt, n_steps, stride,
+            status, t_end = KERNELS['exp'](self.state, self.t, dt, n_steps, stride,
                                                  w_max, out_t, out_y, out_a, out_aux,
                                                  self.params(), *prop)
         elif method == 'verlet':
             B, inv_m0 = self._damping_propagator(dt)
             t_wall = time.perf_counter()
-            status, t_end = kernel.integrate_verlet(self.state, self.t, dt, n_steps, stride,
+            status, t_end = KERNELS['verlet'](self.state, self.t, dt, n_steps, stride,
                                                     w_max, out_t, out_y, out_a, out_aux,
                                                     self.params(), B, inv_m0)
         else:
             t_wall = time.perf_counter()
-            status, t_end = kernel.integrate(self.state, self.t, dt, n_steps, stride, w_max,
+            status, t_end = KERNELS['rk4'](self.state, self.t, dt, n_steps, stride, w_max,
                                              out_t, out_y, out_a, out_aux, self.params())
         wall = time.perf_counter() - t_wall
         if status == 1:
@@ -521,7 +531,7 @@ class Model:
         return Result(t=t, q=y[:, :n], w=y[:, n:2 * n], a=a, phi=y[:, 2 * n:2 * n + na],
                       phid=y[:, 2 * n + na:2 * n + 2 * na],
                       z=y[:, 2 * n + 2 * na:2 * n + 2 * na + nd],
-                      t_dmf=aux[:, kernel.N_AUX_FIXED:], imep=aux[:, 0], w_ref=aux[:, 1],
+                      t_dmf=aux[:, N_AUX_FIXED:], imep=aux[:, 0], w_ref=aux[:, 1],
                       names=self.names, wall_time=wall)
 
 

@@ -158,17 +158,11 @@ class OrderTracker(ParamNode):
     def _warm_kernels(self):
         """Load the compiled streaming tracker (compile it on a first run) now, so that no
         data waits for it and the simulator's wait for matched subscribers covers it."""
-        import glob
-        import os
-
-        import numba
+        from .. import tracking
         t0 = time.monotonic()
-        cache = numba.config.CACHE_DIR or ''
-        if cache and not glob.glob(os.path.join(cache, '**', 'tracking_kernel.*.nbi'),
-                                   recursive=True):
+        if not tracking.PUSH.is_built():
             self.get_logger().info('compiling the tracker (first run only) ...')
-        from .. import tracking_kernel
-        tracking_kernel.warm()
+        tracking.warm_kernel()
         self.get_logger().info(f'tracker ready in {time.monotonic() - t0:.1f} s')
 
     def _make_trackers(self):

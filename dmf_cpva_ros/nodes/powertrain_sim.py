@@ -10,9 +10,7 @@ published; with wait_for N it then waits until N subscribers are matched on /dmf
 Parameters are validated at start and on every change; a refused change leaves the running
 simulation untouched.  SIGINT / SIGTERM end it cleanly (exit 0).
 """
-import glob
 import math
-import os
 import sys
 import time
 
@@ -79,14 +77,10 @@ RESTART = ('config', 'profile', 'duration', 'batch', 'teeth_primary', 'teeth_gea
            'clock_hz', 'spacing_error_rms', 'missing_probability')
 
 
-def numba_cache_is_cold():
-    """True when no compiled kernel of the model is cached yet (the first run compiles)."""
-    import numba
-    cache = numba.config.CACHE_DIR or ''
-    here = os.path.join(os.path.dirname(os.path.dirname(__file__)), 'model')
-    pattern = (os.path.join(cache, '**', 'kernel.*.nbi') if cache else
-               os.path.join(here, '__pycache__', 'kernel.*.nbi'))
-    return not glob.glob(pattern, recursive=True)
+def kernels_are_cold(method):
+    """True when the model's compiled integrator is not built yet (the first run compiles)."""
+    from ..model.chain import KERNELS
+    return not KERNELS[method].is_built()
 
 
 class PowertrainSim(ParamNode):
@@ -100,9 +94,9 @@ class PowertrainSim(ParamNode):
         self.add_on_set_parameters_callback(self._on_params)
         log = self.get_logger()
         t0 = time.monotonic()
-        if numba_cache_is_cold():
-            log.info('compiling the model (first run only) ...')
         self.sim = self._build()
+        if kernels_are_cold(self.sim.config.solver['method']):
+            log.info('compiling the model (first run only) ...')
         self._pending = self.sim.next_batch(self.batch)      # compiles / loads the kernels
         log.info(f'model ready in {time.monotonic() - t0:.1f} s')
         # publishers only now: a subscriber that sees them will get data without delay
