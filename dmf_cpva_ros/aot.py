@@ -214,6 +214,8 @@ class Entry:
                 restype = eval(self.restype, {}, vars(types))  # noqa: S307 - our constant
             cc = CC(name)
             cc.verbose = False
+            if self.flags.get('nrt') is False:
+                cc.use_nrt = False
             tmp = tempfile.mkdtemp(prefix='build-', dir=d)
             flags, base = self.flags, pcc.Flags
 

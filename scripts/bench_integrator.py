@@ -274,6 +274,9 @@ def main():
                     row = ' '.join(f'{100 * errs[name, k][i]:5.2f}' for k in ORDERS)
                     print(f'  {method:6s} {name:3s} {label:6s}                               '
                           f'         {row}')
+            j2 = errs['J10', 2]
+            print(f'  {method:6s} J10 2nd order: strict {100 * j2[0]:.3f} %, peak '
+                  f'{100 * j2[1]:.3f} % (bar 0.5 %: {"met" if j2[0] <= 0.005 else "NOT met"})')
             worst = max(v[0] for v in errs.values())
             worst_p = max(v[1] for v in errs.values())
             print(f'  {method:6s} worst: strict {100 * worst:.3f} %, peak {100 * worst_p:.3f} % '

@@ -27,9 +27,11 @@ N_AUX_FIXED = 2     # = kernel.N_AUX_FIXED: aux[0] IMEP, aux[1] reference speed,
 # process with them built never imports numba.  Each returns (status, time reached).
 _KERNEL_SOURCES = (os.path.join(os.path.dirname(os.path.abspath(__file__)), 'kernel.py'),)
 KERNELS = {method: aot.Entry('dmf_cpva_ros.model.kernel', name, _KERNEL_SOURCES,
-                             'Tuple((int64, float64))', flags={'error_model': 'numpy'})
+                             'Tuple((int64, float64))',
+                             flags={'error_model': 'numpy', 'nrt': False})
            for method, name in (('exp', 'integrate_exp'), ('verlet', 'integrate_verlet'),
                                 ('rk4', 'integrate'))}
+WORK_ROWS = 15      # rows of the integrators' work array (kernel.py)
 
 
 @dataclass
@@ -500,22 +502,24 @@ class Model:
         out_a = np.empty((n_out, self.n))
         out_aux = np.empty((n_out, self.n_aux))
         w_max = self.config.solver['max_speed_rpm'] * RPM_TO_RAD_S
+        work = np.zeros((WORK_ROWS, self.n_state + 3 * self.n + 3 * self.na + self.n_aux + 1))
         if method == 'exp':
             prop = self._exp_propagator(dt)
             t_wall = time.perf_counter()
             status, t_end = KERNELS['exp'](self.state, self.t, dt, n_steps, stride,
                                                  w_max, out_t, out_y, out_a, out_aux,
-                                                 self.params(), *prop)
+                                                 self.params(), *prop, work)
         elif method == 'verlet':
             B, inv_m0 = self._damping_propagator(dt)
             t_wall = time.perf_counter()
             status, t_end = KERNELS['verlet'](self.state, self.t, dt, n_steps, stride,
                                                     w_max, out_t, out_y, out_a, out_aux,
-                                                    self.params(), B, inv_m0)
+                                                    self.params(), B, inv_m0, work)
         else:
             t_wall = time.perf_counter()
             status, t_end = KERNELS['rk4'](self.state, self.t, dt, n_steps, stride, w_max,
-                                             out_t, out_y, out_a, out_aux, self.params())
+                                             out_t, out_y, out_a, out_aux, self.params(),
+                                             work)
         wall = time.perf_counter() - t_wall
         if status == 1:
             raise SolverError(f'integration diverged: non-finite state at t = {t_end:.6f} s '

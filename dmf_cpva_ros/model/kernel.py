@@ -245,8 +245,14 @@ def store_row(row, t, y, deriv, aux, n, w_max, out_t, out_y, out_a, out_aux):
     return 0
 
 
-@nb.njit(cache=True, error_model='numpy')
-def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P):
+# The integrators allocate nothing: their work vectors are rows of ``work`` (the caller's
+# 2-D array, at least 15 rows by max(state, 3 N, 2 N + 3 Na + 1, aux) columns), so that they
+# compile without numba's reference-counted runtime (_nrt=False).  With it, every inlined
+# call re-bound its ~25 array arguments and paid an atomic incref / decref for each, per
+# step: 15 % of the Verlet kernel's time in NRT_incref / NRT_decref (perf), about 1.6 x
+# its run time in all.
+@nb.njit(cache=True, error_model='numpy', _nrt=False)
+def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P, work):
     """Advance ``y`` in place by ``n_steps`` RK4 steps of ``dt``; store every ``stride``-th
     state (before the step) with its acceleration and aux values.
 
@@ -257,14 +263,14 @@ def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P
     ns = y.shape[0]
     n = J.shape[0]
     na_ = a_c.shape[0]
-    k1 = np.empty(ns)
-    k2 = np.empty(ns)
-    k3 = np.empty(ns)
-    k4 = np.empty(ns)
-    yt = np.empty(ns)
-    aux = np.empty(out_aux.shape[1])
-    aux_d = np.empty(out_aux.shape[1])
-    wk = np.empty(2 * n + 3 * na_ + 1)
+    k1 = work[0, :ns]
+    k2 = work[1, :ns]
+    k3 = work[2, :ns]
+    k4 = work[3, :ns]
+    yt = work[4, :ns]
+    aux = work[5, :out_aux.shape[1]]
+    aux_d = work[6, :out_aux.shape[1]]
+    wk = work[7, :2 * n + 3 * na_ + 1]
     t = t0
     row = 0
     n_rows = out_t.shape[0]
@@ -359,9 +365,9 @@ def swing_kick_drift(y, f, vh, z0, g0, n, na_, i_z, h):
         y[q] = z0[q] + h * f[q]
 
 
-@nb.njit(cache=True, error_model='numpy')
+@nb.njit(cache=True, error_model='numpy', _nrt=False)
 def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P,
-                     B, inv_m0):
+                     B, inv_m0, work):
     """Same contract as :func:`integrate`, with the Stormer-Verlet scheme above."""
     (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
      g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
@@ -369,15 +375,15 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
     n = J.shape[0]
     na_ = a_c.shape[0]
     i_z = 2 * n + 2 * na_
-    f = np.empty(ns)
-    vh = np.empty(ns)
-    z0 = np.empty(ns)
-    g0 = np.empty(ns)
-    d0 = np.empty(n)
-    d1 = np.empty(n)
-    r = np.empty(n)
-    aux = np.empty(out_aux.shape[1])
-    wk = np.empty(2 * n + 3 * na_ + 1)
+    f = work[0, :ns]
+    vh = work[1, :ns]
+    z0 = work[2, :ns]
+    g0 = work[3, :ns]
+    d0 = work[4, :n]
+    d1 = work[5, :n]
+    r = work[6, :n]
+    aux = work[7, :out_aux.shape[1]]
+    wk = work[8, :2 * n + 3 * na_ + 1]
     h = dt
     t = t0
     rhs_a(t, y, f, aux, wk,
@@ -471,10 +477,10 @@ def _block_apply(mat, off, rows, cols, v, out):
         out[r] = acc
 
 
-@nb.njit(cache=True, error_model='numpy')
+@nb.njit(cache=True, error_model='numpy', _nrt=False)
 def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P,
                   inv_m0, c_ptr, c_idx, m_ptr, mats, cy_comp, r_ptr, w_ptr, cmats, lk_i, lk_j,
-                  lk_k, lk_c):
+                  lk_k, lk_c, work):
     """Same contract as :func:`integrate`, with the exponential scheme above.
 
     Component k holds inertias c_idx[c_ptr[k]:c_ptr[k+1]] (m of them); its matrices sit in
@@ -492,24 +498,26 @@ def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_au
     nc = c_ptr.shape[0] - 1
     ncy = e_cyl.shape[0] if e_par[0] > 0.0 and cmats.shape[0] > 1 else 0
     i_z = 2 * n + 2 * na_
-    f = np.empty(ns)
-    g = np.empty(n)
-    gn = np.empty(n)
-    lin = np.empty(n)
-    dq = np.empty(n)
-    dw = np.empty(n)
-    vh = np.empty(ns)
-    z0 = np.empty(ns)
-    g0 = np.empty(ns)
-    dr = np.empty(n)
-    te = np.zeros(n)        # engine part of the remainder acceleration, per inertia
+    f = work[0, :ns]
+    g = work[1, :n]
+    gn = work[2, :n]
+    lin = work[3, :n]
+    dq = work[4, :n]
+    dw = work[5, :n]
+    vh = work[6, :ns]
+    z0 = work[7, :ns]
+    g0 = work[8, :ns]
+    dr = work[9, :n]
+    te = work[10, :n]       # engine part of the remainder acceleration, per inertia
+    for q in range(n):
+        te[q] = 0.0
     mmax = 1
     for k in range(nc):
         mmax = max(mmax, c_ptr[k + 1] - c_ptr[k])
-    v = np.empty(3 * mmax)
-    o = np.empty(2 * mmax)
-    aux = np.empty(out_aux.shape[1])
-    wk = np.empty(2 * n + 3 * na_ + 1)
+    v = work[11, :3 * mmax]
+    o = work[12, :2 * mmax]
+    aux = work[13, :out_aux.shape[1]]
+    wk = work[14, :2 * n + 3 * na_ + 1]
     h = dt
     t = t0
     rhs_a(t, y, f, aux, wk,
