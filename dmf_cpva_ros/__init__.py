@@ -13,3 +13,7 @@ import os as _os
 _os.environ.setdefault('NUMBA_CACHE_DIR', _os.path.join(
     _os.environ.get('XDG_CACHE_HOME') or _os.path.join(_os.path.expanduser('~'), '.cache'),
     'dmf_cpva_ros', 'numba'))
+# The matrices here are tiny (at most ~30 x 30) and the parallel work runs in processes: one
+# BLAS thread per process (OpenBLAS' idle worker threads spun 3 % of a run-up's CPU), where
+# numpy is not imported yet.  An explicit setting wins.
+_os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')

@@ -80,9 +80,13 @@ def cache_dirs(source):
 
 
 def _numba_version():
+    """The installed numba, without importing it (importlib.metadata took 0.2 s here): the
+    path, size and time of its version file."""
     try:
-        from importlib.metadata import version
-        return version('numba')
+        spec = importlib.util.find_spec('numba')
+        path = os.path.join(os.path.dirname(spec.origin), '_version.py')
+        st = os.stat(path)
+        return f'{path}:{st.st_size}:{st.st_mtime_ns}'
     except Exception:            # noqa: BLE001 - any failure: a key that never matches a build
         return 'unknown'
 

@@ -406,6 +406,11 @@ def yaml_problem(err):
     return f'{where}: {problem}'
 
 
+# libyaml's safe loader where PyYAML has it (the same documents, 20 x faster: 14 ms of a
+# 1 s simulation's start-up here), else the pure-Python one
+SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
 def read_raw(path, _seen=()):
     """Read a YAML config, resolving ``base:`` chains; return the merged mapping."""
     path = os.path.abspath(path)
@@ -413,7 +418,7 @@ def read_raw(path, _seen=()):
         raise ConfigError(f'{path}: base chain loops back to itself')
     try:
         with open(path, encoding='utf-8') as fh:
-            raw = yaml.safe_load(fh)
+            raw = yaml.load(fh, Loader=SAFE_LOADER)
     except FileNotFoundError:
         raise ConfigError(f'{path}: config file not found') from None
     except yaml.YAMLError as err:
