@@ -21,6 +21,7 @@ Usage: python scripts/bench_integrator.py [--config C ...] [--profile runup|idle
 """
 import argparse
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -137,10 +138,13 @@ def kernel_rate(cfg, profile, method, repeat):
 
 def ref_key(config_path, profile, rtol):
     """Cache key: the merged YAML of the config (its base chain resolved), the profile, the
-    tolerance and the kernel's source (a changed right-hand side builds a new reference)."""
+    tolerance and the source of the right-hand side's functions (a changed right-hand side
+    builds a new reference; a changed integrator does not)."""
     raw = json.dumps(read_raw(config_path), sort_keys=True, default=str)
-    with open(kernel.__file__, 'rb') as fh:
-        src = hashlib.sha1(fh.read()).hexdigest()
+    src = hashlib.sha1(''.join(
+        inspect.getsource(getattr(kernel, name).py_func)
+        for name in ('profile_ref', 'bouc_wen_rate', 'cyl_torque', 'rhs_a', 'rhs_vector')
+    ).encode()).hexdigest()
     return hashlib.sha1(repr((raw, profile, rtol, src)).encode()).hexdigest()[:12]
 
 
