@@ -128,7 +128,18 @@ PARAMS = (
      "the tested DMF's arc springs at standstill: friction k_h z_u of 0.02-100 N*m"),
     ('car_mu_arc', '-', lambda r: _dmf(r) + ('mu_arc',), 0.02, 0.6, 'car',
      'greased steel coils on the steel guide shell of the tested DMF'),
+    ('car_wrap_angle', 'rad', lambda r: _dmf(r) + ('wrap_angle',), 0.2, 3.0, 'car',
+     'angle an arc spring of the tested DMF lies on its guide (capstan friction '
+     '(1 - exp(-mu_arc theta)) x the spring torque): up to ~170 deg, two springs of about '
+     'half the circumference each'),
 )
+# Tried and not shipped (docs/model.md section 9, structure I): the tested bifilar's swing
+# damping growing with the speed, a row
+#   ('car_bifilar_Ca_speed', 'N*m*s^2/rad^2', lambda r: _absorber('bifilar')(r) + ('Ca_speed',),
+#    1.0e-6, 2.0e-3, 'car', 'damping ratio 3e-4 .. 0.5'), cold start 2e-4.
+# cold-start values of parameters whose key the documented chains do not carry (the term
+# is off in the documented defaults, docs/model.md section 3)
+START = {'car_wrap_angle': 1.0}
 SCOPES = {'all': lambda name: True, 'study': lambda name: name.startswith('study/'),
           'car': lambda name: not name.startswith('study/')}
 NAMES = tuple(p[0] for p in PARAMS)
@@ -195,7 +206,7 @@ def defaults(raws):
                 break
             except (KeyError, IndexError, StopIteration, TypeError):
                 continue
-        vals.setdefault(pname, 1.0)               # excitation_gain: schema default 1
+        vals.setdefault(pname, START.get(pname, 1.0))   # excitation_gain: schema default 1
     return vals
 
 
@@ -420,13 +431,22 @@ def ablation_overrides(raws, values):
         p['mu_arc'] = 0.0
 
     def no_speed(raw):
+        # the centrifugal part frozen at 2000 rpm (m_arc = 0); the spring-force part, if any,
+        # keeps its mu_arc
         p = raw['couplings'][_dmf(raw)[1]]
         full_p = dict(A=p['A'], b=p['b'], g=p['g'], n=p['n'], k_h=p['k_h'],
                       mu_arc=p.get('mu_arc', 0.0), m_arc=p.get('m_arc', 0.0),
                       r_arc=p.get('r_arc', 0.0))
         t_f = friction_torque(full_p, 2000.0 * RPM_TO_RAD_S)
         p['k_h'] = t_f / saturation(full_p)
-        p['mu_arc'] = 0.0
+        p['m_arc'] = 0.0
+
+    def no_torque(raw):
+        raw['couplings'][_dmf(raw)[1]]['wrap_angle'] = 0.0
+
+    def no_speed_damping(raw):
+        for a in raw.get('absorbers') or []:
+            a['Ca_speed'] = 0.0
 
     def no_inertia(raw):
         for a in raw.get('absorbers') or []:
@@ -436,6 +456,11 @@ def ablation_overrides(raws, values):
     out.append(('speed dependence removed (friction fixed at its 2000 rpm value)',
                 modified(no_speed)))
     out.append(('pendulum inertia removed (I = 0)', modified(no_inertia)))
+    if any(r['couplings'][_dmf(r)[1]].get('wrap_angle', 0.0) > 0 for r in full.values()):
+        out.append(('spring-force friction removed (wrap_angle = 0)', modified(no_torque)))
+    if any(a.get('Ca_speed', 0.0) > 0 for r in full.values() for a in r.get('absorbers') or []):
+        out.append(('speed-proportional swing damping removed (Ca_speed = 0)',
+                    modified(no_speed_damping)))
     return out
 
 

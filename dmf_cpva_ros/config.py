@@ -141,6 +141,9 @@ DMF_SCHEMA = {
                       'dependent hysteresis: T_f = mu_arc m_arc r_arc^2 Omega_primary^2)', 0.0),
     'm_arc': _nonneg('kg', 'total mass of the arc springs', 0.0),
     'r_arc': _nonneg('m', 'radius of the arc-spring centre line', 0.0),
+    'wrap_angle': Field('rad', lo=0.0, hi=2.0 * math.pi, default=0.0,
+                        doc='angle the arc springs span on their guide: friction '
+                        '(1 - exp(-mu_arc wrap_angle)) |spring torque| (0: none)'),
     'A': _pos('-', 'Bouc-Wen A'),
     'b': _nonneg('1/rad^n', 'Bouc-Wen beta'),
     'g': Field('1/rad^n', doc='Bouc-Wen gamma (b + g > 0)'),
@@ -154,6 +157,8 @@ ABSORBER_SCHEMA = {
     'm': _pos('kg', 'total pendulum mass'),
     'I': _nonneg('kg*m^2', 'pendulum moment of inertia about its centre of mass'),
     'Ca': _nonneg('N*m*s/rad', 'viscous swing damping'),
+    'Ca_speed': _nonneg('N*m*s^2/rad^2', 'swing damping growing with the carrier speed: '
+                        'Ca + Ca_speed |Omega| (constant damping ratio; 0: none)', 0.0),
     'plate_radius': _pos('m', 'largest allowed R + l on the carrier plate', 0.154),
     'min_radius': _nonneg('m', 'smallest allowed R + l', 0.0),
     'target_order': Field('-', lo=0.0, lo_open=True, default=None, doc='order to tune to'),
@@ -269,6 +274,7 @@ class Absorber:
     I: float
     Ca: float
     body_turns: bool    # True: the body turns with the swing (simple pendulum, s = 1)
+    Ca_speed: float = 0.0   # swing damping Ca + Ca_speed |Omega_carrier|
 
     @property
     def tuning_order(self):
@@ -597,7 +603,7 @@ def _build_absorber(item, key_path, names):
                           f'expected {p["min_radius"]:g} m <= R + l <= {p["plate_radius"]:g} m')
     body_turns = kind == 'simple' and p['include_body_inertia']
     absorber = Absorber(carrier=carrier, kind=kind, R=p['R'], l=p['l'], m=p['m'], I=p['I'],
-                        Ca=p['Ca'], body_turns=body_turns)
+                        Ca=p['Ca'], body_turns=body_turns, Ca_speed=p['Ca_speed'])
     target = p['target_order']
     if target is not None:
         n = absorber.tuning_order

@@ -47,6 +47,11 @@ def edit(raw, path, value):
     (('engine', 'bore'), -0.07, r'engine\.bore: -0\.07 m is out of range'),
     (('solver', 'output_rate'), 0, r'solver\.output_rate: 0\.0 Hz is out of range'),
     (('profiles', 'runup', 'ramp_time'), -17, r'profiles\.runup\.ramp_time: -17\.0 s'),
+    (('couplings', 7, 'wrap_angle'), -0.5,
+     r'couplings\[7\]\.wrap_angle: -0\.5 rad is out of range; expected >= 0 rad and <= 6\.28'),
+    (('couplings', 7, 'wrap_angle'), 7.0, r'couplings\[7\]\.wrap_angle: 7\.0 rad is out of range'),
+    (('absorbers', 0, 'Ca_speed'), -1e-4,
+     r'absorbers\[0\]\.Ca_speed: -0\.0001 N\*m\*s\^2/rad\^2 is out of range'),
 ])
 def test_out_of_range_values_name_key_unit_and_range(path, value, match):
     with pytest.raises(ConfigError, match=match):

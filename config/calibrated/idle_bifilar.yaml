@@ -1,5 +1,5 @@
-# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 51 evaluations, rms 1.244 tolerances at the fit points
-# fitted values: dmf_K1 = 130.405, dmf_K_centrifugal = 0.039387, dmf_k_h = 312.406, dmf_c = 1.39844, bifilar_Ca = 0.0338321, simple_Ca = 3.67539, input_K = 8403.71, input_c = 18.2268, sim_gain = 0.686878, car_k_h = 2.01469, car_mu_arc = 0.212461
+# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 52 evaluations, rms 1.216 tolerances at the fit points
+# fitted values: dmf_K1 = 128.236, dmf_K_centrifugal = 0.0377927, dmf_k_h = 341.857, dmf_c = 1.28284, bifilar_Ca = 0.0332449, simple_Ca = 4.19994, input_K = 10180, input_c = 19.5024, sim_gain = 0.68235, car_k_h = 1.94427, car_mu_arc = 0.176777, car_wrap_angle = 1.69948
 name: idle_bifilar_calibrated
 description: 10-DOF idle chain (clutch open, neutral), DMF only
 roles: {engine: primary, gearbox: input_shaft}
@@ -45,22 +45,23 @@ couplings:
   c: 16.0
 - type: dmf
   between: [primary, secondary]
-  K1: 130.40482863421036
+  K1: 128.23624122329272
   K2: 0.0
-  K_centrifugal: 0.03938696736834199
-  c: 1.398443475394386
-  k_h: 2.014687648849581
-  mu_arc: 0.21246084073078758
+  K_centrifugal: 0.03779266057388983
+  c: 1.2828433407478148
+  k_h: 1.9442744274198476
+  mu_arc: 0.176777465941289
   m_arc: 0.6
   r_arc: 0.1
   A: 1.0
   b: 25.0
   g: 25.0
   n: 1.0
+  wrap_angle: 1.69947915079059
 - type: shaft
   between: [secondary, input_shaft]
-  K: 8403.711912135957
-  c: 18.22681723575317
+  K: 10179.993254477302
+  c: 19.502378721112454
 engine:
   cylinders: [cyl1, cyl2, cyl3, cyl4]
   firing_order: [1, 3, 4, 2]
@@ -83,5 +84,5 @@ profiles:
   runup: {start_rpm: 1000.0, end_rpm: 3500.0, ramp_time: 17.0, settle: 1.0}
   steady: {rpm: 2000.0, duration: 3.0, settle: 2.0}
 absorbers:
-- {type: bifilar, at: secondary, R: 0.112, l: 0.028, m: 1.2, I: 0.00045, Ca: 0.0338320702417262,
+- {type: bifilar, at: secondary, R: 0.112, l: 0.028, m: 1.2, I: 0.00045, Ca: 0.033244916839994594,
   plate_radius: 0.154, min_radius: 0.132, target_order: 2.0}

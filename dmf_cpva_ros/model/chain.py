@@ -68,9 +68,28 @@ def hysteresis_speed_coefficient(p):
     return p.get('mu_arc', 0.0) * p.get('m_arc', 0.0) * p.get('r_arc', 0.0) ** 2 / saturation(p)
 
 
-def friction_torque(p, omega):
-    """Saturated hysteresis (friction) torque [N*m] of the DMF at primary speed omega."""
-    return (p['k_h'] + hysteresis_speed_coefficient(p) * omega ** 2) * saturation(p)
+def torque_friction_ratio(p):
+    """Friction torque per unit spring torque (docs/model.md section 3): an arc spring
+    compressed by the force F lies on its guide of radius r like a belt on a drum, pressed
+    on it by F / r per unit length; Coulomb friction mu_arc along the wrap angle theta lets
+    the force fall as F exp(-mu_arc s / r) (the capstan equation), so the springs carry
+    (1 - exp(-mu_arc theta)) of the spring torque as friction.  0 without ``wrap_angle``."""
+    theta = p.get('wrap_angle', 0.0)
+    if theta <= 0.0:
+        return 0.0
+    return 1.0 - math.exp(-p.get('mu_arc', 0.0) * theta)
+
+
+def hysteresis_torque_coefficient(p):
+    """k_t [1/rad] of k_h += k_t |T_spring|: the torque ratio carried by z_u."""
+    return torque_friction_ratio(p) / saturation(p)
+
+
+def friction_torque(p, omega, spring_torque=0.0):
+    """Saturated hysteresis (friction) torque [N*m] of the DMF at primary speed omega and
+    spring torque ``spring_torque`` [N*m]."""
+    return ((p['k_h'] + hysteresis_speed_coefficient(p) * omega ** 2) * saturation(p)
+            + torque_friction_ratio(p) * abs(spring_torque))
 
 
 def profile_table(config, kind, rpm=None, duration=None):
@@ -129,11 +148,12 @@ class Model:
                 'A', 'b', 'g', 'n')
         d_i = np.array([c.i for c in self.dmfs], dtype=np.int64)
         d_j = np.array([c.j for c in self.dmfs], dtype=np.int64)
-        d_p = np.array([[c.params[k] for k in keys] + [hysteresis_speed_coefficient(c.params)]
-                        for c in self.dmfs], dtype=float).reshape(self.nd, len(keys) + 1)
+        d_p = np.array([[c.params[k] for k in keys] + [hysteresis_speed_coefficient(c.params),
+                                                       hysteresis_torque_coefficient(c.params)]
+                        for c in self.dmfs], dtype=float).reshape(self.nd, len(keys) + 2)
         a_c = np.array([a.carrier for a in cfg.absorbers], dtype=np.int64)
-        a_p = np.array([[a.m, a.R, a.l, a.I, a.Ca, 1.0 if a.body_turns else 0.0]
-                        for a in cfg.absorbers], dtype=float).reshape(self.na, 6)
+        a_p = np.array([[a.m, a.R, a.l, a.I, a.Ca, 1.0 if a.body_turns else 0.0, a.Ca_speed]
+                        for a in cfg.absorbers], dtype=float).reshape(self.na, 7)
         e_par = np.zeros(6)
         g_par = np.zeros(9)
         if self.excitation is not None:

@@ -14,14 +14,15 @@ M11 = J_c + I + m (R^2 + l^2 + 2 R l cos phi),
 M12 = m (l^2 + R l cos phi) + s I, M22 = m l^2 + s I::
 
     M11 a'' + M12 phi'' = T_c + m R l sin phi (2 a' phi' + phi'^2)
-    M12 a'' + M22 phi'' = -m R l a'^2 sin phi - Ca phi'
+    M12 a'' + M22 phi'' = -m R l a'^2 sin phi - (Ca + Ca_speed |a'|) phi'
 
 solved in closed form by eliminating phi'' (any number of absorbers per carrier).  DMF coupling
 between primary i and secondary j, x = q_i - q_j::
 
     T_dmf = K(Omega_i) x [two-stage, stops] + k_h(Omega_i) z + c x'
     z'    = A x' - b |x'| |z|^(n-1) z - g x' |z|^n
-    k_h(Omega) = k_h + k_h2 Omega^2   (arc-spring friction on the guide, docs/model.md)
+    k_h(Omega) = k_h + k_h2 Omega^2 + k_t |spring|   (arc-spring friction on the guide:
+                 centrifugal and spring-force normal load, docs/model.md section 3)
 
 The ``P`` tuple is built by :func:`dmf_cpva_ros.model.chain.Model.params`.
 """
@@ -160,7 +161,7 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
         wk[a] -= tq
         wk[b] += tq
 
-    # DMF couplings: K1,K2,knee,Kc,stop,Kstop,c,kh,A,b,g,n,kh2
+    # DMF couplings: K1,K2,knee,Kc,stop,Kstop,c,kh,A,b,g,n,kh2,kt
     for k in range(nd):
         a = d_i[k]
         b = d_j[k]
@@ -179,7 +180,12 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
             spring += sg_x * d_p[k, 5] * (ax - d_p[k, 4])
         z = y[i_z + k]
         dy[i_z + k] = bouc_wen_rate(xd, z, d_p[k, 8], d_p[k, 9], d_p[k, 10], d_p[k, 11])
-        tq = spring + (d_p[k, 7] + d_p[k, 12] * wa * wa) * z + d_p[k, 6] * xd
+        kh = d_p[k, 7] + d_p[k, 12] * wa * wa
+        if d_p[k, 13] != 0.0:
+            # arc springs pressed on the guide by their own spring force (capstan):
+            # friction (1 - exp(-mu_arc wrap_angle)) |spring|, carried by z / z_u
+            kh += d_p[k, 13] * abs(spring)
+        tq = spring + kh * z + d_p[k, 6] * xd
         aux[N_AUX_FIXED + k] = tq
         wk[a] -= tq
         wk[b] += tq
@@ -207,6 +213,8 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
         cp = math.cos(phi)
         sp = math.sin(phi)
         wc = y[n + c]
+        if a_p[k, 6] != 0.0:
+            ca += a_p[k, 6] * abs(wc)       # damping ratio independent of the speed
         mrl = m * R * l
         M11 = I + m * (R * R + l * l + 2.0 * R * l * cp)
         M12 = m * (l * l + R * l * cp) + s * I

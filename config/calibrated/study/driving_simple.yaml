@@ -1,5 +1,5 @@
-# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 51 evaluations, rms 1.244 tolerances at the fit points
-# fitted values: dmf_K1 = 130.405, dmf_K_centrifugal = 0.039387, dmf_k_h = 312.406, dmf_c = 1.39844, bifilar_Ca = 0.0338321, simple_Ca = 3.67539, input_K = 8403.71, input_c = 18.2268, sim_gain = 0.686878, car_k_h = 2.01469, car_mu_arc = 0.212461
+# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 52 evaluations, rms 1.216 tolerances at the fit points
+# fitted values: dmf_K1 = 128.236, dmf_K_centrifugal = 0.0377927, dmf_k_h = 341.857, dmf_c = 1.28284, bifilar_Ca = 0.0332449, simple_Ca = 4.19994, input_K = 10180, input_c = 19.5024, sim_gain = 0.68235, car_k_h = 1.94427, car_mu_arc = 0.176777, car_wrap_angle = 1.69948
 name: study_driving_simple_calibrated
 description: 11-DOF driving chain (gear engaged), DMF only
 roles: {engine: primary, gearbox: input_shaft}
@@ -46,11 +46,11 @@ couplings:
   c: 16.0
 - type: dmf
   between: [primary, secondary]
-  K1: 130.40482863421036
+  K1: 128.23624122329272
   K2: 0.0
-  K_centrifugal: 0.03938696736834199
-  c: 1.398443475394386
-  k_h: 312.4056837687704
+  K_centrifugal: 0.03779266057388983
+  c: 1.2828433407478148
+  k_h: 341.8570271144684
   mu_arc: 0.0
   m_arc: 0.6
   r_arc: 0.1
@@ -60,8 +60,8 @@ couplings:
   n: 1.0
 - type: shaft
   between: [secondary, input_shaft]
-  K: 8403.711912135957
-  c: 18.22681723575317
+  K: 10179.993254477302
+  c: 19.502378721112454
 - type: shaft
   between: [input_shaft, vehicle]
   K: 200.0
@@ -80,7 +80,7 @@ engine:
   imep_max: 2.5e6
   cycle: {model: parametric, p_intake: 1.0e5, kappa: 1.32, combustion_start_deg: -10.0,
     combustion_duration_deg: 60.0, wiebe_a: 5.0, wiebe_m: 2.0, max_order: 12}
-  excitation_gain: 0.6868777938413821
+  excitation_gain: 0.6823497204852902
 governor: {inertia: primary, kp: 2.0, ki: 10.0, tau: 0.1}
 loads:
 - {at: vehicle, T0: 40.0, c1: 0.0, c2: 0.0002}
@@ -90,5 +90,5 @@ profiles:
   runup: {start_rpm: 1000.0, end_rpm: 3500.0, ramp_time: 17.0, settle: 1.0}
   steady: {rpm: 2000.0, duration: 3.0, settle: 2.0}
 absorbers:
-- {type: simple, at: secondary, R: 0.112, l: 0.028, m: 0.4, I: 0.00015, Ca: 3.675386152926919,
+- {type: simple, at: secondary, R: 0.112, l: 0.028, m: 0.4, I: 0.00015, Ca: 4.199936841423503,
   plate_radius: 0.154, min_radius: 0.132, include_body_inertia: false, target_order: 2.0}
