@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 17850000000
+    nanoseconds: 17900000000
   starting_time:
-    nanoseconds_since_epoch: 108000000
+    nanoseconds_since_epoch: 58000000
   message_count: 1077
   topics_with_message_count:
   - topic_metadata:
@@ -80,9 +80,9 @@ rosbag2_bagfile_information:
   files:
   - path: runup_bifilar_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 108000000
+      nanoseconds_since_epoch: 58000000
     duration:
-      nanoseconds: 17850000000
+      nanoseconds: 17900000000
     message_count: 1077
   custom_data:
     recorder: dmf_cpva_ros bag_recorder
