@@ -223,12 +223,39 @@ def cases(t4_rpm=T4_FIT_RPM, test_rpm=FIT_RPM):
     return out
 
 
+RUNUP_TORQUE = False    # True: driving test points carry the run-up's drive torque (structure K)
+
+
+def runup_torque(cfg):
+    """Mean torque [N*m] through the DMF in the vehicle test's run-up beyond the road load:
+    the inertias behind the DMF (secondary side, driveline, vehicle, absorbers on them)
+    accelerated at the run-up's rate (profiles.runup: end - start speed over ramp_time)."""
+    from .units import RPM_TO_RAD_S
+    p = cfg.profiles['runup']
+    rate = (p['end_rpm'] - p['start_rpm']) * RPM_TO_RAD_S / p['ramp_time']
+    j0 = next(c.j for c in cfg.couplings if c.kind == 'dmf')
+    j_down = sum(x.J for k, x in enumerate(cfg.inertias) if k >= j0)
+    j_down += sum(a.I + a.m * (a.R + a.l) ** 2 for a in cfg.absorbers if a.carrier >= j0)
+    return j_down * rate
+
+
+def as_runup(raw, cfg):
+    """A copy of a driving test chain whose first road load carries :func:`runup_torque` too,
+    so that a steady run sees the drive torque of the run-up (docs/model.md section 9)."""
+    out = copy.deepcopy(raw)
+    out['loads'][0]['T0'] = float(out['loads'][0].get('T0', 0.0)) + runup_torque(cfg)
+    return out
+
+
 def _run_case(args):
-    """Worker: (raw, name, rpm) -> (J8 overall, J8 2nd, J10 overall, J10 2nd)."""
+    """Worker: (raw, name, rpm) -> (J8 overall, J8 2nd, J10 overall, J10 2nd).  The driving
+    test chains run steady with the run-up's drive torque (:func:`as_runup`)."""
     from .study import steady_point
     raw, name, rpm = args
     try:
         cfg = build_config(raw, name)
+        if RUNUP_TORQUE and name in ('driving_dmf', 'driving_bifilar') and raw.get('loads'):
+            cfg = build_config(as_runup(raw, cfg), name)
         return tuple(float(v) for v in steady_point(cfg, rpm, duration=DURATION,
                                                     settle=SETTLE))
     except Exception as err:  # noqa: BLE001 - a diverging trial point is reported, not fatal

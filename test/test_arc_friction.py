@@ -106,3 +106,28 @@ def test_bifilar_speed_damping_equals_a_viscous_damping_at_that_speed():
     M12 = a.m * (a.l ** 2 + a.R * a.l * math.cos(0.2))
     M22 = a.m * a.l ** 2
     assert M22 * dphi + M12 * dacc == pytest.approx(-cs * abs(omega) * 15.0, rel=1e-9)
+
+
+def test_runup_torque_is_the_drive_torque_of_a_real_runup():
+    """calibration.as_runup: a steady run with the run-up's acceleration torque added to the
+    road load transmits through the DMF the mean torque of the simulated run-up at that
+    speed (the inertias behind the DMF accelerated at the ramp rate)."""
+    from dmf_cpva_ros import calibration as cal
+    from dmf_cpva_ros.model.chain import simulate
+    raw = read_raw(config_path('calibrated/driving_dmf.yaml'))
+    cfg = build_config(raw, 'driving_dmf')
+    assert cal.runup_torque(cfg) > 10.0                 # the car's inertia dominates
+    run = simulate(cfg, 'runup')
+    rpm_run = run.w[:, cfg.inertias.index(next(x for x in cfg.inertias
+                                                   if x.name == 'primary'))] * 30 / math.pi
+    steady_cfg = build_config(cal.as_runup(raw, cfg), 'driving_dmf')
+    plain = build_config(raw, 'driving_dmf')
+    for rpm in (1500.0, 2500.0):
+        k = int(np.argmin(np.abs(rpm_run - rpm)))
+        ramp = run.t_dmf[k - 400:k + 400, 0].mean()        # +-0.1 s around that speed
+        out = {}
+        for label, c in (('runup', steady_cfg), ('plain', plain)):
+            r = simulate(c, 'steady', rpm=rpm, duration=2.0)
+            out[label] = r.t_dmf[len(r.t) // 2:, 0].mean()
+        assert out['runup'] == pytest.approx(ramp, rel=0.06)
+        assert abs(out['plain'] - ramp) > 0.2 * ramp       # road load alone is far off
