@@ -306,13 +306,9 @@ PUSH = aot.Entry('dmf_cpva_ros.tracking_kernel', 'push',
 
 
 def warm_kernel():
-    """Load (on a fresh machine: build) the compiled push for the argument types every
-    tracker passes, on an empty batch."""
-    z, zi = np.zeros(0), np.zeros(0, dtype=np.int64)
-    PUSH(z, z, z, zi, np.zeros((3, 7)), np.zeros(7, dtype=np.int64),
-         np.zeros(4, dtype=np.int64), np.zeros(2), np.zeros((3, 8)), np.zeros(8, dtype=np.int64),
-         np.zeros((1, 8), dtype=complex), np.zeros(1, dtype=complex), np.ones(1),
-         np.zeros(15))
+    """Load (on a fresh machine: build) the compiled push, by one sample through a throwaway
+    tracker: the argument types are a tracker's own, never a list kept beside them."""
+    StreamingTracker().push(np.zeros(1), np.zeros(1))
 
 
 class StreamingTracker:

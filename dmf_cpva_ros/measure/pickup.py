@@ -156,7 +156,8 @@ def _edge_kernel(t, theta, omega, angles, clock_hz):
     return 0, times, tooth, speed, w_min, ordered
 
 
-_COMPILED = {}
+_COMPILED = {}    # fn -> its aot.Entry
+_JIT = {}         # fn -> its numba dispatcher (the fallback)
 
 
 def _jit(fn):
@@ -175,10 +176,9 @@ def _jit(fn):
 
 def _numba_jit(fn):
     import numba
-    key = ('jit', fn)
-    if key not in _COMPILED:
-        _COMPILED[key] = numba.njit(cache=True, nogil=True, error_model='numpy')(fn)
-    return _COMPILED[key]
+    if fn not in _JIT:
+        _JIT[fn] = numba.njit(cache=True, nogil=True, error_model='numpy')(fn)
+    return _JIT[fn]
 
 
 _EDGE_ERRORS = {
