@@ -33,7 +33,8 @@ PARAMETERS = {
     'start_offset': (0.0, 'seconds of the bag to skip at the start', (0.0, 1.0e9), True),
     'clock': (False, 'publish /clock (100 Hz) from the bag time line instead of replaying the '
                      'recorded /clock', None, True),
-    'wait_for': (0, 'subscribers to wait for on every replayed topic before starting',
+    'wait_for': (0, 'subscribers to wait for on every replayed topic (and /clock with '
+                    'clock:=true) before starting',
                  (0, 100), True),
     'wait_timeout': (120.0, 'how long to wait for them [s]; then exit with an error',
                      (0.0, 3600.0), True),
@@ -147,10 +148,13 @@ class BagPlayer(ParamNode):
         n = self.param('wait_for')
         if not n:
             return
+        pubs = dict(self.pubs)
+        if self.pub_clock is not None:      # its own /clock goes out too: not into the void
+            pubs[tp.CLOCK] = self.pub_clock
         self.get_logger().info(f'waiting for {n} subscriber(s) on every replayed topic ...')
         deadline = time.monotonic() + self.param('wait_timeout')
         while rclpy.ok():
-            short = [t for t, p in self.pubs.items() if p.get_subscription_count() < n]
+            short = [t for t, p in pubs.items() if p.get_subscription_count() < n]
             if not short:
                 return
             if time.monotonic() > deadline:
