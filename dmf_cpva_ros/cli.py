@@ -364,7 +364,7 @@ def build_parser():
     s.add_argument('--rpm', type=float, help='steady speed [rpm]')
     s.add_argument('--duration', type=float, help='simulated time [s]')
     s.add_argument('--out', required=True, help='output .npz')
-    s.add_argument('--method', choices=('exp', 'verlet', 'rk4'),
+    s.add_argument('--method', choices=('etd4', 'rk4', 'exp', 'verlet'),
                    help='integrator (default: solver.method of the config)')
     s.set_defaults(func=_cmd_simulate)
     s = sub.add_parser('modal', help='natural frequencies of the linearised chain [Hz]')

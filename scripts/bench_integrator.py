@@ -5,7 +5,7 @@ reference, all in one run.
 - Anchor: a plain compiled (numba) RK4 on an 11-DOF linear chain (the driving chain's inertias
   and shafts, the DMF as a linear spring) excited by four cylinders, each a Fourier series of
   orders 0.5 .. 12 of its crank angle, at a 50 us step; written here, not using the package.
-- Kernel: ``Model.run`` of the 18 s run-up (1000 -> 3500 rpm) with each scheme (exp, verlet),
+- Kernel: ``Model.run`` of the 18 s run-up (1000 -> 3500 rpm) with each scheme (--methods),
   integration wall time only, best of ``--repeat``; the ratio to the anchor's simulated seconds
   per wall second.
 - CLI: ``dmf-cpva simulate CONFIG --profile runup`` as a process (wall, with start-up and the
@@ -139,8 +139,10 @@ def kernel_rate(cfg, profile, method, repeat):
 def ref_key(config_path, profile, rtol):
     """Cache key: the merged YAML of the config (its base chain resolved), the profile, the
     tolerance and the source of the right-hand side's functions (a changed right-hand side
-    builds a new reference; a changed integrator does not)."""
-    raw = json.dumps(read_raw(config_path), sort_keys=True, default=str)
+    builds a new reference; a changed integrator or solver section does not)."""
+    raw = read_raw(config_path)
+    raw.pop('solver', None)                  # the reference does not use it
+    raw = json.dumps(raw, sort_keys=True, default=str)
     src = hashlib.sha1(''.join(
         inspect.getsource(getattr(kernel, name).py_func)
         for name in ('profile_ref', 'bouc_wen_rate', 'cyl_torque', 'rhs_a', 'rhs_vector')
@@ -234,7 +236,7 @@ def main():
     ap.add_argument('--profile', default='runup', choices=('runup', 'idle'))
     ap.add_argument('--ref-rtol', type=float, default=1e-9, help='DOP853 reference tolerance')
     ap.add_argument('--ref-dir', default=os.path.join(ROOT, 'out', 'bench_integrator'))
-    ap.add_argument('--methods', default='exp,verlet')
+    ap.add_argument('--methods', default='etd4,rk4')
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--no-accuracy', action='store_true', help='timings only')
     args = ap.parse_args()

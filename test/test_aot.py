@@ -111,7 +111,7 @@ def test_failed_build_falls_back_to_jit_once(tmp_path):
     assert off.stdout.splitlines()[-1] == 'numba imported: True'
 
 
-@pytest.mark.parametrize('method', ['verlet', 'exp'])
+@pytest.mark.parametrize('method', ['verlet', 'etd4'])
 def test_built_model_kernel_is_the_jit_bit_for_bit(method, monkeypatch):
     cfg = load_config(config_path('driving_bifilar.yaml'))
     results = []

@@ -116,7 +116,7 @@ def crank_like_chain(torques=()):
         'couplings': [{'type': 'shaft', 'between': ['a', 'b'], 'K': 1.5e5, 'c': 3.0},
                       {'type': 'shaft', 'between': ['b', 'c'], 'K': 3.0e5, 'c': 6.0},
                       {'type': 'shaft', 'between': ['c', 'd'], 'K': 8.0e5, 'c': 16.0}],
-        'torques': list(torques)})
+        'torques': list(torques), 'solver': {'dt_max': 1.0e-4}})
 
 
 def free_response(cfg, dt, method, t_end=0.02):
@@ -130,15 +130,16 @@ def free_response(cfg, dt, method, t_end=0.02):
     return model, x0, res
 
 
-def test_exp_is_exact_for_the_linear_shaft_chain_at_five_times_the_explicit_limit():
-    """Free vibration of a stiff damped chain: the exp scheme's states equal the closed form
-    x(t) = expm(t L) x0 (scipy's expm, independent of the package's) to 1e-8, at a step five
-    times Verlet's stability limit, where Verlet diverges."""
+@pytest.mark.parametrize('method', ['exp', 'etd4'])
+def test_exp_is_exact_for_the_linear_shaft_chain_at_five_times_the_explicit_limit(method):
+    """Free vibration of a stiff damped chain: the exponential schemes' states equal the
+    closed form x(t) = expm(t L) x0 (scipy's expm, independent of the package's) to 1e-8, at
+    a step five times Verlet's stability limit, where Verlet diverges."""
     from scipy.linalg import expm
     cfg = crank_like_chain()
     probe = Model(cfg)
     dt = 5.0 * probe.stable_step('verlet')
-    model, x0, res = free_response(cfg, dt, 'exp')
+    model, x0, res = free_response(cfg, dt, method)
     n = model.n
     M, K, C = model.linear_matrices()
     L = np.block([[np.zeros((n, n)), np.eye(n)],
@@ -182,14 +183,68 @@ def test_exp_forced_response_against_the_frequency_response():
     assert errs[0] < 1e-2 and errs[1] < 2e-3 and errs[1] < errs[0] / 8
 
 
+def test_etd4_forced_response_is_fourth_order():
+    """The 400 Hz torque on the stiff chain (4 kHz shaft mode): etd4's steady acceleration
+    amplitudes against the closed-form frequency response, within 0.2 % of the largest at 16
+    steps per period of the torque (156 us, beyond RK4's stability limit), and at least 16
+    times closer at half that step (fourth order; the second-order exp scheme is 45 % off on
+    the forced inertia at 16 steps)."""
+    f = 400.0
+    cfg = crank_like_chain([{'at': 'b', 'amplitude': 50.0, 'frequency': f}])
+    model = Model(cfg)
+    M, K, C = model.linear_matrices()
+    om = 2 * np.pi * f
+    X = np.linalg.solve(K - om ** 2 * M + 1j * om * C, np.array([0, 50.0, 0, 0]))
+    exact = om ** 2 * np.abs(X)
+    model.set_profile(np.array([0.0, 1.0]), np.zeros(2))
+    errs = []
+    for dt in (1.0 / (16 * f), 1.0 / (32 * f)):
+        model.reset(0.0)
+        res = model.run(1.0, dt=dt, method='etd4', output_rate=1.0 / dt)
+        last = int(round(0.5 / dt))         # the last 0.5 s: 200 whole periods
+        t = res.t[-last:]
+        amp = np.array([2 * abs(np.mean(res.a[-last:, k] * np.exp(-1j * om * t)))
+                        for k in range(4)])
+        errs.append(np.max(np.abs(amp - exact)) / exact.max())
+    assert 1.0 / (16 * f) > model.stable_step('rk4')
+    assert errs[0] < 2e-3 and errs[1] < errs[0] / 16, errs
+
+
+def test_etd4_default_step_agrees_with_rk4_on_the_bifilar_chain():
+    """The full nonlinear chain (DMF + Bouc-Wen + bifilar + engine + governor) at 3000 rpm:
+    etd4 at its default step (250 us, one step per output sample) against RK4 at a sixth of
+    its stability limit: the 2nd-order amplitude of every inertia's acceleration within
+    0.5 %, the whole signals within 2 % of their range."""
+    from dmf_cpva_ros.model.analysis import order_amplitude
+    cfg = load_config(config_path('driving_bifilar.yaml'))
+    omega = 3000 * np.pi / 30
+    runs = []
+    for method, dt in (('etd4', None), ('rk4', 1.0e-5)):
+        model = Model(cfg)
+        model.set_profile(np.array([0.0, 1.0]), np.full(2, omega))
+        model.reset(omega)
+        if method == 'etd4':
+            assert model.default_dt('etd4') == pytest.approx(2.5e-4)
+        runs.append(model.run(2.0, dt=dt, method=method))
+    eng = runs[1].channel('crank_front')
+    for ch in ('cyl1', 'primary', 'secondary', 'input_shaft'):
+        k = runs[0].channel(ch)
+        a, b = runs[0].a[-2000:, k], runs[1].a[-2000:, k]
+        assert np.max(np.abs(a - b)) < 2e-2 * np.ptp(b), ch
+        q = runs[1].q[-2000:, eng]
+        a2, b2 = order_amplitude(q, a, 2.0), order_amplitude(q, b, 2.0)
+        assert abs(a2 - b2) < 5e-3 * b2, (ch, a2, b2)
+
+
 @pytest.mark.parametrize('cubic', [False, True])
-def test_exp_default_step_agrees_with_rk4_on_the_bifilar_chain(cubic):
+def test_exp_agrees_with_rk4_on_the_bifilar_chain(cubic):
     """The full nonlinear chain (DMF + Bouc-Wen + bifilar + engine + governor) at 2000 rpm:
-    exp at its default step against RK4 at a tenth of its stability limit."""
+    exp at 83 us (16 steps per period of the 12th order at 3750 rpm) against RK4 at a tenth
+    of its stability limit."""
     cfg = load_config(config_path('driving_bifilar.yaml'))
     omega = 2000 * np.pi / 30
     runs = []
-    for method, dt in (('exp', None), ('rk4', 1.0e-5)):
+    for method, dt in (('exp', 1.0 / 12000), ('rk4', 1.0e-5)):
         model = Model(cfg)
         model.engine_cubic = cubic
         model.set_profile(np.array([0.0, 1.0]), np.full(2, omega))

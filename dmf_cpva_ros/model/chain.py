@@ -1,8 +1,8 @@
 """The chain model: a validated config assembled into arrays for the compiled kernel,
 initial conditions, chunked integration and the result object.
 
-Contract of :meth:`Model.run`: integrate from ``t0`` for ``duration`` seconds with a fixed RK4
-step ``dt`` (chosen from the fastest linear mode unless given), store the state every
+Contract of :meth:`Model.run`: integrate from ``t0`` for ``duration`` seconds with a fixed
+step ``dt`` (chosen per method, :meth:`Model.default_dt`, unless given), store the state every
 ``1 / output_rate`` seconds, and raise :class:`SolverError` on a non-finite state or a runaway
 speed, naming the time.  The model is stateful only through :attr:`Model.state` so that a live
 node can integrate chunk after chunk.
@@ -19,8 +19,9 @@ from .. import aot
 from .engine import Excitation
 
 EMPTY_I = np.zeros(0, dtype=np.int64)
-METHODS = ('exp', 'verlet', 'rk4')
+METHODS = ('etd4', 'exp', 'verlet', 'rk4')
 EXP_POINTS = 16.0   # exp scheme: steps per period of the highest tracked frequency
+ETD4_POINTS = 4.0   # etd4 scheme: the same, fourth order
 N_AUX_FIXED = 2     # = kernel.N_AUX_FIXED: aux[0] IMEP, aux[1] reference speed, then T_dmf
 
 # The integrators of kernel.py, ahead-of-time compiled on first use (dmf_cpva_ros/aot.py): a
@@ -29,8 +30,8 @@ _KERNEL_SOURCES = (os.path.join(os.path.dirname(os.path.abspath(__file__)), 'ker
 KERNELS = {method: aot.Entry('dmf_cpva_ros.model.kernel', name, _KERNEL_SOURCES,
                              'Tuple((int64, float64))',
                              flags={'error_model': 'numpy', 'nrt': False})
-           for method, name in (('exp', 'integrate_exp'), ('verlet', 'integrate_verlet'),
-                                ('rk4', 'integrate'))}
+           for method, name in (('etd4', 'integrate_etd4'), ('exp', 'integrate_exp'),
+                                ('verlet', 'integrate_verlet'), ('rk4', 'integrate'))}
 WORK_ROWS = 15      # rows of the integrators' work array (kernel.py)
 
 
@@ -255,12 +256,14 @@ class Model:
         """Largest stable fixed step [s] of ``method`` for the linearised chain.
 
         verlet (linear damping trapezoidal): 2 / omega_max, the undamped leapfrog limit;
-        rk4: 2.78 / omega_n (imaginary-axis limit); exp: the linear shaft subsystem is exact,
-        so 2 / omega of the fastest explicit (nonlinear) part, :meth:`explicit_frequency`.
+        rk4: 2.78 / omega_n (imaginary-axis limit); exp, etd4: the linear shaft subsystem is
+        exact, so 2 (exp) or 2.78 (etd4) / omega of the fastest explicit (nonlinear) part,
+        :meth:`explicit_frequency`.
         """
-        if method == 'exp':
+        if method in ('exp', 'etd4'):
             f = self.explicit_frequency()
-            return 2.0 / (2.0 * math.pi * f) if f > 0 else math.inf
+            limit = 2.0 if method == 'exp' else 2.78
+            return limit / (2.0 * math.pi * f) if f > 0 else math.inf
         M, K, C = self.linear_matrices(omega=0.0, stick=True)
         d = M.shape[0]
         A = np.block([[np.zeros((d, d)), np.eye(d)],
@@ -315,18 +318,18 @@ class Model:
         """Step [s]: a whole fraction of the output period, at most ``solver.dt_max``.
 
         verlet, rk4: within the stability limit, ``stability_factor`` x :meth:`stable_step`.
-        exp (docs/model.md section 10): the shaft subsystem sets no limit; the step resolves
-        the fastest thing integrated explicitly or tracked:
-        dt <= min(stability_factor x 2 / omega_explicit, 1 / (EXP_POINTS f_tracked)),
-        i.e. 16 steps per period of the highest excitation order at the top speed of the
-        profile."""
+        exp, etd4 (docs/model.md section 10): the shaft subsystem sets no limit; the step
+        resolves the fastest thing integrated explicitly or tracked:
+        dt <= min(stability_factor x limit / omega_explicit, 1 / (POINTS f_tracked)),
+        i.e. 16 (exp) or 4 (etd4) steps per period of the highest excitation order at the
+        top speed of the profile."""
         s = self.config.solver
         method = method or s['method']
-        if method == 'exp':
-            dt = min(s['dt_max'], s['stability_factor'] * self.stable_step('exp'))
+        if method in ('exp', 'etd4'):
+            dt = min(s['dt_max'], s['stability_factor'] * self.stable_step(method))
             f = self.tracked_frequency()
             if f > 0:
-                dt = min(dt, 1.0 / (EXP_POINTS * f))
+                dt = min(dt, 1.0 / ((EXP_POINTS if method == 'exp' else ETD4_POINTS) * f))
         else:
             cache = self.__dict__.setdefault('_stable_cache', {})
             if method not in cache:                      # an eigenproblem: once per method
@@ -405,6 +408,61 @@ class Model:
         for i in range(self.n):
             comps.setdefault(root(i), []).append(i)
         return sorted(comps.values())
+
+    def active_inertias(self):
+        """Inertias with anything but shafts and absolute dampers acting on them (engine
+        cylinders, DMF ends, absorber carriers, loads, external torques): where the exp
+        schemes' remainder acceleration can be non-zero."""
+        cfg = self.config
+        act = set(cfg.engine.cylinders) if cfg.engine is not None else set()
+        for c in cfg.couplings:
+            if c.kind != 'shaft':
+                act |= {c.i, c.j}
+        act |= {a.carrier for a in cfg.absorbers}
+        act |= {ld.inertia for ld in cfg.loads}
+        act |= {x.inertia for x in cfg.torques}
+        return act
+
+    def _etd4_propagator(self, dt):
+        """Arrays for :func:`kernel.integrate_etd4` over the step ``dt``: 1/M0; per shaft
+        component (c_ptr, c_idx), its active inertias (a_ptr, a_idx) and its matrices
+        (m_ptr, mats; docs/model.md section 10); the shafts' (i, j, K, c)."""
+        cache = self.__dict__.setdefault('_etd4_cache', {})
+        if dt in cache:
+            return cache[dt]
+        m0 = self._effective_m0()
+        K, C = self.shaft_matrices()
+        active = self.active_inertias()
+        c_ptr, c_idx, a_ptr, a_idx, m_ptr, blocks = [0], [], [0], [], [], []
+        off = 0
+        for comp in self.shaft_components():
+            ix = np.array(comp)
+            m = len(comp)
+            act = [j for j, i in enumerate(comp) if i in active]
+            p = len(act)
+            inv = 1.0 / m0[ix]
+            L = np.zeros((2 * m, 2 * m))
+            L[:m, m:] = np.eye(m)
+            L[m:, :m] = -inv[:, None] * K[np.ix_(ix, ix)]
+            L[m:, m:] = -inv[:, None] * C[np.ix_(ix, ix)]
+            E2, (Q,) = phi_matrices(L, 0.5 * dt, p=1)
+            E, (P1, P2, P3) = phi_matrices(L, dt, p=3)
+            Q = Q[:, act]
+            R = E2 @ Q - Q
+            F = [(P1 - 3.0 * P2 + 4.0 * P3)[:, act], (2.0 * (P2 - 2.0 * P3))[:, act],
+                 (4.0 * P3 - P2)[:, act]]
+            for mat in (np.vstack([E2, E]), Q, np.hstack([R, 2.0 * Q]), np.hstack(F)):
+                blocks.append(mat.ravel(order='F'))
+            m_ptr.append(off)
+            off += 8 * m * m + 12 * m * p
+            c_idx.extend(comp)
+            c_ptr.append(len(c_idx))
+            a_idx.extend(comp[j] for j in act)
+            a_ptr.append(len(a_idx))
+        i64 = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
+        cache[dt] = (1.0 / m0, i64(c_ptr), i64(c_idx), i64(a_ptr), i64(a_idx), i64(m_ptr),
+                     np.ascontiguousarray(np.concatenate(blocks))) + self.linear_couplings()
+        return cache[dt]
 
     def _exp_propagator(self, dt):
         """Arrays for :func:`kernel.integrate_exp` over the step ``dt``: 1/M0; per shaft
@@ -499,10 +557,12 @@ class Model:
     def run(self, duration, dt=None, output_rate=None, method=None):
         """Integrate ``duration`` seconds from the current state; return a :class:`Result`.
 
-        ``method``: 'exp' (exponential: the linear shaft subsystem exact, one right-hand side
-        per step), 'verlet' (Stormer-Verlet, one right-hand side per step, bound by the crank
-        modes) or 'rk4' (classic RK4, four per step, for references); all fixed-step.  The
-        default is ``solver.method`` of the config."""
+        ``method``: 'etd4' (exponential RK4: the linear shaft subsystem exact, four
+        right-hand sides per step, the step set by the highest engine order), 'exp'
+        (exponential trapezoid, one right-hand side per step, 2nd order), 'verlet'
+        (Stormer-Verlet, one per step, bound by the crank modes) or 'rk4' (classic RK4, four
+        per step, bound by the crank modes); all fixed-step.  The default is
+        ``solver.method`` of the config."""
         import time
         if self.state is None:
             raise SolverError('model has no state: call reset(omega0) first')
@@ -523,7 +583,13 @@ class Model:
         out_aux = np.empty((n_out, self.n_aux))
         w_max = self.config.solver['max_speed_rpm'] * RPM_TO_RAD_S
         work = np.zeros((WORK_ROWS, self.n_state + 3 * self.n + 3 * self.na + self.n_aux + 1))
-        if method == 'exp':
+        if method == 'etd4':
+            prop = self._etd4_propagator(dt)
+            t_wall = time.perf_counter()
+            status, t_end = KERNELS['etd4'](self.state, self.t, dt, n_steps, stride, w_max,
+                                            out_t, out_y, out_a, out_aux, self.params(),
+                                            *prop, work)
+        elif method == 'exp':
             prop = self._exp_propagator(dt)
             t_wall = time.perf_counter()
             status, t_end = KERNELS['exp'](self.state, self.t, dt, n_steps, stride,

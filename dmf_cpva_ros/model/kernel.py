@@ -628,3 +628,192 @@ def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_au
         if not math.isfinite(y[q]):
             return 1, t
     return 0, t
+
+
+# ---------------------------------------------------------------------------------------------
+# Exponential RK4 (Cox & Matthews, ETDRK4; docs/model.md section 10).  The same split as the
+# exponential trapezoid above - the linear shaft subsystem x = (q, w) of each shaft component
+# exact, x' = L x + B g, everything else in the remainder acceleration g - but fourth order
+# in the remainder, four right-hand sides per step.  With E2 = exp(hL/2), Q = (h/2)
+# phi1(hL/2) B, E = exp(hL) and Pk = h phik(hL) B:
+#   a  = E2 x + Q g(u)                      b  = E2 x + Q g(a)
+#   c  = E2 a + Q (2 g(b) - g(u))  =  E x + (E2 Q - Q) g(u) + 2 Q g(b)
+#   x' = E x + F1 g(u) + F2 (g(a) + g(b)) + F3 g(c),
+#   F1 = P1 - 3 P2 + 4 P3,  F2 = 2 (P2 - 2 P3),  F3 = 4 P3 - P2.
+# The other states (pendulum swings, Bouc-Wen, governor) have L = 0, where the scheme is
+# the classic RK4.  g is zero but on the "active" inertias (engine cylinders, DMF ends,
+# absorber carriers, loads, external torques): the matrices acting on g keep only their
+# columns.  Per component k (m inertias c_idx[c_ptr[k]:], p active ones a_idx[a_ptr[k]:])
+# the matrices sit column-major in ``mats`` from m_ptr[k]: [E2; E] (4m x 2m), Q (2m x p),
+# [E2 Q - Q | 2 Q] (2m x 2p), [F1 | F2 | F3] (2m x 3p).
+# ---------------------------------------------------------------------------------------------
+@nb.njit(cache=True, error_model='numpy', fastmath={'reassoc', 'contract'}, inline='always')
+def _cols_apply(mat, off, rows, cols, v, out):
+    """out[0:rows] += M v, M dense column-major at mat[off:off + rows * cols] (a column at a
+    time: the inner loop has no reduction and vectorises, unlike a row's dot product; on
+    a view of the column, whose index from range() needs no wrap-around check, 4-6 x faster
+    than indexing ``mat`` itself)."""
+    for c in range(cols):
+        vc = v[c]
+        col = mat[off + c * rows:off + (c + 1) * rows]
+        for r in range(rows):
+            out[r] += col[r] * vc
+
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _remainder(f, lin, n, a_idx, out, scale, add):
+    """out[j] = add * out[j] + scale * g of the j-th active inertia, g = f_w + lin."""
+    for j in range(a_idx.shape[0]):
+        i = a_idx[j]
+        out[j] = add * out[j] + scale * (f[n + i] + lin[i])
+
+
+@nb.njit(cache=True, error_model='numpy', _nrt=False)
+def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P,
+                   inv_m0, c_ptr, c_idx, a_ptr, a_idx, m_ptr, mats, lk_i, lk_j, lk_k, lk_c,
+                   work):
+    """Same contract as :func:`integrate`, with the exponential RK4 above."""
+    (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
+     g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
+    ns = y.shape[0]
+    n = J.shape[0]
+    na_ = a_c.shape[0]
+    nc = c_ptr.shape[0] - 1
+    i_s = 2 * n                 # first state outside the shaft subsystem
+    n_act = a_idx.shape[0]
+    f = work[0, :ns]
+    yt = work[1, :ns]
+    acc = work[2, :ns]          # RK4 sum of the other states' rates
+    gu = work[3, :n_act]        # g(u), then [g(u) | g(a) + g(b) | g(c)] per block below
+    gab = work[4, :n_act]
+    gb = work[5, :n_act]
+    lin = work[6, :n]
+    ex = work[7, :4 * n]        # [E2 x; E x] per block (block order, angles relative)
+    mmax = 1
+    for k in range(nc):
+        mmax = max(mmax, c_ptr[k + 1] - c_ptr[k])
+    v = work[8, :3 * mmax]
+    o = work[9, :4 * mmax]
+    qr = work[10, :nc]          # each block's first angle at the start of the step
+    aux = work[11, :out_aux.shape[1]]
+    aux_d = work[12, :out_aux.shape[1]]
+    wk = work[13, :2 * n + 3 * na_ + 1]
+    h = dt
+    h2 = 0.5 * dt
+    t = t0
+    row = 0
+    n_rows = out_t.shape[0]
+    for step in range(n_steps):
+        # stage u
+        rhs_a(t, y, f, aux, wk,
+              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
+              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
+        if step % stride == 0 and row < n_rows:
+            status = store_row(row, t, y, f, aux, n, w_max, out_t, out_y, out_a, out_aux)
+            if status:
+                return status, t
+            row += 1
+        linear_accel(y[:n], y[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
+        _remainder(f, lin, n, a_idx, gu, 1.0, 0.0)
+        for k in range(nc):
+            a0 = c_ptr[k]
+            m = c_ptr[k + 1] - a0
+            p0 = a_ptr[k]
+            p = a_ptr[k + 1] - p0
+            # angles relative to the block's first one: E maps a rigid rotation onto itself,
+            # and applied to the large absolute angles its rounding would be felt as twist
+            q_ref = y[c_idx[a0]]
+            qr[k] = q_ref
+            for j in range(m):
+                i = c_idx[a0 + j]
+                v[j] = y[i] - q_ref
+                v[m + j] = y[n + i]
+            for j in range(4 * m):
+                o[j] = 0.0
+            _cols_apply(mats, m_ptr[k], 4 * m, 2 * m, v, o)           # [E2 x; E x]
+            for j in range(4 * m):
+                ex[4 * a0 + j] = o[j]
+            _cols_apply(mats, m_ptr[k] + 8 * m * m, 2 * m, p, gu[p0:], o)   # + Q g(u)
+            for j in range(m):
+                i = c_idx[a0 + j]
+                yt[i] = o[j] + q_ref
+                yt[n + i] = o[m + j]
+        for q in range(i_s, ns):
+            acc[q] = f[q]
+            yt[q] = y[q] + h2 * f[q]
+        # stage a
+        rhs_a(t + h2, yt, f, aux_d, wk,
+              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
+              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
+        linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
+        _remainder(f, lin, n, a_idx, gab, 1.0, 0.0)
+        for k in range(nc):
+            a0 = c_ptr[k]
+            m = c_ptr[k + 1] - a0
+            p0 = a_ptr[k]
+            p = a_ptr[k + 1] - p0
+            for j in range(2 * m):
+                o[j] = ex[4 * a0 + j]
+            _cols_apply(mats, m_ptr[k] + 8 * m * m, 2 * m, p, gab[p0:], o)  # E2 x + Q g(a)
+            for j in range(m):
+                i = c_idx[a0 + j]
+                yt[i] = o[j] + qr[k]
+                yt[n + i] = o[m + j]
+        for q in range(i_s, ns):
+            acc[q] += 2.0 * f[q]
+            yt[q] = y[q] + h2 * f[q]
+        # stage b
+        rhs_a(t + h2, yt, f, aux_d, wk,
+              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
+              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
+        linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
+        _remainder(f, lin, n, a_idx, gb, 1.0, 0.0)
+        for k in range(nc):
+            a0 = c_ptr[k]
+            m = c_ptr[k + 1] - a0
+            p0 = a_ptr[k]
+            p = a_ptr[k + 1] - p0
+            for j in range(p):
+                v[j] = gu[p0 + j]
+                v[p + j] = gb[p0 + j]
+                gab[p0 + j] += gb[p0 + j]                             # g(a) + g(b)
+            for j in range(2 * m):
+                o[j] = ex[4 * a0 + 2 * m + j]
+            # E x + (E2 Q - Q) g(u) + 2 Q g(b)
+            _cols_apply(mats, m_ptr[k] + 8 * m * m + 2 * m * p, 2 * m, 2 * p, v, o)
+            for j in range(m):
+                i = c_idx[a0 + j]
+                yt[i] = o[j] + qr[k]
+                yt[n + i] = o[m + j]
+        for q in range(i_s, ns):
+            acc[q] += 2.0 * f[q]
+            yt[q] = y[q] + h * f[q]
+        # stage c
+        rhs_a(t + h, yt, f, aux_d, wk,
+              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
+              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
+        linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
+        _remainder(f, lin, n, a_idx, gb, 1.0, 0.0)                    # g(c)
+        for k in range(nc):
+            a0 = c_ptr[k]
+            m = c_ptr[k + 1] - a0
+            p0 = a_ptr[k]
+            p = a_ptr[k + 1] - p0
+            for j in range(p):
+                v[j] = gu[p0 + j]
+                v[p + j] = gab[p0 + j]
+                v[2 * p + j] = gb[p0 + j]
+            for j in range(2 * m):
+                o[j] = ex[4 * a0 + 2 * m + j]
+            _cols_apply(mats, m_ptr[k] + 8 * m * m + 6 * m * p, 2 * m, 3 * p, v, o)  # x'
+            for j in range(m):
+                i = c_idx[a0 + j]
+                y[i] = o[j] + qr[k]
+                y[n + i] = o[m + j]
+        for q in range(i_s, ns):
+            y[q] += h / 6.0 * (acc[q] + f[q])
+        t = t0 + (step + 1) * dt
+    for q in range(ns):
+        if not math.isfinite(y[q]):
+            return 1, t
+    return 0, t
