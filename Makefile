@@ -23,6 +23,7 @@ $(STAMP): requirements.txt setup.py package.xml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --disable-pip-version-check -r requirements.txt
 	$(BIN)/pip install -q --disable-pip-version-check --no-deps -e .
+	$(BIN)/python -m compileall -q dmf_cpva_ros
 	touch $@
 
 demo: $(STAMP)
@@ -48,10 +49,13 @@ study: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test
 
+# byte-compiled first: with PYTHONDONTWRITEBYTECODE set (as on this machine) an edited module
+# would otherwise be compiled from source by every process (~75 ms of each start-up)
 bench: $(STAMP)
+	$(BIN)/python -m compileall -q dmf_cpva_ros
 	$(BIN)/python scripts/bench_integrator.py
 	$(BIN)/python scripts/bench_tracking.py
-	$(BIN)/python scripts/bench_live.py --minutes 1
+	$(BIN)/python scripts/bench_live.py
 	$(BIN)/python scripts/bench_sweep.py
 	$(BIN)/python scripts/bench_player.py
 

@@ -62,7 +62,7 @@ engine:
     max_order: 12
 governor: {inertia: primary, kp: 0.5, ki: 2.0, tau: 0.1}
 loads: []
-solver: {method: etd4, dt_max: 2.5e-4, stability_factor: 0.7, output_rate: 4000.0}
+solver: {method: rk4, dt_max: 2.5e-4, stability_factor: 0.7, output_rate: 4000.0}
 profiles:
   idle: {rpm: 750.0, wander_rpm: 20.0, wander_hz: 0.3, duration: 20.0}
   runup: {start_rpm: 1000.0, end_rpm: 3500.0, ramp_time: 17.0, settle: 1.0}

@@ -215,12 +215,13 @@ TORQUE_SCHEMA = {
     'phase_deg': Field('deg', default=0.0),
 }
 SOLVER_SCHEMA = {
-    'method': Field('', kind='str', default='etd4',
-                    doc='etd4 (exponential RK4: linear shafts exact, four right-hand sides '
-                        'per step, 4 steps per period of the highest engine order) | rk4 '
-                        '(classic RK4, bound by the crank modes) | verlet (one right-hand '
-                        'side per step, 2nd order) | exp (linear shafts exact, 2nd order); '
-                        'docs/model.md section 10'),
+    'method': Field('', kind='str', default='rk4',
+                    doc='rk4 (classic RK4, bound by the crank modes; within 0.3 % of a tight '
+                        'reference in every order 1-12) | etd4 (exponential RK4: linear '
+                        'shafts exact, 4 steps per period of the highest engine order, 1.6 x '
+                        'faster; the even orders within 0.5 %, small odd orders up to 5 %) | '
+                        'verlet (one right-hand side per step, 2nd order) | exp (linear '
+                        'shafts exact, 2nd order); docs/model.md section 10'),
     'dt_max': _pos('s', 'largest fixed step', 2.5e-4),
     'stability_factor': Field('-', lo=0.05, hi=1.0, default=0.7,
                               doc="fraction of the method's linear stability limit used"),

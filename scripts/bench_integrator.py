@@ -30,8 +30,12 @@ import subprocess
 import sys
 import time
 
-import numba as nb
-import numpy as np
+# one BLAS thread, as the package's own processes have (dmf_cpva_ros/__init__.py): set before
+# numpy loads OpenBLAS, whose idle threads otherwise spin on the second core after each
+# matrix product and slow the timed kernels here by up to 1.5 x
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 sys.path.insert(0, ROOT)
@@ -88,8 +92,8 @@ def anchor_rk4(y, dt, n_steps, J, K, C, cyl, phase, amp, ordr, c_load):
             y[q] += dt / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
 
 
-def anchor_rate(sim=2.0, repeat=3):
-    """Simulated seconds per wall second of the anchor (best of ``repeat``)."""
+def anchor_once(sim=2.0):
+    """Simulated seconds per wall second of the anchor (one run; the first call compiles)."""
     J = np.array([0.006, 0.001, 0.003, 0.003, 0.003, 0.003, 0.0015, 0.12, 0.06, 0.02, 1.0])
     K = np.array([1.5e5, 3e5, 3e5, 3e5, 3e5, 3e5, 8e5, 600.0, 8e3, 200.0])
     C = np.array([3.0, 6.0, 6.0, 6.0, 6.0, 6.0, 16.0, 0.5, 0.16, 2.0])
@@ -99,21 +103,14 @@ def anchor_rate(sim=2.0, repeat=3):
     amp = 40.0 / (1.0 + ordr)
     amp[0] = 20.0
     dt = 50e-6
-
-    def fresh():
-        y = np.zeros(22)
-        y[11:] = 200.0
-        return y
-    anchor_rk4(fresh(), dt, 10, J, K, C, cyl, phase, amp, ordr, 0.4)
-    best = math.inf
-    for _ in range(repeat):
-        y = fresh()
-        t0 = time.perf_counter()
-        anchor_rk4(y, dt, int(round(sim / dt)), J, K, C, cyl, phase, amp, ordr, 0.4)
-        best = min(best, time.perf_counter() - t0)
-        if not np.all(np.isfinite(y)):
-            raise SystemExit('anchor diverged')
-    return sim / best
+    y = np.zeros(22)
+    y[11:] = 200.0
+    t0 = time.perf_counter()
+    anchor_rk4(y, dt, int(round(sim / dt)), J, K, C, cyl, phase, amp, ordr, 0.4)
+    wall = time.perf_counter() - t0
+    if not np.all(np.isfinite(y)):
+        raise SystemExit('anchor diverged')
+    return sim / wall
 
 
 # -- the package ---------------------------------------------------------------------------------
@@ -125,15 +122,24 @@ def make_model(cfg, profile):
     return model, duration
 
 
-def kernel_rate(cfg, profile, method, repeat):
-    model, duration = make_model(cfg, profile)
-    model.run(0.05, method=method)                     # JIT warm-up (cache load)
-    best = math.inf
+def kernel_rates(cfg, profile, methods, repeat):
+    """Best of ``repeat`` of the anchor and of each method's run-up, interleaved (anchor,
+    then each method, ``repeat`` times) so that a burst of load on this shared machine hits
+    the baseline and the kernels alike.  Returns (anchor rate, {method: (rate, dt, result)})
+    in simulated seconds per wall second."""
+    anchor_once(0.01)
+    for method in methods:
+        make_model(cfg, profile)[0].run(0.05, method=method)      # kernel load / build
+    best_anchor, best = 0.0, {m: (math.inf, None) for m in methods}
     for _ in range(repeat):
-        model, duration = make_model(cfg, profile)
-        res = model.run(duration, method=method)
-        best = min(best, res.wall_time)
-    return duration / best, model.default_dt(method), res
+        best_anchor = max(best_anchor, anchor_once())
+        for method in methods:
+            model, duration = make_model(cfg, profile)
+            res = model.run(duration, method=method)
+            if res.wall_time < best[method][0]:
+                best[method] = (res.wall_time, res)
+    return best_anchor, {m: (duration / best[m][0], make_model(cfg, profile)[0].default_dt(m),
+                             best[m][1]) for m in methods}
 
 
 def ref_key(config_path, profile, rtol):
@@ -213,15 +219,18 @@ class OrderErrors:
         return out
 
 
-def cli_runs(config, method):
-    """(wall of the run-up process [s], process CPU of a 1 s simulation [s])."""
+def cli_runs(config, method, repeat=3):
+    """(wall of the run-up process [s], best of ``repeat``; process CPU of a 1 s simulation
+    [s])."""
     exe = [sys.executable, '-m', 'dmf_cpva_ros.cli', 'simulate', config, '--method', method,
            '--out', os.path.join(ROOT, 'out', 'bench_integrator', 'cli.npz')]
     os.makedirs(os.path.join(ROOT, 'out', 'bench_integrator'), exist_ok=True)
     subprocess.run(exe + ['--duration', '0.1'], check=True, capture_output=True)  # warm cache
-    t0 = time.perf_counter()
-    subprocess.run(exe + ['--profile', 'runup'], check=True, capture_output=True)
-    wall = time.perf_counter() - t0
+    wall = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(exe + ['--profile', 'runup'], check=True, capture_output=True)
+        wall = min(wall, time.perf_counter() - t0)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     subprocess.run(exe + ['--duration', '1'], check=True, capture_output=True)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -237,28 +246,29 @@ def main():
     ap.add_argument('--ref-rtol', type=float, default=1e-9, help='DOP853 reference tolerance')
     ap.add_argument('--ref-dir', default=os.path.join(ROOT, 'out', 'bench_integrator'))
     ap.add_argument('--methods', default='etd4,rk4')
-    ap.add_argument('--repeat', type=int, default=3)
+    ap.add_argument('--repeat', type=int, default=5)
     ap.add_argument('--no-accuracy', action='store_true', help='timings only')
     args = ap.parse_args()
     configs = args.config or [os.path.join(ROOT, 'config', 'driving_bifilar.yaml')]
     methods = args.methods.split(',')
     print(f'load average at start: {" ".join(f"{x:.2f}" for x in os.getloadavg())} '
           f'({os.cpu_count()} cores)', flush=True)
-    anchor = anchor_rate(repeat=args.repeat)
-    print(f'anchor (plain numba RK4, 11 DOF + 4 cylinders x 24 harmonics, 50 us): '
-          f'{anchor:.2f} x real time', flush=True)
     for path in configs:
         cfg = load_config(path)
         print(f'\n{cfg.name}, profile {args.profile}:', flush=True)
+        anchor, rates = kernel_rates(cfg, args.profile, methods, args.repeat)
+        print(f'  anchor (plain numba RK4, 11 DOF + 4 cylinders x 24 harmonics, 50 us): '
+              f'{anchor:.2f} x real time (best of {args.repeat}, interleaved with the kernels)',
+              flush=True)
         results = {}
         for method in methods:
-            rate, dt, res = kernel_rate(cfg, args.profile, method, args.repeat)
+            rate, dt, res = rates[method]
             results[method] = res
             print(f'  kernel {method:6s}: dt = {dt * 1e6:6.2f} us, {rate:7.1f} x real time = '
                   f'{rate / anchor:5.1f} x the anchor (bar 20 x)', flush=True)
         if args.profile == 'runup':
             for method in methods:
-                wall, cpu = cli_runs(path, method)
+                wall, cpu = cli_runs(path, method, args.repeat)
                 sim = profile_table(cfg, 'runup')[4]
                 print(f'  CLI    {method:6s}: run-up process {wall:.2f} s wall = '
                       f'{sim / wall:.1f} x real time = {sim / wall / anchor:.1f} x the anchor '

@@ -84,7 +84,7 @@ engine:
 governor: {inertia: primary, kp: 2.0, ki: 10.0, tau: 0.1}
 loads:
 - {at: vehicle, T0: 40.0, c1: 0.0, c2: 0.0002}
-solver: {method: rk4, dt_max: 0.0001, stability_factor: 0.7, output_rate: 4000.0}
+solver: {method: rk4, dt_max: 0.00025, stability_factor: 0.7, output_rate: 4000.0}
 profiles:
   idle: {rpm: 750.0, wander_rpm: 20.0, wander_hz: 0.3, duration: 20.0}
   runup: {start_rpm: 1000.0, end_rpm: 3500.0, ramp_time: 17.0, settle: 1.0}
