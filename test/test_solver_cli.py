@@ -153,6 +153,17 @@ def test_exp_is_exact_for_the_linear_shaft_chain_at_five_times_the_explicit_limi
         free_response(cfg, dt, 'verlet', t_end=0.5)
 
 
+def forced_crank_chain(f):
+    """(model, omega, exact acceleration amplitudes) of the stiff chain with a 50 N m torque
+    at ``f`` Hz on its light inertia 'b': the closed form (K - w^2 M + i w C)^-1."""
+    model = Model(crank_like_chain([{'at': 'b', 'amplitude': 50.0, 'frequency': f}]))
+    M, K, C = model.linear_matrices()
+    om = 2 * np.pi * f
+    X = np.linalg.solve(K - om ** 2 * M + 1j * om * C, np.array([0, 50.0, 0, 0]))
+    model.set_profile(np.array([0.0, 1.0]), np.zeros(2))
+    return model, om, om ** 2 * np.abs(X)
+
+
 def test_exp_forced_response_against_the_frequency_response():
     """A 400 Hz torque on the stiff chain: the steady acceleration amplitude of every inertia
     against the closed-form frequency response (K - w^2 M + i w C)^-1, within 1 % of the
@@ -164,13 +175,7 @@ def test_exp_forced_response_against_the_frequency_response():
     itself (T / J and the shaft torques / J), so the scheme's relative error in the twist is
     multiplied by 40 there (docs/model.md section 10)."""
     f = 400.0
-    cfg = crank_like_chain([{'at': 'b', 'amplitude': 50.0, 'frequency': f}])
-    model = Model(cfg)
-    M, K, C = model.linear_matrices()
-    om = 2 * np.pi * f
-    X = np.linalg.solve(K - om ** 2 * M + 1j * om * C, np.array([0, 50.0, 0, 0]))
-    exact = om ** 2 * np.abs(X)
-    model.set_profile(np.array([0.0, 1.0]), np.zeros(2))
+    model, om, exact = forced_crank_chain(f)
     assert model.default_dt('exp') == pytest.approx(1.0 / 4000 / 3)
     errs = []
     for dt in (model.default_dt('exp'), model.default_dt('exp') / 4):
@@ -190,13 +195,7 @@ def test_etd4_forced_response_is_fourth_order():
     times closer at half that step (fourth order; the second-order exp scheme is 45 % off on
     the forced inertia at 16 steps)."""
     f = 400.0
-    cfg = crank_like_chain([{'at': 'b', 'amplitude': 50.0, 'frequency': f}])
-    model = Model(cfg)
-    M, K, C = model.linear_matrices()
-    om = 2 * np.pi * f
-    X = np.linalg.solve(K - om ** 2 * M + 1j * om * C, np.array([0, 50.0, 0, 0]))
-    exact = om ** 2 * np.abs(X)
-    model.set_profile(np.array([0.0, 1.0]), np.zeros(2))
+    model, om, exact = forced_crank_chain(f)
     errs = []
     for dt in (1.0 / (16 * f), 1.0 / (32 * f)):
         model.reset(0.0)

@@ -440,11 +440,7 @@ class Model:
             m = len(comp)
             act = [j for j, i in enumerate(comp) if i in active]
             p = len(act)
-            inv = 1.0 / m0[ix]
-            L = np.zeros((2 * m, 2 * m))
-            L[:m, m:] = np.eye(m)
-            L[m:, :m] = -inv[:, None] * K[np.ix_(ix, ix)]
-            L[m:, m:] = -inv[:, None] * C[np.ix_(ix, ix)]
+            L = block_generator(m0[ix], K[np.ix_(ix, ix)], C[np.ix_(ix, ix)])
             E2, (Q,) = phi_matrices(L, 0.5 * dt, p=1)
             E, (P1, P2, P3) = phi_matrices(L, dt, p=3)
             Q = Q[:, act]
@@ -488,11 +484,7 @@ class Model:
         for k, comp in enumerate(comps):
             ix = np.array(comp)
             m = len(comp)
-            inv = 1.0 / m0[ix]
-            L = np.zeros((2 * m, 2 * m))
-            L[:m, m:] = np.eye(m)
-            L[m:, :m] = -inv[:, None] * K[np.ix_(ix, ix)]
-            L[m:, m:] = -inv[:, None] * C[np.ix_(ix, ix)]
+            L = block_generator(m0[ix], K[np.ix_(ix, ix)], C[np.ix_(ix, ix)])
             E, Ps = phi_matrices(L, dt, p=4)
             blocks.append(np.hstack([E, Ps[0]]).ravel())
             blocks.append(Ps[1].ravel())
@@ -642,6 +634,18 @@ def expm(A):
     for _ in range(s):
         E = E @ E
     return E
+
+
+def block_generator(m0, K, C):
+    """L = [[0, I], [-M0^-1 K, -M0^-1 C]] of one shaft component (inertias ``m0``, its
+    stiffness and damping blocks): x' = L x + B g for x = (q, w)."""
+    m = len(m0)
+    inv = 1.0 / np.asarray(m0, dtype=float)
+    L = np.zeros((2 * m, 2 * m))
+    L[:m, m:] = np.eye(m)
+    L[m:, :m] = -inv[:, None] * K
+    L[m:, m:] = -inv[:, None] * C
+    return L
 
 
 def phi_matrices(L, h, p=2):
