@@ -8,7 +8,7 @@ import pytest
 
 from dmf_cpva_ros.config import build_config, load_config
 from dmf_cpva_ros.errors import SolverError
-from dmf_cpva_ros.model.chain import Model, simulate
+from dmf_cpva_ros.model.chain import Model, profile_table, simulate
 
 from conftest import config_path
 
@@ -279,3 +279,29 @@ def test_simulate_method_flag(tmp_path):
                    '--duration', '0.5', '--method', 'exp', '--out', str(out))
     assert proc.returncode == 0, proc.stderr
     assert np.all(np.isfinite(np.load(out)['a']))
+
+
+@pytest.mark.parametrize('method, tol', [('etd4', 1e-9), ('rk4', 1e-9), ('exp', 1e-5),
+                                         ('verlet', 1e-5)])
+def test_a_run_in_chunks_continues_where_it_stopped(method, tol):
+    """The live simulator integrates chunk after chunk: four runs of 0.05 s give the run of
+    0.2 s.  The RK schemes carry nothing between steps but the state (to rounding); exp and
+    Verlet start each run with a fresh right-hand side where one run reuses the corrected
+    one of its last step (measured 1e-7 of the signal, far below their own error)."""
+    cfg = load_config(config_path('driving_bifilar.yaml'))
+    runs = []
+    for pieces in (1, 4):
+        model = Model(cfg)
+        times, speeds, amp, hz, _ = profile_table(cfg, 'runup')
+        model.set_profile(times, speeds, amp, hz)
+        model.reset(speeds[0])
+        parts = [model.run(0.2 / pieces, method=method) for _ in range(pieces)]
+        runs.append((np.concatenate([p.t for p in parts]), np.concatenate([p.a for p in parts]),
+                     np.concatenate([p.z for p in parts]), model.state.copy()))
+    (t1, a1, z1, y1), (t4, a4, z4, y4) = runs
+    assert len(t1) == len(t4) == 800
+    np.testing.assert_allclose(t4, t1, rtol=0, atol=1e-12)
+    scale = np.abs(a1).max()
+    assert np.max(np.abs(a4 - a1)) < tol * scale
+    assert np.max(np.abs(z4 - z1)) < tol * np.abs(z1).max()
+    assert np.max(np.abs(y4 - y1)) < tol * np.abs(y1).max()
