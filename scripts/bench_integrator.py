@@ -145,9 +145,11 @@ def kernel_rates(cfg, profile, methods, repeat):
 def ref_key(config_path, profile, rtol):
     """Cache key: the merged YAML of the config (its base chain resolved), the profile, the
     tolerance and the source of the right-hand side's functions (a changed right-hand side
-    builds a new reference; a changed integrator or solver section does not)."""
+    builds a new reference; a changed integrator or its step settings do not: of the solver
+    section only the output rate, the reference's sample times, enters)."""
     raw = read_raw(config_path)
-    raw.pop('solver', None)                  # the reference does not use it
+    solver = raw.pop('solver', None) or {}
+    raw['output_rate'] = solver.get('output_rate')
     raw = json.dumps(raw, sort_keys=True, default=str)
     src = hashlib.sha1(''.join(
         inspect.getsource(getattr(kernel, name).py_func)

@@ -661,11 +661,11 @@ def _cols_apply(mat, off, rows, cols, v, out):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _remainder(f, lin, n, a_idx, out, scale, add):
-    """out[j] = add * out[j] + scale * g of the j-th active inertia, g = f_w + lin."""
+def _remainder(f, lin, n, a_idx, out):
+    """out[j] = g of the j-th active inertia: g = f_w + lin (lin = M0^-1 (K q + C w))."""
     for j in range(a_idx.shape[0]):
         i = a_idx[j]
-        out[j] = add * out[j] + scale * (f[n + i] + lin[i])
+        out[j] = f[n + i] + lin[i]
 
 
 @nb.njit(cache=True, error_model='numpy', _nrt=False)
@@ -684,9 +684,9 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
     f = work[0, :ns]
     yt = work[1, :ns]
     acc = work[2, :ns]          # RK4 sum of the other states' rates
-    gu = work[3, :n_act]        # g(u), then [g(u) | g(a) + g(b) | g(c)] per block below
-    gab = work[4, :n_act]
-    gb = work[5, :n_act]
+    gu = work[3, :n_act]        # g(u) of the active inertias
+    gab = work[4, :n_act]       # g(a), then g(a) + g(b)
+    gb = work[5, :n_act]        # g(b), then g(c)
     lin = work[6, :n]
     ex = work[7, :4 * n]        # [E2 x; E x] per block (block order, angles relative)
     mmax = 1
@@ -714,7 +714,7 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
                 return status, t
             row += 1
         linear_accel(y[:n], y[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gu, 1.0, 0.0)
+        _remainder(f, lin, n, a_idx, gu)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
@@ -746,7 +746,7 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
               J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
               e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
         linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gab, 1.0, 0.0)
+        _remainder(f, lin, n, a_idx, gab)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
@@ -767,7 +767,7 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
               J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
               e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
         linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gb, 1.0, 0.0)
+        _remainder(f, lin, n, a_idx, gb)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
@@ -793,7 +793,7 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
               J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
               e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
         linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gb, 1.0, 0.0)                    # g(c)
+        _remainder(f, lin, n, a_idx, gb)                    # g(c)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
