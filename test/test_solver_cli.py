@@ -30,16 +30,25 @@ def test_runaway_speed_stops_with_a_clear_error():
         simulate(cfg, 'steady', rpm=1000.0, duration=1.0)
 
 
-def test_default_step_is_stable_and_accurate():
-    """Verlet at its default step agrees with RK4 at a tenth of its stability limit."""
+def steady_bifilar_runs(rpm, seconds, schemes, engine_cubic=None):
+    """Runs of config/driving_bifilar.yaml at a steady ``rpm`` for ``seconds``, one per
+    (method, dt) of ``schemes`` (dt None: the method's default step)."""
     cfg = load_config(config_path('driving_bifilar.yaml'))
-    omega = 2000 * np.pi / 30
+    omega = rpm * np.pi / 30
     runs = []
-    for method, dt in (('verlet', None), ('rk4', 1.0e-5)):
+    for method, dt in schemes:
         model = Model(cfg)
+        if engine_cubic is not None:
+            model.engine_cubic = engine_cubic
         model.set_profile(np.array([0.0, 1.0]), np.full(2, omega))
         model.reset(omega)
-        runs.append(model.run(2.5, dt=dt, method=method))
+        runs.append(model.run(seconds, dt=dt, method=method))
+    return runs
+
+
+def test_default_step_is_stable_and_accurate():
+    """Verlet at its default step agrees with RK4 at a tenth of its stability limit."""
+    runs = steady_bifilar_runs(2000.0, 2.5, (('verlet', None), ('rk4', 1.0e-5)))
     i10 = runs[0].channel('input_shaft')
     a, b = runs[0].a[-4000:, i10], runs[1].a[-4000:, i10]
     assert np.max(np.abs(a - b)) < 2e-3 * np.max(np.abs(b))
@@ -215,16 +224,10 @@ def test_etd4_default_step_agrees_with_rk4_on_the_bifilar_chain():
     its stability limit: the 2nd-order amplitude of every inertia's acceleration within
     0.5 %, the whole signals within 2 % of their range."""
     from dmf_cpva_ros.model.analysis import order_amplitude
-    cfg = load_config(config_path('driving_bifilar.yaml'))
-    omega = 3000 * np.pi / 30
-    runs = []
-    for method, dt in (('etd4', None), ('rk4', 1.0e-5)):
-        model = Model(cfg)
-        model.set_profile(np.array([0.0, 1.0]), np.full(2, omega))
-        model.reset(omega)
-        if method == 'etd4':
-            assert model.default_dt('etd4') == pytest.approx(2.5e-4)
-        runs.append(model.run(2.0, dt=dt, method=method))
+    probe = Model(load_config(config_path('driving_bifilar.yaml')))
+    probe.set_profile(np.array([0.0, 1.0]), np.full(2, 3000 * np.pi / 30))
+    assert probe.default_dt('etd4') == pytest.approx(2.5e-4)
+    runs = steady_bifilar_runs(3000.0, 2.0, (('etd4', None), ('rk4', 1.0e-5)))
     eng = runs[1].channel('crank_front')
     for ch in ('cyl1', 'primary', 'secondary', 'input_shaft'):
         k = runs[0].channel(ch)
@@ -240,15 +243,8 @@ def test_exp_agrees_with_rk4_on_the_bifilar_chain(cubic):
     """The full nonlinear chain (DMF + Bouc-Wen + bifilar + engine + governor) at 2000 rpm:
     exp at 83 us (16 steps per period of the 12th order at 3750 rpm) against RK4 at a tenth
     of its stability limit."""
-    cfg = load_config(config_path('driving_bifilar.yaml'))
-    omega = 2000 * np.pi / 30
-    runs = []
-    for method, dt in (('exp', 1.0 / 12000), ('rk4', 1.0e-5)):
-        model = Model(cfg)
-        model.engine_cubic = cubic
-        model.set_profile(np.array([0.0, 1.0]), np.full(2, omega))
-        model.reset(omega)
-        runs.append(model.run(2.5, dt=dt, method=method))
+    runs = steady_bifilar_runs(2000.0, 2.5, (('exp', 1.0 / 12000), ('rk4', 1.0e-5)),
+                               engine_cubic=cubic)
     for ch in ('primary', 'input_shaft'):
         k = runs[0].channel(ch)
         a, b = runs[0].a[-4000:, k], runs[1].a[-4000:, k]
