@@ -115,6 +115,9 @@ def _cmd_simulate(args):
     print(f'{cfg.name}: {cfg.n} inertias, {len(cfg.absorbers)} absorber(s), profile '
           f'{args.profile}', flush=True)
     res = simulate(cfg, args.profile, rpm=args.rpm, duration=args.duration, method=args.method)
+    if len(res.t) < 2:
+        raise DmfCpvaError(f'--duration {args.duration:g}: {len(res.t)} output sample(s) at '
+                           f'{cfg.solver["output_rate"]:g} Hz; expected at least two')
     res.save(args.out)
     span = res.t[-1] - res.t[0] + (res.t[1] - res.t[0])
     print(f'wrote {args.out}: {len(res.t)} samples at {res.rate:.0f} Hz of '

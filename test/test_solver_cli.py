@@ -8,6 +8,7 @@ import pytest
 
 from dmf_cpva_ros.config import build_config, load_config
 from dmf_cpva_ros.errors import SolverError
+from dmf_cpva_ros.model import chain
 from dmf_cpva_ros.model.chain import Model, profile_table, simulate
 
 from conftest import config_path
@@ -301,3 +302,29 @@ def test_a_run_in_chunks_continues_where_it_stopped(method, tol):
     assert np.max(np.abs(a4 - a1)) < tol * scale
     assert np.max(np.abs(z4 - z1)) < tol * np.abs(z1).max()
     assert np.max(np.abs(y4 - y1)) < tol * np.abs(y1).max()
+
+
+@pytest.mark.parametrize('method,tol', [('etd4', 1e-12), ('rk4', 1e-12), ('exp', 1e-4),
+                                        ('verlet', 1e-4)])
+def test_a_long_run_in_pieces_is_the_run(method, tol, monkeypatch):
+    """Model.run calls the kernel in pieces of CHUNK_STEPS steps (so that a signal is acted
+    on between them): with pieces of 64 steps the run equals the run in one piece, every
+    output row in place, the same end state and time (the RK schemes to rounding; exp and
+    Verlet restart their lagged right-hand side at each of the 6-25 pieces, 2e-5 of the
+    signal measured; a real run restarts once per 2^20 steps)."""
+    cfg = load_config(config_path('driving_bifilar.yaml'))
+    runs = []
+    for chunk in (chain.CHUNK_STEPS, 64):
+        monkeypatch.setattr(chain, 'CHUNK_STEPS', chunk)
+        model = Model(cfg)
+        times, speeds, amp, hz, _ = profile_table(cfg, 'runup')
+        model.set_profile(times, speeds, amp, hz)
+        model.reset(speeds[0])
+        res = model.run(0.1, method=method)
+        runs.append((res, model.state.copy(), model.t))
+    (r1, y1, t1), (r2, y2, t2) = runs
+    assert len(r1.t) == len(r2.t) == 400 and t1 == pytest.approx(t2, abs=1e-12)
+    np.testing.assert_allclose(r2.t, r1.t, rtol=0, atol=1e-12)
+    assert np.max(np.abs(r2.a - r1.a)) < tol * np.abs(r1.a).max()
+    assert np.max(np.abs(r2.w - r1.w)) < tol * np.abs(r1.w).max()
+    assert np.max(np.abs(y2 - y1)) < tol * np.abs(y1).max()

@@ -66,6 +66,11 @@ def d(tmp_path_factory):
         'sw_noconf.yaml': 'name: x\nconfig: nonexist.yaml\nmode: grid\nparameters:\n'
                           '  rpm: [1000]\n',
     }
+    with open(CFG) as fh:
+        idle = fh.read()
+    assert '{name: cyl3, J: 0.003' in idle and 'dt_max: 2.5e-4' in idle
+    files['tiny_j.yaml'] = idle.replace('{name: cyl3, J: 0.003', '{name: cyl3, J: 1.0e-30')
+    files['tiny_dt.yaml'] = idle.replace('dt_max: 2.5e-4', 'dt_max: 1.0e-12')
     for name, text in files.items():
         (root / name).write_text(text)
     (root / 'bin.dat').write_bytes(bytes(range(256)) * 2)
@@ -111,6 +116,14 @@ CLI_CASES = [
     ('sim-out-unwritable', f'simulate {CFG} --duration 0.01 --out /proc/o.npz',
      'cannot write into /proc'),
     ('sim-unknown-flag', f'simulate {CFG} --rmp 800 --out {{d}}/o.npz', 'unrecognized arguments'),
+    ('sim-shorter-than-a-sample', f'simulate {CFG} --duration 0.0001 --out {{d}}/short.npz',
+     'shorter than one output sample'),
+    ('sim-one-sample', f'simulate {CFG} --duration 0.00025 --out {{d}}/short.npz',
+     'expected at least two'),
+    ('sim-tiny-inertia', 'simulate {d}/tiny_j.yaml --duration 0.1 --out {d}/short.npz',
+     'steps (at most 2e+09)'),
+    ('sim-tiny-step', 'simulate {d}/tiny_dt.yaml --duration 1 --out {d}/short.npz',
+     'check solver.dt_max'),
     # modal
     ('modal-rpm-huge', f'modal {CFG} --rpm 1e12', 'mean speed in [0, 12000] rpm'),
     ('modal-order-inf', f'modal {CFG} --order inf --resonances', 'engine order in (0, 24]'),
@@ -229,6 +242,7 @@ def test_cli_wrong_input(argv, needle, d, capsys, monkeypatch):
     assert 'Traceback' not in out.err
     assert len(lines) == 1, f'{argv}: expected one line on stderr, got:\n{out.err}'
     assert 'error:' in lines[0] and needle in lines[0], lines[0]
+    assert not os.path.exists(os.path.join(d, 'short.npz')), 'a refused run wrote its output'
 
 
 def _cli(*args, **kw):
@@ -270,6 +284,25 @@ def test_sigpipe_and_ctrl_c_end_quietly(tmp_path):
     assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
     assert [ln for ln in err.splitlines() if ln.strip()] == ['dmf-cpva: interrupted'], err
     assert not (tmp_path / 'sw' / 'sweep.csv').exists()
+
+
+def test_ctrl_c_interrupts_a_long_simulation(tmp_path):
+    """A simulation of an hour runs in pieces (Model.run), so SIGINT ends it between two of
+    them: one line, status 130, no output file, long before the hour's integration (about
+    80 s of wall here) could have finished."""
+    out = tmp_path / 'long.npz'
+    proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out))
+    first = proc.stdout.readline()                # the header: the integration starts
+    assert 'profile steady' in first, first
+    proc.send_signal(signal.SIGINT)
+    try:
+        code = proc.wait(40)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail('simulate went on for 40 s after SIGINT')
+    err = proc.stderr.read()
+    assert code == 130 and err.strip() == 'dmf-cpva: interrupted', (code, err)
+    assert not out.exists()
 
 
 # (id, node, parameters, a substring of the error line)

@@ -33,6 +33,8 @@ KERNELS = {method: aot.Entry('dmf_cpva_ros.model.kernel', name, _KERNEL_SOURCES,
            for method, name in (('etd4', 'integrate_etd4'), ('exp', 'integrate_exp'),
                                 ('verlet', 'integrate_verlet'), ('rk4', 'integrate'))}
 WORK_ROWS = 15      # rows of the integrators' work array (kernel.py)
+CHUNK_STEPS = 1 << 20   # steps per kernel call of a long run (Model.run): 1-4 s of wall here
+MAX_STEPS = 2.0e9       # steps of one run (an hour at 2 us)
 
 
 @dataclass
@@ -565,10 +567,20 @@ class Model:
             raise SolverError(f'method {method!r}: expected one of {", ".join(METHODS)}')
         rate = output_rate or self.config.solver['output_rate']
         dt = dt or self.default_dt(method)
+        if not (dt > 0 and math.isfinite(dt)):
+            raise SolverError(f'time step {dt!r} s must be positive')
         stride = max(1, int(round(1.0 / (rate * dt))))
+        if duration / dt > MAX_STEPS:
+            raise SolverError(
+                f'{duration:g} s at a time step of {dt:.3g} s would take {duration / dt:.3g} '
+                f'steps (at most {MAX_STEPS:.0e}): check solver.dt_max and the stiffest '
+                'coupling against the smallest inertia')
         n_steps = int(round(duration / dt))
         n_steps -= n_steps % stride
         n_out = n_steps // stride
+        if n_out < 1:
+            raise SolverError(f'duration {duration:g} s is shorter than one output sample '
+                              f'({stride * dt:.3g} s at {rate:g} Hz)')
         out_t = np.empty(n_out)
         out_y = np.empty((n_out, self.n_state))
         out_a = np.empty((n_out, self.n))
@@ -576,28 +588,27 @@ class Model:
         w_max = self.config.solver['max_speed_rpm'] * RPM_TO_RAD_S
         work = np.zeros((WORK_ROWS, self.n_state + 3 * self.n + 3 * self.na + self.n_aux + 1))
         if method == 'etd4':
-            prop = self._etd4_propagator(dt)
-            t_wall = time.perf_counter()
-            status, t_end = KERNELS['etd4'](self.state, self.t, dt, n_steps, stride, w_max,
-                                            out_t, out_y, out_a, out_aux, self.params(),
-                                            *prop, work)
+            extra = self._etd4_propagator(dt)
         elif method == 'exp':
-            prop = self._exp_propagator(dt)
-            t_wall = time.perf_counter()
-            status, t_end = KERNELS['exp'](self.state, self.t, dt, n_steps, stride,
-                                                 w_max, out_t, out_y, out_a, out_aux,
-                                                 self.params(), *prop, work)
+            extra = self._exp_propagator(dt)
         elif method == 'verlet':
-            B, inv_m0 = self._damping_propagator(dt)
-            t_wall = time.perf_counter()
-            status, t_end = KERNELS['verlet'](self.state, self.t, dt, n_steps, stride,
-                                                    w_max, out_t, out_y, out_a, out_aux,
-                                                    self.params(), B, inv_m0, work)
+            extra = self._damping_propagator(dt)
         else:
-            t_wall = time.perf_counter()
-            status, t_end = KERNELS['rk4'](self.state, self.t, dt, n_steps, stride, w_max,
-                                             out_t, out_y, out_a, out_aux, self.params(),
-                                             work)
+            extra = ()
+        kernel, params = KERNELS[method], self.params()
+        # in pieces of about CHUNK_STEPS steps (whole output samples): the compiled kernel
+        # holds the interpreter, so a signal (Ctrl-C) is acted on between pieces; the
+        # pieces continue each other (docs/model.md section 10)
+        per = max(1, CHUNK_STEPS // stride) * stride
+        t_wall = time.perf_counter()
+        done, status, t_end = 0, 0, self.t
+        while done < n_steps and status == 0:
+            steps = min(per, n_steps - done)
+            r0, r1 = done // stride, (done + steps) // stride
+            status, t_end = kernel(self.state, self.t + done * dt, dt, steps, stride, w_max,
+                                   out_t[r0:r1], out_y[r0:r1], out_a[r0:r1], out_aux[r0:r1],
+                                   params, *extra, work)
+            done += steps
         wall = time.perf_counter() - t_wall
         if status == 1:
             raise SolverError(f'integration diverged: non-finite state at t = {t_end:.6f} s '
