@@ -43,6 +43,7 @@ import yaml
 from . import config as cfgmod
 from .errors import DmfCpvaError
 
+MAX_CASES = 100000                 # cases in one sweep (days of work here)
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
              'parameters', 'responses', 'plots')
 RESPONSES = {
@@ -302,6 +303,8 @@ def parameter_values(key, spec, mode, samples, rng):
         points = spec.get('points')
         if isinstance(points, bool) or not isinstance(points, int) or points < 1:
             raise SweepError(f'{where}.points: {points!r}; expected an integer >= 1')
+        if points > MAX_CASES:
+            raise SweepError(f'{where}.points: {points}; at most {MAX_CASES} cases in a sweep')
         if hi < lo:
             raise SweepError(f'{where}.range: [{lo:g}, {hi:g}] is empty; expected lo <= hi')
         if points == 1 and hi != lo:
@@ -372,6 +375,8 @@ class Spec:
         if self.mode == 'monte_carlo':
             if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
                 raise SweepError(f'samples: {samples!r}; monte_carlo needs an integer >= 1')
+            if samples > MAX_CASES:
+                raise SweepError(f'samples: {samples}; at most {MAX_CASES} cases in a sweep')
         elif samples is not None:
             raise SweepError('samples: only for mode monte_carlo')
         seed = data.get('seed', 0)
@@ -389,10 +394,11 @@ class Spec:
         self.keys = [str(k) for k in params]
         rng = np.random.default_rng(self.seed)
         cols = [parameter_values(k, params[k], self.mode, samples, rng) for k in self.keys]
+        n_cases = math.prod(len(c) for c in cols) if self.mode == 'grid' else samples
+        if n_cases > MAX_CASES:                   # counted before the cases are built
+            raise SweepError(f'parameters: {n_cases} cases; at most {MAX_CASES}')
         rows = itertools.product(*cols) if self.mode == 'grid' else zip(*cols)
         self.values = [dict(zip(self.keys, row)) for row in rows]
-        if len(self.values) > 100000:
-            raise SweepError(f'parameters: {len(self.values)} cases; at most 100000')
         responses = data.get('responses', ['j10_order', 'attenuation'])
         if isinstance(responses, str):
             responses = [responses]

@@ -59,6 +59,13 @@ def d(tmp_path_factory):
                        f'  rpm: {{range: [1000, .nan], points: 3}}\n',
         'sw_samples.yaml': f'name: x\nconfig: {BIF}\nmode: monte_carlo\nsamples: -3\n'
                            f'parameters:\n  rpm: {{uniform: [1000, 2000]}}\n',
+        'sw_huge_grid.yaml': f'name: x\nconfig: {BIF}\nmode: grid\nparameters:\n'
+                             f'  rpm: {{range: [1000, 3000], points: 100000000}}\n',
+        'sw_grid_product.yaml': f'name: x\nconfig: {BIF}\nmode: grid\nparameters:\n'
+                                f'  rpm: {{range: [1000, 3000], points: 1000}}\n'
+                                f'  dmf.K1: {{range: [400, 800], points: 1000}}\n',
+        'sw_huge_mc.yaml': f'name: x\nconfig: {BIF}\nmode: monte_carlo\nsamples: 100000000\n'
+                           f'parameters:\n  rpm: {{uniform: [1000, 2000]}}\n',
         'sw_resp.yaml': f'name: x\nconfig: {BIF}\nmode: grid\nparameters:\n  rpm: [1000]\n'
                         f'responses: [nope]\n',
         'sw_index.yaml': f'name: x\nconfig: {BIF}\nmode: grid\nparameters:\n'
@@ -186,6 +193,9 @@ CLI_CASES = [
     ('sweep-nan-range', 'sweep {d}/sw_nan.yaml', 'nan is not a finite number'),
     ('sweep-negative-samples', 'sweep {d}/sw_samples.yaml', 'samples: -3'),
     ('sweep-unknown-response', 'sweep {d}/sw_resp.yaml', "unknown response 'nope'"),
+    ('sweep-huge-grid', 'sweep {d}/sw_huge_grid.yaml', 'points: 100000000; at most 100000'),
+    ('sweep-huge-product', 'sweep {d}/sw_grid_product.yaml', '1000000 cases; at most 100000'),
+    ('sweep-huge-monte-carlo', 'sweep {d}/sw_huge_mc.yaml', 'samples: 100000000; at most'),
     ('sweep-index', 'sweep {d}/sw_index.yaml', 'index 5 does not exist'),
     ('sweep-config-missing', 'sweep {d}/sw_noconf.yaml', 'config file not found'),
     ('sweep-out-is-file', f'sweep {RL} --out {{d}}/afile', 'exists and is a file'),
