@@ -551,6 +551,43 @@ def test_repair_keeps_the_files_schemas_of_uninstalled_types(tmp_path):
     assert got == schemas
 
 
+def test_repair_keeps_custom_data(tmp_path):
+    """The bag's custom_data (damper, profile: what replay reads) survives a repair: taken from
+    metadata.yaml where it is there, else from the MCAP's own 'rosbag2' metadata record (a
+    truncated file without metadata.yaml, as after SIGKILL)."""
+    from dmf_cpva_ros.bag.writer import BagWriter
+    custom = {'damper': 'bifilar', 'profile': 'runup'}
+    bag = str(tmp_path / 'b')
+    with BagWriter(bag, chunk_size=1024, custom_data=custom) as w:
+        w.add_topic('/s', 'std_msgs/msg/String')
+        for k in range(400):
+            w.write('/s', b'\x00\x01\x00\x00\x02\x00\x00\x00x\x00', k * 10 ** 6, k * 10 ** 6)
+
+    def kept(out):
+        with open(os.path.join(out, 'metadata.yaml')) as fh:
+            return yaml.safe_load(fh)['rosbag2_bagfile_information']['custom_data']
+    rep = salvage(bag, str(tmp_path / 'whole'))
+    assert rep.messages == 400 and kept(rep.output) == custom
+    # metadata.yaml edited by hand wins over the file's record
+    meta = os.path.join(bag, 'metadata.yaml')
+    with open(meta) as fh:
+        info = yaml.safe_load(fh)
+    info['rosbag2_bagfile_information']['custom_data'] = {'damper': 'dmf'}
+    with open(meta, 'w') as fh:
+        yaml.safe_dump(info, fh)
+    assert kept(salvage(bag, str(tmp_path / 'edited')).output) == {'damper': 'dmf'}
+    # no metadata.yaml, the file cut in half: the record at its start
+    cut = tmp_path / 'cut'
+    cut.mkdir()
+    src = os.path.join(bag, 'b_0.mcap')
+    with open(src, 'rb') as fh:
+        data = fh.read()
+    (cut / 'cut_0.mcap').write_bytes(data[:len(data) // 2])
+    rep = salvage(str(cut), str(tmp_path / 'halved'))
+    assert 0 < rep.messages < 400 and rep.truncated
+    assert kept(rep.output) == custom
+
+
 def test_failed_repair_leaves_nothing_behind(tmp_path, monkeypatch):
     src = str(tmp_path / 'b.mcap')
     write_bare_mcap(src)

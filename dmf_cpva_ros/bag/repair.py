@@ -38,12 +38,16 @@ class RepairReport:
     truncated: bool = False
     stop_reason: str = ''
     per_topic: dict = field(default_factory=dict)
+    custom_data: dict = field(default_factory=dict)   # kept from metadata.yaml or the file
 
     def summary(self):
         lines = [f'salvaged {self.messages} messages from {self.source} into {self.output}',
                  f'  chunks read {self.chunks}, damaged and skipped {self.bad_chunks}']
         if self.truncated:
             lines.append(f'  the file ends early: {self.stop_reason}')
+        if self.custom_data:
+            lines.append('  custom_data kept: ' + ', '.join(
+                f'{k}={v}' for k, v in sorted(self.custom_data.items())))
         for topic, n in sorted(self.per_topic.items()):
             lines.append(f'  {topic}: {n}')
         return '\n'.join(lines)
@@ -58,6 +62,33 @@ def find_mcap(path):
     return files
 
 
+def _custom_data_text(text):
+    """custom_data of a rosbag2 metadata text (metadata.yaml, or the serialized_metadata of
+    the MCAP's 'rosbag2' record, the same without its top key), or None where it is missing
+    or unreadable."""
+    try:
+        info = yaml.safe_load(text) if text else None
+        info = info.get('rosbag2_bagfile_information', info)   # the record has no wrapper
+        data = info.get('custom_data')
+    except (yaml.YAMLError, TypeError, KeyError, AttributeError):
+        return None
+    if not isinstance(data, dict) or not data:
+        return None
+    return {str(k): str(v) for k, v in data.items()}
+
+
+def _custom_data_file(path):
+    """custom_data of the bag directory's metadata.yaml, or None."""
+    meta = os.path.join(path, 'metadata.yaml')
+    if not os.path.isdir(path) or not os.path.isfile(meta):
+        return None
+    try:
+        with open(meta, encoding='utf-8') as fh:
+            return _custom_data_text(fh.read())
+    except (OSError, UnicodeDecodeError):
+        return None
+
+
 def salvage(path, out=None, overwrite=False):
     """Rebuild ``path`` (bag directory or .mcap file) into ``out`` (default ``path`` +
     '_repaired'); return a :class:`RepairReport`."""
@@ -67,9 +98,14 @@ def salvage(path, out=None, overwrite=False):
     out = os.path.abspath(out or base + '_repaired')
     report = RepairReport(source=path, output=out)
     schemas, channels, messages, copies = {}, {}, [], {}
+    custom = [_custom_data_file(path)]         # the writer's last word, else the file's own
 
     def take(rec):
-        if isinstance(rec, Metadata) and rec.name == TOPICS_RECORD:
+        if isinstance(rec, Metadata) and rec.name == 'rosbag2' and custom[0] is None:
+            found = _custom_data_text(rec.metadata.get('serialized_metadata'))
+            if found is not None:
+                custom.append(found)              # the last readable record wins
+        elif isinstance(rec, Metadata) and rec.name == TOPICS_RECORD:
             for topic, text in rec.metadata.items():
                 try:
                     info = json.loads(text)
@@ -149,7 +185,9 @@ def salvage(path, out=None, overwrite=False):
         raise BagError(f'{out}: cannot create the repaired bag: {err.strerror}') from None
     try:
         staged = os.path.join(tmp, os.path.basename(out))
-        with BagWriter(staged) as bag:
+        kept = next((c for c in reversed(custom) if c is not None), None)
+        report.custom_data = kept or {}
+        with BagWriter(staged, custom_data=kept) as bag:
             for _, (topic, type_name, qos, thash, sch) in sorted(topics.items()):
                 bag.add_topic(topic, type_name, qos_profiles=qos, type_description_hash=thash,
                               schema=sch)
