@@ -114,6 +114,10 @@ def _cmd_simulate(args):
         args.rpm = cfg.profiles['steady']['rpm']
     print(f'{cfg.name}: {cfg.n} inertias, {len(cfg.absorbers)} absorber(s), profile '
           f'{args.profile}', flush=True)
+    from .model.chain import KERNELS
+    if not KERNELS[args.method or cfg.solver['method']].is_built():
+        print('compiling the integrator (first run on this machine only, about half a '
+              'minute) ...', flush=True)
     res = simulate(cfg, args.profile, rpm=args.rpm, duration=args.duration, method=args.method)
     if len(res.t) < 2:
         raise DmfCpvaError(f'--duration {args.duration:g}: {len(res.t)} output sample(s) at '
