@@ -542,6 +542,48 @@ def _run_pool(fn, cases, workers, finished):
             raise
 
 
+SCHEDULER_TIMEOUT = 30.0        # s for a scheduler to answer (connect + handshake)
+
+
+def _connect(Client, scheduler):
+    """A distributed Client of ``scheduler``, or a SweepError naming what answered there: a
+    refused or unreachable port at once (a TCP probe first), a server that is not a Dask
+    scheduler (garbage, or silence) within SCHEDULER_TIMEOUT."""
+    import socket
+    import threading
+    from urllib.parse import urlsplit
+    where = f'--scheduler {scheduler}'
+    parts = urlsplit(scheduler if '://' in scheduler else 'tcp://' + scheduler)
+    if parts.scheme in ('tcp', 'tls') and parts.hostname:
+        try:
+            with socket.create_connection((parts.hostname, parts.port or 8786), timeout=10):
+                pass
+        except OSError as err:
+            raise SweepError(f'{where}: cannot connect: {err.strerror or err}') from None
+    box = {}
+
+    def connect():
+        try:
+            box['client'] = Client(scheduler, timeout=f'{SCHEDULER_TIMEOUT:g}s')
+        except BaseException as err:  # noqa: BLE001 - reported below, in the caller's thread
+            box['error'] = err
+    worker = threading.Thread(target=connect, daemon=True)
+    worker.start()
+    worker.join(SCHEDULER_TIMEOUT + 5.0)
+    if 'client' in box:
+        return box['client']
+    err = box.get('error')
+    if err is None:
+        raise SweepError(f'{where}: no answer as a Dask scheduler within '
+                         f'{SCHEDULER_TIMEOUT + 5:g} s (is it a Dask scheduler?)')
+    if isinstance(err, (KeyboardInterrupt, SystemExit)):
+        raise err
+    if isinstance(err, (OSError, TimeoutError)):
+        raise SweepError(f'{where}: cannot connect: {err}') from None
+    raise SweepError(f'{where}: what answered is not a Dask scheduler '
+                     f'({type(err).__name__}: {str(err)[:120]})') from None
+
+
 def _run_dask(fn, cases, workers, scheduler, finished):
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -551,10 +593,7 @@ def _run_dask(fn, cases, workers, scheduler, finished):
     cluster = None
     try:
         if scheduler:
-            try:
-                client = Client(scheduler, timeout='20s')
-            except (OSError, TimeoutError, ValueError) as err:
-                raise SweepError(f'--scheduler {scheduler}: cannot connect: {err}') from None
+            client = _connect(Client, scheduler)
         else:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR)

@@ -296,6 +296,42 @@ def test_sigpipe_and_ctrl_c_end_quietly(tmp_path):
     assert not (tmp_path / 'sw' / 'sweep.csv').exists()
 
 
+def test_scheduler_address_that_is_no_dask_scheduler(d, capsys):
+    """--scheduler at a port nobody listens on fails at once; at a server that answers with
+    something else (an SSH banner) it fails with one line naming that, not 'out of memory'
+    (distributed reads the banner as a 2.8 EiB frame length)."""
+    import socket
+    free = socket.socket()
+    free.bind(('127.0.0.1', 0))
+    closed_port = free.getsockname()[1]
+    free.close()
+    srv = socket.socket()
+    srv.bind(('127.0.0.1', 0))
+    srv.listen()
+
+    def serve():
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            conn.sendall(b'SSH-2.0-OpenSSH_9.2p1 Debian-2\r\n' * 4)
+            conn.close()
+    threading.Thread(target=serve, daemon=True).start()
+    try:
+        for port, needle in ((closed_port, 'cannot connect'),
+                             (srv.getsockname()[1], 'is not a Dask scheduler')):
+            code = cli.main(['sweep', RL, '--scheduler', f'tcp://127.0.0.1:{port}',
+                             '--out', os.path.join(d, 'sw_sched'), '--no-plots'])
+            err = capsys.readouterr().err
+            last = err.strip().splitlines()[-1]
+            assert code == 2 and 'Traceback' not in err, err
+            assert last.startswith('dmf-cpva: error: --scheduler') and needle in last, last
+            assert 'out of memory' not in err
+    finally:
+        srv.close()
+
+
 def test_ctrl_c_interrupts_a_long_simulation(tmp_path):
     """A simulation of an hour runs in pieces (Model.run), so SIGINT ends it between two of
     them: one line, status 130, no output file, long before the hour's integration (about
