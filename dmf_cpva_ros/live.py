@@ -29,6 +29,9 @@ class Batch:
     edges: tuple           # (primary edge times, gearbox edge times) since the last batch
 
 
+TAIL = 0.05     # s the model runs beyond a finite profile's end (the tacho's look-ahead)
+
+
 class _Fifo:
     """Parallel columns of pending samples: appended per chunk, taken per batch (views; one
     copy per append of what is left, no re-joining of pieces per batch)."""
@@ -73,6 +76,11 @@ class LiveSimulator:
         self.profile = profile
         self.duration = (duration if duration else (math.inf if profile in ('steady', 'command')
                                                     else default))
+        # the published stream covers [0, duration): the model runs TAIL beyond it, so that
+        # the tacho (edges to come, its filter's delay) delivers every sample before the end
+        finite = math.isfinite(self.duration)
+        self.end_index = int(round(self.duration * self.fs)) if finite else None
+        self.t_end = self.duration + (TAIL if finite else 0.0)
         self.model.set_profile(times, speeds, amp, hz)
         self._prof = (times, speeds, amp, hz)
         self.model.reset(speeds[0])
@@ -110,13 +118,13 @@ class LiveSimulator:
 
     @property
     def finished(self):
-        return self.t_model >= self.duration
+        return self.t_model >= self.t_end
 
     # -- stepping -----------------------------------------------------------------------------
     def _advance(self):
-        span = min(self.chunk, self.duration - self.t_model)
+        span = min(self.chunk, self.t_end - self.t_model)
         if span < 2.0 / self.config.solver['output_rate']:
-            self.t_model = self.duration
+            self.t_model = self.t_end
             return False
         c0 = time.thread_time()
         res = self.model.run(span)
@@ -152,32 +160,51 @@ class LiveSimulator:
             self._out[ch].append(t, w, f, np.round(t * self.fs).astype(np.int64))
 
     def next_batch(self, n):
-        """Advance until ``n`` aligned samples of both channels exist; None at the end."""
-        q0, q1 = self._out
+        """Advance until ``n`` aligned samples of both channels exist; the last batch of a
+        finite profile holds what is left before its end (fewer than ``n``); None after."""
         while True:
-            if len(q0) and len(q1):
-                # both channels from the same grid index on (the later start)
-                k0, k1 = q0.cols[3][0], q1.cols[3][0]
-                if k0 != k1:
-                    start = max(k0, k1)
-                    q0.drop(int(np.searchsorted(q0.cols[3], start)))
-                    q1.drop(int(np.searchsorted(q1.cols[3], start)))
-                if min(len(q0), len(q1)) >= n:
-                    t0, w0, f0, k0 = q0.take(n)
-                    _, w1, f1, k1 = q1.take(n)
-                    assert np.array_equal(k0, k1), 'tacho grids out of step'
-                    batch_t = k0 / self.fs
-                    acc = self._acc
-                    m = int(np.searchsorted(acc.cols[0], batch_t[-1] + 0.5 / self.fs,
-                                            side='right'))
-                    acc_t, a8, a10 = acc.take(m)
-                    edges = tuple(e[0] if len(e) == 1 else
-                                  (np.concatenate(e) if e else np.zeros(0)) for e in self._edges)
-                    self._edges = [[], []]
-                    off = self.time_offset
-                    self.last_time = batch_t[-1] + off
-                    return Batch(batch_t + off, np.array((w0, w1)), np.array((f0, f1)),
-                                 acc_t + off, np.array((a8, a10)),
-                                 tuple(e + off for e in edges))
-            if not self._advance():
+            usable, at_end = self._usable()
+            if usable >= n or (at_end and usable > 0):
+                return self._take(min(n, usable))
+            if at_end:
                 return None
+            if not self._advance():
+                usable, _ = self._usable()          # the model is done: the rest before the end
+                return self._take(usable) if usable > 0 else None
+
+    def _usable(self):
+        """(aligned samples of both channels before the profile's end, whether the queue
+        reaches the end already)."""
+        q0, q1 = self._out
+        if not (len(q0) and len(q1)):
+            return 0, False
+        # both channels from the same grid index on (the later start)
+        k0, k1 = q0.cols[3][0], q1.cols[3][0]
+        if k0 != k1:
+            start = max(k0, k1)
+            q0.drop(int(np.searchsorted(q0.cols[3], start)))
+            q1.drop(int(np.searchsorted(q1.cols[3], start)))
+            if not (len(q0) and len(q1)):
+                return 0, False
+        avail = min(len(q0), len(q1))
+        if self.end_index is None:
+            return avail, False
+        before = int(np.searchsorted(q0.cols[3][:avail], self.end_index))
+        return before, before < avail
+
+    def _take(self, n):
+        q0, q1 = self._out
+        t0, w0, f0, k0 = q0.take(n)
+        _, w1, f1, k1 = q1.take(n)
+        assert np.array_equal(k0, k1), 'tacho grids out of step'
+        batch_t = k0 / self.fs
+        acc = self._acc
+        m = int(np.searchsorted(acc.cols[0], batch_t[-1] + 0.5 / self.fs, side='right'))
+        acc_t, a8, a10 = acc.take(m)
+        edges = tuple(e[0] if len(e) == 1 else
+                      (np.concatenate(e) if e else np.zeros(0)) for e in self._edges)
+        self._edges = [[], []]
+        off = self.time_offset
+        self.last_time = batch_t[-1] + off
+        return Batch(batch_t + off, np.array((w0, w1)), np.array((f0, f1)),
+                     acc_t + off, np.array((a8, a10)), tuple(e + off for e in edges))

@@ -612,8 +612,10 @@ def test_live_batches_carry_the_tacho_output_of_their_own_edges():
     batches = []
     while (b := sim.next_batch(100)) is not None:
         batches.append(b)
-    assert len(batches) > 30 and all(len(b.t) == 100 for b in batches)
+    assert len(batches) > 30 and all(len(b.t) == 100 for b in batches[:-1])
+    assert 0 < len(batches[-1].t) <= 100
     t = np.concatenate([b.t for b in batches])
+    assert t[-1] == pytest.approx(2.0 - 0.5e-3, abs=1e-9)    # the stream covers [0, 2 s)
     k = np.round(t * 2000.0).astype(int)
     np.testing.assert_array_equal(np.diff(k), 1)
     acc_t = np.concatenate([b.accel_t for b in batches])

@@ -43,8 +43,10 @@ def speeds_of(bag):
 def test_speeds_arrive_without_gaps(live_run):
     bag, text, logs, _ = live_run
     (t, omega, flags), batches = speeds_of(bag)
-    assert all(b.shape == (5, 100) for b in batches)
+    assert all(b.shape == (5, 100) for b in batches[:-1])
+    assert batches[-1].shape[0] == 5 and 0 < batches[-1].shape[1] <= 100
     np.testing.assert_allclose(np.diff(t), 1.0 / FS, rtol=0, atol=1e-9)
+    assert t[-1] == pytest.approx(4.0 - 1.0 / FS, abs=1e-9)   # the run's whole 4 s
     assert not flags.any()
     sim_log = open(logs['powertrain_sim']).read()
     published = int(sim_log.split('profile finished: ')[1].split()[0])

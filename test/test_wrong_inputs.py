@@ -360,6 +360,8 @@ NODE_CASES = [
     ('sim-unknown-config-key', 'powertrain_sim', ['-p', 'config:={d}/unknown.yaml'],
      "unknown top-level key 'foo'"),
     ('sim-duration-inf', 'powertrain_sim', ['-p', 'duration:=inf'], 'parameter duration = inf'),
+    ('sim-duration-too-short', 'powertrain_sim', ['-p', 'duration:=0.01'],
+     'at least 0.05 s'),
     ('sim-teeth-float', 'powertrain_sim', ['-p', 'teeth_primary:=1.5'], 'expected an integer'),
     ('sim-empty-value', 'powertrain_sim', ['-p', 'rpm:='], 'expected -p NAME:=VALUE'),
     ('sim-params-file-bad', 'powertrain_sim', ['--params-file', '{d}/bad.yaml'],

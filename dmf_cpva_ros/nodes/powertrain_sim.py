@@ -66,7 +66,7 @@ CHECKS = {
     'clock_hz': (lambda v: v >= 0, 'a counter clock >= 0 Hz'),
     'spacing_error_rms': (lambda v: 0 <= v < 0.01, 'a tooth error in [0, 0.01) rad'),
     'missing_probability': (lambda v: 0 <= v < 0.5, 'a probability in [0, 0.5)'),
-    'duration': (lambda v: v >= 0, 'a duration >= 0 s'),
+    'duration': (lambda v: v == 0 or 0.05 <= v, 'a duration of at least 0.05 s (one batch), or 0'),
     'profile': (lambda v: v in ('idle', 'runup', 'steady', 'command'),
                 'one of idle, runup, steady, command'),
     'repeat': (lambda v: v >= 0, 'a count >= 0 (0: repeat the profile forever)'),
