@@ -108,6 +108,9 @@ def _cmd_simulate(args):
     if args.duration is not None and not (0 < args.duration <= MAX_DURATION):
         raise DmfCpvaError(f'--duration {args.duration:g}: expected a simulated time in '
                            f'(0, {MAX_DURATION:g}] s')
+    if args.rpm is not None and args.profile != 'steady':
+        raise DmfCpvaError(f'--rpm is the speed of --profile steady; the {args.profile} '
+                           f'profile takes its speeds from profiles.{args.profile} of the config')
     output_file(args.out, '--out', ('.npz',))
     cfg = load_config(args.config)
     if args.profile == 'steady' and args.rpm is None:

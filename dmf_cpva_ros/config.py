@@ -74,6 +74,9 @@ def parse_section(raw, path, schema, extra_keys=()):
 
 def check_value(value, key_path, spec):
     """Check one scalar against its Field; return it converted to the Field's kind."""
+    if value is None:
+        raise ConfigError(f'{key_path}: no value (null); expected {spec.kind} '
+                          f'{spec.describe_range()}'.rstrip())
     if spec.kind == 'str':
         if not isinstance(value, str) or not value:
             raise ConfigError(f'{key_path}: {value!r} is not a non-empty string')
@@ -214,6 +217,7 @@ TORQUE_SCHEMA = {
     'frequency': _nonneg('Hz', 'harmonic in time, used when order is 0', 0.0),
     'phase_deg': Field('deg', default=0.0),
 }
+SOLVER_METHODS = ('etd4', 'exp', 'verlet', 'rk4')   # model/chain.py's kernels
 SOLVER_SCHEMA = {
     'method': Field('', kind='str', default='rk4',
                     doc='rk4 (classic RK4, bound by the crank modes; within 0.3 % of a tight '
@@ -540,6 +544,9 @@ def build_config(raw, path='<memory>'):
             amplitude=tq['amplitude'], order=tq['order'], frequency=tq['frequency'],
             phase=tq['phase_deg'] * DEG_TO_RAD))
     solver = parse_section(raw.get('solver'), 'solver', SOLVER_SCHEMA)
+    if solver['method'] not in SOLVER_METHODS:
+        raise ConfigError(f"solver.method: {solver['method']!r}; expected one of "
+                          f"{', '.join(SOLVER_METHODS)}")
 
     profiles_raw = raw.get('profiles') or {}
     if not isinstance(profiles_raw, dict):
@@ -643,6 +650,9 @@ def _build_engine(raw, names, path):
                       for k, v in enumerate(cyl_names))
     firing = raw.get('firing_order')
     n_cyl = len(cylinders)
+    if firing is None:
+        raise ConfigError(f'engine.firing_order: missing; expected the cylinders 1..{n_cyl} in '
+                          'firing order, e.g. [1, 3, 4, 2]')
     if (not isinstance(firing, list) or sorted(firing) != list(range(1, n_cyl + 1))):
         raise ConfigError(f'engine.firing_order: {firing!r} is not a permutation of cylinders '
                           f'1..{n_cyl}')

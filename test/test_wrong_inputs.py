@@ -78,6 +78,10 @@ def d(tmp_path_factory):
     assert '{name: cyl3, J: 0.003' in idle and 'dt_max: 2.5e-4' in idle
     files['tiny_j.yaml'] = idle.replace('{name: cyl3, J: 0.003', '{name: cyl3, J: 1.0e-30')
     files['tiny_dt.yaml'] = idle.replace('dt_max: 2.5e-4', 'dt_max: 1.0e-12')
+    files['euler.yaml'] = idle.replace('method: rk4', 'method: euler')
+    files['null_j.yaml'] = idle.replace('{name: cyl3, J: 0.003', '{name: cyl3, J: null')
+    assert 'firing_order: [1, 3, 4, 2]' in idle
+    files['no_firing.yaml'] = idle.replace('firing_order: [1, 3, 4, 2]', '# no firing order')
     for name, text in files.items():
         (root / name).write_text(text)
     (root / 'bin.dat').write_bytes(bytes(range(256)) * 2)
@@ -123,6 +127,14 @@ CLI_CASES = [
     ('sim-out-unwritable', f'simulate {CFG} --duration 0.01 --out /proc/o.npz',
      'cannot write into /proc'),
     ('sim-unknown-flag', f'simulate {CFG} --rmp 800 --out {{d}}/o.npz', 'unrecognized arguments'),
+    ('sim-rpm-with-runup', f'simulate {CFG} --profile runup --rpm 2000 --out {{d}}/o.npz',
+     '--rpm is the speed of --profile steady'),
+    ('sim-method-unknown', 'simulate {d}/euler.yaml --out {d}/o.npz',
+     "solver.method: 'euler'; expected one of etd4, exp, verlet, rk4"),
+    ('sim-null-value', 'simulate {d}/null_j.yaml --out {d}/o.npz',
+     'inertias[4].J: no value (null)'),
+    ('sim-no-firing-order', 'simulate {d}/no_firing.yaml --out {d}/o.npz',
+     'engine.firing_order: missing'),
     ('sim-shorter-than-a-sample', f'simulate {CFG} --duration 0.0001 --out {{d}}/short.npz',
      'shorter than one output sample'),
     ('sim-one-sample', f'simulate {CFG} --duration 0.00025 --out {{d}}/short.npz',

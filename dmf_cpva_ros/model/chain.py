@@ -13,13 +13,14 @@ import os
 
 import numpy as np
 
+from ..config import SOLVER_METHODS
 from ..errors import ConfigError, SolverError
 from ..units import RPM_TO_RAD_S
 from .. import aot
 from .engine import Excitation
 
 EMPTY_I = np.zeros(0, dtype=np.int64)
-METHODS = ('etd4', 'exp', 'verlet', 'rk4')
+METHODS = SOLVER_METHODS      # the kernels below, as the config schema lists them
 EXP_POINTS = 16.0   # exp scheme: steps per period of the highest tracked frequency
 ETD4_POINTS = 4.0   # etd4 scheme: the same, fourth order
 N_AUX_FIXED = 2     # = kernel.N_AUX_FIXED: aux[0] IMEP, aux[1] reference speed, then T_dmf
