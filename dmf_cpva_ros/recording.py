@@ -87,7 +87,7 @@ def _load_bag(args):
     _, batches, _ = read_rows(args.input, topic)
     if not batches:
         raise DmfCpvaError(f'{args.input}: topic {topic} has no messages')
-    t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1))
+    t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), topic)
     wg = omega[1] if np.isfinite(omega[1]).any() else None
     meta = {'source': os.path.abspath(args.input), 'format': 'bag', 'topic': topic}
     return t, (omega[0], wg), (flags[0], flags[1] if wg is not None else None), meta, \

@@ -51,11 +51,12 @@ def pack_speeds(t, omega_p, omega_g, flags_p, flags_g):
     return encode_stack(t, omega_p, omega_g, flags_p, flags_g)
 
 
-def unpack_speeds(rows):
-    """rows (5, N) -> t (N,), omega (2, N), flags (2, N) int."""
+def unpack_speeds(rows, topic=SPEEDS):
+    """rows (5, N) of ``topic`` (laid out as /dmf/speeds) -> t (N,), omega (2, N), flags (2, N)
+    int."""
     rows = np.asarray(rows)
     if rows.ndim != 2 or rows.shape[0] != len(SPEED_ROWS):
-        raise SignalError(f'{SPEEDS}: expected {len(SPEED_ROWS)} rows '
+        raise SignalError(f'{topic}: expected {len(SPEED_ROWS)} rows as {SPEEDS} '
                           f'({", ".join(SPEED_ROWS)}), got shape {rows.shape}')
     return rows[0], rows[1:3], rows[3:5].astype(np.int64)
 

@@ -135,6 +135,8 @@ CLI_CASES = [
      'inertias[4].J: no value (null)'),
     ('sim-no-firing-order', 'simulate {d}/no_firing.yaml --out {d}/o.npz',
      'engine.firing_order: missing'),
+    ('track-accel-topic', f'track {IDLE_BAG} --topic /dmf/true_accel --out {{d}}/o.csv',
+     '/dmf/true_accel: expected 5 rows as /dmf/speeds'),
     ('sim-shorter-than-a-sample', f'simulate {CFG} --duration 0.0001 --out {{d}}/short.npz',
      'shorter than one output sample'),
     ('sim-one-sample', f'simulate {CFG} --duration 0.00025 --out {{d}}/short.npz',

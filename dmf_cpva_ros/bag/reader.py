@@ -408,7 +408,7 @@ def read_speed_topic(path, topic, channel=0):
     _, batches, _ = read_rows(path, topic)
     if not batches:
         raise BagError(f'{path}: topic {topic} has no messages')
-    t, omega, flags = unpack_speeds(np.concatenate(batches, axis=1))
+    t, omega, flags = unpack_speeds(np.concatenate(batches, axis=1), topic)
     if not 0 <= channel < omega.shape[0]:
         raise BagError(f'{topic}: channel {channel}; the topic carries {omega.shape[0]}')
     return t, omega[channel], flags[channel]
