@@ -229,7 +229,9 @@ SOLVER_SCHEMA = {
     'dt_max': _pos('s', 'largest fixed step', 2.5e-4),
     'stability_factor': Field('-', lo=0.05, hi=1.0, default=0.7,
                               doc="fraction of the method's linear stability limit used"),
-    'output_rate': _pos('Hz', 'rate of the stored time history', 4000.0),
+    'output_rate': Field('Hz', lo=0.0, lo_open=True, hi=1.0e5, default=4000.0,
+                         doc='rate of the stored time history (it bounds the step: '
+                             '100 kHz is 10 us, 36 bytes a sample per inertia)'),
     'max_speed_rpm': _pos('rpm', 'abort when any inertia exceeds this', 12000.0),
 }
 IDLE_SCHEMA = {
@@ -422,7 +424,27 @@ def yaml_problem(err):
 
 # libyaml's safe loader where PyYAML has it (the same documents, 20 x faster: 14 ms of a
 # 1 s simulation's start-up here), else the pure-Python one
-SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+_BASE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+class SAFE_LOADER(_BASE_LOADER):  # noqa: N801 - the loader class, used as yaml.load(.., Loader=)
+    """The safe loader that refuses a key given twice in one mapping (PyYAML keeps the last
+    one silently: a second ``solver:`` section would replace the first without a word)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
+                try:
+                    key = self.construct_object(key_node, deep=True)
+                    fresh = key not in seen
+                except TypeError:                 # unhashable: the base class says so
+                    continue
+                if not fresh:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f'duplicate key {key!r}', key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 def read_raw(path, _seen=()):

@@ -330,7 +330,7 @@ class Spec:
         self.path = os.path.abspath(path)
         try:
             with open(self.path, encoding='utf-8') as fh:
-                data = yaml.safe_load(fh)
+                data = yaml.load(fh, Loader=cfgmod.SAFE_LOADER)   # duplicate keys refused
         except FileNotFoundError:
             raise SweepError(f'{path}: sweep spec not found') from None
         except yaml.YAMLError as err:

@@ -46,6 +46,8 @@ def edit(raw, path, value):
     (('absorbers', 0, 'Ca'), float('nan'), r'absorbers\[0\]\.Ca: nan N\*m\*s/rad is not finite'),
     (('engine', 'bore'), -0.07, r'engine\.bore: -0\.07 m is out of range'),
     (('solver', 'output_rate'), 0, r'solver\.output_rate: 0\.0 Hz is out of range'),
+    (('solver', 'output_rate'), 1e7, r'solver\.output_rate: 10000000\.0 Hz is out of range; '
+                                    r'expected > 0 Hz and <= 100000 Hz'),
     (('profiles', 'runup', 'ramp_time'), -17, r'profiles\.runup\.ramp_time: -17\.0 s'),
     (('couplings', 7, 'wrap_angle'), -0.5,
      r'couplings\[7\]\.wrap_angle: -0\.5 rad is out of range; expected >= 0 rad and <= 6\.28'),

@@ -66,6 +66,8 @@ def d(tmp_path_factory):
                                 f'  dmf.K1: {{range: [400, 800], points: 1000}}\n',
         'sw_huge_mc.yaml': f'name: x\nconfig: {BIF}\nmode: monte_carlo\nsamples: 100000000\n'
                            f'parameters:\n  rpm: {{uniform: [1000, 2000]}}\n',
+        'sw_dup.yaml': f'name: x\nconfig: {BIF}\nmode: grid\nparameters:\n  rpm: [1000]\n'
+                       f'parameters:\n  rpm: [2000]\n',
         'sw_resp.yaml': f'name: x\nconfig: {BIF}\nmode: grid\nparameters:\n  rpm: [1000]\n'
                         f'responses: [nope]\n',
         'sw_index.yaml': f'name: x\nconfig: {BIF}\nmode: grid\nparameters:\n'
@@ -79,6 +81,7 @@ def d(tmp_path_factory):
     files['tiny_j.yaml'] = idle.replace('{name: cyl3, J: 0.003', '{name: cyl3, J: 1.0e-30')
     files['tiny_dt.yaml'] = idle.replace('dt_max: 2.5e-4', 'dt_max: 1.0e-12')
     files['euler.yaml'] = idle.replace('method: rk4', 'method: euler')
+    files['dup_key.yaml'] = idle + 'solver: {method: exp}\n'
     files['null_j.yaml'] = idle.replace('{name: cyl3, J: 0.003', '{name: cyl3, J: null')
     assert 'firing_order: [1, 3, 4, 2]' in idle
     files['no_firing.yaml'] = idle.replace('firing_order: [1, 3, 4, 2]', '# no firing order')
@@ -137,6 +140,8 @@ CLI_CASES = [
      'engine.firing_order: missing'),
     ('track-accel-topic', f'track {IDLE_BAG} --topic /dmf/true_accel --out {{d}}/o.csv',
      '/dmf/true_accel: expected 5 rows as /dmf/speeds'),
+    ('sim-duplicate-key', 'simulate {d}/dup_key.yaml --out {d}/o.npz', "duplicate key 'solver'"),
+    ('sweep-duplicate-key', 'sweep {d}/sw_dup.yaml', "duplicate key 'parameters'"),
     ('sim-shorter-than-a-sample', f'simulate {CFG} --duration 0.0001 --out {{d}}/short.npz',
      'shorter than one output sample'),
     ('sim-one-sample', f'simulate {CFG} --duration 0.00025 --out {{d}}/short.npz',
