@@ -506,7 +506,7 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
         if progress:
             text = describe(cases[k], res) if describe else f'case {k}'
             progress(f'[{state["done"]:{len(str(total))}d}/{total}] {text} '
-                     f'({time.perf_counter() - t0:.1f} s)')
+                     f'({time.perf_counter() - t0:.1f} s since the start)')
 
     if dask or scheduler:
         _run_dask(fn, cases, workers, scheduler, finished)
