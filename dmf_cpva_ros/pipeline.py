@@ -206,13 +206,13 @@ def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, durati
 
 def bag_labels(bag):
     """The damper and profile a bag was recorded with (its custom_data), else ('', 'auto')."""
-    import yaml
-    path = os.path.join(bag, 'metadata.yaml')
+    from .bag.reader import metadata_info
     try:
-        with open(path, encoding='utf-8') as fh:
-            info = yaml.safe_load(fh)['rosbag2_bagfile_information']
-        custom = info.get('custom_data') or {}
-    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        info = metadata_info(bag)
+    except UnicodeDecodeError:
+        info = {}
+    custom = (info.get('custom_data') if isinstance(info, dict) else None) or {}
+    if not isinstance(custom, dict):
         custom = {}
     return custom.get('damper', ''), custom.get('profile', 'auto')
 

@@ -295,16 +295,7 @@ class BagReader:
         self.custom_data = dict(self.info.get('custom_data') or {})
 
     def _metadata_yaml(self):
-        """The bag's metadata.yaml (rosbag2_bagfile_information) as a dict, {} without one."""
-        import yaml
-        path = os.path.join(self.path, 'metadata.yaml')
-        if not os.path.isfile(path):
-            return {}
-        try:
-            with open(path, encoding='utf-8') as fh:
-                return (yaml.safe_load(fh) or {}).get('rosbag2_bagfile_information') or {}
-        except (OSError, yaml.YAMLError, AttributeError):
-            return {}
+        return metadata_info(self.path)
 
     # -- use ------------------------------------------------------------------------------------
     def __enter__(self):
@@ -369,6 +360,20 @@ def _mcap_ros_distro(readers):
         except Exception:  # noqa: BLE001 - informative only; the bag reads without it
             continue
     return ''
+
+
+def metadata_info(bag_dir):
+    """The bag's metadata.yaml (rosbag2_bagfile_information) as a dict, {} without one or
+    where it does not parse (UnicodeDecodeError of a binary file is the caller's)."""
+    import yaml
+    path = os.path.join(bag_dir, 'metadata.yaml')
+    if not os.path.isfile(path):
+        return {}
+    try:
+        with open(path, encoding='utf-8') as fh:
+            return (yaml.safe_load(fh) or {}).get('rosbag2_bagfile_information') or {}
+    except (OSError, yaml.YAMLError, AttributeError):
+        return {}
 
 
 def _storage_id(dir_reader):

@@ -25,6 +25,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 import yaml
 
 from ..errors import BagError
+from .reader import metadata_info
 from .writer import TOPICS_RECORD, BagWriter
 
 
@@ -62,31 +63,33 @@ def find_mcap(path):
     return files
 
 
-def _custom_data_text(text):
-    """custom_data of a rosbag2 metadata text (metadata.yaml, or the serialized_metadata of
-    the MCAP's 'rosbag2' record, the same without its top key), or None where it is missing
-    or unreadable."""
-    try:
-        info = yaml.safe_load(text) if text else None
-        info = info.get('rosbag2_bagfile_information', info)   # the record has no wrapper
-        data = info.get('custom_data')
-    except (yaml.YAMLError, TypeError, KeyError, AttributeError):
-        return None
+def _as_custom(data):
+    """custom_data as str -> str, or None where it is missing or not a mapping."""
     if not isinstance(data, dict) or not data:
         return None
     return {str(k): str(v) for k, v in data.items()}
 
 
+def _custom_data_text(text):
+    """custom_data of the serialized_metadata of the MCAP's 'rosbag2' record (metadata.yaml's
+    content, with or without its top key), or None where it is missing or unreadable."""
+    try:
+        info = yaml.safe_load(text) if text else None
+        info = info.get('rosbag2_bagfile_information', info)
+        return _as_custom(info.get('custom_data'))
+    except (yaml.YAMLError, AttributeError):
+        return None
+
+
 def _custom_data_file(path):
     """custom_data of the bag directory's metadata.yaml, or None."""
-    meta = os.path.join(path, 'metadata.yaml')
-    if not os.path.isdir(path) or not os.path.isfile(meta):
+    if not os.path.isdir(path):
         return None
     try:
-        with open(meta, encoding='utf-8') as fh:
-            return _custom_data_text(fh.read())
-    except (OSError, UnicodeDecodeError):
+        info = metadata_info(path)
+    except UnicodeDecodeError:
         return None
+    return _as_custom(info.get('custom_data') if isinstance(info, dict) else None)
 
 
 def salvage(path, out=None, overwrite=False):
