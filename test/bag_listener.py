@@ -5,13 +5,17 @@
 SPEC: {"topics": {name: {"type": "pkg/msg/T", "reliability": ..., "durability": ...,
 "expect": N}}, "timeout": s}.  Subscribes raw, prints READY once its subscriptions exist,
 and writes {name: [sha256 of each message's bytes, in arrival order]} to OUT when every topic
-has its N messages or the timeout passes.
+has its N messages or the timeout passes.  It then leaves through ``os._exit``: the result is
+on disk, and a DDS teardown that stalls on a loaded machine must not keep the process (and the
+test waiting on it) alive.  A watchdog thread writes what has arrived and exits 3 if the spin
+loop itself is stuck past the timeout.
 """
 import hashlib
 import importlib
 import json
 import os
 import sys
+import threading
 import time
 
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
@@ -45,16 +49,28 @@ def main():
         subs.append(node.create_subscription(
             message_class(s['type']), topic,
             lambda raw, t=topic: got[t].append(hashlib.sha256(raw).hexdigest()), qos, raw=True))
+    timeout = spec.get('timeout', 60.0)
+    lock = threading.Lock()
+
+    def finish(code):
+        with lock:                       # one writer: the loop or the watchdog, not both
+            tmp = out + '.part'
+            with open(tmp, 'w') as fh:
+                json.dump({t: list(v) for t, v in got.items()}, fh)
+            os.replace(tmp, out)
+            sys.stdout.flush()
+            os._exit(code)
+
+    watchdog = threading.Timer(timeout + 10.0, finish, args=(3,))
+    watchdog.daemon = True
+    watchdog.start()
     print('READY', flush=True)
-    deadline = time.monotonic() + spec.get('timeout', 60.0)
+    deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if all(len(got[t]) >= s['expect'] for t, s in spec['topics'].items()):
             break
         rclpy.spin_once(node, timeout_sec=0.1)
-    with open(out, 'w') as fh:
-        json.dump(got, fh)
-    node.destroy_node()
-    rclpy.try_shutdown()
+    finish(0)
 
 
 if __name__ == '__main__':

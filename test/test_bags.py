@@ -345,11 +345,14 @@ def test_qos_adaptation_follows_rosbag2():
 
 # -- playback to an independent subscriber --------------------------------------------------------
 def listen(env, tmp, topics_spec, timeout=90.0):
+    """The listener's stderr goes to a file: an unread pipe that fills up (DDS warnings on a
+    loaded machine) would block the listener before it writes its result."""
     out = str(tmp / f'heard_{len(os.listdir(tmp))}.json')
     spec = {'topics': topics_spec, 'timeout': timeout}
-    proc = subprocess.Popen([sys.executable, os.path.join(HERE, 'bag_listener.py'),
-                             json.dumps(spec), out], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    with open(out + '.stderr', 'w') as err:
+        proc = subprocess.Popen([sys.executable, os.path.join(HERE, 'bag_listener.py'),
+                                 json.dumps(spec), out], env=env, stdout=subprocess.PIPE,
+                                stderr=err, text=True)
     assert proc.stdout.readline().strip() == 'READY'
     return proc, out
 
