@@ -19,7 +19,6 @@ ORDER_RANGE = (0.0, 24.0)
 CHANNELS = {'primary': 0, 'gearbox': 1, '0': 0, '1': 1}
 BAG_FILES = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
 DOMAIN_RANGE = (0, 232)          # Fast DDS with localhost discovery (dmf_cpva_ros/domains.py)
-MAX_RPM = 12000.0                # the integrator's runaway limit
 MAX_DURATION = 3600.0            # s of simulated time in one run (7.2 M steps of 50 us per DOF)
 
 
@@ -100,11 +99,10 @@ def domain_flag(value):
 
 
 def _cmd_simulate(args):
-    from .config import load_config
+    from .config import ENGINE_RPM, check_value, load_config
     from .model.chain import simulate
-    if args.rpm is not None and not (0 < args.rpm <= MAX_RPM and math.isfinite(args.rpm)):
-        raise DmfCpvaError(f'--rpm {args.rpm}: expected a positive speed, at most '
-                           f'{MAX_RPM:g} rpm')
+    if args.rpm is not None:
+        check_value(args.rpm, '--rpm', ENGINE_RPM)
     if args.duration is not None and not (0 < args.duration <= MAX_DURATION):
         raise DmfCpvaError(f'--duration {args.duration:g}: expected a simulated time in '
                            f'(0, {MAX_DURATION:g}] s')
@@ -136,9 +134,10 @@ def _cmd_modal(args):
     from .config import load_config
     from .model.analysis import natural_frequencies, resonance_speeds
     from .model.chain import Model
-    if not (0 <= args.rpm <= MAX_RPM):
-        raise DmfCpvaError(f'--rpm {args.rpm:g}: expected a mean speed in [0, {MAX_RPM:g}] '
-                           f'rpm')
+    from .config import ENGINE_RPM
+    if not (0 <= args.rpm <= ENGINE_RPM.hi):      # standstill too: the linear chain at rest
+        raise DmfCpvaError(f'--rpm {args.rpm:g}: expected a mean speed in '
+                           f'[0, {ENGINE_RPM.hi:g}] rpm')
     if not (ORDER_RANGE[0] < args.order <= ORDER_RANGE[1]):
         raise DmfCpvaError(f'--order {args.order:g}: expected an engine order in (0, 24]')
     model = Model(load_config(args.config))

@@ -38,14 +38,17 @@ class Field:
     def describe_range(self):
         parts = []
         if self.lo > -INF:
-            parts.append(('> ' if self.lo_open else '>= ') + f'{self.lo:g} {self.unit}'.rstrip())
+            parts.append(('> ' if self.lo_open else '>= ') + _fmt(f'{self.lo:g}', self.unit))
         if self.hi < INF:
-            parts.append(f'<= {self.hi:g} {self.unit}'.rstrip())
+            parts.append('<= ' + _fmt(f'{self.hi:g}', self.unit))
         return ' and '.join(parts) if parts else 'a finite number'
 
 
 def _fmt(value, unit):
-    return f'{value!r} {unit}'.rstrip()
+    """A value with its unit for a message; a dimensionless one ('-' in the schema, where
+    tables need a mark) bare."""
+    text = value if isinstance(value, str) else repr(value)
+    return text if unit in ('', '-') else f'{text} {unit}'
 
 
 def parse_section(raw, path, schema, extra_keys=()):
@@ -92,7 +95,8 @@ def check_value(value, key_path, spec):
         except ValueError:
             pass
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f'{key_path}: {value!r} is not a number ({spec.unit or "-"}); '
+        unit = f' ({spec.unit})' if spec.unit not in ('', '-') else ''
+        raise ConfigError(f'{key_path}: {value!r} is not a number{unit}; '
                           f'expected {spec.describe_range()}')
     if spec.kind == 'int':
         if int(value) != value:
@@ -116,6 +120,17 @@ def _pos(unit, doc='', default=...):
 
 def _nonneg(unit, doc='', default=...):
     return Field(unit, lo=0.0, default=default, doc=doc)
+
+
+# The engine speeds every front end accepts (configs' profiles, `simulate --rpm`, sweeps,
+# powertrain_sim's rpm): from below idle (a rig-driven crank) to a car engine's red line.
+# Above it the model leaves its ground (the engine cycle is a car's; a steady 11000 rpm ran
+# into the 12000 rpm runaway limit on its governor's first swing).
+ENGINE_RPM = Field('rpm', lo=300.0, hi=7000.0, doc='engine speed')
+
+
+def _speed(doc='', default=...):
+    return Field('rpm', lo=ENGINE_RPM.lo, hi=ENGINE_RPM.hi, default=default, doc=doc)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -235,20 +250,20 @@ SOLVER_SCHEMA = {
     'max_speed_rpm': _pos('rpm', 'abort when any inertia exceeds this', 12000.0),
 }
 IDLE_SCHEMA = {
-    'rpm': _pos('rpm', 'idle mean speed', 750.0),
+    'rpm': _speed('idle mean speed', 750.0),
     'wander_rpm': _nonneg('rpm', 'slow idle speed fluctuation amplitude', 20.0),
     'wander_hz': _nonneg('Hz', 'frequency of the slow idle fluctuation', 0.3),
     'duration': _pos('s', 'default record length', 20.0),
 }
 RUNUP_SCHEMA = {
-    'start_rpm': _pos('rpm', default=1000.0),
-    'end_rpm': _pos('rpm', default=3500.0),
+    'start_rpm': _speed(default=1000.0),
+    'end_rpm': _speed(default=3500.0),
     'ramp_time': _pos('s', 'time of the even ramp', 17.0),
     'settle': _nonneg('s', 'hold at start speed before the ramp', 1.0),
     'hold_end': _nonneg('s', 'hold at end speed after the ramp', 0.0),
 }
 STEADY_SCHEMA = {
-    'rpm': _pos('rpm', default=2000.0),
+    'rpm': _speed(default=2000.0),
     'duration': _pos('s', default=3.0),
     'settle': _nonneg('s', 'discarded start of a steady run before analysis', 2.0),
 }

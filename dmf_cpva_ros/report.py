@@ -44,17 +44,21 @@ def runup_table(est, rpms=RUNUP_RPM, band=30.0):
 IDLE_RPM = (650.0, 900.0)          # the paper's idle: 750 rpm with its wander
 
 
+STEADY_SPAN_RPM = 200.0   # a run whose clean estimates span less is at one speed
+
+
 def detect_condition(est):
-    """'runup' (speed swept over > 800 rpm), 'idle' (steady within the idle band), else
-    'steady' (another constant speed, or a commanded speed: the paper has no table)."""
+    """'idle' or 'steady' when the clean estimates stay within STEADY_SPAN_RPM (idle: inside
+    the idle band), else 'runup': the speed was swept, and the table goes by speed - a run-up
+    stopped early (an order_tracker ended at 1700 rpm) is a short run-up, not a steady run."""
     ok = est['flags'] == 0
     if not ok.any():
         return 'idle'
     rpm = est['rpm'][ok]
-    if np.ptp(rpm) > 800:
+    if np.ptp(rpm) >= STEADY_SPAN_RPM:
         return 'runup'
     mean = float(np.mean(rpm))
-    return 'idle' if IDLE_RPM[0] <= mean <= IDLE_RPM[1] and np.ptp(rpm) < 200 else 'steady'
+    return 'idle' if IDLE_RPM[0] <= mean <= IDLE_RPM[1] else 'steady'
 
 
 def describe_run(est):

@@ -353,8 +353,9 @@ class Spec:
         base = cfgmod.build_config(self.raw, self.config_path)
         self.rpm = (_number(data['rpm'], 'rpm') if data.get('rpm') is not None
                     else base.profiles['steady']['rpm'])
-        if self.rpm <= 0:
-            raise SweepError(f'rpm: {self.rpm:g} rpm; expected a positive speed')
+        if not self._speed_ok(self.rpm):
+            raise SweepError(f'rpm: {self.rpm:g} rpm; expected '
+                             f'{cfgmod.ENGINE_RPM.describe_range()}')
         self.duration = self.settle = None
         if data.get('duration') is not None:
             self.duration = _number(data['duration'], 'duration')
@@ -437,14 +438,19 @@ class Spec:
             out.append({'x': p['x'], 'y': list(y), 'group': g})
         return out
 
+    @staticmethod
+    def _speed_ok(rpm):
+        return cfgmod.ENGINE_RPM.lo <= rpm <= cfgmod.ENGINE_RPM.hi
+
     def _case(self, index, values):
         merged = dict(self.fixed)
         merged.update(values)
         raw = apply_values(self.raw, merged)
         rpm = float(values.get('rpm', self.rpm))
         desc = ', '.join(f'{k} = {v:.6g}' for k, v in values.items())
-        if not rpm > 0:
-            raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected a positive speed')
+        if not self._speed_ok(rpm):
+            raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected '
+                             f'{cfgmod.ENGINE_RPM.describe_range()}')
         try:
             cfgmod.build_config(raw, self.config_path)
         except DmfCpvaError as err:

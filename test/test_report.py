@@ -154,3 +154,21 @@ def test_summary_tables_10_and_11_put_the_dampers_side_by_side():
     line = [ln for ln in text.splitlines() if ln.strip().startswith('2000')][0]
     assert f'{100 * (1 - a10 / a8):.1f} ( 85.6)' in line
     assert line.split()[1] == '-'                       # no DMF run-up given
+
+
+def test_a_run_up_stopped_early_is_reported_as_a_run_up_not_a_steady_speed():
+    """An order_tracker ended at ~1700 rpm of a run-up (its estimates span 700 rpm) prints
+    the run-up table with the speeds not reached marked, not a 'steady speed' mean."""
+    from dmf_cpva_ros.paper_report import vehicle_test
+    from dmf_cpva_ros.report import detect_condition, format_report
+    est = vehicle_test(os.path.join(CONFIG, 'driving_bifilar.yaml'), 'runup')['est']
+    early = {k: v[est['rpm'] <= 1700.0] for k, v in est.items()}
+    assert 600 < np.ptp(early['rpm'][early['flags'] == 0]) < 800
+    assert detect_condition(early) == 'runup'
+    text = format_report(early, 'bifilar')
+    assert 'Table 8 analog' in text and 'run-up' in text and 'steady' not in text
+    assert [ln for ln in text.splitlines() if ln.strip().startswith('1500')][0].split()[1] != '-'
+    assert '(not reached)' in [ln for ln in text.splitlines() if ln.strip().startswith('2000')][0]
+    steady = {k: v[np.abs(est['rpm'] - 2000.0) <= 60.0] for k, v in est.items()}
+    assert detect_condition(steady) == 'steady'
+    assert 'steady speed' in format_report(steady, 'bifilar')

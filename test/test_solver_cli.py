@@ -88,7 +88,7 @@ def test_bad_rpm_is_refused(tmp_path):
     proc = run_cli('simulate', config_path('idle_dmf.yaml'), '--rpm', '-5', '--out',
                    os.path.join(tmp_path, 'x.npz'))
     assert proc.returncode == 2 and 'Traceback' not in proc.stderr
-    assert '--rpm -5.0: expected a positive speed' in proc.stderr
+    assert '--rpm: -5.0 rpm is out of range; expected >= 300 rpm and <= 7000 rpm' in proc.stderr
 
 
 CLI = [sys.executable, '-m', 'dmf_cpva_ros.cli']

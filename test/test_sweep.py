@@ -162,7 +162,7 @@ BAD = [
     ('absorbers[0].R: [0.2]', r'R \+ l = 0\.228 m lies outside the plate'),
     ('dmf.K1: [abc]', r"parameters\.dmf\.K1\.values: 'abc' is not a finite number"),
     ('absorbers[0]..R: [1]', r'malformed'),
-    ('rpm: [0]', r'rpm 0; expected a positive speed'),
+    ('rpm: [0]', r'rpm 0; expected >= 300 rpm and <= 7000 rpm'),
 ]
 
 

@@ -119,8 +119,9 @@ CLI_CASES = [
     ('sim-list-yaml', 'simulate {d}/list.yaml --out {d}/o.npz', 'expected a mapping'),
     ('sim-unknown-key', 'simulate {d}/unknown.yaml --out {d}/o.npz', "unknown top-level key 'foo'"),
     ('sim-config-is-dir', 'simulate {d}/adir --out {d}/o.npz', 'Is a directory'),
-    ('sim-rpm-nan', f'simulate {CFG} --rpm nan --out {{d}}/o.npz', '--rpm nan'),
-    ('sim-rpm-huge', f'simulate {CFG} --rpm 1e9 --out {{d}}/o.npz', '--rpm 1000000000.0'),
+    ('sim-rpm-nan', f'simulate {CFG} --rpm nan --out {{d}}/o.npz', '--rpm: nan rpm is not'),
+    ('sim-rpm-huge', f'simulate {CFG} --rpm 1e9 --out {{d}}/o.npz',
+     '--rpm: 1000000000.0 rpm is out of range; expected >= 300 rpm and <= 7000 rpm'),
     ('sim-rpm-text', f'simulate {CFG} --rpm fast --out {{d}}/o.npz', "invalid float value: 'fast'"),
     ('sim-duration-huge', f'simulate {CFG} --duration 1e9 --out {{d}}/o.npz', '(0, 3600] s'),
     ('sim-out-under-file', f'simulate {CFG} --duration 0.01 --out {{d}}/afile/o.npz',
@@ -151,7 +152,7 @@ CLI_CASES = [
     ('sim-tiny-step', 'simulate {d}/tiny_dt.yaml --duration 1 --out {d}/short.npz',
      'check solver.dt_max'),
     # modal
-    ('modal-rpm-huge', f'modal {CFG} --rpm 1e12', 'mean speed in [0, 12000] rpm'),
+    ('modal-rpm-huge', f'modal {CFG} --rpm 1e12', 'mean speed in [0, 7000] rpm'),
     ('modal-order-inf', f'modal {CFG} --order inf --resonances', 'engine order in (0, 24]'),
     ('modal-missing', 'modal {d}/nonexist.yaml', 'config file not found'),
     # track
@@ -383,6 +384,9 @@ NODE_CASES = [
      'at least 0.05 s'),
     ('sim-teeth-float', 'powertrain_sim', ['-p', 'teeth_primary:=1.5'], 'expected an integer'),
     ('sim-empty-value', 'powertrain_sim', ['-p', 'rpm:='], 'expected -p NAME:=VALUE'),
+    ('sim-non-ros-argument', 'powertrain_sim', ['--', '--rate', '2'],
+     "unexpected argument '--rate 2': the node takes ROS parameters only, as --ros-args "
+     '-p rate:=2'),
     ('sim-params-file-bad', 'powertrain_sim', ['--params-file', '{d}/bad.yaml'],
      'not a ROS 2 parameter file'),
     ('tracker-empty-orders', 'order_tracker', ['-p', 'orders:=[]'], 'parameter orders: no value'),
@@ -403,6 +407,17 @@ NODE_CASES = [
     ('dashboard-host', 'order_dashboard', ['-p', 'host:=999.1.1.1'],
      'not an address of this machine'),
 ]
+
+
+def test_an_argument_outside_the_ros_arguments_is_refused_not_ignored():
+    from dmf_cpva_ros.errors import DmfCpvaError
+    from dmf_cpva_ros.nodes.common import check_ros_args
+    for argv, needle in ((['--rate', '1'], "'--rate 1'"), (['x', '--ros-args'], "'x'"),
+                         (['--ros-args', '-p', 'a:=1', '--', 'y'], "'y'")):
+        with pytest.raises(DmfCpvaError, match=needle):
+            check_ros_args(argv)
+    check_ros_args(['--ros-args', '-p', 'rate:=1.0', '--'])
+    check_ros_args([])
 
 
 def test_node_wrong_parameters(d, ros_env):

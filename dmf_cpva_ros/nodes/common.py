@@ -311,11 +311,26 @@ def steady_timer(node, period, callback):
 
 
 def check_ros_args(argv):
-    """``-p NAME:=VALUE`` and ``--params-file FILE`` checked before rcl parses them (rcl
-    would print its own log line and a multi-line message)."""
+    """No argument outside ``--ros-args``, and ``-p NAME:=VALUE`` and ``--params-file FILE``
+    checked before rcl parses them (rcl would print its own log line and a multi-line
+    message)."""
     import re
 
     import yaml
+    extra, in_ros = [], False
+    for tok in argv:
+        if tok == '--ros-args':
+            in_ros = True
+        elif tok == '--' and in_ros:
+            in_ros = False
+        elif not in_ros:
+            extra.append(tok)
+    if extra:            # `powertrain_sim --rate 1` would otherwise run at the default rate
+        hint = '-p NAME:=VALUE'
+        if extra[0].startswith('--') and len(extra) > 1 and not extra[1].startswith('-'):
+            hint = f'-p {extra[0][2:].replace("-", "_")}:={extra[1]}'
+        raise DmfCpvaError(f'unexpected argument {" ".join(extra)!r}: the node takes ROS '
+                           f'parameters only, as --ros-args {hint} (--help lists them)')
     if '--ros-args' not in argv:
         return
     rest = argv[argv.index('--ros-args') + 1:]

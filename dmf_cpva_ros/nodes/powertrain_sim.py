@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from .. import topics
-from ..config import load_config
+from ..config import ENGINE_RPM, load_config
 from ..errors import DmfCpvaError
 from ..live import LiveSimulator
 from ..measure.pickup import WheelSpec
@@ -59,7 +59,8 @@ CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 CHECKS = {
     'rate': (lambda v: v >= 0 and math.isfinite(v),
              'a real-time factor >= 0 (0: fast as possible)'),
-    'rpm': (lambda v: 300.0 <= v <= 7000.0, 'a speed in [300, 7000] rpm'),
+    'rpm': (lambda v: ENGINE_RPM.lo <= v <= ENGINE_RPM.hi,
+            f'a speed in [{ENGINE_RPM.lo:g}, {ENGINE_RPM.hi:g}] rpm'),
     'batch': (lambda v: 10 <= v <= 2000, 'an integer in [10, 2000] samples'),
     'teeth_primary': (lambda v: 2 <= v <= 1000, 'an integer in [2, 1000]'),
     'teeth_gearbox': (lambda v: 2 <= v <= 1000, 'an integer in [2, 1000]'),
