@@ -13,3 +13,4 @@ absorbers:
     plate_radius: 0.154  # R2 of the paper's design space [m]
     min_radius: 0.132    # R1 [m]
     target_order: 2.0
+    tuning_tolerance: 0.15   # the vehicle tests identify the tested sample's l (docs/model.md sec. 9)

@@ -132,6 +132,11 @@ PARAMS = (
      'angle an arc spring of the tested DMF lies on its guide (capstan friction '
      '(1 - exp(-mu_arc theta)) x the spring torque): up to ~170 deg, two springs of about '
      'half the circumference each'),
+    ('car_bifilar_l', 'm', lambda r: _absorber('bifilar')(r) + ('l',), 0.0212, 0.0310, 'car',
+     "the tested sample bifilar's effective pendulum length: tuning order sqrt(R / l) "
+     '2.3 .. 1.9 about the nominal 2 (R = 112 mm); CPVAs are detuned on purpose, mostly '
+     'overtuned by a few percent (Haddow and Shaw 2003; Shaw, Schmitz and Haddow 2006), and '
+     "a sample part's roller paths carry their manufacturing tolerance"),
 )
 # Tried and not shipped (docs/model.md section 9, structure I): the tested bifilar's swing
 # damping growing with the speed, a row
@@ -347,10 +352,14 @@ def is_held_out(key):
 
 
 # -- the fit ------------------------------------------------------------------------------------
-def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, start=None):
+def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, start=None,
+        jac_names=None):
     """Bounded least squares on the fit points from ``start`` (default: the documented
-    defaults of the chains).  Returns a dict: values, std (per parameter), history
-    [(values, rms)], raws, jac (scaled residuals per log-parameter), residuals, rms."""
+    defaults of the chains), ``names`` free, the others held at ``start``.  The Jacobian of
+    the uncertainty is taken over ``jac_names`` (default ``names``: after a fit of a few
+    parameters, all of them, so that every std accounts for the others).  Returns a dict:
+    values, std (per parameter), history [(values, rms)], raws, jac (scaled residuals per
+    log-parameter), residuals, rms."""
     from scipy.optimize import least_squares
     progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
     raws = load_raws(config_dir)
@@ -365,8 +374,8 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
     t0 = time.perf_counter()
     ev = Evaluator(raws, workers)
 
-    def residual(x):
-        vals = dict(fixed, **dict(zip(names, np.exp(x))))
+    def residual(x, over=names, base=fixed):
+        vals = dict(base, **dict(zip(over, np.exp(x))))
         try:
             pred = predictions(ev.run(vals, case_list))
         except ConfigError as err:
@@ -397,18 +406,23 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
             progress(f'  evaluation budget ({max_evals}) reached: best point kept')
         progress('  Jacobian at the best point (uncertainty) ...')
         x, r = best['x'], best['r']
-        jac = np.empty((len(r), len(x)))
-        for k in range(len(x)):
-            h = 0.03 if x[k] + 0.03 <= hi[k] else -0.03
-            xk = np.array(x)
+        if r is None:                    # a budget of 0: the start point, evaluated once
+            r = residual(x)
+        values = dict(fixed, **dict(zip(names, np.exp(x))))
+        jac_names = tuple(names if jac_names is None else jac_names)
+        xj = np.log([values[n] for n in jac_names])
+        hij = np.log([BOUNDS[n][1] for n in jac_names])
+        jac = np.empty((len(r), len(xj)))
+        for k in range(len(xj)):
+            h = 0.03 if xj[k] + 0.03 <= hij[k] else -0.03
+            xk = np.array(xj)
             xk[k] += h
-            jac[:, k] = (residual(xk) - r) / h
+            jac[:, k] = (residual(xk, jac_names, values) - r) / h
     finally:
         ev.close()
-    values = dict(fixed, **dict(zip(names, np.exp(x))))
-    std = uncertainty(jac, r, values, names)
+    std = uncertainty(jac, r, values, jac_names) if jac_names else {}
     return {'values': values, 'std': std, 'history': history, 'raws': raws, 'jac': jac,
-            'residuals': dict(zip(keys, r)), 'names': names,
+            'residuals': dict(zip(keys, r)), 'names': names, 'jac_names': jac_names,
             'rms': float(np.sqrt(np.mean(r ** 2))), 'wall': time.perf_counter() - t0}
 
 
@@ -483,6 +497,13 @@ def ablation_overrides(raws, values):
     out.append(('speed dependence removed (friction fixed at its 2000 rpm value)',
                 modified(no_speed)))
     out.append(('pendulum inertia removed (I = 0)', modified(no_inertia)))
+    nominal = copy.deepcopy(full)           # the tested bifilar back at the design's tuning
+    for name, raw in nominal.items():
+        for a, a0 in zip(raw.get('absorbers') or [], raws[name].get('absorbers') or []):
+            a['l'] = a0['l']
+    if any(a['l'] != a0['l'] for name, r in full.items()
+           for a, a0 in zip(r.get('absorbers') or [], raws[name].get('absorbers') or [])):
+        out.append(("tested bifilar at the design tuning (the source chain's l)", nominal))
     if any(r['couplings'][_dmf(r)[1]].get('wrap_angle', 0.0) > 0 for r in full.values()):
         out.append(('spring-force friction removed (wrap_angle = 0)', modified(no_torque)))
     if any(a.get('Ca_speed', 0.0) > 0 for r in full.values() for a in r.get('absorbers') or []):
@@ -517,11 +538,32 @@ def run_ablation(raws, values, workers=None, progress=None):
 
 
 # -- files --------------------------------------------------------------------------------------
-def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=None, warm=True):
+# The identification's stages (docs/model.md section 9): the chain - every parameter but the
+# tested bifilar's tuning, which is held at the design's - then that tuning alone, on the same
+# fit points, the chain held.  Fitted jointly (structure L) the tuning and the shared clutch
+# trade against each other: the clutch moves to the bifilar test points, the DMF test chain
+# then isolates too well at high speed, and dmf_K1 runs onto its bound.
+# (label, parameters free, parameters reset to the source chains' values at the stage's start)
+STAGES = (
+    ('the chain, the tested bifilar at its design tuning',
+     tuple(p[0] for p in PARAMS if p[0] != 'car_bifilar_l'), ('car_bifilar_l',)),
+    ("the tested bifilar's tuning, the chain held", ('car_bifilar_l',), ()),
+)
+
+
+def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=None, warm=True,
+                    free=None):
     """The whole ``dmf-cpva calibrate``: fit, every point (fit and held out), ablation;
     writes the chains, calibration.csv, fit_points.csv and ablation.csv into ``out_dir``.
     ``warm``: start from the values of an existing ``out_dir/calibration.csv`` (a continuation
-    of the previous fit on the same fit points), else from the documented defaults."""
+    of the previous fit on the same fit points), else from the documented defaults.
+    ``free``: the parameters the fit moves (default all); the others stay at the start, and
+    the uncertainty is still that of all of them."""
+    names = tuple(free) if free else NAMES
+    unknown = [n for n in names if n not in NAMES]
+    if unknown:
+        raise ConfigError(f'--free {",".join(unknown)}: not a parameter of the fit; expected '
+                          f'some of {", ".join(NAMES)}')
     progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
     start = None
     prev = os.path.join(out_dir, 'calibration.csv')
@@ -530,14 +572,31 @@ def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=No
         progress(f'warm start from {prev}')
     else:
         progress('cold start from the documented defaults of the chains')
-    progress(f'fitting {len(NAMES)} parameters to {len(cases())} steady simulations per '
-             f'evaluation ({workers or min(2, os.cpu_count() or 1)} worker processes); fit: '
+    progress(f'{len(cases())} steady simulations per evaluation '
+             f'({workers or min(2, os.cpu_count() or 1)} worker processes); fit: '
              f'Table 4 at {", ".join(map(str, T4_FIT_RPM))} rpm, tests at idle and '
              f'{", ".join(map(str, FIT_RPM))} rpm; held out: Table 4 at '
              f'{", ".join(map(str, T4_HELD_OUT_RPM))}, tests at '
              f'{", ".join(map(str, HELD_OUT_RPM))} rpm')
-    res = fit(config_dir, max_evals=max_evals, progress=progress, workers=workers, start=start)
-    values, raws = res['values'], res['raws']
+    stages = ([('the parameters named by --free', names, ())] if free else
+              [(label, tuple(n for n in stage if n in NAMES), reset)
+               for label, stage, reset in STAGES])
+    design = defaults(load_raws(config_dir))
+    values, history, wall = dict(start or {}), [], 0.0
+    for k, (label, stage, reset) in enumerate(stages):
+        last = k == len(stages) - 1
+        progress(f'stage {k + 1} of {len(stages)}: {label}: {len(stage)} '
+                 f'parameter{"s" if len(stage) != 1 else ""} free, '
+                 f'{len(NAMES) - len(stage)} held'
+                 + (', then the Jacobian of all (uncertainty)' if last else ''))
+        res = fit(config_dir, max_evals=max_evals, progress=progress, workers=workers,
+                  start=dict(values, **{n: design[n] for n in reset}), names=stage,
+                  jac_names=NAMES if last else ())
+        values = res['values']
+        history += res['history']
+        wall += res['wall']
+    res.update(history=history, wall=wall)
+    raws = res['raws']
     progress('evaluating every point (fit and held out) ...')
     pred = evaluate_points(raws, values, workers)
     progress('ablation (held-out points) ...')
@@ -638,6 +697,21 @@ def read_values(path):
                 pairs = line[len('# fitted values: '):].strip().split(', ')
                 return {k: float(v) for k, v in (p.split(' = ') for p in pairs)}
     raise ConfigError(f'{path}: no "# fitted values" header; not written by dmf-cpva calibrate')
+
+
+def near_bounds(values, margin=0.01):
+    """Lines naming every value within ``margin`` (relative) of a bound of its range: a
+    parameter the fit points do not hold, drifting along a flat direction of the misfit."""
+    out = []
+    for name, v in values.items():
+        if name not in BOUNDS:
+            continue
+        lo, hi = BOUNDS[name]
+        if v < lo * (1 + margin) or v > hi * (1 - margin):
+            side, b = ('lower', lo) if v < lo * (1 + margin) else ('upper', hi)
+            out.append(f'{name} = {v:.6g} {UNITS[name]} lies within {100 * margin:g} % of its '
+                       f'{side} bound {b:g}: the fit points do not hold it there')
+    return out
 
 
 def describe(values, std=None):

@@ -328,11 +328,19 @@ def _cmd_calibrate(args):
     from .study import default_config_dir
     if args.max_evals < 1:
         raise DmfCpvaError(f'--max-evals {args.max_evals}: expected an evaluation budget >= 1')
+    free = [n.strip() for n in args.free.split(',') if n.strip()] if args.free else None
+    if args.free is not None and not free:
+        raise DmfCpvaError('--free: no parameter named; expected NAME[,NAME...] of '
+                           'calibration.csv')
+    unknown = [n for n in free or () if n not in cal.NAMES]
+    if unknown:
+        raise DmfCpvaError(f'--free {",".join(unknown)}: not a parameter of the fit; expected '
+                           f'some of {", ".join(cal.NAMES)}')
     input_dir(args.config_dir, '--config-dir')
     config_dir = args.config_dir or default_config_dir()
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))
     res = cal.run_calibration(config_dir, out, max_evals=args.max_evals, warm=not args.cold,
-                              progress=lambda m: print(m, flush=True))
+                              progress=lambda m: print(m, flush=True), free=free)
     print(cal.describe(res['values'], res['std']))
     print(f'{"point":28s} {"paper":>9s} {"model":>9s} {"error/tol":>9s}')
     for key in sorted(res['pred']):
@@ -340,6 +348,8 @@ def _cmd_calibrate(args):
         role = 'held out' if cal.is_held_out(key) else 'fit'
         print(f'{key[0] + " " + str(key[1]) + " " + key[2]:28s} {cal.paper_value(key):9.4g} '
               f'{v:9.4g} {cal.scaled_error(key, v):+9.2f}  {role}')
+    for line in cal.near_bounds(res['values']):
+        print(f'warning: {line}')
     print(f'wrote {out}/calibration.csv, fit_points.csv, ablation.csv and '
           f'{len(res["paths"])} chains ({res["wall"]:.0f} s fit)')
 
@@ -422,6 +432,9 @@ def build_parser():
                                         "(default: the package's config/)")
     s.add_argument('--max-evals', type=int, default=40,
                    help='evaluation budget of the fit (each: 20 steady simulations)')
+    s.add_argument('--free', metavar='NAME[,NAME...]',
+                   help='fit only these parameters (names of calibration.csv); the others stay '
+                        'at the start values, the uncertainty is that of all')
     s.add_argument('--cold', action='store_true',
                    help='start from the documented defaults, not from OUT/calibration.csv')
     s.set_defaults(func=_cmd_calibrate)

@@ -99,6 +99,27 @@ def test_a_short_fit_lowers_the_misfit_and_writes_the_csv(tmp_path):
     load_config(paths[0])
 
 
+def test_the_stages_free_every_parameter_once_the_tuning_after_the_chain():
+    freed = [n for _, stage, _ in cal.STAGES for n in stage]
+    assert sorted(freed) == sorted(cal.NAMES)
+    # stage 1 holds the tested bifilar at the source chains' (design) tuning, stage 2 frees it
+    assert cal.STAGES[0][2] == ('car_bifilar_l',) == cal.STAGES[-1][1]
+
+
+def test_a_fit_of_one_parameter_holds_the_others_and_gives_every_std():
+    start = cal.defaults(cal.load_raws(CONFIG))
+    res = cal.fit(CONFIG, max_evals=2, progress=lambda m: None, names=('car_bifilar_l',),
+                  jac_names=('car_bifilar_l', 'bifilar_Ca'))
+    for name in cal.NAMES:
+        if name != 'car_bifilar_l':
+            assert res['values'][name] == start[name], name
+    assert set(res['std']) == {'car_bifilar_l', 'bifilar_Ca'}
+    assert all(v > 0 and math.isfinite(v) for v in res['std'].values())
+    lo, hi = cal.BOUNDS['car_bifilar_l']
+    assert lo < res['values']['car_bifilar_l'] < hi
+    assert len(res['history']) == 2 + 2                  # the budget, then the Jacobian
+
+
 @pytest.fixture(scope='module')
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp('report')
@@ -172,3 +193,12 @@ def test_a_run_up_stopped_early_is_reported_as_a_run_up_not_a_steady_speed():
     steady = {k: v[np.abs(est['rpm'] - 2000.0) <= 60.0] for k, v in est.items()}
     assert detect_condition(steady) == 'steady'
     assert 'steady speed' in format_report(steady, 'bifilar')
+
+
+def test_a_value_at_a_bound_is_named():
+    lo, hi = cal.BOUNDS['input_c']
+    lines = cal.near_bounds({'input_c': 0.998 * hi, 'dmf_K1': 1.5 * cal.BOUNDS['dmf_K1'][0],
+                             'car_k_h': 1.005 * cal.BOUNDS['car_k_h'][0]})
+    assert len(lines) == 2
+    assert lines[0].startswith('input_c = ') and 'upper bound 20' in lines[0]
+    assert lines[1].startswith('car_k_h = ') and 'lower bound 1' in lines[1]

@@ -255,6 +255,9 @@ CLI_CASES = [
     ('view-rate', f'view {IDLE_BAG} --rate nan', '--rate nan'),
     ('view-port', f'view {IDLE_BAG} --port 70000', '--port 70000'),
     ('no-such-command', 'simulat', "invalid choice: 'simulat'"),
+    ('calibrate-free-unknown', 'calibrate --free car_bifilar_l,nope --out {d}/cal',
+     '--free nope: not a parameter of the fit'),
+    ('calibrate-free-empty', 'calibrate --free , --out {d}/cal', '--free: no parameter named'),
 ]
 
 

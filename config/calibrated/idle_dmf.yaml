@@ -1,5 +1,5 @@
-# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 52 evaluations, rms 1.215 tolerances at the fit points
-# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, simple_Ca = 4.40164, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554
+# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 21 evaluations, rms 1.183 tolerances at the fit points
+# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, simple_Ca = 4.40164, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554, car_bifilar_l = 0.0239774
 name: idle_dmf_calibrated
 description: 10-DOF idle chain (clutch open, neutral), DMF only
 roles: {engine: primary, gearbox: input_shaft}
@@ -45,23 +45,23 @@ couplings:
   c: 16.0
 - type: dmf
   between: [primary, secondary]
-  K1: 127.6755494969643
+  K1: 127.676
   K2: 0.0
-  K_centrifugal: 0.037055062992524264
-  c: 1.4139664005178145
-  k_h: 1.9444005093030847
-  mu_arc: 0.17819050117635513
+  K_centrifugal: 0.0370551
+  c: 1.41397
+  k_h: 1.9444
+  mu_arc: 0.178191
   m_arc: 0.6
   r_arc: 0.1
   A: 1.0
   b: 25.0
   g: 25.0
   n: 1.0
-  wrap_angle: 1.6455422744889745
+  wrap_angle: 1.64554
 - type: shaft
   between: [secondary, input_shaft]
-  K: 10297.640735874744
-  c: 19.568543514427596
+  K: 10297.6
+  c: 19.5685
 engine:
   cylinders: [cyl1, cyl2, cyl3, cyl4]
   firing_order: [1, 3, 4, 2]

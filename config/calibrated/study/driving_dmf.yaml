@@ -1,5 +1,5 @@
-# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 52 evaluations, rms 1.215 tolerances at the fit points
-# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, simple_Ca = 4.40164, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554
+# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 21 evaluations, rms 1.183 tolerances at the fit points
+# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, simple_Ca = 4.40164, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554, car_bifilar_l = 0.0239774
 name: study_driving_dmf_calibrated
 description: 11-DOF driving chain (gear engaged), DMF only
 roles: {engine: primary, gearbox: input_shaft}
@@ -46,11 +46,11 @@ couplings:
   c: 16.0
 - type: dmf
   between: [primary, secondary]
-  K1: 127.6755494969643
+  K1: 127.676
   K2: 0.0
-  K_centrifugal: 0.037055062992524264
-  c: 1.4139664005178145
-  k_h: 341.09706551532037
+  K_centrifugal: 0.0370551
+  c: 1.41397
+  k_h: 341.097
   mu_arc: 0.0
   m_arc: 0.6
   r_arc: 0.1
@@ -60,8 +60,8 @@ couplings:
   n: 1.0
 - type: shaft
   between: [secondary, input_shaft]
-  K: 10297.640735874744
-  c: 19.568543514427596
+  K: 10297.6
+  c: 19.5685
 - type: shaft
   between: [input_shaft, vehicle]
   K: 200.0
@@ -80,7 +80,7 @@ engine:
   imep_max: 2.5e6
   cycle: {model: parametric, p_intake: 1.0e5, kappa: 1.32, combustion_start_deg: -10.0,
     combustion_duration_deg: 60.0, wiebe_a: 5.0, wiebe_m: 2.0, max_order: 12}
-  excitation_gain: 0.6846914011642921
+  excitation_gain: 0.684691
 governor: {inertia: primary, kp: 2.0, ki: 10.0, tau: 0.1}
 loads:
 - {at: vehicle, T0: 40.0, c1: 0.0, c2: 0.0002}
