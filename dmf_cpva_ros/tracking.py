@@ -364,6 +364,23 @@ class StreamingTracker:
         self.samples = 0
         self._push = None
 
+    def retune(self, hop=None, min_speed=None):
+        """Change the time between estimates [s] and the minimum speed [rad/s] while
+        streaming, from the next push on: the estimate already due keeps its time, the
+        following ones come every new ``hop``; samples pushed from now on are checked against
+        the new ``min_speed`` (an estimate is flagged once its window holds one below it)."""
+        if hop is not None:
+            if not (hop > 0 and math.isfinite(hop)):
+                raise SignalError(f'streaming tracker: hop {hop!r} s: expected > 0')
+            self.hop = float(hop)
+            self._par[4] = self.hop
+        if min_speed is not None:
+            if not (min_speed >= 0 and math.isfinite(min_speed)):
+                raise SignalError(f'streaming tracker: min_speed {min_speed!r} rad/s: '
+                                  f'expected >= 0')
+            self.min_speed = float(min_speed)
+            self._par[0] = self.min_speed
+
     def _alloc(self, size):
         # acceleration samples (delayed by 3): rows t, a, angle; flags; running trapezoid sums
         self._buf = np.zeros((3, size))
@@ -431,6 +448,11 @@ class DualTracker:
         kw = dict(orders=self.orders, revs=revs, hop=hop, fs=fs, min_speed=min_speed,
                   window=window)
         self.trackers = (StreamingTracker(**kw), StreamingTracker(**kw))
+
+    def retune(self, hop=None, min_speed=None):
+        """:meth:`StreamingTracker.retune` of both channels."""
+        for tr in self.trackers:
+            tr.retune(hop=hop, min_speed=min_speed)
 
     def push_array(self, t, omega, flags):
         """The estimates completed by this batch as an (n, fields) array of

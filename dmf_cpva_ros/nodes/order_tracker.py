@@ -149,6 +149,12 @@ class OrderTracker(ParamNode):
             return SetParametersResult(successful=False,
                                        reason='orders, revs, window, input and reference are '
                                               'fixed while running; restart the node')
+        if 'hop' in values or 'min_rpm' in values:     # applied from the next batch on
+            self.tracker.retune(hop=values.get('hop'), min_speed=(
+                values['min_rpm'] * RPM_TO_RAD_S if 'min_rpm' in values else None))
+            self.get_logger().info(', '.join(
+                f'{k} {values[k]:g}' + (' s' if k == 'hop' else ' rpm')
+                for k in ('hop', 'min_rpm') if k in values) + ' from the next batch on')
         if 'exit_on_idle' in values:
             self._exit_on_idle = values['exit_on_idle']
         if 'exit_at_end' in values:
