@@ -69,3 +69,24 @@ def test_hop_and_min_rpm_changed_at_run_time_take_effect(ros_env, tmp_path):
     assert np.all(flags[before] == 0)
     assert np.all(flags[after] & BELOW_MIN), flags[after]
     np.testing.assert_allclose(est['o2_J8_rad_s2'][before], order2(1500.0, 0.5), rtol=5e-3)
+
+
+def test_an_integer_for_a_double_parameter_is_accepted_at_run_time(ros_env):
+    """`ros2 param set /powertrain_sim rpm 3000` sends an integer: taken as 3000.0 rpm, as
+    `-p rpm:=3000` is at start-up, not refused for its type; the same for the tracker."""
+    sim = procs.Node('powertrain_sim', [
+        '--ros-args', '-p', 'profile:=command', '-p', 'rpm:=1000.0', '-p', 'duration:=60.0',
+        '-p', f'config:={config_path("driving_dmf.yaml")}'], ros_env)
+    trk = procs.Node('order_tracker', ['--ros-args', '-p', 'report:=none'], ros_env)
+    try:
+        lines = '\n'.join(feed([{'matched': True},
+                                {'set': {'rpm': 3000, 'rate': 2}, 'node': '/powertrain_sim'},
+                                {'set': {'min_rpm': 1000, 'exit_on_idle': 600}}], ros_env))
+        for name in ('rpm 3000', 'rate 2', 'min_rpm 1000', 'exit_on_idle 600'):
+            assert f'set {name} True' in lines, lines
+        sim.wait_line('commanded 3000 rpm')
+    finally:
+        for node in (sim, trk):
+            node.signal(signal.SIGINT)
+        (code_s, out_s), (code_t, out_t) = sim.finish(), trk.finish()
+    assert code_s == 0 and code_t == 0, out_s + out_t

@@ -94,6 +94,27 @@ class ParamNode(Node):
             from rclpy.executors import SingleThreadedExecutor
             self._own_executor = SingleThreadedExecutor(context=self.context)
         self._own_executor.add_node(self)
+        self.add_pre_set_parameters_callback(self._typed_like_defaults)
+
+    def _typed_like_defaults(self, params):
+        """Pre-set callback: ``ros2 param set /powertrain_sim rpm 3000`` sends an integer
+        for a double parameter (and ``2.0`` for an integer one): converted to the declared
+        type, as the ``-p`` overrides are, instead of refused for its type."""
+        from rclpy.parameter import Parameter
+        out = []
+        for p in params:
+            default = getattr(self, '_defaults', {}).get(p.name)
+            kind = type(default[0]) if isinstance(default, list) and default else type(default)
+            value = p.value
+            if kind is float and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(value))
+            elif kind is float and p.type_ == Parameter.Type.INTEGER_ARRAY:
+                p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+            elif kind is int and p.type_ == Parameter.Type.DOUBLE and \
+                    math.isfinite(value) and int(value) == value:
+                p = Parameter(p.name, Parameter.Type.INTEGER, int(value))
+            out.append(p)
+        return out
 
     def spin_once(self, timeout_sec=None):
         """Handle one callback or wait up to ``timeout_sec``; raises ExternalShutdownException
