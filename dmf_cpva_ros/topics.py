@@ -121,7 +121,9 @@ class StreamCounts:
         self.first_t = self.last_t = None
 
     def add(self, t):
-        """Count one batch of sample times ``t`` [s]."""
+        """Count one batch of sample times ``t`` [s].  A batch that goes back in time is
+        counted as reordered and leaves the continuity where it was (a tracker drops such
+        samples), so the next batch in order is not counted as a gap."""
         if self.last_t is not None and len(t):
             missing = int(round((t[0] - self.last_t) * self.fs)) - 1
             if missing > 0:
@@ -130,7 +132,12 @@ class StreamCounts:
             elif missing < 0:
                 self.bad += 1
         if len(t):
-            self.last_t = t[-1]
+            self.last_t = t[-1] if self.last_t is None else max(self.last_t, t[-1])
             if self.first_t is None:
                 self.first_t = t[0]
         self.samples += len(t)
+
+    def restart(self):
+        """A new run of the source (its time started again): continuity counts from its
+        next batch on; the totals go on."""
+        self.last_t = None

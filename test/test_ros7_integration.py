@@ -90,3 +90,47 @@ def test_an_integer_for_a_double_parameter_is_accepted_at_run_time(ros_env):
             node.signal(signal.SIGINT)
         (code_s, out_s), (code_t, out_t) = sim.finish(), trk.finish()
     assert code_s == 0 and code_t == 0, out_s + out_t
+
+
+def test_a_restarted_source_is_tracked_as_a_new_run(ros_env, tmp_path):
+    """A simulator restarted under a running tracker (or a bag played again) starts its time
+    at 0 again: the tracker takes it as a new run, with clean estimates two revolutions into
+    it, instead of dropping every sample until the new time passes the old run's end.  Run 1:
+    1500 rpm for 2 s; run 2: 2500 rpm from t = 0."""
+    csv = tmp_path / 'orders.csv'
+    trk = procs.Node('order_tracker', ['--ros-args', '-p', 'exit_at_end:=true',
+                                       '-p', 'report:=none', '-p', f'report_csv:={csv}'],
+                     ros_env)
+    try:
+        feed([{'matched': True},
+              {'run': 1500.0, 't0': 0.0, 'seconds': 2.0, 'order2': 0.5},
+              {'orders_until': 1.9},
+              {'run': 2500.0, 't0': 0.0, 'seconds': 1.0, 'order2': 0.5},
+              {'orders_until': 0.9, 'rpm_above': 2000.0}], ros_env)
+        code, out = trk.finish()
+    finally:
+        trk.signal(signal.SIGINT)
+        trk.finish()
+    assert code == 0, out
+    assert 'a new run of the source' in out and '2 runs of the source' in out, out
+    est = estimates(csv)
+    second = est[est['rpm'] > 2000.0]
+    assert len(second) >= 40
+    np.testing.assert_allclose(second['rpm'], 2500.0, rtol=1e-3)
+    assert np.all(second['flags'] == 0)
+    # the first estimate of the new run: its window (two revolutions) ends two revolutions
+    # after the run's first sample, so its centre lies one revolution (+ one hop) after it
+    assert second['t_s'][0] <= 60.0 / 2500.0 + 0.02 + 0.005
+    np.testing.assert_allclose(second['o2_J8_rad_s2'], order2(2500.0, 0.5), rtol=5e-3)
+
+
+def test_a_batch_going_back_is_counted_as_reordered_not_as_a_gap():
+    """Continuity counts (what /diagnostics reports): a batch from the past is counted as
+    reordered once; the next batch in order is contiguous, not 'dropped samples'."""
+    fs = 2000.0
+    counts = StreamCounts(fs)
+    for start in (1.0, 0.8, 1.05):              # [s]: in order, 0.2 s back, in order again
+        counts.add(start + np.arange(100) / fs)
+    assert (counts.bad, counts.dropped, counts.gaps) == (1, 0, 0)
+    counts.add(1.15 + np.arange(100) / fs)      # 0.05 s missing: 100 samples, one gap
+    assert (counts.dropped, counts.gaps) == (100, 1)

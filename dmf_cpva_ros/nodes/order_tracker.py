@@ -105,6 +105,7 @@ class OrderTracker(ParamNode):
         # the diagnostics (1 Hz) and the idle check (10 Hz) run from the loop (spin), on the
         # steady clock, between messages: no timer, so no wake-up of their own while data flow
         self.matched_at = None                 # when a publisher of the input first appeared
+        self._warned_publishers = False
         self._input_topics = ([topics.SPEEDS] if self.param('input') == 'speeds' else
                               [topics.EDGES['primary'], topics.EDGES['gearbox']])
         from collections import deque
@@ -114,6 +115,7 @@ class OrderTracker(ParamNode):
         self.rows = deque(maxlen=int(self.param('max_rows')) if keep else 0)
         self.n_estimates = 0
         self.stream = topics.StreamCounts(FS)
+        self.runs = 1                          # runs of the source (its time going back)
         self.flagged = 0
         self.below_min = 0
         self.last_rpm = float('nan')
@@ -213,8 +215,15 @@ class OrderTracker(ParamNode):
         self._edge_out = [[(t0[k0 > last], w0[k0 > last], f0[k0 > last])],
                           [(t1[k1 > last], w1[k1 > last], f1[k1 > last])]]
 
+    # the input's time going back by more than this is a new run of its source (a restarted
+    # simulator, a bag played again), as on the live page; less is a reordered batch, dropped
+    NEW_RUN_BACK = 0.5       # [s]
+
     def _ingest(self, t, omega, flags):
         self.last_wall = time.monotonic()
+        last = self.stream.last_t
+        if last is not None and len(t) and t[0] < last - self.NEW_RUN_BACK:
+            self._new_run(last, t[0])
         first = self.stream.first_t is None
         self.stream.add(t)
         if first and len(t):
@@ -230,6 +239,16 @@ class OrderTracker(ParamNode):
             self.below_min += int(np.count_nonzero(fl & FLAG_BELOW_MIN))
             self.last_rpm = float(rows[-1, 1])
         self.last_wall = time.monotonic()      # idle counts from the end of the work
+
+    def _new_run(self, last, t0):
+        """The source started again: fresh trackers (clean estimates two revolutions into
+        the new run), continuity counted from it; every estimate stays in the report."""
+        self.runs += 1
+        self.get_logger().warn(
+            f'input time went back from {last:.4f} s to {t0:.4f} s: a new run of the source '
+            f'(run {self.runs}); tracking starts afresh', throttle_duration_sec=5.0)
+        self._make_trackers()
+        self.stream.restart()
 
     # -- status ------------------------------------------------------------------------------
     def _publish_diagnostics(self):
@@ -247,7 +266,7 @@ class OrderTracker(ParamNode):
         st.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ('samples', self.stream.samples), ('dropped_samples', self.stream.dropped),
             ('gaps', self.stream.gaps), ('malformed_or_reordered', self.stream.bad),
-            ('incompatible_qos', self.incompatible_qos))]
+            ('incompatible_qos', self.incompatible_qos), ('runs', self.runs))]
         tr = DiagnosticStatus(name='order_tracker: estimates', hardware_id='dmf_cpva_ros')
         tr.level = DiagnosticStatus.WARN if self.below_min or self.flagged else DiagnosticStatus.OK
         tr.message = 'some estimates flagged' if self.flagged else 'clean'
@@ -266,6 +285,12 @@ class OrderTracker(ParamNode):
         publishers = sum(self.count_publishers(tp) for tp in self._input_topics)
         if publishers and self.matched_at is None:
             self.matched_at = now
+        if publishers > len(self._input_topics) and not self._warned_publishers:
+            self._warned_publishers = True     # two simulators on one domain, say
+            self.get_logger().warn(
+                f'{publishers} publishers on {", ".join(self._input_topics)}: their streams '
+                f'interleave into one input (time going back and forth); one source per '
+                f'domain')
         limit = self._exit_on_idle
         last = self.last_wall if self.last_wall is not None else self.matched_at
         if limit > 0 and last is not None and now - last > limit:
@@ -301,6 +326,7 @@ class OrderTracker(ParamNode):
         st = self.stream
         print(f'order_tracker: {st.samples} samples, {st.dropped} dropped, {st.gaps} gaps, '
               f'{self.n_estimates} estimates ({self.flagged} flagged)'
+              + (f', {self.runs} runs of the source' if self.runs > 1 else '')
               + (f', first sample at t = {st.first_t:.4f} s' if st.first_t is not None
                  else ''), flush=True)
         mode = self.param('report')
