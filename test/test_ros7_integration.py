@@ -134,3 +134,45 @@ def test_a_batch_going_back_is_counted_as_reordered_not_as_a_gap():
     assert (counts.bad, counts.dropped, counts.gaps) == (1, 0, 0)
     counts.add(1.15 + np.arange(100) / fs)      # 0.05 s missing: 100 samples, one gap
     assert (counts.dropped, counts.gaps) == (100, 1)
+
+
+EARLY_SIGNAL = r'''
+import os, signal, sys, time
+import rclpy
+from dmf_cpva_ros.nodes import common
+real_check = common.check_ros_args
+
+def check_then_signal(argv):        # the signal lands between the argument check and rclpy.init
+    real_check(argv)
+    os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+
+common.check_ros_args = check_then_signal
+
+class Probe(common.ParamNode):
+    label = 'probe'
+    def __init__(self):
+        super().__init__('probe')
+        self.declare_all()
+        print('probe: started', flush=True)
+    def spin(self):
+        end = time.monotonic() + 10.0
+        while rclpy.ok() and time.monotonic() < end:
+            self.spin_once(timeout_sec=0.1)
+        print('probe: ran on' if rclpy.ok() else 'probe: stopped', flush=True)
+    def close(self):
+        pass
+
+sys.exit(common.run_node(Probe, ['--ros-args']))
+'''
+
+
+def test_a_signal_before_rclpy_init_is_not_lost(ros_env):
+    """SIGINT or SIGTERM while a node checks its arguments, before rclpy has installed its
+    handlers: the node does not start (exit 0, quietly), instead of swallowing the signal and
+    running on (a steady simulator forever)."""
+    for sig in ('SIGINT', 'SIGTERM'):
+        proc = subprocess.run([sys.executable, '-c', EARLY_SIGNAL, sig], env=ros_env,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert 'probe: started' not in proc.stdout, (sig, proc.stdout)
+        assert 'Traceback' not in proc.stderr, proc.stderr

@@ -391,12 +391,18 @@ def run_node(factory, args=None, doc=''):
         from .entry import describe
         print(describe(getattr(factory, 'label', '')))
         return 0
-    for sig in (signal.SIGINT, signal.SIGTERM):       # rclpy's handlers chain to these
-        signal.signal(sig, lambda signum, frame: None)
+    # rclpy's handlers chain to these; one that comes before rclpy.init has installed them
+    # (while the arguments are checked) is remembered, not lost: the node is not started
+    early = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: early.append(signum))
     label = getattr(factory, 'label', 'dmf_cpva_ros')
     try:
         check_ros_args(argv)
         rclpy.init(args=args)
+        if early:                    # nothing opened yet: a quiet exit, as before the imports
+            rclpy.try_shutdown()
+            return 0
     except DmfCpvaError as err:
         print(f'{label}: error: {err}', file=sys.stderr)
         return 2
