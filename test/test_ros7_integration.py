@@ -176,3 +176,50 @@ def test_a_signal_before_rclpy_init_is_not_lost(ros_env):
         assert proc.returncode == 0, proc.stdout + proc.stderr
         assert 'probe: started' not in proc.stdout, (sig, proc.stdout)
         assert 'Traceback' not in proc.stderr, proc.stderr
+
+
+SIGNAL_DURING_START = r'''
+import os, signal, sys, time
+import rclpy
+node_name, sig = sys.argv[1], getattr(signal, sys.argv[2])
+
+def signalled(step):                 # the signal lands during the long step of the start-up
+    def run(*args, **kw):
+        if not getattr(run, 'done', False):
+            run.done = True
+            os.kill(os.getpid(), sig)
+            end = time.monotonic() + 30.0
+            while rclpy.ok() and time.monotonic() < end:    # rclpy shuts the context down
+                time.sleep(0.01)
+        return step(*args, **kw)
+    return run
+
+if node_name == 'powertrain_sim':
+    from dmf_cpva_ros import live
+    from dmf_cpva_ros.nodes.powertrain_sim import main
+    live.LiveSimulator.next_batch = signalled(live.LiveSimulator.next_batch)
+else:
+    from dmf_cpva_ros import tracking
+    from dmf_cpva_ros.nodes.order_tracker import main
+    tracking.warm_kernel = signalled(tracking.warm_kernel)
+sys.argv = [node_name] + sys.argv[3:]
+main()
+'''
+
+
+def test_a_signal_during_start_up_stops_the_node_quietly(ros_env):
+    """SIGINT / SIGTERM while the simulator builds its model or the tracker loads its kernel:
+    exit 0 and nothing else printed, not an rcl error per log line written into the dead
+    context ("Failed to publish log message to rosout: publisher's context is invalid")."""
+    args = {'powertrain_sim': ['--ros-args', '-p', 'profile:=steady',
+                               '-p', f'config:={config_path("driving_dmf.yaml")}'],
+            'order_tracker': ['--ros-args']}
+    for name in args:
+        for sig in ('SIGINT', 'SIGTERM'):
+            proc = subprocess.run([sys.executable, '-c', SIGNAL_DURING_START, name, sig]
+                                  + args[name], env=ros_env, capture_output=True, text=True,
+                                  timeout=300)
+            out = proc.stdout + proc.stderr
+            assert proc.returncode == 0, (name, sig, out)
+            assert 'rosout' not in out and 'Traceback' not in out and 'ready' not in out, \
+                (name, sig, out)

@@ -81,7 +81,11 @@ class ParamNode(Node):
     EVENTS_EXECUTOR = False
 
     def __init__(self, name, **kw):
-        super().__init__(name, **kw)
+        import warnings
+        with warnings.catch_warnings():      # a signal during the node's creation: rclpy
+            warnings.filterwarnings(          # warns while it unwinds; the exit says enough
+                'ignore', 'Failed to fini rosout publisher', RuntimeWarning)
+            super().__init__(name, **kw)
         type(self).instance = self          # run_node closes it even if __init__ is cut short
         # an executor of its own: the global one is reset when a signal shuts the context
         # down, and re-creating it on a dead context fails noisily
@@ -115,6 +119,14 @@ class ParamNode(Node):
                 p = Parameter(p.name, Parameter.Type.INTEGER, int(value))
             out.append(p)
         return out
+
+    def check_alive(self):
+        """After a long step of start-up (building a model, loading kernels): raise
+        ExternalShutdownException if a signal has shut the context down meanwhile, so that
+        the node stops there instead of logging into a dead context ("Failed to publish log
+        message to rosout") and creating entities on it."""
+        if not self.context.ok():
+            raise ExternalShutdownException()
 
     def spin_once(self, timeout_sec=None):
         """Handle one callback or wait up to ``timeout_sec``; raises ExternalShutdownException

@@ -171,6 +171,7 @@ class OrderTracker(ParamNode):
         if not tracking.PUSH.is_built():
             self.get_logger().info('compiling the tracker (first run only) ...')
         tracking.warm_kernel()
+        self.check_alive()
         self.get_logger().info(f'tracker ready in {time.monotonic() - t0:.1f} s')
 
     def _make_trackers(self):

@@ -99,6 +99,7 @@ class PowertrainSim(ParamNode):
         if kernels_are_cold(self.sim.config.solver['method']):
             log.info('compiling the model (first run only) ...')
         self._pending = self.sim.next_batch(self.batch)      # compiles / loads the kernels
+        self.check_alive()
         log.info(f'model ready in {time.monotonic() - t0:.1f} s')
         # publishers only now: a subscriber that sees them will get data without delay
         self.pub_speeds = self.create_publisher(Float64MultiArray, topics.SPEEDS, STREAM_QOS)
