@@ -199,6 +199,9 @@ class LiveSimulator:
         assert np.array_equal(k0, k1), 'tacho grids out of step'
         batch_t = k0 / self.fs
         acc = self._acc
+        # the true accelerations of this batch's samples: none from before its first one
+        # (the model runs from t = 0, the tacho's first sample comes a few ms later)
+        acc.drop(int(np.searchsorted(acc.cols[0], batch_t[0] - 0.5 / self.fs)))
         m = int(np.searchsorted(acc.cols[0], batch_t[-1] + 0.5 / self.fs, side='right'))
         acc_t, a8, a10 = acc.take(m)
         edges = tuple(e[0] if len(e) == 1 else

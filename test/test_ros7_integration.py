@@ -223,3 +223,18 @@ def test_a_signal_during_start_up_stops_the_node_quietly(ros_env):
             assert proc.returncode == 0, (name, sig, out)
             assert 'rosout' not in out and 'Traceback' not in out and 'ready' not in out, \
                 (name, sig, out)
+
+
+def test_true_accel_batches_carry_the_samples_of_their_speed_batches():
+    """The topic contract: /dmf/true_accel comes 'as above', batches of N = 100 like
+    /dmf/speeds.  Each batch's true accelerations are on exactly its speed samples' times;
+    the first one held 117 samples, from t = 0, before the tacho's first sample."""
+    from dmf_cpva_ros.config import load_config
+    from dmf_cpva_ros.live import LiveSimulator
+    sim = LiveSimulator(load_config(config_path('driving_dmf.yaml')), 'runup', duration=1.0)
+    n = 0
+    while (b := sim.next_batch(100)) is not None:
+        np.testing.assert_allclose(b.accel_t, b.t, rtol=0, atol=1e-9)
+        assert b.accel.shape == (2, len(b.t))
+        n += 1
+    assert n >= 19
