@@ -6,6 +6,7 @@ acceleration of amplitude 2 w0 A.  Every wait is a condition with a deadline."""
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -238,3 +239,44 @@ def test_true_accel_batches_carry_the_samples_of_their_speed_batches():
         assert b.accel.shape == (2, len(b.t))
         n += 1
     assert n >= 19
+
+
+STALLED = r'''
+import sys, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node('stalled_listener')
+got = [0]
+def on_msg(msg):
+    got[0] += 1
+    if got[0] == 5:
+        print('listener: 5 batches', flush=True)
+node.create_subscription(Float64MultiArray, '/dmf/speeds', on_msg,
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+while rclpy.ok():
+    rclpy.spin_once(node, timeout_sec=0.1)
+'''
+
+
+def test_a_subscriber_that_never_acknowledges_the_end_is_reported(ros_env):
+    """The simulator waits (5 s) for every reliable subscriber to acknowledge the last batches
+    before it exits; one that never does (stalled: SIGSTOP here) is named in a warning, not
+    passed over in silence."""
+    listener = subprocess.Popen([sys.executable, '-c', STALLED], env=ros_env, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    sim = procs.Node('powertrain_sim', [
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=3.0',
+        '-p', 'wait_for:=1', '-p', f'config:={config_path("driving_dmf.yaml")}'], ros_env)
+    try:
+        ready, _, _ = select.select([listener.stdout], [], [], 300.0)   # a deadline
+        assert ready and listener.stdout.readline().startswith('listener: 5 batches')
+        listener.send_signal(signal.SIGSTOP)
+        code, out = sim.finish(timeout=120)
+    finally:
+        listener.send_signal(signal.SIGCONT)
+        listener.kill()
+        listener.wait(20)
+        sim.signal(signal.SIGINT)
+    assert code == 0, out
+    assert 'not all acknowledged the last batches' in out, out

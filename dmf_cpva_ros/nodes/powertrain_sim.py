@@ -236,7 +236,11 @@ class PowertrainSim(ParamNode):
         if not rclpy.ok():
             return
         for pub in [self.pub_speeds, self.pub_accel] + list(self.pub_edges or []):
-            pub.wait_for_all_acked(Duration(seconds=5.0))
+            if not pub.wait_for_all_acked(Duration(seconds=5.0)) and rclpy.ok():
+                self.get_logger().warn(
+                    f'{pub.topic_name}: {pub.get_subscription_count()} subscriber(s) matched, '
+                    f'not all acknowledged the last batches within 5 s (a stalled '
+                    f'subscriber?): they may miss the end of the stream')
 
     def _again(self):
         """Start the next repetition of the profile: a new model run from the profile's start,
