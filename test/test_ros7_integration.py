@@ -280,3 +280,21 @@ def test_a_subscriber_that_never_acknowledges_the_end_is_reported(ros_env):
         sim.signal(signal.SIGINT)
     assert code == 0, out
     assert 'not all acknowledged the last batches' in out, out
+
+
+def test_the_ends_of_every_declared_range_pass_the_nodes_own_checks():
+    """`ros2 param describe` shows each range (FloatingPointRange / IntegerRange, both ends
+    included): a value at either end must not then be refused by the node's own check
+    (min_rpm 3000, missing_probability 0.5, spacing_error_rms 0.01 were).  `orders` is a list
+    whose descriptor cannot say (0, 24]; its check is tested elsewhere."""
+    from dmf_cpva_ros.nodes import order_tracker, powertrain_sim
+    for module in (powertrain_sim, order_tracker):
+        for name, spec in module.PARAMETERS.items():
+            default, _, limits = (tuple(spec) + (None,))[:3]
+            if limits is None or name not in module.CHECKS or isinstance(default, list):
+                continue
+            ok, expect = module.CHECKS[name]
+            for end in limits:
+                value = type(default)(end)
+                assert ok(value), f'{module.__name__}: {name} = {value!r} is in the ' \
+                                  f'declared range {limits} but refused: expected {expect}'

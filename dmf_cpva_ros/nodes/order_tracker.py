@@ -59,7 +59,7 @@ CHECKS = {
     'revs': (lambda v: 0.5 <= v <= 64, 'revolutions in [0.5, 64]'),
     'hop': (lambda v: 0.001 <= v <= 0.05, 'seconds in [0.001, 0.05] (>= 20 Hz)'),
     'window': (lambda v: v in ('rect', 'hann'), 'rect or hann'),
-    'min_rpm': (lambda v: 0 <= v < 3000, 'a speed in [0, 3000) rpm'),
+    'min_rpm': (lambda v: 0 <= v <= 3000, 'a speed in [0, 3000] rpm'),
     'reference': (lambda v: v in ('primary', 'own'), 'primary or own'),
     'input': (lambda v: v in ('speeds', 'edges'), 'speeds or edges'),
     'report': (lambda v: v in ('auto', 'idle', 'runup', 'none'), 'auto, idle, runup or none'),
