@@ -81,7 +81,11 @@ class ParamNode(Node):
     EVENTS_EXECUTOR = False
 
     def __init__(self, name, **kw):
-        super().__init__(name, **kw)
+        import warnings
+        with warnings.catch_warnings():      # a signal during the node's creation: rclpy
+            warnings.filterwarnings(          # warns while it unwinds; the exit says enough
+                'ignore', 'Failed to fini rosout publisher', RuntimeWarning)
+            super().__init__(name, **kw)
         type(self).instance = self          # run_node closes it even if __init__ is cut short
         # an executor of its own: the global one is reset when a signal shuts the context
         # down, and re-creating it on a dead context fails noisily
@@ -94,6 +98,35 @@ class ParamNode(Node):
             from rclpy.executors import SingleThreadedExecutor
             self._own_executor = SingleThreadedExecutor(context=self.context)
         self._own_executor.add_node(self)
+        self.add_pre_set_parameters_callback(self._typed_like_defaults)
+
+    def _typed_like_defaults(self, params):
+        """Pre-set callback: ``ros2 param set /powertrain_sim rpm 3000`` sends an integer
+        for a double parameter (and ``2.0`` for an integer one): converted to the declared
+        type, as the ``-p`` overrides are, instead of refused for its type."""
+        from rclpy.parameter import Parameter
+        out = []
+        for p in params:
+            default = getattr(self, '_defaults', {}).get(p.name)
+            kind = type(default[0]) if isinstance(default, list) and default else type(default)
+            value = p.value
+            if kind is float and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(value))
+            elif kind is float and p.type_ == Parameter.Type.INTEGER_ARRAY:
+                p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+            elif kind is int and p.type_ == Parameter.Type.DOUBLE and \
+                    math.isfinite(value) and int(value) == value:
+                p = Parameter(p.name, Parameter.Type.INTEGER, int(value))
+            out.append(p)
+        return out
+
+    def check_alive(self):
+        """After a long step of start-up (building a model, loading kernels): raise
+        ExternalShutdownException if a signal has shut the context down meanwhile, so that
+        the node stops there instead of logging into a dead context ("Failed to publish log
+        message to rosout") and creating entities on it."""
+        if not self.context.ok():
+            raise ExternalShutdownException()
 
     def spin_once(self, timeout_sec=None):
         """Handle one callback or wait up to ``timeout_sec``; raises ExternalShutdownException
@@ -370,12 +403,18 @@ def run_node(factory, args=None, doc=''):
         from .entry import describe
         print(describe(getattr(factory, 'label', '')))
         return 0
-    for sig in (signal.SIGINT, signal.SIGTERM):       # rclpy's handlers chain to these
-        signal.signal(sig, lambda signum, frame: None)
+    # rclpy's handlers chain to these; one that comes before rclpy.init has installed them
+    # (while the arguments are checked) is remembered, not lost: the node is not started
+    early = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: early.append(signum))
     label = getattr(factory, 'label', 'dmf_cpva_ros')
     try:
         check_ros_args(argv)
         rclpy.init(args=args)
+        if early:                    # nothing opened yet: a quiet exit, as before the imports
+            rclpy.try_shutdown()
+            return 0
     except DmfCpvaError as err:
         print(f'{label}: error: {err}', file=sys.stderr)
         return 2

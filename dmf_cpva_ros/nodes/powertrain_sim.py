@@ -65,8 +65,8 @@ CHECKS = {
     'teeth_primary': (lambda v: 2 <= v <= 1000, 'an integer in [2, 1000]'),
     'teeth_gearbox': (lambda v: 2 <= v <= 1000, 'an integer in [2, 1000]'),
     'clock_hz': (lambda v: v >= 0, 'a counter clock >= 0 Hz'),
-    'spacing_error_rms': (lambda v: 0 <= v < 0.01, 'a tooth error in [0, 0.01) rad'),
-    'missing_probability': (lambda v: 0 <= v < 0.5, 'a probability in [0, 0.5)'),
+    'spacing_error_rms': (lambda v: 0 <= v <= 0.01, 'a tooth error in [0, 0.01] rad'),
+    'missing_probability': (lambda v: 0 <= v <= 0.5, 'a probability in [0, 0.5]'),
     'duration': (lambda v: v == 0 or 0.05 <= v, 'a duration of at least 0.05 s (one batch), or 0'),
     'profile': (lambda v: v in ('idle', 'runup', 'steady', 'command'),
                 'one of idle, runup, steady, command'),
@@ -99,6 +99,7 @@ class PowertrainSim(ParamNode):
         if kernels_are_cold(self.sim.config.solver['method']):
             log.info('compiling the model (first run only) ...')
         self._pending = self.sim.next_batch(self.batch)      # compiles / loads the kernels
+        self.check_alive()
         log.info(f'model ready in {time.monotonic() - t0:.1f} s')
         # publishers only now: a subscriber that sees them will get data without delay
         self.pub_speeds = self.create_publisher(Float64MultiArray, topics.SPEEDS, STREAM_QOS)
@@ -235,7 +236,11 @@ class PowertrainSim(ParamNode):
         if not rclpy.ok():
             return
         for pub in [self.pub_speeds, self.pub_accel] + list(self.pub_edges or []):
-            pub.wait_for_all_acked(Duration(seconds=5.0))
+            if not pub.wait_for_all_acked(Duration(seconds=5.0)) and rclpy.ok():
+                self.get_logger().warn(
+                    f'{pub.topic_name}: {pub.get_subscription_count()} subscriber(s) matched, '
+                    f'not all acknowledged the last batches within 5 s (a stalled '
+                    f'subscriber?): they may miss the end of the stream')
 
     def _again(self):
         """Start the next repetition of the profile: a new model run from the profile's start,
