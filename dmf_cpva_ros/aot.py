@@ -139,13 +139,19 @@ class Entry:
             self._stamp = h.hexdigest()
         return self._stamp
 
+    def _prefix(self):
+        """The start of every module name of this entry built from its current sources (a
+        cache shared by several checkouts holds the other versions' modules too)."""
+        return f'{self.name}_{self.stamp()[:8]}_'
+
     def module_name(self, key):
         digest = hashlib.sha1(f'{self.stamp()}|{self.module}.{self.name}|{key!r}'.encode())
-        return f'{self.name}_{digest.hexdigest()[:16]}'
+        return f'{self._prefix()}{digest.hexdigest()[:16]}'
 
     def is_built(self):
-        """Whether some module of this entry exists already (a cheap 'warm cache' check)."""
-        prefix = self.name + '_'
+        """Whether some module of this entry, from these sources, exists already (a cheap
+        'warm cache' check: the argument types are not known yet)."""
+        prefix = self._prefix()
         for d in cache_dirs(self.sources[0]):
             try:
                 if any(f.startswith(prefix) and f.endswith(EXT) for f in os.listdir(d)):

@@ -136,3 +136,20 @@ def test_built_model_kernel_is_the_jit_bit_for_bit(method, monkeypatch):
 def test_kernel_layout_constant_matches():
     from dmf_cpva_ros.model import kernel
     assert chain.N_AUX_FIXED == kernel.N_AUX_FIXED
+
+
+def test_a_module_of_other_sources_does_not_count_as_built(tmp_path, monkeypatch):
+    """The 'compiling (first run only)' notice asks is_built(): a cache shared by several
+    checkouts holds modules of other source versions, which must not answer for this one."""
+    src = tmp_path / 'aot_probe.py'
+    src.write_text(PROBE)
+    monkeypatch.setenv('NUMBA_CACHE_DIR', str(tmp_path / 'cache'))
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'xdg'))
+    cache = tmp_path / 'cache' / 'dmf_cpva_aot'
+    cache.mkdir(parents=True)
+    entry = aot.Entry('aot_probe', 'scale', [str(src)])
+    assert not entry.is_built()
+    (cache / (entry.module_name(('f8[:]',)) + aot.EXT)).write_bytes(b'')
+    assert entry.is_built()
+    src.write_text(PROBE + '\n# edited\n')
+    assert not aot.Entry('aot_probe', 'scale', [str(src)]).is_built()
