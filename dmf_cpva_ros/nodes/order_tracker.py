@@ -183,7 +183,9 @@ class OrderTracker(ParamNode):
     # -- input --------------------------------------------------------------------------------
     def _on_incompatible(self, event):
         self.incompatible_qos += 1
-        self.get_logger().warn(f'incompatible QoS with a publisher of {topics.SPEEDS}: policy '
+        what = (topics.SPEEDS if self.param('input') == 'speeds' else
+                ' / '.join(topics.EDGES[n] for n in ('primary', 'gearbox')))
+        self.get_logger().warn(f'incompatible QoS with a publisher of {what}: policy '
                                f'{event.last_policy_kind}; no data will flow')
 
     def _on_speeds(self, raw):
