@@ -36,6 +36,7 @@ SPEED_UNITS = {'rpm': RPM_TO_RAD_S, '1/min': RPM_TO_RAD_S, 'rev/min': RPM_TO_RAD
                'deg/s': DEG_TO_RAD, '°/s': DEG_TO_RAD}
 TIME_UNITS = {'s': 1.0, 'sec': 1.0, 'ms': 1e-3, 'us': 1e-6, 'µs': 1e-6, 'μs': 1e-6}
 VOLT_UNITS = {'v': 1.0, 'mv': 1e-3, 'volt': 1.0}
+STORAGE_FILES = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
 KNOWN_UNITS = 'rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us (edge times), V, mV (voltage)'
 
 
@@ -69,9 +70,13 @@ def unit_kind(unit):
 def detect_format(path):
     """'bag' | 'mdf' | 'uff' | 'csv' by content; a one-line :class:`SignalError` otherwise."""
     if os.path.isdir(path):
-        if os.path.isfile(os.path.join(path, 'metadata.yaml')):
+        # a bag directory, with or without metadata.yaml (the bag reader takes both; one
+        # killed before it wrote metadata.yaml gets the reader's hint to repair it)
+        if os.path.isfile(os.path.join(path, 'metadata.yaml')) or any(
+                f.endswith(STORAGE_FILES) for f in os.listdir(path)):
             return 'bag'
-        raise SignalError(f'{path}: a directory but not a bag (no metadata.yaml)')
+        raise SignalError(f'{path}: a directory but not a bag (no metadata.yaml and no .mcap '
+                          f'or .db3 file)')
     if not os.path.isfile(path):
         raise SignalError(f'{path}: no such file or bag directory (it does not exist)')
     try:
@@ -83,8 +88,7 @@ def detect_format(path):
         raise SignalError(f'{path}: empty file')
     if head[:8] in (b'MDF     ', b'UnFinMF '):
         return 'mdf'
-    if head[:6] == b'\x89MCAP' or path.lower().endswith(('.mcap', '.db3', '.mcap.zstd',
-                                                          '.db3.zstd')):
+    if head[:6] == b'\x89MCAP' or path.lower().endswith(STORAGE_FILES):
         return 'bag'          # a bare storage file; the bag reader names what is wrong in it
     lines = head.split(b'\n')
     nonblank = [ln.strip() for ln in lines if ln.strip()]

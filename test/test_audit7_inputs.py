@@ -1,0 +1,58 @@
+"""Inputs found wrong in the user audit of record / replay and the measurement formats."""
+import os
+import shutil
+
+import numpy as np
+
+from dmf_cpva_ros import cli
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BAG = os.path.join(ROOT, 'bags', 'runup_dmf')
+
+
+def run(argv, capsys):
+    code = cli.main(argv)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def read_csv(path):
+    return np.genfromtxt(path, delimiter=',', names=True)
+
+
+def test_track_reads_a_bag_directory_without_metadata(tmp_path, capsys):
+    """A bag directory that holds only its .mcap (as the README says every reader takes) is
+    tracked like the bag with its metadata.yaml, with --topic and without."""
+    bare = tmp_path / 'bare'
+    bare.mkdir()
+    shutil.copy(os.path.join(BAG, 'runup_dmf_0.mcap'), bare)
+    for extra in ([], ['--topic', '/dmf/speeds']):
+        ref, got = str(tmp_path / 'ref.csv'), str(tmp_path / 'got.csv')
+        code, _, err = run(['track', BAG, '--out', ref] + extra, capsys)
+        assert code == 0, err
+        code, _, err = run(['track', str(bare), '--out', got] + extra, capsys)
+        assert code == 0, err
+        a, b = read_csv(ref), read_csv(got)
+        assert len(a) > 100 and a.dtype.names == b.dtype.names
+        for name in a.dtype.names:
+            np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_track_of_a_killed_recording_names_the_repair(tmp_path, capsys):
+    """A recorder killed before it wrote metadata.yaml leaves a directory with an unfinished
+    .mcap: track says so and how to salvage it (as bag info and replay do), not "not a bag"."""
+    killed = tmp_path / 'killed'
+    killed.mkdir()
+    data = open(os.path.join(BAG, 'runup_dmf_0.mcap'), 'rb').read()
+    (killed / 'killed_0.mcap').write_bytes(data[:len(data) // 2])
+    for extra in ([], ['--topic', '/dmf/speeds']):
+        code, _, err = run(['track', str(killed), '--out', str(tmp_path / 'o.csv')] + extra,
+                           capsys)
+        assert code == 2
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and 'metadata.yaml is missing' in lines[0], err
+        assert 'dmf-cpva bag repair' in lines[0]
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    code, _, err = run(['track', str(empty), '--out', str(tmp_path / 'o.csv')], capsys)
+    assert code == 2 and 'not a bag' in err and len(err.strip().splitlines()) == 1
