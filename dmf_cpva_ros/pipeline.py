@@ -110,6 +110,14 @@ class Proc:
         lines = [ln for ln in self.output().splitlines() if ln.strip()]
         return lines[-1][-300:] if lines else '(no output)'
 
+    def failure_line(self):
+        """Why a process failed: its last ``NAME: error: ...`` line (a node prints its
+        closing summary after it, e.g. the player's count of what it replayed before a damaged
+        chunk), else its last line."""
+        mark = f'{self.name}: error:'
+        errors = [ln for ln in self.output().splitlines() if ln.startswith(mark)]
+        return errors[-1][-300:] if errors else self.last_line()
+
 
 def run_all(procs, timeout, what, progress=None):
     """Wait until every process has ended, all within one overall deadline.  A process that
@@ -130,7 +138,8 @@ def run_all(procs, timeout, what, progress=None):
             codes = [p.poll() for p in procs]
             for p, c in zip(procs, codes):
                 if c not in (None, 0):
-                    raise DmfCpvaError(f'{what}: {p.name} failed (exit {c}): {p.last_line()}'
+                    raise DmfCpvaError(f'{what}: {p.name} failed (exit {c}): '
+                                       f'{p.failure_line()}'
                                        f'\n  (full log: {p.log})')
             if all(c == 0 for c in codes):
                 return
@@ -147,7 +156,7 @@ def run_all(procs, timeout, what, progress=None):
 
 def check(proc, code):
     if code != 0:
-        raise DmfCpvaError(f'{proc.name} failed (exit {code}): {proc.last_line()} '
+        raise DmfCpvaError(f'{proc.name} failed (exit {code}): {proc.failure_line()} '
                            f'(see {proc.log})')
 
 

@@ -56,3 +56,22 @@ def test_track_of_a_killed_recording_names_the_repair(tmp_path, capsys):
     empty.mkdir()
     code, _, err = run(['track', str(empty), '--out', str(tmp_path / 'o.csv')], capsys)
     assert code == 2 and 'not a bag' in err and len(err.strip().splitlines()) == 1
+
+
+def test_replay_of_a_damaged_bag_says_why(tmp_path, capsys):
+    """A bag whose middle chunk is damaged opens (its summary is intact), so the player fails
+    part-way; the replay's error is the player's reason, not its closing message count."""
+    bad = tmp_path / 'damaged'
+    shutil.copytree(BAG, bad)
+    f = bad / 'runup_dmf_0.mcap'
+    data = bytearray(f.read_bytes())
+    mid = len(data) // 3
+    data[mid:mid + 200] = bytes(b ^ 0xff for b in data[mid:mid + 200])
+    f.write_bytes(bytes(data))
+    code, _, err = run(['replay', str(bad)], capsys)
+    assert code == 2, err
+    first = err.strip().splitlines()[0]
+    assert 'bag_player failed (exit 2)' in first, err
+    assert 'damaged MCAP file' in first and 'dmf-cpva bag repair' in first, err
+    assert 'messages replayed' not in first
+    assert 'Traceback' not in err
