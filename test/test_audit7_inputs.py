@@ -75,3 +75,31 @@ def test_replay_of_a_damaged_bag_says_why(tmp_path, capsys):
     assert 'damaged MCAP file' in first and 'dmf-cpva bag repair' in first, err
     assert 'messages replayed' not in first
     assert 'Traceback' not in err
+
+
+def _view(args, timeout=60):
+    """dmf-cpva view as a process (a view that starts serves until stopped: the timeout)."""
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', 'view', BAG, '--all',
+                           '--port', '0'] + args, capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+def test_view_refuses_an_unknown_damper_and_takes_orders_as_track_does(capsys):
+    """docs/dashboard.md: --damper dmf|bifilar.  A typo is refused (the node refuses it too)
+    instead of serving a page with no paper points; --orders 2,4 is read as track's
+    --order 2,4."""
+    res = _view(['--damper', 'bifilr'])
+    assert res.returncode == 2, res
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "invalid choice: 'bifilr'" in lines[0], res.stderr
+    for bad, expect in ((['--orders', '2,x'], "'x' is not a number"),
+                        (['--orders', '2,2'], 'order 2 given twice'),
+                        (['--orders', '30'], 'expected orders in (0, 24]')):
+        res = _view(bad)
+        assert res.returncode == 2, res
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and expect in lines[0], res.stderr
+    from dmf_cpva_ros.dashboard import orders_arg
+    assert orders_arg(['2,4']) == orders_arg(['2', '4']) == (2.0, 4.0)

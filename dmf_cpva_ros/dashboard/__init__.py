@@ -15,12 +15,34 @@ def add_view_parser(sub):
     how.add_argument('--all', action='store_true', help='draw the whole run at once')
     s.add_argument('--port', type=int, default=8080, help='HTTP port (0: any free one)')
     s.add_argument('--host', default='127.0.0.1', help='address to listen on')
-    s.add_argument('--damper', help='dmf | bifilar: paper points (default: from the bag name)')
-    s.add_argument('--orders', type=float, nargs='+', default=[2.0], help='orders to track')
+    s.add_argument('--damper', choices=('dmf', 'bifilar', 'none'),
+                   help="the paper's vehicle-test points to mark (default: from the bag name, "
+                        '..._dmf or ..._bifilar)')
+    s.add_argument('--orders', nargs='+', default=['2'], metavar='K',
+                   help='orders to track, in (0, 24]: --orders 2 4 or --orders 2,4 '
+                        '(default: 2)')
     s.set_defaults(func=_cmd_view)
+
+
+def orders_arg(values):
+    """``--orders 2 4`` and ``--orders 2,4`` (as ``track --order``) -> (2.0, 4.0)."""
+    from ..errors import DmfCpvaError
+    out = []
+    for item in ','.join(values).split(','):
+        try:
+            k = float(item)
+        except ValueError:
+            raise DmfCpvaError(f'--orders {" ".join(values)}: {item!r} is not a number; '
+                               f'expected orders in (0, 24]') from None
+        if k in out:
+            raise DmfCpvaError(f'--orders {" ".join(values)}: order {k:g} given twice; '
+                               f'expected distinct orders')
+        out.append(k)
+    return tuple(out)
 
 
 def _cmd_view(args):
     from .view import view
+    damper = '' if args.damper == 'none' else args.damper
     view(args.bag, rate=0.0 if args.all else args.rate, port=args.port, host=args.host,
-         damper=args.damper, orders=tuple(args.orders))
+         damper=damper, orders=orders_arg(args.orders))
