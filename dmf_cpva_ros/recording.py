@@ -161,6 +161,8 @@ def track_recording(args):
     t, omega, flags, meta, _ = load(args)
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
                       revs=args.revs)
+    slow = sampling_limit(cols, meta, orders, args.input,
+                          lenient=getattr(args, 'lenient', False))
     res = export.make_results(cols, meta)
     export.write(args.out, res)
     png = os.path.splitext(args.out)[0] + '.png'
@@ -170,6 +172,42 @@ def track_recording(args):
     names = ', '.join(f'{k:g}' for k in orders)
     print(f'{describe(meta) or meta["format"]}: {res.n} estimates of order {names} '
           f'({args.method}), {n_flag} flagged; wrote {args.out} ({fmt}) and {png}')
+    if slow:
+        print(slow)
+
+
+def sampling_limit(cols, meta, orders, source, lenient=False):
+    """A speed channel sampled slowly (a CAN or DAQ speed at 100 Hz) carries orders only up
+    to fs / 5 (cubic resampling onto 2 kHz loses 0.5 % there; at fs / 2 the order aliases):
+    an estimate above is refused naming it, or with ``lenient`` flagged "bad input" (bit 2)
+    and a note returned.  Channels at 4 kHz or faster (and the tacho / edge channels) go
+    through the 800 Hz chain and are not limited here."""
+    from .measure.tacho import FLAG_BAD_INPUT
+    top = max(orders)
+    rpm = np.asarray(cols['rpm'], dtype=float)
+    freq = top * rpm / 60.0
+    notes = []
+    for role in ('primary', 'gearbox'):
+        info = meta.get(role) or {}
+        limit = info.get('max_hz')
+        if not limit:
+            continue
+        over = np.isfinite(freq) & (freq > limit)
+        if not over.any():
+            continue
+        k = int(np.nonzero(over)[0][0])
+        what = (f'channel {info["name"]!r} is sampled at {info["fs_hz"]:.6g} Hz: it carries '
+                f'orders up to {limit:.4g} Hz (fs / 5; cubic resampling loses more above, at '
+                f'fs / 2 the order aliases), but order {top:g} reaches {freq[k]:.4g} Hz at '
+                f'{rpm[k]:.0f} rpm (t = {cols["t_s"][k]:.3f} s; {int(over.sum())} of '
+                f'{len(rpm)} estimates)')
+        if not lenient:
+            raise DmfCpvaError(f'{source}: {what}; record the speed faster, track the tacho '
+                               f'or edge channel, or --lenient to flag those estimates')
+        cols['flags'] = np.asarray(cols['flags']).astype(np.int64) | \
+            np.where(over, FLAG_BAD_INPUT, 0)
+        notes.append(f'note: {what}: flagged as bad input')
+    return '\n'.join(notes)
 
 
 def _plot(path, res, order, title):
@@ -235,3 +273,13 @@ def cmd_import(args):
     n = write_bag(args.out, t, omega, flags, edges=edges, custom_data=custom)
     print(f'{describe(meta)}: {len(t)} samples at 2 kHz ({t[-1] - t[0]:.3f} s) -> {n} '
           f'/dmf/speeds batches; wrote {args.out}')
+    for role, w in zip(('primary', 'gearbox'), omega):
+        info = meta.get(role) or {}
+        if info.get('max_hz') and w is not None:
+            rpm = float(np.nanmax(w)) * 30.0 / math.pi
+            if info['max_hz'] * 60.0 / rpm >= 2.0:
+                continue          # the paper's order (the tracker's default) is carried
+            print(f'note: channel {info["name"]!r} is sampled at {info["fs_hz"]:.6g} Hz: it '
+                  f'carries orders up to {info["max_hz"]:.4g} Hz (fs / 5), at its top speed '
+                  f'of {rpm:.0f} rpm orders up to {info["max_hz"] * 60.0 / rpm:.3g}; the '
+                  f'tracker cannot tell higher ones from resampling loss or aliasing')

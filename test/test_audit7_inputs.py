@@ -1,5 +1,6 @@
 """Inputs found wrong in the user audit of record / replay and the measurement formats."""
 import os
+import re
 import shutil
 
 import numpy as np
@@ -103,3 +104,54 @@ def test_view_refuses_an_unknown_damper_and_takes_orders_as_track_does(capsys):
         assert len(lines) == 1 and expect in lines[0], res.stderr
     from dmf_cpva_ros.dashboard import orders_arg
     assert orders_arg(['2,4']) == orders_arg(['2', '4']) == (2.0, 4.0)
+
+
+def _speed_mdf(path, fs, rpm=1500.0, amp=(1000.0, 200.0), duration=6.0):
+    """Two speed channels in rpm, sampled at ``fs`` (asammdf's writer); the 2nd order of the
+    angular acceleration is exactly ``amp`` (speed W + A / (2 W) sin(2 W t + phi))."""
+    import math
+    from asammdf import MDF, Signal
+    w0 = rpm * math.pi / 30.0
+    t = np.arange(0.0, duration, 1.0 / fs)
+    m = MDF(version='4.10')
+    m.append([Signal((w0 + a / (2 * w0) * np.sin(2 * w0 * t + phi)) * 30.0 / math.pi, t,
+                     name=name, unit='rpm')
+              for name, a, phi in (('EngSpd', amp[0], 0.3), ('GbxSpd', amp[1], 1.0))])
+    m.save(str(path), overwrite=True)
+    m.close()
+    return str(path)
+
+
+def test_a_slowly_sampled_speed_channel_is_not_tracked_silently(tmp_path, capsys):
+    """A 100 Hz speed channel at 1500 rpm has its 2nd order (50 Hz) at the Nyquist frequency:
+    the tracker gave J8 2e-11 rad/s^2, J10 166 and an attenuation of -7e14 %, unflagged,
+    exit 0.  Now refused naming the channel and its rate (--lenient: flagged); a channel
+    fast enough (1 kHz: the order at fs / 20) is tracked to the exact amplitude."""
+    slow = _speed_mdf(tmp_path / 'can100.mf4', 100.0)
+    argv = ['track', slow, '--primary', 'EngSpd', '--gearbox', 'GbxSpd']
+    out = str(tmp_path / 'o.csv')
+    code, _, err = run(argv + ['--out', out], capsys)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "channel 'EngSpd' is sampled at 100 Hz" in lines[0], err
+    assert re.search(r'order 2 reaches (49|50)[.0-9]* Hz at 1[45]\d\d rpm', lines[0]), err
+    assert not os.path.exists(out)
+    code, text, err = run(argv + ['--out', out, '--lenient'], capsys)
+    assert code == 0, err
+    assert 'flagged as bad input' in text
+    res = read_csv(out)
+    assert len(res) > 100 and np.all(res['flags'].astype(int) & 4)
+    fast = _speed_mdf(tmp_path / 'daq1k.mf4', 1000.0)
+    code, text, err = run(['track', fast, '--primary', 'EngSpd', '--gearbox', 'GbxSpd',
+                           '--out', out], capsys)
+    assert code == 0, err
+    res = read_csv(out)
+    ok = (res['flags'] == 0) & (res['t_s'] > 0.5) & (res['t_s'] < 5.5)
+    assert ok.sum() > 400
+    np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], 1000.0, rtol=2e-3)
+    np.testing.assert_allclose(res['o2_J10_rad_s2'][ok], 200.0, rtol=2e-3)
+    code, text, err = run(['import', slow, '--primary', 'EngSpd', '--out',
+                           str(tmp_path / 'bag')], capsys)
+    assert code == 0, err
+    assert "note: channel 'EngSpd' is sampled at 100 Hz" in text
+    assert re.search(r'rpm orders up to 0\.[78]\d*;', text), text

@@ -28,6 +28,7 @@ from ..units import DEG_TO_RAD, RPM_TO_RAD_S
 
 FS = 2000.0            # the tacho chain's output rate [Hz]
 BANDWIDTH = 800.0      # and its anti-alias bandwidth [Hz]
+RESAMPLE_MARGIN = 5.0  # a speed channel sampled below 2 FS carries orders up to fs / 5
 
 SPEED_UNITS = {'rpm': RPM_TO_RAD_S, '1/min': RPM_TO_RAD_S, 'rev/min': RPM_TO_RAD_S,
                'r/min': RPM_TO_RAD_S, 'u/min': RPM_TO_RAD_S, 'min^-1': RPM_TO_RAD_S,
@@ -308,7 +309,14 @@ def channel_speed(ch, opts=None):
     opts = opts or Tacho()
     info = {'name': ch.name, 'kind': ch.kind, 'unit': ch.unit}
     if ch.kind == 'speed':
-        t, w = _resample_speed(ch.t, ch.values, ch.info.get('fs_hz'))
+        fs = ch.info.get('fs_hz')
+        t, w = _resample_speed(ch.t, ch.values, fs)
+        if fs is not None:
+            info['fs_hz'] = float(fs)
+            if fs < 2.0 * FS and not (len(t) == len(ch.t) and np.allclose(t, ch.t)):
+                # cubic resampling: an order within 0.5 % below fs / 5 (measured: -0.5 % at
+                # fs / 5, -1.5 % at fs / 4, -70 % at fs / 2, aliased above)
+                info['max_hz'] = float(fs) / RESAMPLE_MARGIN
         flags = np.zeros(len(t), dtype=np.int64)
         if ch.info.get('flags') is not None and len(ch.t) == len(t) and np.allclose(ch.t, t):
             flags = np.asarray(ch.info['flags'], dtype=np.int64)
