@@ -155,3 +155,35 @@ def test_a_slowly_sampled_speed_channel_is_not_tracked_silently(tmp_path, capsys
     assert code == 0, err
     assert "note: channel 'EngSpd' is sampled at 100 Hz" in text
     assert re.search(r'rpm orders up to 0\.[78]\d*;', text), text
+
+
+def test_a_channel_name_in_two_mdf_groups_is_not_picked_silently(tmp_path, capsys):
+    """A rig logs the same name in two groups (here 'n': the engine at 1 kHz, the gearbox at
+    500 Hz).  --primary n took the first group without a word; now it is refused listing
+    n@0, n@1, and NAME@GROUP picks one (each gives its own exact amplitude)."""
+    import math
+    from asammdf import MDF, Signal
+    w0 = 1500.0 * math.pi / 30.0
+    m = MDF(version='4.10')
+    for fs, a in ((1000.0, 1000.0), (500.0, 200.0)):
+        t = np.arange(0.0, 6.0, 1.0 / fs)
+        m.append([Signal((w0 + a / (2 * w0) * np.sin(2 * w0 * t)) * 30.0 / math.pi, t,
+                         name='n', unit='1/min')])
+    path = str(tmp_path / 'dup.mf4')
+    m.save(path, overwrite=True)
+    m.close()
+    out = str(tmp_path / 'o.csv')
+    code, _, err = run(['track', path, '--primary', 'n', '--out', out], capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "channel 'n' is in 2 groups; choose one of n@0, n@1" in lines[0]
+    code, _, err = run(['track', path, '--primary', 'n@0', '--gearbox', 'n@1', '--out', out],
+                       capsys)
+    assert code == 0, err
+    res = read_csv(out)
+    ok = (res['flags'] == 0) & (res['t_s'] > 0.5) & (res['t_s'] < 5.5)
+    assert ok.sum() > 400
+    np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], 1000.0, rtol=2e-3)
+    np.testing.assert_allclose(res['o2_J10_rad_s2'][ok], 200.0, rtol=2e-3)
+    code, _, err = run(['track', path, '--primary', 'x', '--out', out], capsys)
+    assert code == 2 and 'channels: n@0, n@1' in err

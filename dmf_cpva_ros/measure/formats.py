@@ -123,6 +123,7 @@ class Recording:
             raise SignalError(f'{path}: a bag directory; read it with --topic (track) or '
                               f'replay it (dmf-cpva replay)')
         self._entries = {}             # name -> loader
+        self._ambiguous = {}           # MDF: a name in several groups -> its NAME@GROUP keys
         self.start_time = ''
         getattr(self, f'_open_{self.format}')()
         self.names = list(self._entries)
@@ -134,6 +135,10 @@ class Recording:
             else:
                 raise SignalError(f'{self.path}: choose the {role} by name (--{role} NAME); '
                                   f'channels: {", ".join(self.names)}')
+        if name in self._ambiguous:
+            raise SignalError(f'{self.path}: channel {name!r} is in '
+                              f'{len(self._ambiguous[name])} groups; choose one of '
+                              f'{", ".join(self._ambiguous[name])} (NAME@GROUP)')
         if name not in self._entries:
             raise SignalError(f'{self.path}: no channel {name!r}; channels: '
                               f'{", ".join(self.names) or "none"}')
@@ -160,20 +165,30 @@ class Recording:
         self.version = str(self._mdf.version)
         masters = getattr(self._mdf, 'masters_db', {})
         for name, places in self._mdf.channels_db.items():
-            for g, i in places:
-                if masters.get(g) == i:
-                    continue               # the group's time channel
-                if name not in self._entries:
-                    self._entries[name] = (lambda n=name, g=g, i=i: self._mdf_channel(n, g, i))
-                break
+            places = [(g, i) for g, i in places if masters.get(g) != i]   # not a time master
+            if not places:
+                continue
+            if len(places) == 1:
+                g, i = places[0]
+                self._entries[name] = (lambda n=name, g=g, i=i: self._mdf_channel(n, g, i))
+                continue
+            # the same name in several groups (a speed logged by the DAQ and on CAN, at two
+            # rates): each is named NAME@GROUP, and NAME alone is refused listing them
+            groups = [g for g, _ in places]
+            keys = [f'{name}@{g}' if groups.count(g) == 1 else f'{name}@{g}.{i}'
+                    for g, i in places]
+            for key, (g, i) in zip(keys, places):
+                self._entries[key] = (lambda n=name, g=g, i=i, k=key:
+                                      self._mdf_channel(n, g, i, k))
+            self._ambiguous[name] = keys
 
-    def _mdf_channel(self, name, group, index):
+    def _mdf_channel(self, name, group, index, key=None):
         try:
             sig = self._mdf.get(name, group=group, index=index)
         except Exception as err:
-            raise SignalError(f'{self.path}: channel {name!r} cannot be read '
+            raise SignalError(f'{self.path}: channel {key or name!r} cannot be read '
                               f'({type(err).__name__}: {str(err)[:120]})') from None
-        return _make_channel(name, sig.unit, sig.samples, sig.timestamps, self.path)
+        return _make_channel(key or name, sig.unit, sig.samples, sig.timestamps, self.path)
 
     # -- UFF -------------------------------------------------------------------------------
     def _open_uff(self):
