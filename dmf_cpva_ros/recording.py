@@ -71,7 +71,8 @@ def load(args):
     if getattr(args, 'teeth', None) and teeth[0] is None:
         teeth = (args.teeth, teeth[1])            # track's own --teeth for the CSV edges
     out = load_pair(args.input, args.primary, args.gearbox, teeth=teeth, level=args.level,
-                    hysteresis=args.hysteresis, speed_channel=args.speed_channel)
+                    hysteresis=args.hysteresis, speed_channel=args.speed_channel,
+                    lenient=getattr(args, 'lenient', False))
     if args.level is not None or args.hysteresis is not None:
         kinds = [(out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')]
         if 'voltage' not in kinds:

@@ -187,3 +187,39 @@ def test_a_channel_name_in_two_mdf_groups_is_not_picked_silently(tmp_path, capsy
     np.testing.assert_allclose(res['o2_J10_rad_s2'][ok], 200.0, rtol=2e-3)
     code, _, err = run(['track', path, '--primary', 'x', '--out', out], capsys)
     assert code == 2 and 'channels: n@0, n@1' in err
+
+
+def test_lenient_tracks_through_nan_and_dropped_samples_of_a_speed_channel(tmp_path, capsys):
+    """--lenient was accepted for recordings and did nothing: a NaN or a dropped sample in an
+    MDF speed channel (CAN dropouts) was refused either way.  Now the strict default says
+    that --lenient bridges it, and --lenient flags the estimates around t = 2 s (NaN) and
+    t = 4 s (three samples missing); the clean ones keep the exact amplitude."""
+    import math
+    from asammdf import MDF, Signal
+    w0 = 1500.0 * math.pi / 30.0
+    t = np.arange(0.0, 6.0, 1e-3)
+    n = (w0 + 1000.0 / (2 * w0) * np.sin(2 * w0 * t)) * 30.0 / math.pi
+    n[2000] = np.nan
+    keep = np.ones(len(t), dtype=bool)
+    keep[4000:4003] = False
+    m = MDF(version='4.10')
+    m.append([Signal(n[keep], t[keep], name='EngSpd', unit='rpm')])
+    path = str(tmp_path / 'can.mf4')
+    m.save(path, overwrite=True)
+    m.close()
+    out = str(tmp_path / 'o.csv')
+    code, _, err = run(['track', path, '--primary', 'EngSpd', '--out', out], capsys)
+    assert code == 2 and 'expected uniform sampling' in err      # the hole, found first
+    assert 'track --lenient bridges it' in err and len(err.strip().splitlines()) == 1
+    code, _, err = run(['track', path, '--primary', 'EngSpd', '--lenient', '--out', out],
+                       capsys)
+    assert code == 0, err
+    res = read_csv(out)
+    flagged = res['flags'] != 0
+    inner = (res['t_s'] > 0.3) & (res['t_s'] < 5.7)
+    window = 2 * 60.0 / 1500.0                     # 2 revolutions: 80 ms
+    near = (np.abs(res['t_s'] - 2.0) < window) | (np.abs(res['t_s'] - 4.0) < window)
+    assert flagged[inner & near].sum() >= 4
+    assert not flagged[inner & ~near].any()
+    ok = inner & ~flagged
+    np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], 1000.0, rtol=2e-3)

@@ -128,7 +128,7 @@ class Recording:
         getattr(self, f'_open_{self.format}')()
         self.names = list(self._entries)
 
-    def channel(self, name, role='channel'):
+    def channel(self, name, role='channel', lenient=False):
         if name is None:
             if len(self.names) == 1:
                 name = self.names[0]
@@ -144,7 +144,7 @@ class Recording:
                               f'{", ".join(self.names) or "none"}')
         ch = self._entries[name]()
         ch.source = self.path
-        return _checked(ch, self.path)
+        return _checked(ch, self.path, lenient=lenient)
 
     # -- MDF -------------------------------------------------------------------------------
     def _open_mdf(self):
@@ -270,8 +270,14 @@ def _make_channel(name, unit, samples, t, path):
     return Channel(name, kind[0], unit, values, np.asarray(t, dtype=float))
 
 
-def _checked(ch, path):
-    """Time base checks: finite, strictly increasing, uniform enough to be a sampled signal."""
+LENIENT_HINT = '; track --lenient bridges it, flagging the estimates around it'
+
+
+def _checked(ch, path, lenient=False):
+    """Time base checks: finite, strictly increasing, uniform enough to be a sampled signal.
+    ``lenient`` (track --lenient) lets a speed channel through with non-finite values and
+    holes in its time stamps (dropped samples), marked in ``info['bad']`` / ``info['holes']``
+    for :func:`channel_speed` to flag."""
     if ch.kind == 'edges':
         e = ch.values
         if e.size < 8:
@@ -291,15 +297,23 @@ def _checked(ch, path):
         raise SignalError(f'{path}: channel {ch.name!r} has no usable time base (time stamps '
                           f'not finite and strictly increasing)')
     med = float(np.median(d))
-    if np.max(d) > 1.5 * med or np.min(d) < 0.5 * med:
+    speed_ok = lenient and ch.kind == 'speed'
+    if speed_ok and np.min(d) >= 0.5 * med and np.max(d) > 1.5 * med:
+        k = np.nonzero(d > 1.5 * med)[0]
+        ch.info['holes'] = list(zip(t[k], t[k + 1]))
+    elif np.max(d) > 1.5 * med or np.min(d) < 0.5 * med:
+        hole = ch.kind == 'speed' and np.min(d) >= 0.5 * med
         raise SignalError(f'{path}: channel {ch.name!r} has no usable time base (sample '
                           f'intervals {np.min(d):.3g} .. {np.max(d):.3g} s; expected uniform '
-                          f'sampling)')
+                          f'sampling)' + (LENIENT_HINT if hole else ''))
     ch.info.setdefault('fs_hz', 1.0 / med)
-    if not np.all(np.isfinite(ch.values)):
+    bad = ~np.isfinite(ch.values)
+    if speed_ok and bad.any() and (~bad).sum() >= 8:
+        ch.info['bad'] = bad
+    elif bad.any():
         k = int(np.nonzero(~np.isfinite(ch.values))[0][0])
         raise SignalError(f'{path}: channel {ch.name!r}: non-finite value at sample {k} '
-                          f'(t = {t[k]:.6f} s)')
+                          f'(t = {t[k]:.6f} s)' + (LENIENT_HINT if ch.kind == 'speed' else ''))
     return ch
 
 
@@ -325,7 +339,8 @@ def channel_speed(ch, opts=None):
     info = {'name': ch.name, 'kind': ch.kind, 'unit': ch.unit}
     if ch.kind == 'speed':
         fs = ch.info.get('fs_hz')
-        t, w = _resample_speed(ch.t, ch.values, fs)
+        t_in, w_in, spans = _bridged(ch)
+        t, w = _resample_speed(t_in, w_in, fs)
         if fs is not None:
             info['fs_hz'] = float(fs)
             if fs < 2.0 * FS and not (len(t) == len(ch.t) and np.allclose(t, ch.t)):
@@ -335,6 +350,12 @@ def channel_speed(ch, opts=None):
         flags = np.zeros(len(t), dtype=np.int64)
         if ch.info.get('flags') is not None and len(ch.t) == len(t) and np.allclose(ch.t, t):
             flags = np.asarray(ch.info['flags'], dtype=np.int64)
+        # --lenient: what was bridged is flagged, with the resampling's reach on either side
+        reach = (129.0 / fs if fs > 2.0 * FS else 3.0 / fs) if fs else 0.0
+        for (a, b), bit in spans:
+            flags[(t >= a - reach) & (t <= b + reach)] |= bit
+        if spans:
+            info['bridged'] = len(spans)
         if np.any(w <= 0):
             k = int(np.nonzero(w <= 0)[0][0])
             raise SignalError(f'{ch.source}: channel {ch.name!r}: speed {w[k]:.4g} rad/s <= 0 at '
@@ -377,6 +398,31 @@ def channel_speed(ch, opts=None):
     return t, w, flags, info, edges
 
 
+def _bridged(ch):
+    """A lenient speed channel made whole for resampling: non-finite values replaced by the
+    line between their neighbours, holes in the time stamps filled on the channel's own step.
+    Returns (t, w, [((t_from, t_to), flag bit), ...]) of what was bridged."""
+    from .tacho import FLAG_BAD_INPUT, FLAG_NO_SIGNAL
+    t, w = ch.t, ch.values
+    bad, holes = ch.info.get('bad'), ch.info.get('holes') or []
+    spans = []
+    if bad is not None:
+        w = np.interp(t, t[~bad], w[~bad])
+        k = np.nonzero(bad)[0]
+        starts = k[np.r_[True, np.diff(k) > 1]]
+        ends = k[np.r_[np.diff(k) > 1, True]]
+        spans += [((t[max(a - 1, 0)], t[min(b + 1, len(t) - 1)]), FLAG_BAD_INPUT)
+                  for a, b in zip(starts, ends)]
+    if holes:
+        step = 1.0 / ch.info['fs_hz']
+        n = int(round((t[-1] - t[0]) / step)) + 1
+        grid = t[0] + np.arange(n) * step
+        w = np.interp(grid, t, w)
+        t = grid
+        spans += [((a, b), FLAG_NO_SIGNAL) for a, b in holes]
+    return t, w, spans
+
+
 def _resample_speed(t, w, fs):
     """A speed record onto the FS grid: low-passed at BANDWIDTH (zero phase) when sampled
     faster, cubic interpolation onto k / FS."""
@@ -413,7 +459,7 @@ def speed_pair(primary, gearbox=None):
 
 
 def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
-              hysteresis=None, speed_channel=None):
+              hysteresis=None, speed_channel=None, lenient=False):
     """The whole input side of ``track`` / ``import``: a recording, one or two channels ->
     (t, (omega_p, omega_g|None), (flags_p, flags_g|None), meta dict, edges (p, g))."""
     rec = Recording(path)
@@ -425,7 +471,7 @@ def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
         if role == 'gearbox' and name is None:
             edges.append(None)
             continue
-        ch = rec.channel(name, role)
+        ch = rec.channel(name, role, lenient=lenient)
         t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint))
         meta[role] = info
         out.append((t, w, f))
