@@ -365,8 +365,10 @@ def _cmd_report(args):
 
 def build_parser():
     from . import recording
-    p = Parser(prog='dmf-cpva', description=' '.join(__doc__.split('\n\n')[0].split()).replace('``', ''))
-    sub = p.add_subparsers(dest='command', required=True)
+    p = Parser(prog='dmf-cpva', description='The command-line front end of dmf_cpva_ros: '
+               'the DMF + CPVA powertrain model, the measurement chain and order tracking, '
+               'bags and the live page (README.md, docs/).')
+    sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND')
     s = sub.add_parser('simulate', help='integrate one chain for one operating profile')
     s.add_argument('config')
     s.add_argument('--profile', choices=('idle', 'steady', 'runup'), default='steady',
@@ -432,7 +434,7 @@ def build_parser():
     s.add_argument('--workers', type=int, help='worker processes (default: every core)')
     s.add_argument('--dask', action='store_true', help='run on a Dask LocalCluster')
     s.add_argument('--scheduler', help='address of a running Dask scheduler (tcp://host:port)')
-    s.add_argument('--no-plots', action='store_true')
+    s.add_argument('--no-plots', action='store_true', help='sweep.csv only, no figures')
     s.set_defaults(func=_cmd_sweep)
     s = sub.add_parser('report', help='the paper end to end: report.md, figures, attenuation.csv')
     s.add_argument('--out', required=True, help='output directory')
@@ -452,7 +454,7 @@ def build_parser():
     s.add_argument('--default', action='store_true', help='ignore config/calibrated/')
     s.set_defaults(func=_cmd_vehicle_tests)
     s = sub.add_parser('replay', help='replay a bag through order_tracker and print its table')
-    s.add_argument('bag')
+    s.add_argument('bag', help='bag directory or .mcap file (its /dmf/speeds are replayed)')
     s.add_argument('--damper', choices=('dmf', 'bifilar', 'simple', 'none'), default=None,
                    help="the paper's column to compare (default: the damper the bag's "
                         'metadata names, else none)')
@@ -462,7 +464,7 @@ def build_parser():
                    help='ROS_DOMAIN_ID (default: a free one, leased for the run)')
     s.set_defaults(func=_cmd_replay)
     s = sub.add_parser('bag', help='inspect or repair a bag directory')
-    bsub = s.add_subparsers(dest='bag_command', required=True)
+    bsub = s.add_subparsers(dest='bag_command', required=True, metavar='{info,repair}')
     b = bsub.add_parser('info', help='what "ros2 bag info" prints: files, size, storage, '
                         'duration, start, end, messages, topics with type, count and format')
     b.add_argument('path', help='bag directory, .mcap file or directory of .mcap files')
@@ -488,8 +490,9 @@ class _HelpWithDefaults(argparse.HelpFormatter):
 
     def _get_help_string(self, action):
         text = action.help or ''
-        if not text or 'default' in text or action.default in (None, False, True) or \
-                action.default is argparse.SUPPRESS or not action.option_strings:
+        # identity, not equality: a default of 0 or 0.0 (== False) is shown
+        if not text or 'default' in text or any(action.default is v for v in (None, False, True))\
+                or action.default is argparse.SUPPRESS or not action.option_strings:
             return text
         return text + ' (default: %(default)s)'
 
