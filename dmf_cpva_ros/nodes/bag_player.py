@@ -118,6 +118,7 @@ class BagPlayer(ParamNode):
         self.err_max = 0.0
         self.err_sum = 0.0
         self.sent = 0
+        self.passes = []            # messages published in each pass through the bag (loop)
         self.wall_first = self.wall_last = self.log_first = self.log_last = None
         self.done = False
         if not self.pubs:
@@ -184,6 +185,7 @@ class BagPlayer(ParamNode):
         wall0 = None
         log0 = self.start_ns
         next_clock = log0
+        self.passes.append(0)
         for topic, _, raw, log_ns, _ in self.reader.messages(names, start_ns=self.start_ns):
             if not rclpy.ok():
                 return
@@ -207,6 +209,7 @@ class BagPlayer(ParamNode):
             self.err_max = max(self.err_max, err)
             self.err_sum += err
             self.sent += 1
+            self.passes[-1] += 1
             if rate == 0 and self.sent % 200 == 0:
                 self.spin_once(timeout_sec=0.0)
 
@@ -231,9 +234,16 @@ class BagPlayer(ParamNode):
         if getattr(self, 'sent', 0):
             cum = np.cumsum(self.hist)
             p99 = np.searchsorted(cum, 0.99 * cum[-1]) * _BIN_S
+            passes = [n for n in self.passes if n]
+            if len(passes) > 1:           # a loop: the passes, not the last - first log time
+                full = passes[0]
+                cut = passes[-1] < full
+                span = (f'{len(passes)} passes of {full} messages'
+                        + (f', the last cut short after {passes[-1]}' if cut else ''))
+            else:
+                span = f'log time spanned {(self.log_last - self.log_first) * 1e-9:.3f} s'
             print(f'bag_player: {self.sent} messages replayed in '
-                  f'{self.wall_last - self.wall_first:.3f} s (log time spanned '
-                  f'{(self.log_last - self.log_first) * 1e-9:.3f} s); timing error max '
+                  f'{self.wall_last - self.wall_first:.3f} s ({span}); timing error max '
                   f'{self.err_max * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms, mean '
                   f'{self.err_sum / self.sent * 1e3:.3f} ms', flush=True)
 

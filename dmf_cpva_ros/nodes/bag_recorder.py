@@ -172,6 +172,10 @@ class BagRecorder(ParamNode):
             self.bag.close()
         finally:
             counts = ', '.join(f'{t}: {i["count"]}' for t, i in self.bag._topics.items())
+            if not self.bag.message_count:          # say why the bag is empty
+                seen = [t for t in self.wanted if self.subs.get(t) is not None]
+                counts = (f'no message arrived on {", ".join(seen)}' if seen else
+                          f'no publisher of {", ".join(self.wanted)} appeared')
             print(f'bag_recorder: wrote {self.bag.message_count} messages to {self.bag.path} '
                   f'({counts})', flush=True)
         if self.error:

@@ -1,0 +1,55 @@
+"""bag_recorder and bag_player closing lines, found misleading in the user audit."""
+import json
+import os
+import signal
+import subprocess
+import sys
+
+from dmf_cpva_ros import pipeline
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, HERE)
+
+
+def test_an_empty_recording_says_why(ros_env, tmp_path):
+    """A recorder that got nothing printed 'wrote 0 messages to BAG ()'; it names the topics
+    no publisher appeared for."""
+    out = str(tmp_path / 'empty')
+    res = subprocess.run(pipeline.executable('bag_recorder') + [
+        '--ros-args', '-p', f'output:={out}', '-p', 'topics:=[/a7/nobody]',
+        '-p', 'max_duration:=1.0'], env=ros_env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    line = [ln for ln in res.stdout.splitlines() if ln.startswith('bag_recorder: wrote')]
+    assert line == [f'bag_recorder: wrote 0 messages to {out} (no publisher of /a7/nobody '
+                    f'appeared)'], res.stdout
+    assert os.path.isfile(os.path.join(out, 'metadata.yaml'))
+
+
+def test_a_looping_player_counts_its_passes(ros_env, tmp_path):
+    """With loop:=true the closing line said 'log time spanned' the first message of the first
+    pass to the last of the last one (the passes' span looked like the bag's); it counts the
+    passes and their messages instead."""
+    from dmf_cpva_ros.bag.reader import BagReader
+    from test_bags import listen
+    bag = os.path.join(ROOT, 'bags', 'idle_dmf')
+    with BagReader(bag) as reader:
+        start = reader.start_ns + int(19.0e9)
+        n = sum(1 for *_, ns, _ in reader.messages(['/dmf/speeds']) if ns >= start)
+    assert 5 < n < 40
+    spec = {'/dmf/speeds': {'type': 'std_msgs/msg/Float64MultiArray', 'expect': 3 * n}}
+    listener, heard = listen(ros_env, tmp_path, spec)
+    player = subprocess.Popen(pipeline.executable('bag_player') + [
+        '--ros-args', '-p', f'bag:={bag}', '-p', 'topics:=[/dmf/speeds]', '-p', 'loop:=true',
+        '-p', 'start_offset:=19.0', '-p', 'rate:=5.0', '-p', 'wait_for:=1'], env=ros_env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    listener.wait(timeout=120)
+    assert len(json.load(open(heard))['/dmf/speeds']) >= 3 * n
+    player.send_signal(signal.SIGINT)
+    out, err = player.communicate(timeout=60)
+    assert player.returncode == 0, err
+    line = [ln for ln in out.splitlines() if ln.startswith('bag_player:')]
+    assert len(line) == 1, out
+    passes = int(line[0].split('(')[1].split(' passes')[0])
+    assert passes >= 3 and f'passes of {n} messages' in line[0], line
+    assert 'log time spanned' not in line[0]
