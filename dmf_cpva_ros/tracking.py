@@ -428,6 +428,7 @@ class DualTracker:
             raise SignalError(f'reference {reference!r}: expected primary or own')
         self.orders = tuple(float(k) for k in orders)
         self.reference = reference
+        self.hop = hop
         kw = dict(orders=self.orders, revs=revs, hop=hop, fs=fs, min_speed=min_speed,
                   window=window)
         self.trackers = (StreamingTracker(**kw), StreamingTracker(**kw))
@@ -438,17 +439,33 @@ class DualTracker:
         ref = omega[0] if self.reference == 'primary' else omega[1]
         a = self.trackers[0].push(t, omega[0], flags[0])
         b = self.trackers[1].push(t, omega[1], flags[1], omega_ref=ref)
-        n = min(len(a.t), len(b.t))
         nk = len(self.orders)
+        n = len(a.t)
         out = np.empty((n, 5 + 3 * nk))
         if not n:
             return out
-        out[:, 0] = a.t[:n]
-        out[:, 1] = a.rpm[:n]
-        out[:, 2] = a.flags[:n] | b.flags[:n]
-        out[:, 3] = a.overall[:n]
-        out[:, 4] = b.overall[:n]
-        a8, a10 = a.amplitude[:n], b.amplitude[:n]
+        # Pair the gearbox's estimates with the primary's by their window time, not by index:
+        # a gearbox channel that starts later (no signal at first, or none at all: a
+        # recording with one shaft) has no estimate for the primary's first windows, and an
+        # index pairing put J10 one hop late for the rest of the run (or gave no estimate
+        # at all).  Both hop on the same angle, so a pair has the same time.
+        k = np.searchsorted(b.t, a.t) if len(b.t) else np.zeros(n, dtype=np.int64)
+        k = np.minimum(k, max(len(b.t) - 1, 0))
+        if len(b.t):
+            near = np.minimum(k + 1, len(b.t) - 1)
+            k = np.where(np.abs(b.t[near] - a.t) < np.abs(b.t[k] - a.t), near, k)
+            prev = np.maximum(k - 1, 0)
+            k = np.where(np.abs(b.t[prev] - a.t) < np.abs(b.t[k] - a.t), prev, k)
+            paired = np.abs(b.t[k] - a.t) <= 0.25 * self.hop
+        else:
+            paired = np.zeros(n, dtype=bool)
+        out[:, 0] = a.t
+        out[:, 1] = a.rpm
+        out[:, 2] = a.flags | np.where(paired, b.flags[k] if len(b.t) else 0, FLAG_NO_SIGNAL)
+        out[:, 3] = a.overall
+        out[:, 4] = np.where(paired, b.overall[k] if len(b.t) else np.nan, np.nan)
+        a8 = a.amplitude
+        a10 = np.where(paired[:, None], b.amplitude[k] if len(b.t) else np.nan, np.nan)
         out[:, 5::3] = a8
         out[:, 6::3] = a10
         with np.errstate(divide='ignore', invalid='ignore'):
