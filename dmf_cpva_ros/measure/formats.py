@@ -28,6 +28,7 @@ from ..units import DEG_TO_RAD, RPM_TO_RAD_S
 
 FS = 2000.0            # the tacho chain's output rate [Hz]
 BANDWIDTH = 800.0      # and its anti-alias bandwidth [Hz]
+RESAMPLE_MARGIN = 5.0  # a speed channel sampled below 2 FS carries orders up to fs / 5
 
 SPEED_UNITS = {'rpm': RPM_TO_RAD_S, '1/min': RPM_TO_RAD_S, 'rev/min': RPM_TO_RAD_S,
                'r/min': RPM_TO_RAD_S, 'u/min': RPM_TO_RAD_S, 'min^-1': RPM_TO_RAD_S,
@@ -36,6 +37,7 @@ SPEED_UNITS = {'rpm': RPM_TO_RAD_S, '1/min': RPM_TO_RAD_S, 'rev/min': RPM_TO_RAD
                'deg/s': DEG_TO_RAD, '°/s': DEG_TO_RAD}
 TIME_UNITS = {'s': 1.0, 'sec': 1.0, 'ms': 1e-3, 'us': 1e-6, 'µs': 1e-6, 'μs': 1e-6}
 VOLT_UNITS = {'v': 1.0, 'mv': 1e-3, 'volt': 1.0}
+STORAGE_FILES = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
 KNOWN_UNITS = 'rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us (edge times), V, mV (voltage)'
 
 
@@ -69,9 +71,13 @@ def unit_kind(unit):
 def detect_format(path):
     """'bag' | 'mdf' | 'uff' | 'csv' by content; a one-line :class:`SignalError` otherwise."""
     if os.path.isdir(path):
-        if os.path.isfile(os.path.join(path, 'metadata.yaml')):
+        # a bag directory, with or without metadata.yaml (the bag reader takes both; one
+        # killed before it wrote metadata.yaml gets the reader's hint to repair it)
+        if os.path.isfile(os.path.join(path, 'metadata.yaml')) or any(
+                f.endswith(STORAGE_FILES) for f in os.listdir(path)):
             return 'bag'
-        raise SignalError(f'{path}: a directory but not a bag (no metadata.yaml)')
+        raise SignalError(f'{path}: a directory but not a bag (no metadata.yaml and no .mcap '
+                          f'or .db3 file)')
     if not os.path.isfile(path):
         raise SignalError(f'{path}: no such file or bag directory (it does not exist)')
     try:
@@ -83,8 +89,7 @@ def detect_format(path):
         raise SignalError(f'{path}: empty file')
     if head[:8] in (b'MDF     ', b'UnFinMF '):
         return 'mdf'
-    if head[:6] == b'\x89MCAP' or path.lower().endswith(('.mcap', '.db3', '.mcap.zstd',
-                                                          '.db3.zstd')):
+    if head[:6] == b'\x89MCAP' or path.lower().endswith(STORAGE_FILES):
         return 'bag'          # a bare storage file; the bag reader names what is wrong in it
     lines = head.split(b'\n')
     nonblank = [ln.strip() for ln in lines if ln.strip()]
@@ -118,23 +123,28 @@ class Recording:
             raise SignalError(f'{path}: a bag directory; read it with --topic (track) or '
                               f'replay it (dmf-cpva replay)')
         self._entries = {}             # name -> loader
+        self._ambiguous = {}           # MDF: a name in several groups -> its NAME@GROUP keys
         self.start_time = ''
         getattr(self, f'_open_{self.format}')()
         self.names = list(self._entries)
 
-    def channel(self, name, role='channel'):
+    def channel(self, name, role='channel', lenient=False):
         if name is None:
             if len(self.names) == 1:
                 name = self.names[0]
             else:
                 raise SignalError(f'{self.path}: choose the {role} by name (--{role} NAME); '
                                   f'channels: {", ".join(self.names)}')
+        if name in self._ambiguous:
+            raise SignalError(f'{self.path}: channel {name!r} is in '
+                              f'{len(self._ambiguous[name])} groups; choose one of '
+                              f'{", ".join(self._ambiguous[name])} (NAME@GROUP)')
         if name not in self._entries:
             raise SignalError(f'{self.path}: no channel {name!r}; channels: '
                               f'{", ".join(self.names) or "none"}')
         ch = self._entries[name]()
         ch.source = self.path
-        return _checked(ch, self.path)
+        return _checked(ch, self.path, lenient=lenient)
 
     # -- MDF -------------------------------------------------------------------------------
     def _open_mdf(self):
@@ -155,20 +165,30 @@ class Recording:
         self.version = str(self._mdf.version)
         masters = getattr(self._mdf, 'masters_db', {})
         for name, places in self._mdf.channels_db.items():
-            for g, i in places:
-                if masters.get(g) == i:
-                    continue               # the group's time channel
-                if name not in self._entries:
-                    self._entries[name] = (lambda n=name, g=g, i=i: self._mdf_channel(n, g, i))
-                break
+            places = [(g, i) for g, i in places if masters.get(g) != i]   # not a time master
+            if not places:
+                continue
+            if len(places) == 1:
+                g, i = places[0]
+                self._entries[name] = (lambda n=name, g=g, i=i: self._mdf_channel(n, g, i))
+                continue
+            # the same name in several groups (a speed logged by the DAQ and on CAN, at two
+            # rates): each is named NAME@GROUP, and NAME alone is refused listing them
+            groups = [g for g, _ in places]
+            keys = [f'{name}@{g}' if groups.count(g) == 1 else f'{name}@{g}.{i}'
+                    for g, i in places]
+            for key, (g, i) in zip(keys, places):
+                self._entries[key] = (lambda n=name, g=g, i=i, k=key:
+                                      self._mdf_channel(n, g, i, k))
+            self._ambiguous[name] = keys
 
-    def _mdf_channel(self, name, group, index):
+    def _mdf_channel(self, name, group, index, key=None):
         try:
             sig = self._mdf.get(name, group=group, index=index)
         except Exception as err:
-            raise SignalError(f'{self.path}: channel {name!r} cannot be read '
+            raise SignalError(f'{self.path}: channel {key or name!r} cannot be read '
                               f'({type(err).__name__}: {str(err)[:120]})') from None
-        return _make_channel(name, sig.unit, sig.samples, sig.timestamps, self.path)
+        return _make_channel(key or name, sig.unit, sig.samples, sig.timestamps, self.path)
 
     # -- UFF -------------------------------------------------------------------------------
     def _open_uff(self):
@@ -250,8 +270,14 @@ def _make_channel(name, unit, samples, t, path):
     return Channel(name, kind[0], unit, values, np.asarray(t, dtype=float))
 
 
-def _checked(ch, path):
-    """Time base checks: finite, strictly increasing, uniform enough to be a sampled signal."""
+LENIENT_HINT = '; track --lenient bridges it, flagging the estimates around it'
+
+
+def _checked(ch, path, lenient=False):
+    """Time base checks: finite, strictly increasing, uniform enough to be a sampled signal.
+    ``lenient`` (track --lenient) lets a speed channel through with non-finite values and
+    holes in its time stamps (dropped samples), marked in ``info['bad']`` / ``info['holes']``
+    for :func:`channel_speed` to flag."""
     if ch.kind == 'edges':
         e = ch.values
         if e.size < 8:
@@ -271,15 +297,23 @@ def _checked(ch, path):
         raise SignalError(f'{path}: channel {ch.name!r} has no usable time base (time stamps '
                           f'not finite and strictly increasing)')
     med = float(np.median(d))
-    if np.max(d) > 1.5 * med or np.min(d) < 0.5 * med:
+    speed_ok = lenient and ch.kind == 'speed'
+    if speed_ok and np.min(d) >= 0.5 * med and np.max(d) > 1.5 * med:
+        k = np.nonzero(d > 1.5 * med)[0]
+        ch.info['holes'] = list(zip(t[k], t[k + 1]))
+    elif np.max(d) > 1.5 * med or np.min(d) < 0.5 * med:
+        hole = ch.kind == 'speed' and np.min(d) >= 0.5 * med
         raise SignalError(f'{path}: channel {ch.name!r} has no usable time base (sample '
                           f'intervals {np.min(d):.3g} .. {np.max(d):.3g} s; expected uniform '
-                          f'sampling)')
+                          f'sampling)' + (LENIENT_HINT if hole else ''))
     ch.info.setdefault('fs_hz', 1.0 / med)
-    if not np.all(np.isfinite(ch.values)):
+    bad = ~np.isfinite(ch.values)
+    if speed_ok and bad.any() and (~bad).sum() >= 8:
+        ch.info['bad'] = bad
+    elif bad.any():
         k = int(np.nonzero(~np.isfinite(ch.values))[0][0])
         raise SignalError(f'{path}: channel {ch.name!r}: non-finite value at sample {k} '
-                          f'(t = {t[k]:.6f} s)')
+                          f'(t = {t[k]:.6f} s)' + (LENIENT_HINT if ch.kind == 'speed' else ''))
     return ch
 
 
@@ -304,10 +338,24 @@ def channel_speed(ch, opts=None):
     opts = opts or Tacho()
     info = {'name': ch.name, 'kind': ch.kind, 'unit': ch.unit}
     if ch.kind == 'speed':
-        t, w = _resample_speed(ch.t, ch.values, ch.info.get('fs_hz'))
+        fs = ch.info.get('fs_hz')
+        t_in, w_in, spans = _bridged(ch)
+        t, w = _resample_speed(t_in, w_in, fs)
+        if fs is not None:
+            info['fs_hz'] = float(fs)
+            if fs < 2.0 * FS and not (len(t) == len(ch.t) and np.allclose(t, ch.t)):
+                # cubic resampling: an order within 0.5 % below fs / 5 (measured: -0.5 % at
+                # fs / 5, -1.5 % at fs / 4, -70 % at fs / 2, aliased above)
+                info['max_hz'] = float(fs) / RESAMPLE_MARGIN
         flags = np.zeros(len(t), dtype=np.int64)
         if ch.info.get('flags') is not None and len(ch.t) == len(t) and np.allclose(ch.t, t):
             flags = np.asarray(ch.info['flags'], dtype=np.int64)
+        # --lenient: what was bridged is flagged, with the resampling's reach on either side
+        reach = (129.0 / fs if fs > 2.0 * FS else 3.0 / fs) if fs else 0.0
+        for (a, b), bit in spans:
+            flags[(t >= a - reach) & (t <= b + reach)] |= bit
+        if spans:
+            info['bridged'] = len(spans)
         if np.any(w <= 0):
             k = int(np.nonzero(w <= 0)[0][0])
             raise SignalError(f'{ch.source}: channel {ch.name!r}: speed {w[k]:.4g} rad/s <= 0 at '
@@ -350,6 +398,31 @@ def channel_speed(ch, opts=None):
     return t, w, flags, info, edges
 
 
+def _bridged(ch):
+    """A lenient speed channel made whole for resampling: non-finite values replaced by the
+    line between their neighbours, holes in the time stamps filled on the channel's own step.
+    Returns (t, w, [((t_from, t_to), flag bit), ...]) of what was bridged."""
+    from .tacho import FLAG_BAD_INPUT, FLAG_NO_SIGNAL
+    t, w = ch.t, ch.values
+    bad, holes = ch.info.get('bad'), ch.info.get('holes') or []
+    spans = []
+    if bad is not None:
+        w = np.interp(t, t[~bad], w[~bad])
+        k = np.nonzero(bad)[0]
+        starts = k[np.r_[True, np.diff(k) > 1]]
+        ends = k[np.r_[np.diff(k) > 1, True]]
+        spans += [((t[max(a - 1, 0)], t[min(b + 1, len(t) - 1)]), FLAG_BAD_INPUT)
+                  for a, b in zip(starts, ends)]
+    if holes:
+        step = 1.0 / ch.info['fs_hz']
+        n = int(round((t[-1] - t[0]) / step)) + 1
+        grid = t[0] + np.arange(n) * step
+        w = np.interp(grid, t, w)
+        t = grid
+        spans += [((a, b), FLAG_NO_SIGNAL) for a, b in holes]
+    return t, w, spans
+
+
 def _resample_speed(t, w, fs):
     """A speed record onto the FS grid: low-passed at BANDWIDTH (zero phase) when sampled
     faster, cubic interpolation onto k / FS."""
@@ -386,7 +459,7 @@ def speed_pair(primary, gearbox=None):
 
 
 def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
-              hysteresis=None, speed_channel=None):
+              hysteresis=None, speed_channel=None, lenient=False):
     """The whole input side of ``track`` / ``import``: a recording, one or two channels ->
     (t, (omega_p, omega_g|None), (flags_p, flags_g|None), meta dict, edges (p, g))."""
     rec = Recording(path)
@@ -398,7 +471,7 @@ def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
         if role == 'gearbox' and name is None:
             edges.append(None)
             continue
-        ch = rec.channel(name, role)
+        ch = rec.channel(name, role, lenient=lenient)
         t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint))
         meta[role] = info
         out.append((t, w, f))
