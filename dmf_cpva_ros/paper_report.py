@@ -219,7 +219,7 @@ def run_report(out, config_dir=None, calibrated_dir=None, use_default=False, pro
                     study_dir, time.perf_counter() - t0)
     with open(os.path.join(out, 'report.md'), 'w', encoding='utf-8') as fh:
         fh.write(text)
-    progress(f'wrote {out}/report.md ({time.perf_counter() - t0:.0f} s)')
+    progress(f'report.md done ({time.perf_counter() - t0:.0f} s)')
     return text, attn
 
 

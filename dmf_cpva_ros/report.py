@@ -52,8 +52,10 @@ def detect_condition(est):
     the idle band), else 'runup': the speed was swept, and the table goes by speed - a run-up
     stopped early (an order_tracker ended at 1700 rpm) is a short run-up, not a steady run."""
     ok = est['flags'] == 0
-    if not ok.any():
-        return 'idle'
+    if not ok.any():                    # every estimate flagged: judged by the speeds it saw
+        ok = np.isfinite(est['rpm'])
+        if not ok.any():
+            return 'steady'
     rpm = est['rpm'][ok]
     if np.ptp(rpm) >= STEADY_SPAN_RPM:
         return 'runup'

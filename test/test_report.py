@@ -202,3 +202,16 @@ def test_a_value_at_a_bound_is_named():
     assert len(lines) == 2
     assert lines[0].startswith('input_c = ') and 'upper bound 20' in lines[0]
     assert lines[1].startswith('car_k_h = ') and 'lower bound 1' in lines[1]
+
+
+def test_a_run_with_every_estimate_flagged_is_judged_by_its_speeds():
+    """A one-shaft recording at 1500 rpm (J10 flagged 'no signal' everywhere) is a steady
+    run, not idle; nothing but NaN speeds says nothing, so not idle either."""
+    from dmf_cpva_ros.report import detect_condition
+    n = 50
+    est = {'t': np.arange(n) * 0.02, 'rpm': np.full(n, 1500.0), 'flags': np.full(n, 8)}
+    assert detect_condition(est) == 'steady'
+    est['rpm'] = np.full(n, 750.0)
+    assert detect_condition(est) == 'idle'
+    est['rpm'] = np.full(n, np.nan)
+    assert detect_condition(est) == 'steady'

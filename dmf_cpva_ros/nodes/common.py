@@ -29,9 +29,12 @@ def coerce(name, value, default):
     def fail(kind):
         raise DmfCpvaError(f'parameter {name} = {value!r}: expected {kind}')
     if value is None:                   # `-p orders:=[]`: ROS cannot type an empty list
+        example = f'like {default!r}'
+        if isinstance(default, list) and default and not any(default):   # [''] = every topic
+            example = 'like [/dmf/speeds], or leave it out for its default'
         raise DmfCpvaError(f'parameter {name}: no value (an empty list?); expected '
                            f'{"a non-empty list" if isinstance(default, list) else "a value"}'
-                           f' like {default!r}')
+                           f' {example}')
     if isinstance(default, bool):
         if not isinstance(value, bool):
             fail('true or false')
