@@ -21,6 +21,15 @@ def read_csv(path):
     return np.genfromtxt(path, delimiter=',', names=True)
 
 
+
+def _assert_exact_second_order(out):
+    """The steady 1500 rpm recordings of these tests: J8 1000, J10 200 rad/s^2 at order 2."""
+    res = read_csv(out)
+    ok = (res['flags'] == 0) & (res['t_s'] > 0.5) & (res['t_s'] < 5.5)
+    assert ok.sum() > 400
+    np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], 1000.0, rtol=2e-3)
+    np.testing.assert_allclose(res['o2_J10_rad_s2'][ok], 200.0, rtol=2e-3)
+
 def test_track_reads_a_bag_directory_without_metadata(tmp_path, capsys):
     """A bag directory that holds only its .mcap (as the README says every reader takes) is
     tracked like the bag with its metadata.yaml, with --topic and without."""
@@ -145,11 +154,7 @@ def test_a_slowly_sampled_speed_channel_is_not_tracked_silently(tmp_path, capsys
     code, text, err = run(['track', fast, '--primary', 'EngSpd', '--gearbox', 'GbxSpd',
                            '--out', out], capsys)
     assert code == 0, err
-    res = read_csv(out)
-    ok = (res['flags'] == 0) & (res['t_s'] > 0.5) & (res['t_s'] < 5.5)
-    assert ok.sum() > 400
-    np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], 1000.0, rtol=2e-3)
-    np.testing.assert_allclose(res['o2_J10_rad_s2'][ok], 200.0, rtol=2e-3)
+    _assert_exact_second_order(out)
     code, text, err = run(['import', slow, '--primary', 'EngSpd', '--out',
                            str(tmp_path / 'bag')], capsys)
     assert code == 0, err
@@ -180,11 +185,7 @@ def test_a_channel_name_in_two_mdf_groups_is_not_picked_silently(tmp_path, capsy
     code, _, err = run(['track', path, '--primary', 'n@0', '--gearbox', 'n@1', '--out', out],
                        capsys)
     assert code == 0, err
-    res = read_csv(out)
-    ok = (res['flags'] == 0) & (res['t_s'] > 0.5) & (res['t_s'] < 5.5)
-    assert ok.sum() > 400
-    np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], 1000.0, rtol=2e-3)
-    np.testing.assert_allclose(res['o2_J10_rad_s2'][ok], 200.0, rtol=2e-3)
+    _assert_exact_second_order(out)
     code, _, err = run(['track', path, '--primary', 'x', '--out', out], capsys)
     assert code == 2 and 'channels: n@0, n@1' in err
 
