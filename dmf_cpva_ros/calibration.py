@@ -404,12 +404,14 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
                           method='trf', ftol=1e-3, xtol=1e-3)
         except _Budget:
             progress(f'  evaluation budget ({max_evals}) reached: best point kept')
-        progress('  Jacobian at the best point (uncertainty) ...')
         x, r = best['x'], best['r']
         if r is None:                    # a budget of 0: the start point, evaluated once
             r = residual(x)
         values = dict(fixed, **dict(zip(names, np.exp(x))))
         jac_names = tuple(names if jac_names is None else jac_names)
+        if jac_names:
+            progress(f'  Jacobian of {len(jac_names)} parameters at the best point '
+                     f'(uncertainty) ...')
         xj = np.log([values[n] for n in jac_names])
         hij = np.log([BOUNDS[n][1] for n in jac_names])
         jac = np.empty((len(r), len(xj)))
@@ -551,6 +553,14 @@ STAGES = (
 )
 
 
+def check_free(names):
+    """Refuse names that are not parameters of the fit (``--free``), listing those that are."""
+    unknown = [n for n in names if n not in NAMES]
+    if unknown:
+        raise ConfigError(f'--free {",".join(unknown)}: not a parameter of the fit; expected '
+                          f'some of {", ".join(NAMES)}')
+
+
 def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=None, warm=True,
                     free=None):
     """The whole ``dmf-cpva calibrate``: fit, every point (fit and held out), ablation;
@@ -560,10 +570,7 @@ def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=No
     ``free``: the parameters the fit moves (default all); the others stay at the start, and
     the uncertainty is still that of all of them."""
     names = tuple(free) if free else NAMES
-    unknown = [n for n in names if n not in NAMES]
-    if unknown:
-        raise ConfigError(f'--free {",".join(unknown)}: not a parameter of the fit; expected '
-                          f'some of {", ".join(NAMES)}')
+    check_free(names)
     progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
     start = None
     prev = os.path.join(out_dir, 'calibration.csv')

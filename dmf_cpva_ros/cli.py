@@ -332,10 +332,7 @@ def _cmd_calibrate(args):
     if args.free is not None and not free:
         raise DmfCpvaError('--free: no parameter named; expected NAME[,NAME...] of '
                            'calibration.csv')
-    unknown = [n for n in free or () if n not in cal.NAMES]
-    if unknown:
-        raise DmfCpvaError(f'--free {",".join(unknown)}: not a parameter of the fit; expected '
-                           f'some of {", ".join(cal.NAMES)}')
+    cal.check_free(free or ())                # before the output directory is made
     input_dir(args.config_dir, '--config-dir')
     config_dir = args.config_dir or default_config_dir()
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))
