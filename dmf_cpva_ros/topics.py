@@ -90,6 +90,14 @@ def clock_cdr(t):
     return HEADER + struct.pack('<iI', ns // 1_000_000_000, ns % 1_000_000_000)
 
 
+def clock_ns(raw):
+    """The time [ns] of a serialized rosgraph_msgs/Clock (either byte order)."""
+    raw = bytes(raw)
+    order = '<' if raw[1] == 1 else '>'
+    sec, nsec = struct.unpack(order + 'iI', raw[4:12])
+    return sec * 1_000_000_000 + nsec
+
+
 def order_fields(orders):
     names = ['t_s', 'rpm', 'flags', 'overall_J8_rad_s2', 'overall_J10_rad_s2']
     for k in orders:

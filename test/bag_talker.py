@@ -3,8 +3,9 @@
     python bag_talker.py SPEC_JSON
 
 SPEC: {"topic", "n", "reliability", "durability", "wait_subs" (0: publish at once),
-"clock_start_s" (publish /clock = that + k * 0.01 s before message k; omitted: no /clock)}.
-Publishes std_msgs/String "msg k" for k < n every 5 ms, prints DONE, then stays alive (its
+"clock_start_s" (publish /clock = that + k * 0.01 s before message k; omitted: no /clock),
+"burst" (true: all n at once, no pause)}.
+Publishes std_msgs/String "msg k" for k < n every 5 ms (or in one burst), prints DONE, then stays alive (its
 transient_local history with it) until stdin closes.
 """
 import json
@@ -54,7 +55,8 @@ def main():
             c.clock.sec, c.clock.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
             clock.publish(c)
         pub.publish(String(data=f'msg {k}'))
-        rclpy.spin_once(node, timeout_sec=0.005)
+        if not spec.get('burst'):
+            rclpy.spin_once(node, timeout_sec=0.005)
     print('DONE', flush=True)
     stop = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()

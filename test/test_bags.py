@@ -533,6 +533,28 @@ def test_use_sim_time_log_times_follow_clock(ros_env, tmp_path):
     assert all(m[3] > 10 ** 18 for m in msgs)              # publish time: the source stamp
 
 
+def test_use_sim_time_log_times_keep_step_with_a_burst(ros_env, tmp_path):
+    """A fast simulation (rate 0) on a busy machine: the data and its /clock come faster than
+    the recorder writes.  Each message keeps the clock published just before it (the node
+    clock's own /clock subscription holds one sample, so it ran ahead, and whole seconds of
+    a bag got one log time)."""
+    bag = str(tmp_path / 'burst')
+    rec = record(ros_env, bag, ['/st'], 'use_sim_time:=true')
+    n = 200
+    pub = talker(ros_env, topic='/st', n=n, reliability='reliable', durability='volatile',
+                 wait_subs=1, clock_start_s=1000, burst=True)
+    assert pub.stdout.readline().strip() == 'DONE'
+    out, err = rec.communicate(timeout=120)
+    pub.communicate(input='', timeout=30)
+    assert rec.returncode == 0, err
+    msgs = mcap_messages(bag)
+    assert len(msgs) == n
+    k = np.array([int(bytes(m[1])[8:].split(b'\x00')[0].split()[1]) for m in msgs])
+    logs = np.array([m[2] for m in msgs]) - 1000 * 10 ** 9
+    # message k follows /clock = 1000 s + k * 10 ms: within a few clock steps of it
+    assert np.max(np.abs(logs - k * 10 ** 7)) <= 5 * 10 ** 7, (logs[:5], logs[-5:])
+
+
 # -- repair ---------------------------------------------------------------------------------------
 def test_repair_keeps_the_files_schemas_of_uninstalled_types(tmp_path):
     """A bare .mcap with my_pkg/msg/Foo (not installed here), truncated mid-file: the

@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 19841500000
+    nanoseconds: 19941500000
   starting_time:
-    nanoseconds_since_epoch: 158000000
+    nanoseconds_since_epoch: 58000000
   message_count: 1200
   topics_with_message_count:
   - topic_metadata:
@@ -80,9 +80,9 @@ rosbag2_bagfile_information:
   files:
   - path: idle_bifilar_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 158000000
+      nanoseconds_since_epoch: 58000000
     duration:
-      nanoseconds: 19841500000
+      nanoseconds: 19941500000
     message_count: 1200
   custom_data:
     recorder: dmf_cpva_ros bag_recorder

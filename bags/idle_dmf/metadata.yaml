@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 16791500000
+    nanoseconds: 19941500000
   starting_time:
-    nanoseconds_since_epoch: 3208000000
-  message_count: 1082
+    nanoseconds_since_epoch: 58000000
+  message_count: 1192
   topics_with_message_count:
   - topic_metadata:
       name: /dmf/speeds
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
-    message_count: 341
+    message_count: 396
   - topic_metadata:
       name: /clock
       type: rosgraph_msgs/msg/Clock
@@ -72,7 +72,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-    message_count: 341
+    message_count: 396
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
@@ -80,10 +80,10 @@ rosbag2_bagfile_information:
   files:
   - path: idle_dmf_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 3208000000
+      nanoseconds_since_epoch: 58000000
     duration:
-      nanoseconds: 16791500000
-    message_count: 1082
+      nanoseconds: 19941500000
+    message_count: 1192
   custom_data:
     recorder: dmf_cpva_ros bag_recorder
     damper: dmf

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 17791500000
+    nanoseconds: 17941500000
   starting_time:
-    nanoseconds_since_epoch: 208000000
-  message_count: 1076
+    nanoseconds_since_epoch: 58000000
+  message_count: 1080
   topics_with_message_count:
   - topic_metadata:
       name: /dmf/speeds
@@ -72,7 +72,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-    message_count: 356
+    message_count: 360
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
@@ -80,10 +80,10 @@ rosbag2_bagfile_information:
   files:
   - path: runup_dmf_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 208000000
+      nanoseconds_since_epoch: 58000000
     duration:
-      nanoseconds: 17791500000
-    message_count: 1076
+      nanoseconds: 17941500000
+    message_count: 1080
   custom_data:
     recorder: dmf_cpva_ros bag_recorder
     damper: dmf

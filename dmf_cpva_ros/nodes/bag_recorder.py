@@ -10,6 +10,7 @@ clock (driven by ``/clock``), as ``ros2 bag record --use-sim-time`` does.  SIGIN
 finish a complete bag; after SIGKILL every completed chunk is recoverable with
 ``dmf-cpva bag repair DIR``.  ``exit_on_idle`` and ``max_duration`` count wall time.
 """
+import struct
 import sys
 import time
 
@@ -70,6 +71,17 @@ class BagRecorder(ParamNode):
                 raise DmfCpvaError(f'parameter custom_data: {item!r} is not KEY=VALUE')
             custom[key] = value
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
+        self.sim_ns = None
+        if self.sim_time:
+            # the log time: the last /clock taken *in step with the messages*, by a deep
+            # subscription of its own.  The node clock's /clock subscription keeps only the
+            # newest sample, so a recorder that falls behind a fast simulation (rate 0, a
+            # busy machine) read a clock seconds ahead of the messages it was writing.
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
+            from rosgraph_msgs.msg import Clock
+            self.create_subscription(
+                Clock, topics.CLOCK, self._on_clock,
+                QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
         self.bag = BagWriter(out, chunk_size=int(g('chunk_size')), compression=g('compression'),
                              custom_data=custom).open()
         self.subs = {}              # topic -> subscription (None: cannot be recorded)
@@ -146,12 +158,22 @@ class BagRecorder(ParamNode):
                 now - self.last_msg > 0.3:
             self.done = True
 
+    def _on_clock(self, raw):
+        try:
+            ns = topics.clock_ns(raw)
+        except (IndexError, ValueError, struct.error):
+            return
+        self.sim_ns = ns                 # in arrival order: a clock going back (a new run) too
+
     def _on_msg(self, topic, raw, info):
         if self.done:
             return
         send_ns = int(info['source_timestamp'])
-        recv_ns = self.get_clock().now().nanoseconds if self.sim_time else \
-            int(info['received_timestamp'])
+        if self.sim_time:
+            recv_ns = self.sim_ns if self.sim_ns is not None else \
+                self.get_clock().now().nanoseconds
+        else:
+            recv_ns = int(info['received_timestamp'])
         try:
             self.bag.write(topic, raw, recv_ns, send_ns)
         except BagError as err:

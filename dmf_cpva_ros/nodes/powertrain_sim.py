@@ -199,11 +199,32 @@ class PowertrainSim(ParamNode):
         while rclpy.ok():
             have = self.pub_speeds.get_subscription_count()
             if have >= want:
+                self._wait_for_clock_subscribers(min(5.0, max(0.5, end - time.monotonic())))
                 return
             if time.monotonic() > end:
                 raise DmfCpvaError(f'waited {timeout:g} s for {want} subscriber(s) on '
                                    f'{topics.SPEEDS}; {have} matched')
             self.spin_once(timeout_sec=0.05)
+
+    def _wait_for_clock_subscribers(self, timeout):
+        """Then every /clock subscriber the graph shows that can match (best effort,
+        volatile): a recorder on sim time that gets the data before its clock writes the
+        first batches at the wrong log time."""
+        import rclpy
+        from rclpy.qos import DurabilityPolicy
+        end = time.monotonic() + timeout
+        while rclpy.ok():
+            can = sum(1 for i in self.get_subscriptions_info_by_topic(topics.CLOCK)
+                      if i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                      and i.qos_profile.durability == DurabilityPolicy.VOLATILE)
+            have = self.pub_clock.get_subscription_count()
+            if have >= can:
+                return
+            if time.monotonic() > end:
+                self.get_logger().warn(f'{topics.CLOCK}: {have} of {can} subscriber(s) '
+                                       f'matched after {timeout:.1f} s; starting anyway')
+                return
+            self.spin_once(timeout_sec=0.02)
 
     def _next(self):
         if self._pending is not None:
