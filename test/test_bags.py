@@ -651,3 +651,21 @@ def test_package_xml_declares_every_imported_ros_package():
     ros = {m for m in imported if os.path.isfile(os.path.join(share, m, 'package.xml'))}
     assert {'rclpy', 'std_msgs', 'ament_index_python'} <= ros
     assert ros <= declared, sorted(ros - declared)
+
+
+@pytest.mark.parametrize('name', ['idle_dmf', 'idle_bifilar', 'runup_dmf', 'runup_bifilar'])
+def test_shipped_bags_log_each_batch_at_its_own_simulated_time(name):
+    """The log time of every /dmf/speeds batch is the simulated time of its samples (what a
+    replay paces by): within one batch (50 ms) of the batch's last sample time.  (A recorder
+    that read its clock ahead of the data logged 3.2 s of one bag at one time.)"""
+    from dmf_cpva_ros.bag.cdr import decode_f64_array
+    from dmf_cpva_ros.topics import unpack_speeds
+    bag = os.path.join(HERE, '..', 'bags', name)
+    gaps = []
+    with BagReader(bag) as reader:
+        for _, _, raw, log_ns, _ in reader.messages(['/dmf/speeds']):
+            data, dims = decode_f64_array(raw)
+            t, _, _ = unpack_speeds(data.reshape(dims[0][1], -1))
+            gaps.append(log_ns * 1e-9 - t[-1])
+    gaps = np.abs(gaps)
+    assert len(gaps) >= 350 and gaps.max() <= 0.0501, (len(gaps), gaps.max())
