@@ -94,7 +94,7 @@ class BagRecorder(ParamNode):
         self.matched_at = None
         steady_timer(self, DISCOVERY_PERIOD, self._tick)
         self._discover()
-        clock = ' (log time: the node clock, use_sim_time)' if self.sim_time else ''
+        clock = ' (log time: the last /clock received, use_sim_time)' if self.sim_time else ''
         self.get_logger().info(f'recording {", ".join(self.wanted)} into {self.bag.path}{clock}')
 
     def _discover(self):
