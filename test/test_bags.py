@@ -669,3 +669,23 @@ def test_shipped_bags_log_each_batch_at_its_own_simulated_time(name):
             gaps.append(log_ns * 1e-9 - t[-1])
     gaps = np.abs(gaps)
     assert len(gaps) >= 350 and gaps.max() <= 0.0501, (len(gaps), gaps.max())
+
+
+@pytest.mark.parametrize('where', [0.25, 1 / 3, 0.5, 0.75])
+def test_a_damaged_chunk_anywhere_is_a_bag_error(tmp_path, where):
+    """200 bytes flipped in a zstd chunk: whatever the decompressor or the parser meets
+    (a zstd error, a bad record), reading names the damage and the repair, nothing else."""
+    bad = tmp_path / 'damaged'
+    shutil.copytree(os.path.join(HERE, '..', 'bags', 'runup_dmf'), bad)
+    f = bad / 'runup_dmf_0.mcap'
+    data = bytearray(f.read_bytes())
+    at = int(len(data) * where)
+    data[at:at + 200] = bytes(b ^ 0xff for b in data[at:at + 200])
+    f.write_bytes(bytes(data))
+    try:
+        with BagReader(str(bad)) as reader:
+            n = sum(1 for _ in reader.messages())
+    except BagError as err:
+        assert 'damaged MCAP file' in str(err) and 'bag repair' in str(err)
+    else:
+        assert n < 1080, n                 # not a silent full read of a damaged file

@@ -331,10 +331,24 @@ class BagReader:
                 for conn, log_ns, raw in r.messages(sel, start=start_ns):
                     t = conns[id(conn)] if id(conn) in conns else self.topic_info[conn.topic]
                     yield t.name, t.type, raw, log_ns, None
-        except (ReaderError, OSError, ValueError, EOFError, KeyError) as err:
+        except (ReaderError, OSError, ValueError, EOFError, KeyError,
+                *_decompression_errors()) as err:
             raise BagError(f'{self.path}: damaged MCAP file ({err or type(err).__name__}); '
                            f'salvage the intact messages with "dmf-cpva bag repair '
                            f'{self.path}"') from None
+
+
+def _decompression_errors():
+    """What a damaged compressed chunk raises: the zstd libraries' own errors (rosbags reads
+    with backports.zstd, the mcap library with zstandard), lz4's RuntimeError."""
+    import importlib
+    errors = [RuntimeError]
+    for module in ('backports.zstd', 'zstandard'):
+        try:
+            errors.append(importlib.import_module(module).ZstdError)
+        except (ImportError, AttributeError):
+            pass
+    return tuple(errors)
 
 
 def _mcap_ros_distro(readers):
