@@ -689,3 +689,31 @@ def test_a_damaged_chunk_anywhere_is_a_bag_error(tmp_path, where):
         assert 'damaged MCAP file' in str(err) and 'bag repair' in str(err)
     else:
         assert n < 1080, n                 # not a silent full read of a damaged file
+
+
+def test_a_publisher_joining_later_keeps_the_bag_readable_by_rosbags(ros_env, tmp_path):
+    """A second publisher with another QoS joins a recorded topic: the recorder subscribes
+    again (best effort) and records both.  metadata.yaml used to get the merged offers
+    while the MCAP channel kept the first ones, and rosbags, which matches the two, then
+    dropped every message of the topic (0 of 200)."""
+    import signal
+    from rosbags.rosbag2 import Reader
+    bag = str(tmp_path / 'late')
+    rec = record(ros_env, bag, ['/late'], 'exit_on_idle:=0.0')
+    first = talker(ros_env, topic='/late', n=100, reliability='reliable',
+                   durability='volatile', wait_subs=1)
+    assert first.stdout.readline().strip() == 'DONE'
+    second = talker(ros_env, topic='/late', n=100, reliability='best_effort',
+                    durability='volatile', wait_subs=1)
+    assert second.stdout.readline().strip() == 'DONE'
+    for p in (first, second):
+        p.communicate(input='', timeout=30)
+    rec.send_signal(signal.SIGINT)
+    out, err = rec.communicate(timeout=120)
+    assert rec.returncode == 0, err
+    assert 'another QoS joined' in err
+    ours = [m for m in mcap_messages(bag) if m[0] == '/late']
+    assert len(ours) > 100
+    with Reader(bag) as r:
+        theirs = [raw for c, _, raw in r.messages() if c.topic == '/late']
+    assert sorted(theirs) == sorted(d for _, d, _, _ in ours)

@@ -55,6 +55,20 @@ def test_speeds_arrive_without_gaps(live_run):
     assert 700 < omega[0].mean() * 30 / np.pi < 800
 
 
+def test_every_recorded_topic_starts_with_the_first_batch(live_run):
+    """/dmf/true_accel and /clock carry one message per speeds batch from the very first:
+    a recorder that subscribed to them only on discovering their publisher, after the
+    simulator had already found it on /dmf/speeds, lost their first batches (396 of 400)."""
+    bag, _, _, _ = live_run
+    _, speeds, _ = read_rows(bag, '/dmf/speeds')
+    _, accel, _ = read_rows(bag, '/dmf/true_accel')
+    assert len(accel) == len(speeds)
+    assert accel[0][0, 0] == speeds[0][0, 0]
+    with BagReader(bag) as reader:
+        clocks = [raw for tp, _, raw, _, _ in reader.messages(['/clock'])]
+    assert len(clocks) == len(speeds)
+
+
 def test_live_tracker_agrees_with_the_offline_tracker(live_run):
     """The node's estimates (2-rev streaming windows on the J8 angle) against the offline
     order sections of the same recorded samples, interpolated to the same times: within 1 %

@@ -4,9 +4,12 @@ Subscribes with ``raw=True`` (the exact wire bytes) to the wanted topics as thei
 appear (type and offered QoS taken from the graph, as ``ros2 bag record`` does), with a QoS
 request adapted to the offers (reliable / transient_local only when every publisher offers
 it; a best-effort publisher is recorded best effort), and re-adapted when publishers join
-later.  Each message is stored with ``log_time`` = the rmw receive timestamp and
-``publish_time`` = the source timestamp; with ``use_sim_time:=true`` the log time is the node
-clock (driven by ``/clock``), as ``ros2 bag record --use-sim-time`` does.  SIGINT / SIGTERM
+later (the offers stored are those seen first, in the MCAP channel and metadata.yaml alike).
+The topics found in one discovery round are subscribed with /dmf/speeds last: a simulator
+that waits for its subscribers on /dmf/speeds then already sees the others.  Each message
+is stored with ``log_time`` = the rmw receive timestamp and ``publish_time`` = the source
+timestamp; with ``use_sim_time:=true`` the log time is the node clock (driven by
+``/clock``), as ``ros2 bag record --use-sim-time`` does.  SIGINT / SIGTERM
 finish a complete bag; after SIGKILL every completed chunk is recoverable with
 ``dmf-cpva bag repair DIR``.  ``exit_on_idle`` and ``max_duration`` count wall time.
 """
@@ -100,18 +103,24 @@ class BagRecorder(ParamNode):
     def _discover(self):
         names = dict(self.get_topic_names_and_types())
         log = self.get_logger()
-        for topic in self.wanted:
+        # /dmf/speeds last: a simulator waiting for its subscribers counts those of
+        # /dmf/speeds, and discovery data arrive in order, so it then sees the others too
+        for topic in sorted(self.wanted, key=lambda t: t == topics.SPEEDS):
             if topic not in names or self.subs.get(topic, 0) is None:
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
                 continue
             offers = qos_to_dicts(infos)
-            type_name = names[topic][0]
+            type_name = infos[0].topic_type
             if topic not in self.subs:
                 request, warnings = adapt_request_to_offers(topic, offers)
                 try:
                     cls = message_class(type_name)
+                    # the offers go in once, into the MCAP channel and metadata.yaml
+                    # alike, as rosbag2 records those seen at subscription: readers match
+                    # the two (rosbags drops every message of a topic whose channel QoS
+                    # differs from the metadata's), so publishers joining later leave them
                     self.bag.add_topic(topic, type_name, qos_profiles=offers)
                 except DmfCpvaError as err:
                     log.error(f'cannot record {topic}: {err}')
@@ -123,7 +132,6 @@ class BagRecorder(ParamNode):
                 if merged == self.offers[topic]:
                     continue
                 self.offers[topic] = offers = merged
-                self.bag.update_qos(topic, merged)
                 request, warnings = adapt_request_to_offers(topic, merged)
                 if request == self.requests[topic]:
                     continue

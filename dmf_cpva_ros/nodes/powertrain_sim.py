@@ -6,7 +6,8 @@ exact), /dmf/true_accel (the model's J8 / J10 accelerations), optionally the raw
 and /clock (clock QoS, the simulated time, before every batch: run the other nodes with
 use_sim_time:=true to follow it).  rate 1 is real time, 10 ten times faster, 0 as fast as
 possible.  The model is built (its kernels compiled on the very first run) before anything is
-published; with wait_for N it then waits until N subscribers are matched on /dmf/speeds.
+published; with wait_for N it then waits until N subscribers are matched on /dmf/speeds,
+and until every subscriber the graph shows on its other topics is matched too.
 Parameters are validated at start and on every change; a refused change leaves the running
 simulation untouched.  SIGINT / SIGTERM end it cleanly (exit 0).
 """
@@ -102,13 +103,15 @@ class PowertrainSim(ParamNode):
         self.check_alive()
         log.info(f'model ready in {time.monotonic() - t0:.1f} s')
         # publishers only now: a subscriber that sees them will get data without delay
-        self.pub_speeds = self.create_publisher(Float64MultiArray, topics.SPEEDS, STREAM_QOS)
+        # /dmf/speeds last: discovery data arrive in order, so a recorder that has seen it
+        # has seen the others, and subscribes to them in the same round
         self.pub_accel = self.create_publisher(Float64MultiArray, topics.TRUE_ACCEL, STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self.pub_edges = None
         if self.param('publish_edges'):
             self.pub_edges = [self.create_publisher(Float64MultiArray, topics.EDGES[c],
                                                     STREAM_QOS) for c in ('primary', 'gearbox')]
+        self.pub_speeds = self.create_publisher(Float64MultiArray, topics.SPEEDS, STREAM_QOS)
         self.done = False
         self.batches = 0
         self.samples = 0
@@ -199,30 +202,39 @@ class PowertrainSim(ParamNode):
         while rclpy.ok():
             have = self.pub_speeds.get_subscription_count()
             if have >= want:
-                self._wait_for_clock_subscribers(min(5.0, max(0.5, end - time.monotonic())))
+                self._wait_for_other_subscribers(min(5.0, max(0.5, end - time.monotonic())))
                 return
             if time.monotonic() > end:
                 raise DmfCpvaError(f'waited {timeout:g} s for {want} subscriber(s) on '
                                    f'{topics.SPEEDS}; {have} matched')
             self.spin_once(timeout_sec=0.05)
 
-    def _wait_for_clock_subscribers(self, timeout):
-        """Then every /clock subscriber the graph shows that can match (best effort,
-        volatile): a recorder on sim time that gets the data before its clock writes the
-        first batches at the wrong log time."""
+    def _wait_for_other_subscribers(self, timeout):
+        """Then every subscriber the graph shows on each of the other topics published here
+        (/dmf/true_accel, /clock, the edges) whose request can match the offer: a recorder
+        that subscribed to /dmf/speeds gets its other topics from the first batch too (a
+        topic nobody is matched on is not published), and one on sim time does not get the
+        data before its clock (its first batches at the wrong log time)."""
         import rclpy
-        from rclpy.qos import DurabilityPolicy
+        pubs = [(topics.TRUE_ACCEL, self.pub_accel, STREAM_QOS),
+                (topics.CLOCK, self.pub_clock, CLOCK_QOS)]
+        if self.pub_edges:
+            pubs += [(topics.EDGES[c], pub, STREAM_QOS)
+                     for c, pub in zip(('primary', 'gearbox'), self.pub_edges)]
         end = time.monotonic() + timeout
         while rclpy.ok():
-            can = sum(1 for i in self.get_subscriptions_info_by_topic(topics.CLOCK)
-                      if i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                      and i.qos_profile.durability == DurabilityPolicy.VOLATILE)
-            have = self.pub_clock.get_subscription_count()
-            if have >= can:
+            short = []
+            for topic, pub, offer in pubs:
+                can = sum(1 for i in self.get_subscriptions_info_by_topic(topic)
+                          if _can_match(offer, i.qos_profile))
+                have = pub.get_subscription_count()
+                if have < can:
+                    short.append(f'{topic}: {have} of {can}')
+            if not short:
                 return
             if time.monotonic() > end:
-                self.get_logger().warn(f'{topics.CLOCK}: {have} of {can} subscriber(s) '
-                                       f'matched after {timeout:.1f} s; starting anyway')
+                self.get_logger().warn(f'subscriber(s) matched after {timeout:.1f} s: '
+                                       f'{"; ".join(short)}; starting anyway')
                 return
             self.spin_once(timeout_sec=0.02)
 
@@ -295,6 +307,17 @@ class PowertrainSim(ParamNode):
 
     def close(self):
         pass
+
+
+def _can_match(offer, request):
+    """Whether a subscription's ``request`` can match a publisher's ``offer`` (reliability
+    and durability, the policies a mismatch is usual in)."""
+    from rclpy.qos import DurabilityPolicy
+    if offer.reliability == ReliabilityPolicy.BEST_EFFORT and \
+            request.reliability == ReliabilityPolicy.RELIABLE:
+        return False
+    return not (offer.durability == DurabilityPolicy.VOLATILE
+                and request.durability == DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def main(args=None):
