@@ -671,6 +671,27 @@ def test_shipped_bags_log_each_batch_at_its_own_simulated_time(name):
     assert len(gaps) >= 350 and gaps.max() <= 0.0501, (len(gaps), gaps.max())
 
 
+@pytest.mark.parametrize('name', ['idle_dmf', 'idle_bifilar', 'runup_dmf', 'runup_bifilar'])
+def test_shipped_bags_hold_every_topic_from_the_first_batch(name):
+    """One /clock and one /dmf/true_accel per /dmf/speeds batch, the first at the first
+    batch (a recorder that subscribed to them after the simulator had started lost the
+    first four of 400), read by rosbags, which matches metadata.yaml with the MCAP
+    channels."""
+    from rosbags.rosbag2 import Reader
+    from dmf_cpva_ros.topics import clock_ns, rows_from_cdr
+    bag = os.path.join(HERE, '..', 'bags', name)
+    first, count = {}, {}
+    with Reader(bag) as r:
+        for c, _, raw in r.messages():
+            count[c.topic] = count.get(c.topic, 0) + 1
+            if c.topic not in first:
+                first[c.topic] = clock_ns(raw) * 1e-9 if c.topic == '/clock' else \
+                    rows_from_cdr(raw, c.topic, 5 if c.topic == '/dmf/speeds' else 3)[0, 0]
+    assert count['/clock'] == count['/dmf/true_accel'] == count['/dmf/speeds'] >= 350, count
+    assert first['/dmf/true_accel'] == first['/dmf/speeds']
+    assert first['/clock'] == pytest.approx(first['/dmf/speeds'] + 0.0495, abs=1e-6), first
+
+
 @pytest.mark.parametrize('where', [0.25, 1 / 3, 0.5, 0.75])
 def test_a_damaged_chunk_anywhere_is_a_bag_error(tmp_path, where):
     """200 bytes flipped in a zstd chunk: whatever the decompressor or the parser meets
