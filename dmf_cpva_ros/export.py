@@ -10,7 +10,8 @@ acceleration in the window), per order ``o<k>_J8_rad_s2`` and, with a gearbox ch
 - CSV: that table.
 - UFF: per quantity one record against time (abscissa data type 17, s; every estimate) and
   one against speed (abscissa 19, rpm; the clean estimates sorted by speed, the order cut),
-  plus rpm and flags against time; ASCII type 58, double precision, uneven abscissa.
+  plus rpm and flags against time; type 58b (binary), double precision, uneven abscissa
+  (an estimate without a value is left out of its record, not written as 0).
 - MDF4: one channel group, time master = ``t_s``, one channel per column with its unit
   (``rpm``, ``rad/s^2``, ``%``); the order cut against speed is a channel plotted over the
   ``rpm`` channel.
@@ -68,8 +69,19 @@ def output_format(path):
 def write(path, res):
     """Write ``res`` in the format of the extension; returns the format name."""
     fmt = output_format(path)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    {'csv': write_csv, 'uff': write_uff, 'mdf': write_mdf}[fmt](path, res)
+    folder, base = os.path.split(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    # written beside it under a temporary name and renamed when complete: a failed or
+    # interrupted write leaves no file that looks like a result (nor half of an old one)
+    ext = os.path.splitext(base)[1]
+    part = os.path.join(folder, f'.{base}.{os.getpid()}.partial{ext}')
+    try:
+        {'csv': write_csv, 'uff': write_uff, 'mdf': write_mdf}[fmt](part, res)
+        os.replace(part, path)
+    except BaseException:
+        if os.path.exists(part):
+            os.remove(part)
+        raise
     return fmt
 
 
@@ -79,8 +91,17 @@ def write_csv(path, res):
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(names)
         for i in range(res.n):
-            w.writerow([str(int(res.columns[k][i])) if k == 'flags' else
-                        f'{res.columns[k][i]:.9g}' for k in names])
+            w.writerow([_csv_value(k, res.columns[k][i]) for k in names])
+
+
+def _csv_value(name, v):
+    """flags as an integer; times in full (a recording's clock may start at 1e5 s or more,
+    where 9 significant digits are milliseconds); the rest to 9 significant digits."""
+    if name == 'flags':
+        return str(int(v))
+    if name == 't_s':
+        return repr(float(v))
+    return f'{v:.9g}'
 
 
 def _quantities(res):
@@ -98,6 +119,13 @@ def write_uff(path, res):
 
     def record(name, x, y, x_type, x_unit, y_type, y_unit, func):
         nonlocal node
+        # uneven abscissa: an estimate without a value (NaN: no signal, J8 amplitude 0 for
+        # the attenuation) is left out rather than written as a number another tool plots
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        keep = np.isfinite(x) & np.isfinite(y)
+        if keep.sum() < 2:
+            return
+        x, y = x[keep], y[keep]
         sets.append(pyuff.prepare_58(
             binary=1, id1=name[:80], id2=os.path.basename(str(res.meta.get('source', '')))[:80],
             id3='dmf_cpva_ros order tracking', func_type=func, rsp_node=node, rsp_dir=0,
@@ -115,10 +143,10 @@ def write_uff(path, res):
         unit = res.units[q]
         y_type = UFF_ACCEL if unit == 'rad/s^2' else UFF_GENERAL
         y = res.columns[q]
-        record(f'{q} vs time', t, np.nan_to_num(y), UFF_TIME, 's', y_type, unit,
+        record(f'{q} vs time', t, y, UFF_TIME, 's', y_type, unit,
                UFF_TIME_RESPONSE)
         if ok.any():
-            record(f'{q} vs rpm', rpm[ok][order], np.nan_to_num(y[ok][order]), UFF_RPM, 'rpm',
+            record(f'{q} vs rpm', rpm[ok][order], y[ok][order], UFF_RPM, 'rpm',
                    y_type, unit, UFF_GENERAL)
     # pyuff 2.5.8 truncates a 58b set written in mode 'overwrite' (it reopens the file 'wb'
     # between header and data): add every set to a new file instead

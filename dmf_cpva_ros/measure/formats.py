@@ -37,6 +37,17 @@ SPEED_UNITS = {'rpm': RPM_TO_RAD_S, '1/min': RPM_TO_RAD_S, 'rev/min': RPM_TO_RAD
                'deg/s': DEG_TO_RAD, '°/s': DEG_TO_RAD}
 TIME_UNITS = {'s': 1.0, 'sec': 1.0, 'ms': 1e-3, 'us': 1e-6, 'µs': 1e-6, 'μs': 1e-6}
 VOLT_UNITS = {'v': 1.0, 'mv': 1e-3, 'volt': 1.0}
+UFF_FUNCTIONS = {2: 'an auto spectrum', 3: 'a cross spectrum', 4: 'a frequency response '
+                 'function', 5: 'a transmissibility', 6: 'a coherence', 7: 'an auto '
+                 'correlation', 8: 'a cross correlation', 9: 'a power spectral density',
+                 10: 'an energy spectral density', 11: 'a probability density function',
+                 12: 'a spectrum', 13: 'a cumulative frequency distribution', 14: 'a '
+                 'peaks valley', 15: 'a stress/cycles', 16: 'a strain/cycles', 17: 'an orbit',
+                 18: 'a mode indicator function', 19: 'a force pattern', 20: 'a partial power',
+                 21: 'a partial coherence', 22: 'an eigenvalue', 23: 'an eigenvector',
+                 24: 'a shock response spectrum', 25: 'a finite impulse response filter',
+                 26: 'a multiple coherence', 27: 'an order function', 28: 'a phase '
+                 'compensation'}
 STORAGE_FILES = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
 KNOWN_UNITS = 'rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us (edge times), V, mV (voltage)'
 
@@ -136,9 +147,11 @@ class Recording:
                 raise SignalError(f'{self.path}: choose the {role} by name (--{role} NAME); '
                                   f'channels: {", ".join(self.names)}')
         if name in self._ambiguous:
+            where = ('groups', 'NAME@GROUP') if self.format == 'mdf' else \
+                ('records', 'NAME@RECORD')
             raise SignalError(f'{self.path}: channel {name!r} is in '
-                              f'{len(self._ambiguous[name])} groups; choose one of '
-                              f'{", ".join(self._ambiguous[name])} (NAME@GROUP)')
+                              f'{len(self._ambiguous[name])} {where[0]}; choose one of '
+                              f'{", ".join(self._ambiguous[name])} ({where[1]})')
         if name not in self._entries:
             raise SignalError(f'{self.path}: no channel {name!r}; channels: '
                               f'{", ".join(self.names) or "none"}')
@@ -183,12 +196,54 @@ class Recording:
             self._ambiguous[name] = keys
 
     def _mdf_channel(self, name, group, index, key=None):
+        label = key or name
+        scale = self._mdf_time_scale(group, label)
         try:
-            sig = self._mdf.get(name, group=group, index=index)
+            # the invalidation bits kept (asammdf would drop the invalid samples, leaving
+            # holes that look like a DAQ dropout): an invalid sample becomes NaN below
+            sig = self._mdf.get(name, group=group, index=index, ignore_invalidation_bits=True)
         except Exception as err:
-            raise SignalError(f'{self.path}: channel {key or name!r} cannot be read '
+            raise SignalError(f'{self.path}: channel {label!r} cannot be read '
                               f'({type(err).__name__}: {str(err)[:120]})') from None
-        return _make_channel(key or name, sig.unit, sig.samples, sig.timestamps, self.path)
+        samples = np.asarray(sig.samples)
+        if samples.dtype.kind in 'SUO':
+            raise SignalError(f'{self.path}: channel {label!r} holds text values (a value-to-'
+                              f'text conversion: a status channel), not a measured signal')
+        invalid = getattr(sig, 'invalidation_bits', None)
+        if invalid is not None:
+            invalid = np.asarray(invalid, dtype=bool)
+        if invalid is not None and invalid.any() and invalid.shape == samples.shape:
+            samples = samples.astype(float)
+            samples[invalid] = np.nan
+        else:
+            invalid = None
+        ch = _make_channel(label, sig.unit, samples, np.asarray(sig.timestamps) * scale,
+                           self.path)
+        if invalid is not None:
+            ch.info['invalid'] = invalid
+        return ch
+
+    def _mdf_time_scale(self, group, label):
+        """The factor from the group's master channel to s: its unit (``ms`` masters exist),
+        refused when the master is an angle, a distance or a plain index."""
+        i = getattr(self._mdf, 'masters_db', {}).get(group)
+        if i is None:
+            return 1.0
+        try:
+            ch = self._mdf.groups[group].channels[i]
+            sync = int(getattr(ch, 'sync_type', 1))
+            unit = self._mdf.get_channel_unit(ch.name, group, i) or ''
+        except Exception:
+            return 1.0
+        what = {2: 'an angle', 3: 'a distance', 4: 'a record index'}.get(sync)
+        kind = unit_kind(unit) if unit.strip() else ('edges', 1.0)
+        if what is None and (kind is None or kind[0] != 'edges'):
+            what = 'not a time'
+        if what:
+            raise SignalError(f'{self.path}: channel {label!r} has no usable time base (the '
+                              f'master channel {ch.name!r} of group {group} is {what}, unit '
+                              f'{unit!r}; expected time in s)')
+        return kind[1]
 
     # -- UFF -------------------------------------------------------------------------------
     def _open_uff(self):
@@ -196,7 +251,7 @@ class Recording:
             import pyuff
             uff = pyuff.UFF(self.path)
             types = list(uff.get_set_types())
-            sets = [uff.read_sets(k) for k, t in enumerate(types) if int(t) == 58]
+            sets = [(k, uff.read_sets(k)) for k, t in enumerate(types) if int(t) == 58]
         except Exception as err:
             raise SignalError(f'{self.path}: not a readable UFF file ({type(err).__name__}: '
                               f'{str(err)[:120]})') from None
@@ -206,11 +261,18 @@ class Recording:
         if not sets:
             raise SignalError(f'{self.path}: UFF without type-58 data sets (types '
                               f'{sorted({int(t) for t in types})})')
-        for s in sets:
-            name = str(s.get('id1', '')).strip() or f'node {s.get("rsp_node")}'
-            if name in self._entries:
-                name = f'{name} #{len(self._entries)}'
-            self._entries[name] = (lambda n=name, s=s: self._uff_channel(n, s))
+        named = [(str(s.get('id1', '')).strip() or f'node {s.get("rsp_node")}', k, s)
+                 for k, s in sets]
+        names = [n for n, _, _ in named]
+        for name, k, s in named:
+            if names.count(name) == 1:
+                self._entries[name] = (lambda n=name, s=s: self._uff_channel(n, s))
+                continue
+            # the same ID line 1 on several records (runs, directions, a channel logged
+            # twice): each is NAME@RECORD (its index in the file), NAME alone is refused
+            key = f'{name}@{k}'
+            self._entries[key] = (lambda n=key, s=s: self._uff_channel(n, s))
+            self._ambiguous.setdefault(name, []).append(key)
 
     def _uff_channel(self, name, s):
         if int(s.get('abscissa_spec_data_type', 0)) not in (0, 17):
@@ -223,6 +285,13 @@ class Recording:
         if xk is None or xk[0] != 'edges':
             raise SignalError(f'{self.path}: channel {name!r} has no usable time base (abscissa '
                               f'unit {x_unit!r}; expected s)')
+        # a spectrum, an FRF ... whose abscissa does not say so (data type 0, no unit)
+        func = int(s.get('func_type', 0) or 0)
+        if func not in (0, 1):
+            what = UFF_FUNCTIONS.get(func, 'an unknown function')
+            raise SignalError(f'{self.path}: channel {name!r} is {what} (UFF 58 function type '
+                              f'{func}), not a time signal; expected function type 1 (time '
+                              f'response) or 0 (general)')
         x = np.asarray(s.get('x'), dtype=float) * xk[1]
         data = np.asarray(s.get('data'))
         if np.iscomplexobj(data):
@@ -288,7 +357,11 @@ def _checked(ch, path, lenient=False):
                               f'strictly increasing')
         return ch
     t = ch.t
-    if t is None or t.size != ch.values.size or t.size < 8:
+    if ch.values.size < 8:
+        raise SignalError(f'{path}: channel {ch.name!r} has {ch.values.size} sample'
+                          f'{"" if ch.values.size == 1 else "s"}; a sampled signal needs at '
+                          f'least 8')
+    if t is None or t.size != ch.values.size:
         raise SignalError(f'{path}: channel {ch.name!r} has no usable time base '
                           f'({0 if t is None else t.size} time stamps for {ch.values.size} '
                           f'samples)')
@@ -312,8 +385,13 @@ def _checked(ch, path, lenient=False):
         ch.info['bad'] = bad
     elif bad.any():
         k = int(np.nonzero(~np.isfinite(ch.values))[0][0])
-        raise SignalError(f'{path}: channel {ch.name!r}: non-finite value at sample {k} '
-                          f'(t = {t[k]:.6f} s)' + (LENIENT_HINT if ch.kind == 'speed' else ''))
+        invalid = ch.info.get('invalid')
+        what = (f'sample {k} (t = {t[k]:.6f} s) is marked invalid in the file (invalidation '
+                f'bit; {int(invalid.sum())} invalid samples)'
+                if invalid is not None and invalid[k] else
+                f'non-finite value at sample {k} (t = {t[k]:.6f} s)')
+        raise SignalError(f'{path}: channel {ch.name!r}: {what}'
+                          + (LENIENT_HINT if ch.kind == 'speed' else ''))
     return ch
 
 

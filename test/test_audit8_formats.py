@@ -1,0 +1,427 @@
+"""Measurement files as other tools write them (audit 8): MDF 3.30 / 4.10 / 4.20 the way DAQ
+systems store channels (raw integers with conversions, big-endian, compressed blocks, a
+master in ms, invalidation bits, a clock that does not start at 0), UFF 58 / 58b written by
+hand in the forms LMS / Siemens / m+p produce (single precision, big-endian, uneven
+abscissa, CRLF, padded ID lines, spectra), and our exports read back by asammdf, pyuff and
+numpy.  The truth: a steady 1500 rpm speed with an exact 2nd order of the angular
+acceleration (speed W + A / (2 W) sin(2 W t + phi): A = 1000 rad/s^2)."""
+import math
+import os
+import struct
+
+import numpy as np
+import pytest
+
+from dmf_cpva_ros import cli, export
+from dmf_cpva_ros.errors import DmfCpvaError
+
+W0 = 1500.0 * math.pi / 30.0
+AMP = 1000.0
+FS = 1000.0
+DURATION = 3.0
+
+
+def rpm_of(t, amp=AMP, phi=0.3):
+    return (W0 + amp / (2 * W0) * np.sin(2 * W0 * (t - t[0]) + phi)) * 30.0 / math.pi
+
+
+def run(argv, capsys):
+    code = cli.main(argv)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def read_csv(path):
+    return np.genfromtxt(path, delimiter=',', names=True)
+
+
+def tracked(path, channel, capsys, tmp_path, extra=(), amp=AMP):
+    """track PATH --primary CHANNEL: the clean estimates meet the exact amplitude."""
+    out = str(tmp_path / 'o.csv')
+    code, _, err = run(['track', path, '--primary', channel, '--out', out] + list(extra),
+                       capsys)
+    assert code == 0, (channel, err)
+    res = read_csv(out)
+    t = res['t_s']
+    inner = (t > t[0] + 0.3) & (t < t[-1] - 0.3)
+    ok = inner & (res['flags'] == 0)
+    assert ok.sum() > 0.8 * inner.sum() and ok.sum() > 150
+    np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], amp, rtol=2e-3, err_msg=channel)
+    np.testing.assert_allclose(res['rpm'][ok], 1500.0, rtol=1e-3)
+    return res
+
+
+def one_line_error(argv, capsys, expect):
+    code, _, err = run(argv, capsys)
+    assert code == 2, (argv, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('dmf-cpva: error: '), err
+    assert 'Traceback' not in err
+    for e in ([expect] if isinstance(expect, str) else expect):
+        assert e in lines[0], (e, lines[0])
+    return lines[0]
+
+
+def save(mdf, path, **kw):
+    mdf.save(path, overwrite=True, **kw)
+    mdf.close()
+    return path
+
+
+# -------------------------------------------------------------------------------------------
+# MDF as DAQ systems write it
+# -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize('version', ['3.30', '4.10', '4.20'])
+def test_mdf_raw_integer_channels_with_conversions(version, tmp_path, capsys):
+    """Integer raw values with a linear (offset) and a rational conversion, big-endian
+    samples, a second group at another rate, a clock starting at 1234.5 s, deflate and
+    transposed-deflate data blocks (MDF 4): each converted by asammdf to its physical speed."""
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    n = rpm_of(t)
+    m = MDF(version=version)
+    m.append([Signal(np.round(n / 0.125).astype(np.uint16), t, name='n_lin', unit='rpm',
+                     conversion={'a': 0.125, 'b': 0.0}),
+              Signal(np.round((n - 1500.0) / 0.01).astype(np.int16), t, name='n_off',
+                     unit='1/min', conversion={'a': 0.01, 'b': 1500.0}),
+              Signal(np.round(n * 4).astype(np.uint16), t, name='n_rat', unit='rpm',
+                     conversion={'P1': 0, 'P2': 1, 'P3': 0, 'P4': 0, 'P5': 0, 'P6': 4}),
+              Signal(np.round(n / 0.125).astype('>u2'), t, name='n_be', unit='rev/min',
+                     conversion={'a': 0.125, 'b': 0.0})])
+    t2 = 1234.5 + np.arange(0.0, DURATION, 1.0 / 2000.0)
+    m.append([Signal((rpm_of(t2) * math.pi / 30.0).astype(np.float32), t2, name='w_can',
+                     unit='rad/s')])
+    ext = '.mdf' if version.startswith('3') else '.mf4'
+    paths = [save(m, str(tmp_path / f'daq{ext}'))]
+    if not version.startswith('3'):
+        for comp in (1, 2):
+            src = MDF(paths[0])
+            paths.append(save(src, str(tmp_path / f'daq_c{comp}{ext}'), compression=comp))
+    for path in paths:
+        for name in ('n_lin', 'n_off', 'n_rat', 'n_be'):
+            tracked(path, name, capsys, tmp_path)
+    res = tracked(paths[-1], 'w_can', capsys, tmp_path)
+    assert res['t_s'][0] > 1234.5                    # the recording's own clock
+
+
+def test_mdf_status_channel_is_not_taken_for_a_speed(tmp_path, capsys):
+    """A status channel with a value-to-text conversion (and the unit of the signal it
+    qualifies, as DBC files do) was refused as 'not a numeric 1-D signal (dtype |S3 ...)';
+    now it says what it is."""
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    m = MDF(version='4.10')
+    m.append([Signal(rpm_of(t), t, name='EngSpd', unit='rpm'),
+              Signal((np.arange(len(t)) % 3).astype(np.uint8), t, name='EngSpd_Stat',
+                     unit='rpm', conversion={'val_0': 0, 'text_0': b'ok', 'val_1': 1,
+                                             'text_1': b'init', 'val_2': 2, 'text_2': b'err',
+                                             'default': b'?'})])
+    path = save(m, str(tmp_path / 'status.mf4'))
+    one_line_error(['track', path, '--primary', 'EngSpd_Stat', '--out',
+                    str(tmp_path / 'o.csv')], capsys,
+                   ["channel 'EngSpd_Stat' holds text values", 'value-to-text', 'status.mf4'])
+    tracked(path, 'EngSpd', capsys, tmp_path)
+
+
+def _mdf_with_master(path, t, n, unit=None, sync=None, virtual=None):
+    from asammdf import MDF, Signal
+    from asammdf.blocks import v4_constants as v4c
+    from asammdf.blocks.v4_blocks import ChannelConversion
+    m = MDF(version='4.10')
+    m.append([Signal(n, t, name='EngSpd', unit='rpm')])
+    master = m.groups[0].channels[m.masters_db[0]]
+    if unit is not None:
+        master.unit = unit
+    if sync is not None:
+        master.sync_type = sync
+    if virtual is not None:                      # t = a * record index + b, no bytes stored
+        master.channel_type = v4c.CHANNEL_TYPE_VIRTUAL_MASTER
+        master.conversion = ChannelConversion(conversion_type=v4c.CONVERSION_TYPE_LIN,
+                                              a=virtual[0], b=virtual[1])
+    return save(m, path)
+
+
+def test_mdf_time_master_in_ms_virtual_or_not_a_time(tmp_path, capsys):
+    """A master channel in ms was read as seconds: a 1 kHz channel became 1 Hz and was
+    refused as too slow for the order.  Now its unit converts it; a master that is an angle
+    or a distance (sync type 2 / 3) is refused; a virtual master (time from the record
+    index) is asammdf's own and works."""
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    ms = _mdf_with_master(str(tmp_path / 'ms.mf4'), t * 1000.0, rpm_of(t), unit='ms')
+    tracked(ms, 'EngSpd', capsys, tmp_path)
+    deg = _mdf_with_master(str(tmp_path / 'deg.mf4'), t * 9000.0, rpm_of(t), unit='deg',
+                           sync=2)
+    one_line_error(['track', deg, '--primary', 'EngSpd', '--out', str(tmp_path / 'o.csv')],
+                   capsys, ["channel 'EngSpd' has no usable time base", 'is an angle',
+                            "unit 'deg'"])
+    virt = _mdf_with_master(str(tmp_path / 'virtual.mf4'), t, rpm_of(t),
+                            virtual=(1.0 / FS, 5.0))
+    res = tracked(virt, 'EngSpd', capsys, tmp_path)
+    assert 5.0 < res['t_s'][0] < 5.1
+
+
+def test_mdf_invalidation_bits(tmp_path, capsys):
+    """Samples flagged invalid by the DAQ (MDF 4 invalidation bits: a CAN signal not
+    received) were dropped by asammdf and refused as 'no usable time base (sample intervals
+    0.001 .. 0.006 s ...)', or bridged by --lenient as a hole ('no signal').  Now they are
+    named as invalid samples, and --lenient bridges them flagged 'bad input' (bit 2)."""
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    n = rpm_of(t)
+    bits = np.zeros(len(t), dtype=bool)
+    bits[1000] = True
+    bits[2000:2005] = True
+    n[bits] = 0.0                                  # what a logger stores there
+    m = MDF(version='4.10')
+    m.append([Signal(n, t, name='EngSpd', unit='rpm', invalidation_bits=bits)])
+    path = save(m, str(tmp_path / 'invalid.mf4'))
+    one_line_error(['track', path, '--primary', 'EngSpd', '--out', str(tmp_path / 'o.csv')],
+                   capsys, ["channel 'EngSpd': sample 1000 (t = 1.000000 s) is marked invalid",
+                            '6 invalid samples', '--lenient'])
+    res = tracked(path, 'EngSpd', capsys, tmp_path, extra=['--lenient'])
+    flags = res['flags'].astype(int)
+    assert np.all(np.isin(flags, (0, 4)))
+    dist = np.minimum(np.abs(res['t_s'] - 1.0), np.abs(res['t_s'] - 2.002))
+    window = 2 * 60.0 / 1500.0                  # 2 revolutions: 80 ms, centred
+    assert np.all(flags[dist < 0.3 * window] == 4)
+    assert not np.any(flags[dist > window])
+
+
+def test_a_clock_that_does_not_start_at_zero_keeps_its_resolution(tmp_path, capsys):
+    """A logger's clock at 1e5 s (a day since power-up): the CSV wrote t_s to 9 significant
+    digits, 100000.042, a millisecond, while the estimates are 0.5 ms apart on the 2 kHz
+    grid.  Now the CSV times equal the MDF4 ones (binary doubles)."""
+    from asammdf import MDF, Signal
+    t = 1e5 + np.arange(0.0, DURATION, 1.0 / FS)
+    m = MDF(version='4.10')
+    m.append([Signal(rpm_of(t), t, name='EngSpd', unit='rpm')])
+    path = save(m, str(tmp_path / 'clock.mf4'))
+    res = tracked(path, 'EngSpd', capsys, tmp_path)
+    mf4 = str(tmp_path / 'o.mf4')
+    code, _, err = run(['track', path, '--primary', 'EngSpd', '--out', mf4], capsys)
+    assert code == 0, err
+    with MDF(mf4) as out:
+        ref = out.get('rpm').timestamps
+    assert len(ref) == len(res) and np.all(np.diff(res['t_s']) > 0)
+    np.testing.assert_array_equal(res['t_s'], ref)
+    np.testing.assert_allclose(ref * 2000.0, np.round(ref * 2000.0), atol=1e-4)
+
+
+# -------------------------------------------------------------------------------------------
+# UFF as other tools write it (by hand, to the UFF 58 / 58b layout)
+# -------------------------------------------------------------------------------------------
+def uff58(x, y, id1='EngSpd', unit='rpm', func=1, x_type=17, x_unit='s', even=True,
+          single=False, binary=None, eol='\n', pad=True):
+    """One type-58 record as bytes: ``binary`` None (ASCII), '<' or '>' (58b byte order)."""
+    ord_type = 2 if single else 4
+    n = len(y)
+    lines = ['    -1']
+    nbytes = n * (4 if single else 8) * (1 if even else 2)
+    if binary:
+        lines.append('    58b%6i%6i%12i%12i%6i%6i%12i%12i' % (
+            1 if binary == '<' else 2, 2, 11, nbytes, 0, 0, 0, 0))
+    else:
+        lines.append('    58')
+    idl = (lambda s: f'{s:<80}') if pad else (lambda s: s)
+    lines += [idl(id1), idl('hand-written, as other tools do'), idl('17-Dec-26 11:00:00'),
+              idl('NONE'), idl('NONE')]
+    lines.append('%5i%10i%5i%10i %-10s%10i%4i %-10s%10i%4i' % (
+        func, 1, 1, 0, 'EngSpd', 1, 1, 'NONE', 0, 0))
+    lines.append('%10i%10i%10i%13.5E%13.5E%13.5E' % (
+        ord_type, n, 1 if even else 0, x[0] if even else 0.0,
+        (x[1] - x[0]) if even else 0.0, 0.0))
+    lines.append('%10i%5i%5i%5i %-20s %-20s' % (x_type, 0, 0, 1 if x_unit == 's' else 0,
+                                                 'Time' if x_type == 17 else 'NONE', x_unit))
+    lines.append('%10i%5i%5i%5i %-20s %-20s' % (0, 0, 0, 0, 'Speed', unit))
+    lines.append('%10i%5i%5i%5i %-20s %-20s' % (0, 0, 0, 0, 'NONE', ''))
+    lines.append('%10i%5i%5i%5i %-20s %-20s' % (0, 0, 0, 0, 'NONE', ''))
+    head = (eol.join(lines) + eol).encode()
+    vals = np.asarray(y, float) if even else np.column_stack([x, y]).ravel()
+    if binary:
+        body = struct.pack(f'{binary}{len(vals)}{"f" if single else "d"}', *vals)
+        body += eol.encode()
+    elif single:
+        rows = [vals[k:k + 6] for k in range(0, len(vals), 6)]
+        body = ''.join(''.join('%13.5E' % v for v in r) + eol for r in rows).encode()
+    elif even:
+        rows = [vals[k:k + 4] for k in range(0, len(vals), 4)]
+        body = ''.join(''.join('%20.12E' % v for v in r) + eol for r in rows).encode()
+    else:
+        rows = [vals[k:k + 4] for k in range(0, len(vals), 4)]
+        body = ''.join(''.join(('%13.5E' if j % 2 == 0 else '%20.12E') % v
+                               for j, v in enumerate(r)) + eol for r in rows).encode()
+    return head + body + f'    -1{eol}'.encode()
+
+
+UFF_FORMS = {
+    'ascii single even RPM': dict(single=True, unit='RPM'),
+    'ascii single uneven rev/min': dict(single=True, even=False, unit='rev/min'),
+    'ascii double uneven CRLF unpadded': dict(even=False, eol='\r\n', pad=False, unit='1/min'),
+    'ascii double even rad/s': dict(unit='rad/s'),
+    '58b single even big-endian': dict(single=True, binary='>'),
+    '58b double uneven little-endian': dict(even=False, binary='<', unit='RPM'),
+    '58b double even big-endian CRLF': dict(binary='>', eol='\r\n'),
+}
+
+
+@pytest.mark.parametrize('form', sorted(UFF_FORMS))
+def test_uff_forms_other_tools_write(form, tmp_path, capsys):
+    kw = UFF_FORMS[form]
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    y = rpm_of(t) * (math.pi / 30.0 if kw.get('unit') == 'rad/s' else 1.0)
+    path = tmp_path / 'hand.unv'
+    path.write_bytes(uff58(t, y, **kw))
+    tracked(str(path), 'EngSpd', capsys, tmp_path)
+
+
+def test_uff_spectra_and_other_functions_are_refused(tmp_path, capsys):
+    """A spectrum (function type 12) whose abscissa says neither 'frequency' nor 'Hz' (data
+    type 0, blank unit, as some exports write it) was tracked as if it were a time signal;
+    an FRF, a PSD likewise.  Now the function type is checked and named."""
+    f = np.arange(0.0, 400.0, 0.5)
+    for func, what in ((12, 'a spectrum'), (4, 'a frequency response function'),
+                       (9, 'a power spectral density')):
+        path = tmp_path / f'func{func}.uff'
+        path.write_bytes(uff58(f, np.abs(np.sin(f)) + 1.0, id1='acc_x', unit='rpm', func=func,
+                               x_type=0, x_unit=''))
+        one_line_error(['track', str(path), '--primary', 'acc_x', '--out',
+                        str(tmp_path / 'o.csv')], capsys,
+                       [f"channel 'acc_x' is {what} (UFF 58 function type {func})",
+                        'expected function type 1 (time response)'])
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    for unit in ('Hz', 'm/s^2'):
+        path = tmp_path / 'unit.uff'
+        path.write_bytes(uff58(t, rpm_of(t), unit=unit))
+        one_line_error(['track', str(path), '--primary', 'EngSpd', '--out',
+                        str(tmp_path / 'o.csv')], capsys, f"unit {unit!r} cannot be converted")
+
+
+def test_uff_records_with_the_same_name(tmp_path, capsys):
+    """Two records with the same ID line 1 (two runs of one channel): --primary took the
+    first without a word.  Now refused listing NAME@RECORD; each picks its own record."""
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    path = tmp_path / 'runs.uff'
+    path.write_bytes(uff58(t, rpm_of(t), binary='<') + uff58(t, rpm_of(t, amp=200.0)))
+    one_line_error(['track', str(path), '--primary', 'EngSpd', '--out',
+                    str(tmp_path / 'o.csv')], capsys,
+                   "channel 'EngSpd' is in 2 records; choose one of EngSpd@0, EngSpd@1")
+    tracked(str(path), 'EngSpd@0', capsys, tmp_path)
+    tracked(str(path), 'EngSpd@1', capsys, tmp_path, amp=200.0)
+
+
+# -------------------------------------------------------------------------------------------
+# our outputs read back by independent readers
+# -------------------------------------------------------------------------------------------
+def _results_with_gaps():
+    t = 0.25 + np.arange(40) * 0.01
+    rpm = np.linspace(1000.0, 1400.0, 40)
+    o8 = 800.0 + rpm / 10.0
+    o10 = 0.25 * o8
+    o8[[5, 6]] = np.nan                       # no estimate there (no signal)
+    o10[[5, 6]] = np.nan
+    flags = np.zeros(40)
+    flags[[5, 6]] = 2
+    att = 100.0 * (1.0 - o10 / o8)
+    return export.make_results({'t_s': t, 'rpm': rpm, 'flags': flags,
+                                'overall_J8_rad_s2': o8 * 1.3, 'overall_J10_rad_s2': o10 * 1.3,
+                                'o2_J8_rad_s2': o8, 'o2_J10_rad_s2': o10,
+                                'o2_attenuation_pct': att}, {'source': '/x/run.mf4'})
+
+
+def test_exports_read_back_by_asammdf_pyuff_and_numpy(tmp_path):
+    """UFF: the estimates without a value were written as 0.0 rad/s^2 (np.nan_to_num), a
+    plausible amplitude in another tool; now left out of the uneven-abscissa record.  MDF4
+    and CSV keep them as NaN.  Units, function types, abscissae, master and comments as
+    docs/measurement_formats.md says."""
+    from asammdf import MDF
+    import pyuff
+    res = _results_with_gaps()
+    t, o8 = res.columns['t_s'], res.columns['o2_J8_rad_s2']
+    good = np.isfinite(o8)
+    paths = {fmt: str(tmp_path / f'o2.{fmt}') for fmt in ('uff', 'mf4', 'csv')}
+    for p in paths.values():
+        export.write(p, res)
+    sets = {s['id1'].strip(): s for s in pyuff.UFF(paths['uff']).read_sets()}
+    s = sets['o2_J8_rad_s2 vs time']
+    assert s['func_type'] == 1 and s['abscissa_spec_data_type'] == 17
+    assert s['abscissa_spacing'] == 0 and s['ordinate_spec_data_type'] == 12
+    assert s['abscissa_axis_units_lab'].strip() == 's'
+    assert s['ordinate_axis_units_lab'].strip() == 'rad/s^2'
+    np.testing.assert_array_equal(s['x'], t[good])
+    np.testing.assert_array_equal(s['data'], o8[good])
+    cut = sets['o2_J8_rad_s2 vs rpm']
+    assert cut['func_type'] == 0 and cut['abscissa_spec_data_type'] == 19
+    assert cut['abscissa_axis_units_lab'].strip() == 'rpm'
+    np.testing.assert_array_equal(cut['x'], res.columns['rpm'][good])
+    assert sets['rpm vs time']['ordinate_axis_units_lab'].strip() == 'rpm'
+    assert sets['o2_attenuation_pct vs time']['ordinate_axis_units_lab'].strip() == '%'
+    assert len(sets['flags vs time']['data']) == res.n
+    assert all(np.all(np.isfinite(v['data'])) for v in sets.values())
+    with MDF(paths['mf4']) as m:
+        assert m.version == '4.10'
+        master = m.groups[0].channels[m.masters_db[0]]
+        assert master.name == 'time' and m.get_channel_unit('time', 0) == 's'
+        for name in res.columns:
+            if name == 't_s':
+                continue
+            sig = m.get(name)
+            assert sig.unit == res.units[name] and sig.comment
+            np.testing.assert_array_equal(sig.timestamps, t)
+            np.testing.assert_array_equal(sig.samples, res.columns[name])   # NaN where NaN
+    csv = read_csv(paths['csv'])
+    assert csv.dtype.names == tuple(res.columns)
+    for name in res.columns:
+        np.testing.assert_allclose(csv[name], res.columns[name], rtol=1e-8, equal_nan=True)
+    np.testing.assert_array_equal(csv['t_s'], t)
+
+
+def test_a_failed_write_leaves_no_output(tmp_path, monkeypatch):
+    """pyuff writes a record's header, then fails on its data (a value it cannot format, a
+    full disk): the half-written file stayed at --out looking like a result.  Now the result
+    is written under a temporary name and renamed when complete."""
+    import pyuff
+    res = _results_with_gaps()
+
+    def broken(self, sets, mode='add', force_double=True):
+        with open(self._filename, 'w') as fh:
+            fh.write('    -1\n    58\nrpm vs time\n')
+        raise Exception('Error writing data-set #58')
+
+    monkeypatch.setattr(pyuff.UFF, 'write_sets', broken)
+    out = tmp_path / 'o2.uff'
+    with pytest.raises(DmfCpvaError, match='writing UFF failed'):
+        export.write(str(out), res)
+    assert os.listdir(tmp_path) == []
+
+
+# -------------------------------------------------------------------------------------------
+# bad input
+# -------------------------------------------------------------------------------------------
+def test_bad_channels_and_truncated_files_get_one_line(tmp_path, capsys):
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    m = MDF(version='4.10')
+    m.append([Signal(rpm_of(t), t, name='EngSpd', unit='rpm'),
+              Signal(np.full(len(t), np.nan), t, name='nan_spd', unit='rpm')])
+    m.append([Signal(np.array([1500.0]), np.array([0.0]), name='one', unit='rpm')])
+    m.append([Signal(np.array([], float), np.array([], float), name='empty', unit='rpm')])
+    path = save(m, str(tmp_path / 'bad.mf4'), compression=2)
+    out = tmp_path / 'o.csv'
+    for extra in ([], ['--lenient']):
+        one_line_error(['track', path, '--primary', 'nan_spd', '--out', str(out)] + extra,
+                       capsys, ['bad.mf4', "channel 'nan_spd': non-finite value at sample 0"])
+    one_line_error(['track', path, '--primary', 'one', '--out', str(out)], capsys,
+                   ['bad.mf4', "channel 'one' has 1 sample; a sampled signal needs at least 8"])
+    one_line_error(['import', path, '--primary', 'empty', '--out', str(tmp_path / 'bag')],
+                   capsys, ["channel 'empty' has 0 samples"])
+    data = open(path, 'rb').read()
+    for cut in (64, 1000, len(data) // 2, len(data) - 10):
+        (tmp_path / 'cut.mf4').write_bytes(data[:cut])
+        one_line_error(['track', str(tmp_path / 'cut.mf4'), '--primary', 'EngSpd', '--out',
+                        str(out)], capsys, ['cut.mf4', 'not a readable MDF file'])
+    rec = uff58(t, rpm_of(t), binary='<')
+    for cut in (300, len(rec) // 2, len(rec) - 8):
+        (tmp_path / 'cut.uff').write_bytes(rec[:cut])
+        one_line_error(['track', str(tmp_path / 'cut.uff'), '--primary', 'EngSpd', '--out',
+                        str(out)], capsys, ['cut.uff', 'no complete UFF data set'])
+    assert not out.exists() and not (tmp_path / 'bag').exists()
