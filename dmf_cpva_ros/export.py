@@ -12,7 +12,7 @@ acceleration in the window), per order ``o<k>_J8_rad_s2`` and, with a gearbox ch
   one against speed (abscissa 19, rpm; the clean estimates sorted by speed, the order cut),
   plus rpm and flags against time; type 58b (binary), double precision, uneven abscissa
   (an estimate without a value is left out of its record, not written as 0).
-- MDF4: one channel group, time master = ``t_s``, one channel per column with its unit
+- MDF (``.mf4``: 4.10, ``.mdf``: 3.30): one channel group, time master = ``t_s``, one channel per column with its unit
   (``rpm``, ``rad/s^2``, ``%``); the order cut against speed is a channel plotted over the
   ``rpm`` channel.
 """
@@ -170,14 +170,19 @@ def write_mdf(path, res):
         samples = v.astype(np.uint32) if k == 'flags' else v
         sigs.append(Signal(samples=samples, timestamps=t, name=k, unit=res.units[k],
                            comment=_comment(k)))
-    mdf = MDF(version='4.10')
+    # asammdf names the file by its version (4.x: .mf4, 3.x: .mdf, whatever was asked):
+    # .mdf is written as MDF 3.30, as the tools that want that extension expect
+    version = '3.30' if path.lower().endswith('.mdf') else '4.10'
+    mdf = MDF(version=version)
     mdf.append(sigs, comment='dmf_cpva_ros order tracking: estimates over time (window '
                              'centre); order cuts vs speed = a channel over rpm; source '
                              f'{res.meta.get("source", "")}')
     try:
-        mdf.save(path, overwrite=True)
+        saved = str(mdf.save(path, overwrite=True))
     finally:
         mdf.close()
+    if os.path.abspath(saved) != os.path.abspath(path):
+        os.replace(saved, path)
 
 
 def _comment(name):

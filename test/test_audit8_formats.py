@@ -375,6 +375,26 @@ def test_exports_read_back_by_asammdf_pyuff_and_numpy(tmp_path):
     np.testing.assert_array_equal(csv['t_s'], t)
 
 
+def test_out_mdf_is_written_where_asked(tmp_path):
+    """--out o2.mdf wrote o2.mf4 (asammdf names a 4.x file .mf4 whatever it is given) and
+    said it wrote o2.mdf.  Now .mdf is written there, as MDF 3.30 (the version tools expect
+    of that extension), with the units, comments and NaN of the MDF4."""
+    from asammdf import MDF
+    res = _results_with_gaps()
+    path = str(tmp_path / 'o2.mdf')
+    export.write(path, res)
+    assert os.listdir(tmp_path) == ['o2.mdf']
+    with MDF(path) as m:
+        assert m.version == '3.30'
+        assert m.get_channel_unit(m.groups[0].channels[m.masters_db[0]].name, 0) == 's'
+        for name in res.columns:
+            if name != 't_s':
+                sig = m.get(name)
+                assert sig.unit == res.units[name] and sig.comment
+                np.testing.assert_array_equal(sig.timestamps, res.columns['t_s'])
+                np.testing.assert_array_equal(sig.samples, res.columns[name])
+
+
 def test_a_failed_write_leaves_no_output(tmp_path, monkeypatch):
     """pyuff writes a record's header, then fails on its data (a value it cannot format, a
     full disk): the half-written file stayed at --out looking like a result.  Now the result
