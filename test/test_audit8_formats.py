@@ -274,6 +274,26 @@ def test_uff_forms_other_tools_write(form, tmp_path, capsys):
     tracked(str(path), 'EngSpd', capsys, tmp_path)
 
 
+def test_uff_with_the_header_records_test_systems_write(tmp_path, capsys):
+    """An export as LMS Test.Lab writes it: a 151 header, 164 units, and a 1858 qualifier
+    record before each 58; the primary in 58b, the gearbox in ASCII 58 (1500 rpm, 200)."""
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    h151 = (b'    -1\n   151\nrunup\nNONE\nTest.Lab\n17-Dec-26 10:00:00\n17-Dec-26 10:00:00\n'
+            b'17-Dec-26 10:00:00\n    -1\n')
+    h164 = (b'    -1\n   164\n         1SI - mks (Newton)       2\n  1.0e+00  1.0e+00  1.0e+00\n'
+            b'  2.7315e+02\n    -1\n')
+    h1858 = (b'    -1\n  1858\n' + b'         1         1         0         0         0'
+             b'         0\n' + b'         0         0         0         0\n' * 2
+             + b'  0.00000e+00' * 6 + b'\n' + b'  0.00000e+00' * 6 + b'\n' + b'NONE\n' * 6
+             + b'    -1\n')
+    path = tmp_path / 'testlab.uff'
+    path.write_bytes(h151 + h164 + h1858 + uff58(t, rpm_of(t), binary='<') + h1858
+                     + uff58(t, rpm_of(t, amp=200.0, phi=1.0), id1='GbxSpd', unit='RPM'))
+    res = tracked(str(path), 'EngSpd', capsys, tmp_path, extra=['--gearbox', 'GbxSpd'])
+    ok = res['flags'] == 0
+    np.testing.assert_allclose(res['o2_J10_rad_s2'][ok][20:-20], 200.0, rtol=2e-3)
+
+
 def test_uff_spectra_and_other_functions_are_refused(tmp_path, capsys):
     """A spectrum (function type 12) whose abscissa says neither 'frequency' nor 'Hz' (data
     type 0, blank unit, as some exports write it) was tracked as if it were a time signal;
