@@ -12,9 +12,10 @@ acceleration in the window), per order ``o<k>_J8_rad_s2`` and, with a gearbox ch
   one against speed (abscissa 19, rpm; the clean estimates sorted by speed, the order cut),
   plus rpm and flags against time; type 58b (binary), double precision, uneven abscissa
   (an estimate without a value is left out of its record, not written as 0).
-- MDF (``.mf4``: 4.10, ``.mdf``: 3.30): one channel group, time master = ``t_s``, one channel per column with its unit
-  (``rpm``, ``rad/s^2``, ``%``); the order cut against speed is a channel plotted over the
-  ``rpm`` channel.
+- MDF (``.mf4``: 4.10, ``.mdf``: 3.30): one channel group, time master = ``t_s``, one
+  channel per column with its unit (``rpm``, ``rad/s^2``, ``%``); the order cut against speed
+  is a channel plotted over the ``rpm`` channel.
+- Every format is written under a temporary name beside ``path`` and renamed when complete.
 """
 import csv
 from dataclasses import dataclass

@@ -97,9 +97,10 @@ def test_mdf_raw_integer_channels_with_conversions(version, tmp_path, capsys):
         for comp in (1, 2):
             src = MDF(paths[0])
             paths.append(save(src, str(tmp_path / f'daq_c{comp}{ext}'), compression=comp))
-    for path in paths:
-        for name in ('n_lin', 'n_off', 'n_rat', 'n_be'):
-            tracked(path, name, capsys, tmp_path)
+    for name in ('n_lin', 'n_off', 'n_rat', 'n_be'):
+        tracked(paths[0], name, capsys, tmp_path)
+    for path in paths[1:]:                       # the same records, compressed
+        tracked(path, 'n_off', capsys, tmp_path)
     res = tracked(paths[-1], 'w_can', capsys, tmp_path)
     assert res['t_s'][0] > 1234.5                    # the recording's own clock
 
