@@ -10,10 +10,12 @@ acceleration in the window), per order ``o<k>_J8_rad_s2`` and, with a gearbox ch
 - CSV: that table.
 - UFF: per quantity one record against time (abscissa data type 17, s; every estimate) and
   one against speed (abscissa 19, rpm; the clean estimates sorted by speed, the order cut),
-  plus rpm and flags against time; ASCII type 58, double precision, uneven abscissa.
-- MDF4: one channel group, time master = ``t_s``, one channel per column with its unit
-  (``rpm``, ``rad/s^2``, ``%``); the order cut against speed is a channel plotted over the
-  ``rpm`` channel.
+  plus rpm and flags against time; type 58b (binary), double precision, uneven abscissa
+  (an estimate without a value is left out of its record, not written as 0).
+- MDF (``.mf4``: 4.10, ``.mdf``: 3.30): one channel group, time master = ``t_s``, one
+  channel per column with its unit (``rpm``, ``rad/s^2``, ``%``); the order cut against speed
+  is a channel plotted over the ``rpm`` channel.
+- Every format is written under a temporary name beside ``path`` and renamed when complete.
 """
 import csv
 from dataclasses import dataclass
@@ -68,8 +70,19 @@ def output_format(path):
 def write(path, res):
     """Write ``res`` in the format of the extension; returns the format name."""
     fmt = output_format(path)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    {'csv': write_csv, 'uff': write_uff, 'mdf': write_mdf}[fmt](path, res)
+    folder, base = os.path.split(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    # written beside it under a temporary name and renamed when complete: a failed or
+    # interrupted write leaves no file that looks like a result (nor half of an old one)
+    ext = os.path.splitext(base)[1]
+    part = os.path.join(folder, f'.{base}.{os.getpid()}.partial{ext}')
+    try:
+        {'csv': write_csv, 'uff': write_uff, 'mdf': write_mdf}[fmt](part, res)
+        os.replace(part, path)
+    except BaseException:
+        if os.path.exists(part):
+            os.remove(part)
+        raise
     return fmt
 
 
@@ -79,8 +92,17 @@ def write_csv(path, res):
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(names)
         for i in range(res.n):
-            w.writerow([str(int(res.columns[k][i])) if k == 'flags' else
-                        f'{res.columns[k][i]:.9g}' for k in names])
+            w.writerow([_csv_value(k, res.columns[k][i]) for k in names])
+
+
+def _csv_value(name, v):
+    """flags as an integer; times in full (a recording's clock may start at 1e5 s or more,
+    where 9 significant digits are milliseconds); the rest to 9 significant digits."""
+    if name == 'flags':
+        return str(int(v))
+    if name == 't_s':
+        return repr(float(v))
+    return f'{v:.9g}'
 
 
 def _quantities(res):
@@ -98,6 +120,13 @@ def write_uff(path, res):
 
     def record(name, x, y, x_type, x_unit, y_type, y_unit, func):
         nonlocal node
+        # uneven abscissa: an estimate without a value (NaN: no signal, J8 amplitude 0 for
+        # the attenuation) is left out rather than written as a number another tool plots
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        keep = np.isfinite(x) & np.isfinite(y)
+        if keep.sum() < 2:
+            return
+        x, y = x[keep], y[keep]
         sets.append(pyuff.prepare_58(
             binary=1, id1=name[:80], id2=os.path.basename(str(res.meta.get('source', '')))[:80],
             id3='dmf_cpva_ros order tracking', func_type=func, rsp_node=node, rsp_dir=0,
@@ -115,10 +144,10 @@ def write_uff(path, res):
         unit = res.units[q]
         y_type = UFF_ACCEL if unit == 'rad/s^2' else UFF_GENERAL
         y = res.columns[q]
-        record(f'{q} vs time', t, np.nan_to_num(y), UFF_TIME, 's', y_type, unit,
+        record(f'{q} vs time', t, y, UFF_TIME, 's', y_type, unit,
                UFF_TIME_RESPONSE)
         if ok.any():
-            record(f'{q} vs rpm', rpm[ok][order], np.nan_to_num(y[ok][order]), UFF_RPM, 'rpm',
+            record(f'{q} vs rpm', rpm[ok][order], y[ok][order], UFF_RPM, 'rpm',
                    y_type, unit, UFF_GENERAL)
     # pyuff 2.5.8 truncates a 58b set written in mode 'overwrite' (it reopens the file 'wb'
     # between header and data): add every set to a new file instead
@@ -142,14 +171,19 @@ def write_mdf(path, res):
         samples = v.astype(np.uint32) if k == 'flags' else v
         sigs.append(Signal(samples=samples, timestamps=t, name=k, unit=res.units[k],
                            comment=_comment(k)))
-    mdf = MDF(version='4.10')
+    # asammdf names the file by its version (4.x: .mf4, 3.x: .mdf, whatever was asked):
+    # .mdf is written as MDF 3.30, as the tools that want that extension expect
+    version = '3.30' if path.lower().endswith('.mdf') else '4.10'
+    mdf = MDF(version=version)
     mdf.append(sigs, comment='dmf_cpva_ros order tracking: estimates over time (window '
                              'centre); order cuts vs speed = a channel over rpm; source '
                              f'{res.meta.get("source", "")}')
     try:
-        mdf.save(path, overwrite=True)
+        saved = str(mdf.save(path, overwrite=True))
     finally:
         mdf.close()
+    if os.path.abspath(saved) != os.path.abspath(path):
+        os.replace(saved, path)
 
 
 def _comment(name):
