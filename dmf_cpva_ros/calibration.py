@@ -40,6 +40,8 @@ import yaml
 
 from .config import build_config, read_raw
 from .errors import ConfigError
+from .outputs import atomic_open, signals_deferred, stop_pool, worker_signals
+from .sweep import eta_text
 from .report import PAPER_IDLE, PAPER_RUNUP
 
 FIT_RPM = (1000, 2000, 3000)               # vehicle-test run-up points in the fit
@@ -273,11 +275,16 @@ class Evaluator:
     def __init__(self, raws, workers=None):
         self.raws = raws
         self.workers = workers or max(1, min(2, os.cpu_count() or 1))
-        self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+        self.pool = ProcessPoolExecutor(self.workers, initializer=worker_signals) \
+            if self.workers > 1 else None
 
-    def close(self):
+    def close(self, now=False):
+        """Shut the pool down; ``now`` (an interrupt): end the running cases at once."""
         if self.pool is not None:
-            self.pool.shutdown()
+            if now:
+                stop_pool(self.pool)
+            else:
+                self.pool.shutdown()
 
     def run(self, values, case_list):
         chains = apply(self.raws, values)
@@ -372,6 +379,7 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
     case_list = cases()
     history = []
     t0 = time.perf_counter()
+    phase = {'jac': None, 't': 0.0}        # progress: the fit, then the Jacobian's count
     ev = Evaluator(raws, workers)
 
     def residual(x, over=names, base=fixed):
@@ -383,8 +391,18 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
             return np.full(len(keys), 20.0)
         r = np.array([scaled_error(k, pred[k]) for k in keys])
         history.append((vals, float(np.sqrt(np.mean(r ** 2)))))
-        progress(f'  evaluation {len(history):3d}: rms {history[-1][1]:6.3f} tolerances  '
-                 f'({time.perf_counter() - t0:.0f} s)')
+        spent = time.perf_counter() - t0
+        if phase['jac'] is None:            # the fit: its budget bounds what is left
+            where = f'evaluation {len(history):3d} of at most {max_evals}'
+            left = (max_evals - len(history)) * spent / len(history)
+            more = f'; at most about {eta_text(left)} more' if len(history) < max_evals else ''
+        else:                               # the Jacobian: a known count
+            phase['jac'] += 1
+            where = f'Jacobian {phase["jac"]:2d} of {len(jac_names)}'
+            per = (spent - phase['t']) / phase['jac']
+            more = (f'; about {eta_text(per * (len(jac_names) - phase["jac"]))} more'
+                    if phase['jac'] < len(jac_names) else '')
+        progress(f'  {where}: rms {history[-1][1]:6.3f} tolerances  ({spent:.0f} s{more})')
         return r
 
     keys = sorted(predictions(_dummy_sims(T4_FIT_RPM, FIT_RPM)))
@@ -412,6 +430,7 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
         if jac_names:
             progress(f'  Jacobian of {len(jac_names)} parameters at the best point '
                      f'(uncertainty) ...')
+        phase.update(jac=0, t=time.perf_counter() - t0)
         xj = np.log([values[n] for n in jac_names])
         hij = np.log([BOUNDS[n][1] for n in jac_names])
         jac = np.empty((len(r), len(xj)))
@@ -420,8 +439,10 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
             xk = np.array(xj)
             xk[k] += h
             jac[:, k] = (residual(xk, jac_names, values) - r) / h
-    finally:
-        ev.close()
+    except BaseException:      # an interrupt: end the running cases now
+        ev.close(now=True)
+        raise
+    ev.close()
     std = uncertainty(jac, r, values, jac_names) if jac_names else {}
     return {'values': values, 'std': std, 'history': history, 'raws': raws, 'jac': jac,
             'residuals': dict(zip(keys, r)), 'names': names, 'jac_names': jac_names,
@@ -448,8 +469,10 @@ def evaluate_points(raws, values, workers=None, t4_rpm=T4_FIT_RPM + T4_HELD_OUT_
     ev = Evaluator(raws, workers)
     try:
         sims = ev.run(values, cases(t4_rpm, test_rpm))
-    finally:
-        ev.close()
+    except BaseException:      # an interrupt: end the running cases now
+        ev.close(now=True)
+        raise
+    ev.close()
     return predictions(sims, t4_rpm, test_rpm)
 
 
@@ -523,8 +546,10 @@ def run_ablation(raws, values, workers=None, progress=None):
         ev = Evaluator(chains, workers)
         try:
             sims = ev.run({}, held)
-        finally:
-            ev.close()
+        except BaseException:      # an interrupt: end the running cases now
+            ev.close(now=True)
+            raise
+        ev.close()
         pred = {}
         for rpm in T4_HELD_OUT_RPM:
             for d in STUDY_DAMPERS:
@@ -611,10 +636,11 @@ def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=No
     os.makedirs(out_dir, exist_ok=True)
     note = (f'{len(res["history"])} evaluations, rms {res["rms"]:.3f} tolerances at the fit '
             f'points')
-    paths = write_calibrated(raws, values, out_dir, note=note)
-    write_calibration_csv(os.path.join(out_dir, 'calibration.csv'), values, res['std'])
-    write_points_csv(os.path.join(out_dir, 'fit_points.csv'), pred)
-    write_ablation_csv(os.path.join(out_dir, 'ablation.csv'), abl)
+    with signals_deferred():        # the chains and CSVs belong together: all or none new
+        paths = write_calibrated(raws, values, out_dir, note=note)
+        write_calibration_csv(os.path.join(out_dir, 'calibration.csv'), values, res['std'])
+        write_points_csv(os.path.join(out_dir, 'fit_points.csv'), pred)
+        write_ablation_csv(os.path.join(out_dir, 'ablation.csv'), abl)
     res.update(pred=pred, ablation=abl, paths=paths)
     return res
 
@@ -629,7 +655,7 @@ def write_calibrated(raws, values, out_dir, note=''):
         raw['name'] = f'{name.replace("/", "_")}_calibrated'
         raw.pop('base', None)
         path = os.path.join(out_dir, f'{name}.yaml')
-        with open(path, 'w', encoding='utf-8') as fh:
+        with atomic_open(path, 'w', encoding='utf-8') as fh:
             fh.write(f'# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): '
                      f'{note}\n# fitted values: ' +
                      ', '.join(f'{k} = {v:.6g}' for k, v in values.items()) + '\n')
@@ -642,7 +668,7 @@ CSV_HEADER = ['parameter', 'value', 'lower', 'upper', 'unit', 'std']
 
 
 def write_calibration_csv(path, values, std, names=NAMES):
-    with open(path, 'w', newline='') as fh:
+    with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(CSV_HEADER)
         for n in names:
@@ -668,7 +694,7 @@ def read_calibration_csv(path):
 
 
 def write_points_csv(path, pred):
-    with open(path, 'w', newline='') as fh:
+    with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(['point', 'rpm', 'damper', 'role', 'paper', 'model', 'error_tolerances'])
         for key in sorted(pred):
@@ -683,7 +709,7 @@ def read_points_csv(path):
 
 
 def write_ablation_csv(path, rows):
-    with open(path, 'w', newline='') as fh:
+    with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(['ablation', 'point', 'rpm', 'damper', 'paper', 'model', 'error'])
         for label, pred in rows:

@@ -123,7 +123,9 @@ def _cmd_simulate(args):
     if len(res.t) < 2:
         raise DmfCpvaError(f'--duration {args.duration:g}: {len(res.t)} output sample(s) at '
                            f'{cfg.solver["output_rate"]:g} Hz; expected at least two')
-    res.save(args.out)
+    from .outputs import atomic
+    with atomic(args.out) as tmp:            # never a half-written .npz under its name
+        res.save(tmp)
     span = res.t[-1] - res.t[0] + (res.t[1] - res.t[0])
     print(f'wrote {args.out}: {len(res.t)} samples at {res.rate:.0f} Hz of '
           f'{", ".join(res.names)}')
@@ -515,7 +517,34 @@ def _defaults_shown(parser):
                 _defaults_shown(child)
 
 
+def interrupted_line(signum):
+    """The one line an interrupt ends with: the signal, and what was kept."""
+    from .outputs import KEPT, SIGNAL_NAMES
+    name = SIGNAL_NAMES.get(signum, f'signal {signum}')
+    if KEPT:
+        folders = {}
+        for path in KEPT:
+            folder, base = os.path.split(path)
+            folders.setdefault(folder, []).append(base)
+        what = '; '.join(f'{os.path.join(folder, names[0])}' if len(names) == 1 else
+                         f'{len(names)} in {folder or "."}: {", ".join(names[:6])}'
+                         + (f', ... ({len(names) - 6} more)' if len(names) > 6 else '')
+                         for folder, names in folders.items())
+        return f'dmf-cpva: interrupted ({name}); kept: {what}'
+    return (f'dmf-cpva: interrupted ({name}); no output was complete yet: none written '
+            f'(outputs of earlier runs left as they were)')
+
+
 def main(argv=None):
+    import signal
+
+    from .errors import Interrupted
+    from .outputs import handle_signals
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        handle_signals()
+    except ValueError:                       # not the main thread (an embedding program)
+        pass
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -524,9 +553,16 @@ def main(argv=None):
     except DmfCpvaError as err:
         print(f'dmf-cpva: error: {err}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print('dmf-cpva: interrupted', file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as stop:        # SIGINT 130, SIGTERM 143
+        signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
+        print(interrupted_line(signum), file=sys.stderr, flush=True)
+        if argv is None:                     # the command itself (not a caller in Python):
+            try:                             # its cleanup is done (children ended, partial
+                sys.stdout.flush()           # files removed); an interrupted process pool's
+            except OSError:                  # threads would hold the interpreter's exit
+                pass
+            os._exit(128 + signum)
+        return 128 + signum
     except BrokenPipeError:                  # `dmf-cpva modal ... | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
@@ -538,6 +574,12 @@ def main(argv=None):
         print('dmf-cpva: error: out of memory (a shorter --duration or fewer cases?)',
               file=sys.stderr)
         return 2
+    finally:
+        for sig, handler in previous.items():
+            try:
+                signal.signal(sig, handler)
+            except (ValueError, TypeError):
+                pass
     return 0
 
 

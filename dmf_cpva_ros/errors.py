@@ -23,3 +23,13 @@ class SignalError(DmfCpvaError):
 
 class BagError(DmfCpvaError):
     """A bag directory or MCAP file is missing, malformed or cannot be written."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT (Ctrl-C) or SIGTERM arrived while a command ran: it stops at once, its complete
+    outputs kept, and exits with 128 + the signal's number (130, 143).  A KeyboardInterrupt,
+    so that every ``except KeyboardInterrupt`` and ``finally`` on the way out runs."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum

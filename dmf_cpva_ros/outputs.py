@@ -1,25 +1,33 @@
 """Output paths checked before any work is done: an ``--out`` that is a file where a directory
 is wanted (or the reverse), under a file, empty, or not writable gets one line naming it, not
-a traceback after minutes of computing."""
+a traceback after minutes of computing.  Files are written atomically (:func:`atomic`: a
+hidden temporary beside the target, renamed over it when complete), so an interrupted command
+never leaves a half-written file under the final name; the command-line's signal handling
+(:func:`handle_signals`) and what a command reports as kept on an interrupt (:data:`KEPT`)
+live here too."""
+import contextlib
 import os
+import signal
 
-from .errors import DmfCpvaError
+from .errors import DmfCpvaError, Interrupted
 
 
-def _writable_parent(path, flag):
-    """The nearest existing ancestor of ``path`` must be a directory we can create files in."""
+def _writable_parent(path, flag, shown=None):
+    """The nearest existing ancestor of ``path`` must be a directory we can create files in;
+    errors name ``shown`` (what the user gave), else ``path``."""
+    shown = path if shown is None else shown
     parent = os.path.dirname(os.path.abspath(path))
     while not os.path.exists(parent):
         parent = os.path.dirname(parent)
     if not os.path.isdir(parent):
-        raise DmfCpvaError(f'{flag} {path}: {parent} is a file, not a directory')
+        raise DmfCpvaError(f'{flag} {shown}: {parent} is a file, not a directory')
     probe = os.path.join(parent, f'.dmf_cpva_write_test_{os.getpid()}')
     try:
         with open(probe, 'w'):
             pass
         os.remove(probe)
     except OSError as err:
-        raise DmfCpvaError(f'{flag} {path}: cannot write into {parent} ({err.strerror})') \
+        raise DmfCpvaError(f'{flag} {shown}: cannot write into {parent} ({err.strerror})') \
             from None
 
 
@@ -29,7 +37,7 @@ def output_dir(path, flag='--out'):
         raise DmfCpvaError(f'{flag}: empty path; expected an output directory')
     if os.path.exists(path) and not os.path.isdir(path):
         raise DmfCpvaError(f'{flag} {path}: exists and is a file; expected a directory')
-    _writable_parent(os.path.join(path, 'x'), flag)
+    _writable_parent(os.path.join(path, 'x'), flag, path)
     try:
         os.makedirs(path, exist_ok=True)
     except OSError as err:
@@ -75,5 +83,127 @@ def new_dir(path, flag='--out', force=False):
                            f'create')
     if os.path.isdir(path) and not force:
         raise DmfCpvaError(f'{flag} {path} exists already (--force to overwrite)')
-    _writable_parent(os.path.join(path, 'x') if os.path.isdir(path) else path, flag)
+    _writable_parent(os.path.join(path, 'x') if os.path.isdir(path) else path, flag, path)
     return path
+
+
+# ---------------------------------------------------------------------------------------------
+# atomic files
+# ---------------------------------------------------------------------------------------------
+def partial_name(path):
+    """The temporary a file is written under: hidden, beside it, with its suffix (matplotlib
+    and numpy pick the format by the suffix): ``out/.report.partial-PID.md``."""
+    folder, base = os.path.split(path)
+    stem, ext = os.path.splitext(base)
+    return os.path.join(folder, f'.{stem}.partial-{os.getpid()}{ext}')
+
+
+@contextlib.contextmanager
+def atomic(path):
+    """``with atomic(path) as tmp: write tmp`` - ``path`` appears only complete (renamed over
+    any old one when the block ends without an exception); on an exception (an interrupt
+    included) the temporary is removed and an old ``path`` stays as it was."""
+    tmp = partial_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+        kept(path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+
+
+def atomic_open(path, mode='w', **kw):
+    """``open`` for writing whose file appears under ``path`` only when closed complete."""
+    @contextlib.contextmanager
+    def opened():
+        with atomic(path) as tmp, open(tmp, mode, **kw) as fh:
+            yield fh
+    return opened()
+
+
+def savefig(fig, path, **kw):
+    """``fig.savefig`` through a temporary (a figure interrupted while drawn is not left)."""
+    with atomic(path) as tmp:
+        fig.savefig(tmp, **kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# signals
+# ---------------------------------------------------------------------------------------------
+KEPT = []            # what a command completed so far, for the interrupt's line ("kept: ...")
+_state = {'stopping': None, 'deferred': 0, 'pending': None, 'told': False}
+SIGNAL_NAMES = {signal.SIGINT: 'SIGINT', signal.SIGTERM: 'SIGTERM'}
+
+
+def kept(what):
+    """Record a complete output (a file, a bag) for the line an interrupt prints."""
+    KEPT.append(str(what))
+
+
+def _on_signal(signum, frame):
+    if _state['stopping'] is not None:            # a second Ctrl-C while the first is handled
+        if not _state['told']:
+            _state['told'] = True
+            os.write(2, b'dmf-cpva: still stopping (ending child processes, removing partial '
+                        b'files; at most about 10 s) ...\n')
+        return
+    if _state['deferred']:                        # finishing a set of files: right after it
+        _state['pending'] = signum
+        return
+    _state['stopping'] = signum
+    raise Interrupted(signum)
+
+
+def handle_signals():
+    """SIGINT and SIGTERM raise :class:`Interrupted` in the main thread (once: a second signal
+    while the command cleans up is noted, not acted on, so child processes are still ended and
+    temporaries removed).  A SIGINT ignored on entry (a job started in the background by a
+    shell without job control) stays ignored."""
+    _state.update(stopping=None, deferred=0, pending=None, told=False)
+    KEPT.clear()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _on_signal)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """A block that must not be cut (renaming a set of files that belong together): a signal
+    arriving inside takes effect when the block ends."""
+    _state['deferred'] += 1
+    try:
+        yield
+    finally:
+        _state['deferred'] -= 1
+    if not _state['deferred'] and _state['pending'] is not None:
+        signum, _state['pending'] = _state['pending'], None
+        _state['stopping'] = signum
+        raise Interrupted(signum)
+
+
+def worker_signals():
+    """Initializer of pool worker processes: they ignore SIGINT (a Ctrl-C reaches every
+    process of the terminal's group; the parent alone decides, and ends them) and die on
+    SIGTERM (what the parent sends them on an interrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def stop_pool(pool):
+    """End a ProcessPoolExecutor now: running cases terminated (SIGTERM, then SIGKILL), pending
+    ones cancelled, the pool shut down without waiting for its manager thread."""
+    procs = list((getattr(pool, '_processes', None) or {}).values())
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.join(10)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(5)
+    # not joined: a worker ended while it sent a result leaves the pool's manager thread in a
+    # read that never returns (the command exits through os._exit: cli.main)
+    pool.shutdown(wait=False, cancel_futures=True)

@@ -21,6 +21,7 @@ import numpy as np
 from . import calibration as cal
 from .config import load_config
 from .live import LiveSimulator
+from .outputs import atomic_open, savefig
 from .report import (
     PAPER_IDLE,
     PAPER_RUNUP,
@@ -110,7 +111,7 @@ def run_figures(out, runs):
         axes[1].set_xlabel('time [s]')
         fig.tight_layout()
         name = f'fig{fig_no}_{profile}_{damper}.png'
-        fig.savefig(os.path.join(out, name), dpi=80)
+        savefig(fig, os.path.join(out, name), dpi=80)
         plt.close(fig)
         files[profile, damper] = name
         if profile == 'runup':
@@ -136,7 +137,7 @@ def waterfall(out, data, damper):
     axes[0].set_ylabel('order')
     fig.tight_layout()
     name = f'waterfall_runup_{damper}.png'
-    fig.savefig(os.path.join(out, name), dpi=80)
+    savefig(fig, os.path.join(out, name), dpi=80)
     plt.close(fig)
     return name
 
@@ -173,7 +174,7 @@ def fig40_41(out, runs, second, attn):
     axes[0].set_ylabel('J10 2nd-order amplitude [rad/s$^2$]')
     axes[1].set_ylabel('J10 2nd-order amplitude [rad/s$^2$]')
     fig.tight_layout()
-    fig.savefig(os.path.join(out, 'fig40_41.png'), dpi=80)
+    savefig(fig, os.path.join(out, 'fig40_41.png'), dpi=80)
     plt.close(fig)
     return 'fig40_41.png'
 
@@ -217,7 +218,7 @@ def run_report(out, config_dir=None, calibrated_dir=None, use_default=False, pro
     write_attenuation_csv(os.path.join(out, 'attenuation.csv'), attn)
     text = markdown(overall, second, rl_rows, attn, files, f4041, ident, use_cal, test_dir,
                     study_dir, time.perf_counter() - t0)
-    with open(os.path.join(out, 'report.md'), 'w', encoding='utf-8') as fh:
+    with atomic_open(os.path.join(out, 'report.md'), 'w', encoding='utf-8') as fh:
         fh.write(text)
     progress(f'report.md done ({time.perf_counter() - t0:.0f} s)')
     return text, attn
@@ -243,7 +244,7 @@ def paper_pct(condition, rpm, damper):
 
 
 def write_attenuation_csv(path, attn):
-    with open(path, 'w', newline='') as fh:
+    with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(['condition', 'rpm', 'damper', 'paper_pct', 'model_pct'])
         for (cond, rpm, damper), pct in sorted(attn.items()):

@@ -16,6 +16,7 @@ import time
 
 from . import domains
 from .errors import DmfCpvaError
+from .outputs import kept
 
 VEHICLE_TESTS = (
     ('idle_dmf', 'idle_dmf.yaml', 'idle', 'dmf'),
@@ -24,6 +25,7 @@ VEHICLE_TESTS = (
     ('runup_bifilar', 'driving_bifilar.yaml', 'runup', 'bifilar'),
 )
 BAG_TOPICS = ['/dmf/speeds', '/dmf/true_accel', '/clock']
+PARTIAL = '.partial'      # an interrupted or failed vehicle test's recording: NAME.partial
 
 
 def executable(name):
@@ -154,6 +156,23 @@ def run_all(procs, timeout, what, progress=None):
             p.stop()
 
 
+@contextlib.contextmanager
+def started():
+    """``with started() as keep: a = keep(Proc(...)); ...`` - an interrupt (or a failure)
+    while the processes are being started stops those already running."""
+    procs = []
+
+    def keep(proc):
+        procs.append(proc)
+        return proc
+    try:
+        yield keep
+    except BaseException:
+        for p in procs:
+            p.stop()
+        raise
+
+
 def check(proc, code):
     if code != 0:
         raise DmfCpvaError(f'{proc.name} failed (exit {code}): {proc.failure_line()} '
@@ -194,18 +213,18 @@ def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, durati
         what = f'vehicle test {os.path.basename(bag)}'
         custom = [f'damper={damper}', f'profile={profile}',
                   f'config={os.path.basename(config)}']
-        rec = Proc('bag_recorder', params(output=bag, topics=BAG_TOPICS, compression='zstd',
-                                          chunk_size=262144, exit_on_idle=IDLE_FALLBACK,
-                                          exit_at_end=True, custom_data=custom,
-                                          use_sim_time=True), env, log_dir)
-        trk = Proc('order_tracker', params(damper=damper or 'none', report=profile,
-                                           exit_on_idle=IDLE_FALLBACK, exit_at_end=True,
-                                           report_csv=os.path.join(log_dir, 'orders.csv')),
-                   env, log_dir)
-        sim = Proc('powertrain_sim', params(config=config, profile=profile, rate=float(rate),
-                                            duration=float(duration), wait_for=2,
-                                            wait_timeout=timeout, **(extra_sim or {})),
-                   env, log_dir)
+        with started() as procs:
+            rec = procs(Proc('bag_recorder', params(
+                output=bag, topics=BAG_TOPICS, compression='zstd', chunk_size=262144,
+                exit_on_idle=IDLE_FALLBACK, exit_at_end=True, custom_data=custom,
+                use_sim_time=True), env, log_dir))
+            trk = procs(Proc('order_tracker', params(
+                damper=damper or 'none', report=profile, exit_on_idle=IDLE_FALLBACK,
+                exit_at_end=True, report_csv=os.path.join(log_dir, 'orders.csv')),
+                env, log_dir))
+            sim = procs(Proc('powertrain_sim', params(
+                config=config, profile=profile, rate=float(rate), duration=float(duration),
+                wait_for=2, wait_timeout=timeout, **(extra_sim or {})), env, log_dir))
         run_all([sim, trk, rec], timeout, what, progress)
         require_data(trk, what)
         logs = {p.name: p.log for p in (sim, trk, rec)}
@@ -242,17 +261,18 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
         env = ros_env(int(held), os.path.join(log_dir, 'ros'))
         what = f'replay of {bag}'
         procs = []
-        if record:
-            procs.append(Proc('bag_recorder', params(output=record, topics=BAG_TOPICS,
-                                                     exit_on_idle=IDLE_FALLBACK,
-                                                     exit_at_end=True), env, log_dir))
-        trk = Proc('order_tracker', params(damper=damper or 'none', report=profile,
-                                           exit_on_idle=IDLE_FALLBACK, exit_at_end=True,
-                                           report_csv=os.path.join(log_dir, 'orders.csv')),
-                   env, log_dir)
-        ply = Proc('bag_player', params(bag=bag, rate=float(rate),
-                                        topics=BAG_TOPICS[:1], wait_for=1 + bool(record)),
-                   env, log_dir)
+        with started() as keep:
+            if record:
+                procs.append(keep(Proc('bag_recorder', params(
+                    output=record, topics=BAG_TOPICS, exit_on_idle=IDLE_FALLBACK,
+                    exit_at_end=True), env, log_dir)))
+            trk = keep(Proc('order_tracker', params(
+                damper=damper or 'none', report=profile, exit_on_idle=IDLE_FALLBACK,
+                exit_at_end=True, report_csv=os.path.join(log_dir, 'orders.csv')),
+                env, log_dir))
+            ply = keep(Proc('bag_player', params(bag=bag, rate=float(rate),
+                                                 topics=BAG_TOPICS[:1],
+                                                 wait_for=1 + bool(record)), env, log_dir))
         procs = [ply, trk] + procs
         run_all(procs, timeout, what)
         require_data(trk, what)
@@ -269,13 +289,21 @@ def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
     estimates = {}
     for k, (name, cfg, profile, damper) in enumerate(VEHICLE_TESTS):
         bag = os.path.join(out_dir, name)
-        if os.path.exists(bag):
-            shutil.rmtree(bag)
+        for old in (bag, bag + PARTIAL):
+            if os.path.exists(old):
+                shutil.rmtree(old)
         progress(f'[{k + 1}/{len(VEHICLE_TESTS)}] {name}: powertrain_sim -> order_tracker + '
                  f'bag_recorder ...')
         t0 = time.monotonic()
-        text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper, bag,
-                                      domain=domain, rate=rate, progress=progress)
+        try:
+            text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper, bag,
+                                          domain=domain, rate=rate, progress=progress)
+        except BaseException:         # interrupted or failed: the recording is not the test's
+            if os.path.exists(bag):
+                os.rename(bag, bag + PARTIAL)
+                kept(f'{bag}{PARTIAL} (the interrupted recording, incomplete)')
+            raise
+        kept(bag)
         reports[name] = text
         if os.path.isfile(logs['orders']):
             rows = np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)

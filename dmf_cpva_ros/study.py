@@ -12,6 +12,7 @@ import numpy as np
 from .config import build_config, read_raw
 from .model.analysis import amplitude_spectrum, steady_amplitudes, whole_revolutions
 from .model.chain import simulate
+from .outputs import atomic_open, savefig
 
 DAMPERS = ('dmf', 'simple', 'bifilar')
 SPEEDS = (800, 1000, 1500, 2000, 2500, 3000)
@@ -94,7 +95,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
     """Run the whole study, its cases in parallel on ``workers`` processes (default: every
     core; :func:`dmf_cpva_ros.sweep.run_cases`); write the CSVs and figures into ``out_dir``;
     return the tables.  The numbers do not depend on ``workers``."""
-    from .sweep import run_cases, warm_kernel
+    from .sweep import compile_notice, run_cases, warm_kernel
     config_dir = config_dir or default_study_dir()
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     os.makedirs(out_dir, exist_ok=True)
@@ -103,6 +104,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
     r_sums = [float(x) for x in np.linspace(RL_RANGE[0], RL_RANGE[1], rl_points)]
     base = chain_path(config_dir, rl_rpm, 'bifilar')
     cases += [('rl', base, rl_rpm, r_sum) for r_sum in r_sums]
+    compile_notice(load_chain(base), progress)
     results = run_cases(study_case, cases, workers=workers, progress=progress,
                         describe=_describe, warm=lambda: warm_kernel(load_chain(base)))
     overall, second, runs = {}, {}, {}
@@ -115,7 +117,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
     rl_rows = list(zip(r_sums, results[len(keys):]))
     write_table(os.path.join(out_dir, 'table4.csv'), overall)
     write_table(os.path.join(out_dir, 'table5.csv'), second)
-    with open(os.path.join(out_dir, 'rl_study.csv'), 'w', newline='') as fh:
+    with atomic_open(os.path.join(out_dir, 'rl_study.csv'), 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(['r_plus_l_m', 'j10_amplitude_rad_s2'])
         for r_sum, amp in rl_rows:
@@ -127,7 +129,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
 
 
 def write_table(path, table):
-    with open(path, 'w', newline='') as fh:
+    with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar'])
         for rpm in SPEEDS:
@@ -173,7 +175,7 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
         ax.legend(loc='upper left', bbox_to_anchor=(1.01, 1.0), fontsize=8)   # off the data
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(os.path.join(out_dir, path), dpi=90)
+        savefig(fig, os.path.join(out_dir, path), dpi=90)
         plt.close(fig)
 
     def last_quarter_second(cfg, res, ch):
@@ -217,7 +219,7 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
     fig.suptitle('J8 and J10 against engine speed (800 rpm: idle chain; filled: model, '
                  "open: the paper's Table 4)")
     fig.tight_layout(rect=(0, 0.14, 1, 1))
-    fig.savefig(os.path.join(out_dir, 'tables_4_5.png'), dpi=90)
+    savefig(fig, os.path.join(out_dir, 'tables_4_5.png'), dpi=90)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot([r * 1000 for r, _ in rl_rows], [a for _, a in rl_rows], 'o-k')
@@ -226,5 +228,5 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
     ax.set_title(f'Fig. 19 analog: pendulum geometry at {rl_rpm:.0f} rpm')
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(os.path.join(out_dir, 'fig19_rl_study.png'), dpi=90)
+    savefig(fig, os.path.join(out_dir, 'fig19_rl_study.png'), dpi=90)
     plt.close(fig)

@@ -42,6 +42,7 @@ import yaml
 
 from . import config as cfgmod
 from .errors import DmfCpvaError
+from .outputs import atomic_open, savefig
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
@@ -486,6 +487,24 @@ def default_workers():
         return max(1, os.cpu_count() or 1)
 
 
+def eta_text(seconds):
+    """A remaining time as a user reads it: '40 s', '3 min', '1.5 h'."""
+    if seconds < 90:
+        return f'{seconds:.0f} s'
+    if seconds < 5400:
+        return f'{seconds / 60:.0f} min'
+    return f'{seconds / 3600:.1f} h'
+
+
+def compile_notice(config, progress):
+    """Say so before the first case when the integrator is still to be compiled (a first run
+    on this machine: half a minute or more without a finished case)."""
+    from .model.chain import KERNELS
+    if progress and not KERNELS[config.solver['method']].is_built():
+        progress('compiling the integrator (first run on this machine only, about half a '
+                 'minute) ...')
+
+
 def warm_kernel(config):
     """Load the compiled integrator in this process (a 5 ms run), so that forked workers
     inherit it instead of each loading it."""
@@ -510,9 +529,12 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
         results[k] = res
         state['done'] += 1
         if progress:
+            done, spent = state['done'], time.perf_counter() - t0
             text = describe(cases[k], res) if describe else f'case {k}'
-            progress(f'[{state["done"]:{len(str(total))}d}/{total}] {text} '
-                     f'({time.perf_counter() - t0:.1f} s since the start)')
+            left = f', about {eta_text(spent / done * (total - done))} left' \
+                if done < total else ''
+            progress(f'[{done:{len(str(total))}d}/{total}] {text} '
+                     f'({spent:.1f} s since the start{left})')
 
     if dask or scheduler:
         _run_dask(fn, cases, workers, scheduler, finished)
@@ -535,17 +557,21 @@ def _mp_context():
 
 
 def _run_pool(fn, cases, workers, finished):
+    """The cases on a local process pool; an interrupt (or a failure) ends the workers at once
+    (they ignore Ctrl-C themselves: outputs.worker_signals), not after their running cases."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
-    with ProcessPoolExecutor(max_workers=min(workers, len(cases)),
-                             mp_context=_mp_context()) as pool:
+
+    from .outputs import stop_pool, worker_signals
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(cases)), mp_context=_mp_context(),
+                               initializer=worker_signals)
+    try:
         futures = {pool.submit(fn, case): k for k, case in enumerate(cases)}
-        try:
-            for fut in as_completed(futures):
-                finished(futures[fut], fut.result())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+        for fut in as_completed(futures):
+            finished(futures[fut], fut.result())
+    except BaseException:
+        stop_pool(pool)
+        raise
+    pool.shutdown()
 
 
 SCHEDULER_TIMEOUT = 30.0        # s for a scheduler to answer (connect + handshake)
@@ -637,6 +663,7 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
     progress(f'sweep {spec.name}: {len(spec.cases)} cases ({spec.mode}) of '
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
     first = spec.cases[0]
+    compile_notice(cfgmod.build_config(first['raw'], first['path']), progress)
     results = run_cases(run_case, spec.cases, workers=workers, dask=dask, scheduler=scheduler,
                         progress=progress, describe=describe_case,
                         warm=lambda: warm_kernel(cfgmod.build_config(first['raw'],
@@ -662,7 +689,7 @@ def _unit_tag(unit):
 
 
 def write_csv(path, spec, results):
-    with open(path, 'w', newline='') as fh:
+    with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(csv_header(spec))
         for case, values, res in zip(spec.cases, spec.values, results):
@@ -702,7 +729,7 @@ def write_plots(out_dir, spec, results):
                 ax.legend(fontsize=8)
             fig.tight_layout()
             path = os.path.join(out_dir, f'{r}_vs_{_safe(p["x"])}.png')
-            fig.savefig(path, dpi=90)
+            savefig(fig, path, dpi=90)
             plt.close(fig)
             paths.append(path)
     return paths

@@ -315,7 +315,8 @@ def test_sigpipe_and_ctrl_c_end_quietly(tmp_path):
     code = proc.wait(120)
     assert code == 130, (code, err)
     assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
-    assert [ln for ln in err.splitlines() if ln.strip()] == ['dmf-cpva: interrupted'], err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith('dmf-cpva: interrupted (SIGINT); '), err
     assert not (tmp_path / 'sw' / 'sweep.csv').exists()
 
 
@@ -370,7 +371,9 @@ def test_ctrl_c_interrupts_a_long_simulation(tmp_path):
         proc.kill()
         pytest.fail('simulate went on for 40 s after SIGINT')
     err = proc.stderr.read()
-    assert code == 130 and err.strip() == 'dmf-cpva: interrupted', (code, err)
+    assert code == 130 and err.strip().startswith('dmf-cpva: interrupted (SIGINT); '), \
+        (code, err)
+    assert len(err.strip().splitlines()) == 1, err
     assert not out.exists()
 
 
