@@ -194,6 +194,14 @@ def worker_signals():
 def stop_pool(pool):
     """End a ProcessPoolExecutor now: running cases terminated (SIGTERM, then SIGKILL), pending
     ones cancelled, the pool shut down without waiting for its manager thread."""
+    import threading
+    manager = getattr(pool, '_executor_manager_thread', None)
+    hook = threading.excepthook
+
+    def quiet(args):                  # the manager thread trips over the ended workers
+        if args.thread is not manager:
+            hook(args)
+    threading.excepthook = quiet
     procs = list((getattr(pool, '_processes', None) or {}).values())
     for proc in procs:
         with contextlib.suppress(Exception):

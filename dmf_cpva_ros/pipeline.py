@@ -16,7 +16,7 @@ import time
 
 from . import domains
 from .errors import DmfCpvaError
-from .outputs import kept
+from .outputs import kept, signals_deferred
 
 VEHICLE_TESTS = (
     ('idle_dmf', 'idle_dmf.yaml', 'idle', 'dmf'),
@@ -74,8 +74,13 @@ class Proc:
         self.name = name
         self.log = os.path.join(log_dir, f'{name}.log')
         self._fh = open(self.log, 'w')
-        self.popen = subprocess.Popen(executable(name) + args, env=env, stdout=self._fh,
-                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        # a signal inside Popen would leave the child running with nobody to stop it: it acts
+        # once the process is known to the started() block that stops it
+        with signals_deferred():
+            self.popen = subprocess.Popen(executable(name) + args, env=env, stdout=self._fh,
+                                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            if _STARTING:
+                _STARTING[-1].append(self)
 
     def poll(self):
         return self.popen.poll()
@@ -156,14 +161,17 @@ def run_all(procs, timeout, what, progress=None):
             p.stop()
 
 
+_STARTING = []          # the process lists of the started() blocks being run
+
+
 @contextlib.contextmanager
 def started():
     """``with started() as keep: a = keep(Proc(...)); ...`` - an interrupt (or a failure)
     while the processes are being started stops those already running."""
     procs = []
+    _STARTING.append(procs)
 
-    def keep(proc):
-        procs.append(proc)
+    def keep(proc):                   # Proc registers itself (under deferred signals)
         return proc
     try:
         yield keep
@@ -171,6 +179,8 @@ def started():
         for p in procs:
             p.stop()
         raise
+    finally:
+        _STARTING.remove(procs)
 
 
 def check(proc, code):
