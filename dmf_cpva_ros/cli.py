@@ -84,11 +84,24 @@ def rate_flag(value, flag='--rate'):
 TEST_CHAINS = ('idle_dmf', 'idle_bifilar', 'driving_dmf', 'driving_bifilar')
 
 
+def load_chain_file(path):
+    """A chain config loaded and validated; an error names the file (a typo'd key in one of
+    the ten chains of a --config-dir is otherwise not found)."""
+    from .config import load_config
+    from .errors import ConfigError
+    try:
+        return load_config(path)
+    except ConfigError as err:
+        text = str(err)
+        if path in text or os.path.basename(path) in text:
+            raise
+        raise ConfigError(f'{path}: {text}') from None
+
+
 def check_chains(config_dir, names=TEST_CHAINS):
     """The chain configs a command needs, loaded (and so validated) before it starts."""
-    from .config import load_config
     for name in names:
-        load_config(os.path.join(config_dir, f'{name}.yaml'))
+        load_chain_file(os.path.join(config_dir, f'{name}.yaml'))
 
 
 def domain_flag(value):
@@ -99,7 +112,7 @@ def domain_flag(value):
 
 
 def _cmd_simulate(args):
-    from .config import ENGINE_RPM, check_value, load_config
+    from .config import ENGINE_RPM, check_value
     from .model.chain import simulate
     if args.rpm is not None:
         check_value(args.rpm, '--rpm', ENGINE_RPM)
@@ -110,7 +123,7 @@ def _cmd_simulate(args):
         raise DmfCpvaError(f'--rpm is the speed of --profile steady; the {args.profile} '
                            f'profile takes its speeds from profiles.{args.profile} of the config')
     output_file(args.out, '--out', ('.npz',))
-    cfg = load_config(args.config)
+    cfg = load_chain_file(args.config)
     if args.profile == 'steady' and args.rpm is None:
         args.rpm = cfg.profiles['steady']['rpm']
     print(f'{cfg.name}: {cfg.n} inertias, {len(cfg.absorbers)} absorber(s), profile '
@@ -133,7 +146,6 @@ def _cmd_simulate(args):
 
 
 def _cmd_modal(args):
-    from .config import load_config
     from .model.analysis import natural_frequencies, resonance_speeds
     from .model.chain import Model
     from .config import ENGINE_RPM
@@ -142,7 +154,7 @@ def _cmd_modal(args):
                            f'[0, {ENGINE_RPM.hi:g}] rpm')
     if not (ORDER_RANGE[0] < args.order <= ORDER_RANGE[1]):
         raise DmfCpvaError(f'--order {args.order:g}: expected an engine order in (0, 24]')
-    model = Model(load_config(args.config))
+    model = Model(load_chain_file(args.config))
     freqs, _ = natural_frequencies(model, (args.rpm or 0.0) * RPM_TO_RAD_S, stick=args.stick)
     for f in freqs:
         print(f'{f:.4f}')
@@ -153,10 +165,12 @@ def _cmd_modal(args):
 
 
 def _cmd_study(args):
-    from .study import PAPER_TABLE4, format_table, run_study
+    from .study import DAMPERS, PAPER_TABLE4, default_study_dir, format_table, run_study
     if args.workers is not None and args.workers < 1:
         raise DmfCpvaError(f'--workers {args.workers}: expected >= 1')
     input_dir(args.config_dir, '--config-dir')
+    check_chains(args.config_dir or default_study_dir(),
+                 [f'{c}_{d}' for c in ('idle', 'driving') for d in DAMPERS])
     output_dir(args.out)
     overall, second, rl_rows = run_study(args.out, config_dir=args.config_dir,
                                          plots=not args.no_plots, workers=args.workers)
@@ -337,6 +351,8 @@ def _cmd_calibrate(args):
     cal.check_free(free or ())                # before the output directory is made
     input_dir(args.config_dir, '--config-dir')
     config_dir = args.config_dir or default_config_dir()
+    # every chain the fit reads, before minutes of fitting (a bad one was a rejected trial)
+    check_chains(config_dir, sorted(set(cal.TEST_SOURCES.values()) | set(cal.STUDY_CHAINS)))
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))
     res = cal.run_calibration(config_dir, out, max_evals=args.max_evals, warm=not args.cold,
                               progress=lambda m: print(m, flush=True), free=free)
@@ -381,8 +397,10 @@ def build_parser():
     s.add_argument('config')
     s.add_argument('--profile', choices=('idle', 'steady', 'runup'), default='steady',
                    help='operating profile')
-    s.add_argument('--rpm', type=float, help='steady speed [rpm]')
-    s.add_argument('--duration', type=float, help='simulated time [s]')
+    s.add_argument('--rpm', type=float, help='steady speed [rpm], in [300, 7000] (default: '
+                   'profiles.steady.rpm of the config; --profile steady only)')
+    s.add_argument('--duration', type=float, help="simulated time [s], in (0, 3600] (default: "
+                   "the profile's own duration in the config)")
     s.add_argument('--out', required=True, help='output .npz')
     s.add_argument('--method', choices=('etd4', 'rk4', 'exp', 'verlet'),
                    help='integrator (default: solver.method of the config)')

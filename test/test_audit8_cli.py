@@ -9,6 +9,7 @@ left (pool workers, ROS nodes).  test_wrong_inputs.py has the single SIGINT of a
 an hour's simulation (the parent alone); these cases are the ones that broke."""
 import glob
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -278,3 +279,44 @@ def test_out_under_a_file_names_the_path_given(tmp_path, capsys):
     assert cli.main(['study', '--out', f'{afile}/sub', '--no-plots']) == 2
     err = capsys.readouterr().err.strip()
     assert err == f'dmf-cpva: error: --out {afile}/sub: {afile} is a file, not a directory', err
+
+
+@pytest.fixture
+def typo_dir(tmp_path):
+    """A copy of the shipped chains with one key misspelt in idle_dmf.yaml."""
+    import shutil
+    d = tmp_path / 'chains'
+    d.mkdir()
+    for path in glob.glob(os.path.join(CONFIG, '*.yaml')):
+        shutil.copy(path, d)
+    bad = d / 'idle_dmf.yaml'
+    bad.write_text(bad.read_text().replace('\nname:', '\nnmae:', 1).replace('name:', 'nmae:', 1))
+    return d
+
+
+@pytest.mark.parametrize('command', [
+    ['simulate', '{d}/idle_dmf.yaml', '--out', '{t}/x.npz'],
+    ['modal', '{d}/idle_dmf.yaml'],
+    ['study', '--config-dir', '{d}', '--out', '{t}/study', '--no-plots'],
+    ['calibrate', '--config-dir', '{d}', '--out', '{t}/cal', '--max-evals', '1'],
+    ['report', '--config-dir', '{d}', '--out', '{t}/rep', '--default'],
+])
+def test_a_typo_in_a_chain_names_its_file(typo_dir, tmp_path, capsys, command):
+    """One of the ten chains of a --config-dir with a misspelt key: the line names the file
+    read (it said only "unknown top-level key 'nmae'"), and calibrate refuses it before
+    fitting (it ran the fit with every trial rejected, then failed)."""
+    argv = [a.format(d=typo_dir, t=tmp_path) for a in command]
+    code = cli.main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    # the file read (a chain whose base: is idle_dmf.yaml carries its keys)
+    assert re.match(rf'dmf-cpva: error: {re.escape(str(typo_dir))}/\w+\.yaml: ', err) and \
+        "'nmae'" in err, err
+    assert not (tmp_path / 'cal').exists() and not (tmp_path / 'x.npz').exists()
+
+
+def test_simulate_help_shows_the_defaults_and_ranges():
+    text = cli.build_parser()._subparsers._group_actions[0].choices['simulate'].format_help()
+    flat = ' '.join(text.split())
+    assert 'in [300, 7000] (default: profiles.steady.rpm of the config' in flat, flat
+    assert "in (0, 3600] (default: the profile's own duration" in flat, flat
