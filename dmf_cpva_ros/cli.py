@@ -84,11 +84,24 @@ def rate_flag(value, flag='--rate'):
 TEST_CHAINS = ('idle_dmf', 'idle_bifilar', 'driving_dmf', 'driving_bifilar')
 
 
+def load_chain_file(path):
+    """A chain config loaded and validated; an error names the file (a typo'd key in one of
+    the ten chains of a --config-dir is otherwise not found)."""
+    from .config import load_config
+    from .errors import ConfigError
+    try:
+        return load_config(path)
+    except ConfigError as err:
+        text = str(err)
+        if path in text or os.path.basename(path) in text:
+            raise
+        raise ConfigError(f'{path}: {text}') from None
+
+
 def check_chains(config_dir, names=TEST_CHAINS):
     """The chain configs a command needs, loaded (and so validated) before it starts."""
-    from .config import load_config
     for name in names:
-        load_config(os.path.join(config_dir, f'{name}.yaml'))
+        load_chain_file(os.path.join(config_dir, f'{name}.yaml'))
 
 
 def domain_flag(value):
@@ -99,7 +112,7 @@ def domain_flag(value):
 
 
 def _cmd_simulate(args):
-    from .config import ENGINE_RPM, check_value, load_config
+    from .config import ENGINE_RPM, check_value
     from .model.chain import simulate
     if args.rpm is not None:
         check_value(args.rpm, '--rpm', ENGINE_RPM)
@@ -110,7 +123,7 @@ def _cmd_simulate(args):
         raise DmfCpvaError(f'--rpm is the speed of --profile steady; the {args.profile} '
                            f'profile takes its speeds from profiles.{args.profile} of the config')
     output_file(args.out, '--out', ('.npz',))
-    cfg = load_config(args.config)
+    cfg = load_chain_file(args.config)
     if args.profile == 'steady' and args.rpm is None:
         args.rpm = cfg.profiles['steady']['rpm']
     print(f'{cfg.name}: {cfg.n} inertias, {len(cfg.absorbers)} absorber(s), profile '
@@ -123,7 +136,9 @@ def _cmd_simulate(args):
     if len(res.t) < 2:
         raise DmfCpvaError(f'--duration {args.duration:g}: {len(res.t)} output sample(s) at '
                            f'{cfg.solver["output_rate"]:g} Hz; expected at least two')
-    res.save(args.out)
+    from .outputs import atomic
+    with atomic(args.out) as tmp:            # never a half-written .npz under its name
+        res.save(tmp)
     span = res.t[-1] - res.t[0] + (res.t[1] - res.t[0])
     print(f'wrote {args.out}: {len(res.t)} samples at {res.rate:.0f} Hz of '
           f'{", ".join(res.names)}')
@@ -131,7 +146,6 @@ def _cmd_simulate(args):
 
 
 def _cmd_modal(args):
-    from .config import load_config
     from .model.analysis import natural_frequencies, resonance_speeds
     from .model.chain import Model
     from .config import ENGINE_RPM
@@ -140,7 +154,7 @@ def _cmd_modal(args):
                            f'[0, {ENGINE_RPM.hi:g}] rpm')
     if not (ORDER_RANGE[0] < args.order <= ORDER_RANGE[1]):
         raise DmfCpvaError(f'--order {args.order:g}: expected an engine order in (0, 24]')
-    model = Model(load_config(args.config))
+    model = Model(load_chain_file(args.config))
     freqs, _ = natural_frequencies(model, (args.rpm or 0.0) * RPM_TO_RAD_S, stick=args.stick)
     for f in freqs:
         print(f'{f:.4f}')
@@ -151,10 +165,12 @@ def _cmd_modal(args):
 
 
 def _cmd_study(args):
-    from .study import PAPER_TABLE4, format_table, run_study
+    from .study import DAMPERS, PAPER_TABLE4, default_study_dir, format_table, run_study
     if args.workers is not None and args.workers < 1:
         raise DmfCpvaError(f'--workers {args.workers}: expected >= 1')
     input_dir(args.config_dir, '--config-dir')
+    check_chains(args.config_dir or default_study_dir(),
+                 [f'{c}_{d}' for c in ('idle', 'driving') for d in DAMPERS])
     output_dir(args.out)
     overall, second, rl_rows = run_study(args.out, config_dir=args.config_dir,
                                          plots=not args.no_plots, workers=args.workers)
@@ -335,6 +351,8 @@ def _cmd_calibrate(args):
     cal.check_free(free or ())                # before the output directory is made
     input_dir(args.config_dir, '--config-dir')
     config_dir = args.config_dir or default_config_dir()
+    # every chain the fit reads, before minutes of fitting (a bad one was a rejected trial)
+    check_chains(config_dir, sorted(set(cal.TEST_SOURCES.values()) | set(cal.STUDY_CHAINS)))
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))
     res = cal.run_calibration(config_dir, out, max_evals=args.max_evals, warm=not args.cold,
                               progress=lambda m: print(m, flush=True), free=free)
@@ -379,8 +397,10 @@ def build_parser():
     s.add_argument('config')
     s.add_argument('--profile', choices=('idle', 'steady', 'runup'), default='steady',
                    help='operating profile')
-    s.add_argument('--rpm', type=float, help='steady speed [rpm]')
-    s.add_argument('--duration', type=float, help='simulated time [s]')
+    s.add_argument('--rpm', type=float, help='steady speed [rpm], in [300, 7000] (default: '
+                   'profiles.steady.rpm of the config; --profile steady only)')
+    s.add_argument('--duration', type=float, help="simulated time [s], in (0, 3600] (default: "
+                   "the profile's own duration in the config)")
     s.add_argument('--out', required=True, help='output .npz')
     s.add_argument('--method', choices=('etd4', 'rk4', 'exp', 'verlet'),
                    help='integrator (default: solver.method of the config)')
@@ -515,7 +535,34 @@ def _defaults_shown(parser):
                 _defaults_shown(child)
 
 
+def interrupted_line(signum):
+    """The one line an interrupt ends with: the signal, and what was kept."""
+    from .outputs import KEPT, SIGNAL_NAMES
+    name = SIGNAL_NAMES.get(signum, f'signal {signum}')
+    if KEPT:
+        folders = {}
+        for path in KEPT:
+            folder, base = os.path.split(path)
+            folders.setdefault(folder, []).append(base)
+        what = '; '.join(f'{os.path.join(folder, names[0])}' if len(names) == 1 else
+                         f'{len(names)} in {folder or "."}: {", ".join(names[:6])}'
+                         + (f', ... ({len(names) - 6} more)' if len(names) > 6 else '')
+                         for folder, names in folders.items())
+        return f'dmf-cpva: interrupted ({name}); kept: {what}'
+    return (f'dmf-cpva: interrupted ({name}); no output was complete yet: none written '
+            f'(outputs of earlier runs left as they were)')
+
+
 def main(argv=None):
+    import signal
+
+    from .errors import Interrupted
+    from .outputs import handle_signals
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        handle_signals()
+    except ValueError:                       # not the main thread (an embedding program)
+        pass
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -524,9 +571,16 @@ def main(argv=None):
     except DmfCpvaError as err:
         print(f'dmf-cpva: error: {err}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print('dmf-cpva: interrupted', file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as stop:        # SIGINT 130, SIGTERM 143
+        signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
+        print(interrupted_line(signum), file=sys.stderr, flush=True)
+        if argv is None:                     # the command itself (not a caller in Python):
+            try:                             # its cleanup is done (children ended, partial
+                sys.stdout.flush()           # files removed); an interrupted process pool's
+            except OSError:                  # threads would hold the interpreter's exit
+                pass
+            os._exit(128 + signum)
+        return 128 + signum
     except BrokenPipeError:                  # `dmf-cpva modal ... | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
@@ -538,6 +592,12 @@ def main(argv=None):
         print('dmf-cpva: error: out of memory (a shorter --duration or fewer cases?)',
               file=sys.stderr)
         return 2
+    finally:
+        for sig, handler in previous.items():
+            try:
+                signal.signal(sig, handler)
+            except (ValueError, TypeError):
+                pass
     return 0
 
 
