@@ -49,7 +49,9 @@ def encode_rows(rows, labels=('row', 'sample')):
 
 
 def decode_f64_array(raw):
-    """Parse a Float64MultiArray; returns (data ndarray, [(label, size, stride), ...])."""
+    """Parse a Float64MultiArray; returns (data ndarray, [(label, size, stride), ...]).  The
+    ``layout.data_offset`` values other writers may put before the array are dropped: ``data``
+    starts at the array's first element, as the layout describes it."""
     mv = memoryview(raw)
     if len(mv) < 12 or bytes(mv[:2]) != b'\x00\x01':
         raise BagError('not a little-endian CDR message')
@@ -76,21 +78,45 @@ def decode_f64_array(raw):
             pos += 8
             dims.append((label, size, stride))
         pos = align(pos, 4)
-        pos += 4                                   # data_offset
+        offset = u32(pos)                          # layout.data_offset: values before the array
+        pos += 4
         n = u32(pos)
         pos += 4
         pos = align(pos, 8)
         if pos + 8 * n > len(mv):
             raise BagError('truncated Float64MultiArray')
-        data = np.frombuffer(mv[pos:pos + 8 * n], dtype='<f8').copy()
+        if offset > n:
+            raise BagError(f'Float64MultiArray: layout.data_offset {offset} is beyond its {n} '
+                           f'values')
+        data = np.frombuffer(mv[pos + 8 * offset:pos + 8 * n], dtype='<f8').copy()
     except struct.error:
         raise BagError('truncated Float64MultiArray') from None
     return data, dims
 
 
 def decode_rows(raw):
-    """Inverse of :func:`encode_rows`: (rows x samples) array and the dim labels."""
+    """Inverse of :func:`encode_rows`: (rows x samples) array and the dim labels.
+
+    Layouts as other writers fill them: two dims (rows, samples) with the rows contiguous, or
+    padded (``dim[1].stride`` > ``dim[1].size``: row i starts at ``i * dim[1].stride``, the
+    MultiArrayLayout convention); strides left 0 or wrong where the sizes match the data; one
+    dim, or an empty ``layout.dim`` (a flat array: one row, no labels).  A layout that does not
+    describe the data, or one of more than two dims, is a :class:`BagError` naming both."""
     data, dims = decode_f64_array(raw)
-    if len(dims) == 2 and dims[0][1] * dims[1][1] == data.size:
-        return data.reshape(dims[0][1], dims[1][1]), (dims[0][0], dims[1][0])
-    return data.reshape(1, -1), ()
+    if not dims:
+        return data.reshape(1, -1), ()
+    sizes = ' x '.join(f'{size} ({label or "unlabelled"})' for label, size, _ in dims)
+    if len(dims) > 2:
+        raise BagError(f'Float64MultiArray of {len(dims)} dims ({sizes}); expected rows x '
+                       f'samples (at most 2 dims)')
+    if len(dims) == 1:
+        rows, n, stride = 1, dims[0][1], dims[0][1]
+    else:
+        rows, n, stride = dims[0][1], dims[1][1], dims[1][2]
+    labels = tuple(d[0] for d in dims) if len(dims) == 2 else ()
+    if rows * n == data.size:
+        return data.reshape(rows, n), labels
+    if rows and stride > n and (rows - 1) * stride + n <= data.size:
+        return np.lib.stride_tricks.as_strided(
+            data, (rows, n), (8 * stride, 8), writeable=False).copy(), labels
+    raise BagError(f'Float64MultiArray layout {sizes} does not match its {data.size} values')

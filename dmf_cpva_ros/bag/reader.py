@@ -12,7 +12,9 @@ messages streamed in log-time order (chunk by chunk, never the whole bag in memo
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 import glob
+import heapq
 import os
+import re
 import shutil
 import tempfile
 
@@ -200,9 +202,9 @@ class BagReader:
                                f'serialization format {fmt!r}; only cdr is supported')
 
     def _storage_files(self, path):
-        found = sorted(glob.glob(os.path.join(path, '*.mcap')))
-        found += sorted(glob.glob(os.path.join(path, '*.db3')))
-        zst = sorted(glob.glob(os.path.join(path, '*.mcap.zstd')))
+        found = sorted(glob.glob(os.path.join(path, '*.mcap')), key=_natural)
+        found += sorted(glob.glob(os.path.join(path, '*.db3')), key=_natural)
+        zst = sorted(glob.glob(os.path.join(path, '*.mcap.zstd')), key=_natural)
         if not found and not zst:
             other = sorted(os.listdir(path))
             raise BagError(f'{path}: no metadata.yaml and no .mcap / .db3 file; not a bag '
@@ -321,19 +323,34 @@ class BagReader:
             if missing:
                 raise BagError(f'{self.path}: no topic {", ".join(sorted(missing))}; the bag has '
                                f'{", ".join(sorted(self.topic_info)) or "no topics"}')
+        def stream(r, conns):
+            sel = [c for rr, c, _ in self._conns if id(c) in conns]
+            for conn, log_ns, raw in r.messages(sel, start=start_ns):
+                t = conns[id(conn)] if id(conn) in conns else self.topic_info[conn.topic]
+                yield t.name, t.type, raw, log_ns, None
+
+        streams = []
+        for r in self._readers:
+            conns = {id(c): t for rr, c, t in self._conns
+                     if rr is r and (wanted is None or c.topic in wanted)}
+            if conns:
+                streams.append(stream(r, conns))
+        if not streams:
+            return
         try:
-            for r in self._readers:
-                conns = {id(c): t for rr, c, t in self._conns
-                         if rr is r and (wanted is None or c.topic in wanted)}
-                if not conns:
-                    continue
-                sel = [c for rr, c, _ in self._conns if id(c) in conns]
-                for conn, log_ns, raw in r.messages(sel, start=start_ns):
-                    t = conns[id(conn)] if id(conn) in conns else self.topic_info[conn.topic]
-                    yield t.name, t.type, raw, log_ns, None
+            # Several storage files without metadata.yaml (split parts, or files recorded side
+            # by side): merged on log time; equal times keep the files' order.
+            yield from streams[0] if len(streams) == 1 else \
+                heapq.merge(*streams, key=lambda m: m[3])
         except (ReaderError, OSError, ValueError, EOFError, KeyError,
                 *_decompression_errors()) as err:
-            raise BagError(f'{self.path}: damaged MCAP file ({err or type(err).__name__}); '
+            text = str(err) or type(err).__name__
+            if 'not in timestamp order' in text:
+                raise BagError(f'{self.path}: an MCAP file without message indexes whose '
+                               f'messages are not in log-time order (valid, but this reader '
+                               f'streams such a file only in order); "dmf-cpva bag repair '
+                               f'{self.path}" writes it sorted and indexed') from None
+            raise BagError(f'{self.path}: damaged MCAP file ({text}); '
                            f'salvage the intact messages with "dmf-cpva bag repair '
                            f'{self.path}"') from None
 
@@ -349,6 +366,11 @@ def _decompression_errors():
         except (ImportError, AttributeError):
             pass
     return tuple(errors)
+
+
+def _natural(path):
+    """Sort key: bag_2.mcap before bag_10.mcap (rosbag2 numbers split files _0, _1, ...)."""
+    return [int(p) if p.isdigit() else p for p in re.split(r'(\d+)', os.path.basename(path))]
 
 
 def _mcap_ros_distro(readers):
@@ -368,8 +390,11 @@ def _mcap_ros_distro(readers):
                 found = ''
                 for rec in reader.iter_metadata():
                     if rec.name == 'rosbag2':
+                        # Jazzy: serialized_metadata; Humble / Iron wrote a ROS_DISTRO key
                         doc = yaml.safe_load(rec.metadata.get('serialized_metadata', ''))
-                        found = (doc or {}).get('ros_distro', found) or found
+                        doc = doc if isinstance(doc, dict) else {}
+                        found = doc.get('ros_distro') or rec.metadata.get('ROS_DISTRO') or \
+                            found
                 return str(found)
         except Exception:  # noqa: BLE001 - informative only; the bag reads without it
             continue
@@ -403,9 +428,14 @@ def open_bag_check(path):
     return path
 
 
-def read_rows(path, topic):
-    """All messages of a Float64MultiArray topic as (log_ns array, [rows arrays], labels)."""
-    times, rows, labels = [], [], ()
+def read_rows(path, topic, rows=None):
+    """All messages of a Float64MultiArray topic as (log_ns array, [rows arrays], labels).
+    Every message must have the same number of rows (``rows`` if given; by default the rows of
+    /dmf/speeds for that topic): a BagError names the first message that has not."""
+    from .. import topics as tp
+    if rows is None and topic == tp.SPEEDS:
+        rows = len(tp.SPEED_ROWS)
+    times, batches, labels = [], [], ()
     with BagReader(path) as bag:
         if topic not in bag.topics:
             raise BagError(f'{path}: no topic {topic}; the bag has '
@@ -413,18 +443,29 @@ def read_rows(path, topic):
         if bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')
-        for _, _, raw, log_ns, _ in bag.messages([topic]):
-            r, labels = decode_rows(raw)
+        for k, (_, _, raw, log_ns, _) in enumerate(bag.messages([topic])):
+            try:
+                r, labels = decode_rows(raw)
+            except BagError as err:
+                raise BagError(f'{path}: {topic} message {k}: {err}') from None
+            want = rows if rows is not None else batches[0].shape[0] if batches else None
+            if want is not None and r.shape[0] != want:
+                what = (f'an empty layout.dim (a flat array of {r.size} values)' if not labels
+                        and r.shape[0] == 1 else f'{r.shape[0]} rows')
+                raise BagError(f'{path}: {topic} message {k} has {what}; expected {want} rows '
+                               f'x N samples in layout.dim' + (
+                                   f' ({", ".join(tp.SPEED_ROWS)})'
+                                   if want == len(tp.SPEED_ROWS) else ''))
             times.append(log_ns)
-            rows.append(r)
-    return np.array(times, dtype=np.int64), rows, labels
+            batches.append(r)
+    return np.array(times, dtype=np.int64), batches, labels
 
 
 def read_speed_topic(path, topic, channel=0):
     """Samples of a speed-batch topic (rows t_s, omega..., flags...; see README) as
     (t [s], omega [rad/s], flags) of channel ``channel``."""
-    from ..topics import unpack_speeds
-    _, batches, _ = read_rows(path, topic)
+    from ..topics import SPEED_ROWS, unpack_speeds
+    _, batches, _ = read_rows(path, topic, rows=len(SPEED_ROWS))
     if not batches:
         raise BagError(f'{path}: topic {topic} has no messages')
     t, omega, flags = unpack_speeds(np.concatenate(batches, axis=1), topic)

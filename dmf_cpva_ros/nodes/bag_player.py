@@ -14,6 +14,8 @@ import sys
 import time
 
 import numpy as np
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.qos import QoSPolicyKind
 from rosgraph_msgs.msg import Clock
 
 from .. import topics as tp
@@ -93,6 +95,7 @@ class BagPlayer(ParamNode):
         if g('clock'):
             self.pub_clock = self.create_publisher(Clock, tp.CLOCK, 10)
         self.pubs = {}
+        self.incompatible = {}      # topic -> the policy a subscription asked for in vain
         for topic in wanted:
             info = self.reader.topic_info[topic]
             if topic == tp.CLOCK and self.pub_clock is not None:
@@ -107,7 +110,9 @@ class BagPlayer(ParamNode):
             for w in warnings:
                 log.warning(w)
             qos = profile(offer)
-            self.pubs[topic] = self.create_publisher(cls, topic, qos)
+            events = PublisherEventCallbacks(
+                incompatible_qos=lambda event, t=topic, q=qos: self._on_incompatible(t, q, event))
+            self.pubs[topic] = self.create_publisher(cls, topic, qos, event_callbacks=events)
             log.info(f'{topic} ({info.type}, {info.count} messages): offered {describe(qos)}')
         self.start_ns = self.reader.start_ns + int(round(g('start_offset') * 1e9))
         if self.reader.end_ns is not None and self.start_ns > self.reader.end_ns:
@@ -129,6 +134,15 @@ class BagPlayer(ParamNode):
             log.info(f'replaying {", ".join(self.pubs)} from {self.reader.path} at '
                      f'{"full speed" if rate == 0 else f"{rate:g} x"}'
                      f'{", in a loop" if g("loop") else ""}')
+
+    def _on_incompatible(self, topic, qos, event):
+        """A subscription whose requested QoS the recorded offer cannot serve: name the topic,
+        the policy and the offer (rclpy's default line names neither the offer nor why)."""
+        policy = QoSPolicyKind(event.last_policy_kind).name
+        self.incompatible[topic] = policy
+        self.get_logger().warning(
+            f'{topic}: a subscription requests QoS incompatible with the offer ({describe(qos)}, '
+            f'as recorded), policy {policy}; it receives nothing from this player')
 
     # -- timing ---------------------------------------------------------------------------------
     def _wait_until(self, deadline):
@@ -159,8 +173,12 @@ class BagPlayer(ParamNode):
             if not short:
                 return
             if time.monotonic() > deadline:
+                why = [f'{t} offers {describe(self.pubs[t].qos_profile)} and a subscription '
+                       f'requested an incompatible {self.incompatible[t]}'
+                       for t in short if t in self.incompatible]
                 raise DmfCpvaError(f'waited {self.param("wait_timeout"):g} s for {n} '
-                                   f'subscriber(s); fewer matched on {", ".join(short)}')
+                                   f'subscriber(s); fewer matched on {", ".join(short)}'
+                                   + (f' ({"; ".join(why)})' if why else ''))
             self.spin_once(timeout_sec=0.05)
 
     def spin(self):
