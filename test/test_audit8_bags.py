@@ -577,3 +577,84 @@ def test_the_player_names_an_incompatible_subscriber(ros_env, tmp_path):
     assert len(err) == 1, res.stderr
     assert ('fewer matched on /chatter (/chatter offers reliable, volatile and a subscription '
             'requested an incompatible DURABILITY)') in err[0]
+
+
+# -- repair of other writers' bags ---------------------------------------------------------------
+def test_repair_of_a_split_bag_keeps_each_files_channels_apart(tmp_path):
+    """Split parts number their channels each on their own (rosbag2 re-creates the topics of
+    every new file): /a is channel 1 of the first file and channel 2 of the second.  The
+    repair took one file's numbering for both and put /b's messages under /a."""
+    from mcap.writer import Writer
+    ts = typestore()
+    d = tmp_path / 'split'
+    d.mkdir()
+    text = ts.generate_msgdef('std_msgs/msg/String')[0].encode()
+    for i, order in enumerate((('/a', '/b'), ('/b', '/a'))):
+        with open(d / f'split_{i}.mcap', 'wb') as fh:
+            w = Writer(fh)
+            w.start(profile='ros2', library='libmcap 1.3.0')
+            sid = w.register_schema('std_msgs/msg/String', 'ros2msg', text)
+            ch = {t: w.register_channel(t, 'cdr', sid, {}) for t in order}
+            for k in range(4):
+                for t in ('/a', '/b'):
+                    ns = T0 + (i * 4 + k) * 10 ** 6 + (t == '/b')
+                    w.add_message(ch[t], log_time=ns, publish_time=ns, data=bytes(
+                        ts.serialize_cdr(ts.types['std_msgs/msg/String'](data=f'{t}{i}{k}'),
+                                         'std_msgs/msg/String')))
+            w.finish()
+    res = cli('bag', 'repair', str(d), '--out', str(tmp_path / 'fixed'))
+    assert res.returncode == 0, res.stderr
+    with BagReader(str(tmp_path / 'fixed')) as bag:
+        got = {}
+        for topic, _, raw, _, _ in bag.messages():
+            got.setdefault(topic, []).append(ts.deserialize_cdr(raw, 'std_msgs/msg/String').data)
+    assert got == {t: [f'{t}{i}{k}' for i in range(2) for k in range(4)] for t in ('/a', '/b')}
+
+
+def test_repair_of_a_sqlite3_bag_says_what_it_takes(tmp_path):
+    raws, _ = source(3)
+    path = write_rosbags(str(tmp_path / 'db'), raws, storage='sqlite3')
+    res = cli('bag', 'repair', path)
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert 'db.db3: bag repair rebuilds MCAP files only, not sqlite3' in res.stderr, res.stderr
+
+
+# -- other writers' bags played to an independent subscriber --------------------------------------
+@pytest.mark.parametrize('case', ['split_message_zstd', 'mcap_ros2_out_of_order'])
+def test_the_player_plays_other_writers_bags(ros_env, tmp_path, case):
+    """A bag split in two message-compressed files with a topic of an uninstalled type and a
+    topic without messages; mcap_ros2's bare file (no QoS metadata: the default offer) with
+    its messages out of log-time order.  The subscriber gets the stored bytes of every
+    /dmf/speeds message in log-time order."""
+    from test_bags import listen, sha
+    raws, _ = source(30)
+    if case == 'split_message_zstd':
+        path = write_rosbags(str(tmp_path / case), raws, compress='MESSAGE', split=11,
+                             extra=True, empty=True)
+        with BagReader(path) as bag:
+            assert bag.compression == 'zstd (message)' and len(bag.files) == 2
+            stored = [bytes(r) for _, _, r, _, _ in bag.messages(['/dmf/speeds'])]
+        assert stored == raws
+    else:
+        path = make_case(tmp_path, case, raws)
+        with BagReader(path) as bag:                  # mcap_ros2 serialized them itself
+            stored = [bytes(r) for _, _, r, _, _ in bag.messages(['/dmf/speeds'])]
+        assert [decode_rows(r)[0].tolist() for r in stored] == \
+            [decode_rows(r)[0].tolist() for r in raws]
+    spec = {'/dmf/speeds': {'type': F64, 'expect': len(raws)}}
+    if case == 'split_message_zstd':
+        spec['/nothing'] = {'type': 'std_msgs/msg/String', 'expect': 0}
+    listener, out = listen(ros_env, tmp_path, spec)
+    res = play(ros_env, path, 'rate:=0.0', 'wait_for:=1')
+    listener.wait(timeout=180)
+    log = res.stdout + res.stderr
+    assert res.returncode == 0, log
+    assert 'Traceback' not in log
+    assert json.load(open(out))['/dmf/speeds'] == [sha(r) for r in stored]
+    if case == 'split_message_zstd':
+        assert len([ln for ln in log.splitlines() if 'Ignoring topic /foo:' in ln]) == 1, log
+        assert '/nothing (std_msgs/msg/String, 0 messages)' in log
+    else:
+        assert '/dmf/speeds (std_msgs/msg/Float64MultiArray, 30 messages): offered reliable, ' \
+               'volatile' in log

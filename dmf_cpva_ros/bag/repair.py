@@ -25,7 +25,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 import yaml
 
 from ..errors import BagError
-from .reader import metadata_info
+from .reader import _natural, metadata_info
 from .writer import TOPICS_RECORD, BagWriter
 
 
@@ -57,8 +57,14 @@ class RepairReport:
 def find_mcap(path):
     if os.path.isfile(path) and path.endswith('.mcap'):
         return [path]
-    files = sorted(glob.glob(os.path.join(path, '*.mcap')))
+    files = sorted(glob.glob(os.path.join(path, '*.mcap')), key=_natural)
     if not files:
+        other = sorted(glob.glob(os.path.join(path, '*.db3')) + glob.glob(
+            os.path.join(path, '*.zstd'))) if os.path.isdir(path) else [path]
+        if other:
+            raise BagError(f'{path}: no .mcap file to repair ({os.path.basename(other[0])}: '
+                           f'bag repair rebuilds MCAP files only, not sqlite3 or '
+                           f'file-compressed ones)')
         raise BagError(f'{path}: no .mcap file to repair')
     return files
 
@@ -100,8 +106,11 @@ def salvage(path, out=None, overwrite=False):
     base = path[:-5] if path.endswith('.mcap') else path.rstrip('/')
     out = os.path.abspath(out or base + '_repaired')
     report = RepairReport(source=path, output=out)
+    # Record ids are per file (split parts number their channels each on their own): every
+    # id is kept with the index of its file.
     schemas, channels, messages, copies = {}, {}, [], {}
     custom = [_custom_data_file(path)]         # the writer's last word, else the file's own
+    fi = 0
 
     def take(rec):
         if isinstance(rec, Metadata) and rec.name == 'rosbag2' and custom[0] is None:
@@ -112,17 +121,17 @@ def salvage(path, out=None, overwrite=False):
             for topic, text in rec.metadata.items():
                 try:
                     info = json.loads(text)
-                    copies[int(info['channel_id'])] = dict(info, topic=topic)
+                    copies[fi, int(info['channel_id'])] = dict(info, topic=topic)
                 except (ValueError, KeyError, TypeError):
                     pass
         elif isinstance(rec, Schema):
-            schemas[rec.id] = rec
+            schemas[fi, rec.id] = rec
         elif isinstance(rec, Channel):
-            channels[rec.id] = rec
+            channels[fi, rec.id] = rec
         elif isinstance(rec, Message):
-            messages.append(rec)
+            messages.append((fi, rec))
 
-    for f in files:
+    for fi, f in enumerate(files):
         try:
             fh = open(f, 'rb')
         except OSError as err:
@@ -154,7 +163,7 @@ def salvage(path, out=None, overwrite=False):
         topics[cid] = (info['topic'], info['type'], info.get('qos'), info.get('hash', ''), sch)
     by_name = {sc.name: sc for sc in schemas.values()}
     for cid, ch in channels.items():
-        schema = schemas.get(ch.schema_id)
+        schema = schemas.get((cid[0], ch.schema_id))
         if schema is None and cid not in topics:
             continue
         qos = None
@@ -179,7 +188,7 @@ def salvage(path, out=None, overwrite=False):
         raise BagError(f'{path}: no intact channel record; nothing to salvage')
     if os.path.exists(out) and not overwrite:
         raise BagError(f'{out} exists already, not overwriting (--force replaces it)')
-    messages.sort(key=lambda m: m.log_time)
+    messages.sort(key=lambda m: m[1].log_time)
     parent = os.path.dirname(out)
     try:
         os.makedirs(parent, exist_ok=True)
@@ -194,10 +203,10 @@ def salvage(path, out=None, overwrite=False):
             for _, (topic, type_name, qos, thash, sch) in sorted(topics.items()):
                 bag.add_topic(topic, type_name, qos_profiles=qos, type_description_hash=thash,
                               schema=sch)
-            for m in messages:
-                if m.channel_id not in topics:
+            for f_index, m in messages:
+                if (f_index, m.channel_id) not in topics:
                     continue
-                topic = topics[m.channel_id][0]
+                topic = topics[f_index, m.channel_id][0]
                 bag.write(topic, m.data, m.log_time, m.publish_time)
                 report.per_topic[topic] = report.per_topic.get(topic, 0) + 1
                 report.messages += 1
