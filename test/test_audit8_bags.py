@@ -658,3 +658,34 @@ def test_the_player_plays_other_writers_bags(ros_env, tmp_path, case):
     else:
         assert '/dmf/speeds (std_msgs/msg/Float64MultiArray, 30 messages): offered reliable, ' \
                'volatile' in log
+
+
+def test_the_live_path_takes_other_writers_layouts_too():
+    """order_tracker parses its subscription's bytes with topics.rows_from_cdr: an independent
+    publisher's batch with a data_offset or padded rows gives the same rows (data_offset was
+    'layout does not match the data')."""
+    from dmf_cpva_ros.topics import rows_from_cdr
+    raws, _ = source(2)
+    ts = typestore()
+    for raw in raws:
+        want = decode_rows(raw)[0]
+        np.testing.assert_array_equal(rows_from_cdr(relayout(ts, raw, 'offset')), want)
+        np.testing.assert_array_equal(rows_from_cdr(relayout(ts, raw, 'nolabels')), want)
+
+
+def test_replay_of_another_writers_bag_gives_the_same_table(tmp_path):
+    """``dmf-cpva replay`` (bag_player -> order_tracker) of the shipped run-up written again by
+    rosbags' Writer, split in two files and laid out with a data_offset: the tracker's table is
+    the one of the shipped bag (the tracker took no batch of it before data_offset was read)."""
+    with BagReader(os.path.join(BAGS, 'runup_dmf')) as b:
+        raws = [bytes(raw) for _, _, raw, _, _ in b.messages(['/dmf/speeds'])]
+    ts = typestore()
+    path = write_rosbags(str(tmp_path / 'other'), [relayout(ts, r, 'offset') for r in raws],
+                         split=len(raws) // 2)
+    tables = {}
+    for name, bag in (('shipped', os.path.join(BAGS, 'runup_dmf')), ('other', path)):
+        res = cli('replay', bag, '--damper', 'dmf')
+        assert res.returncode == 0, res.stderr
+        tables[name] = res.stdout[res.stdout.index('Table 9 analog'):]
+    assert tables['other'] == tables['shipped']
+    assert tables['shipped'].count('\n') > 8
