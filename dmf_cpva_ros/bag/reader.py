@@ -448,10 +448,13 @@ def read_rows(path, topic, rows=None):
                 r, labels = decode_rows(raw)
             except BagError as err:
                 raise BagError(f'{path}: {topic} message {k}: {err}') from None
-            want = rows if rows is not None else batches[0].shape[0] if batches else None
-            if want is not None and r.shape[0] != want:
-                what = (f'an empty layout.dim (a flat array of {r.size} values)' if not labels
-                        and r.shape[0] == 1 else f'{r.shape[0]} rows')
+            want = batches[0].shape[0] if batches else rows
+            flat = not labels and r.shape[0] == 1
+            # a flat array where rows are expected, or rows that change from one message to
+            # the next; a topic of other rows throughout is named by unpack_speeds
+            if want is not None and r.shape[0] != want and (flat or batches):
+                what = (f'an empty layout.dim (a flat array of {r.size} values)' if flat
+                        else f'{r.shape[0]} rows')
                 raise BagError(f'{path}: {topic} message {k} has {what}; expected {want} rows '
                                f'x N samples in layout.dim' + (
                                    f' ({", ".join(tp.SPEED_ROWS)})'
