@@ -12,8 +12,10 @@ import struct
 import numpy as np
 import pytest
 
-from dmf_cpva_ros import cli, export
+from dmf_cpva_ros import export
 from dmf_cpva_ros.errors import DmfCpvaError
+
+from test_audit7_inputs import read_csv, run  # noqa: E402 - the suite's CLI helpers
 
 W0 = 1500.0 * math.pi / 30.0
 AMP = 1000.0
@@ -25,14 +27,6 @@ def rpm_of(t, amp=AMP, phi=0.3):
     return (W0 + amp / (2 * W0) * np.sin(2 * W0 * (t - t[0]) + phi)) * 30.0 / math.pi
 
 
-def run(argv, capsys):
-    code = cli.main(argv)
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
-def read_csv(path):
-    return np.genfromtxt(path, delimiter=',', names=True)
 
 
 def tracked(path, channel, capsys, tmp_path, extra=(), amp=AMP):
