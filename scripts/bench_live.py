@@ -225,7 +225,11 @@ def main():
           f'{load0[2]:.2f} at the start; profile steady {RPM:g} rpm, '
           f'{os.path.basename(CONFIG)}; marginal = (run of {args.long:g} s - run of '
           f'{args.short:g} s) / {args.long - args.short:g} s')
-    simulate_cpu(1.0, log_dir)                                   # warm the caches
+    # warm the caches: the integrator's and, through one short pair run, the pickup, tacho
+    # and tracker kernels, which a first run on a machine builds (tens of seconds of CPU in
+    # whichever run comes first, so that the marginals would not cancel start-up)
+    simulate_cpu(1.0, log_dir)
+    pair_run(0.0, 1.0, log_dir, args.executor)
     base = sorted(marginal(args.short, args.long, lambda d: simulate_cpu(d, log_dir, False))
                   for _ in range(max(1, args.repeat)))
     baseline = base[len(base) // 2]                              # the median
@@ -258,7 +262,11 @@ def main():
     dropped = max(p[1] for p in pairs.values())
     core = core_live / core_bare
 
+    valid = baseline > 0 and all(p[0] > 0 for p in pairs.values()) and core_bare > 0
+
     def mark(ok):
+        if not valid:   # a non-positive marginal: the runs' start-up did not cancel
+            return 'not judged: a marginal is not positive'
         return 'met' if ok else 'NOT met'
     print(f'\nratios (simulate = its integration): pair at rate 1 / simulate = {r1:.2f} '
           f'(bar <= 4: {mark(r1 <= 4.0)}); '
