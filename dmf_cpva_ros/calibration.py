@@ -119,6 +119,9 @@ PARAMS = (
     ('simple_Ca', 'N*m*s/rad', lambda r: _absorber('simple')(r) + ('Ca',), 1.0e-4, 20.0,
      'study', 'single-pin pendulum: damping ratio 1e-4 at 3000 rpm up to a pendulum held by '
      'its pin friction / stops (damping ratio ~100 at 1000 rpm)'),
+    ('simple_pin', 'm', lambda r: _absorber('simple')(r) + ('pin_friction',), 1.0e-6, 1.0e-3,
+     'study', 'sliding friction at the single pin, pressed by the centrifugal force: friction '
+     'coefficient 0.002 (needle bearing) .. 0.2 (dry plain bushing) x pin radius 0.5 .. 5 mm'),
     ('input_K', 'N*m/rad', lambda r: _input(r) + ('K',), 1.0e3, 1.0e5, 'all',
      'clutch disc + input shaft, 1e3 .. 1e5 N*m/rad'),
     ('input_c', 'N*m*s/rad', lambda r: _input(r) + ('c',), 0.01, 20.0, 'all',
@@ -146,7 +149,7 @@ PARAMS = (
 #    1.0e-6, 2.0e-3, 'car', 'damping ratio 3e-4 .. 0.5'), cold start 2e-4.
 # cold-start values of parameters whose key the documented chains do not carry (the term
 # is off in the documented defaults, docs/model.md section 3)
-START = {'car_wrap_angle': 1.0}
+START = {'car_wrap_angle': 1.0, 'simple_pin': 3.0e-5}
 SCOPES = {'all': lambda name: True, 'study': lambda name: name.startswith('study/'),
           'car': lambda name: not name.startswith('study/')}
 NAMES = tuple(p[0] for p in PARAMS)
@@ -310,6 +313,9 @@ def predictions(sims, t4_rpm=T4_FIT_RPM, test_rpm=FIT_RPM):
             j8o, _, j10o, _ = sims[f'{STUDY_SUBDIR}/{cond}_{d}', rpm]
             out['t4_ratio', rpm, d] = j10o / j8o
         out['t4_j8', rpm, 'dmf'] = sims[f'{STUDY_SUBDIR}/{cond}_dmf', rpm][0]
+        # what the simple absorber adds to the DMF chain: its transmissibility over the DMF's
+        out['t4_simple_dmf', rpm, 'simple'] = (out['t4_ratio', rpm, 'simple']
+                                               / out['t4_ratio', rpm, 'dmf'])
     for d in ('dmf', 'bifilar'):
         j8o, j8, j10o, j10 = sims[f'idle_{d}', IDLE_RPM]
         out['idle_overall', 750, d] = 100 * (1 - j10o / j8o)
@@ -325,6 +331,9 @@ def paper_value(key):
     if kind == 't4_ratio':
         p = PAPER_TABLE4[rpm]
         return p[1 + STUDY_DAMPERS.index(d)] / p[0]
+    if kind == 't4_simple_dmf':
+        p = PAPER_TABLE4[rpm]
+        return p[2] / p[1]
     if kind == 't4_j8':
         return float(PAPER_TABLE4[rpm][0])
     if kind == 'idle_overall':
@@ -341,10 +350,20 @@ def scaled_error(key, model):
     return (model - paper_value(key)) / TEST_TOL
 
 
+def in_fit(key):
+    """Whether a point enters the fit's residuals.  The simple absorber enters by its
+    transmissibility over the DMF chain's at the same speed (``t4_simple_dmf``), not by its
+    own J10 / J8: its parameters act on its chain only, so that fitted on its own ratio they
+    would make up for the DMF chain's miss at the same speed (the DMF's 1000 rpm ratio is
+    half the paper's) by holding the pendulum still (docs/model.md section 9).  Its own
+    J10 / J8 is still reported, and judged at the held-out speeds."""
+    return not (key[0] == 't4_ratio' and key[2] == 'simple')
+
+
 def paper_targets(t4_rpm=T4_FIT_RPM, test_rpm=FIT_RPM):
-    """The paper's values of the points at these speeds."""
+    """The paper's values of the fit's points at these speeds."""
     keys = predictions(_dummy_sims(t4_rpm, test_rpm), t4_rpm, test_rpm)
-    return {k: paper_value(k) for k in keys}
+    return {k: paper_value(k) for k in keys if in_fit(k)}
 
 
 def _dummy_sims(t4_rpm, test_rpm):
@@ -405,7 +424,7 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
         progress(f'  {where}: rms {history[-1][1]:6.3f} tolerances  ({spent:.0f} s{more})')
         return r
 
-    keys = sorted(predictions(_dummy_sims(T4_FIT_RPM, FIT_RPM)))
+    keys = sorted(k for k in predictions(_dummy_sims(T4_FIT_RPM, FIT_RPM)) if in_fit(k))
     best = {'x': x0, 'r': None}
 
     def tracked(x):
@@ -479,7 +498,7 @@ def evaluate_points(raws, values, workers=None, t4_rpm=T4_FIT_RPM + T4_HELD_OUT_
 def ablation_overrides(raws, values):
     """(label, raw chains) of the ablations: hysteresis removed, its speed dependence removed
     (constant friction torque equal to the identified one at 2000 rpm), pendulum inertia
-    removed (I = 0 on every absorber)."""
+    removed (I = 0 on every absorber), the simple pendulum's pin friction removed."""
     from .model.chain import friction_torque, saturation
     from .units import RPM_TO_RAD_S
     full = apply(raws, values)
@@ -518,10 +537,16 @@ def ablation_overrides(raws, values):
         for a in raw.get('absorbers') or []:
             a['I'] = 0.0
 
+    def no_pin(raw):
+        for a in raw.get('absorbers') or []:
+            a['pin_friction'] = 0.0
+
     out.append(('hysteresis removed', modified(no_hyst)))
     out.append(('speed dependence removed (friction fixed at its 2000 rpm value)',
                 modified(no_speed)))
     out.append(('pendulum inertia removed (I = 0)', modified(no_inertia)))
+    if any(a.get('pin_friction', 0.0) > 0 for r in full.values() for a in r.get('absorbers') or []):
+        out.append(("the simple pendulum's pin friction removed", modified(no_pin)))
     nominal = copy.deepcopy(full)           # the tested bifilar back at the design's tuning
     for name, raw in nominal.items():
         for a, a0 in zip(raw.get('absorbers') or [], raws[name].get('absorbers') or []):
@@ -698,7 +723,9 @@ def write_points_csv(path, pred):
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(['point', 'rpm', 'damper', 'role', 'paper', 'model', 'error_tolerances'])
         for key in sorted(pred):
-            w.writerow([key[0], key[1], key[2], 'held out' if is_held_out(key) else 'fit',
+            role = ('held out' if is_held_out(key) else 'fit' if in_fit(key)
+                    else 'not fitted')
+            w.writerow([key[0], key[1], key[2], role,
                         f'{paper_value(key):.5g}', f'{pred[key]:.5g}',
                         f'{scaled_error(key, pred[key]):+.3f}'])
 

@@ -177,6 +177,12 @@ ABSORBER_SCHEMA = {
     'Ca': _nonneg('N*m*s/rad', 'viscous swing damping'),
     'Ca_speed': _nonneg('N*m*s^2/rad^2', 'swing damping growing with the carrier speed: '
                         'Ca + Ca_speed |Omega| (constant damping ratio; 0: none)', 0.0),
+    'pin_friction': _nonneg('m', 'sliding friction at the pendulum\'s suspension: friction '
+                            'coefficient x friction radius; the friction torque is '
+                            'pin_friction x m (R + l) Omega^2 (the centrifugal force pressing '
+                            'the pendulum on its pin; 0: none)', 0.0),
+    'pin_slip_speed': _pos('rad/s', 'swing speed over which the pin friction reaches its '
+                           'sliding value (tanh regularisation)', 0.5),
     'plate_radius': _pos('m', 'largest allowed R + l on the carrier plate', 0.154),
     'min_radius': _nonneg('m', 'smallest allowed R + l', 0.0),
     'target_order': Field('-', lo=0.0, lo_open=True, default=None, doc='order to tune to'),
@@ -300,6 +306,8 @@ class Absorber:
     Ca: float
     body_turns: bool    # True: the body turns with the swing (simple pendulum, s = 1)
     Ca_speed: float = 0.0   # swing damping Ca + Ca_speed |Omega_carrier|
+    pin_friction: float = 0.0    # mu r_pin [m]: pin friction torque mu r_pin m (R + l) Omega^2
+    pin_slip_speed: float = 0.5  # [rad/s]: tanh(phi' / pin_slip_speed)
 
     @property
     def tuning_order(self):
@@ -656,7 +664,8 @@ def _build_absorber(item, key_path, names):
                           f'expected {p["min_radius"]:g} m <= R + l <= {p["plate_radius"]:g} m')
     body_turns = kind == 'simple' and p['include_body_inertia']
     absorber = Absorber(carrier=carrier, kind=kind, R=p['R'], l=p['l'], m=p['m'], I=p['I'],
-                        Ca=p['Ca'], body_turns=body_turns, Ca_speed=p['Ca_speed'])
+                        Ca=p['Ca'], body_turns=body_turns, Ca_speed=p['Ca_speed'],
+                        pin_friction=p['pin_friction'], pin_slip_speed=p['pin_slip_speed'])
     target = p['target_order']
     if target is not None:
         n = absorber.tuning_order

@@ -3,9 +3,9 @@ from dmf_cpva_ros.config import build_config
 
 
 def rotor_with_pendulum(J=0.05, R=0.112, l=0.028, m=1.2, I=4.5e-4, Ca=0.0, kind='bifilar',
-                        torques=(), body=True, output_rate=20000.0, dt_max=2e-5):
+                        torques=(), body=True, output_rate=20000.0, dt_max=2e-5, **extra):
     absorber = {'type': kind, 'at': 'rotor', 'R': R, 'l': l, 'm': m, 'I': I, 'Ca': Ca,
-                'plate_radius': 1.0}
+                'plate_radius': 1.0, **extra}
     if kind == 'simple':
         absorber['include_body_inertia'] = body
     return build_config({

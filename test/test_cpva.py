@@ -65,6 +65,37 @@ def test_damped_absorber_leaves_the_linear_residual(Ca):
     assert amp == pytest.approx(exact, rel=0.02)
 
 
+@pytest.mark.parametrize('omega', [100.0, 300.0])
+def test_pin_friction_takes_the_coulomb_decrement_off_each_swing(omega):
+    """Sliding friction at the pin (docs/model.md section 2): a torque T = mu_p m (R + l)
+    Omega^2 against the swing.  A Coulomb-damped oscillator of stiffness k loses 4 T / k of
+    its amplitude per period, here k = m R l Omega^2, so 4 mu_p (R + l) / (R l) whatever the
+    speed (a free swing from 0.1 rad on a rotor too heavy to be moved by it)."""
+    pin = 1.0e-4
+    cfg = rotor_with_pendulum(J=1.0e4, kind='simple', body=False, Ca=0.0,
+                              pin_friction=pin, pin_slip_speed=0.01)
+    a = cfg.absorbers[0]
+    model = Model(cfg)
+    model.reset(omega)
+    y = model.state
+    y[2] = 0.1                                    # the swing angle
+    period = 2 * math.pi / (omega * math.sqrt(a.R / a.l))
+    res = model.run(3.5 * period)
+    phi = res.phi[:, 0]
+    peaks = [phi[k] for k in range(1, len(phi) - 1) if phi[k - 1] < phi[k] >= phi[k + 1]]
+    decrement = 4 * pin * (a.R + a.l) / (a.R * a.l)
+    assert len(peaks) >= 3
+    for p0, p1 in zip([0.1] + peaks, peaks):
+        assert p0 - p1 == pytest.approx(decrement, rel=0.03)
+    # without the friction the swing keeps its amplitude
+    free = Model(rotor_with_pendulum(J=1.0e4, kind='simple', body=False, Ca=0.0))
+    free.reset(omega)
+    free.state[2] = 0.1
+    last = free.run(3.5 * period)
+    tail = last.phi[last.t >= last.t[-1] - 1.2 * period, 0]      # the last swing
+    assert np.max(tail) == pytest.approx(0.1, rel=1e-3)
+
+
 @pytest.mark.parametrize('l', [0.024, 0.033])
 def test_detuned_absorber_matches_linear_theory_and_equivalent_inertia(l):
     """Detuned undamped pendulum: the rotor sees J + I + Je with

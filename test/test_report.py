@@ -17,7 +17,11 @@ from conftest import CONFIG
 def test_fit_targets_exclude_the_held_out_points():
     keys = cal.paper_targets()
     assert {(k[0], k[1]) for k in keys if k[0].startswith('t4')} == {
-        (kind, rpm) for kind in ('t4_ratio', 't4_j8') for rpm in (800, 1000, 2000, 3000)}
+        (kind, rpm) for kind in ('t4_ratio', 't4_j8', 't4_simple_dmf')
+        for rpm in (800, 1000, 2000, 3000)}
+    # the simple absorber enters by its ratio to the DMF chain, not by its own J10 / J8
+    assert {k[2] for k in keys if k[0] == 't4_ratio'} == {'dmf', 'bifilar'}
+    assert keys['t4_simple_dmf', 1000, 'simple'] == pytest.approx(495 / 800)
     assert {(k[0], k[1]) for k in keys if not k[0].startswith('t4')} == {
         ('idle_overall', 750), ('idle_order2', 750), ('runup_order2', 1000),
         ('runup_order2', 2000), ('runup_order2', 3000)}

@@ -38,6 +38,18 @@ def test_bifilar_below_simple_below_dmf(study, table):
         assert j10[2] < j10[1] < j10[0], f'{rpm} rpm: {j10}'
 
 
+def test_simple_better_than_the_dmf_below_1500_rpm_and_about_the_same_above(study):
+    """The paper (section 5, Table 4): DMF + simple CPVA is better than the DMF below
+    1500 rpm (J10 simple / DMF 0.62 at 1000, 0.66 at 1500 rpm) and basically the same above
+    (0.89 at 2500 and 3000 rpm): the single-pin pendulum is held by its pin friction at high
+    speed (docs/model.md sections 2 and 9)."""
+    tab = study[1]
+    rel = {rpm: tab[rpm, 'simple'][1] / tab[rpm, 'dmf'][1] for rpm in DRIVING}
+    assert rel[1000] < 0.75 and rel[1500] < 0.75, rel
+    assert rel[2500] > 0.8 and rel[3000] > 0.8, rel
+    assert rel[2500] > rel[1500] + 0.1, rel
+
+
 def test_j8_hardly_affected_by_the_damper(study):
     for rpm in SPEEDS:
         j8 = np.array([study[1][rpm, d][0] for d in DAMPERS])

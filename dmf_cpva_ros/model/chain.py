@@ -168,8 +168,9 @@ class Model:
                                                        hysteresis_torque_coefficient(c.params)]
                         for c in self.dmfs], dtype=float).reshape(self.nd, len(keys) + 2)
         a_c = np.array([a.carrier for a in cfg.absorbers], dtype=np.int64)
-        a_p = np.array([[a.m, a.R, a.l, a.I, a.Ca, 1.0 if a.body_turns else 0.0, a.Ca_speed]
-                        for a in cfg.absorbers], dtype=float).reshape(self.na, 7)
+        a_p = np.array([[a.m, a.R, a.l, a.I, a.Ca, 1.0 if a.body_turns else 0.0, a.Ca_speed,
+                         a.pin_friction * a.m * (a.R + a.l), 1.0 / a.pin_slip_speed]
+                        for a in cfg.absorbers], dtype=float).reshape(self.na, 9)
         e_par = np.zeros(6)
         g_par = np.zeros(9)
         if self.excitation is not None:
@@ -277,9 +278,12 @@ class Model:
         wn = wn[keep]
         if not len(wn):
             return math.inf
+        # the pin friction's slope at the top speed (zero in the standstill linearisation)
+        rate = max([self.pin_friction_rate(a, self.top_speed())
+                    for a in self.config.absorbers] + [1e-300])
         if method == 'rk4':
-            return float(np.min(2.78 / wn))
-        return float(np.min(2.0 / wn))
+            return float(min(np.min(2.78 / wn), 2.78 / rate))
+        return float(min(np.min(2.0 / wn), 2.0 / rate))
 
     def top_speed(self):
         """Highest reference speed of the current profile [rad/s] (its wander included)."""
@@ -302,7 +306,18 @@ class Model:
             w2.append(k * (1.0 / m0[c.i] + 1.0 / m0[c.j]))
         for a in self.config.absorbers:
             w2.append((a.tuning_order * omega) ** 2)
+            w2.append(self.pin_friction_rate(a, omega) ** 2)
         return math.sqrt(max(w2)) / (2.0 * math.pi)
+
+    @staticmethod
+    def pin_friction_rate(a, omega):
+        """Rate [1/s] of the pin friction's regularisation at swing speed 0 and carrier speed
+        ``omega``: its slope pin_friction m (R + l) Omega^2 / pin_slip_speed over the swing's
+        inertia m l^2 + s I (a real eigenvalue the explicit schemes must resolve)."""
+        if a.pin_friction <= 0.0:
+            return 0.0
+        m22 = a.m * a.l ** 2 + (a.I if a.body_turns else 0.0)
+        return a.pin_friction * a.m * (a.R + a.l) * omega ** 2 / (a.pin_slip_speed * m22)
 
     def tracked_frequency(self, omega=None):
         """Highest frequency [Hz] that must come out right: the excitation's highest order

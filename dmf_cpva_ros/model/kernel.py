@@ -15,6 +15,7 @@ M12 = m (l^2 + R l cos phi) + s I, M22 = m l^2 + s I::
 
     M11 a'' + M12 phi'' = T_c + m R l sin phi (2 a' phi' + phi'^2)
     M12 a'' + M22 phi'' = -m R l a'^2 sin phi - (Ca + Ca_speed |a'|) phi'
+                          - mu_p m (R + l) a'^2 tanh(phi' / v_p)   (pin friction)
 
 solved in closed form by eliminating phi'' (any number of absorbers per carrier).  DMF coupling
 between primary i and secondary j, x = q_i - q_j::
@@ -221,6 +222,9 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
         M22 = m * l * l + s * I
         G1 = mrl * sp * (2.0 * wc * phid + phid * phid)
         G2 = -mrl * wc * wc * sp - ca * phid
+        if a_p[k, 7] != 0.0:
+            # sliding friction at the pin, pressed by the centrifugal force m (R + l) Omega^2
+            G2 -= a_p[k, 7] * wc * wc * math.tanh(phid * a_p[k, 8])
         wk[n + c] += M11 - M12 * M12 / M22
         wk[c] += G1 - M12 * G2 / M22
         wk[o12 + 3 * k] = M12
