@@ -232,6 +232,7 @@ def _cmd_track(args):
     output_file(args.out)
     if not args.lenient:
         _refuse_holes(t, args.input)
+        _refuse_bad_speeds(t, omega, args.input)
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
                 strict=not args.lenient)
     write_track_csv(args.out, res, orders)
@@ -291,6 +292,18 @@ def _refuse_holes(t, source):
         raise DmfCpvaError(f'{source}: a hole of {dt[k]:.4g} s in the time stamps after '
                            f't = {t[k]:.6f} s (sample {k + 1}; {len(holes)} hole(s) in all); '
                            f'--lenient tracks through holes, flagging the estimates around them')
+
+
+def _refuse_bad_speeds(t, omega, source):
+    """The strict tracker refuses a non-finite speed (a blank or NaN cell of a CSV, a NaN in
+    a bag): named here with the flag that tracks through it."""
+    import numpy as np
+    bad = ~np.isfinite(np.asarray(omega, dtype=float))
+    if bad.any() and len(t) == len(bad):
+        k = int(np.nonzero(bad)[0][0])
+        raise DmfCpvaError(f'{source}: non-finite speed at sample {k} (t = {t[k]:.6f} s; '
+                           f'{int(bad.sum())} blank or non-finite in all); --lenient tracks '
+                           f'through it, flagging the estimates around it')
 
 
 def _cmd_bag(args):

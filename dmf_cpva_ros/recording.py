@@ -72,7 +72,8 @@ def load(args):
         teeth = (args.teeth, teeth[1])            # track's own --teeth for the CSV edges
     out = load_pair(args.input, args.primary, args.gearbox, teeth=teeth, level=args.level,
                     hysteresis=args.hysteresis, speed_channel=args.speed_channel,
-                    lenient=getattr(args, 'lenient', False))
+                    lenient=getattr(args, 'lenient', False),
+                    command=getattr(args, 'command', None) or 'track')
     if args.level is not None or args.hysteresis is not None:
         kinds = [(out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')]
         if 'voltage' not in kinds:
@@ -241,6 +242,10 @@ def add_import_parser(sub):
     s.add_argument('input', help='MDF (.mf4/.mdf/.dat), UFF (.uff/.unv) or CSV file')
     s.add_argument('--out', required=True, help='bag directory to create')
     s.add_argument('--force', action='store_true', help='overwrite --out if it exists')
+    s.add_argument('--lenient', action='store_true',
+                   help='bridge bad samples (NaN, blanks, MDF invalidation bits) and holes of a '
+                        "speed channel, flagging them in the bag's flags rows (default: refuse "
+                        'them, naming the sample)')
     add_input_args(s)
     s.set_defaults(func=cmd_import)
     return s
@@ -274,6 +279,12 @@ def cmd_import(args):
     n = write_bag(args.out, t, omega, flags, edges=edges, custom_data=custom)
     print(f'{describe(meta)}: {len(t)} samples at 2 kHz ({t[-1] - t[0]:.3f} s) -> {n} '
           f'/dmf/speeds batches; wrote {args.out}')
+    for role, f in zip(('primary', 'gearbox'), flags):
+        info = meta.get(role) or {}
+        if info.get('bridged') and f is not None:
+            print(f'note: channel {info["name"]!r}: {info["bridged"]} stretch(es) of bad '
+                  f'samples or dropped ones bridged (--lenient); {int(np.sum(f != 0))} '
+                  f'samples flagged in the bag (bit 2 bad input, bit 1 no signal)')
     for role, w in zip(('primary', 'gearbox'), omega):
         info = meta.get(role) or {}
         if info.get('max_hz') and w is not None:

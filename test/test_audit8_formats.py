@@ -182,6 +182,84 @@ def test_mdf_invalidation_bits(tmp_path, capsys):
     assert not np.any(flags[dist > window])
 
 
+def _bad_recording(form, tmp_path):
+    """A 2 kHz speed recording with bad samples at 1.0 s and 2.0 s, as each format holds
+    them: MDF 4 invalidation bits, blank CSV cells, NaN in a UFF 58b record, or (csv-hole)
+    samples missing from the time stamps.  -> (path, channel, what strict refuses, bit)."""
+    fs = 2000.0
+    t = np.arange(0.0, DURATION, 1.0 / fs)
+    n = rpm_of(t)
+    bad = np.zeros(len(t), dtype=bool)
+    bad[2000] = True
+    bad[4000:4004] = True
+    if form == 'mdf-invalidation-bits':
+        from asammdf import MDF, Signal
+        n[bad] = 0.0
+        m = MDF(version='4.10')
+        m.append([Signal(n, t, name='EngSpd', unit='rpm', invalidation_bits=bad)])
+        return (save(m, str(tmp_path / 'invalid.mf4')), 'EngSpd',
+                'sample 2000 (t = 1.000000 s) is marked invalid', 4)
+    if form == 'uff-nan':
+        n[bad] = np.nan
+        path = tmp_path / 'nan.uff'
+        path.write_bytes(uff58(t, n, binary='<'))
+        return str(path), 'EngSpd', 'non-finite value at sample 2000 (t = 1.000000 s)', 4
+    w = n * math.pi / 30.0
+    lines = ['t_s,omega_rad_s']
+    for k in range(len(t)):
+        if bad[k] and form == 'csv-hole':
+            continue                                # dropped: a hole in the time stamps
+        lines.append(f'{t[k]:.6f},' + ('' if bad[k] else f'{w[k]:.9f}'))
+    path = tmp_path / f'{form}.csv'
+    path.write_text('\n'.join(lines) + '\n')
+    if form == 'csv-hole':
+        return str(path), None, 'expected uniform sampling', 2
+    return str(path), None, 'non-finite value at sample 2000 (t = 1.000000 s)', 4
+
+
+@pytest.mark.parametrize('form', ['mdf-invalidation-bits', 'csv-blank', 'uff-nan',
+                                  'csv-hole'])
+def test_import_lenient_bridges_bad_samples_as_track_does(form, tmp_path, capsys):
+    """import had no --lenient: a recording with invalid samples, blank cells, NaN or
+    dropped samples was refused with "track --lenient bridges it", a flag import did not
+    have (and a blank CSV cell was "a value is not a number").  Now import refuses naming
+    its own --lenient, and import --lenient writes the bag with the bad stretches bridged
+    and flagged in the flags rows (bit 2 bad input, bit 1 no signal), as track flags them;
+    tracking the bag flags the estimates around them and keeps the exact amplitude
+    elsewhere."""
+    from dmf_cpva_ros.bag.reader import read_speed_topic
+    path, channel, refusal, bit = _bad_recording(form, tmp_path)
+    pick = ['--primary', channel] if channel else []
+    bag = str(tmp_path / 'bag')
+    line = one_line_error(['import', path, '--out', bag] + pick, capsys,
+                          [refusal, 'import --lenient bridges it, flagging the samples'])
+    assert 'track --lenient' not in line and not os.path.exists(bag)
+    code, text, err = run(['import', path, '--out', bag, '--lenient'] + pick, capsys)
+    assert code == 0, err
+    assert 'bridged (--lenient)' in text, text
+    t, w, flags = read_speed_topic(bag, '/dmf/speeds')
+    assert np.all(np.isfinite(w)) and len(t) == 6000
+    flagged = flags != 0
+    assert np.all(np.isin(flags, (0, bit)))
+    near = (np.abs(t - 1.0) < 0.01) | (np.abs(t - 2.0) < 0.01)
+    assert flagged[(np.abs(t - 1.0) < 5e-4) | (np.abs(t - 2.0015) < 5e-4)].all()
+    assert not flagged[~near].any()
+    np.testing.assert_allclose(w[~near], rpm_of(t)[~near] * math.pi / 30.0, rtol=1e-7)
+    # track's own refusal names track's flag; the bag it imported is tracked as is
+    one_line_error(['track', path, '--out', str(tmp_path / 'x.csv')] + pick, capsys,
+                   'track --lenient' if channel else '--lenient tracks through')
+    out = str(tmp_path / 'o.csv')
+    code, _, err = run(['track', bag, '--out', out], capsys)
+    assert code == 0, err
+    res = read_csv(out)
+    window = 2 * 60.0 / 1500.0                  # 2 revolutions: 80 ms, centred
+    dist = np.minimum(np.abs(res['t_s'] - 1.0), np.abs(res['t_s'] - 2.0))
+    assert np.all(res['flags'][dist < 0.3 * window] != 0)
+    inner = (res['t_s'] > 0.3) & (res['t_s'] < DURATION - 0.3) & (dist > window)
+    assert not np.any(res['flags'][inner])
+    np.testing.assert_allclose(res['o2_J8_rad_s2'][inner], AMP, rtol=2e-3)
+
+
 def test_a_clock_that_does_not_start_at_zero_keeps_its_resolution(tmp_path, capsys):
     """A logger's clock at 1e5 s (a day since power-up): the CSV wrote t_s to 9 significant
     digits, 100000.042, a millisecond, while the estimates are 0.5 ms apart on the 2 kHz

@@ -139,7 +139,7 @@ class Recording:
         getattr(self, f'_open_{self.format}')()
         self.names = list(self._entries)
 
-    def channel(self, name, role='channel', lenient=False):
+    def channel(self, name, role='channel', lenient=False, command='track'):
         if name is None:
             if len(self.names) == 1:
                 name = self.names[0]
@@ -157,7 +157,7 @@ class Recording:
                               f'{", ".join(self.names) or "none"}')
         ch = self._entries[name]()
         ch.source = self.path
-        return _checked(ch, self.path, lenient=lenient)
+        return _checked(ch, self.path, lenient=lenient, command=command)
 
     # -- MDF -------------------------------------------------------------------------------
     def _open_mdf(self):
@@ -339,14 +339,22 @@ def _make_channel(name, unit, samples, t, path):
     return Channel(name, kind[0], unit, values, np.asarray(t, dtype=float))
 
 
-LENIENT_HINT = '; track --lenient bridges it, flagging the estimates around it'
+def lenient_hint(command='track'):
+    """What a refusal of a bad sample or a hole adds: the flag of the command that was run
+    (``track`` flags the estimates, ``import`` the samples it writes into the bag)."""
+    what = 'estimates' if command == 'track' else 'samples'
+    return f'; {command} --lenient bridges it, flagging the {what} around it'
 
 
-def _checked(ch, path, lenient=False):
+LENIENT_HINT = lenient_hint('track')
+
+
+def _checked(ch, path, lenient=False, command='track'):
     """Time base checks: finite, strictly increasing, uniform enough to be a sampled signal.
-    ``lenient`` (track --lenient) lets a speed channel through with non-finite values and
-    holes in its time stamps (dropped samples), marked in ``info['bad']`` / ``info['holes']``
-    for :func:`channel_speed` to flag."""
+    ``lenient`` (track / import --lenient) lets a speed channel through with non-finite values
+    and holes in its time stamps (dropped samples), marked in ``info['bad']`` /
+    ``info['holes']`` for :func:`channel_speed` to flag; ``command`` is the one named in the
+    refusal's hint."""
     if ch.kind == 'edges':
         e = ch.values
         if e.size < 8:
@@ -378,7 +386,7 @@ def _checked(ch, path, lenient=False):
         hole = ch.kind == 'speed' and np.min(d) >= 0.5 * med
         raise SignalError(f'{path}: channel {ch.name!r} has no usable time base (sample '
                           f'intervals {np.min(d):.3g} .. {np.max(d):.3g} s; expected uniform '
-                          f'sampling)' + (LENIENT_HINT if hole else ''))
+                          f'sampling)' + (lenient_hint(command) if hole else ''))
     ch.info.setdefault('fs_hz', 1.0 / med)
     bad = ~np.isfinite(ch.values)
     if speed_ok and bad.any() and (~bad).sum() >= 8:
@@ -391,7 +399,7 @@ def _checked(ch, path, lenient=False):
                 if invalid is not None and invalid[k] else
                 f'non-finite value at sample {k} (t = {t[k]:.6f} s)')
         raise SignalError(f'{path}: channel {ch.name!r}: {what}'
-                          + (LENIENT_HINT if ch.kind == 'speed' else ''))
+                          + (lenient_hint(command) if ch.kind == 'speed' else ''))
     return ch
 
 
@@ -537,11 +545,13 @@ def speed_pair(primary, gearbox=None):
 
 
 def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
-              hysteresis=None, speed_channel=None, lenient=False):
-    """The whole input side of ``track`` / ``import``: a recording, one or two channels ->
-    (t, (omega_p, omega_g|None), (flags_p, flags_g|None), meta dict, edges (p, g))."""
+              hysteresis=None, speed_channel=None, lenient=False, command='track'):
+    """The whole input side of ``track`` / ``import`` (``command``, named in a refusal's
+    --lenient hint): a recording, one or two channels -> (t, (omega_p, omega_g|None),
+    (flags_p, flags_g|None), meta dict, edges (p, g))."""
     rec = Recording(path)
-    hint = rec.channel(speed_channel, 'speed-channel') if speed_channel else None
+    # the teeth are counted by the speed channel's mean: read strictly, whatever --lenient
+    hint = rec.channel(speed_channel, 'speed-channel', command=None) if speed_channel else None
     meta = {'source': os.path.abspath(path), 'format': rec.format,
             'start_time': rec.start_time}
     out, edges = [], []
@@ -549,7 +559,7 @@ def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
         if role == 'gearbox' and name is None:
             edges.append(None)
             continue
-        ch = rec.channel(name, role, lenient=lenient)
+        ch = rec.channel(name, role, lenient=lenient, command=command)
         t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint))
         meta[role] = info
         out.append((t, w, f))

@@ -4,11 +4,22 @@
 - speed CSV: header ``t_s,omega_rad_s`` (optionally a third column ``flags``), uniform samples.
 """
 import csv
+import math
 import os
 
 import numpy as np
 
 from ..errors import SignalError
+
+
+def _is_number(text, blank_ok=False):
+    if blank_ok and not text.strip():
+        return True
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def read_signal_csv(path):
@@ -37,12 +48,24 @@ def read_signal_csv(path):
         raise SignalError(f'{path}: no data rows after the header')
     if sum(1 for r in rows if r) < 2:
         raise SignalError(f'{path}: a single data row; a signal needs many samples')
-    try:
-        data = np.array([[float(x) for x in r] for r in rows if r], dtype=float)
-    except ValueError as err:
-        raise SignalError(f'{path}: a value is not a number ({err})') from None
-    if data.ndim != 2 or data.shape[1] != len(header):
-        raise SignalError(f'{path}: every row needs {len(header)} columns')
+    # a blank speed cell is a missing sample (a logger's dropout, a spreadsheet's empty
+    # cell): NaN, refused or bridged (--lenient) where the speeds are checked
+    blank_ok = [h == 'omega_rad_s' for h in header]
+    values = []
+    for k, r in enumerate(rows):
+        if not r:
+            continue
+        if len(r) != len(header):
+            raise SignalError(f'{path}: row {k + 2}: {len(r)} columns; every row needs '
+                              f'{len(header)} ({",".join(header)})')
+        try:
+            values.append([math.nan if ok and not x.strip() else float(x)
+                           for x, ok in zip(r, blank_ok)])
+        except ValueError:
+            col = next(j for j, x in enumerate(r) if not _is_number(x, blank_ok[j]))
+            raise SignalError(f'{path}: row {k + 2}: a value is not a number ({header[col]} '
+                              f'{r[col]!r})') from None
+    data = np.array(values, dtype=float)
     if not np.all(np.isfinite(data[:, 0])):
         k = int(np.nonzero(~np.isfinite(data[:, 0]))[0][0])
         raise SignalError(f'{path}: row {k + 2}: t_s is not finite')
