@@ -611,6 +611,99 @@ def test_repair_of_a_split_bag_keeps_each_files_channels_apart(tmp_path):
     assert got == {t: [f'{t}{i}{k}' for i in range(2) for k in range(4)] for t in ('/a', '/b')}
 
 
+def _salvaged(path):
+    """(topic, log time, publish time, data) of a repaired bag's file, in the file's order."""
+    from mcap.reader import make_reader
+    f = os.path.join(path, os.path.basename(path) + '_0.mcap')
+    with open(f, 'rb') as fh:
+        return [(c.topic, m.log_time, m.publish_time, bytes(m.data))
+                for _, c, m in make_reader(fh).iter_messages(log_time_order=False)]
+
+
+def test_repair_streams_in_log_time_order_across_overlapping_chunks_and_files(tmp_path):
+    """The streaming repair (bag/repair.py, two passes) keeps what the one that held every
+    message in memory wrote: the log-time order, ties in reading order (the files in their
+    order), each file's own channel numbering.  Here a split bag whose first part has small
+    chunks overlapping in time and messages out of order, whose second part is unchunked
+    (rosbag2's fastwrite) with its channels numbered the other way, both spanning the same
+    time with equal log times between them and a truncated tail."""
+    from mcap.writer import Writer
+    rng = np.random.default_rng(7)
+    d = tmp_path / 'split'
+    d.mkdir()
+    text = b'string data\n'
+    written = []                          # (file, topic, log time, data) in reading order
+    for i, (order, chunked) in enumerate(((('/a', '/b'), True), (('/b', '/a'), False))):
+        f = d / f'split_{i}.mcap'
+        with open(f, 'wb') as fh:
+            w = Writer(fh, chunk_size=2048, use_chunking=chunked)
+            w.start(profile='ros2', library='test')
+            sid = w.register_schema('std_msgs/msg/String', 'ros2msg', text)
+            ch = {t: w.register_channel(t, 'cdr', sid, {}) for t in order}
+            for k in range(600):
+                topic = ('/a', '/b')[int(rng.integers(2))]
+                ns = T0 + int(rng.integers(0, 200)) * 10 ** 6     # many equal log times
+                data = f'{i}:{k}:{topic}'.encode().ljust(int(rng.integers(8, 200)), b'.')
+                w.add_message(ch[topic], log_time=ns, publish_time=ns + k, data=data)
+                written.append((i, topic, ns, ns + k, data))
+            w.finish()
+        if i == 1:
+            with open(f, 'r+b') as fh:     # the unchunked part cut inside a message
+                fh.truncate(os.path.getsize(f) - 6000)
+    from dmf_cpva_ros.bag.repair import salvage
+    rep = salvage(str(d), str(tmp_path / 'fixed'))
+    assert rep.truncated and rep.chunks > 20
+    got = _salvaged(str(tmp_path / 'fixed'))
+    kept = [m for m in written if m[0] == 0] + [m for m in written if m[0] == 1][:len(got) - 600]
+    assert 500 < len(got) - 600 < 600
+    expect = sorted(kept, key=lambda m: m[2])            # stable: ties in reading order
+    assert got == [m[1:] for m in expect]
+    assert all(m[4].startswith(f'{m[0]}:'.encode()) and m[4].split(b':')[2].startswith(
+        m[1].encode()) for m in expect)             # each under its own file's channel
+
+
+def test_repair_memory_is_bounded_by_a_chunk_not_by_the_bag(tmp_path):
+    """bag repair held every salvaged message in memory until it wrote them (a 250 MB
+    recording: +243 MiB).  Now it streams: the growth of the peak RSS during the repair
+    (getrusage in a child) stays far below the data salvaged (measured: old +41 MiB, new +4
+    MiB for these 35 MiB)."""
+    from dmf_cpva_ros.bag.cdr import encode_f64_array
+    rng = np.random.default_rng(3)
+    src = str(tmp_path / 'big')
+    with BagWriter(src) as bag:
+        bag.add_topic('/dmf/speeds', F64)
+        for k in range(10000):              # 40 MB of incompressible samples
+            bag.write('/dmf/speeds', encode_f64_array(rng.standard_normal(500),
+                                                      (('rows', 5, 500),)), T0 + k * 10 ** 6)
+    os.remove(os.path.join(src, 'metadata.yaml'))
+    f = os.path.join(src, 'big_0.mcap')
+    with open(f, 'r+b') as fh:
+        fh.truncate(int(os.path.getsize(f) * 0.95))
+    data = 0.95 * 10000 * 4000 / 2 ** 20          # MiB of message data salvaged, about
+    # in a process forked by the child: the maxrss of a process started by exec carries the
+    # peak of the process it replaced (here the test runner, forked), a fork's starts afresh
+    child = (
+        'import os, resource, sys\n'
+        'from dmf_cpva_ros.bag.repair import salvage\n'
+        'pid = os.fork()\n'
+        'if pid == 0:\n'
+        '    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n'
+        '    rep = salvage(sys.argv[1], sys.argv[2])\n'
+        '    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n'
+        '    print(rep.messages, (peak - base) / 1024, flush=True)\n'
+        '    os._exit(0)\n'
+        'sys.exit(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))\n')
+    res = subprocess.run([sys.executable, '-c', child, src, str(tmp_path / 'fixed')],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    n, grown = res.stdout.split()
+    assert 9000 < int(n) < 9600
+    assert float(grown) < 0.2 * data, (grown, data)
+    with BagReader(str(tmp_path / 'fixed')) as bag:
+        stamps = [ns for _, _, _, ns, _ in bag.messages()]
+    assert stamps == [T0 + k * 10 ** 6 for k in range(int(n))]
+
+
 def test_repair_of_a_sqlite3_bag_says_what_it_takes(tmp_path):
     raws, _ = source(3)
     path = write_rosbags(str(tmp_path / 'db'), raws, storage='sqlite3')

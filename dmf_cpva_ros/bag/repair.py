@@ -4,7 +4,15 @@ Walks the MCAP file record by record without trusting its summary or metadata.ya
 missing after a SIGKILL or a full disk): schemas and channels are collected, each chunk is
 decompressed and CRC-checked, a damaged chunk is skipped (its messages counted as lost), and
 the walk stops at the first unreadable record (a truncated tail).  The salvaged messages are
-written with :class:`BagWriter`, which also writes metadata.yaml.  The schema records are the
+written with :class:`BagWriter`, which also writes metadata.yaml.
+
+Two passes, bounded memory: the first walk keeps the records that describe the bag (schemas,
+channels, metadata) and, per intact chunk (or run of unchunked messages), only where it is,
+its first log time and its messages' place in the reading order; the second reads the units
+again in order of their first log time and writes each message as soon as no unit still to
+be read can hold an earlier one.  The output is the log-time order of the messages, ties in
+reading order (files in their order, as the one-pass version that held every message in
+memory sorted them), held in memory only where units overlap in time.  The schema records are the
 file's own (never rebuilt from the definitions installed here, so types that are not installed
 are salvaged too); a schema whose record was lost is taken from the copy the project's writer
 keeps outside the chunks, else written empty (rosbag2's convention for an unknown definition).
@@ -15,6 +23,7 @@ end: a failure leaves no partial output behind.
 """
 from dataclasses import dataclass, field
 import glob
+import heapq
 import json
 import os
 import shutil
@@ -98,6 +107,131 @@ def _custom_data_file(path):
     return _as_custom(info.get('custom_data') if isinstance(info, dict) else None)
 
 
+UNIT_MESSAGES = 4096      # unchunked messages re-read as one unit (a chunk is one unit) ...
+UNIT_BYTES = 4 << 20      # ... or as many as hold this much data
+
+
+@dataclass
+class _Unit:
+    """A stretch of one file to read again: a chunk (``chunk``) or ``messages`` records from
+    ``offset`` (a run of unchunked messages); ``first`` the smallest log time in it, ``seq`` the
+    reading-order number of its first message (the next ones follow on)."""
+
+    first: int
+    seq: int
+    fi: int
+    offset: int
+    chunk: bool
+    messages: int = 0
+    size: int = 0
+
+
+def _walk(files, report, take):
+    """Pass 1: every record of every file to ``take(fi, record)`` (those inside intact chunks
+    too), each message counted; returns the units that hold messages, in reading order."""
+    units, seq = [], 0
+    for fi, f in enumerate(files):
+        try:
+            fh = open(f, 'rb')
+        except OSError as err:
+            raise BagError(f'{f}: cannot read: {err.strerror}') from None
+        with fh:
+            reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30)
+            loose = None                          # the run of unchunked messages being read
+            start = fh.tell()                     # where the next record begins
+            try:
+                for rec in reader.records:
+                    if isinstance(rec, Chunk):
+                        loose = None
+                        report.chunks += 1
+                        try:
+                            inner = breakup_chunk(rec, validate_crc=True)
+                        except Exception as err:  # noqa: BLE001 - any damage inside a chunk
+                            inner = None
+                            report.bad_chunks += 1
+                            report.stop_reason = f'damaged chunk skipped ({err})'
+                        times = []
+                        for r in inner or ():
+                            take(fi, r)
+                            if isinstance(r, Message):
+                                times.append(r.log_time)
+                        if times:
+                            units.append(_Unit(min(times), seq, fi, start, True,
+                                               messages=len(times)))
+                            seq += len(times)
+                    elif isinstance(rec, Message):
+                        take(fi, rec)
+                        if loose is None or loose.messages >= UNIT_MESSAGES or \
+                                loose.size >= UNIT_BYTES:
+                            loose = _Unit(rec.log_time, seq, fi, start, False)
+                            units.append(loose)
+                        loose.first = min(loose.first, rec.log_time)
+                        loose.messages += 1
+                        loose.size += len(rec.data)
+                        seq += 1
+                    else:
+                        loose = None
+                        take(fi, rec)
+                    start = fh.tell()
+            except Exception as err:  # noqa: BLE001 - a truncated or garbled tail ends the walk
+                report.truncated = True
+                report.stop_reason = f'{type(err).__name__}: {err}' if str(err) else \
+                    type(err).__name__
+    return units
+
+
+def _unit_messages(fh, unit):
+    """Pass 2: the messages of one unit, in their order, read again from ``fh``."""
+    fh.seek(unit.offset)
+    records = StreamReader(fh, skip_magic=True, emit_chunks=unit.chunk,
+                           record_size_limit=1 << 30).records
+    if unit.chunk:
+        chunk = next(records)
+        if not isinstance(chunk, Chunk):
+            raise ValueError(f'a {type(chunk).__name__} record where a chunk was')
+        out = [r for r in breakup_chunk(chunk, validate_crc=True) if isinstance(r, Message)]
+    else:
+        out = [next(records) for _ in range(unit.messages)]
+        if not all(isinstance(r, Message) for r in out):
+            raise ValueError('other records where messages were')
+    if len(out) != unit.messages:
+        raise ValueError(f'{len(out)} messages where the first reading found {unit.messages}')
+    return out
+
+
+def _in_order(files, units, wanted):
+    """(file index, message) in log-time order, ties in reading order: units are read in
+    order of (first log time, first message); a message is let out once no unit still to be
+    read can hold a smaller (log time, reading order) - every message of a unit is at least
+    its (first, seq) - so only messages of units that overlap in time wait in the heap."""
+    heap = []
+    handles = {}
+    try:
+        for unit in sorted(units, key=lambda u: (u.first, u.seq)):
+            bound = (unit.first, unit.seq)
+            while heap and heap[0][:2] < bound:
+                _, _, fi, m = heapq.heappop(heap)
+                yield fi, m
+            fh = handles.get(unit.fi)
+            if fh is None:
+                fh = handles[unit.fi] = open(files[unit.fi], 'rb')
+            try:
+                got = _unit_messages(fh, unit)
+            except Exception as err:  # noqa: BLE001 - any difference from the first reading
+                raise BagError(f'{files[unit.fi]}: changed while being repaired (a chunk read '
+                               f'at first reads differently now: {err}); repair it again')\
+                    from None
+            for k, m in enumerate(got):
+                if (unit.fi, m.channel_id) in wanted:
+                    heapq.heappush(heap, (m.log_time, unit.seq + k, unit.fi, m))
+        while heap:
+            _, _, fi, m = heapq.heappop(heap)
+            yield fi, m
+    finally:
+        for fh in handles.values():
+            fh.close()
+
+
 def salvage(path, out=None, overwrite=False):
     """Rebuild ``path`` (bag directory or .mcap file) into ``out`` (default ``path`` +
     '_repaired'); return a :class:`RepairReport`."""
@@ -108,11 +242,10 @@ def salvage(path, out=None, overwrite=False):
     report = RepairReport(source=path, output=out)
     # Record ids are per file (split parts number their channels each on their own): every
     # id is kept with the index of its file.
-    schemas, channels, messages, copies = {}, {}, [], {}
+    schemas, channels, copies = {}, {}, {}
     custom = [_custom_data_file(path)]         # the writer's last word, else the file's own
-    fi = 0
 
-    def take(rec):
+    def take(fi, rec):
         if isinstance(rec, Metadata) and rec.name == 'rosbag2' and custom[0] is None:
             found = _custom_data_text(rec.metadata.get('serialized_metadata'))
             if found is not None:
@@ -128,34 +261,8 @@ def salvage(path, out=None, overwrite=False):
             schemas[fi, rec.id] = rec
         elif isinstance(rec, Channel):
             channels[fi, rec.id] = rec
-        elif isinstance(rec, Message):
-            messages.append((fi, rec))
 
-    for fi, f in enumerate(files):
-        try:
-            fh = open(f, 'rb')
-        except OSError as err:
-            raise BagError(f'{f}: cannot read: {err.strerror}') from None
-        with fh:
-            reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30)
-            try:
-                for rec in reader.records:
-                    if isinstance(rec, Chunk):
-                        report.chunks += 1
-                        try:
-                            inner = breakup_chunk(rec, validate_crc=True)
-                        except Exception as err:  # noqa: BLE001 - any damage inside a chunk
-                            inner = None
-                            report.bad_chunks += 1
-                            report.stop_reason = f'damaged chunk skipped ({err})'
-                        for r in inner or ():
-                            take(r)
-                    else:
-                        take(rec)
-            except Exception as err:  # noqa: BLE001 - a truncated or garbled tail ends the walk
-                report.truncated = True
-                report.stop_reason = f'{type(err).__name__}: {err}' if str(err) else \
-                    type(err).__name__
+    units = _walk(files, report, take)
     topics = {}                          # channel id -> (topic, type, qos, hash, schema)
     for cid, info in copies.items():
         sch = (info['schema_encoding'], info['schema'].encode('utf-8')) \
@@ -188,7 +295,6 @@ def salvage(path, out=None, overwrite=False):
         raise BagError(f'{path}: no intact channel record; nothing to salvage')
     if os.path.exists(out) and not overwrite:
         raise BagError(f'{out} exists already, not overwriting (--force replaces it)')
-    messages.sort(key=lambda m: m[1].log_time)
     parent = os.path.dirname(out)
     try:
         os.makedirs(parent, exist_ok=True)
@@ -203,9 +309,7 @@ def salvage(path, out=None, overwrite=False):
             for _, (topic, type_name, qos, thash, sch) in sorted(topics.items()):
                 bag.add_topic(topic, type_name, qos_profiles=qos, type_description_hash=thash,
                               schema=sch)
-            for f_index, m in messages:
-                if (f_index, m.channel_id) not in topics:
-                    continue
+            for f_index, m in _in_order(files, units, topics):
                 topic = topics[f_index, m.channel_id][0]
                 bag.write(topic, m.data, m.log_time, m.publish_time)
                 report.per_topic[topic] = report.per_topic.get(topic, 0) + 1
