@@ -4,9 +4,59 @@ Pure numerics live in ``model``, ``measure``, ``tracking`` and ``bag`` and never
 the ROS 2 nodes in ``nodes`` are thin wrappers around them.  SI units inside; rpm only at the
 edges (CLI flags, YAML keys ending in ``_rpm``, printed tables).
 """
-__version__ = '0.1.0'
-
 import os as _os
+import signal as _signal
+import sys as _sys
+
+# The package's programs: the console scripts of setup.py (also what `ros2 run` starts) and
+# their `python -m` modules.
+_NODES = ('powertrain_sim', 'order_tracker', 'bag_recorder', 'bag_player', 'order_dashboard')
+
+
+def _program():
+    """'cli' or 'node' when this process is one of the package's programs, else None (the
+    package imported by another program: its signals are left alone)."""
+    argv = getattr(_sys, 'orig_argv', None) or []
+    own = getattr(_sys, 'argv', None) or ['']
+    if own[:1] == ['-m']:                 # python [OPTIONS] -m MODULE: not set yet
+        module = next((b if a == '-m' else a[2:] for a, b in zip(argv[1:], argv[2:] + [''])
+                       if a == '-m' or (a.startswith('-m') and len(a) > 2)), '')
+        if module == 'dmf_cpva_ros.cli':
+            return 'cli'
+        if module in {f'dmf_cpva_ros.nodes.{n}' for n in _NODES}:
+            return 'node'
+        return None
+    name = _os.path.basename(own[0])
+    return 'cli' if name == 'dmf-cpva' else 'node' if name in _NODES else None
+
+
+def _early_signal(signum, frame):
+    """SIGINT / SIGTERM while the program starts (its imports, before the command or node
+    installs its own handlers): nothing has been done yet.  dmf-cpva ends with 130 / 143 and
+    its interrupted line, a node with status 0 and quietly (the nodes' status at any moment)."""
+    if _EARLY[0] == 'cli-finished':           # the command is done, its outputs complete
+        _os._exit(128 + signum)
+    if _EARLY[0] == 'cli':
+        name = 'SIGINT' if signum == _signal.SIGINT else 'SIGTERM'
+        _os.write(2, f'dmf-cpva: interrupted ({name}); no output was complete yet: none '
+                     f'written (outputs of earlier runs left as they were)\n'.encode())
+        _os._exit(128 + signum)
+    _os._exit(0)
+
+
+# First of all: a signal during the imports would otherwise end in a KeyboardInterrupt
+# traceback (SIGINT) or kill the process without a word (SIGTERM).  A SIGINT ignored on entry
+# (a background job of a shell without job control) stays ignored.
+_EARLY = [_program()]
+if _EARLY[0] is not None:
+    for _sig in (_signal.SIGINT, _signal.SIGTERM):
+        try:
+            if _signal.getsignal(_sig) is not _signal.SIG_IGN:
+                _signal.signal(_sig, _early_signal)
+        except ValueError:                      # not the main thread
+            pass
+
+__version__ = '0.1.0'
 
 # numba's compiled kernels go to the user's cache, never into the source tree or the install
 # (a read-only share/ or a clean clone stays clean).  An explicit NUMBA_CACHE_DIR wins.

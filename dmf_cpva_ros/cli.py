@@ -566,6 +566,21 @@ def interrupted_line(signum):
             f'(outputs of earlier runs left as they were)')
 
 
+def _end_interrupted(signum, argv):
+    """The end of an interrupted command: its line, and for the command itself (not a caller
+    in Python) an immediate exit with 128 + signum; its cleanup is done (children ended,
+    partial files removed), and an interrupted process pool's threads would hold the
+    interpreter's exit."""
+    print(interrupted_line(signum), file=sys.stderr, flush=True)
+    if argv is None:
+        try:
+            sys.stdout.flush()
+        except OSError:
+            pass
+        os._exit(128 + signum)
+    return 128 + signum
+
+
 def main(argv=None):
     import signal
 
@@ -581,31 +596,32 @@ def main(argv=None):
         args = parser.parse_args(argv)
         args.func(args)
         sys.stdout.flush()                   # a closed pipe shows here, not at exit
-    except DmfCpvaError as err:
-        print(f'dmf-cpva: error: {err}', file=sys.stderr)
-        return 2
     except KeyboardInterrupt as stop:        # SIGINT 130, SIGTERM 143
         signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
-        print(interrupted_line(signum), file=sys.stderr, flush=True)
-        if argv is None:                     # the command itself (not a caller in Python):
-            try:                             # its cleanup is done (children ended, partial
-                sys.stdout.flush()           # files removed); an interrupted process pool's
-            except OSError:                  # threads would hold the interpreter's exit
-                pass
-            os._exit(128 + signum)
-        return 128 + signum
-    except BrokenPipeError:                  # `dmf-cpva modal ... | head`
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    except OSError as err:                   # a file the checks above could not foresee
-        where = f'{err.filename}: ' if err.filename else ''
-        print(f'dmf-cpva: error: {where}{err.strerror or err}', file=sys.stderr)
-        return 2
-    except MemoryError:
-        print('dmf-cpva: error: out of memory (a shorter --duration or fewer cases?)',
-              file=sys.stderr)
-        return 2
+        return _end_interrupted(signum, argv)
+    except Exception as err:
+        from .outputs import stopping
+        if stopping() is not None:           # the interrupt, made another error by the code it
+            return _end_interrupted(stopping(), argv)   # cut (numpy's C import: ImportError)
+        if isinstance(err, DmfCpvaError):
+            print(f'dmf-cpva: error: {err}', file=sys.stderr)
+            return 2
+        if isinstance(err, BrokenPipeError):  # `dmf-cpva modal ... | head`
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 0
+        if isinstance(err, OSError):          # a file the checks above could not foresee
+            where = f'{err.filename}: ' if err.filename else ''
+            print(f'dmf-cpva: error: {where}{err.strerror or err}', file=sys.stderr)
+            return 2
+        if isinstance(err, MemoryError):
+            print('dmf-cpva: error: out of memory (a shorter --duration or fewer cases?)',
+                  file=sys.stderr)
+            return 2
+        raise
     finally:
+        if argv is None:                     # what is left is the interpreter's exit: a signal
+            from . import _EARLY             # there ends it quietly (the early handler of
+            _EARLY[0] = 'cli-finished'       # dmf_cpva_ros/__init__.py, restored below)
         for sig, handler in previous.items():
             try:
                 signal.signal(sig, handler)

@@ -142,6 +142,11 @@ def kept(what):
     KEPT.append(str(what))
 
 
+def stopping():
+    """The signal the command is stopping on (SIGINT / SIGTERM), or None."""
+    return _state['stopping']
+
+
 def _on_signal(signum, frame):
     if _state['stopping'] is not None:            # a second Ctrl-C while the first is handled
         if not _state['told']:

@@ -2,7 +2,9 @@
 message, while publishing / receiving / writing.  Always exit status 0, no traceback, and the
 outputs complete: the tracker's summary printed once, the recorder's bag readable with its
 metadata.yaml, the player's summary.  One simulator streams for the whole module; the moments
-are conditions (a log line, messages counted), not delays."""
+are conditions (a log line, messages counted), not delays.  At the end: a signal while a
+program starts (dmf-cpva: 130 / 143 and one line; a node: 0), sent at delays after a
+condition (the package's import reported on stderr)."""
 import os
 import shutil
 import signal
@@ -115,3 +117,120 @@ def test_events_executor_callbacks_raise_from_spin_once_and_not_after_shutdown(r
     assert out.returncode == 0, out.stderr
     assert out.stdout.split('\n')[:3] == ['raised: from the callback', 'raised once',
                                           'shutdown'], out.stdout + out.stderr
+
+
+# -- a signal while a program starts ------------------------------------------------------------
+START_DELAYS_MS = (0, 1, 3, 10, 30, 100)
+
+
+def _started(cmd, env, sig, delay, deadline=120.0):
+    """Start ``cmd`` with Python's import-time report on stderr, wait until the package
+    dmf_cpva_ros is imported (its line appears: the earliest point its code can act; before it
+    is the interpreter's own start-up and site), then ``delay`` s more, and signal it.
+    -> (exit status, stderr without the import-time lines)."""
+    import re
+    import selectors
+    import subprocess
+    import time
+    env = dict(env, PYTHONPROFILEIMPORTTIME='1', PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stderr, selectors.EVENT_READ)
+    end = time.monotonic() + deadline
+    buf, seen = b'', False
+    try:
+        while not seen:
+            assert time.monotonic() < end and proc.poll() is None, (cmd, buf[-2000:])
+            if sel.select(timeout=0.5):
+                chunk = os.read(proc.stderr.fileno(), 65536)
+                buf += chunk
+                seen = re.search(rb'\|\s*dmf_cpva_ros\s*$', buf, re.M) is not None
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < delay:      # a delay before sending, not a wait
+            pass
+        proc.send_signal(sig)
+        while True:
+            assert time.monotonic() < end, (cmd, 'still running after the signal')
+            if sel.select(timeout=0.5):
+                chunk = os.read(proc.stderr.fileno(), 65536)
+                if not chunk:
+                    break
+                buf += chunk
+        code = proc.wait(timeout=max(1.0, end - time.monotonic()))
+    finally:
+        sel.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    text = buf.decode('utf-8', 'replace')
+    return code, [ln for ln in text.splitlines() if ln.strip() and
+                  not ln.startswith('import time:')]
+
+
+@pytest.mark.parametrize('how', ['console script', 'python -m'])
+@pytest.mark.parametrize('sig', SIGNALS, ids=['SIGINT', 'SIGTERM'])
+def test_a_signal_while_dmf_cpva_starts_ends_it_with_one_line(ros_env, tmp_path, how, sig):
+    """SIGINT / SIGTERM in the first ~50-300 ms of dmf-cpva (its imports, before main()
+    installed its handlers) ended in a KeyboardInterrupt traceback, or killed it without a
+    word (SIGTERM, status -15).  Now handlers are installed by the package's first lines:
+    130 / 143 and the one interrupted line, at every delay after the package is imported."""
+    import sys
+    from dmf_cpva_ros import pipeline
+    cmd = (pipeline.executable('dmf-cpva') if how == 'console script' else
+           [sys.executable, '-m', 'dmf_cpva_ros.cli'])
+    assert how != 'console script' or cmd[0].endswith('dmf-cpva'), cmd
+    cmd = cmd + ['simulate', config_path('driving_dmf.yaml'), '--duration', '3600',
+                 '--out', str(tmp_path / 'never.npz')]
+    name = 'SIGINT' if sig == signal.SIGINT else 'SIGTERM'
+    for delay in START_DELAYS_MS:
+        code, lines = _started(cmd, ros_env, sig, delay / 1000.0)
+        where = f'{how} {name} {delay} ms: {lines[-12:]}'
+        assert not any('Traceback' in ln or 'KeyboardInterrupt' in ln for ln in lines), where
+        assert code == 128 + sig, where
+        assert len(lines) == 1 and lines[0].startswith(f'dmf-cpva: interrupted ({name}); '), \
+            where
+    assert not os.path.exists(tmp_path / 'never.npz')
+
+
+@pytest.mark.parametrize('how', ['console script', 'python -m'])
+@pytest.mark.parametrize('sig', SIGNALS, ids=['SIGINT', 'SIGTERM'])
+def test_a_signal_while_a_node_starts_ends_it_quietly(ros_env, how, sig):
+    """The same for the nodes, whose status on a signal is 0 at any moment (README, ROS
+    launch's "finished cleanly"): `python -m dmf_cpva_ros.nodes.order_tracker` imports rclpy
+    and numpy before its main() installs handlers, where a signal gave a KeyboardInterrupt
+    traceback (SIGINT) or status -15 (SIGTERM).  Now status 0 and no traceback at every
+    delay after the package is imported, by console script and by python -m."""
+    import sys
+    from dmf_cpva_ros import pipeline
+    cmd = (pipeline.executable('order_tracker') if how == 'console script' else
+           [sys.executable, '-m', 'dmf_cpva_ros.nodes.order_tracker'])
+    for delay in START_DELAYS_MS:
+        code, lines = _started(cmd, ros_env, sig, delay / 1000.0)
+        where = f'{how} {sig!r} {delay} ms: {lines[-12:]}'
+        assert not any('Traceback' in ln or 'KeyboardInterrupt' in ln for ln in lines), where
+        assert code == 0, where
+        assert all(ln.startswith('[INFO]') for ln in lines), where
+
+
+def test_an_interrupt_that_the_code_it_cut_turned_into_another_error(monkeypatch, capsys):
+    """SIGTERM during numpy's first import (the command's lazy imports): numpy's C module
+    init turned the KeyboardInterrupt raised in it into "ImportError: ... PyCapsule_Import
+    could not import module 'datetime'", which ended dmf-cpva in a traceback (seen once in
+    48 starts of the test above).  An error raised while the command is stopping is the
+    interrupt: 143 and the interrupted line."""
+    from dmf_cpva_ros import cli, outputs
+
+    def cut(args):
+        try:
+            outputs._on_signal(signal.SIGTERM, None)       # what the handler does
+        except KeyboardInterrupt:
+            raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+
+    monkeypatch.setattr(cli, '_cmd_modal', cut)
+    assert cli.main(['modal', config_path('driving_dmf.yaml')]) == 143
+    err = capsys.readouterr().err
+    assert err.startswith('dmf-cpva: interrupted (SIGTERM); ') and len(err.splitlines()) == 1
+    monkeypatch.setattr(cli, '_cmd_modal', lambda args: (_ for _ in ()).throw(ImportError('x')))
+    with pytest.raises(ImportError):                      # not stopping: a real error
+        cli.main(['modal', config_path('driving_dmf.yaml')])
