@@ -588,7 +588,7 @@ def main(argv=None):
     from .outputs import handle_signals
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        handle_signals()
+        handle_signals(watchdog=argv is None)
     except ValueError:                       # not the main thread (an embedding program)
         pass
     try:

@@ -8,6 +8,7 @@ live here too."""
 import contextlib
 import os
 import signal
+import threading
 
 from .errors import DmfCpvaError, Interrupted
 
@@ -133,7 +134,12 @@ def savefig(fig, path, **kw):
 # signals
 # ---------------------------------------------------------------------------------------------
 KEPT = []            # what a command completed so far, for the interrupt's line ("kept: ...")
-_state = {'stopping': None, 'deferred': 0, 'pending': None, 'told': False}
+_state = {'stopping': None, 'deferred': 0, 'pending': None, 'told': False, 'watchdog': False}
+# A command still running this long after its interrupt has lost it: a library that made an
+# ImportError of the KeyboardInterrupt raised in its C import, and caught that as an optional
+# dependency missing, runs on (a second Ctrl-C only says "still stopping").  The cleanup of an
+# interrupt takes at most about 10 s (children are killed after 10 s).
+WATCHDOG_S = 30.0
 SIGNAL_NAMES = {signal.SIGINT: 'SIGINT', signal.SIGTERM: 'SIGTERM'}
 
 
@@ -157,16 +163,32 @@ def _on_signal(signum, frame):
     if _state['deferred']:                        # finishing a set of files: right after it
         _state['pending'] = signum
         return
+    _stop(signum)
+
+
+def _stop(signum):
     _state['stopping'] = signum
+    if _state['watchdog']:
+        timer = threading.Timer(WATCHDOG_S, _lost, (signum,))
+        timer.daemon = True
+        timer.start()
     raise Interrupted(signum)
 
 
-def handle_signals():
+def _lost(signum):
+    name = SIGNAL_NAMES.get(signum, f'signal {signum}')
+    os.write(2, f'dmf-cpva: interrupted ({name}); still running {WATCHDOG_S:g} s after the '
+                f'signal (the interrupt was lost inside a library): ended now\n'.encode())
+    os._exit(128 + signum)
+
+
+def handle_signals(watchdog=False):
     """SIGINT and SIGTERM raise :class:`Interrupted` in the main thread (once: a second signal
     while the command cleans up is noted, not acted on, so child processes are still ended and
     temporaries removed).  A SIGINT ignored on entry (a job started in the background by a
-    shell without job control) stays ignored."""
-    _state.update(stopping=None, deferred=0, pending=None, told=False)
+    shell without job control) stays ignored.  ``watchdog`` (the command itself, not a caller
+    in Python): a command still running :data:`WATCHDOG_S` after the interrupt ends then."""
+    _state.update(stopping=None, deferred=0, pending=None, told=False, watchdog=watchdog)
     KEPT.clear()
     for sig in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(sig) is not signal.SIG_IGN:
@@ -184,8 +206,7 @@ def signals_deferred():
         _state['deferred'] -= 1
     if not _state['deferred'] and _state['pending'] is not None:
         signum, _state['pending'] = _state['pending'], None
-        _state['stopping'] = signum
-        raise Interrupted(signum)
+        _stop(signum)
 
 
 def worker_signals():

@@ -234,3 +234,55 @@ def test_an_interrupt_that_the_code_it_cut_turned_into_another_error(monkeypatch
     monkeypatch.setattr(cli, '_cmd_modal', lambda args: (_ for _ in ()).throw(ImportError('x')))
     with pytest.raises(ImportError):                      # not stopping: a real error
         cli.main(['modal', config_path('driving_dmf.yaml')])
+
+
+LOST_INTERRUPT = r'''
+import sys, time
+from dmf_cpva_ros import cli, outputs
+outputs.WATCHDOG_S = 2.0
+
+def swallowing(args):                 # a library that catches what the interrupt became
+    print('ready', flush=True)
+    end = time.monotonic() + 120.0
+    while time.monotonic() < end:
+        try:
+            time.sleep(0.05)
+        except KeyboardInterrupt:
+            pass
+    print('ran on', flush=True)
+
+cli._cmd_modal = swallowing
+sys.argv = ['dmf-cpva', 'modal', sys.argv[1]]
+sys.exit(cli.main())
+'''
+
+
+@pytest.mark.parametrize('sig', SIGNALS, ids=['SIGINT', 'SIGTERM'])
+def test_an_interrupt_lost_inside_a_library_still_ends_the_command(sig):
+    """A SIGINT landing in a library's import of a C module can be made an ImportError there
+    and caught as a missing optional dependency: the command ran on (seen once: `simulate`
+    signalled 99 ms after its start still ran 15 s later; a second Ctrl-C only said "still
+    stopping").  Now the command itself ends WATCHDOG_S after the interrupt, 128 + signum and
+    one line."""
+    import subprocess
+    import sys
+    import time
+    proc = subprocess.Popen([sys.executable, '-c', LOST_INTERRUPT,
+                             config_path('driving_dmf.yaml')], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == 'ready\n'
+        proc.send_signal(sig)
+        end = time.monotonic() + 60.0
+        while proc.poll() is None and time.monotonic() < end:
+            time.sleep(0.05)                   # polling the process, with a deadline
+        assert proc.poll() is not None, 'still running 60 s after the signal'
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        out, err = proc.communicate()
+    name = 'SIGINT' if sig == signal.SIGINT else 'SIGTERM'
+    assert proc.returncode == 128 + sig, err
+    assert 'ran on' not in out and 'Traceback' not in err
+    assert err.strip() == (f'dmf-cpva: interrupted ({name}); still running 2 s after the signal '
+                           f'(the interrupt was lost inside a library): ended now'), err
