@@ -429,7 +429,9 @@ class Model:
     def _etd4_propagator(self, dt):
         """Arrays for :func:`kernel.integrate_etd4` over the step ``dt``: 1/M0; per shaft
         component (c_ptr, c_idx), its active inertias (a_ptr, a_idx) and its matrices
-        (m_ptr, mats; docs/model.md section 10); the shafts' (i, j, K, c)."""
+        (m_ptr, mats; docs/model.md section 10); the shafts' (i, j, K, c); the absorber
+        carriers (cr_i), their positions in a_idx (cr_pos) and their shafts (cs_ptr, cs_o,
+        cs_k, cs_c)."""
         cache = self.__dict__.setdefault('_etd4_cache', {})
         if dt in cache:
             return cache[dt]
@@ -458,9 +460,22 @@ class Model:
             c_ptr.append(len(c_idx))
             a_idx.extend(comp[j] for j in act)
             a_ptr.append(len(a_idx))
+        # the absorber carriers (kernel.rem_a): their place among the active inertias, and
+        # their shafts (the other end, K, c)
+        carriers = sorted({a.carrier for a in self.config.absorbers})
+        cs_ptr, cs_o, cs_k, cs_c = [0], [], [], []
+        for c in carriers:
+            for sh in self.config.couplings:
+                if sh.kind == 'shaft' and c in (sh.i, sh.j):
+                    cs_o.append(sh.j if sh.i == c else sh.i)
+                    cs_k.append(sh.params['K'])
+                    cs_c.append(sh.params['c'])
+            cs_ptr.append(len(cs_o))
         i64 = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
-        cache[dt] = (1.0 / m0, i64(c_ptr), i64(c_idx), i64(a_ptr), i64(a_idx), i64(m_ptr),
-                     np.ascontiguousarray(np.concatenate(blocks))) + self.linear_couplings()
+        cache[dt] = ((1.0 / m0, i64(c_ptr), i64(c_idx), i64(a_ptr), i64(a_idx), i64(m_ptr),
+                      np.ascontiguousarray(np.concatenate(blocks))) + self.linear_couplings()
+                     + (i64(carriers), i64([a_idx.index(c) for c in carriers]), i64(cs_ptr),
+                        i64(cs_o), np.array(cs_k, dtype=float), np.array(cs_c, dtype=float)))
         return cache[dt]
 
     def _exp_propagator(self, dt):

@@ -105,18 +105,41 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
           e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par):
     n = J.shape[0]
     na = a_c.shape[0]
-    nd = d_i.shape[0]
-    i_phi = 2 * n
-    i_phid = 2 * n + na
-    i_z = 2 * n + 2 * na
-    i_g = i_z + nd
     # wk[0:n] torques, wk[n:2n] effective masses, then per absorber M12, M22, G2
     for k in range(n):
         wk[k] = -cabs[k] * y[n + k]
         wk[n + k] = J[k]
         dy[k] = y[n + k]
+    _drive(t, y, dy, aux, wk, n, na, d_i.shape[0], e_cyl, e_phase, e_tab, e_par, g_par, l_i,
+           l_p, prof_t, prof_w, prof_par)
+    # linear shafts
+    for k in range(s_i.shape[0]):
+        a = s_i[k]
+        b = s_j[k]
+        tq = s_k[k] * (y[a] - y[b]) + s_c[k] * (y[n + a] - y[n + b])
+        wk[a] -= tq
+        wk[b] += tq
+    _couplings(t, y, dy, aux, wk, n, na, d_i, d_j, d_p, l_i, l_p, x_i, x_p)
+    _absorbers(y, dy, wk, n, a_c, a_p)
+    for k in range(n):
+        dy[n + k] = wk[k] / wk[n + k]
+    o12 = 2 * n
+    i_phid = 2 * n + na
+    for k in range(na):
+        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + a_c[k]])
+                          / wk[o12 + 3 * k + 1])
 
-    # governor -> IMEP
+
+# rhs_a in parts (the order of its sums kept, so that its results stay bit for bit): the
+# governor and the engine, the DMF couplings with the loads and external torques, the
+# absorbers.  Only the inertias where the exp schemes' remainder lives (Model.active_inertias)
+# receive anything from them.
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _drive(t, y, dy, aux, wk, n, na, nd, e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p,
+           prof_t, prof_w, prof_par):
+    """Governor (its rates into dy, IMEP and the reference speed into aux) and the cylinder
+    torques added into wk."""
+    i_g = 2 * n + 2 * na + nd
     w_ref, dw_ref = profile_ref(t, prof_t, prof_w, prof_par)
     imep = 0.0
     if g_par[0] > 0.0:
@@ -153,14 +176,13 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
             k_in = e_cyl[c]
             wk[k_in] += cyl_torque(y[k_in] - e_phase[c], y[n + k_in], imep, e_tab, e_par)
 
-    # linear shafts
-    for k in range(s_i.shape[0]):
-        a = s_i[k]
-        b = s_j[k]
-        tq = s_k[k] * (y[a] - y[b]) + s_c[k] * (y[n + a] - y[n + b])
-        wk[a] -= tq
-        wk[b] += tq
 
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _couplings(t, y, dy, aux, wk, n, na, d_i, d_j, d_p, l_i, l_p, x_i, x_p):
+    """DMF torques (Bouc-Wen rates into dy, the torques into aux), loads and external
+    torques, added into wk."""
+    nd = d_i.shape[0]
+    i_z = 2 * n + 2 * na
     # DMF couplings: K1,K2,knee,Kc,stop,Kstop,c,kh,A,b,g,n,kh2,kt
     for k in range(nd):
         a = d_i[k]
@@ -203,7 +225,15 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
                 tx += x_p[k, 1] * math.sin(2.0 * math.pi * x_p[k, 3] * t + x_p[k, 4])
         wk[x_i[k]] += tx
 
-    # absorbers: eliminate phi'' into the carrier equation
+
+@nb.njit(cache=True, error_model='numpy', inline='always')
+def _absorbers(y, dy, wk, n, a_c, a_p):
+    """Absorbers: the phi-dependent effective mass and torque of each carrier added into wk
+    (phi'' eliminated into the carrier equation), M12, M22, G2 kept from wk[2n] on for the
+    swing's acceleration, the swing angle's rate into dy."""
+    na = a_c.shape[0]
+    i_phi = 2 * n
+    i_phid = 2 * n + na
     o12 = 2 * n
     for k in range(na):
         c = a_c[k]
@@ -227,11 +257,6 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
         wk[o12 + 3 * k + 1] = M22
         wk[o12 + 3 * k + 2] = G2
         dy[i_phi + k] = phid
-    for k in range(n):
-        dy[n + k] = wk[k] / wk[n + k]
-    for k in range(na):
-        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + a_c[k]])
-                          / wk[o12 + 3 * k + 1])
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -661,18 +686,56 @@ def _cols_apply(mat, off, rows, cols, v, out):
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
-def _remainder(f, lin, n, a_idx, out):
-    """out[j] = g of the j-th active inertia: g = f_w + lin (lin = M0^-1 (K q + C w))."""
+def rem_a(t, y, dy, g, aux, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab,
+          e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R):
+    """The remainder acceleration g = a + M0^-1 (K q + C w) of the active inertias only,
+    g[j] at inertia a_idx[j], and the rates of the states outside the shaft subsystem
+    (dy[2N:]); aux as :func:`rhs_a`.  On an active inertia without an absorber the effective
+    mass is M0, so the shaft and absolute-damper torques that rhs_a adds and the linear part
+    then removes cancel: g is the other torques / J.  On absorber carrier cr_i[r] (g at
+    position cr_pos[r]) the effective mass depends on phi: its linear torque T_lin (absolute
+    damper, its shafts cs_ptr[r]:cs_ptr[r + 1] to cs_o with cs_k, cs_c) enters, its
+    acceleration (T - T_lin) / M goes to acar[r] and dy[N + c], g = that + T_lin / M0.
+    R = (inv_m0, a_idx, acar, cr_i, cr_pos, cs_ptr, cs_o, cs_k, cs_c): one tuple, as a call
+    of more than 30 arguments compiles to f(*args), which numba does not inline."""
+    inv_m0, a_idx, acar, cr_i, cr_pos, cs_ptr, cs_o, cs_k, cs_c = R
+    n = J.shape[0]
+    na = a_c.shape[0]
     for j in range(a_idx.shape[0]):
         i = a_idx[j]
-        out[j] = f[n + i] + lin[i]
+        wk[i] = 0.0
+        wk[n + i] = J[i]
+    _drive(t, y, dy, aux, wk, n, na, d_i.shape[0], e_cyl, e_phase, e_tab, e_par, g_par, l_i,
+           l_p, prof_t, prof_w, prof_par)
+    _couplings(t, y, dy, aux, wk, n, na, d_i, d_j, d_p, l_i, l_p, x_i, x_p)
+    _absorbers(y, dy, wk, n, a_c, a_p)
+    for j in range(a_idx.shape[0]):
+        i = a_idx[j]
+        g[j] = wk[i] * inv_m0[i]
+    for r in range(cr_i.shape[0]):
+        c = cr_i[r]
+        tl = cabs[c] * y[n + c]
+        for s in range(cs_ptr[r], cs_ptr[r + 1]):
+            o = cs_o[s]
+            tl += cs_k[s] * (y[c] - y[o]) + cs_c[s] * (y[n + c] - y[n + o])
+        ac = (wk[c] - tl) / wk[n + c]
+        acar[r] = ac
+        dy[n + c] = ac
+        g[cr_pos[r]] = ac + tl * inv_m0[c]
+    o12 = 2 * n
+    i_phid = 2 * n + na
+    for k in range(na):
+        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + a_c[k]])
+                          / wk[o12 + 3 * k + 1])
 
 
 @nb.njit(cache=True, error_model='numpy', _nrt=False)
 def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P,
                    inv_m0, c_ptr, c_idx, a_ptr, a_idx, m_ptr, mats, lk_i, lk_j, lk_k, lk_c,
-                   work):
-    """Same contract as :func:`integrate`, with the exponential RK4 above."""
+                   cr_i, cr_pos, cs_ptr, cs_o, cs_k, cs_c, work):
+    """Same contract as :func:`integrate`, with the exponential RK4 above.  The stages
+    evaluate only the remainder (:func:`rem_a`); a stored row's acceleration is g minus the
+    linear part at the stored state (the carriers' own)."""
     (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
      g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
     ns = y.shape[0]
@@ -698,6 +761,8 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
     aux = work[11, :out_aux.shape[1]]
     aux_d = work[12, :out_aux.shape[1]]
     wk = work[13, :2 * n + 3 * na_ + 1]
+    acar = work[14, :cr_i.shape[0]]     # the carriers' accelerations
+    R = (inv_m0, a_idx, acar, cr_i, cr_pos, cs_ptr, cs_o, cs_k, cs_c)
     h = dt
     h2 = 0.5 * dt
     t = t0
@@ -705,16 +770,21 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
     n_rows = out_t.shape[0]
     for step in range(n_steps):
         # stage u
-        rhs_a(t, y, f, aux, wk,
-              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
-              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
+        rem_a(t, y, f, gu, aux, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab,
+              e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R)
         if step % stride == 0 and row < n_rows:
+            # the full acceleration a = g - M0^-1 (K q + C w); the carriers' from rem_a
+            linear_accel(y[:n], y[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
+            for q in range(n):
+                f[n + q] = -lin[q]
+            for j in range(n_act):
+                f[n + a_idx[j]] += gu[j]
+            for r in range(cr_i.shape[0]):
+                f[n + cr_i[r]] = acar[r]
             status = store_row(row, t, y, f, aux, n, w_max, out_t, out_y, out_a, out_aux)
             if status:
                 return status, t
             row += 1
-        linear_accel(y[:n], y[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gu)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
@@ -742,11 +812,8 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
             acc[q] = f[q]
             yt[q] = y[q] + h2 * f[q]
         # stage a
-        rhs_a(t + h2, yt, f, aux_d, wk,
-              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
-              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
-        linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gab)
+        rem_a(t + h2, yt, f, gab, aux_d, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase,
+              e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
@@ -763,11 +830,8 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
             acc[q] += 2.0 * f[q]
             yt[q] = y[q] + h2 * f[q]
         # stage b
-        rhs_a(t + h2, yt, f, aux_d, wk,
-              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
-              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
-        linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gb)
+        rem_a(t + h2, yt, f, gb, aux_d, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase,
+              e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
@@ -789,11 +853,8 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
             acc[q] += 2.0 * f[q]
             yt[q] = y[q] + h * f[q]
         # stage c
-        rhs_a(t + h, yt, f, aux_d, wk,
-              J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p,
-              e_cyl, e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par)
-        linear_accel(yt[:n], yt[n:2 * n], lin, cabs, lk_i, lk_j, lk_k, lk_c, inv_m0)
-        _remainder(f, lin, n, a_idx, gb)                    # g(c)
+        rem_a(t + h, yt, f, gb, aux_d, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase,
+              e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R)        # g(c)
         for k in range(nc):
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
