@@ -107,7 +107,7 @@ def test_excitation_gain_scales_the_oscillating_torque_and_keeps_the_mean(gain):
     mean = imep * ex.torque_per_imep / base.engine.n_cyl
     assert np.mean(reference) == pytest.approx(mean, rel=1e-6)
     m = Model(scaled)
-    tab, e_par = m._arrays[13], m._arrays[14]
+    tab, e_par = m._arrays[13].T, m._arrays[14]       # the kernel's table is point-major
     grid = np.arange(tab.shape[1]) * base.engine.cycle_angle / (tab.shape[1] - 1)
     applied = (np.interp(theta, grid, tab[0]) + imep * np.interp(theta, grid, tab[1])
                - e_par[1] * omega ** 2 * np.interp(theta, grid, tab[2]))

@@ -184,8 +184,11 @@ class Model:
                 e_tab[1] = mean_unit + gain * (e_tab[1] - mean_unit)
             e_par[:] = (1.0, gain * eng.m_osc, eng.friction,
                         (e_tab.shape[1] - 1) / eng.cycle_angle, eng.imep_min, eng.imep_max)
+            # point-major for the kernel: the three values of a grid point and of the next
+            # one in one or two cache lines (the table, 200 kB, is not held in L1)
+            e_tab = np.ascontiguousarray(e_tab.T)
         else:
-            e_cyl, e_phase, e_tab = EMPTY_I, np.zeros(0), np.zeros((3, 2))
+            e_cyl, e_phase, e_tab = EMPTY_I, np.zeros(0), np.zeros((2, 3))
         j_total = J.sum() + sum(a.I + a.m * (a.R + a.l) ** 2 for a in cfg.absorbers)
         self.j_total = j_total
         if cfg.governor is not None:

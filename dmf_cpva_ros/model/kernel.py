@@ -70,18 +70,19 @@ def bouc_wen_rate(xd, z, A, b, g, n):
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def cyl_torque(theta, wc, imep, e_tab, e_par):
     """Torque of one cylinder [N*m] at its crank angle ``theta`` [rad] (firing phase
-    removed) and speed ``wc``: tables over one cycle (T_mot, T_unit per Pa IMEP, G = s' s''),
-    linear interpolation on a fine grid of the band-limited series."""
-    nt = e_tab.shape[1] - 1
+    removed) and speed ``wc``: tables over one cycle (T_mot, T_unit per Pa IMEP, G = s' s'';
+    ``e_tab[point, table]``), linear interpolation on a fine grid of the band-limited
+    series."""
+    nt = e_tab.shape[0] - 1
     u = theta * e_par[3]
     u -= nt * math.floor(u / nt)
     i0 = int(u)
     if i0 >= nt:
         i0 = nt - 1
     fr = u - i0
-    t0 = e_tab[0, i0] + fr * (e_tab[0, i0 + 1] - e_tab[0, i0])
-    tu = e_tab[1, i0] + fr * (e_tab[1, i0 + 1] - e_tab[1, i0])
-    tg = e_tab[2, i0] + fr * (e_tab[2, i0 + 1] - e_tab[2, i0])
+    t0 = e_tab[i0, 0] + fr * (e_tab[i0 + 1, 0] - e_tab[i0, 0])
+    tu = e_tab[i0, 1] + fr * (e_tab[i0 + 1, 1] - e_tab[i0, 1])
+    tg = e_tab[i0, 2] + fr * (e_tab[i0 + 1, 2] - e_tab[i0, 2])
     tq = t0 + imep * tu - e_par[1] * wc * wc * tg
     if e_par[2] != 0.0:
         tq -= e_par[2] * math.tanh(wc)
