@@ -554,11 +554,17 @@ def interrupted_line(signum):
 
 
 def main(argv=None):
+    import gc
     import signal
 
     from .errors import Interrupted
     from .outputs import handle_signals
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    # no cyclic garbage collection while the modules load (their objects are not garbage;
+    # the collections cost ~5 % of a run-up's `simulate`) nor during `simulate`, which makes
+    # no reference cycles to speak of; back on for the other commands and the caller
+    gc_was = gc.isenabled()
+    gc.disable()
     try:
         handle_signals()
     except ValueError:                       # not the main thread (an embedding program)
@@ -566,6 +572,8 @@ def main(argv=None):
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
+        if gc_was and args.func is not _cmd_simulate:
+            gc.enable()
         args.func(args)
         sys.stdout.flush()                   # a closed pipe shows here, not at exit
     except DmfCpvaError as err:
@@ -593,6 +601,8 @@ def main(argv=None):
               file=sys.stderr)
         return 2
     finally:
+        if gc_was:
+            gc.enable()
         for sig, handler in previous.items():
             try:
                 signal.signal(sig, handler)

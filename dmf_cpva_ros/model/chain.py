@@ -63,11 +63,29 @@ class Result:
         return self.names.index(name)
 
     def save(self, path):
-        # uncompressed: zlib on 72000 x 40 doubles took longer than the 18 s run-up's
-        # integration (float noise hardly compresses)
-        np.savez(path, t=self.t, q=self.q, w=self.w, a=self.a, phi=self.phi, phid=self.phid,
+        """An .npz (np.load reads it) of the arrays above and the wall time."""
+        save_npz(path, t=self.t, q=self.q, w=self.w, a=self.a, phi=self.phi, phid=self.phid,
                  z=self.z, t_dmf=self.t_dmf, imep=self.imep, w_ref=self.w_ref,
-                 names=np.array(self.names), wall_time=self.wall_time)
+                 names=np.array(self.names), wall_time=np.float64(self.wall_time))
+
+
+def save_npz(path, **arrays):
+    """np.savez, uncompressed (zlib on 72000 x 40 doubles took longer than the 18 s run-up's
+    integration: float noise hardly compresses), each array written from its own buffer:
+    np.savez copies every array through an iterator in chunks into the archive (q, w, ...
+    are column views of one state array), about half its time on a run-up's 23 MB."""
+    import zipfile
+    from numpy.lib import format as npy
+    with zipfile.ZipFile(path, mode='w', compression=zipfile.ZIP_STORED,
+                         allowZip64=True) as zf:
+        for key, val in arrays.items():
+            arr = np.asarray(val, order='C')
+            if arr.dtype.hasobject:
+                raise TypeError(f'{key}: object arrays are not saved')
+            with zf.open(key + '.npy', 'w', force_zip64=True) as fh:
+                npy.write_array_header_1_0(fh, npy.header_data_from_array_1_0(arr))
+                if arr.size:
+                    fh.write(memoryview(arr.reshape(-1)).cast('B'))
 
 
 
