@@ -113,3 +113,20 @@ def test_excitation_gain_scales_the_oscillating_torque_and_keeps_the_mean(gain):
                - e_par[1] * omega ** 2 * np.interp(theta, grid, tab[2]))
     np.testing.assert_allclose(applied, mean + gain * (reference - mean),
                                atol=2e-4 * np.ptp(reference))
+
+
+@pytest.mark.parametrize('name', ['driving_dmf.yaml', 'idle_bifilar.yaml'])
+def test_tables_are_the_series_at_the_grid_points(name):
+    """Excitation.tables (an inverse real DFT of the coefficients) against the cosine and
+    sine sums of the series at every grid point, the last column repeating the first."""
+    ex = Excitation(load_config(config_path(name)).engine)
+    tab = ex.tables()
+    n = tab.shape[1] - 1
+    theta = np.arange(n + 1) * ex.cycle_angle / n
+    arg = np.multiply.outer(theta, np.arange(ex.n_harm + 1) * ex.base)
+    for j in range(3):
+        direct = np.cos(arg) @ ex.coef[j, :, 0] + np.sin(arg) @ ex.coef[j, :, 1]
+        assert np.max(np.abs(tab[j] - direct)) < 1e-12 * np.abs(direct).max()
+    assert np.array_equal(tab[:, 0], tab[:, -1])
+    with pytest.raises(ValueError, match='harmonics'):
+        ex.tables(2 * ex.n_harm)
