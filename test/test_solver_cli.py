@@ -328,3 +328,21 @@ def test_a_long_run_in_pieces_is_the_run(method, tol, monkeypatch):
     assert np.max(np.abs(r2.a - r1.a)) < tol * np.abs(r1.a).max()
     assert np.max(np.abs(r2.w - r1.w)) < tol * np.abs(r1.w).max()
     assert np.max(np.abs(y2 - y1)) < tol * np.abs(y1).max()
+
+
+def test_saved_npz_is_what_np_savez_writes(tmp_path):
+    """Result.save (chain.save_npz, each array written from its own buffer) against
+    np.savez of the same arrays: the same names, dtypes, shapes and values, column views
+    (q, w, phi, ...) and the 0-d wall time included."""
+    res = simulate(load_config(config_path('driving_bifilar.yaml')), 'runup', duration=0.05,
+                   method='etd4')
+    assert not res.q.flags.c_contiguous          # a view into the state rows, as in a run
+    res.save(tmp_path / 'fast.npz')
+    np.savez(tmp_path / 'ref.npz', t=res.t, q=res.q, w=res.w, a=res.a, phi=res.phi,
+             phid=res.phid, z=res.z, t_dmf=res.t_dmf, imep=res.imep, w_ref=res.w_ref,
+             names=np.array(res.names), wall_time=res.wall_time)
+    with np.load(tmp_path / 'fast.npz') as fast, np.load(tmp_path / 'ref.npz') as ref:
+        assert sorted(fast.files) == sorted(ref.files)
+        for key in ref.files:
+            assert fast[key].dtype == ref[key].dtype and fast[key].shape == ref[key].shape, key
+            assert np.array_equal(fast[key], ref[key]), key
