@@ -15,6 +15,8 @@ import math
 import os
 from typing import Any, Optional
 
+import yaml
+
 from .errors import ConfigError
 from .units import DEG_TO_RAD
 
@@ -436,112 +438,28 @@ def yaml_problem(err):
 
 
 # libyaml's safe loader where PyYAML has it (the same documents, 20 x faster: 14 ms of a
-# 1 s simulation's start-up here), else the pure-Python one.  Made on first use: importing
-# PyYAML costs ~20 ms of every process (a config read before comes from the parse cache).
-_LOADER = []
+# 1 s simulation's start-up here), else the pure-Python one
+_BASE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
-def safe_loader():
+class SAFE_LOADER(_BASE_LOADER):  # noqa: N801 - the loader class, used as yaml.load(.., Loader=)
     """The safe loader that refuses a key given twice in one mapping (PyYAML keeps the last
     one silently: a second ``solver:`` section would replace the first without a word)."""
-    if not _LOADER:
-        import yaml
 
-        class SAFE_LOADER(getattr(yaml, 'CSafeLoader', yaml.SafeLoader)):  # noqa: N801
-            __doc__ = safe_loader.__doc__
-
-            def construct_mapping(self, node, deep=False):
-                if isinstance(node, yaml.MappingNode):
-                    seen = set()
-                    for key_node, _ in node.value:
-                        try:
-                            key = self.construct_object(key_node, deep=True)
-                            fresh = key not in seen
-                        except TypeError:                 # unhashable: the base class says so
-                            continue
-                        if not fresh:
-                            raise yaml.constructor.ConstructorError(
-                                None, None, f'duplicate key {key!r}', key_node.start_mark)
-                        seen.add(key)
-                return super().construct_mapping(node, deep=deep)
-        _LOADER.append(SAFE_LOADER)
-    return _LOADER[0]
-
-
-def __getattr__(name):
-    if name == 'SAFE_LOADER':          # the loader class, as yaml.load(.., Loader=) takes it
-        return safe_loader()
-    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-
-
-# Parsed config files, by the SHA-1 of their bytes and of the loader (PyYAML's install, this
-# module's text): a process whose configs were read before imports no PyYAML.  Written
-# atomically; a cache that cannot be read or written is skipped.
-PARSE_CACHE_ENV = 'DMF_CPVA_PARSE_CACHE'        # '0': always parse
-
-
-def _parse_cache_dir():
-    if os.environ.get(PARSE_CACHE_ENV, '1').strip().lower() in ('0', 'no', 'off', 'false'):
-        return None
-    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return os.path.join(base, 'dmf_cpva_ros', 'configs')
-
-
-_LOADER_STAMP = []
-
-
-def _loader_stamp():
-    """PyYAML's install (path, size and time of its __init__, found without importing it)
-    and this module's source: a parse cached by another loader is not used."""
-    if not _LOADER_STAMP:
-        import importlib.util
-        parts = []
-        try:
-            spec = importlib.util.find_spec('yaml')
-            for path in (spec.origin, __file__):
-                st = os.stat(path)
-                parts.append(f'{path}:{st.st_size}:{st.st_mtime_ns}')
-        except Exception:                # noqa: BLE001 - no stamp: never a cache hit
-            parts.append(f'unknown:{os.getpid()}:{id(parts)}')
-        _LOADER_STAMP.append('|'.join(parts))
-    return _LOADER_STAMP[0]
-
-
-def _parse_yaml(data, name):
-    """The document of the YAML bytes ``data`` (UTF-8) of file ``name``, from the parse
-    cache or parsed."""
-    import hashlib
-    import pickle
-    folder = _parse_cache_dir()
-    key = hashlib.sha1(_loader_stamp().encode() + b'\0' + data).hexdigest()
-    cached = os.path.join(folder, key + '.pickle') if folder else None
-    if cached:
-        try:
-            with open(cached, 'rb') as fh:
-                return pickle.loads(fh.read())
-        except Exception:                # noqa: BLE001 - absent or unreadable: parse
-            pass
-    import io
-    import yaml
-    stream = io.StringIO(data.decode('utf-8'))
-    stream.name = name                   # as a file's: named in PyYAML's messages
-    raw = yaml.load(stream, Loader=safe_loader())
-    if cached:
-        tmp = None
-        try:
-            import tempfile
-            os.makedirs(folder, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix='.parse-', dir=folder)
-            with os.fdopen(fd, 'wb') as fh:
-                fh.write(pickle.dumps(raw, protocol=pickle.HIGHEST_PROTOCOL))
-            os.replace(tmp, cached)
-        except Exception:                # noqa: BLE001 - a read-only cache: not kept
-            if tmp is not None:
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
                 try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
-    return raw
+                    key = self.construct_object(key_node, deep=True)
+                    fresh = key not in seen
+                except TypeError:                 # unhashable: the base class says so
+                    continue
+                if not fresh:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f'duplicate key {key!r}', key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 def read_raw(path, _seen=()):
@@ -550,20 +468,16 @@ def read_raw(path, _seen=()):
     if path in _seen:
         raise ConfigError(f'{path}: base chain loops back to itself')
     try:
-        with open(path, 'rb') as fh:
-            data = fh.read()
-        raw = _parse_yaml(data, path)
+        with open(path, encoding='utf-8') as fh:
+            raw = yaml.load(fh, Loader=SAFE_LOADER)
     except FileNotFoundError:
         raise ConfigError(f'{path}: config file not found') from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f'{path}: not valid YAML{yaml_problem(err)}') from None
     except UnicodeDecodeError:
         raise ConfigError(f'{path}: not a YAML text file (binary, not UTF-8)') from None
     except OSError as err:
         raise ConfigError(f'{path}: cannot read: {err.strerror}') from None
-    except Exception as err:
-        import yaml
-        if isinstance(err, yaml.YAMLError):
-            raise ConfigError(f'{path}: not valid YAML{yaml_problem(err)}') from None
-        raise
     if not isinstance(raw, dict):
         raise ConfigError(f'{path}: expected a mapping at the top level')
     if 'base' in raw:

@@ -1,6 +1,5 @@
 """Config validation: every bad value names the key, the value with its unit and the range."""
 import copy
-import os
 import subprocess
 import sys
 
@@ -136,37 +135,3 @@ def test_cli_reports_config_errors_without_traceback(tmp_path):
     assert 'Traceback' not in proc.stderr
     assert 'inertias[8].J: -1.0 kg*m^2 is out of range' in proc.stderr
     assert not (tmp_path / 'x.npz').exists()
-
-
-def test_parsed_configs_are_cached_by_content(tmp_path, monkeypatch):
-    """A config file's parse is kept under the SHA-1 of its bytes: read again (here and in a
-    new process, which then imports no PyYAML) it gives the same mapping; changed, the new
-    text; DMF_CPVA_PARSE_CACHE=0 keeps nothing."""
-    from dmf_cpva_ros import config as cfgmod
-    cache = tmp_path / 'cache'
-    monkeypatch.setenv('XDG_CACHE_HOME', str(cache))
-    folder = cache / 'dmf_cpva_ros' / 'configs'
-    src = tmp_path / 'chain.yaml'
-    src.write_text('base: ' + config_path('driving_bifilar.yaml') + '\nname: cached\n')
-    first = read_raw(str(src))
-    kept = sorted(folder.iterdir())
-    assert len(kept) >= 2 and all(p.suffix == '.pickle' for p in kept)   # the file, its bases
-    assert read_raw(str(src)) == first and sorted(folder.iterdir()) == kept
-    probe = ('import sys; from dmf_cpva_ros.config import load_config; '
-             f'c = load_config({str(src)!r}); print(c.name, "yaml" in sys.modules)')
-    env = dict(os.environ, XDG_CACHE_HOME=str(cache))
-    out = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True,
-                         env=env, check=True)
-    assert out.stdout.split() == ['cached', 'False'], out.stderr
-    src.write_text(src.read_text().replace('name: cached', 'name: changed'))
-    assert read_raw(str(src))['name'] == 'changed'
-    assert len(list(folder.iterdir())) == len(kept) + 1
-    monkeypatch.setenv(cfgmod.PARSE_CACHE_ENV, '0')
-    src.write_text(src.read_text().replace('name: changed', 'name: uncached'))
-    assert read_raw(str(src))['name'] == 'uncached'
-    assert len(list(folder.iterdir())) == len(kept) + 1
-    # a duplicate key is still refused (only a parse that succeeded is kept)
-    monkeypatch.delenv(cfgmod.PARSE_CACHE_ENV)
-    src.write_text('name: a\nname: b\n')
-    with pytest.raises(ConfigError, match='duplicate key'):
-        read_raw(str(src))
