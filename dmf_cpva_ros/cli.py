@@ -582,11 +582,17 @@ def _end_interrupted(signum, argv):
 
 
 def main(argv=None):
+    import gc
     import signal
 
     from .errors import Interrupted
     from .outputs import handle_signals
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    # no cyclic garbage collection while the modules load (their objects are not garbage;
+    # the collections cost ~5 % of a run-up's `simulate`) nor during `simulate`, which makes
+    # no reference cycles to speak of; back on for the other commands and the caller
+    gc_was = gc.isenabled()
+    gc.disable()
     try:
         handle_signals(watchdog=argv is None)
     except ValueError:                       # not the main thread (an embedding program)
@@ -594,6 +600,8 @@ def main(argv=None):
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
+        if gc_was and args.func is not _cmd_simulate:
+            gc.enable()
         args.func(args)
         sys.stdout.flush()                   # a closed pipe shows here, not at exit
     except KeyboardInterrupt as stop:        # SIGINT 130, SIGTERM 143
@@ -622,6 +630,8 @@ def main(argv=None):
         if argv is None:                     # what is left is the interpreter's exit: a signal
             from . import _EARLY             # there ends it quietly (the early handler of
             _EARLY[0] = 'cli-finished'       # dmf_cpva_ros/__init__.py, restored below)
+        if gc_was:
+            gc.enable()
         for sig, handler in previous.items():
             try:
                 signal.signal(sig, handler)

@@ -63,11 +63,29 @@ class Result:
         return self.names.index(name)
 
     def save(self, path):
-        # uncompressed: zlib on 72000 x 40 doubles took longer than the 18 s run-up's
-        # integration (float noise hardly compresses)
-        np.savez(path, t=self.t, q=self.q, w=self.w, a=self.a, phi=self.phi, phid=self.phid,
+        """An .npz (np.load reads it) of the arrays above and the wall time."""
+        save_npz(path, t=self.t, q=self.q, w=self.w, a=self.a, phi=self.phi, phid=self.phid,
                  z=self.z, t_dmf=self.t_dmf, imep=self.imep, w_ref=self.w_ref,
-                 names=np.array(self.names), wall_time=self.wall_time)
+                 names=np.array(self.names), wall_time=np.float64(self.wall_time))
+
+
+def save_npz(path, **arrays):
+    """np.savez, uncompressed (zlib on 72000 x 40 doubles took longer than the 18 s run-up's
+    integration: float noise hardly compresses), each array written from its own buffer:
+    np.savez copies every array through an iterator in chunks into the archive (q, w, ...
+    are column views of one state array), about half its time on a run-up's 23 MB."""
+    import zipfile
+    from numpy.lib import format as npy
+    with zipfile.ZipFile(path, mode='w', compression=zipfile.ZIP_STORED,
+                         allowZip64=True) as zf:
+        for key, val in arrays.items():
+            arr = np.asarray(val, order='C')
+            if arr.dtype.hasobject:
+                raise TypeError(f'{key}: object arrays are not saved')
+            with zf.open(key + '.npy', 'w', force_zip64=True) as fh:
+                npy.write_array_header_1_0(fh, npy.header_data_from_array_1_0(arr))
+                if arr.size:
+                    fh.write(memoryview(arr.reshape(-1)).cast('B'))
 
 
 
@@ -185,8 +203,11 @@ class Model:
                 e_tab[1] = mean_unit + gain * (e_tab[1] - mean_unit)
             e_par[:] = (1.0, gain * eng.m_osc, eng.friction,
                         (e_tab.shape[1] - 1) / eng.cycle_angle, eng.imep_min, eng.imep_max)
+            # point-major for the kernel: the three values of a grid point and of the next
+            # one in one or two cache lines (the table, 200 kB, is not held in L1)
+            e_tab = np.ascontiguousarray(e_tab.T)
         else:
-            e_cyl, e_phase, e_tab = EMPTY_I, np.zeros(0), np.zeros((3, 2))
+            e_cyl, e_phase, e_tab = EMPTY_I, np.zeros(0), np.zeros((2, 3))
         j_total = J.sum() + sum(a.I + a.m * (a.R + a.l) ** 2 for a in cfg.absorbers)
         self.j_total = j_total
         if cfg.governor is not None:
@@ -444,7 +465,9 @@ class Model:
     def _etd4_propagator(self, dt):
         """Arrays for :func:`kernel.integrate_etd4` over the step ``dt``: 1/M0; per shaft
         component (c_ptr, c_idx), its active inertias (a_ptr, a_idx) and its matrices
-        (m_ptr, mats; docs/model.md section 10); the shafts' (i, j, K, c)."""
+        (m_ptr, mats; docs/model.md section 10); the shafts' (i, j, K, c); the absorber
+        carriers (cr_i), their positions in a_idx (cr_pos) and their shafts (cs_ptr, cs_o,
+        cs_k, cs_c)."""
         cache = self.__dict__.setdefault('_etd4_cache', {})
         if dt in cache:
             return cache[dt]
@@ -473,9 +496,22 @@ class Model:
             c_ptr.append(len(c_idx))
             a_idx.extend(comp[j] for j in act)
             a_ptr.append(len(a_idx))
+        # the absorber carriers (kernel.rem_a): their place among the active inertias, and
+        # their shafts (the other end, K, c)
+        carriers = sorted({a.carrier for a in self.config.absorbers})
+        cs_ptr, cs_o, cs_k, cs_c = [0], [], [], []
+        for c in carriers:
+            for sh in self.config.couplings:
+                if sh.kind == 'shaft' and c in (sh.i, sh.j):
+                    cs_o.append(sh.j if sh.i == c else sh.i)
+                    cs_k.append(sh.params['K'])
+                    cs_c.append(sh.params['c'])
+            cs_ptr.append(len(cs_o))
         i64 = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
-        cache[dt] = (1.0 / m0, i64(c_ptr), i64(c_idx), i64(a_ptr), i64(a_idx), i64(m_ptr),
-                     np.ascontiguousarray(np.concatenate(blocks))) + self.linear_couplings()
+        cache[dt] = ((1.0 / m0, i64(c_ptr), i64(c_idx), i64(a_ptr), i64(a_idx), i64(m_ptr),
+                      np.ascontiguousarray(np.concatenate(blocks))) + self.linear_couplings()
+                     + (i64(carriers), i64([a_idx.index(c) for c in carriers]), i64(cs_ptr),
+                        i64(cs_o), np.array(cs_k, dtype=float), np.array(cs_c, dtype=float)))
         return cache[dt]
 
     def _exp_propagator(self, dt):
