@@ -133,7 +133,9 @@ def _started(cmd, env, sig, delay, deadline=120.0):
     import subprocess
     import time
     env = dict(env, PYTHONPROFILEIMPORTTIME='1', PYTHONUNBUFFERED='1')
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    # SIGINT as Ctrl-C gives it: not ignored, as a suite run in the background would pass on
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+                            preexec_fn=procs.ctrl_c_default)
     sel = selectors.DefaultSelector()
     sel.register(proc.stderr, selectors.EVENT_READ)
     end = time.monotonic() + deadline
