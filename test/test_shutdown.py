@@ -244,13 +244,15 @@ from dmf_cpva_ros import cli, outputs
 outputs.WATCHDOG_S = 2.0
 
 def swallowing(args):                 # a library that catches what the interrupt became
-    print('ready', flush=True)
     end = time.monotonic() + 120.0
-    while time.monotonic() < end:
-        try:
-            time.sleep(0.05)
+    while True:
+        try:                           # 'ready' inside the try: the interrupt the test sends
+            print('ready', flush=True) # after it lands in here, never before the try
+            while time.monotonic() < end:
+                time.sleep(0.05)
+            break
         except KeyboardInterrupt:
-            pass
+            continue
     print('ran on', flush=True)
 
 cli._cmd_modal = swallowing
@@ -271,7 +273,7 @@ def test_an_interrupt_lost_inside_a_library_still_ends_the_command(sig):
     import time
     proc = subprocess.Popen([sys.executable, '-c', LOST_INTERRUPT,
                              config_path('driving_dmf.yaml')], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=procs.ctrl_c_default)
     try:
         assert proc.stdout.readline() == 'ready\n'
         proc.send_signal(sig)
