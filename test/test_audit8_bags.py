@@ -448,6 +448,18 @@ def qos_listen(env, tmp, subs, timeout=240.0, hold=False):
             [sys.executable, os.path.join(HERE, 'audit8_bags_qos_listener.py'),
              json.dumps({'subs': subs, 'timeout': timeout, 'hold': hold}), out], env=env,
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True)
+    # READY within a deadline: a listener stuck before it (rclpy's start-up) fails the test
+    # with its stderr instead of hanging the suite on the read
+    import selectors
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    ready = sel.select(timeout=120.0)
+    sel.close()
+    if not ready:
+        proc.kill()
+        proc.wait()
+        with open(out + '.stderr') as err:
+            pytest.fail(f'the QoS listener did not start in 120 s: {err.read()[-2000:]}')
     assert proc.stdout.readline().strip() == 'READY'
     return proc, out
 
