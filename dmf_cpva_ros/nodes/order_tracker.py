@@ -103,7 +103,7 @@ class OrderTracker(ParamNode):
         self.pub_orders = self.create_publisher(Float64MultiArray, topics.ORDERS, STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, STATUS_QOS)
         # the diagnostics (1 Hz) and the idle check (10 Hz) run from the loop (spin), on the
-        # steady clock, between messages: no timer, so no wake-up of their own while data flow
+        # steady clock, after messages: no timer, no wake-up of their own while data flow
         self.matched_at = None                 # when a publisher of the input first appeared
         self._warned_publishers = False
         self._input_topics = ([topics.SPEEDS] if self.param('input') == 'speeds' else
@@ -233,13 +233,14 @@ class OrderTracker(ParamNode):
             self.get_logger().info(f'receiving: first sample at t = {t[0]:.4f} s')
         rows = self.tracker.push_array(t, omega, flags)
         if len(rows):
-            fl = rows[:, 2].astype(np.int64)
             self.rows.extend(rows)
             self.n_estimates += len(rows)
             for row in rows:
                 self.pub_orders.publish(topics.pack_order_estimate(row))
-            self.flagged += int(np.count_nonzero(fl))
-            self.below_min += int(np.count_nonzero(fl & FLAG_BELOW_MIN))
+            if rows[:, 2].any():                  # flags counted only when there are some
+                fl = rows[:, 2].astype(np.int64)
+                self.flagged += int(np.count_nonzero(fl))
+                self.below_min += int(np.count_nonzero(fl & FLAG_BELOW_MIN))
             self.last_rpm = float(rows[-1, 1])
         self.last_wall = time.monotonic()      # idle counts from the end of the work
 
@@ -280,11 +281,9 @@ class OrderTracker(ParamNode):
         arr.status = [st, tr]
         self.pub_diag.publish(arr)
 
-    def _check_idle(self):
-        """exit_on_idle counts from the last data, or from the first matched publisher while
-        none came (a simulator still compiling its model has no publisher yet); exit_at_end
-        ends the run once data came and the input's publishers are all gone."""
-        now = time.monotonic()
+    def _input_publishers(self, now):
+        """Publishers of the input (a graph query): remembers when the first appeared and
+        warns once about more than one source."""
         publishers = sum(self.count_publishers(tp) for tp in self._input_topics)
         if publishers and self.matched_at is None:
             self.matched_at = now
@@ -294,6 +293,14 @@ class OrderTracker(ParamNode):
                 f'{publishers} publishers on {", ".join(self._input_topics)}: their streams '
                 f'interleave into one input (time going back and forth); one source per '
                 f'domain')
+        return publishers
+
+    def _check_idle(self):
+        """exit_on_idle counts from the last data, or from the first matched publisher while
+        none came (a simulator still compiling its model has no publisher yet); exit_at_end
+        ends the run once data came and the input's publishers are all gone."""
+        now = time.monotonic()
+        publishers = self._input_publishers(now)
         limit = self._exit_on_idle
         last = self.last_wall if self.last_wall is not None else self.matched_at
         if limit > 0 and last is not None and now - last > limit:
@@ -306,16 +313,32 @@ class OrderTracker(ParamNode):
     IDLE_PERIOD = 0.1
 
     def spin(self):
+        """Messages as they come; between them the idle check (IDLE_PERIOD) and the
+        diagnostics (DIAG_PERIOD).  While data flow (the last message less than IDLE_PERIOD
+        ago) neither has a wake-up of its own: the loop's time-out reaches IDLE_PERIOD past
+        the last message, so at 20 messages a second it never fires; the diagnostics go out
+        with the first message after they are due (at most one message period late), the
+        idle check (a graph query) waits until the data stop (exit_at_end needs 0.3 s
+        without data; an exit_on_idle below IDLE_PERIOD acts IDLE_PERIOD after the last
+        data, as on the former 0.1 s tick), and the check for a second source runs with the
+        diagnostics."""
         import rclpy
         now = time.monotonic()
         next_diag, next_idle = now + self.DIAG_PERIOD, now + self.IDLE_PERIOD
+        period = self.IDLE_PERIOD
         while rclpy.ok() and not self.done:
-            self.spin_once(timeout_sec=max(0.0, min(next_diag, next_idle) - now))
+            due = min(next_diag, next_idle)
+            if self.last_wall is not None:
+                due = max(due, self.last_wall + period)
+            self.spin_once(timeout_sec=max(0.0, due - now))
             now = time.monotonic()
-            if now >= next_idle:
+            flowing = self.last_wall is not None and now - self.last_wall < period
+            if now >= next_idle and not flowing:
                 self._check_idle()
-                next_idle = now + self.IDLE_PERIOD
+                next_idle = now + period
             if now >= next_diag:
+                if flowing:
+                    self._input_publishers(now)
                 self._publish_diagnostics()
                 next_diag = max(next_diag + self.DIAG_PERIOD, now + 0.5 * self.DIAG_PERIOD)
 
