@@ -172,6 +172,19 @@ class LiveSimulator:
                 usable, _ = self._usable()          # the model is done: the rest before the end
                 return self._take(usable) if usable > 0 else None
 
+    def next_batches(self, n):
+        """:meth:`next_batch`, then every further batch of ``n`` the chunk it integrated
+        already holds (no further integration): a list, empty after the end.  What a paced
+        simulator prepares in one go, so that its wake-ups between only publish."""
+        b = self.next_batch(n)
+        out = [] if b is None else [b]
+        while out:
+            usable, at_end = self._usable()
+            if not (usable >= n or (at_end and usable > 0)):
+                break
+            out.append(self._take(min(n, usable)))
+        return out
+
     def _usable(self):
         """(aligned samples of both channels before the profile's end, whether the queue
         reaches the end already)."""

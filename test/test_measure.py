@@ -634,3 +634,38 @@ def test_live_batches_carry_the_tacho_output_of_their_own_edges():
         np.testing.assert_array_equal(f, rf[pos])
         if ch == 0:
             assert f.any()                                # the dropouts came through
+
+
+def test_live_batches_do_not_depend_on_the_chunk_or_on_taking_a_chunk_at_once():
+    """powertrain_sim integrates 1 s chunks (0.25 s with profile command) and takes each
+    chunk's batches at once (next_batches): the same batches, sample for sample, as one at a
+    time from 0.25 s chunks (the integration continues across chunks: equal to rounding);
+    the tooth edges, handed out with the first batch taken after the chunk that found them,
+    are the same edges."""
+    from dmf_cpva_ros.config import load_config
+    from dmf_cpva_ros.live import LiveSimulator
+    cfg = load_config(os.path.join(os.path.dirname(__file__), '..', 'config',
+                                   'driving_bifilar.yaml'))
+    one = LiveSimulator(cfg, 'runup', duration=2.3, chunk=0.25)
+    singles = []
+    while (b := one.next_batch(100)) is not None:
+        singles.append(b)
+    many = LiveSimulator(cfg, 'runup', duration=2.3, chunk=1.0)
+    groups = []
+    while (bs := many.next_batches(100)):
+        groups.append(bs)
+    assert many.next_batches(100) == [] and many.next_batch(100) is None
+    assert len(groups) >= 3 and max(len(g) for g in groups) >= 19     # a chunk at once
+    batches = [b for g in groups for b in g]
+    assert [len(b.t) for b in batches] == [len(b.t) for b in singles]
+    assert len(batches[-1].t) < 100                                   # the short last one
+    for a, b in zip(singles, batches):
+        np.testing.assert_array_equal(a.t, b.t)
+        np.testing.assert_allclose(b.omega, a.omega, rtol=1e-9)
+        np.testing.assert_array_equal(b.flags, a.flags)
+        np.testing.assert_allclose(b.accel_t, a.accel_t, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.accel, a.accel, rtol=1e-6, atol=1e-6)
+    for ch in (0, 1):
+        np.testing.assert_allclose(np.concatenate([b.edges[ch] for b in batches]),
+                                   np.concatenate([b.edges[ch] for b in singles]),
+                                   rtol=0, atol=1e-9)

@@ -11,6 +11,7 @@ and until every subscriber the graph shows on its other topics is matched too.
 Parameters are validated at start and on every change; a refused change leaves the running
 simulation untouched.  SIGINT / SIGTERM end it cleanly (exit 0).
 """
+from collections import deque
 import math
 import sys
 import time
@@ -94,12 +95,14 @@ class PowertrainSim(ParamNode):
         super().__init__('powertrain_sim')
         self.declare_all(CHECKS)
         self.add_on_set_parameters_callback(self._on_params)
+        self._edges_out = self.param('publish_edges')
         log = self.get_logger()
         t0 = time.monotonic()
         self.sim = self._build()
         if kernels_are_cold(self.sim.config.solver['method']):
             log.info('compiling the model (first run only) ...')
-        self._pending = self.sim.next_batch(self.batch)      # compiles / loads the kernels
+        # the first chunk's batches, ready to publish (compiles / loads the kernels)
+        self._queue = deque(self._prepare(b) for b in self.sim.next_batches(self.batch))
         self.check_alive()
         log.info(f'model ready in {time.monotonic() - t0:.1f} s')
         # publishers only now: a subscriber that sees them will get data without delay
@@ -144,6 +147,8 @@ class PowertrainSim(ParamNode):
         if 'rate' in values:
             self._rate = values['rate']
             self._anchor = None                  # re-anchor the pacing
+            # from the next chunk on
+            self.sim.chunk = chunk_for(self.sim.profile, self._rate, self._edges_out)
         if 'exit_at_end' in values:
             self._exit_at_end = values['exit_at_end']
         return SetParametersResult(successful=True)
@@ -159,7 +164,8 @@ class PowertrainSim(ParamNode):
                             spacing_error_rms=g('spacing_error_rms'),
                             missing_probability=g('missing_probability'), seed=2))
         return LiveSimulator(cfg, g('profile'), rpm=g('rpm'), duration=g('duration') or None,
-                             wheels=wheels)
+                             wheels=wheels,
+                             chunk=chunk_for(g('profile'), g('rate'), g('publish_edges')))
 
     # -- the loop ----------------------------------------------------------------------------
     def spin(self):
@@ -171,8 +177,8 @@ class PowertrainSim(ParamNode):
         if want:
             self._wait_for_subscribers(want, self.param('wait_timeout'))
         while rclpy.ok() and not self.done:
-            b = self._next()
-            if b is None:
+            item = self._next()
+            if item is None:
                 self._finish()
                 if not self.done:                # exit_at_end false: stay up, idle
                     self.spin_once(timeout_sec=0.5)
@@ -182,9 +188,9 @@ class PowertrainSim(ParamNode):
             # signal has shut the context down, so nothing is published after it
             if self._rate > 0:
                 if self._anchor is None:
-                    self._anchor = (time.monotonic(), b.t[0] - 1.0 / self.sim.fs)
+                    self._anchor = (time.monotonic(), item[0].t[0] - 1.0 / self.sim.fs)
                 wall0, sim0 = self._anchor
-                due = (b.t[-1] - sim0) / self._rate      # [wall s after the anchor]
+                due = (item[0].t[-1] - sim0) / self._rate      # [wall s after the anchor]
                 while True:
                     wait = wall0 + due - time.monotonic()
                     if wait <= 0 or self._anchor is None:
@@ -192,7 +198,7 @@ class PowertrainSim(ParamNode):
                     self.spin_once(timeout_sec=min(wait, 0.1))
             else:
                 self.spin_once(timeout_sec=0.0)
-            self._publish(b)
+            self._publish(item)
         self._drain()
 
     def _wait_for_subscribers(self, want, timeout):
@@ -239,26 +245,38 @@ class PowertrainSim(ParamNode):
             self.spin_once(timeout_sec=0.02)
 
     def _next(self):
-        if self._pending is not None:
-            b, self._pending = self._pending, None
-            return b
-        b = self.sim.next_batch(self.batch)
-        return b if b is not None else self._again()
+        """The next prepared batch, or None at the end.  A chunk's batches are prepared
+        together (integration, pickups, tachos, the messages' bytes) right after the last
+        batch of the chunk before went out: one burst of work per chunk, warm in the caches,
+        and the wake-ups between only publish."""
+        if not self._queue:
+            batches = self.sim.next_batches(self.batch) or self._again()
+            self._queue.extend(self._prepare(b) for b in batches)
+        return self._queue.popleft() if self._queue else None
 
-    def _publish(self, b):
-        # every message goes out serialized (cached CDR prefix + the samples' bytes): no
-        # message objects, no per-sample conversion in rclpy.  A topic nobody subscribes to is
-        # skipped (volatile durability: no subscriber could ever receive that message).
+    def _prepare(self, b):
+        """(batch, its messages serialized): a cached CDR prefix + the samples' bytes, no
+        message objects, no per-sample conversion in rclpy."""
+        return (b, topics.clock_cdr(b.t[-1]),
+                topics.pack_speeds(b.t, b.omega[0], b.omega[1], b.flags[0], b.flags[1]),
+                topics.pack_accel(b.accel_t, b.accel[0], b.accel[1]) if len(b.accel_t)
+                else None,
+                [topics.encode_stack(e) for e in b.edges] if self._edges_out
+                else None)
+
+    def _publish(self, item):
+        # A topic nobody subscribes to is skipped (volatile durability: no subscriber could
+        # ever receive that message).
+        b, clock, speeds, accel, edges = item
         if self.pub_clock.get_subscription_count():
-            self.pub_clock.publish(topics.clock_cdr(b.t[-1]))  # the time first, then the data
-        self.pub_speeds.publish(topics.pack_speeds(b.t, b.omega[0], b.omega[1],
-                                                   b.flags[0], b.flags[1]))
-        if len(b.accel_t) and self.pub_accel.get_subscription_count():
-            self.pub_accel.publish(topics.pack_accel(b.accel_t, b.accel[0], b.accel[1]))
+            self.pub_clock.publish(clock)              # the time first, then the data
+        self.pub_speeds.publish(speeds)
+        if accel is not None and self.pub_accel.get_subscription_count():
+            self.pub_accel.publish(accel)
         if self.pub_edges:
-            for pub, e in zip(self.pub_edges, b.edges):
+            for pub, e in zip(self.pub_edges, edges):
                 if pub.get_subscription_count():
-                    pub.publish(topics.encode_stack(e))
+                    pub.publish(e)
         self.batches += 1
         self.samples += len(b.t)
 
@@ -277,23 +295,26 @@ class PowertrainSim(ParamNode):
 
     def _again(self):
         """Start the next repetition of the profile: a new model run from the profile's start,
-        its time axis continuing where the last one ended (the tracker sees one stream)."""
+        its time axis continuing where the last one ended (the tracker sees one stream); its
+        first chunk's batches, none after the last repetition."""
         repeat = self.param('repeat')
         if repeat and self.runs >= repeat:
-            return None
+            return []
         self.runs += 1
         last = self.sim.last_time
         self._model_cpu += self.sim.model_cpu
         self.sim = self._build()
-        b = self.sim.next_batch(self.batch)
-        if b is None or last is None:
-            return b
+        self.sim.chunk = chunk_for(self.sim.profile, self._rate, self._edges_out)
+        out = self.sim.next_batches(self.batch)
+        if not out or last is None:
+            return out
         # continue the time line with the next 2 kHz sample (no gap in the stream)
-        shift = last + 1.0 / self.sim.fs - b.t[0]
+        shift = last + 1.0 / self.sim.fs - out[0].t[0]
         self.sim.time_offset = shift
-        b.t, b.accel_t = b.t + shift, b.accel_t + shift
-        b.edges = tuple(e + shift for e in b.edges)
-        return b
+        for b in out:
+            b.t, b.accel_t = b.t + shift, b.accel_t + shift
+            b.edges = tuple(e + shift for e in b.edges)
+        return out
 
     def _finish(self):
         if not getattr(self, '_finished', False):
@@ -307,6 +328,21 @@ class PowertrainSim(ParamNode):
 
     def close(self):
         pass
+
+
+def chunk_for(profile, rate, edges=False):
+    """Simulated seconds integrated per chunk (all its batches prepared in one go).  A
+    longer chunk costs less CPU per simulated second (each chunk's fixed costs, and a paced
+    simulator's burst of work starts on caches its sleep let go cold): 1 s.  The model runs
+    up to a chunk ahead of the published stream, so with profile command (an rpm command acts
+    from the model's time on) 0.25 s; above real time at most 1/rate s (the burst stays
+    within a few batch periods).  With publish_edges 0.25 s too: the edges a chunk found go
+    out with its first batch, so the chunk is their messages' grouping."""
+    if profile == 'command' or edges:
+        return 0.25
+    if rate > 1.0:
+        return max(0.25, 1.0 / rate)
+    return 1.0
 
 
 def _can_match(offer, request):
