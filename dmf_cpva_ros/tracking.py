@@ -471,23 +471,31 @@ class DualTracker:
         # recording with one shaft) has no estimate for the primary's first windows, and an
         # index pairing put J10 one hop late for the rest of the run (or gave no estimate
         # at all).  Both hop on the same angle, so a pair has the same time.
-        k = np.searchsorted(b.t, a.t) if len(b.t) else np.zeros(n, dtype=np.int64)
-        k = np.minimum(k, max(len(b.t) - 1, 0))
-        if len(b.t):
-            near = np.minimum(k + 1, len(b.t) - 1)
-            k = np.where(np.abs(b.t[near] - a.t) < np.abs(b.t[k] - a.t), near, k)
-            prev = np.maximum(k - 1, 0)
-            k = np.where(np.abs(b.t[prev] - a.t) < np.abs(b.t[k] - a.t), prev, k)
-            paired = np.abs(b.t[k] - a.t) <= 0.25 * self.hop
+        # The usual case, both channels' windows the same (a few numpy calls per batch
+        # instead of some twenty): every estimate paired with the one of its index.
+        if len(b.t) == n and np.array_equal(a.t, b.t):
+            out[:, 2] = a.flags | b.flags
+            out[:, 4] = b.overall
+            a10 = b.amplitude
         else:
-            paired = np.zeros(n, dtype=bool)
+            k = np.searchsorted(b.t, a.t) if len(b.t) else np.zeros(n, dtype=np.int64)
+            k = np.minimum(k, max(len(b.t) - 1, 0))
+            if len(b.t):
+                near = np.minimum(k + 1, len(b.t) - 1)
+                k = np.where(np.abs(b.t[near] - a.t) < np.abs(b.t[k] - a.t), near, k)
+                prev = np.maximum(k - 1, 0)
+                k = np.where(np.abs(b.t[prev] - a.t) < np.abs(b.t[k] - a.t), prev, k)
+                paired = np.abs(b.t[k] - a.t) <= 0.25 * self.hop
+            else:
+                paired = np.zeros(n, dtype=bool)
+            out[:, 2] = a.flags | np.where(paired, b.flags[k] if len(b.t) else 0,
+                                           FLAG_NO_SIGNAL)
+            out[:, 4] = np.where(paired, b.overall[k] if len(b.t) else np.nan, np.nan)
+            a10 = np.where(paired[:, None], b.amplitude[k] if len(b.t) else np.nan, np.nan)
         out[:, 0] = a.t
         out[:, 1] = a.rpm
-        out[:, 2] = a.flags | np.where(paired, b.flags[k] if len(b.t) else 0, FLAG_NO_SIGNAL)
         out[:, 3] = a.overall
-        out[:, 4] = np.where(paired, b.overall[k] if len(b.t) else np.nan, np.nan)
         a8 = a.amplitude
-        a10 = np.where(paired[:, None], b.amplitude[k] if len(b.t) else np.nan, np.nan)
         out[:, 5::3] = a8
         out[:, 6::3] = a10
         with np.errstate(divide='ignore', invalid='ignore'):
