@@ -300,11 +300,11 @@ class Model:
         if not len(wn):
             return math.inf
         # the pin friction's slope at the top speed (zero in the standstill linearisation)
-        rate = max([self.pin_friction_rate(a, self.top_speed())
-                    for a in self.config.absorbers] + [1e-300])
-        if method == 'rk4':
-            return float(min(np.min(2.78 / wn), 2.78 / rate))
-        return float(min(np.min(2.0 / wn), 2.0 / rate))
+        rate = max((self.pin_friction_rate(a, self.top_speed())
+                    for a in self.config.absorbers), default=0.0)
+        bound = 2.78 if method == 'rk4' else 2.0      # the scheme's stability interval
+        step = float(np.min(bound / wn))
+        return min(step, bound / rate) if rate > 0.0 else step
 
     def top_speed(self):
         """Highest reference speed of the current profile [rad/s] (its wander included)."""
