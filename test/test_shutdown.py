@@ -290,3 +290,45 @@ def test_an_interrupt_lost_inside_a_library_still_ends_the_command(sig):
     assert 'ran on' not in out and 'Traceback' not in err
     assert err.strip() == (f'dmf-cpva: interrupted ({name}); still running 2 s after the signal '
                            f'(the interrupt was lost inside a library): ended now'), err
+
+
+QUIET_EXECUTOR = r'''
+import gc, sys
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from dmf_cpva_ros.nodes.common import QuietExecutor
+seen = []
+sys.unraisablehook = lambda u: seen.append(type(u.exc_value).__name__)
+for cls in (SingleThreadedExecutor, QuietExecutor):
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.shutdown(context=ctx)              # as a signal during the node's start-up does
+    try:
+        cls(context=ctx)
+        print(cls.__name__, 'built on a shut-down context')
+    except Exception as e:                   # the guard condition on a dead context
+        print(cls.__name__, 'refused:', type(e).__name__)
+    gc.collect()
+    print(cls.__name__, 'unraisable:', seen)
+    seen.clear()
+'''
+
+
+def test_an_executor_cut_short_by_a_signal_leaves_no_traceback(ros_env):
+    """A SIGINT while bag_player started (0.35 s in, 1 in 25 starts here) shut the context
+    down during SingleThreadedExecutor's construction; the half-built executor's __del__
+    then printed "Exception ignored ... AttributeError: _sigint_gc" although the node ended
+    with status 0.  The nodes' QuietExecutor leaves nothing for __del__ to trip on: checked
+    against rclpy's own executor, which shows the traceback, on a context shut down first."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, '-c', QUIET_EXECUTOR], env=ros_env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith('SingleThreadedExecutor refused'), lines
+    assert lines[1] == "SingleThreadedExecutor unraisable: ['AttributeError']", lines
+    assert lines[2].startswith('QuietExecutor refused'), lines
+    assert lines[3] == 'QuietExecutor unraisable: []', lines

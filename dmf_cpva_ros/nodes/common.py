@@ -10,7 +10,7 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
 from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import (  # noqa
     DurabilityPolicy,
@@ -70,6 +70,16 @@ def coerce(name, value, default):
 _KEPT_EXECUTORS = []       # EventsExecutors, never destroyed (see ParamNode.stop_executor)
 
 
+class QuietExecutor(SingleThreadedExecutor):
+    """rclpy's SingleThreadedExecutor, whose construction a signal may cut short: the signal
+    shuts the context down, the executor's guard condition then cannot be created, and the
+    half-built executor's ``__del__`` (reading ``_sigint_gc``, not set yet) printed an
+    "Exception ignored ... AttributeError" traceback at exit although the node stopped
+    cleanly.  With the attribute's default here there is nothing to destroy."""
+
+    _sigint_gc = None
+
+
 class ParamNode(Node):
     """A Node whose parameters come from its module's ``PARAMETERS`` table: each typed by its
     default, with a description, a range (``ros2 param describe`` shows them) and read_only
@@ -98,8 +108,7 @@ class ParamNode(Node):
             from rclpy.experimental.events_executor import EventsExecutor
             self._own_executor = EventsExecutor(context=self.context)
         else:
-            from rclpy.executors import SingleThreadedExecutor
-            self._own_executor = SingleThreadedExecutor(context=self.context)
+            self._own_executor = QuietExecutor(context=self.context)
         self._own_executor.add_node(self)
         self.add_pre_set_parameters_callback(self._typed_like_defaults)
 
