@@ -165,7 +165,7 @@ def _cmd_modal(args):
 
 
 def _cmd_study(args):
-    from .study import DAMPERS, PAPER_TABLE4, default_study_dir, format_table, run_study
+    from .paper.study import DAMPERS, PAPER_TABLE4, default_study_dir, format_table, run_study
     if args.workers is not None and args.workers < 1:
         raise DmfCpvaError(f'--workers {args.workers}: expected >= 1')
     input_dir(args.config_dir, '--config-dir')
@@ -323,7 +323,7 @@ def _cmd_bag(args):
 
 def _cmd_vehicle_tests(args):
     from .pipeline import vehicle_tests
-    from .study import default_config_dir
+    from .paper.study import default_config_dir
     rate_flag(args.rate)
     domain_flag(args.domain)
     input_dir(args.config_dir, '--config-dir')
@@ -353,8 +353,8 @@ def _cmd_replay(args):
 
 
 def _cmd_calibrate(args):
-    from . import calibration as cal
-    from .study import default_config_dir
+    from .paper import calibration as cal
+    from .paper.study import default_config_dir
     if args.max_evals < 1:
         raise DmfCpvaError(f'--max-evals {args.max_evals}: expected an evaluation budget >= 1')
     free = [n.strip() for n in args.free.split(',') if n.strip()] if args.free else None
@@ -388,10 +388,10 @@ def _cmd_sweep(args):
 
 
 def _cmd_report(args):
-    from .paper_report import run_report
+    from .paper.report import run_report
     input_dir(args.config_dir, '--config-dir')
     output_dir(args.out)
-    from .study import default_config_dir
+    from .paper.study import default_config_dir
     config_dir = args.config_dir or default_config_dir()
     calibrated = os.path.join(config_dir, 'calibrated')
     check_chains(calibrated if not args.default and os.path.isfile(

@@ -293,7 +293,7 @@ def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
     """The four recordings of the paper's vehicle test, made by the live pipeline."""
     import numpy as np
 
-    from .report import estimates_from_rows, format_summary
+    from .paper.attenuation import estimates_from_rows, format_summary
     os.makedirs(out_dir, exist_ok=True)
     reports = {}
     estimates = {}

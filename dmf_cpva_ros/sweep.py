@@ -1,5 +1,5 @@
 """Parameter sweeps: a grid or a Monte Carlo sample over any chain-config key, one steady run
-per case (:func:`dmf_cpva_ros.study.steady_point`, as the study), the cases on every core.
+per case (:func:`dmf_cpva_ros.paper.study.steady_point`, as the study), the cases on every core.
 
 A spec (YAML; docs/sweeps.md)::
 
@@ -466,7 +466,7 @@ class Spec:
 def run_case(case):
     """One steady run; a dict of every response (NaN and the error text if the solve
     failed).  A pure function of ``case``: the same numbers in any process."""
-    from .study import steady_point
+    from .paper.study import steady_point
     out = {'index': case['index']}
     try:
         cfg = cfgmod.build_config(case['raw'], case['path'])

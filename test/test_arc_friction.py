@@ -112,7 +112,7 @@ def test_runup_torque_is_the_drive_torque_of_a_real_runup():
     """calibration.as_runup: a steady run with the run-up's acceleration torque added to the
     road load transmits through the DMF the mean torque of the simulated run-up at that
     speed (the inertias behind the DMF accelerated at the ramp rate)."""
-    from dmf_cpva_ros import calibration as cal
+    from dmf_cpva_ros.paper import calibration as cal
     from dmf_cpva_ros.model.chain import simulate
     raw = read_raw(config_path('calibrated/driving_dmf.yaml'))
     cfg = build_config(raw, 'driving_dmf')

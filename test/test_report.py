@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from dmf_cpva_ros import calibration as cal
+from dmf_cpva_ros.paper import calibration as cal
 from dmf_cpva_ros.config import load_config
 
 from conftest import CONFIG
@@ -167,8 +167,8 @@ def test_report_bifilar_beats_dmf_at_every_test_point(report):
 
 
 def test_summary_tables_10_and_11_put_the_dampers_side_by_side():
-    from dmf_cpva_ros.paper_report import vehicle_test
-    from dmf_cpva_ros.report import format_summary, runup_table
+    from dmf_cpva_ros.paper.report import vehicle_test
+    from dmf_cpva_ros.paper.attenuation import format_summary, runup_table
     runs = {('idle', d): vehicle_test(os.path.join(CONFIG, f'idle_{d}.yaml'), 'idle')['est']
             for d in ('dmf', 'bifilar')}
     runs['runup', 'bifilar'] = vehicle_test(os.path.join(CONFIG, 'driving_bifilar.yaml'),
@@ -184,8 +184,8 @@ def test_summary_tables_10_and_11_put_the_dampers_side_by_side():
 def test_a_run_up_stopped_early_is_reported_as_a_run_up_not_a_steady_speed():
     """An order_tracker ended at ~1700 rpm of a run-up (its estimates span 700 rpm) prints
     the run-up table with the speeds not reached marked, not a 'steady speed' mean."""
-    from dmf_cpva_ros.paper_report import vehicle_test
-    from dmf_cpva_ros.report import detect_condition, format_report
+    from dmf_cpva_ros.paper.report import vehicle_test
+    from dmf_cpva_ros.paper.attenuation import detect_condition, format_report
     est = vehicle_test(os.path.join(CONFIG, 'driving_bifilar.yaml'), 'runup')['est']
     early = {k: v[est['rpm'] <= 1700.0] for k, v in est.items()}
     assert 600 < np.ptp(early['rpm'][early['flags'] == 0]) < 800
@@ -211,7 +211,7 @@ def test_a_value_at_a_bound_is_named():
 def test_a_run_with_every_estimate_flagged_is_judged_by_its_speeds():
     """A one-shaft recording at 1500 rpm (J10 flagged 'no signal' everywhere) is a steady
     run, not idle; nothing but NaN speeds says nothing, so not idle either."""
-    from dmf_cpva_ros.report import detect_condition
+    from dmf_cpva_ros.paper.attenuation import detect_condition
     n = 50
     est = {'t': np.arange(n) * 0.02, 'rpm': np.full(n, 1500.0), 'flags': np.full(n, 8)}
     assert detect_condition(est) == 'steady'

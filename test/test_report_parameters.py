@@ -2,8 +2,8 @@
 value, bounds, std and a word on plausibility, read from calibration.csv (never hard-coded)."""
 import os
 
-from dmf_cpva_ros import calibration as cal
-from dmf_cpva_ros import paper_report as pr
+from dmf_cpva_ros.paper import calibration as cal
+from dmf_cpva_ros.paper import report as pr
 
 from conftest import CONFIG
 

@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from dmf_cpva_ros.study import DAMPERS, SPEEDS, run_study
+from dmf_cpva_ros.paper.study import DAMPERS, SPEEDS, run_study
 
 DRIVING = [r for r in SPEEDS if r >= 1000]
 
@@ -92,7 +92,7 @@ def test_the_tested_dmf_stays_off_the_study_chains():
     k_h, no speed-dependent friction); only the driving test chains carry the car's
     driveline.  So Table 4 cannot be fitted through the car's values, nor the tests through
     the study's."""
-    from dmf_cpva_ros import calibration as cal
+    from dmf_cpva_ros.paper import calibration as cal
     from conftest import CONFIG
     raws = cal.load_raws(CONFIG)
     vals = dict(cal.defaults(raws), dmf_k_h=40.0, car_k_h=900.0, car_mu_arc=0.3)
@@ -113,7 +113,7 @@ def test_the_tested_dmf_stays_off_the_study_chains():
 
 def test_shipped_chains_keep_the_paper_structure_for_the_study_and_the_car_for_the_tests():
     import os
-    from dmf_cpva_ros import calibration as cal
+    from dmf_cpva_ros.paper import calibration as cal
     from dmf_cpva_ros.config import load_config
     from conftest import CONFIG
     cdir = os.path.join(CONFIG, 'calibrated')

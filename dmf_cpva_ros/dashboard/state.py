@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from ..report import PAPER_IDLE, PAPER_RUNUP
+from ..paper.attenuation import PAPER_IDLE, PAPER_RUNUP
 from ..topics import order_fields
 from ..units import RAD_S_TO_RPM
 
@@ -90,7 +90,7 @@ class Run:
 
 
 def paper_points(damper):
-    """The paper's vehicle-test values (report.py) for a named damper, else None."""
+    """The paper's vehicle-test values (paper/attenuation.py) for a named damper, else None."""
     if damper not in PAPER_RUNUP:
         return None
     return {'damper': damper,

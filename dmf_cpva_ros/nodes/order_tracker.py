@@ -21,7 +21,7 @@ from std_msgs.msg import Float64MultiArray
 from .. import topics
 from ..errors import DmfCpvaError, SignalError
 from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
-from ..report import estimates_from_rows, format_report
+from ..paper.attenuation import estimates_from_rows, format_report
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
 from .common import STATUS_QOS, STREAM_QOS, ParamNode, run_node

@@ -19,10 +19,10 @@ import time
 import numpy as np
 
 from . import calibration as cal
-from .config import load_config
-from .live import LiveSimulator
-from .outputs import atomic_open, savefig
-from .report import (
+from ..config import load_config
+from ..live import LiveSimulator
+from ..outputs import atomic_open, savefig
+from .attenuation import (
     PAPER_IDLE,
     PAPER_RUNUP,
     RUNUP_RPM,
@@ -31,8 +31,8 @@ from .report import (
     runup_table,
 )
 from .study import DAMPERS, PAPER_TABLE4, SPEEDS, default_config_dir, run_study
-from .tracking import DualTracker, differentiate, track
-from .units import RAD_S_TO_RPM
+from ..tracking import DualTracker, differentiate, track
+from ..units import RAD_S_TO_RPM
 
 RUNS = (('idle', 'dmf', 26), ('idle', 'bifilar', 29), ('runup', 'bifilar', 32),
         ('runup', 'dmf', 36))
@@ -254,7 +254,7 @@ def write_attenuation_csv(path, attn):
 def _shown(path):
     """A chain directory as the reader of report.md can find it: relative to the package's
     top level when it lies inside it (config/calibrated), else its own name."""
-    top = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    top = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     full = os.path.abspath(path)
     if full.startswith(top + os.sep):
         return os.path.relpath(full, top)
@@ -352,7 +352,7 @@ def markdown(overall, second, rl_rows, attn, files, f4041, ident, use_cal, test_
 def documented_defaults(config_dir):
     """The parameters' values in the documented default chains (the fit's cold start);
     {} when the chains cannot be read."""
-    from .errors import DmfCpvaError
+    from ..errors import DmfCpvaError
     try:
         return cal.defaults(cal.load_raws(config_dir))
     except (DmfCpvaError, OSError):

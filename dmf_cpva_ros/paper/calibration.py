@@ -38,11 +38,11 @@ import time
 import numpy as np
 import yaml
 
-from .config import build_config, read_raw
-from .errors import ConfigError
-from .outputs import atomic_open, signals_deferred, stop_pool, worker_signals
-from .sweep import eta_text
-from .report import PAPER_IDLE, PAPER_RUNUP
+from ..config import build_config, read_raw
+from ..errors import ConfigError
+from ..outputs import atomic_open, signals_deferred, stop_pool, worker_signals
+from ..sweep import eta_text
+from .attenuation import PAPER_IDLE, PAPER_RUNUP
 
 FIT_RPM = (1000, 2000, 3000)               # vehicle-test run-up points in the fit
 HELD_OUT_RPM = (1500, 2500, 3400)          # vehicle-test run-up points held out
@@ -240,7 +240,7 @@ def runup_torque(cfg):
     """Mean torque [N*m] through the DMF in the vehicle test's run-up beyond the road load:
     the inertias behind the DMF (secondary side, driveline, vehicle, absorbers on them)
     accelerated at the run-up's rate (profiles.runup: end - start speed over ramp_time)."""
-    from .units import RPM_TO_RAD_S
+    from ..units import RPM_TO_RAD_S
     p = cfg.profiles['runup']
     rate = (p['end_rpm'] - p['start_rpm']) * RPM_TO_RAD_S / p['ramp_time']
     j0 = next(c.j for c in cfg.couplings if c.kind == 'dmf')
@@ -499,8 +499,8 @@ def ablation_overrides(raws, values):
     """(label, raw chains) of the ablations: hysteresis removed, its speed dependence removed
     (constant friction torque equal to the identified one at 2000 rpm), pendulum inertia
     removed (I = 0 on every absorber), the simple pendulum's pin friction removed."""
-    from .model.chain import friction_torque, saturation
-    from .units import RPM_TO_RAD_S
+    from ..model.chain import friction_torque, saturation
+    from ..units import RPM_TO_RAD_S
     full = apply(raws, values)
     out = [('full model', full)]
 

@@ -9,10 +9,10 @@ import sys
 
 import numpy as np
 
-from .config import build_config, read_raw
-from .model.analysis import amplitude_spectrum, steady_amplitudes, whole_revolutions
-from .model.chain import simulate
-from .outputs import atomic_open, savefig
+from ..config import build_config, read_raw
+from ..model.analysis import amplitude_spectrum, steady_amplitudes, whole_revolutions
+from ..model.chain import simulate
+from ..outputs import atomic_open, savefig
 
 DAMPERS = ('dmf', 'simple', 'bifilar')
 SPEEDS = (800, 1000, 1500, 2000, 2500, 3000)
@@ -26,7 +26,7 @@ PAPER_TABLE4 = {
 
 
 def default_config_dir():
-    here = os.path.dirname(os.path.abspath(__file__))
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the package
     for cand in (os.path.join(here, '..', 'config'),
                  os.path.join(here, '..', '..', '..', '..', 'share', 'dmf_cpva_ros', 'config')):
         if os.path.isfile(os.path.join(cand, 'idle_dmf.yaml')):
@@ -95,7 +95,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
     """Run the whole study, its cases in parallel on ``workers`` processes (default: every
     core; :func:`dmf_cpva_ros.sweep.run_cases`); write the CSVs and figures into ``out_dir``;
     return the tables.  The numbers do not depend on ``workers``."""
-    from .sweep import compile_notice, run_cases, warm_kernel
+    from ..sweep import compile_notice, run_cases, warm_kernel
     config_dir = config_dir or default_study_dir()
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     os.makedirs(out_dir, exist_ok=True)

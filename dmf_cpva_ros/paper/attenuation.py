@@ -122,7 +122,7 @@ def format_report(est, damper='', condition='auto'):
 
 def estimates_from_rows(rows, orders=(2.0,)):
     """/dmf/orders messages (each a field vector) -> dict of arrays with short keys."""
-    from .topics import order_fields
+    from ..topics import order_fields
     names = order_fields(orders)
     data = np.array(rows, dtype=float).reshape(-1, len(names))
     out = {'t': data[:, 0], 'rpm': data[:, 1], 'flags': data[:, 2].astype(np.int64),

@@ -1,4 +1,4 @@
-"""Compiled core of :class:`dmf_cpva_ros.tracking.StreamingTracker` (numba, ``cache=True``).
+"""Compiled core of :class:`dmf_cpva_ros.tracking.streaming.StreamingTracker` (numba, ``cache=True``).
 
 Imported at the first push, not with :mod:`dmf_cpva_ros.tracking`, so that a node's start-up
 (and ``--help``) does not load numba.  Two functions, both mutating the tracker's state arrays:
@@ -23,8 +23,8 @@ import math
 import numba as nb
 import numpy as np
 
-from .measure.tacho import FLAG_BAD_INPUT, FLAG_BELOW_MIN, FLAG_NO_SIGNAL
-from .units import RAD_S_TO_RPM
+from ..measure.tacho import FLAG_BAD_INPUT, FLAG_BELOW_MIN, FLAG_NO_SIGNAL
+from ..units import RAD_S_TO_RPM
 
 
 @nb.njit(cache=True)

@@ -1,0 +1,118 @@
+"""The tracking result, the speed signal's checks and clean-up, the 7-point derivative and
+the attenuation J8 -> J10, shared by the offline and the streaming trackers; no rclpy."""
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from ..errors import SignalError
+from ..measure.tacho import FLAG_BAD_INPUT
+
+# 6th-order central difference: f'(0) ~ sum c_j f(j h) / h, j = -3..3
+D7 = np.array([-1.0, 9.0, -45.0, 0.0, 45.0, -9.0, 1.0]) / 60.0
+
+
+@dataclass
+class TrackResult:
+    """Order amplitudes over time.  amplitude: (n, n_orders) [rad/s^2]."""
+
+    t: np.ndarray
+    rpm: np.ndarray
+    amplitude: np.ndarray
+    flags: np.ndarray
+    orders: tuple
+    overall: np.ndarray = None     # half peak-to-peak of the acceleration in the window
+
+    def order(self, k):
+        return self.amplitude[:, self.orders.index(k)]
+
+    @classmethod
+    def empty(cls, orders):
+        return cls(np.zeros(0), np.zeros(0), np.zeros((0, len(orders))),
+                   np.zeros(0, dtype=np.int64), tuple(orders), np.zeros(0))
+
+    @classmethod
+    def concat(cls, parts, orders):
+        parts = [p for p in parts if len(p.t)]
+        if not parts:
+            return cls.empty(orders)
+        overall = [p.overall if p.overall is not None else np.full(len(p.t), np.nan)
+                   for p in parts]
+        return cls(np.concatenate([p.t for p in parts]), np.concatenate([p.rpm for p in parts]),
+                   np.concatenate([p.amplitude for p in parts]),
+                   np.concatenate([p.flags for p in parts]), tuple(orders),
+                   np.concatenate(overall))
+
+
+def check_speed_signal(t, omega):
+    t = np.asarray(t, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    if t.ndim != 1 or t.shape != omega.shape:
+        raise SignalError('speed signal: t and omega must be 1-D arrays of equal length')
+    if t.size == 0:
+        raise SignalError('speed signal: empty')
+    if not np.all(np.isfinite(t)):
+        k = int(np.argmin(np.isfinite(t)))
+        raise SignalError(f'speed signal: non-finite time at sample {k}')
+    d = np.diff(t)
+    if np.any(d <= 0):
+        k = int(np.nonzero(d <= 0)[0][0])
+        kind = 'duplicate' if d[k] == 0 else 'non-monotonic'
+        raise SignalError(f'speed signal: {kind} time stamp at sample {k + 1} '
+                          f'(t = {t[k + 1]:.6f} s after {t[k]:.6f} s)')
+    if not np.all(np.isfinite(omega)):
+        k = int(np.nonzero(~np.isfinite(omega))[0][0])
+        raise SignalError(f'speed signal: non-finite speed at sample {k} (t = {t[k]:.6f} s)')
+    return t, omega
+
+
+def sanitize(t, omega, ref, flags, last_t=-math.inf, last_w=np.nan):
+    """Make a speed stream usable instead of refusing it: drop samples whose time stamp does
+    not increase (duplicates, time reversal) and flag the next kept one; replace a non-finite
+    speed by the previous good one and flag it.  Returns (t, omega, ref, flags)."""
+    t = np.asarray(t, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    flags = np.asarray(flags, dtype=np.int64).copy()
+    tt = np.where(np.isfinite(t), t, -math.inf)
+    before = np.maximum.accumulate(np.concatenate([[last_t], tt]))[:-1]
+    keep = tt > before
+    if not keep.all():
+        # the kept sample after a dropped one carries the flag
+        idx = np.nonzero(keep)[0]
+        after = np.searchsorted(idx, np.nonzero(~keep)[0])
+        after = after[after < len(idx)]
+        flags[idx[after]] |= FLAG_BAD_INPUT
+    t, omega, ref, flags = t[keep], omega[keep], ref[keep], flags[keep]
+    bad = ~(np.isfinite(omega) & np.isfinite(ref))
+    if bad.any():
+        flags |= np.where(bad, FLAG_BAD_INPUT, 0)
+        good = np.where(bad, np.nan, omega)
+        # forward fill from the previous good value (flagged anyway)
+        idx = np.where(~bad, np.arange(len(good)), -1)
+        np.maximum.accumulate(idx, out=idx)
+        fill = np.where(idx >= 0, good[np.maximum(idx, 0)], last_w)
+        omega = np.where(bad, fill, omega)
+        omega = np.where(np.isfinite(omega), omega, 0.0)
+        ref = np.where(bad, omega, ref)
+    return t, omega, ref, flags
+
+
+def differentiate(omega, fs):
+    """Central 7-point derivative; the first and last 3 samples are NaN."""
+    a = np.full(len(omega), np.nan)
+    if len(omega) >= 7:
+        a[3:-3] = np.convolve(omega, D7[::-1], mode='valid') * fs
+    return a
+
+
+def angle_of(t, omega):
+    """Angle [rad] by trapezoidal integration of the speed, 0 at the first sample."""
+    th = np.zeros(len(t))
+    th[1:] = np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t))
+    return th
+
+
+def attenuation(j8, j10):
+    """Attenuation J8 -> J10 in percent: 100 (1 - A10 / A8)."""
+    return 100.0 * (1.0 - np.asarray(j10) / np.asarray(j8))
