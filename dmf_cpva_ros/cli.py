@@ -188,7 +188,7 @@ def _cmd_study(args):
 def _cmd_track(args):
     import numpy as np
 
-    from .measure.io import plot_order_cut, read_signal_csv, write_track_csv
+    from .formats.csv_files import plot_order_cut, read_signal_csv, write_track_csv
     from .measure.tacho import reconstruct_speed
     from .tracking import track
     orders = tuple(args.order)
@@ -197,7 +197,7 @@ def _cmd_track(args):
     if args.calibration and not os.path.isfile(args.calibration):
         raise DmfCpvaError(f'--calibration {args.calibration}: no such file (a CSV '
                            f'tooth,pitch_rad)')
-    from . import recording
+    from .formats import recording
     if recording.wants_recording(args):       # MDF / UFF in, channel options, UFF / MDF out
         return recording.track_recording(args)
     if os.path.isdir(args.input) or args.input.lower().endswith(BAG_FILES):
@@ -401,7 +401,7 @@ def _cmd_report(args):
 
 
 def build_parser():
-    from . import recording
+    from .formats import recording
     p = Parser(prog='dmf-cpva', description='The command-line front end of dmf_cpva_ros: '
                'the DMF + CPVA powertrain model, the measurement chain and order tracking, '
                'bags and the live page (README.md, docs/).')

@@ -12,7 +12,7 @@ import struct
 import numpy as np
 import pytest
 
-from dmf_cpva_ros import export
+from dmf_cpva_ros.formats import export
 from dmf_cpva_ros.errors import DmfCpvaError
 
 from test_audit7_inputs import read_csv, run  # noqa: E402 - the suite's CLI helpers

@@ -12,7 +12,8 @@ import pytest
 from dmf_cpva_ros import cli
 from dmf_cpva_ros.bag.reader import BagReader
 from dmf_cpva_ros.errors import SignalError
-from dmf_cpva_ros.measure import analog, formats
+from dmf_cpva_ros.formats import readers as formats
+from dmf_cpva_ros.measure import analog
 from dmf_cpva_ros.measure.tacho import reconstruct_speed
 
 import vehicle_data as vd

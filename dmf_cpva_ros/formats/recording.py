@@ -1,5 +1,5 @@
 """``dmf-cpva import`` and the recording side of ``dmf-cpva track`` (MDF / UFF / CSV / bag in;
-CSV / UFF / MDF out).  No rclpy: the bag is written directly (:mod:`.bag.importer`).
+CSV / UFF / MDF out).  No rclpy: the bag is written directly (:mod:`..bag.importer`).
 
 Both shafts are tracked on the primary's angle (as the ``order_tracker`` node does), so the
 windows coincide and the attenuation J8 -> J10 is formed estimate by estimate.
@@ -10,7 +10,7 @@ import os
 import numpy as np
 
 from . import export
-from .errors import DmfCpvaError
+from ..errors import DmfCpvaError
 
 TRIGGER_HELP = 'trigger level of the analog tacho channels [V] (default: middle of the range)'
 
@@ -33,7 +33,7 @@ def wants_recording(args):
     """Whether ``track`` goes through this module: an MDF / UFF input, a channel option, an
     output that is not a CSV, or a bag without ``--topic`` (both shafts of /dmf/speeds).  The
     plain CSV -> CSV and bag --topic -> CSV paths of ``track`` stay as they are."""
-    from .measure.formats import detect_format
+    from .readers import detect_format
     if any(getattr(args, k, None) is not None for k in (
             'primary', 'gearbox', 'teeth_primary', 'teeth_gearbox', 'level', 'hysteresis',
             'speed_channel')):
@@ -51,7 +51,7 @@ def wants_recording(args):
 
 def load(args):
     """-> t, (omega_p, omega_g|None), (flags_p, flags_g|None), meta, edges."""
-    from .measure.formats import detect_format, load_pair
+    from .readers import detect_format, load_pair
     for flag in ('teeth_primary', 'teeth_gearbox'):
         z = getattr(args, flag, None)
         if z is not None and z < 2:
@@ -83,8 +83,8 @@ def load(args):
 
 
 def _load_bag(args):
-    from . import topics as tp
-    from .bag.reader import read_rows
+    from .. import topics as tp
+    from ..bag.reader import read_rows
     topic = getattr(args, 'topic', None) or tp.SPEEDS
     _, batches, _ = read_rows(args.input, topic)
     if not batches:
@@ -98,7 +98,7 @@ def _load_bag(args):
 
 def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0):
     """Offline tracking of one or two shafts -> the results columns (see :mod:`.export`)."""
-    from .tracking import attenuation, differentiate, track
+    from ..tracking import attenuation, differentiate, track
     wp, wg = omega
     fp, fg = flags
     rp = track(t, wp, orders=orders, method=method, flags=fp, revs=revs)
@@ -158,7 +158,7 @@ def track_recording(args):
     """``dmf-cpva track`` for recordings: tracks, then writes ``--out`` (+ a PNG)."""
     orders = tuple(args.order)
     fmt = export.output_format(args.out)
-    from .outputs import output_file
+    from ..outputs import output_file
     output_file(args.out)
     t, omega, flags, meta, _ = load(args)
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
@@ -184,7 +184,7 @@ def sampling_limit(cols, meta, orders, source, lenient=False):
     an estimate above is refused naming it, or with ``lenient`` flagged "bad input" (bit 2)
     and a note returned.  Channels at 4 kHz or faster (and the tacho / edge channels) go
     through the 800 Hz chain and are not limited here."""
-    from .measure.tacho import FLAG_BAD_INPUT
+    from ..measure.tacho import FLAG_BAD_INPUT
     top = max(orders)
     rpm = np.asarray(cols['rpm'], dtype=float)
     freq = top * rpm / 60.0
@@ -252,11 +252,11 @@ def add_import_parser(sub):
 
 
 def cmd_import(args):
-    from .bag.importer import write_bag
-    from .measure.formats import detect_format
+    from ..bag.importer import write_bag
+    from .readers import detect_format
     if detect_format(args.input) == 'bag':
         raise DmfCpvaError(f'{args.input} is a bag already')
-    from .outputs import new_dir
+    from ..outputs import new_dir
     new_dir(args.out, '--out', force=args.force)
     t, omega, flags, meta, edges = load(args)
     custom = {'importer': 'dmf-cpva import', 'source': meta['source'],

@@ -1,5 +1,5 @@
 """Vehicle-test recordings in: ASAM MDF4 / MDF3 (asammdf), UFF type 58 / 58b (pyuff), the
-project's CSVs (:mod:`.io`); no ROS.
+project's CSVs (:mod:`.csv_files`); no ROS.
 
 The format is told by the file's content (MDF identification block ``MDF     `` or
 ``UnFinMF ``; UFF: a ``-1`` delimiter line then a dataset number; CSV: a ``t_s`` header), not
@@ -9,10 +9,10 @@ kinds, decided by its unit (read from the file's metadata):
 - ``speed``: rpm (``rpm``, ``1/min``, ``rev/min``, ``U/min``), rad/s, rev/s, deg/s -> rad/s;
 - ``edges``: tooth-edge times (``s``, ``ms``, ``us``) -> s;
 - ``voltage``: an analog pickup / tacho (``V``, ``mV``) -> V, edges found by
-  :mod:`.analog`.
+  :mod:`..measure.analog`.
 
 Any other unit is refused, naming the channel and the unit.  :func:`speed_pair` turns one or
-two channels into speeds on the common 2 kHz time line of the tacho chain (:mod:`.tacho`).
+two channels into speeds on the common 2 kHz time line of the tacho chain (:mod:`..measure.tacho`).
 """
 import contextlib
 from dataclasses import dataclass, field
@@ -302,7 +302,7 @@ class Recording:
 
     # -- CSV ------------------------------------------------------------------------------
     def _open_csv(self):
-        from .io import read_signal_csv
+        from .csv_files import read_signal_csv
         kind, t, omega, flags = read_signal_csv(self.path)
         if kind == 'edges':
             self._entries['t_s'] = lambda: Channel('t_s', 'edges', 's', t)
@@ -419,8 +419,8 @@ class Tacho:
 
 def channel_speed(ch, opts=None):
     """One channel -> (t [s], omega [rad/s], flags, info, edges or None) at FS."""
-    from . import analog
-    from .tacho import reconstruct_speed
+    from ..measure import analog
+    from ..measure.tacho import reconstruct_speed
     opts = opts or Tacho()
     info = {'name': ch.name, 'kind': ch.kind, 'unit': ch.unit}
     if ch.kind == 'speed':
@@ -488,7 +488,7 @@ def _bridged(ch):
     """A lenient speed channel made whole for resampling: non-finite values replaced by the
     line between their neighbours, holes in the time stamps filled on the channel's own step.
     Returns (t, w, [((t_from, t_to), flag bit), ...]) of what was bridged."""
-    from .tacho import FLAG_BAD_INPUT, FLAG_NO_SIGNAL
+    from ..measure.tacho import FLAG_BAD_INPUT, FLAG_NO_SIGNAL
     t, w = ch.t, ch.values
     bad, holes = ch.info.get('bad'), ch.info.get('holes') or []
     spans = []

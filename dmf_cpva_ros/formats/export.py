@@ -23,7 +23,7 @@ import os
 
 import numpy as np
 
-from .errors import DmfCpvaError
+from ..errors import DmfCpvaError
 
 FORMATS = {'.csv': 'csv', '.uff': 'uff', '.unv': 'uff', '.mf4': 'mdf', '.mdf': 'mdf'}
 # UFF data-type codes (abscissa / ordinate specific data type) and function types
