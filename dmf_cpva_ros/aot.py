@@ -209,6 +209,7 @@ class Entry:
 
     def _compile(self, name, args, d, path):
         import shutil
+
         import numba
         from numba import types
         with warnings.catch_warnings():

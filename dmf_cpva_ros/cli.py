@@ -146,9 +146,9 @@ def _cmd_simulate(args):
 
 
 def _cmd_modal(args):
+    from .config import ENGINE_RPM
     from .model.analysis import natural_frequencies, resonance_speeds
     from .model.chain import Model
-    from .config import ENGINE_RPM
     if not (0 <= args.rpm <= ENGINE_RPM.hi):      # standstill too: the linear chain at rest
         raise DmfCpvaError(f'--rpm {args.rpm:g}: expected a mean speed in '
                            f'[0, {ENGINE_RPM.hi:g}] rpm')
@@ -322,8 +322,8 @@ def _cmd_bag(args):
 
 
 def _cmd_vehicle_tests(args):
-    from .pipeline import vehicle_tests
     from .paper.study import default_config_dir
+    from .pipeline import vehicle_tests
     rate_flag(args.rate)
     domain_flag(args.domain)
     input_dir(args.config_dir, '--config-dir')
@@ -342,8 +342,8 @@ def _cmd_vehicle_tests(args):
 
 
 def _cmd_replay(args):
-    from .pipeline import replay
     from .bag.reader import open_bag_check
+    from .pipeline import replay
     rate_flag(args.rate)
     domain_flag(args.domain)
     open_bag_check(args.bag)
@@ -628,7 +628,7 @@ def main(argv=None):
         raise
     finally:
         if argv is None:                     # what is left is the interpreter's exit: a signal
-            from . import _EARLY             # there ends it quietly (the early handler of
+            from . import _EARLY  # there ends it quietly (the early handler of
             _EARLY[0] = 'cli-finished'       # dmf_cpva_ros/__init__.py, restored below)
         if gc_was:
             gc.enable()

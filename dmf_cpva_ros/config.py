@@ -177,7 +177,7 @@ ABSORBER_SCHEMA = {
     'Ca': _nonneg('N*m*s/rad', 'viscous swing damping'),
     'Ca_speed': _nonneg('N*m*s^2/rad^2', 'swing damping growing with the carrier speed: '
                         'Ca + Ca_speed |Omega| (constant damping ratio; 0: none)', 0.0),
-    'pin_friction': _nonneg('m', 'sliding friction at the pendulum\'s suspension: friction '
+    'pin_friction': _nonneg('m', "sliding friction at the pendulum's suspension: friction "
                             'coefficient x friction radius; the friction torque is '
                             'pin_friction x m (R + l) Omega^2 (the centrifugal force pressing '
                             'the pendulum on its pin; 0: none)', 0.0),

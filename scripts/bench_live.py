@@ -100,7 +100,7 @@ def pair_run(rate, duration, log_dir, executor='events'):
         return cpu_s + cpu_t, samples, dropped, gaps, cpu_s, cpu_t, integ
 
 
-INTEGRATION = '''
+INTEGRATION = """
 import sys, time
 from dmf_cpva_ros.config import load_config
 from dmf_cpva_ros.model.chain import simulate
@@ -108,7 +108,7 @@ cfg = load_config(sys.argv[1])
 t0 = time.process_time()
 simulate(cfg, 'steady', rpm=float(sys.argv[2]), duration=float(sys.argv[3]))
 print(time.process_time() - t0)
-'''
+"""
 
 
 def simulate_cpu(duration, out_dir, cli=True):

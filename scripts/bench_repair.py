@@ -27,9 +27,9 @@ OLD_COMMIT = '5728c85'       # the last one-pass repair
 
 
 def build(src, mb, split=False):
-    from dmf_cpva_ros.bag.writer import BagWriter
     from dmf_cpva_ros.bag.cdr import encode_f64_array
     from dmf_cpva_ros.bag.importer import encode_clock
+    from dmf_cpva_ros.bag.writer import BagWriter
     rng = np.random.default_rng(1)
     n = int(mb * 1e6 / (4096 + 60))
     if os.path.exists(src):
@@ -51,7 +51,7 @@ def build(src, mb, split=False):
     return os.path.getsize(f)
 
 
-CHILD = r'''
+CHILD = r"""
 import importlib.util, os, resource, sys, time
 which, src, out = sys.argv[1:4]
 import dmf_cpva_ros.bag.repair as new
@@ -71,7 +71,7 @@ if pid == 0:
     print(which, base, peak, f'{wall:.2f}', rep.messages, rep.truncated, flush=True)
     os._exit(0)
 sys.exit(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
-'''
+"""
 
 
 def run(which, src, out, old):
@@ -131,7 +131,7 @@ def main():
                 best[which] = (base, peak, wall, n)
             bw = best[which]
             best[which] = (bw[0], bw[1], min(bw[2], wall), n)
-    for which, (base, peak, wall, n) in best.items():
+    for which, (base, peak, wall, _n) in best.items():
         print(f'best {which}: peak {peak:.0f} MiB, +{peak - base:.0f} MiB over the imports, '
               f'{wall:.1f} s (best wall)')
     n, same_bytes, same_meta = compare(os.path.join(work, 'old', 'repaired'),

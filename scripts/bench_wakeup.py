@@ -65,7 +65,7 @@ def work(cases, rounds):
     for _ in range(rounds):
         for gap, mode in cases:
             res[(gap, mode)].append(trial(gap, mode))
-    print(f'order_tracker\'s work per batch ({len(msgs)} batches a case, CPU of this thread):')
+    print(f"order_tracker's work per batch ({len(msgs)} batches a case, CPU of this thread):")
     for (gap, mode), v in res.items():
         what = 'back to back' if not gap else f'{gap * 1e3:g} ms {mode} between'
         print(f'  {what:24s} least {min(v) * 1e6:6.0f} us, '

@@ -18,6 +18,7 @@ import time
 
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
+from bag_listener import message_class  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
 from rclpy.qos import (  # noqa: E402
@@ -27,8 +28,6 @@ from rclpy.qos import (  # noqa: E402
     QoSProfile,
     ReliabilityPolicy,
 )
-
-from bag_listener import message_class  # noqa: E402
 
 
 def main():

@@ -68,7 +68,7 @@ class Node:
         return code, self.text
 
 
-COUNTER = r'''
+COUNTER = r"""
 import sys, time
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -90,7 +90,7 @@ except ExternalShutdownException:
     pass
 print(f'counted {got[0]}', flush=True)
 sys.exit(0 if got[0] >= want else 1)
-'''
+"""
 
 
 def count_messages(topic, want, env, timeout=120.0):

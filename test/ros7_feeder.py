@@ -17,11 +17,11 @@ import math
 import sys
 import time
 
+from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.srv import SetParameters
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 FS, N = 2000.0, 100

@@ -6,8 +6,8 @@ import math
 import numpy as np
 
 from dmf_cpva_ros.errors import SignalError
-from dmf_cpva_ros.tracking import D7, TrackResult, sanitize
 from dmf_cpva_ros.measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL
+from dmf_cpva_ros.tracking import D7, TrackResult, sanitize
 from dmf_cpva_ros.units import RAD_S_TO_RPM
 
 

@@ -16,7 +16,7 @@ from dmf_cpva_ros.model.chain import Model, profile_table
 
 from conftest import config_path
 
-PROBE = textwrap.dedent('''
+PROBE = textwrap.dedent("""
     import numba as nb
 
     @nb.njit(cache=False)
@@ -25,9 +25,9 @@ PROBE = textwrap.dedent('''
         for i in range(y.shape[0]):
             y[i] = k * y[i] + a[i % a.shape[0]] + b[0]
         return 7, float(y.sum())
-''')
+""")
 
-CALL = textwrap.dedent('''
+CALL = textwrap.dedent("""
     import os, sys
     import numpy as np
     from dmf_cpva_ros import aot
@@ -35,7 +35,7 @@ CALL = textwrap.dedent('''
     y = np.arange(4.0)
     print(e(y, 2.0, (np.ones(2), np.array([3], dtype=np.int64))), y.tolist())
     print('numba imported:', 'numba' in sys.modules)
-''')
+""")
 
 
 def _probe(tmp_path, **env_extra):

@@ -10,8 +10,12 @@ import pytest
 
 from dmf_cpva_ros.config import build_config, read_raw
 from dmf_cpva_ros.model import kernel
-from dmf_cpva_ros.model.chain import (Model, friction_torque, hysteresis_torque_coefficient,
-                                      torque_friction_ratio)
+from dmf_cpva_ros.model.chain import (
+    Model,
+    friction_torque,
+    hysteresis_torque_coefficient,
+    torque_friction_ratio,
+)
 
 from conftest import config_path
 
@@ -112,8 +116,8 @@ def test_runup_torque_is_the_drive_torque_of_a_real_runup():
     """calibration.as_runup: a steady run with the run-up's acceleration torque added to the
     road load transmits through the DMF the mean torque of the simulated run-up at that
     speed (the inertias behind the DMF accelerated at the ramp rate)."""
-    from dmf_cpva_ros.paper import calibration as cal
     from dmf_cpva_ros.model.chain import simulate
+    from dmf_cpva_ros.paper import calibration as cal
     raw = read_raw(config_path('calibrated/driving_dmf.yaml'))
     cfg = build_config(raw, 'driving_dmf')
     assert cal.runup_torque(cfg) > 10.0                 # the car's inertia dominates

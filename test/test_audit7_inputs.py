@@ -119,6 +119,7 @@ def _speed_mdf(path, fs, rpm=1500.0, amp=(1000.0, 200.0), duration=6.0):
     """Two speed channels in rpm, sampled at ``fs`` (asammdf's writer); the 2nd order of the
     angular acceleration is exactly ``amp`` (speed W + A / (2 W) sin(2 W t + phi))."""
     import math
+
     from asammdf import MDF, Signal
     w0 = rpm * math.pi / 30.0
     t = np.arange(0.0, duration, 1.0 / fs)
@@ -167,6 +168,7 @@ def test_a_channel_name_in_two_mdf_groups_is_not_picked_silently(tmp_path, capsy
     500 Hz).  --primary n took the first group without a word; now it is refused listing
     n@0, n@1, and NAME@GROUP picks one (each gives its own exact amplitude)."""
     import math
+
     from asammdf import MDF, Signal
     w0 = 1500.0 * math.pi / 30.0
     m = MDF(version='4.10')
@@ -196,6 +198,7 @@ def test_lenient_tracks_through_nan_and_dropped_samples_of_a_speed_channel(tmp_p
     that --lenient bridges it, and --lenient flags the estimates around t = 2 s (NaN) and
     t = 4 s (three samples missing); the clean ones keep the exact amplitude."""
     import math
+
     from asammdf import MDF, Signal
     w0 = 1500.0 * math.pi / 30.0
     t = np.arange(0.0, 6.0, 1e-3)

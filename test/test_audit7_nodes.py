@@ -30,8 +30,9 @@ def test_a_looping_player_counts_its_passes(ros_env, tmp_path):
     """With loop:=true the closing line said 'log time spanned' the first message of the first
     pass to the last of the last one (the passes' span looked like the bag's); it counts the
     passes and their messages instead."""
-    from dmf_cpva_ros.bag.reader import BagReader
     from test_bags import listen
+
+    from dmf_cpva_ros.bag.reader import BagReader
     bag = os.path.join(ROOT, 'bags', 'idle_dmf')
     with BagReader(bag) as reader:
         start = reader.start_ns + int(19.0e9)

@@ -22,16 +22,17 @@ import subprocess
 import sys
 
 import numpy as np
+import procs
 import pytest
 import yaml
 
-import procs
-from conftest import config_path
 from dmf_cpva_ros import pipeline
 from dmf_cpva_ros.bag.cdr import decode_f64_array, decode_rows
 from dmf_cpva_ros.bag.reader import BagReader, read_speed_topic
 from dmf_cpva_ros.bag.writer import BagWriter
 from dmf_cpva_ros.errors import BagError
+
+from conftest import config_path
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 BAGS = os.path.join(HERE, '..', 'bags')

@@ -11,11 +11,10 @@ import struct
 
 import numpy as np
 import pytest
-
-from dmf_cpva_ros.formats import export
-from dmf_cpva_ros.errors import DmfCpvaError
-
 from test_audit7_inputs import read_csv, run  # noqa: E402 - the suite's CLI helpers
+
+from dmf_cpva_ros.errors import DmfCpvaError
+from dmf_cpva_ros.formats import export
 
 W0 = 1500.0 * math.pi / 30.0
 AMP = 1000.0
@@ -386,7 +385,7 @@ def test_uff_spectra_and_other_functions_are_refused(tmp_path, capsys):
         path = tmp_path / 'unit.uff'
         path.write_bytes(uff58(t, rpm_of(t), unit=unit))
         one_line_error(['track', str(path), '--primary', 'EngSpd', '--out',
-                        str(tmp_path / 'o.csv')], capsys, f"unit {unit!r} cannot be converted")
+                        str(tmp_path / 'o.csv')], capsys, f'unit {unit!r} cannot be converted')
 
 
 def test_uff_records_with_the_same_name(tmp_path, capsys):

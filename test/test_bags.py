@@ -83,8 +83,14 @@ def _srv_names(obj):
 
 
 def qos(reliability='reliable', durability='volatile'):
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
     inf = QosTime(*INF)
     return Qos(QosHistory.UNKNOWN, 0, QosReliability[reliability.upper()],
                QosDurability[durability.upper()], inf, inf, QosLiveliness.AUTOMATIC, inf, False)
@@ -478,8 +484,8 @@ def test_best_effort_publisher_is_recorded_message_for_message(ros_env, tmp_path
     pub.communicate(input='', timeout=30)
     assert rec.returncode == 0, err
     msgs = mcap_messages(bag)
-    from std_msgs.msg import String                         # noqa: F401 (installed type)
     from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String  # noqa: F401 (installed type)
     assert [deserialize_message(d, String).data for _, d, _, _ in msgs] == \
         [f'msg {k}' for k in range(300)]
     now = time.time_ns()
@@ -632,6 +638,7 @@ def test_package_xml_declares_every_imported_ros_package():
     """Every top-level module the package imports that is a ROS package (it has
     share/<name>/package.xml in this environment) is an exec_depend."""
     import ast
+
     from catkin_pkg.package import parse_package
     root = os.path.dirname(HERE)
     pkg = parse_package(os.path.join(root, 'package.xml'))
@@ -678,6 +685,7 @@ def test_shipped_bags_hold_every_topic_from_the_first_batch(name):
     first four of 400), read by rosbags, which matches metadata.yaml with the MCAP
     channels."""
     from rosbags.rosbag2 import Reader
+
     from dmf_cpva_ros.topics import clock_ns, rows_from_cdr
     bag = os.path.join(HERE, '..', 'bags', name)
     first, count = {}, {}
@@ -718,6 +726,7 @@ def test_a_publisher_joining_later_keeps_the_bag_readable_by_rosbags(ros_env, tm
     while the MCAP channel kept the first ones, and rosbags, which matches the two, then
     dropped every message of the topic (0 of 200)."""
     import signal
+
     from rosbags.rosbag2 import Reader
     bag = str(tmp_path / 'late')
     rec = record(ros_env, bag, ['/late'], 'exit_on_idle:=0.0')

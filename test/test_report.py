@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from dmf_cpva_ros.paper import calibration as cal
 from dmf_cpva_ros.config import load_config
+from dmf_cpva_ros.paper import calibration as cal
 
 from conftest import CONFIG
 
@@ -167,8 +167,8 @@ def test_report_bifilar_beats_dmf_at_every_test_point(report):
 
 
 def test_summary_tables_10_and_11_put_the_dampers_side_by_side():
-    from dmf_cpva_ros.paper.report import vehicle_test
     from dmf_cpva_ros.paper.attenuation import format_summary, runup_table
+    from dmf_cpva_ros.paper.report import vehicle_test
     runs = {('idle', d): vehicle_test(os.path.join(CONFIG, f'idle_{d}.yaml'), 'idle')['est']
             for d in ('dmf', 'bifilar')}
     runs['runup', 'bifilar'] = vehicle_test(os.path.join(CONFIG, 'driving_bifilar.yaml'),
@@ -184,8 +184,8 @@ def test_summary_tables_10_and_11_put_the_dampers_side_by_side():
 def test_a_run_up_stopped_early_is_reported_as_a_run_up_not_a_steady_speed():
     """An order_tracker ended at ~1700 rpm of a run-up (its estimates span 700 rpm) prints
     the run-up table with the speeds not reached marked, not a 'steady speed' mean."""
-    from dmf_cpva_ros.paper.report import vehicle_test
     from dmf_cpva_ros.paper.attenuation import detect_condition, format_report
+    from dmf_cpva_ros.paper.report import vehicle_test
     est = vehicle_test(os.path.join(CONFIG, 'driving_bifilar.yaml'), 'runup')['est']
     early = {k: v[est['rpm'] <= 1700.0] for k, v in est.items()}
     assert 600 < np.ptp(early['rpm'][early['flags'] == 0]) < 800

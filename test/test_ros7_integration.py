@@ -12,11 +12,11 @@ import subprocess
 import sys
 
 import numpy as np
+import procs
 
 from dmf_cpva_ros.topics import StreamCounts
 
 from conftest import ROOT, config_path
-import procs
 
 FEEDER = os.path.join(ROOT, 'test', 'ros7_feeder.py')
 BELOW_MIN = 8                      # flag bit 3 (README: below minimum speed)
@@ -58,7 +58,7 @@ def test_hop_and_min_rpm_changed_at_run_time_take_effect(ros_env, tmp_path):
         code, out = trk.finish()
     finally:
         trk.signal(signal.SIGINT)
-    assert "set hop 0.01 True" in '\n'.join(lines) and "set min_rpm 2000.0 True" in \
+    assert 'set hop 0.01 True' in '\n'.join(lines) and 'set min_rpm 2000.0 True' in \
         '\n'.join(lines), lines
     assert code == 0, out
     est = estimates(csv)
@@ -137,7 +137,7 @@ def test_a_batch_going_back_is_counted_as_reordered_not_as_a_gap():
     assert (counts.dropped, counts.gaps) == (100, 1)
 
 
-EARLY_SIGNAL = r'''
+EARLY_SIGNAL = r"""
 import os, signal, sys, time
 import rclpy
 from dmf_cpva_ros.nodes import common
@@ -164,7 +164,7 @@ class Probe(common.ParamNode):
         pass
 
 sys.exit(common.run_node(Probe, ['--ros-args']))
-'''
+"""
 
 
 def test_a_signal_before_rclpy_init_is_not_lost(ros_env):
@@ -179,7 +179,7 @@ def test_a_signal_before_rclpy_init_is_not_lost(ros_env):
         assert 'Traceback' not in proc.stderr, proc.stderr
 
 
-SIGNAL_DURING_START = r'''
+SIGNAL_DURING_START = r"""
 import os, signal, sys, time
 import rclpy
 node_name, sig = sys.argv[1], getattr(signal, sys.argv[2])
@@ -205,7 +205,7 @@ else:
     tracking.warm_kernel = signalled(tracking.warm_kernel)
 sys.argv = [node_name] + sys.argv[3:]
 main()
-'''
+"""
 
 
 def test_a_signal_during_start_up_stops_the_node_quietly(ros_env):
@@ -241,7 +241,7 @@ def test_true_accel_batches_carry_the_samples_of_their_speed_batches():
     assert n >= 19
 
 
-STALLED = r'''
+STALLED = r"""
 import sys, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
@@ -256,7 +256,7 @@ node.create_subscription(Float64MultiArray, '/dmf/speeds', on_msg,
                          QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 while rclpy.ok():
     rclpy.spin_once(node, timeout_sec=0.1)
-'''
+"""
 
 
 def test_a_subscriber_that_never_acknowledges_the_end_is_reported(ros_env):

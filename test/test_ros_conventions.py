@@ -6,12 +6,12 @@ import os
 import signal
 import subprocess
 
+import procs
 import pytest
 
 from dmf_cpva_ros import pipeline
 
 from conftest import ROOT, config_path
-import procs
 
 NODES_DIR = os.path.join(ROOT, 'dmf_cpva_ros', 'nodes')
 

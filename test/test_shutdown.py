@@ -9,12 +9,12 @@ import os
 import shutil
 import signal
 
+import procs
 import pytest
 
 from dmf_cpva_ros.bag.reader import BagReader
 
 from conftest import ROOT, config_path
-import procs
 
 SIGNALS = [signal.SIGINT, signal.SIGTERM]
 
@@ -178,6 +178,7 @@ def test_a_signal_while_dmf_cpva_starts_ends_it_with_one_line(ros_env, tmp_path,
     word (SIGTERM, status -15).  Now handlers are installed by the package's first lines:
     130 / 143 and the one interrupted line, at every delay after the package is imported."""
     import sys
+
     from dmf_cpva_ros import pipeline
     cmd = (pipeline.executable('dmf-cpva') if how == 'console script' else
            [sys.executable, '-m', 'dmf_cpva_ros.cli'])
@@ -204,6 +205,7 @@ def test_a_signal_while_a_node_starts_ends_it_quietly(ros_env, how, sig):
     traceback (SIGINT) or status -15 (SIGTERM).  Now status 0 and no traceback at every
     delay after the package is imported, by console script and by python -m."""
     import sys
+
     from dmf_cpva_ros import pipeline
     cmd = (pipeline.executable('order_tracker') if how == 'console script' else
            [sys.executable, '-m', 'dmf_cpva_ros.nodes.order_tracker'])
@@ -238,7 +240,7 @@ def test_an_interrupt_that_the_code_it_cut_turned_into_another_error(monkeypatch
         cli.main(['modal', config_path('driving_dmf.yaml')])
 
 
-LOST_INTERRUPT = r'''
+LOST_INTERRUPT = r"""
 import sys, time
 from dmf_cpva_ros import cli, outputs
 outputs.WATCHDOG_S = 2.0
@@ -258,7 +260,7 @@ def swallowing(args):                 # a library that catches what the interrup
 cli._cmd_modal = swallowing
 sys.argv = ['dmf-cpva', 'modal', sys.argv[1]]
 sys.exit(cli.main())
-'''
+"""
 
 
 @pytest.mark.parametrize('sig', SIGNALS, ids=['SIGINT', 'SIGTERM'])
@@ -292,7 +294,7 @@ def test_an_interrupt_lost_inside_a_library_still_ends_the_command(sig):
                            f'(the interrupt was lost inside a library): ended now'), err
 
 
-QUIET_EXECUTOR = r'''
+QUIET_EXECUTOR = r"""
 import gc, sys
 import rclpy
 from rclpy.context import Context
@@ -313,7 +315,7 @@ for cls in (SingleThreadedExecutor, QuietExecutor):
     gc.collect()
     print(cls.__name__, 'unraisable:', seen)
     seen.clear()
-'''
+"""
 
 
 def test_an_executor_cut_short_by_a_signal_leaves_no_traceback(ros_env):

@@ -93,6 +93,7 @@ def test_the_tested_dmf_stays_off_the_study_chains():
     driveline.  So Table 4 cannot be fitted through the car's values, nor the tests through
     the study's."""
     from dmf_cpva_ros.paper import calibration as cal
+
     from conftest import CONFIG
     raws = cal.load_raws(CONFIG)
     vals = dict(cal.defaults(raws), dmf_k_h=40.0, car_k_h=900.0, car_mu_arc=0.3)
@@ -113,8 +114,10 @@ def test_the_tested_dmf_stays_off_the_study_chains():
 
 def test_shipped_chains_keep_the_paper_structure_for_the_study_and_the_car_for_the_tests():
     import os
-    from dmf_cpva_ros.paper import calibration as cal
+
     from dmf_cpva_ros.config import load_config
+    from dmf_cpva_ros.paper import calibration as cal
+
     from conftest import CONFIG
     cdir = os.path.join(CONFIG, 'calibrated')
     params = cal.read_calibration_csv(os.path.join(cdir, 'calibration.csv'))

@@ -11,12 +11,12 @@ import sys
 import threading
 import time
 
+from procs import Node, ctrl_c_default
 import pytest
 
 from dmf_cpva_ros import cli
 
 from conftest import CONFIG, ROOT
-from procs import Node, ctrl_c_default
 
 BAGS = os.path.join(ROOT, 'bags')
 IDLE_BAG = os.path.join(BAGS, 'idle_dmf')
@@ -101,8 +101,9 @@ def d(tmp_path_factory):
                 meta = fh.read()
         (bag / 'metadata.yaml').write_bytes(meta)
         (bag / 'idle_dmf_0.mcap').write_bytes(data)
-    from vehicle_data import write_mdf
     import numpy as np
+
+    from vehicle_data import write_mdf
     t = np.arange(400) / 200.0
     write_mdf(root / 'run.mf4', {'engine_speed': (t, np.full(400, 1000.0), 'rpm'),
                                  'gear_speed': (t, np.full(400, 1000.0), 'rpm'),
@@ -435,7 +436,7 @@ def test_node_wrong_parameters(d, ros_env):
         batch, pending = pending[:2], pending[2:]
         procs = [(case, Node(case[1], ['--ros-args'] + [a.replace('{d}', d) for a in case[2]],
                              ros_env)) for case in batch]
-        for (name, node, params, needle), proc in procs:
+        for (name, node, _params, needle), proc in procs:
             code, text = proc.finish(timeout=120)
             errors = [ln for ln in text.splitlines() if f'{node}: error' in ln]
             if code == 0 or 'Traceback' in text or len(errors) != 1 or needle not in errors[0]:

@@ -8,6 +8,7 @@ import datetime as dt
 
 from .reader import EVENT_SUFFIX, BagReader
 
+
 def format_size(n):
     size, units, i = float(n), ('B', 'KiB', 'MiB', 'GiB', 'TiB'), 0
     while size >= 1024 and i < 4:

@@ -375,8 +375,8 @@ def _natural(path):
 
 def _mcap_ros_distro(readers):
     """ros_distro of the last ``rosbag2`` metadata record of an indexed MCAP file ('' if none)."""
-    import yaml
     from mcap.reader import make_reader
+    import yaml
     for r in readers:
         path = str(getattr(r, 'path', ''))
         if not path.endswith('.mcap') or not os.path.isfile(path):

@@ -105,7 +105,7 @@ class Handler(BaseHTTPRequestHandler):
         try:
             while not self.server.stopping.is_set():
                 with state.cond:
-                    state.cond.wait_for(lambda: state.version != seen or
+                    state.cond.wait_for(lambda: state.version != seen or  # noqa: B023
                                         self.server.stopping.is_set(), timeout=HEARTBEAT)
                     seen = state.version
                     event, cursor = state.payload(cursor)

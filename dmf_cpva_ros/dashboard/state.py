@@ -164,8 +164,8 @@ class State:
             if len(values) != len(self.current.fields):
                 self._error(f'/dmf/orders: {len(values)} fields, expected '
                             f'{len(self.current.fields)} for orders '
-                            f'{list(self.orders)} (set the dashboard\'s orders parameter to '
-                            f'the tracker\'s)')
+                            f"{list(self.orders)} (set the dashboard's orders parameter to "
+                            f"the tracker's)")
                 self.version += 1
                 self.cond.notify_all()
                 return

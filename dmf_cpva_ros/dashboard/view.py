@@ -21,13 +21,12 @@ from ..bag.cdr import decode_f64_array, decode_rows
 from ..bag.reader import BagReader
 from ..errors import DmfCpvaError
 from ..measure.tacho import FLAG_BELOW_MIN
-from ..topics import ORDERS, SPEEDS, order_fields, unpack_speeds
+from ..topics import ORDERS, SPEEDS, StreamCounts, order_fields, unpack_speeds
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
 from .feed import Feeder
 from .server import DashboardServer
 from .state import State
-from ..topics import StreamCounts
 
 FS = 2000.0
 MAP_ORDERS = tuple(np.arange(0.5, 8.01, 0.5))

@@ -9,8 +9,8 @@ import os
 
 import numpy as np
 
-from . import export
 from ..errors import DmfCpvaError
+from . import export
 
 TRIGGER_HELP = 'trigger level of the analog tacho channels [V] (default: middle of the range)'
 

@@ -13,10 +13,10 @@ import os
 
 import numpy as np
 
+from .. import aot
 from ..config import SOLVER_METHODS
 from ..errors import ConfigError, SolverError
 from ..units import RPM_TO_RAD_S
-from .. import aot
 from .engine import Excitation
 
 EMPTY_I = np.zeros(0, dtype=np.int64)
@@ -75,6 +75,7 @@ def save_npz(path, **arrays):
     np.savez copies every array through an iterator in chunks into the archive (q, w, ...
     are column views of one state array), about half its time on a run-up's 23 MB."""
     import zipfile
+
     from numpy.lib import format as npy
     with zipfile.ZipFile(path, mode='w', compression=zipfile.ZIP_STORED,
                          allowZip64=True) as zf:

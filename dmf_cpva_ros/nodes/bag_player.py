@@ -233,9 +233,9 @@ class BagPlayer(ParamNode):
 
     def _drain(self):
         """Let reliable subscribers acknowledge everything before the publishers go away."""
+        import rclpy
         from rclpy.duration import Duration
         from rclpy.qos import ReliabilityPolicy
-        import rclpy
         for pub in self.pubs.values():
             if rclpy.ok() and pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
                 pub.wait_for_all_acked(Duration(seconds=5.0))

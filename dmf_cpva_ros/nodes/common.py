@@ -207,8 +207,7 @@ class ParamNode(Node):
 
     def _declare(self, name, default, text, limits, read_only):
         from rcl_interfaces.msg import FloatingPointRange, IntegerRange
-        from rclpy.exceptions import (InvalidParameterTypeException,
-                                      InvalidParameterValueException)
+        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
         from rclpy.parameter import Parameter
         self._defaults[name] = default
         ptype = Parameter.Type.from_parameter_value(default)

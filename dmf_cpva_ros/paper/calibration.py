@@ -27,9 +27,9 @@ Bounded least squares in log-parameter space (scipy, trust region reflective); t
 uncertainty is the Gauss-Newton covariance s^2 (J^T J)^-1 of the final Jacobian.  The steady
 simulations of one evaluation run in parallel worker processes.
 """
+from concurrent.futures import ProcessPoolExecutor
 import copy
 import csv
-from concurrent.futures import ProcessPoolExecutor
 import math
 import os
 import sys
@@ -545,7 +545,8 @@ def ablation_overrides(raws, values):
     out.append(('speed dependence removed (friction fixed at its 2000 rpm value)',
                 modified(no_speed)))
     out.append(('pendulum inertia removed (I = 0)', modified(no_inertia)))
-    if any(a.get('pin_friction', 0.0) > 0 for r in full.values() for a in r.get('absorbers') or []):
+    if any(a.get('pin_friction', 0.0) > 0
+           for r in full.values() for a in r.get('absorbers') or []):
         out.append(("the simple pendulum's pin friction removed", modified(no_pin)))
     nominal = copy.deepcopy(full)           # the tested bifilar back at the design's tuning
     for name, raw in nominal.items():

@@ -18,10 +18,12 @@ import time
 
 import numpy as np
 
-from . import calibration as cal
 from ..config import load_config
 from ..live import LiveSimulator
 from ..outputs import atomic_open, savefig
+from ..tracking import DualTracker, differentiate, track
+from ..units import RAD_S_TO_RPM
+from . import calibration as cal
 from .attenuation import (
     PAPER_IDLE,
     PAPER_RUNUP,
@@ -31,8 +33,6 @@ from .attenuation import (
     runup_table,
 )
 from .study import DAMPERS, PAPER_TABLE4, SPEEDS, default_config_dir, run_study
-from ..tracking import DualTracker, differentiate, track
-from ..units import RAD_S_TO_RPM
 
 RUNS = (('idle', 'dmf', 26), ('idle', 'bifilar', 29), ('runup', 'bifilar', 32),
         ('runup', 'dmf', 36))
@@ -164,7 +164,7 @@ def fig40_41(out, runs, second, attn):
                       'tacho, tracker)', fontsize=10)
     axes[1].set_title('Fig. 41 analog: J10 2nd order, steady\nsimulation (Table 5; the '
                       "paper's values were lost)", fontsize=10)
-    axes[2].set_title('attenuation J8 -> J10, 2nd order, run-up\n(model against the paper\'s '
+    axes[2].set_title("attenuation J8 -> J10, 2nd order, run-up\n(model against the paper's "
                       'vehicle test)', fontsize=10)
     axes[2].set_ylabel('attenuation 1 - J10 / J8 [%]')
     for ax in axes:
@@ -392,7 +392,7 @@ def identification_markdown(ident):
              'rpm, vehicle tests at idle and 1000 / 2000 / 3000 rpm); std: 1-sigma from the '
              'Gauss-Newton covariance of the final Jacobian.\n')
     L.append('Default: the value in the documented default chains (docs/model.md; the cold '
-             "start of the fit).  Plausibility: where the value sits in its bounds, whose "
+             'start of the fit).  Plausibility: where the value sits in its bounds, whose '
              'source is given; "poorly identified" where the std exceeds the value (the '
              'published numbers do not determine it; the DMF parameters trade off along a '
              'valley).\n')

@@ -28,7 +28,18 @@ clean-up, the derivative, the attenuation), :mod:`.offline` (:func:`track`: the 
 and Vold-Kalman trackers), :mod:`.streaming` (the causal trackers the nodes run) and
 :mod:`.kernel` (the streaming tracker's compiled core); no rclpy anywhere.
 """
-from .core import (D7, TrackResult, angle_of, attenuation, check_speed_signal,  # noqa: F401
-                   differentiate, sanitize)
-from .offline import track  # noqa: F401
-from .streaming import PUSH, DualTracker, StreamingTracker, warm_kernel  # noqa: F401
+from .core import (
+    D7,
+    TrackResult,
+    angle_of,
+    attenuation,
+    check_speed_signal,
+    differentiate,
+    sanitize,
+)
+from .offline import track
+from .streaming import PUSH, DualTracker, StreamingTracker, warm_kernel
+
+__all__ = ['D7', 'PUSH', 'DualTracker', 'StreamingTracker', 'TrackResult', 'angle_of',
+           'attenuation', 'check_speed_signal', 'differentiate', 'sanitize', 'track',
+           'warm_kernel']

@@ -1,4 +1,5 @@
-"""Compiled core of :class:`dmf_cpva_ros.tracking.streaming.StreamingTracker` (numba, ``cache=True``).
+"""Compiled core of :class:`dmf_cpva_ros.tracking.streaming.StreamingTracker` (numba,
+``cache=True``).
 
 Imported at the first push, not with :mod:`dmf_cpva_ros.tracking`, so that a node's start-up
 (and ``--help``) does not load numba.  Two functions, both mutating the tracker's state arrays:
