@@ -146,9 +146,9 @@ def _cmd_simulate(args):
 
 
 def _cmd_modal(args):
+    from .config import ENGINE_RPM
     from .model.analysis import natural_frequencies, resonance_speeds
     from .model.chain import Model
-    from .config import ENGINE_RPM
     if not (0 <= args.rpm <= ENGINE_RPM.hi):      # standstill too: the linear chain at rest
         raise DmfCpvaError(f'--rpm {args.rpm:g}: expected a mean speed in '
                            f'[0, {ENGINE_RPM.hi:g}] rpm')
@@ -188,7 +188,7 @@ def _cmd_study(args):
 def _cmd_track(args):
     import numpy as np
 
-    from .measure.io import plot_order_cut, read_signal_csv, write_track_csv
+    from .formats.csv_files import plot_order_cut, read_signal_csv, write_track_csv
     from .measure.tacho import reconstruct_speed
     from .tracking import track
     orders = tuple(args.order)
@@ -197,7 +197,7 @@ def _cmd_track(args):
     if args.calibration and not os.path.isfile(args.calibration):
         raise DmfCpvaError(f'--calibration {args.calibration}: no such file (a CSV '
                            f'tooth,pitch_rad)')
-    from . import recording
+    from .formats import recording
     if recording.wants_recording(args):       # MDF / UFF in, channel options, UFF / MDF out
         return recording.track_recording(args)
     if os.path.isdir(args.input) or args.input.lower().endswith(BAG_FILES):
@@ -322,8 +322,8 @@ def _cmd_bag(args):
 
 
 def _cmd_vehicle_tests(args):
-    from .pipeline import vehicle_tests
     from .paper.study import default_config_dir
+    from .pipeline import vehicle_tests
     rate_flag(args.rate)
     domain_flag(args.domain)
     input_dir(args.config_dir, '--config-dir')
@@ -342,8 +342,8 @@ def _cmd_vehicle_tests(args):
 
 
 def _cmd_replay(args):
-    from .pipeline import replay
     from .bag.reader import open_bag_check
+    from .pipeline import replay
     rate_flag(args.rate)
     domain_flag(args.domain)
     open_bag_check(args.bag)
@@ -401,7 +401,7 @@ def _cmd_report(args):
 
 
 def build_parser():
-    from . import recording
+    from .formats import recording
     p = Parser(prog='dmf-cpva', description='The command-line front end of dmf_cpva_ros: '
                'the DMF + CPVA powertrain model, the measurement chain and order tracking, '
                'bags and the live page (README.md, docs/).')
@@ -628,7 +628,7 @@ def main(argv=None):
         raise
     finally:
         if argv is None:                     # what is left is the interpreter's exit: a signal
-            from . import _EARLY             # there ends it quietly (the early handler of
+            from . import _EARLY  # there ends it quietly (the early handler of
             _EARLY[0] = 'cli-finished'       # dmf_cpva_ros/__init__.py, restored below)
         if gc_was:
             gc.enable()
