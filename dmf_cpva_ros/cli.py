@@ -10,7 +10,7 @@ import os
 import sys
 
 from .errors import DmfCpvaError
-from .outputs import input_dir, output_dir, output_file
+from .outputs import input_dir, not_an_input, output_dir, output_file
 from .units import RPM_TO_RAD_S
 
 # The same ranges as the nodes' parameters (order_tracker: revs in [0.5, 64], orders (0, 24]).
@@ -230,6 +230,7 @@ def _cmd_track(args):
         raise DmfCpvaError(f'--out {args.out}: this input writes .csv (MDF / UFF recordings '
                            f'also write .uff and .mf4)')
     output_file(args.out)
+    not_an_input(args.out, (args.input,))
     if not args.lenient:
         _refuse_holes(t, args.input)
         _refuse_bad_speeds(t, omega, args.input)

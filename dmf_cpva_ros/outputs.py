@@ -74,9 +74,9 @@ def input_dir(path, flag):
     return path
 
 
-def new_dir(path, flag='--out', force=False):
+def new_dir(path, flag='--out', force=False, inputs=()):
     """A directory to be created (a bag): not empty, not a file, not existing unless
-    ``force``, in a writable place."""
+    ``force`` (and then only a bag, see :func:`replaceable_bag`), in a writable place."""
     if not path or not str(path).strip():
         raise DmfCpvaError(f'{flag}: empty path; expected a directory to create')
     if os.path.exists(path) and not os.path.isdir(path):
@@ -84,7 +84,78 @@ def new_dir(path, flag='--out', force=False):
                            f'create')
     if os.path.isdir(path) and not force:
         raise DmfCpvaError(f'{flag} {path} exists already (--force to overwrite)')
+    if os.path.isdir(path):
+        replaceable_bag(path, flag, inputs)
     _writable_parent(os.path.join(path, 'x') if os.path.isdir(path) else path, flag, path)
+    return path
+
+
+# what a bag directory holds (rosbag2's files, their zstd, sqlite3's side files)
+BAG_FILE_ENDINGS = ('.mcap', '.db3', '.zstd', '.db3-shm', '.db3-wal', '.db3-journal')
+
+
+def _inside(path, folder):
+    """Whether ``path`` is ``folder`` or lies under it (symbolic links resolved)."""
+    path, folder = os.path.realpath(path), os.path.realpath(folder)
+    return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
+
+
+def replaceable_bag(path, flag='--out', inputs=()):
+    """An existing directory that ``--force`` may delete and replace: never one that holds an
+    input of the command or the current directory, and only a bag (``metadata.yaml``,
+    ``.mcap`` / ``.db3`` files) or an empty directory, never a directory of other files."""
+    for src in inputs:
+        if src and os.path.exists(src) and _inside(src, path):
+            raise DmfCpvaError(f'{flag} {path}: holds the input {src}; --force would delete '
+                               f'it: choose a new directory')
+    if _inside(os.getcwd(), path):
+        raise DmfCpvaError(f'{flag} {path}: holds the current directory; --force would '
+                           f'delete it: choose a new directory')
+    try:
+        entries = sorted(os.listdir(path))
+    except OSError as err:
+        raise DmfCpvaError(f'{flag} {path}: cannot be read ({err.strerror})') from None
+    other = [e for e in entries
+             if not (os.path.isfile(os.path.join(path, e))
+                     and (e == 'metadata.yaml' or e.endswith(BAG_FILE_ENDINGS)))]
+    if other:
+        shown = ', '.join(other[:3]) + (f', ... ({len(other) - 3} more)' if len(other) > 3
+                                        else '')
+        raise DmfCpvaError(f'{flag} {path}: not a bag (it holds {shown}); --force replaces '
+                           f'only a bag directory: choose a new directory')
+    return path
+
+
+@contextlib.contextmanager
+def staged_dir(path):
+    """Write a directory (a bag) under a hidden temporary beside it, ``.NAME.partial-XXXX/NAME``
+    (the same base name: a bag names its files after its directory), and put it in place of
+    ``path`` only when the block ends without an error: a failed or interrupted write leaves
+    the earlier ``path`` as it was and nothing else behind."""
+    import shutil
+    import tempfile
+    path = os.path.abspath(path)
+    parent, base = os.path.split(path)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=f'.{base}.partial-', dir=parent)
+    try:
+        staged = os.path.join(tmp, base)
+        yield staged
+        if os.path.exists(path):
+            shutil.rmtree(path)
+        os.rename(staged, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def not_an_input(path, inputs, flag='--out'):
+    """An output file must not be one of the command's inputs (``track run.mf4 --out
+    run.mf4`` would replace the recording by its results)."""
+    for src in inputs:
+        if src and os.path.isfile(src) and os.path.exists(path) and \
+                os.path.samefile(src, path):
+            raise DmfCpvaError(f'{flag} {path}: is the input {src}; the results would '
+                               f'replace it: choose another file name')
     return path
 
 

@@ -158,8 +158,9 @@ def track_recording(args):
     """``dmf-cpva track`` for recordings: tracks, then writes ``--out`` (+ a PNG)."""
     orders = tuple(args.order)
     fmt = export.output_format(args.out)
-    from .outputs import output_file
+    from .outputs import not_an_input, output_file
     output_file(args.out)
+    not_an_input(args.out, (args.input,))
     t, omega, flags, meta, _ = load(args)
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
                       revs=args.revs)
@@ -256,8 +257,8 @@ def cmd_import(args):
     from .measure.formats import detect_format
     if detect_format(args.input) == 'bag':
         raise DmfCpvaError(f'{args.input} is a bag already')
-    from .outputs import new_dir
-    new_dir(args.out, '--out', force=args.force)
+    from .outputs import new_dir, staged_dir
+    new_dir(args.out, '--out', force=args.force, inputs=(args.input,))
     t, omega, flags, meta, edges = load(args)
     custom = {'importer': 'dmf-cpva import', 'source': meta['source'],
               'format': meta['format']}
@@ -273,10 +274,10 @@ def cmd_import(args):
                 if info.get(key) is not None:
                     custom[f'{role}_{key}'] = (f'{info[key]:.9g}' if isinstance(info[key], float)
                                                else info[key])
-    if os.path.exists(args.out):
-        import shutil
-        shutil.rmtree(args.out)
-    n = write_bag(args.out, t, omega, flags, edges=edges, custom_data=custom)
+    # written beside --out and renamed when complete: a bag that --force replaces stays as
+    # it was when this one cannot be written
+    with staged_dir(args.out) as staged:
+        n = write_bag(staged, t, omega, flags, edges=edges, custom_data=custom)
     print(f'{describe(meta)}: {len(t)} samples at 2 kHz ({t[-1] - t[0]:.3f} s) -> {n} '
           f'/dmf/speeds batches; wrote {args.out}')
     for role, f in zip(('primary', 'gearbox'), flags):

@@ -451,3 +451,88 @@ def test_repeated_orders_accumulate(flags, orders):
     """`--order 2 --order 4` is [2, 4] even though the first equals the default [2]."""
     args = cli.build_parser().parse_args(['track', 'x.csv', '--out', 'o.csv'] + flags)
     assert args.order == orders
+
+
+def _one_error(capsys, argv):
+    code = cli.main(argv)
+    out = capsys.readouterr()
+    lines = [ln for ln in out.err.splitlines() if ln.strip()]
+    assert code == 2 and 'Traceback' not in out.err, (argv, code, out.out, out.err)
+    assert len(lines) == 1 and 'error:' in lines[0], out.err
+    return lines[0]
+
+
+def test_force_replaces_only_a_bag_never_the_input_or_other_files(d, tmp_path, capsys,
+                                                                   monkeypatch):
+    """``import --force`` and ``bag repair --force`` deleted whatever directory --out named:
+    one holding the input recording (``import run/x.mf4 --out run --force`` lost the
+    recording), the parent of the bag being repaired (every bag beside it), the current
+    directory (``--out .``: emptied, then an error), a directory of other files.  Each is
+    refused now, with its files kept."""
+    import shutil
+    mine = tmp_path / 'mine'
+    mine.mkdir()
+    (mine / 'thesis.txt').write_text('years of work\n')
+    run = tmp_path / 'run'
+    run.mkdir()
+    shutil.copy(os.path.join(d, 'run.mf4'), run / 'run.mf4')
+    bags = tmp_path / 'bags'
+    bags.mkdir()
+    shutil.copytree(IDLE_BAG, bags / 'idle_dmf')
+    (bags / 'notes.txt').write_text('notes\n')
+    here = tmp_path / 'here'
+    here.mkdir()
+    (here / 'keep.txt').write_text('keep\n')
+    monkeypatch.chdir(here)
+    src = os.path.join(d, 'run.mf4')
+    cases = [
+        (['import', src, '--primary', 'engine_speed', '--out', str(mine), '--force'],
+         'not a bag (it holds thesis.txt)'),
+        (['import', str(run / 'run.mf4'), '--primary', 'engine_speed', '--out', str(run),
+          '--force'], 'holds the input'),
+        (['import', src, '--primary', 'engine_speed', '--out', '.', '--force'],
+         'holds the current directory'),
+        (['bag', 'repair', str(bags / 'idle_dmf'), '--out', str(bags), '--force'],
+         'holds the input'),
+        (['bag', 'repair', IDLE_BAG, '--out', str(mine), '--force'], 'not a bag'),
+    ]
+    for argv, needle in cases:
+        line = _one_error(capsys, argv)
+        assert needle in line, (argv, line)
+    assert (mine / 'thesis.txt').read_text() == 'years of work\n'
+    assert (run / 'run.mf4').stat().st_size == os.path.getsize(src)
+    assert sorted(os.listdir(bags)) == ['idle_dmf', 'notes.txt']
+    assert sorted(os.listdir(bags / 'idle_dmf')) == sorted(os.listdir(IDLE_BAG))
+    assert os.listdir(here) == ['keep.txt']
+    # a bag is still replaced with --force, and an import that fails keeps the old one
+    bag = tmp_path / 'imported'
+    assert cli.main(['import', src, '--primary', 'engine_speed', '--out', str(bag)]) == 0
+    before = {n: (bag / n).read_bytes() for n in os.listdir(bag)}
+    (tmp_path / 'short.csv').write_text(_speed_csv(50))
+    line = _one_error(capsys, ['import', str(tmp_path / 'short.csv'), '--out', str(bag),
+                               '--force'])
+    assert 'need at least one batch' in line
+    assert {n: (bag / n).read_bytes() for n in os.listdir(bag)} == before
+    assert not [n for n in os.listdir(tmp_path) if 'partial' in n]
+    assert cli.main(['import', str(tmp_path / 'missing.csv'),
+                     '--out', str(bag), '--force']) == 2       # no such file: kept too
+    capsys.readouterr()
+    assert {n: (bag / n).read_bytes() for n in os.listdir(bag)} == before
+    (tmp_path / 'long.csv').write_text(_speed_csv(400))
+    assert cli.main(['import', str(tmp_path / 'long.csv'), '--out', str(bag), '--force']) == 0
+    assert sorted(os.listdir(bag)) == ['imported_0.mcap', 'metadata.yaml']
+    assert (bag / 'imported_0.mcap').read_bytes() != before['imported_0.mcap']
+    assert not [n for n in os.listdir(tmp_path) if 'partial' in n]
+
+
+@pytest.mark.parametrize('name', ['speed.csv', 'run.mf4'])
+def test_track_refuses_to_write_its_results_over_its_input(name, d, tmp_path, capsys):
+    """``track run.mf4 --out run.mf4`` replaced the recording by its results (exit 0)."""
+    import shutil
+    src = tmp_path / name
+    shutil.copy(os.path.join(d, name), src)
+    data = src.read_bytes()
+    extra = ['--primary', 'engine_speed'] if name.endswith('.mf4') else []
+    line = _one_error(capsys, ['track', str(src), *extra, '--out', str(src)])
+    assert 'is the input' in line
+    assert src.read_bytes() == data

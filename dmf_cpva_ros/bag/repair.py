@@ -295,6 +295,11 @@ def salvage(path, out=None, overwrite=False):
         raise BagError(f'{path}: no intact channel record; nothing to salvage')
     if os.path.exists(out) and not overwrite:
         raise BagError(f'{out} exists already, not overwriting (--force replaces it)')
+    if os.path.isfile(out):
+        raise BagError(f'--out {out}: exists and is a file; expected a directory to create')
+    if os.path.isdir(out):            # --force: only a bag, never one holding the input
+        from ..outputs import replaceable_bag
+        replaceable_bag(out, '--out', inputs=(path,))
     parent = os.path.dirname(out)
     try:
         os.makedirs(parent, exist_ok=True)
