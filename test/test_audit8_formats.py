@@ -538,3 +538,33 @@ def test_bad_channels_and_truncated_files_get_one_line(tmp_path, capsys):
         one_line_error(['track', str(tmp_path / 'cut.uff'), '--primary', 'EngSpd', '--out',
                         str(out)], capsys, ['cut.uff', 'no complete UFF data set'])
     assert not out.exists() and not (tmp_path / 'bag').exists()
+
+
+@pytest.mark.parametrize('binary', ['<', None])
+def test_uff_cut_in_its_last_record_says_so(binary, tmp_path, capsys):
+    """A UFF file cut inside its second record: pyuff drops the incomplete set silently, and
+    the answer was "no channel 'GbxSpd'; channels: EngSpd", as if the name were wrong.  Now
+    the line says the channel's record is incomplete (the file truncated); a name not in the
+    file still lists the channels, noting the incomplete set; the complete record reads."""
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    first = uff58(t, rpm_of(t), binary=binary)
+    second = uff58(t, rpm_of(t, amp=200.0), id1='GbxSpd', binary=binary)
+    out = tmp_path / 'o.csv'
+    path = tmp_path / 'cut.uff'
+    for cut in (len(second) // 2, 1200, len(second) - 8):
+        path.write_bytes(first + second[:cut])
+        one_line_error(['track', str(path), '--primary', 'EngSpd', '--gearbox', 'GbxSpd',
+                        '--out', str(out)], capsys,
+                       ["channel 'GbxSpd' is in the last data set, which is incomplete",
+                        'truncated', 'complete channels: EngSpd'])
+        one_line_error(['import', str(path), '--primary', 'EngSpd', '--gearbox', 'GbxSpd',
+                        '--out', str(tmp_path / 'bag')], capsys, 'which is incomplete')
+        one_line_error(['track', str(path), '--primary', 'EngSpd', '--gearbox', 'nope',
+                        '--out', str(out)], capsys,
+                       ["no channel 'nope'; channels: EngSpd", 'incomplete data set'])
+    assert not out.exists() and not (tmp_path / 'bag').exists()
+    path.write_bytes(first + second)
+    one_line_error(['track', str(path), '--primary', 'EngSpd', '--gearbox', 'nope',
+                    '--out', str(out)], capsys, "no channel 'nope'; channels: EngSpd, GbxSpd")
+    path.write_bytes(first + second[:1200])
+    tracked(str(path), 'EngSpd', capsys, tmp_path)

@@ -153,8 +153,15 @@ class Recording:
                               f'{len(self._ambiguous[name])} {where[0]}; choose one of '
                               f'{", ".join(self._ambiguous[name])} ({where[1]})')
         if name not in self._entries:
+            cut = getattr(self, '_incomplete_set', None)
+            if cut is not None and name == cut:
+                raise SignalError(f'{self.path}: channel {name!r} is in the last data set, '
+                                  f'which is incomplete (the file is truncated or damaged); '
+                                  f'complete channels: {", ".join(self.names) or "none"}')
+            note = ('; the file also ends in an incomplete data set (truncated or damaged)'
+                    if cut is not None else '')
             raise SignalError(f'{self.path}: no channel {name!r}; channels: '
-                              f'{", ".join(self.names) or "none"}')
+                              f'{", ".join(self.names) or "none"}{note}')
         ch = self._entries[name]()
         ch.source = self.path
         return _checked(ch, self.path, lenient=lenient, command=command)
@@ -258,6 +265,7 @@ class Recording:
         if not types:
             raise SignalError(f'{self.path}: no complete UFF data set (truncated or damaged '
                               f'file)')
+        self._incomplete_set = _uff_incomplete_tail(self.path, uff)
         if not sets:
             raise SignalError(f'{self.path}: UFF without type-58 data sets (types '
                               f'{sorted({int(t) for t in types})})')
@@ -309,6 +317,27 @@ class Recording:
         else:
             self._entries['omega_rad_s'] = lambda: Channel(
                 'omega_rad_s', 'speed', 'rad/s', omega, t, info={'flags': flags})
+
+
+def _uff_incomplete_tail(path, uff):
+    """The ID line 1 of a data set the file ends in without its closing ``-1`` (a truncated
+    file: pyuff reads the complete sets and drops that one silently), '' when its ID line is
+    cut too, None when the file ends after a complete set."""
+    try:
+        ends = getattr(uff, '_block_ind', None)
+        if ends is None or not len(ends):
+            return None
+        with open(path, 'rb') as fh:
+            fh.seek(int(ends[-1][1]) + 7)          # past the last set's closing '    -1'
+            tail = fh.read(4096)
+    except (OSError, TypeError, ValueError, IndexError):
+        return None
+    rest = [ln for ln in tail.splitlines() if ln.strip()]
+    if not rest or rest[0].strip() != b'-1':
+        return None                        # nothing (or no data set) after the last set
+    if len(rest) < 3:
+        return ''
+    return rest[2].decode('latin-1').strip()
 
 
 @contextlib.contextmanager
