@@ -224,3 +224,21 @@ def test_lenient_tracks_through_nan_and_dropped_samples_of_a_speed_channel(tmp_p
     assert not flagged[inner & ~near].any()
     ok = inner & ~flagged
     np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], 1000.0, rtol=2e-3)
+
+
+def test_a_speed_csv_with_a_byte_order_mark_is_read(tmp_path, capsys):
+    """A spreadsheet's UTF-8 CSV starts with a byte-order mark: the format was told a CSV,
+    then its header refused as '\\ufefft_s,omega_rad_s'.  It reads as without the mark."""
+    t = np.arange(4000) / 2000.0
+    w = 157.0 + 0.5 * np.sin(2.0 * 157.0 * t)
+    text = 't_s,omega_rad_s\n' + ''.join(f'{a:.6f},{b:.9f}\n' for a, b in zip(t, w))
+    plain, marked = tmp_path / 'plain.csv', tmp_path / 'marked.csv'
+    plain.write_text(text)
+    marked.write_bytes(b'\xef\xbb\xbf' + text.encode())
+    outs = []
+    for src in (plain, marked):
+        out = tmp_path / f'o_{src.stem}.csv'
+        code, _, err = run(['track', str(src), '--out', str(out)], capsys)
+        assert code == 0, err
+        outs.append(out.read_text())
+    assert outs[0] == outs[1] and len(outs[0].splitlines()) > 100

@@ -27,7 +27,8 @@ def read_signal_csv(path):
     if not os.path.isfile(path):
         raise SignalError(f'{path}: no such file or bag directory (it does not exist)')
     try:
-        with open(path, newline='', encoding='utf-8') as fh:
+        # utf-8-sig: a spreadsheet's UTF-8 export starts with a byte-order mark
+        with open(path, newline='', encoding='utf-8-sig') as fh:
             reader = csv.reader(fh)
             header = next(reader, None)
             rows = list(reader)
@@ -72,7 +73,16 @@ def read_signal_csv(path):
     if header in (['t_s'], ['t_s', 'tooth']):
         return 'edges', data[:, 0], None, None
     if header[:2] == ['t_s', 'omega_rad_s'] and header[2:] in ([], ['flags']):
-        flags = data[:, 2].astype(np.int64) if len(header) > 2 else None
+        flags = None
+        if len(header) > 2:
+            f = data[:, 2]
+            bad = ~np.isfinite(f) | (f < 0) | (f != np.floor(f)) | (f >= 2.0 ** 62)
+            if bad.any():
+                k = int(np.nonzero(bad)[0][0])
+                raise SignalError(f'{path}: row {k + 2}: flags {f[k]:g} is not a flag word; '
+                                  f'expected an integer >= 0 (bits: 0 dropout, 1 gap / no '
+                                  f'signal, 2 bad input, 3 below minimum speed)')
+            flags = f.astype(np.int64)
         return 'speed', data[:, 0], data[:, 1], flags
     raise SignalError(f'{path}: header {",".join(header)!r}; expected t_s[,tooth] or '
                       f't_s,omega_rad_s[,flags]')
