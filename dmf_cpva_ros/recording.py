@@ -65,15 +65,26 @@ def load(args):
         if v is not None and not (np.isfinite(v) and (flag == 'level' or v >= 0)):
             raise DmfCpvaError(f'--{flag} {v:g}: expected a finite voltage'
                                + (' >= 0 V' if flag == 'hysteresis' else ' in V'))
+    calibration = getattr(args, 'calibration', None)
     if detect_format(args.input) == 'bag':
+        if calibration:
+            raise DmfCpvaError(f'--calibration applies to tooth edges; {args.input} is a bag '
+                               f'of speeds')
         return _load_bag(args)
     teeth = (args.teeth_primary, args.teeth_gearbox)
     if getattr(args, 'teeth', None) and teeth[0] is None:
         teeth = (args.teeth, teeth[1])            # track's own --teeth for the CSV edges
+    pitches = None
+    if calibration:                 # the primary wheel's tooth calibration (it was ignored)
+        if teeth[0] is None:
+            raise DmfCpvaError(f'--calibration {calibration}: give the teeth of the primary '
+                               f'wheel it calibrates (--teeth / --teeth-primary N)')
+        from .cli import _read_pitches
+        pitches = _read_pitches(calibration, teeth[0])
     out = load_pair(args.input, args.primary, args.gearbox, teeth=teeth, level=args.level,
                     hysteresis=args.hysteresis, speed_channel=args.speed_channel,
                     lenient=getattr(args, 'lenient', False),
-                    command=getattr(args, 'command', None) or 'track')
+                    command=getattr(args, 'command', None) or 'track', pitches=pitches)
     if args.level is not None or args.hysteresis is not None:
         kinds = [(out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')]
         if 'voltage' not in kinds:
@@ -148,6 +159,8 @@ def describe(meta):
         s = f'{role} {info["name"]!r} ({info["kind"]}, {info["unit"]}'
         if 'teeth' in info:
             s += f', {info["teeth"]} teeth ({info["teeth_from"]})'
+        if info.get('calibrated'):
+            s += ', tooth calibration'
         if 'level_V' in info:
             s += f', level {info["level_V"]:.4g} V, hysteresis {info["hysteresis_V"]:.4g} V'
         parts.append(s + ')')

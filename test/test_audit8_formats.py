@@ -568,3 +568,49 @@ def test_uff_cut_in_its_last_record_says_so(binary, tmp_path, capsys):
                     '--out', str(out)], capsys, "no channel 'nope'; channels: EngSpd, GbxSpd")
     path.write_bytes(first + second[:1200])
     tracked(str(path), 'EngSpd', capsys, tmp_path)
+
+
+def test_track_calibration_applies_to_every_output_format(tmp_path, capsys):
+    """``track edges.csv --teeth 60 --calibration cal.csv --out o.mf4`` (or .uff) dropped the
+    tooth calibration without a word (the recording path never read it): the .mf4 held the
+    uncalibrated estimates, the .csv the calibrated ones.  Now every output carries the
+    calibrated ones; where it cannot apply (a speed channel, a bag) it is refused."""
+    from asammdf import MDF
+    from vehicle_data import Truth
+    truth = Truth(t0=1.0, t_ramp=2.0, t1=1.0)
+    edges = truth.edges('primary', 60)
+    src = tmp_path / 'edges.csv'
+    src.write_text('t_s\n' + ''.join(f'{e:.9f}\n' for e in edges))
+    rng = np.random.default_rng(1)
+    pitch = 2 * np.pi / 60 * (1.0 + 0.01 * rng.standard_normal(60))
+    pitch *= 2 * np.pi / pitch.sum()
+    cal = tmp_path / 'cal.csv'
+    cal.write_text('tooth,pitch_rad\n' + ''.join(f'{k},{p:.15f}\n' for k, p in enumerate(pitch)))
+    base = ['track', str(src), '--teeth', '60']
+    got = {}
+    for name, extra in (('plain.csv', []), ('cal.csv', ['--calibration', str(cal)]),
+                        ('cal.mf4', ['--calibration', str(cal)])):
+        out = tmp_path / f'o_{name}'
+        code, text, err = run(base + extra + ['--out', str(out)], capsys)
+        assert code == 0, err
+        if name.endswith('.csv'):
+            got[name] = read_csv(str(out))['amplitude_rad_s2']
+        else:
+            assert 'tooth calibration' in text
+            with MDF(str(out)) as m:
+                got[name] = np.asarray(m.get('o2_J8_rad_s2').samples)
+    assert len(got['cal.mf4']) == len(got['cal.csv'])
+    np.testing.assert_allclose(got['cal.mf4'], got['cal.csv'], rtol=1e-5)
+    assert np.median(np.abs(got['cal.csv'] / got['plain.csv'] - 1.0)) > 0.05
+    speed = tmp_path / 'speed.mf4'
+    t = np.arange(0.0, DURATION, 1.0 / FS)
+    with MDF(version='4.10') as m:
+        from asammdf import Signal
+        m.append([Signal(rpm_of(t), t, name='EngSpd', unit='rpm')])
+        save(m, str(speed))
+    one_line_error(['track', str(speed), '--primary', 'EngSpd', '--teeth-primary', '60',
+                    '--calibration', str(cal), '--out', str(tmp_path / 'o.csv')], capsys,
+                   "--calibration applies to tooth edges; ")
+    one_line_error(['track', os.path.join(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__))), 'bags', 'runup_dmf'), '--calibration', str(cal),
+        '--out', str(tmp_path / 'o.uff')], capsys, 'is a bag of speeds')

@@ -444,6 +444,7 @@ class Tacho:
     level: float = None
     hysteresis: float = None
     speed_hint: Channel = None
+    pitches: np.ndarray = None          # a tooth calibration (track --calibration)
 
 
 def channel_speed(ch, opts=None):
@@ -452,6 +453,9 @@ def channel_speed(ch, opts=None):
     from .tacho import reconstruct_speed
     opts = opts or Tacho()
     info = {'name': ch.name, 'kind': ch.kind, 'unit': ch.unit}
+    if ch.kind == 'speed' and opts.pitches is not None:
+        raise SignalError(f'--calibration applies to tooth edges; {ch.source}: channel '
+                          f'{ch.name!r} is a speed ({ch.unit})')
     if ch.kind == 'speed':
         fs = ch.info.get('fs_hz')
         t_in, w_in, spans = _bridged(ch)
@@ -509,7 +513,13 @@ def channel_speed(ch, opts=None):
                               f'edges, no once-per-revolution gap): give its teeth per '
                               f'revolution (--teeth-primary / --teeth-gearbox N) or a speed '
                               f'channel (--speed-channel NAME)')
-    t, w, flags = reconstruct_speed(edges, teeth, fs=FS, bandwidth=BANDWIDTH, strict=True)
+    if opts.pitches is not None:
+        if len(opts.pitches) != teeth:
+            raise SignalError(f'--calibration: {len(opts.pitches)} pitches; channel '
+                              f'{ch.name!r} has {teeth} teeth ({info["teeth_from"]})')
+        info['calibrated'] = True
+    t, w, flags = reconstruct_speed(edges, teeth, fs=FS, bandwidth=BANDWIDTH, strict=True,
+                                    pitches=opts.pitches)
     return t, w, flags, info, edges
 
 
@@ -574,10 +584,12 @@ def speed_pair(primary, gearbox=None):
 
 
 def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
-              hysteresis=None, speed_channel=None, lenient=False, command='track'):
+              hysteresis=None, speed_channel=None, lenient=False, command='track',
+              pitches=None):
     """The whole input side of ``track`` / ``import`` (``command``, named in a refusal's
     --lenient hint): a recording, one or two channels -> (t, (omega_p, omega_g|None),
-    (flags_p, flags_g|None), meta dict, edges (p, g))."""
+    (flags_p, flags_g|None), meta dict, edges (p, g)); ``pitches``: a tooth calibration of
+    the primary wheel."""
     rec = Recording(path)
     # the teeth are counted by the speed channel's mean: read strictly, whatever --lenient
     hint = rec.channel(speed_channel, 'speed-channel', command=None) if speed_channel else None
@@ -589,7 +601,8 @@ def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
             edges.append(None)
             continue
         ch = rec.channel(name, role, lenient=lenient, command=command)
-        t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint))
+        t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint,
+                                                   pitches if role == 'primary' else None))
         meta[role] = info
         out.append((t, w, f))
         edges.append(e)
