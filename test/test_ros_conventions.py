@@ -5,6 +5,7 @@ import ast
 import os
 import signal
 import subprocess
+import sys
 
 import pytest
 
@@ -109,6 +110,21 @@ def test_node_help_is_plain_text(node):
     assert proc.returncode == 0
     assert proc.stdout.startswith(f'usage: {node}')
     assert '``' not in proc.stdout and ':class:' not in proc.stdout
+    # `--ros-args --help` (rcl has no --help: it was rclpy's UnknownROSArgsError traceback)
+    again = subprocess.run(pipeline.executable(node) + ['--ros-args', '--help'],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 0 and again.stdout == proc.stdout, again.stderr
+    # into a pipe nobody reads (`| head` gone): quietly, by console script and python -m
+    for exe in (pipeline.executable(node), [sys.executable, '-m', f'dmf_cpva_ros.nodes.{node}']):
+        for args in (['--help'], ['--ros-args', '--help']):
+            r, w = os.pipe()
+            os.close(r)
+            try:
+                gone = subprocess.run(exe + args, stdout=w, stderr=subprocess.PIPE, text=True,
+                                      timeout=60)
+            finally:
+                os.close(w)
+            assert gone.returncode == 0 and not gone.stderr, (exe, args, gone.stderr)
 
 
 def test_misspelt_override_is_refused_with_the_nearest_name(ros_env):

@@ -405,6 +405,9 @@ NODE_CASES = [
      '-p rate:=2'),
     ('sim-params-file-bad', 'powertrain_sim', ['--params-file', '{d}/bad.yaml'],
      'not a ROS 2 parameter file'),
+    # an option rcl does not know inside --ros-args was rclpy's UnknownROSArgsError traceback
+    ('sim-unknown-ros-argument', 'powertrain_sim', ['--rate', '2'],
+     "unknown ROS argument(s) ['--rate', '2']; expected -p NAME:=VALUE"),
     ('tracker-empty-orders', 'order_tracker', ['-p', 'orders:=[]'], 'parameter orders: no value'),
     ('tracker-report-csv-under-file', 'order_tracker', ['-p', 'report_csv:={d}/afile/o.csv'],
      'is a file, not a directory'),

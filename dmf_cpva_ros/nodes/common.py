@@ -400,12 +400,11 @@ def run_node(factory, args=None, doc=''):
     write: every node loop ends at a safe point (``rclpy.ok()`` false, or the executor's
     ExternalShutdownException), then ``close()`` completes the outputs.  Exit 0.
     Bad parameters or inputs end with one clear line and exit status 2."""
-    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
     argv = sys.argv[1:] if args is None else list(args)
-    if argv[:1] in (['--help'], ['-h']):
-        from .entry import describe
-        print(describe(getattr(factory, 'label', '')))
-        return 0
+    from .entry import print_help, wants_help
+    if wants_help(argv):                # also `--ros-args --help`, and `| head` quietly
+        return print_help(getattr(factory, 'label', ''))
     # rclpy's handlers chain to these; one that comes before rclpy.init has installed them
     # (while the arguments are checked) is remembered, not lost: the node is not started
     early = []
@@ -424,6 +423,11 @@ def run_node(factory, args=None, doc=''):
     except RCLError as err:             # what the check above does not foresee
         text = ' '.join(str(err).split(', at /')[0].split())
         print(f'{label}: error: the ROS arguments: {text}', file=sys.stderr)
+        return 2
+    except UnknownROSArgsError as err:  # `--ros-args --rate 1`: rcl's list of what it refused
+        print(f'{label}: error: unknown ROS argument(s) {err}; expected -p NAME:=VALUE, '
+              f'--params-file FILE, -r FROM:=TO, --log-level LEVEL ({label} --help lists '
+              f'the parameters)', file=sys.stderr)
         return 2
     node = None
     code = 0

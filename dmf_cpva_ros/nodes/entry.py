@@ -48,14 +48,25 @@ def describe(name):
     return '\n'.join(lines)
 
 
+def wants_help(argv):
+    """``--help`` / ``-h`` first, or anywhere after ``--ros-args`` (a ROS habit: rcl has no
+    --help of its own and refused it with rclpy's UnknownROSArgsError traceback)."""
+    return argv[:1] in (['--help'], ['-h']) or (
+        '--ros-args' in argv and bool({'--help', '-h'} & set(argv)))
+
+
+def print_help(name):
+    try:
+        print(describe(name), flush=True)
+    except BrokenPipeError:                 # `powertrain_sim --help | head`
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
 def _run(name):
     argv = sys.argv[1:]
-    if argv[:1] in (['--help'], ['-h']):
-        try:
-            print(describe(name), flush=True)
-        except BrokenPipeError:                 # `powertrain_sim --help | head`
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+    if wants_help(argv):
+        return print_help(name)
     signal.signal(signal.SIGINT, _quiet_exit)
     signal.signal(signal.SIGTERM, _quiet_exit)
     import importlib
