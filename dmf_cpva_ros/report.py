@@ -74,9 +74,37 @@ def describe_run(est):
             f'{est["t"][-1] - est["t"][0]:.1f} s, {np.min(rpm):.0f}-{np.max(rpm):.0f} rpm')
 
 
+def one_shaft(est):
+    """A recording of the primary shaft alone (an import without a gearbox channel: J10
+    flagged "no signal" in every estimate, its values NaN): the estimates as if clean where
+    that is their only flag and J8 has its values, so the table gives J8 (J10 and the
+    attenuation '-'); None for any other run."""
+    from .measure.tacho import FLAG_NO_SIGNAL
+    flags = est['flags']
+    if not len(flags) or (flags == 0).any():
+        return None
+    j10 = [k for k in est if k.endswith('_J10')]
+    if any(np.isfinite(est[k]).any() for k in j10):
+        return None
+    ok = (flags == FLAG_NO_SIGNAL) & np.isfinite(est['o2_J8'] if 'o2_J8' in est
+                                                 else est['overall_J8'])
+    if not ok.any():
+        return None
+    out = dict(est)
+    out['flags'] = np.where(ok, 0, flags)
+    return out
+
+
 def format_report(est, damper='', condition='auto'):
     """Text table: model amplitudes and attenuation J8 -> J10, with the paper's columns only
     where the paper has a value for this condition and damper."""
+    alone = one_shaft(est)
+    if alone is not None:
+        text = format_report(alone, damper, condition)
+        head, _, rest = text.partition('\n')
+        run, _, rest = rest.partition('\n')
+        run = describe_run(est)
+        return '\n'.join([head, run + '; no gearbox (J10) signal: J8 only', rest])
     if condition == 'auto':
         condition = detect_condition(est)
     paper_key = damper if damper in PAPER_IDLE and condition in ('idle', 'runup') else None
@@ -95,6 +123,9 @@ def format_report(est, damper='', condition='auto'):
 
     def cells(a8, a10, paper):
         pct = attenuation_pct(a8, a10)
+        if not np.isfinite(a10):         # a recording of J8 alone (one_shaft)
+            text = f'{a8:11.1f} {"-":>12s} {"-":>8s}'
+            return text + (f' {paper:8.1f}' if paper_key else '')
         text = f'{a8:11.1f} {a10:12.2f} {pct:8.1f}'
         return text + (f' {paper:8.1f} {pct - paper:+6.1f}' if paper_key else '')
 

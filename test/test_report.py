@@ -219,3 +219,31 @@ def test_a_run_with_every_estimate_flagged_is_judged_by_its_speeds():
     assert detect_condition(est) == 'idle'
     est['rpm'] = np.full(n, np.nan)
     assert detect_condition(est) == 'steady'
+
+
+@pytest.mark.parametrize('bag', ['runup_dmf', 'idle_dmf'])
+def test_a_one_shaft_recording_gives_its_j8_column(bag):
+    """A recording of the primary shaft alone (``import`` without --gearbox: J10 NaN and
+    flagged 'no signal'): every estimate is flagged, and ``replay`` printed a table of dashes
+    with every speed '(not reached)' although the run covered them and J8 was tracked.  Now
+    the J8 column is there, J10 and the attenuation '-', and the run line says why."""
+    from dmf_cpva_ros import topics as tp
+    from dmf_cpva_ros.bag.reader import read_rows
+    from dmf_cpva_ros.report import estimates_from_rows, format_report
+    from dmf_cpva_ros.tracking import DualTracker
+    _, batches, _ = read_rows(os.path.join(os.path.dirname(CONFIG), 'bags', bag), tp.SPEEDS)
+    t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), tp.SPEEDS)
+    both = estimates_from_rows(DualTracker().push_array(t, omega, flags))
+    alone = estimates_from_rows(DualTracker().push_array(
+        t, (omega[0], np.full_like(omega[0], np.nan)), (flags[0], np.full_like(flags[0], 2))))
+    assert np.all(alone['flags'] == 2) and np.isnan(alone['o2_J10']).all()
+    full, text = format_report(both, 'dmf'), format_report(alone, 'dmf')
+    assert 'not reached' not in text and 'no gearbox (J10) signal: J8 only' in text
+    rows = [ln.split() for ln in text.splitlines()[2:] if ln.strip()]
+    ref = [ln.split() for ln in full.splitlines()[2:] if ln.strip()]
+    assert len(rows) == len(ref) and len(rows) >= 3
+    for got, exp in zip(rows, ref):
+        if got[0] in ('rpm', 'mean', 'J8'):
+            continue
+        k = 2 if got[0] == '2nd' else 1           # '2nd order' is two words
+        assert got[:k + 1] == exp[:k + 1] and got[k + 1:k + 3] == ['-', '-'], (got, exp)
