@@ -365,6 +365,12 @@ def _cmd_calibrate(args):
     cal.check_free(free or ())                # before the output directory is made
     input_dir(args.config_dir, '--config-dir')
     config_dir = args.config_dir or default_config_dir()
+    if args.out is not None and os.path.isdir(args.out) and \
+            os.path.samefile(args.out, config_dir):
+        # the calibrated chains carry the names of the chains they start from
+        raise DmfCpvaError(f'--out {args.out}: the directory of the chains the fit starts '
+                           f'from (--config-dir); the calibrated chains would replace them: '
+                           f'choose another (default: {os.path.join(config_dir, "calibrated")})')
     # every chain the fit reads, before minutes of fitting (a bad one was a rejected trial)
     check_chains(config_dir, sorted(set(cal.TEST_SOURCES.values()) | set(cal.STUDY_CHAINS)))
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))

@@ -549,3 +549,24 @@ def test_track_refuses_to_write_its_results_over_its_input(name, d, tmp_path, ca
     line = _one_error(capsys, ['track', str(src), *extra, '--out', str(src)])
     assert 'is the input' in line
     assert src.read_bytes() == data
+
+
+def test_calibrate_never_writes_over_the_chains_it_starts_from(tmp_path, capsys, monkeypatch):
+    """``calibrate --config-dir C --out C`` (or ``--out config``) wrote the calibrated chains,
+    which carry the names of the chains they start from, over them.  Refused before the fit."""
+    import shutil
+    from dmf_cpva_ros import calibration
+    chains = tmp_path / 'chains'
+    chains.mkdir()
+    for name in os.listdir(CONFIG):
+        if name.endswith('.yaml'):
+            shutil.copy(os.path.join(CONFIG, name), chains / name)
+    before = {n: (chains / n).read_bytes() for n in os.listdir(chains)}
+    monkeypatch.setattr(calibration, 'run_calibration',
+                        lambda *a, **k: pytest.fail('the fit started'))
+    monkeypatch.chdir(tmp_path)
+    for out in (str(chains), 'chains', str(chains) + '/'):
+        line = _one_error(capsys, ['calibrate', '--config-dir', str(chains), '--out', out,
+                                   '--max-evals', '1'])
+        assert 'the directory of the chains the fit starts from' in line, line
+    assert {n: (chains / n).read_bytes() for n in os.listdir(chains)} == before
