@@ -53,3 +53,39 @@ def test_a_looping_player_counts_its_passes(ros_env, tmp_path):
     passes = int(line[0].split('(')[1].split(' passes')[0])
     assert passes >= 3 and f'passes of {n} messages' in line[0], line
     assert 'log time spanned' not in line[0]
+
+
+def test_a_relative_topic_name_is_recorded_as_ros2_bag_record_does(ros_env, tmp_path):
+    """``topics:=[dmf/speeds]`` (no leading slash: /dmf/speeds in the root namespace, as
+    ``ros2 bag record`` expands it) was compared with the graph's names as given: the recorder
+    never subscribed, and a simulator waiting for its subscriber waited for ever.  A name that
+    is no topic name is refused in one line, before the bag is created."""
+    import procs
+    out = str(tmp_path / 'rel')
+    rec = procs.Node('bag_recorder', [
+        '--ros-args', '-p', f'output:={out}', '-p', 'topics:=[dmf/speeds]',
+        '-p', 'exit_at_end:=true'], ros_env)
+    sim = None
+    try:
+        rec.wait_line('recording /dmf/speeds into')
+        sim = procs.Node('powertrain_sim', [
+            '--ros-args', '-p', 'profile:=steady', '-p', 'duration:=0.5', '-p', 'rate:=0.0',
+            '-p', 'wait_for:=1', '-p', 'wait_timeout:=60.0'], ros_env)
+        code, text = sim.finish(timeout=180)
+        assert code == 0, text
+        code, text = rec.finish(timeout=120)
+        assert code == 0, text
+    finally:
+        for proc in (sim, rec):
+            if proc is not None and proc.popen.poll() is None:
+                proc.signal(signal.SIGINT)
+                proc.finish(timeout=60)
+    assert f'bag_recorder: wrote 10 messages to {out} (/dmf/speeds: 10)' in text, text
+    bad = subprocess.run(pipeline.executable('bag_recorder') + [
+        '--ros-args', '-p', f'output:={tmp_path / "bad"}', '-p', 'topics:=[dmf speeds]'],
+        env=ros_env, capture_output=True, text=True, timeout=120)
+    errors = [ln for ln in bad.stderr.splitlines() if ln.strip()]
+    assert bad.returncode == 2 and 'Traceback' not in bad.stderr, bad.stderr
+    assert len(errors) == 1 and "parameter topics: 'dmf speeds' is not a topic name" in \
+        errors[0], bad.stderr
+    assert not (tmp_path / 'bad').exists()

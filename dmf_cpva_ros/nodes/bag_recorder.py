@@ -62,7 +62,7 @@ class BagRecorder(ParamNode):
         out = g('output')
         if not out:
             raise DmfCpvaError('parameter output: expected the bag directory to create')
-        self.wanted = [t for t in g('topics') if t]
+        self.wanted = [self._resolved(t) for t in g('topics') if t]
         if not self.wanted:
             raise DmfCpvaError('parameter topics: expected at least one topic name')
         custom = {'recorder': 'dmf_cpva_ros bag_recorder'}
@@ -99,6 +99,18 @@ class BagRecorder(ParamNode):
         self._discover()
         clock = ' (log time: the last /clock received, use_sim_time)' if self.sim_time else ''
         self.get_logger().info(f'recording {", ".join(self.wanted)} into {self.bag.path}{clock}')
+
+    def _resolved(self, name):
+        """The fully qualified name, as ``ros2 bag record`` expands it: ``dmf/speeds`` is
+        /dmf/speeds in the root namespace (it was compared with the graph's names as given,
+        and nothing was ever recorded); a name that is no topic name is refused."""
+        from rclpy._rclpy_pybind11 import RCLError
+        try:
+            return self.resolve_topic_name(name)
+        except RCLError as err:
+            why = str(err).split(', at /')[0].replace('failed to resolve name: ', '')
+            raise DmfCpvaError(f'parameter topics: {name!r} is not a topic name ({why})') \
+                from None
 
     def _discover(self):
         names = dict(self.get_topic_names_and_types())
