@@ -347,7 +347,8 @@ def _cmd_replay(args):
     from .bag.reader import open_bag_check
     rate_flag(args.rate)
     domain_flag(args.domain)
-    open_bag_check(args.bag)
+    from .topics import SPEEDS
+    open_bag_check(args.bag, SPEEDS)
     print(f'replaying {args.bag}: bag_player -> order_tracker ...', flush=True)
     text, _ = replay(args.bag, args.damper, domain=args.domain, rate=args.rate)
     print(text)

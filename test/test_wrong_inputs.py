@@ -104,6 +104,12 @@ def d(tmp_path_factory):
                 meta = fh.read()
         (bag / 'metadata.yaml').write_bytes(meta)
         (bag / 'idle_dmf_0.mcap').write_bytes(data)
+    from dmf_cpva_ros.bag.importer import encode_clock
+    from dmf_cpva_ros.bag.writer import BagWriter
+    with BagWriter(str(root / 'clock_bag')) as bag:      # a readable bag without /dmf/speeds
+        bag.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+        for k in range(1, 11):
+            bag.write('/clock', encode_clock(0.1 * k), int(0.1e9) * k)
     from vehicle_data import write_mdf
     import numpy as np
     t = np.arange(400) / 200.0
@@ -248,6 +254,9 @@ CLI_CASES = [
     ('vehicle-tests-out-is-file', 'vehicle-tests --out {d}/afile', 'exists and is a file'),
     ('replay-csv', 'replay {d}/speed.csv', 'not a bag'),
     ('replay-csv-in-bag', 'replay {d}/csv_bag', 'damaged MCAP file'),
+    # it started the player and the tracker, then ended with the player's error and a log line
+    ('replay-no-speeds', 'replay {d}/clock_bag', 'no topic /dmf/speeds to replay; the bag has '
+     '/clock'),
     ('replay-rate-nan', f'replay {IDLE_BAG} --rate nan', '--rate nan'),
     ('replay-domain-negative', f'replay {IDLE_BAG} --domain -1', '--domain -1'),
     ('replay-damper', f'replay {IDLE_BAG} --damper bifillar', "invalid choice: 'bifillar'"),

@@ -420,11 +420,18 @@ def _storage_id(dir_reader):
     return 'sqlite3' if plugins == {'Sqlite3Reader'} else 'mcap'
 
 
-def open_bag_check(path):
+def open_bag_check(path, topic=None):
     """Open and close a bag: the one-line BagError of the reader for anything that is not a
-    readable bag, before a command starts processes on it."""
-    with BagReader(path):
-        pass
+    readable bag, before a command starts processes on it; with ``topic``, a bag without that
+    Float64MultiArray topic too (``replay`` started the player and the tracker, then ended with
+    the player's error and a log line)."""
+    with BagReader(path) as bag:
+        if topic is not None and topic not in bag.topics:
+            raise BagError(f'{path}: no topic {topic} to replay; the bag has '
+                           f'{", ".join(sorted(bag.topics)) or "no topics"}')
+        if topic is not None and bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
+            raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
+                           f'std_msgs/msg/Float64MultiArray')
     return path
 
 
