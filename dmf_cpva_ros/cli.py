@@ -10,7 +10,7 @@ import os
 import sys
 
 from .errors import DmfCpvaError
-from .outputs import input_dir, output_dir, output_file
+from .outputs import input_dir, not_an_input, output_dir, output_file
 from .units import RPM_TO_RAD_S
 
 # The same ranges as the nodes' parameters (order_tracker: revs in [0.5, 64], orders (0, 24]).
@@ -230,6 +230,7 @@ def _cmd_track(args):
         raise DmfCpvaError(f'--out {args.out}: this input writes .csv (MDF / UFF recordings '
                            f'also write .uff and .mf4)')
     output_file(args.out)
+    not_an_input(args.out, (args.input,))
     if not args.lenient:
         _refuse_holes(t, args.input)
         _refuse_bad_speeds(t, omega, args.input)
@@ -346,7 +347,8 @@ def _cmd_replay(args):
     from .pipeline import replay
     rate_flag(args.rate)
     domain_flag(args.domain)
-    open_bag_check(args.bag)
+    from .topics import SPEEDS
+    open_bag_check(args.bag, SPEEDS)
     print(f'replaying {args.bag}: bag_player -> order_tracker ...', flush=True)
     text, _ = replay(args.bag, args.damper, domain=args.domain, rate=args.rate)
     print(text)
@@ -364,6 +366,12 @@ def _cmd_calibrate(args):
     cal.check_free(free or ())                # before the output directory is made
     input_dir(args.config_dir, '--config-dir')
     config_dir = args.config_dir or default_config_dir()
+    if args.out is not None and os.path.isdir(args.out) and \
+            os.path.samefile(args.out, config_dir):
+        # the calibrated chains carry the names of the chains they start from
+        raise DmfCpvaError(f'--out {args.out}: the directory of the chains the fit starts '
+                           f'from (--config-dir); the calibrated chains would replace them: '
+                           f'choose another (default: {os.path.join(config_dir, "calibrated")})')
     # every chain the fit reads, before minutes of fitting (a bad one was a rejected trial)
     check_chains(config_dir, sorted(set(cal.TEST_SOURCES.values()) | set(cal.STUDY_CHAINS)))
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))

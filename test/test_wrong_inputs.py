@@ -45,6 +45,9 @@ def d(tmp_path_factory):
         'nonmono.csv': 't_s,omega_rad_s\n0,80\n0.001,80\n0.0005,80\n0.0015,80\n',
         'dupcol.csv': 't_s,omega_rad_s,omega_rad_s\n0,80,80\n0.0005,80,80\n',
         'nan.csv': 't_s,omega_rad_s\n0,nan\n0.0005,80\n0.001,80\n',
+        'flags_frac.csv': 't_s,omega_rad_s,flags\n0,80,0\n0.0005,80,0.5\n0.001,80,0\n',
+        'flags_neg.csv': 't_s,omega_rad_s,flags\n0,80,-1\n0.0005,80,0\n0.001,80,0\n',
+        'flags_nan.csv': 't_s,omega_rad_s,flags\n0,80,0\n0.0005,80,0\n0.001,80,nan\n',
         'inf_t.csv': 't_s,omega_rad_s\n0,80\ninf,80\n0.001,80\n',
         'bad.yaml': 'a: [1, 2\n',
         'unknown.yaml': 'foo: 1\n',
@@ -101,6 +104,12 @@ def d(tmp_path_factory):
                 meta = fh.read()
         (bag / 'metadata.yaml').write_bytes(meta)
         (bag / 'idle_dmf_0.mcap').write_bytes(data)
+    from dmf_cpva_ros.bag.importer import encode_clock
+    from dmf_cpva_ros.bag.writer import BagWriter
+    with BagWriter(str(root / 'clock_bag')) as bag:      # a readable bag without /dmf/speeds
+        bag.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+        for k in range(1, 11):
+            bag.write('/clock', encode_clock(0.1 * k), int(0.1e9) * k)
     import numpy as np
 
     from vehicle_data import write_mdf
@@ -165,6 +174,13 @@ CLI_CASES = [
     ('track-duplicate-column', 'track {d}/dupcol.csv --out {d}/o.csv',
      'column omega_rad_s appears twice'),
     ('track-nan-speed', 'track {d}/nan.csv --out {d}/o.csv', 'non-finite speed at sample 0'),
+    # flags of 0.5, -1 or NaN were taken as 0, every bit set, or -2^63, without a word
+    ('track-flags-fraction', 'track {d}/flags_frac.csv --out {d}/o.csv',
+     'row 3: flags 0.5 is not a flag word'),
+    ('track-flags-negative', 'track {d}/flags_neg.csv --lenient --out {d}/o.csv',
+     'row 2: flags -1 is not a flag word'),
+    ('import-flags-nan', 'import {d}/flags_nan.csv --out {d}/fbag',
+     'row 4: flags nan is not a flag word'),
     ('track-inf-time', 'track {d}/inf_t.csv --out {d}/o.csv', 't_s is not finite'),
     ('track-dir-not-bag', 'track {d}/adir --out {d}/o.csv', 'not a bag'),
     ('track-mcap-that-is-csv', 'track {d}/fake.mcap --out {d}/o.csv', 'damaged MCAP file'),
@@ -239,6 +255,9 @@ CLI_CASES = [
     ('vehicle-tests-out-is-file', 'vehicle-tests --out {d}/afile', 'exists and is a file'),
     ('replay-csv', 'replay {d}/speed.csv', 'not a bag'),
     ('replay-csv-in-bag', 'replay {d}/csv_bag', 'damaged MCAP file'),
+    # it started the player and the tracker, then ended with the player's error and a log line
+    ('replay-no-speeds', 'replay {d}/clock_bag', 'no topic /dmf/speeds to replay; the bag has '
+     '/clock'),
     ('replay-rate-nan', f'replay {IDLE_BAG} --rate nan', '--rate nan'),
     ('replay-domain-negative', f'replay {IDLE_BAG} --domain -1', '--domain -1'),
     ('replay-damper', f'replay {IDLE_BAG} --damper bifillar', "invalid choice: 'bifillar'"),
@@ -396,6 +415,9 @@ NODE_CASES = [
      '-p rate:=2'),
     ('sim-params-file-bad', 'powertrain_sim', ['--params-file', '{d}/bad.yaml'],
      'not a ROS 2 parameter file'),
+    # an option rcl does not know inside --ros-args was rclpy's UnknownROSArgsError traceback
+    ('sim-unknown-ros-argument', 'powertrain_sim', ['--rate', '2'],
+     "unknown ROS argument(s) ['--rate', '2']; expected -p NAME:=VALUE"),
     ('tracker-empty-orders', 'order_tracker', ['-p', 'orders:=[]'], 'parameter orders: no value'),
     ('tracker-report-csv-under-file', 'order_tracker', ['-p', 'report_csv:={d}/afile/o.csv'],
      'is a file, not a directory'),
@@ -452,3 +474,110 @@ def test_repeated_orders_accumulate(flags, orders):
     """`--order 2 --order 4` is [2, 4] even though the first equals the default [2]."""
     args = cli.build_parser().parse_args(['track', 'x.csv', '--out', 'o.csv'] + flags)
     assert args.order == orders
+
+
+def _one_error(capsys, argv):
+    code = cli.main(argv)
+    out = capsys.readouterr()
+    lines = [ln for ln in out.err.splitlines() if ln.strip()]
+    assert code == 2 and 'Traceback' not in out.err, (argv, code, out.out, out.err)
+    assert len(lines) == 1 and 'error:' in lines[0], out.err
+    return lines[0]
+
+
+def test_force_replaces_only_a_bag_never_the_input_or_other_files(d, tmp_path, capsys,
+                                                                   monkeypatch):
+    """``import --force`` and ``bag repair --force`` deleted whatever directory --out named:
+    one holding the input recording (``import run/x.mf4 --out run --force`` lost the
+    recording), the parent of the bag being repaired (every bag beside it), the current
+    directory (``--out .``: emptied, then an error), a directory of other files.  Each is
+    refused now, with its files kept."""
+    import shutil
+    mine = tmp_path / 'mine'
+    mine.mkdir()
+    (mine / 'thesis.txt').write_text('years of work\n')
+    run = tmp_path / 'run'
+    run.mkdir()
+    shutil.copy(os.path.join(d, 'run.mf4'), run / 'run.mf4')
+    bags = tmp_path / 'bags'
+    bags.mkdir()
+    shutil.copytree(IDLE_BAG, bags / 'idle_dmf')
+    (bags / 'notes.txt').write_text('notes\n')
+    here = tmp_path / 'here'
+    here.mkdir()
+    (here / 'keep.txt').write_text('keep\n')
+    monkeypatch.chdir(here)
+    src = os.path.join(d, 'run.mf4')
+    cases = [
+        (['import', src, '--primary', 'engine_speed', '--out', str(mine), '--force'],
+         'not a bag (it holds thesis.txt)'),
+        (['import', str(run / 'run.mf4'), '--primary', 'engine_speed', '--out', str(run),
+          '--force'], 'holds the input'),
+        (['import', src, '--primary', 'engine_speed', '--out', '.', '--force'],
+         'holds the current directory'),
+        (['bag', 'repair', str(bags / 'idle_dmf'), '--out', str(bags), '--force'],
+         'holds the input'),
+        (['bag', 'repair', IDLE_BAG, '--out', str(mine), '--force'], 'not a bag'),
+    ]
+    for argv, needle in cases:
+        line = _one_error(capsys, argv)
+        assert needle in line, (argv, line)
+    assert (mine / 'thesis.txt').read_text() == 'years of work\n'
+    assert (run / 'run.mf4').stat().st_size == os.path.getsize(src)
+    assert sorted(os.listdir(bags)) == ['idle_dmf', 'notes.txt']
+    assert sorted(os.listdir(bags / 'idle_dmf')) == sorted(os.listdir(IDLE_BAG))
+    assert os.listdir(here) == ['keep.txt']
+    # a bag is still replaced with --force, and an import that fails keeps the old one
+    bag = tmp_path / 'imported'
+    assert cli.main(['import', src, '--primary', 'engine_speed', '--out', str(bag)]) == 0
+    before = {n: (bag / n).read_bytes() for n in os.listdir(bag)}
+    (tmp_path / 'short.csv').write_text(_speed_csv(50))
+    line = _one_error(capsys, ['import', str(tmp_path / 'short.csv'), '--out', str(bag),
+                               '--force'])
+    assert 'need at least one batch' in line
+    assert {n: (bag / n).read_bytes() for n in os.listdir(bag)} == before
+    assert not [n for n in os.listdir(tmp_path) if 'partial' in n]
+    assert cli.main(['import', str(tmp_path / 'missing.csv'),
+                     '--out', str(bag), '--force']) == 2       # no such file: kept too
+    capsys.readouterr()
+    assert {n: (bag / n).read_bytes() for n in os.listdir(bag)} == before
+    (tmp_path / 'long.csv').write_text(_speed_csv(400))
+    assert cli.main(['import', str(tmp_path / 'long.csv'), '--out', str(bag), '--force']) == 0
+    assert sorted(os.listdir(bag)) == ['imported_0.mcap', 'metadata.yaml']
+    assert (bag / 'imported_0.mcap').read_bytes() != before['imported_0.mcap']
+    assert not [n for n in os.listdir(tmp_path) if 'partial' in n]
+
+
+@pytest.mark.parametrize('name', ['speed.csv', 'run.mf4'])
+def test_track_refuses_to_write_its_results_over_its_input(name, d, tmp_path, capsys):
+    """``track run.mf4 --out run.mf4`` replaced the recording by its results (exit 0)."""
+    import shutil
+    src = tmp_path / name
+    shutil.copy(os.path.join(d, name), src)
+    data = src.read_bytes()
+    extra = ['--primary', 'engine_speed'] if name.endswith('.mf4') else []
+    line = _one_error(capsys, ['track', str(src), *extra, '--out', str(src)])
+    assert 'is the input' in line
+    assert src.read_bytes() == data
+
+
+def test_calibrate_never_writes_over_the_chains_it_starts_from(tmp_path, capsys, monkeypatch):
+    """``calibrate --config-dir C --out C`` (or ``--out config``) wrote the calibrated chains,
+    which carry the names of the chains they start from, over them.  Refused before the fit."""
+    import shutil
+
+    from dmf_cpva_ros.paper import calibration
+    chains = tmp_path / 'chains'
+    chains.mkdir()
+    for name in os.listdir(CONFIG):
+        if name.endswith('.yaml'):
+            shutil.copy(os.path.join(CONFIG, name), chains / name)
+    before = {n: (chains / n).read_bytes() for n in os.listdir(chains)}
+    monkeypatch.setattr(calibration, 'run_calibration',
+                        lambda *a, **k: pytest.fail('the fit started'))
+    monkeypatch.chdir(tmp_path)
+    for out in (str(chains), 'chains', str(chains) + '/'):
+        line = _one_error(capsys, ['calibrate', '--config-dir', str(chains), '--out', out,
+                                   '--max-evals', '1'])
+        assert 'the directory of the chains the fit starts from' in line, line
+    assert {n: (chains / n).read_bytes() for n in os.listdir(chains)} == before

@@ -153,8 +153,15 @@ class Recording:
                               f'{len(self._ambiguous[name])} {where[0]}; choose one of '
                               f'{", ".join(self._ambiguous[name])} ({where[1]})')
         if name not in self._entries:
+            cut = getattr(self, '_incomplete_set', None)
+            if cut is not None and name == cut:
+                raise SignalError(f'{self.path}: channel {name!r} is in the last data set, '
+                                  f'which is incomplete (the file is truncated or damaged); '
+                                  f'complete channels: {", ".join(self.names) or "none"}')
+            note = ('; the file also ends in an incomplete data set (truncated or damaged)'
+                    if cut is not None else '')
             raise SignalError(f'{self.path}: no channel {name!r}; channels: '
-                              f'{", ".join(self.names) or "none"}')
+                              f'{", ".join(self.names) or "none"}{note}')
         ch = self._entries[name]()
         ch.source = self.path
         return _checked(ch, self.path, lenient=lenient, command=command)
@@ -258,6 +265,7 @@ class Recording:
         if not types:
             raise SignalError(f'{self.path}: no complete UFF data set (truncated or damaged '
                               f'file)')
+        self._incomplete_set = _uff_incomplete_tail(self.path, uff)
         if not sets:
             raise SignalError(f'{self.path}: UFF without type-58 data sets (types '
                               f'{sorted({int(t) for t in types})})')
@@ -309,6 +317,27 @@ class Recording:
         else:
             self._entries['omega_rad_s'] = lambda: Channel(
                 'omega_rad_s', 'speed', 'rad/s', omega, t, info={'flags': flags})
+
+
+def _uff_incomplete_tail(path, uff):
+    """The ID line 1 of a data set the file ends in without its closing ``-1`` (a truncated
+    file: pyuff reads the complete sets and drops that one silently), '' when its ID line is
+    cut too, None when the file ends after a complete set."""
+    try:
+        ends = getattr(uff, '_block_ind', None)
+        if ends is None or not len(ends):
+            return None
+        with open(path, 'rb') as fh:
+            fh.seek(int(ends[-1][1]) + 7)          # past the last set's closing '    -1'
+            tail = fh.read(4096)
+    except (OSError, TypeError, ValueError, IndexError):
+        return None
+    rest = [ln for ln in tail.splitlines() if ln.strip()]
+    if not rest or rest[0].strip() != b'-1':
+        return None                        # nothing (or no data set) after the last set
+    if len(rest) < 3:
+        return ''
+    return rest[2].decode('latin-1').strip()
 
 
 @contextlib.contextmanager
@@ -415,6 +444,7 @@ class Tacho:
     level: float = None
     hysteresis: float = None
     speed_hint: Channel = None
+    pitches: np.ndarray = None          # a tooth calibration (track --calibration)
 
 
 def channel_speed(ch, opts=None):
@@ -423,6 +453,9 @@ def channel_speed(ch, opts=None):
     from ..measure.tacho import reconstruct_speed
     opts = opts or Tacho()
     info = {'name': ch.name, 'kind': ch.kind, 'unit': ch.unit}
+    if ch.kind == 'speed' and opts.pitches is not None:
+        raise SignalError(f'--calibration applies to tooth edges; {ch.source}: channel '
+                          f'{ch.name!r} is a speed ({ch.unit})')
     if ch.kind == 'speed':
         fs = ch.info.get('fs_hz')
         t_in, w_in, spans = _bridged(ch)
@@ -480,7 +513,13 @@ def channel_speed(ch, opts=None):
                               f'edges, no once-per-revolution gap): give its teeth per '
                               f'revolution (--teeth-primary / --teeth-gearbox N) or a speed '
                               f'channel (--speed-channel NAME)')
-    t, w, flags = reconstruct_speed(edges, teeth, fs=FS, bandwidth=BANDWIDTH, strict=True)
+    if opts.pitches is not None:
+        if len(opts.pitches) != teeth:
+            raise SignalError(f'--calibration: {len(opts.pitches)} pitches; channel '
+                              f'{ch.name!r} has {teeth} teeth ({info["teeth_from"]})')
+        info['calibrated'] = True
+    t, w, flags = reconstruct_speed(edges, teeth, fs=FS, bandwidth=BANDWIDTH, strict=True,
+                                    pitches=opts.pitches)
     return t, w, flags, info, edges
 
 
@@ -545,10 +584,12 @@ def speed_pair(primary, gearbox=None):
 
 
 def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
-              hysteresis=None, speed_channel=None, lenient=False, command='track'):
+              hysteresis=None, speed_channel=None, lenient=False, command='track',
+              pitches=None):
     """The whole input side of ``track`` / ``import`` (``command``, named in a refusal's
     --lenient hint): a recording, one or two channels -> (t, (omega_p, omega_g|None),
-    (flags_p, flags_g|None), meta dict, edges (p, g))."""
+    (flags_p, flags_g|None), meta dict, edges (p, g)); ``pitches``: a tooth calibration of
+    the primary wheel."""
     rec = Recording(path)
     # the teeth are counted by the speed channel's mean: read strictly, whatever --lenient
     hint = rec.channel(speed_channel, 'speed-channel', command=None) if speed_channel else None
@@ -560,7 +601,8 @@ def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
             edges.append(None)
             continue
         ch = rec.channel(name, role, lenient=lenient, command=command)
-        t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint))
+        t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint,
+                                                   pitches if role == 'primary' else None))
         meta[role] = info
         out.append((t, w, f))
         edges.append(e)

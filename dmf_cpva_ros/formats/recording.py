@@ -65,15 +65,26 @@ def load(args):
         if v is not None and not (np.isfinite(v) and (flag == 'level' or v >= 0)):
             raise DmfCpvaError(f'--{flag} {v:g}: expected a finite voltage'
                                + (' >= 0 V' if flag == 'hysteresis' else ' in V'))
+    calibration = getattr(args, 'calibration', None)
     if detect_format(args.input) == 'bag':
+        if calibration:
+            raise DmfCpvaError(f'--calibration applies to tooth edges; {args.input} is a bag '
+                               f'of speeds')
         return _load_bag(args)
     teeth = (args.teeth_primary, args.teeth_gearbox)
     if getattr(args, 'teeth', None) and teeth[0] is None:
         teeth = (args.teeth, teeth[1])            # track's own --teeth for the CSV edges
+    pitches = None
+    if calibration:                 # the primary wheel's tooth calibration (it was ignored)
+        if teeth[0] is None:
+            raise DmfCpvaError(f'--calibration {calibration}: give the teeth of the primary '
+                               f'wheel it calibrates (--teeth / --teeth-primary N)')
+        from .cli import _read_pitches
+        pitches = _read_pitches(calibration, teeth[0])
     out = load_pair(args.input, args.primary, args.gearbox, teeth=teeth, level=args.level,
                     hysteresis=args.hysteresis, speed_channel=args.speed_channel,
                     lenient=getattr(args, 'lenient', False),
-                    command=getattr(args, 'command', None) or 'track')
+                    command=getattr(args, 'command', None) or 'track', pitches=pitches)
     if args.level is not None or args.hysteresis is not None:
         kinds = [(out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')]
         if 'voltage' not in kinds:
@@ -148,6 +159,8 @@ def describe(meta):
         s = f'{role} {info["name"]!r} ({info["kind"]}, {info["unit"]}'
         if 'teeth' in info:
             s += f', {info["teeth"]} teeth ({info["teeth_from"]})'
+        if info.get('calibrated'):
+            s += ', tooth calibration'
         if 'level_V' in info:
             s += f', level {info["level_V"]:.4g} V, hysteresis {info["hysteresis_V"]:.4g} V'
         parts.append(s + ')')
@@ -158,8 +171,9 @@ def track_recording(args):
     """``dmf-cpva track`` for recordings: tracks, then writes ``--out`` (+ a PNG)."""
     orders = tuple(args.order)
     fmt = export.output_format(args.out)
-    from ..outputs import output_file
+    from ..outputs import not_an_input, output_file
     output_file(args.out)
+    not_an_input(args.out, (args.input,))
     t, omega, flags, meta, _ = load(args)
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
                       revs=args.revs)
@@ -256,8 +270,8 @@ def cmd_import(args):
     from .readers import detect_format
     if detect_format(args.input) == 'bag':
         raise DmfCpvaError(f'{args.input} is a bag already')
-    from ..outputs import new_dir
-    new_dir(args.out, '--out', force=args.force)
+    from ..outputs import new_dir, staged_dir
+    new_dir(args.out, '--out', force=args.force, inputs=(args.input,))
     t, omega, flags, meta, edges = load(args)
     custom = {'importer': 'dmf-cpva import', 'source': meta['source'],
               'format': meta['format']}
@@ -273,10 +287,10 @@ def cmd_import(args):
                 if info.get(key) is not None:
                     custom[f'{role}_{key}'] = (f'{info[key]:.9g}' if isinstance(info[key], float)
                                                else info[key])
-    if os.path.exists(args.out):
-        import shutil
-        shutil.rmtree(args.out)
-    n = write_bag(args.out, t, omega, flags, edges=edges, custom_data=custom)
+    # written beside --out and renamed when complete: a bag that --force replaces stays as
+    # it was when this one cannot be written
+    with staged_dir(args.out) as staged:
+        n = write_bag(staged, t, omega, flags, edges=edges, custom_data=custom)
     print(f'{describe(meta)}: {len(t)} samples at 2 kHz ({t[-1] - t[0]:.3f} s) -> {n} '
           f'/dmf/speeds batches; wrote {args.out}')
     for role, f in zip(('primary', 'gearbox'), flags):
