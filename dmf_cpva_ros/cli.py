@@ -188,7 +188,7 @@ def _cmd_study(args):
 def _cmd_track(args):
     import numpy as np
 
-    from .formats.csv_files import plot_order_cut, read_signal_csv, write_track_csv
+    from .formats.csv_files import plot_order_cut, read_pitches, read_signal_csv, write_track_csv
     from .measure.tacho import reconstruct_speed
     from .tracking import track
     orders = tuple(args.order)
@@ -221,7 +221,7 @@ def _cmd_track(args):
                 raise DmfCpvaError(f'{args.input} holds tooth-edge times: --teeth is required')
             pitches = None
             if args.calibration:
-                pitches = _read_pitches(args.calibration, args.teeth)
+                pitches = read_pitches(args.calibration, args.teeth)
             t, omega, flags = reconstruct_speed(t, args.teeth, pitches=pitches)
             kind = f'{len(t)} speed samples from tooth edges ({args.teeth} teeth)'
         else:
@@ -259,22 +259,6 @@ def _condition(path):
                          {'dmf': 'DMF', 'bifilar': 'DMF + bifilar', 'simple': 'DMF + simple'}
                          .get(damper, '')) if w]
     return ', ' + ' '.join(words) if words else ''
-
-
-def _read_pitches(path, teeth):
-    """The tooth calibration CSV ``tooth,pitch_rad``: ``teeth`` finite positive pitches."""
-    import numpy as np
-    try:
-        with open(path, encoding='utf-8') as fh:
-            rows = [ln.split(',') for ln in fh.read().splitlines()[1:] if ln.strip()]
-        pitches = np.array([float(r[1]) for r in rows])
-    except (OSError, UnicodeDecodeError, ValueError, IndexError):
-        raise DmfCpvaError(f'--calibration {path}: not a CSV tooth,pitch_rad (a header, then '
-                           f'one tooth number and pitch in rad per row)') from None
-    if len(pitches) != teeth or not np.all(np.isfinite(pitches) & (pitches > 0)):
-        raise DmfCpvaError(f'--calibration {path}: {len(pitches)} pitches; expected {teeth} '
-                           f'finite positive pitches (--teeth {teeth})')
-    return pitches
 
 
 def _refuse_holes(t, source):

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from ..errors import SignalError
+from ..errors import DmfCpvaError, SignalError
 
 
 def _is_number(text, blank_ok=False):
@@ -149,3 +149,18 @@ def plot_order_cut(path, result, orders, title):
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def read_pitches(path, teeth):
+    """The tooth calibration CSV ``tooth,pitch_rad``: ``teeth`` finite positive pitches."""
+    try:
+        with open(path, encoding='utf-8') as fh:
+            rows = [ln.split(',') for ln in fh.read().splitlines()[1:] if ln.strip()]
+        pitches = np.array([float(r[1]) for r in rows])
+    except (OSError, UnicodeDecodeError, ValueError, IndexError):
+        raise DmfCpvaError(f'--calibration {path}: not a CSV tooth,pitch_rad (a header, then '
+                           f'one tooth number and pitch in rad per row)') from None
+    if len(pitches) != teeth or not np.all(np.isfinite(pitches) & (pitches > 0)):
+        raise DmfCpvaError(f'--calibration {path}: {len(pitches)} pitches; expected {teeth} '
+                           f'finite positive pitches (--teeth {teeth})')
+    return pitches

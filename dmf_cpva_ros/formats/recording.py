@@ -79,8 +79,8 @@ def load(args):
         if teeth[0] is None:
             raise DmfCpvaError(f'--calibration {calibration}: give the teeth of the primary '
                                f'wheel it calibrates (--teeth / --teeth-primary N)')
-        from .cli import _read_pitches
-        pitches = _read_pitches(calibration, teeth[0])
+        from .csv_files import read_pitches
+        pitches = read_pitches(calibration, teeth[0])
     out = load_pair(args.input, args.primary, args.gearbox, teeth=teeth, level=args.level,
                     hysteresis=args.hysteresis, speed_channel=args.speed_channel,
                     lenient=getattr(args, 'lenient', False),
