@@ -614,3 +614,45 @@ def test_track_calibration_applies_to_every_output_format(tmp_path, capsys):
     one_line_error(['track', os.path.join(os.path.dirname(os.path.dirname(
         os.path.abspath(__file__))), 'bags', 'runup_dmf'), '--calibration', str(cal),
         '--out', str(tmp_path / 'o.uff')], capsys, 'is a bag of speeds')
+
+
+def test_a_calibration_that_is_not_one_revolution_is_refused_naming_flag_and_file(tmp_path,
+                                                                                   capsys):
+    """A tooth calibration whose pitches do not sum to one revolution ended in the tacho's
+    'pitches: need 60 positive tooth angles summing to 2 pi' (neither the flag nor the file);
+    one whose sum is off by 0.002 % (a tool's rounding of its total) was refused the same
+    way.  Now the first is refused naming --calibration, the file and the sum; the second is
+    scaled onto 2 pi and tracks as the exact one does."""
+    from vehicle_data import Truth
+    edges = Truth(t0=1.0, t_ramp=2.0, t1=1.0).edges('primary', 60)
+    src = tmp_path / 'edges.csv'
+    src.write_text('t_s\n' + ''.join(f'{e:.9f}\n' for e in edges))
+    rng = np.random.default_rng(2)
+    pitch = 2 * np.pi / 60 * (1.0 + 0.01 * rng.standard_normal(60))
+    pitch *= 2 * np.pi / pitch.sum()
+    out = {}
+    for name, values, fmt in (('exact', pitch, '.15f'), ('rounded', pitch * (1 + 2e-5), '.15f'),
+                              ('short', pitch * 0.99, '.15f')):
+        cal = tmp_path / f'{name}.csv'
+        cal.write_text('tooth,pitch_rad\n' +
+                       ''.join(f'{k},{p:{fmt}}\n' for k, p in enumerate(values)))
+        argv = ['track', str(src), '--teeth', '60', '--calibration', str(cal),
+                '--out', str(tmp_path / f'o_{name}.csv')]
+        if name == 'short':
+            one_line_error(argv, capsys, f'--calibration {cal}: the 60 pitches sum to ')
+        else:
+            code, _, err = run(argv, capsys)
+            assert code == 0, err
+            out[name] = read_csv(str(tmp_path / f'o_{name}.csv'))['amplitude_rad_s2']
+    assert abs(np.sum(pitch * (1 + 2e-5)) - 2 * np.pi) > 1e-6     # the case the tacho refused
+    np.testing.assert_allclose(out['rounded'], out['exact'], rtol=1e-9)
+
+
+def test_an_import_too_short_for_a_batch_names_its_recording(tmp_path, capsys):
+    """'59 speed samples; need at least one batch of 100' did not say of which file."""
+    src = tmp_path / 'short.csv'
+    t = np.arange(50) / 2000.0
+    src.write_text('t_s,omega_rad_s\n' + ''.join(f'{a:.6f},100.0\n' for a in t))
+    one_line_error(['import', str(src), '--out', str(tmp_path / 'bag')], capsys,
+                   f'{src}: 50 speed samples; need at least one batch of 100')
+    assert not os.path.exists(tmp_path / 'bag')

@@ -152,7 +152,8 @@ def plot_order_cut(path, result, orders, title):
 
 
 def read_pitches(path, teeth):
-    """The tooth calibration CSV ``tooth,pitch_rad``: ``teeth`` finite positive pitches."""
+    """The tooth calibration CSV ``tooth,pitch_rad``: ``teeth`` finite positive pitches [rad]
+    that sum to one revolution (within 0.1 %; scaled onto 2 pi exactly)."""
     try:
         with open(path, encoding='utf-8') as fh:
             rows = [ln.split(',') for ln in fh.read().splitlines()[1:] if ln.strip()]
@@ -163,4 +164,11 @@ def read_pitches(path, teeth):
     if len(pitches) != teeth or not np.all(np.isfinite(pitches) & (pitches > 0)):
         raise DmfCpvaError(f'--calibration {path}: {len(pitches)} pitches; expected {teeth} '
                            f'finite positive pitches (--teeth {teeth})')
-    return pitches
+    # the pitches go once round the wheel: a sum off by rounding (a CSV of 6 decimals) is
+    # scaled onto 2 pi, one off by more is not a calibration of this wheel
+    total = float(np.sum(pitches))
+    if abs(total / (2.0 * math.pi) - 1.0) > 1e-3:
+        raise DmfCpvaError(f'--calibration {path}: the {teeth} pitches sum to {total:.6g} rad; '
+                           f'expected 2 pi = {2.0 * math.pi:.6g} rad (one revolution) within '
+                           f'0.1 %')
+    return pitches * (2.0 * math.pi / total)

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from ..errors import DmfCpvaError
+from ..errors import DmfCpvaError, SignalError
 from . import export
 
 TRIGGER_HELP = 'trigger level of the analog tacho channels [V] (default: middle of the range)'
@@ -290,7 +290,10 @@ def cmd_import(args):
     # written beside --out and renamed when complete: a bag that --force replaces stays as
     # it was when this one cannot be written
     with staged_dir(args.out) as staged:
-        n = write_bag(staged, t, omega, flags, edges=edges, custom_data=custom)
+        try:
+            n = write_bag(staged, t, omega, flags, edges=edges, custom_data=custom)
+        except SignalError as e:                  # which recording it is, not just the count
+            raise SignalError(f'{args.input}: {e}') from None
     print(f'{describe(meta)}: {len(t)} samples at 2 kHz ({t[-1] - t[0]:.3f} s) -> {n} '
           f'/dmf/speeds batches; wrote {args.out}')
     for role, f in zip(('primary', 'gearbox'), flags):
