@@ -197,16 +197,27 @@ def _cmd_track(args):
     if args.calibration and not os.path.isfile(args.calibration):
         raise DmfCpvaError(f'--calibration {args.calibration}: no such file (a CSV '
                            f'tooth,pitch_rad)')
+    # an option that does not apply to this input is refused, not ignored
+    is_bag = os.path.isdir(args.input) or args.input.lower().endswith(BAG_FILES)
+    if args.topic and not is_bag:
+        raise DmfCpvaError(f'--topic {args.topic}: picks a topic of a bag; {args.input} is not '
+                           f'a bag')
+    if args.channel is not None and not (is_bag and args.topic):
+        raise DmfCpvaError(f'--channel picks the shaft of a bag\'s --topic; {args.input} is '
+                           + ('a bag read without --topic (both shafts of /dmf/speeds)'
+                              if is_bag else 'not a bag (--primary / --gearbox name the '
+                                             'channels of a recording)'))
     from .formats import recording
     if recording.wants_recording(args):       # MDF / UFF in, channel options, UFF / MDF out
         return recording.track_recording(args)
-    if os.path.isdir(args.input) or args.input.lower().endswith(BAG_FILES):
+    if is_bag:
         from .bag.reader import read_speed_topic
         if not args.topic:
             raise DmfCpvaError(f'{args.input} is a bag: --topic is required (e.g. --topic '
                                f'/dmf/speeds)')
-        t, omega, flags = read_speed_topic(args.input, args.topic, channel=args.channel)
-        shaft = ('primary flywheel (J8)', 'gearbox input (J10)')[args.channel]
+        shaft_index = args.channel or 0
+        t, omega, flags = read_speed_topic(args.input, args.topic, channel=shaft_index)
+        shaft = ('primary flywheel (J8)', 'gearbox input (J10)')[shaft_index]
         kind = f'bag {args.input} topic {args.topic}, {shaft}'
         if args.teeth or args.calibration:
             raise DmfCpvaError(f'--teeth and --calibration apply to tooth-edge input; '
@@ -435,8 +446,8 @@ def build_parser():
     s.add_argument('--teeth', type=int, help='teeth of the wheel (tooth-edge CSV input only)')
     s.add_argument('--calibration', help='CSV tooth,pitch_rad from calibrate (tooth-edge input)')
     s.add_argument('--topic', help='speed topic in a bag directory, e.g. /dmf/speeds')
-    s.add_argument('--channel', type=channel, default='primary',
-                   help='shaft of a bag topic: primary (J8, 0) or gearbox (J10, 1)')
+    s.add_argument('--channel', type=channel,
+                   help='shaft of a bag topic: primary (J8, 0; the default) or gearbox (J10, 1)')
     s.add_argument('--method', choices=('angle', 'vold_kalman', 'streaming'), default='angle',
                    help='angle-domain order sections, Vold-Kalman filter or the live '
                         "node's causal tracker")

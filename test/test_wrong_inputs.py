@@ -213,6 +213,19 @@ CLI_CASES = [
      "unit 'furlongs' cannot be converted"),
     ('track-mdf-level-nan', 'track {d}/run.mf4 --primary engine_speed --level nan '
      '--out {d}/o.csv', '--level nan: expected a finite voltage'),
+    ('track-channel-on-csv', 'track {d}/speed.csv --channel gearbox --out {d}/o.csv',
+     "--channel picks the shaft of a bag's --topic"),
+    ('track-topic-on-csv', 'track {d}/speed.csv --topic /x --out {d}/o.csv',
+     '--topic /x: picks a topic of a bag'),
+    ('track-channel-bag-no-topic', f'track {IDLE_BAG} --channel 1 --out {{d}}/o.csv',
+     'a bag read without --topic'),
+    ('track-bag-primary', f'track {IDLE_BAG} --primary foo --out {{d}}/o.csv',
+     '--primary: name and convert the channels of a recording'),
+    ('track-mdf-teeth-on-speed', 'track {d}/run.mf4 --primary engine_speed --teeth-primary 60 '
+     '--out {d}/o.csv', "--teeth-primary applies to tooth edges and tacho voltages; channel "
+     "'engine_speed' is a speed"),
+    ('track-mdf-speed-channel-on-speeds', 'track {d}/run.mf4 --primary engine_speed '
+     '--speed-channel gear_speed --out {d}/o.csv', 'the channels read from'),
     ('track-mdf-level-on-speed', 'track {d}/run.mf4 --primary engine_speed --level 1.5 '
      '--out {d}/o.csv', 'apply to tacho voltage channels'),
     ('track-mdf-out-under-file', 'track {d}/run.mf4 --primary engine_speed --out {d}/afile/o.uff',

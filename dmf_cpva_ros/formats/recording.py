@@ -29,14 +29,16 @@ def add_input_args(p):
                                            'of a tacho channel by')
 
 
+CHANNEL_OPTIONS = ('primary', 'gearbox', 'teeth_primary', 'teeth_gearbox', 'level', 'hysteresis',
+                   'speed_channel')
+
+
 def wants_recording(args):
     """Whether ``track`` goes through this module: an MDF / UFF input, a channel option, an
     output that is not a CSV, or a bag without ``--topic`` (both shafts of /dmf/speeds).  The
     plain CSV -> CSV and bag --topic -> CSV paths of ``track`` stay as they are."""
     from .readers import detect_format
-    if any(getattr(args, k, None) is not None for k in (
-            'primary', 'gearbox', 'teeth_primary', 'teeth_gearbox', 'level', 'hysteresis',
-            'speed_channel')):
+    if any(getattr(args, k, None) is not None for k in CHANNEL_OPTIONS):
         return True
     if os.path.splitext(args.out)[1].lower() != '.csv':
         return True
@@ -70,6 +72,12 @@ def load(args):
         if calibration:
             raise DmfCpvaError(f'--calibration applies to tooth edges; {args.input} is a bag '
                                f'of speeds')
+        given = [f'--{k.replace("_", "-")}' for k in CHANNEL_OPTIONS
+                 if getattr(args, k, None) is not None]
+        if given:
+            raise DmfCpvaError(f'{" / ".join(given)}: name and convert the channels of a '
+                               f'recording; {args.input} is a bag (its /dmf/speeds carry both '
+                               f'shafts as speeds)')
         return _load_bag(args)
     teeth = (args.teeth_primary, args.teeth_gearbox)
     if getattr(args, 'teeth', None) and teeth[0] is None:
@@ -85,11 +93,21 @@ def load(args):
                     hysteresis=args.hysteresis, speed_channel=args.speed_channel,
                     lenient=getattr(args, 'lenient', False),
                     command=getattr(args, 'command', None) or 'track', pitches=pitches)
+    kinds = {r: (out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')}
     if args.level is not None or args.hysteresis is not None:
-        kinds = [(out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')]
-        if 'voltage' not in kinds:
+        if 'voltage' not in kinds.values():
             raise DmfCpvaError('--level and --hysteresis apply to tacho voltage channels; '
-                               f'{args.input} gives {" and ".join(k for k in kinds if k)}')
+                               f'{args.input} gives '
+                               f'{" and ".join(k for k in kinds.values() if k)}')
+    for role, z in zip(('primary', 'gearbox'), (args.teeth_primary, args.teeth_gearbox)):
+        if z is not None and kinds[role] == 'speed':
+            info = out[3][role]
+            raise DmfCpvaError(f'--teeth-{role} applies to tooth edges and tacho voltages; '
+                               f'channel {info["name"]!r} is a speed ({info["unit"]})')
+    if args.speed_channel is not None and all(k in ('speed', None) for k in kinds.values()):
+        raise DmfCpvaError(f'--speed-channel {args.speed_channel}: counts the teeth of a tooth '
+                           f'edge or tacho voltage channel; the channels read from '
+                           f'{args.input} are speeds')
     return out
 
 
