@@ -203,7 +203,7 @@ def _cmd_track(args):
         raise DmfCpvaError(f'--topic {args.topic}: picks a topic of a bag; {args.input} is not '
                            f'a bag')
     if args.channel is not None and not (is_bag and args.topic):
-        raise DmfCpvaError(f'--channel picks the shaft of a bag\'s --topic; {args.input} is '
+        raise DmfCpvaError(f"--channel picks the shaft of a bag's --topic; {args.input} is "
                            + ('a bag read without --topic (both shafts of /dmf/speeds)'
                               if is_bag else 'not a bag (--primary / --gearbox name the '
                                              'channels of a recording)'))
@@ -243,8 +243,12 @@ def _cmd_track(args):
     output_file(args.out)
     not_an_input(args.out, (args.input,))
     if not args.lenient:
-        _refuse_holes(t, args.input)
-        _refuse_bad_speeds(t, omega, args.input)
+        # the earliest fault is the one named (a hole late in the run before a NaN early on
+        # sent the user to the wrong place)
+        faults = [f for f in (_first_hole(t, args.input), _first_bad_speed(t, omega, args.input))
+                  if f is not None]
+        if faults:
+            raise min(faults, key=lambda f: f[0])[1]
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
                 strict=not args.lenient)
     write_track_csv(args.out, res, orders)
@@ -272,34 +276,39 @@ def _condition(path):
     return ', ' + ' '.join(words) if words else ''
 
 
-def _refuse_holes(t, source):
-    """The strict tracker refuses a hole in the time stamps (more than 1.5 sample steps)."""
+def _first_hole(t, source):
+    """The strict tracker refuses a hole in the time stamps (more than 1.5 sample steps):
+    (the sample after the first hole, its error), or None."""
     import numpy as np
     t = np.asarray(t, dtype=float)
     if len(t) < 3:
-        return
+        return None
     dt = np.diff(t)
     if not np.all(np.isfinite(dt)) or np.any(dt <= 0):
-        return                    # the tracker's own check names the bad stamp
+        return None               # the tracker's own check names the bad stamp
     step = float(np.median(dt))
     holes = np.nonzero(dt > 1.5 * step)[0]
-    if len(holes):
-        k = int(holes[0])
-        raise DmfCpvaError(f'{source}: a hole of {dt[k]:.4g} s in the time stamps after '
-                           f't = {t[k]:.6f} s (sample {k + 1}; {len(holes)} hole(s) in all); '
-                           f'--lenient tracks through holes, flagging the estimates around them')
+    if not len(holes):
+        return None
+    k = int(holes[0])
+    return k + 1, DmfCpvaError(
+        f'{source}: a hole of {dt[k]:.4g} s in the time stamps after t = {t[k]:.6f} s (sample '
+        f'{k + 1}; {len(holes)} hole(s) in all); --lenient tracks through holes, flagging the '
+        f'estimates around them')
 
 
-def _refuse_bad_speeds(t, omega, source):
+def _first_bad_speed(t, omega, source):
     """The strict tracker refuses a non-finite speed (a blank or NaN cell of a CSV, a NaN in
-    a bag): named here with the flag that tracks through it."""
+    a bag), named here with the flag that tracks through it: (its sample, the error), or
+    None."""
     import numpy as np
     bad = ~np.isfinite(np.asarray(omega, dtype=float))
-    if bad.any() and len(t) == len(bad):
-        k = int(np.nonzero(bad)[0][0])
-        raise DmfCpvaError(f'{source}: non-finite speed at sample {k} (t = {t[k]:.6f} s; '
-                           f'{int(bad.sum())} blank or non-finite in all); --lenient tracks '
-                           f'through it, flagging the estimates around it')
+    if not (bad.any() and len(t) == len(bad)):
+        return None
+    k = int(np.nonzero(bad)[0][0])
+    return k, DmfCpvaError(
+        f'{source}: non-finite speed at sample {k} (t = {t[k]:.6f} s; {int(bad.sum())} blank '
+        f'or non-finite in all); --lenient tracks through it, flagging the estimates around it')
 
 
 def _cmd_bag(args):

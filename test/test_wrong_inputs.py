@@ -45,6 +45,9 @@ def d(tmp_path_factory):
         'nonmono.csv': 't_s,omega_rad_s\n0,80\n0.001,80\n0.0005,80\n0.0015,80\n',
         'dupcol.csv': 't_s,omega_rad_s,omega_rad_s\n0,80,80\n0.0005,80,80\n',
         'nan.csv': 't_s,omega_rad_s\n0,nan\n0.0005,80\n0.001,80\n',
+        # a NaN at sample 2, a hole after sample 5: the earlier is named
+        'nan_then_hole.csv': 't_s,omega_rad_s\n' + ''.join(
+            f'{k * 0.0005:.4f},{"nan" if k == 2 else 80}\n' for k in (0, 1, 2, 3, 4, 5, 9, 10)),
         'flags_frac.csv': 't_s,omega_rad_s,flags\n0,80,0\n0.0005,80,0.5\n0.001,80,0\n',
         'flags_neg.csv': 't_s,omega_rad_s,flags\n0,80,-1\n0.0005,80,0\n0.001,80,0\n',
         'flags_nan.csv': 't_s,omega_rad_s,flags\n0,80,0\n0.0005,80,0\n0.001,80,nan\n',
@@ -174,6 +177,8 @@ CLI_CASES = [
     ('track-duplicate-column', 'track {d}/dupcol.csv --out {d}/o.csv',
      'column omega_rad_s appears twice'),
     ('track-nan-speed', 'track {d}/nan.csv --out {d}/o.csv', 'non-finite speed at sample 0'),
+    ('track-nan-before-hole', 'track {d}/nan_then_hole.csv --out {d}/o.csv',
+     'non-finite speed at sample 2'),
     # flags of 0.5, -1 or NaN were taken as 0, every bit set, or -2^63, without a word
     ('track-flags-fraction', 'track {d}/flags_frac.csv --out {d}/o.csv',
      'row 3: flags 0.5 is not a flag word'),
