@@ -10,6 +10,7 @@ import os
 import sys
 
 from .errors import DmfCpvaError
+from .formats import BAG_FILES
 from .outputs import input_dir, not_an_input, output_dir, output_file
 from .units import RPM_TO_RAD_S
 
@@ -17,7 +18,6 @@ from .units import RPM_TO_RAD_S
 REVS_RANGE = (0.5, 64.0)
 ORDER_RANGE = (0.0, 24.0)
 CHANNELS = {'primary': 0, 'gearbox': 1, '0': 0, '1': 1}
-BAG_FILES = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
 DOMAIN_RANGE = (0, 232)          # Fast DDS with localhost discovery (dmf_cpva_ros/domains.py)
 MAX_DURATION = 3600.0            # s of simulated time in one run (7.2 M steps of 50 us per DOF)
 
@@ -640,8 +640,10 @@ def main(argv=None):
         raise
     finally:
         if argv is None:                     # what is left is the interpreter's exit: a signal
-            from . import _EARLY  # there ends it quietly (the early handler of
-            _EARLY[0] = 'cli-finished'       # dmf_cpva_ros/__init__.py, restored below)
+            # there ends it quietly (the early handler of dmf_cpva_ros/__init__.py, restored
+            # below)
+            from . import _EARLY
+            _EARLY[0] = 'cli-finished'
         if gc_was:
             gc.enable()
         for sig, handler in previous.items():

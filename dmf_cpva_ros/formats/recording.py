@@ -10,7 +10,7 @@ import os
 import numpy as np
 
 from ..errors import DmfCpvaError, SignalError
-from . import export
+from . import BAG_FILES, export
 
 TRIGGER_HELP = 'trigger level of the analog tacho channels [V] (default: middle of the range)'
 
@@ -42,7 +42,7 @@ def wants_recording(args):
         return True
     if os.path.splitext(args.out)[1].lower() != '.csv':
         return True
-    bag_file = args.input.lower().endswith(('.mcap', '.db3', '.mcap.zstd', '.db3.zstd'))
+    bag_file = args.input.lower().endswith(BAG_FILES)
     if (os.path.isdir(args.input) or bag_file) and not getattr(args, 'topic', None):
         return True
     try:
