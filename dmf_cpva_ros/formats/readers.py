@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import SignalError
 from ..units import DEG_TO_RAD, RPM_TO_RAD_S
+from . import BAG_FILES
 
 FS = 2000.0            # the tacho chain's output rate [Hz]
 BANDWIDTH = 800.0      # and its anti-alias bandwidth [Hz]
@@ -48,7 +49,6 @@ UFF_FUNCTIONS = {2: 'an auto spectrum', 3: 'a cross spectrum', 4: 'a frequency r
                  24: 'a shock response spectrum', 25: 'a finite impulse response filter',
                  26: 'a multiple coherence', 27: 'an order function', 28: 'a phase '
                  'compensation'}
-STORAGE_FILES = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
 KNOWN_UNITS = 'rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us (edge times), V, mV (voltage)'
 
 
@@ -85,7 +85,7 @@ def detect_format(path):
         # a bag directory, with or without metadata.yaml (the bag reader takes both; one
         # killed before it wrote metadata.yaml gets the reader's hint to repair it)
         if os.path.isfile(os.path.join(path, 'metadata.yaml')) or any(
-                f.endswith(STORAGE_FILES) for f in os.listdir(path)):
+                f.endswith(BAG_FILES) for f in os.listdir(path)):
             return 'bag'
         raise SignalError(f'{path}: a directory but not a bag (no metadata.yaml and no .mcap '
                           f'or .db3 file)')
@@ -100,7 +100,7 @@ def detect_format(path):
         raise SignalError(f'{path}: empty file')
     if head[:8] in (b'MDF     ', b'UnFinMF '):
         return 'mdf'
-    if head[:6] == b'\x89MCAP' or path.lower().endswith(STORAGE_FILES):
+    if head[:6] == b'\x89MCAP' or path.lower().endswith(BAG_FILES):
         return 'bag'          # a bare storage file; the bag reader names what is wrong in it
     lines = head.split(b'\n')
     nonblank = [ln.strip() for ln in lines if ln.strip()]
