@@ -10,7 +10,6 @@ import os
 import sys
 
 from .errors import DmfCpvaError
-from .formats import BAG_FILES
 from .outputs import input_dir, not_an_input, output_dir, output_file
 from .units import RPM_TO_RAD_S
 
@@ -198,7 +197,8 @@ def _cmd_track(args):
         raise DmfCpvaError(f'--calibration {args.calibration}: no such file (a CSV '
                            f'tooth,pitch_rad)')
     # an option that does not apply to this input is refused, not ignored
-    is_bag = os.path.isdir(args.input) or args.input.lower().endswith(BAG_FILES)
+    from .formats.readers import is_bag as bag_input
+    is_bag = bag_input(args.input)        # by content, as the recording readers tell it
     if args.topic and not is_bag:
         raise DmfCpvaError(f'--topic {args.topic}: picks a topic of a bag; {args.input} is not '
                            f'a bag')

@@ -5,6 +5,7 @@ The CLI cases run ``cli.main`` in this process (the same code the console script
 a Python start-up per case); the pipe and signal cases and the nodes run as processes.  Every
 case fails before any real work, so the table is quick."""
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -95,6 +96,8 @@ def d(tmp_path_factory):
         (root / name).write_text(text)
     (root / 'bin.dat').write_bytes(bytes(range(256)) * 2)
     (root / 'adir').mkdir()
+    # a whole MCAP bag file under another name (its content tells what it is, its name not)
+    shutil.copyfile(os.path.join(IDLE_BAG, 'idle_dmf_0.mcap'), root / 'run.bin')
     with open(os.path.join(IDLE_BAG, 'idle_dmf_0.mcap'), 'rb') as fh:
         head = fh.read(3000)
     for name, meta, data in (('trunc_bag', None, head), ('csv_bag', None, b'1,2\n3,4\n'),
@@ -189,6 +192,13 @@ CLI_CASES = [
     ('track-inf-time', 'track {d}/inf_t.csv --out {d}/o.csv', 't_s is not finite'),
     ('track-dir-not-bag', 'track {d}/adir --out {d}/o.csv', 'not a bag'),
     ('track-mcap-that-is-csv', 'track {d}/fake.mcap --out {d}/o.csv', 'damaged MCAP file'),
+    # an MCAP file named .bin: was "--topic picks a topic of a bag; run.bin is not a bag", and
+    # without --topic "not an MDF, UFF or CSV recording (starts with b'\\x89MCAP0...')"
+    ('track-mcap-misnamed', 'track {d}/run.bin --out {d}/o.csv',
+     'an MCAP file, but not named .mcap'),
+    ('track-mcap-misnamed-topic', 'track {d}/run.bin --topic /dmf/speeds --out {d}/o.csv',
+     'run.bin: an MCAP file, but not named .mcap (a bare storage file is read by its ending); rename it to'),
+    ('bag-info-mcap-misnamed', 'bag info {d}/run.bin', 'an MCAP file, but not named .mcap'),
     ('track-out-under-file', 'track {d}/speed.csv --out {d}/afile/o.csv',
      'is a file, not a directory'),
     ('track-out-extension', 'track {d}/speed.csv --out {d}/o.txt', "unknown extension '.txt'"),

@@ -223,6 +223,12 @@ class BagReader:
             self.compression = 'zstd (file)'
             self.source = 'zstd-compressed file'
             return self._decompressed(path)
+        kind = _storage_magic(path)
+        if kind:
+            # told by its content; the storage readers here (rosbags) go by the name
+            raise BagError(f'{path}: an {kind[0]} file, but not named {kind[1]} (a bare '
+                           f'storage file is read by its ending); rename it to '
+                           f'{os.path.splitext(path)[0]}{kind[1]}')
         raise BagError(f'{path}: not a bag (expected a bag directory, a .mcap or .db3 file, or '
                        f'its .zstd)')
 
@@ -371,6 +377,20 @@ def _decompression_errors():
 def _natural(path):
     """Sort key: bag_2.mcap before bag_10.mcap (rosbag2 numbers split files _0, _1, ...)."""
     return [int(p) if p.isdigit() else p for p in re.split(r'(\d+)', os.path.basename(path))]
+
+
+def _storage_magic(path):
+    """('MCAP', '.mcap') or ('SQLite', '.db3') when the file starts as one, else None."""
+    try:
+        with open(path, 'rb') as fh:
+            head = fh.read(16)
+    except OSError:
+        return None
+    if head.startswith(b'\x89MCAP'):
+        return 'MCAP', '.mcap'
+    if head.startswith(b'SQLite format 3\x00'):
+        return 'SQLite', '.db3'
+    return None
 
 
 def _mcap_ros_distro(readers):

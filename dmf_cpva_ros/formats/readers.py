@@ -100,7 +100,7 @@ def detect_format(path):
         raise SignalError(f'{path}: empty file')
     if head[:8] in (b'MDF     ', b'UnFinMF '):
         return 'mdf'
-    if head[:6] == b'\x89MCAP' or path.lower().endswith(BAG_FILES):
+    if head.startswith(b'\x89MCAP') or path.lower().endswith(BAG_FILES):
         return 'bag'          # a bare storage file; the bag reader names what is wrong in it
     lines = head.split(b'\n')
     nonblank = [ln.strip() for ln in lines if ln.strip()]
@@ -119,6 +119,17 @@ def detect_format(path):
     shown = head[:8]
     raise SignalError(f'{path}: not an MDF, UFF or CSV recording (starts with {shown!r}); '
                       f'expected ASAM MDF 3/4, UFF type 58/58b, or a CSV with header t_s')
+
+
+def is_bag(path):
+    """Whether ``path`` is a bag (a bag directory or a bare storage file), told by its content
+    as :func:`detect_format` tells it (an MCAP file named ``run.bin`` is one); by its name
+    where it cannot be read (no such file, a directory that is not one: the bag reader then
+    names what is wrong)."""
+    try:
+        return detect_format(path) == 'bag'
+    except SignalError:
+        return os.path.isdir(path) or path.lower().endswith(BAG_FILES)
 
 
 # -------------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import os
 import numpy as np
 
 from ..errors import DmfCpvaError, SignalError
-from . import BAG_FILES, export
+from . import export
 
 TRIGGER_HELP = 'trigger level of the analog tacho channels [V] (default: middle of the range)'
 
@@ -37,13 +37,12 @@ def wants_recording(args):
     """Whether ``track`` goes through this module: an MDF / UFF input, a channel option, an
     output that is not a CSV, or a bag without ``--topic`` (both shafts of /dmf/speeds).  The
     plain CSV -> CSV and bag --topic -> CSV paths of ``track`` stay as they are."""
-    from .readers import detect_format
+    from .readers import detect_format, is_bag
     if any(getattr(args, k, None) is not None for k in CHANNEL_OPTIONS):
         return True
     if os.path.splitext(args.out)[1].lower() != '.csv':
         return True
-    bag_file = args.input.lower().endswith(BAG_FILES)
-    if (os.path.isdir(args.input) or bag_file) and not getattr(args, 'topic', None):
+    if is_bag(args.input) and not getattr(args, 'topic', None):
         return True
     try:
         return detect_format(args.input) in ('mdf', 'uff')
