@@ -399,8 +399,9 @@ def test_player_plays_every_variant_to_an_independent_subscriber(ros_env, tmp_pa
 
 
 def test_player_options_filter_offset_clock(ros_env, tmp_path):
-    """topics filter, start_offset (the first 100 ms of log time skipped) and clock:=true
-    (the player's /clock instead of a recorded one)."""
+    """topics filter (a relative name, 'chatter', is /chatter as the recorder expands it),
+    start_offset (the first 100 ms of log time skipped) and clock:=true (the player's /clock
+    instead of a recorded one)."""
     path, data = make_variant(tmp_path, 'v9_mcap')
     sched = schedule(data)
     chatter = [raw for ns, t, raw in sched if t == '/chatter' and ns >= T0 + 100_000_000]
@@ -408,7 +409,7 @@ def test_player_options_filter_offset_clock(ros_env, tmp_path):
             '/clock': {'type': 'rosgraph_msgs/msg/Clock', 'expect': 1,
                        'reliability': 'best_effort'}}
     listener, out = listen(ros_env, tmp_path, spec)
-    res = play(ros_env, path, 'topics:=[/chatter]', 'start_offset:=0.1', 'clock:=true',
+    res = play(ros_env, path, 'topics:=[chatter]', 'start_offset:=0.1', 'clock:=true',
                'wait_for:=1', 'rate:=1.0')
     listener.wait(timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -441,6 +442,7 @@ def test_player_refuses_bad_parameters_in_one_line(ros_env, tmp_path):
     path, _ = make_variant(tmp_path, 'v9_mcap')
     for params, match in [(['rate:=-1.0'], 'parameter rate'),
                           (['topics:=[/nope]'], 'no topic /nope'),
+                          (['topics:=[nope]'], 'no topic /nope'),
                           (['start_offset:=-2.0'], 'parameter start_offset')]:
         res = play(ros_env, path, *params)
         assert res.returncode == 2

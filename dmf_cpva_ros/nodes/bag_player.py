@@ -86,7 +86,10 @@ class BagPlayer(ParamNode):
             raise DmfCpvaError('parameter bag: expected a bag directory or file')
         self.reader = BagReader(g('bag'))
         log = self.get_logger()
-        wanted = [t for t in g('topics') if t] or sorted(self.reader.topic_info)
+        # the bag holds fully qualified names: a relative one ('dmf/speeds') is the topic of
+        # that name in the root namespace, as the recorder expands it (it was refused)
+        wanted = [t if t.startswith(('/', '~')) else '/' + t
+                  for t in g('topics') if t] or sorted(self.reader.topic_info)
         missing = [t for t in wanted if t not in self.reader.topic_info]
         if missing:
             raise DmfCpvaError(f'{self.reader.path}: no topic {", ".join(missing)}; the bag has '
