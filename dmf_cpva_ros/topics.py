@@ -17,6 +17,18 @@ ORDERS = '/dmf/orders'            # one estimate per message, see ORDER_FIELDS
 EDGES = {'primary': '/dmf/primary/edges', 'gearbox': '/dmf/gearbox/edges'}
 DIAGNOSTICS = '/diagnostics'
 CLOCK = '/clock'
+
+
+def node_topic(name):
+    """The name a node creates its publisher or subscription of ``name`` with.  The stream
+    topics relative (``dmf/speeds``): in the root namespace they are the contract's
+    ``/dmf/...`` names, and a node pushed into a namespace (``--ros-args -r __ns:=/car1``)
+    takes them along (``/car1/dmf/speeds``), so that two simulated powertrains can share a
+    domain; an absolute name ignores the namespace.  ``/clock`` and ``/diagnostics`` stay
+    absolute, as ROS's time source and diagnostic aggregators expect them."""
+    return name if name in (CLOCK, DIAGNOSTICS) else name.lstrip('/')
+
+
 SPEED_ROWS = ('t_s', 'omega_primary_rad_s', 'omega_gearbox_rad_s', 'flags_primary',
               'flags_gearbox')
 ACCEL_ROWS = ('t_s', 'a_J8_rad_s2', 'a_J10_rad_s2')

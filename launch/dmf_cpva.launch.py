@@ -1,6 +1,7 @@
 """The live pipeline on a full ROS 2 install: simulator, order tracker and recorder.
 
     ros2 launch dmf_cpva_ros dmf_cpva.launch.py profile:=runup damper:=bifilar record:=true
+    ros2 launch dmf_cpva_ros dmf_cpva.launch.py namespace:=car1     # /car1/dmf/speeds, ...
 
 Each node reads its parameters file from the package's share/config/params/ (the files the
 launch-free tests use), then the launch arguments on top.  Launch is not available on the
@@ -25,6 +26,7 @@ def params_file(node):
 def generate_launch_description():
     profile = LaunchConfiguration('profile')
     damper = LaunchConfiguration('damper')
+    ns = LaunchConfiguration('namespace')
     return LaunchDescription([
         DeclareLaunchArgument('profile', default_value='runup',
                               description='idle | runup | steady | command'),
@@ -33,16 +35,22 @@ def generate_launch_description():
         DeclareLaunchArgument('rate', default_value='1.0', description='real-time factor'),
         DeclareLaunchArgument('record', default_value='false', description='record a bag'),
         DeclareLaunchArgument('bag', default_value='dmf_run', description='bag directory'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of the three nodes and their stream '
+                                          'topics (car1: /car1/dmf/speeds, ...)'),
         Node(package='dmf_cpva_ros', executable='powertrain_sim', name='powertrain_sim',
+             namespace=ns,
              output='screen',
              parameters=[params_file('powertrain_sim'),
                          {'profile': profile, 'rate': LaunchConfiguration('rate'),
                           'wait_for': 1}]),
         Node(package='dmf_cpva_ros', executable='order_tracker', name='order_tracker',
+             namespace=ns,
              output='screen',
              parameters=[params_file('order_tracker'),
                          {'damper': damper, 'report': profile, 'exit_at_end': True}]),
         Node(package='dmf_cpva_ros', executable='bag_recorder', name='bag_recorder',
+             namespace=ns,
              output='screen', condition=IfCondition(LaunchConfiguration('record')),
              parameters=[params_file('bag_recorder'),
                          {'output': LaunchConfiguration('bag'), 'exit_at_end': True,

@@ -3,6 +3,7 @@ files and parameters that exist; every params file is accepted by its node
 (``--params-file``); node help is plain text and immediate; a misspelt override is refused."""
 import ast
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -134,3 +135,65 @@ def test_misspelt_override_is_refused_with_the_nearest_name(ros_env):
     assert proc.returncode == 2
     assert "unknown parameter 'rmp'" in proc.stderr and 'did you mean rpm' in proc.stderr
     assert 'Traceback' not in proc.stderr
+
+
+DIAG_LISTENER = r'''
+import sys, time
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from dmf_cpva_ros.nodes.common import STATUS_QOS
+want, seen = set(sys.argv[1:]), set()
+rclpy.init()
+node = rclpy.create_node('diagnostics_listener')
+node.create_subscription(DiagnosticArray, '/diagnostics',
+                         lambda m: seen.update(s.name for s in m.status), STATUS_QOS)
+end = time.monotonic() + 150
+while rclpy.ok() and not want <= seen and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print('SEEN', sorted(seen), flush=True)
+'''
+
+
+def test_two_powertrains_in_their_own_namespaces_share_a_domain(ros_env, tmp_path):
+    """``--ros-args -r __ns:=/car1`` moves a node's stream topics into the namespace
+    (/car1/dmf/speeds): two simulators and their trackers share one domain, each tracker sees
+    its own car only (with the absolute names both streams met on /dmf/speeds and interleaved),
+    a recorder in /car1 records /car1's topics by default, and each tracker's statuses on the
+    shared /diagnostics carry its namespace ('car1/order_tracker: input')."""
+    from dmf_cpva_ros.bag.reader import BagReader
+    bag = tmp_path / 'car1_bag'
+
+    def ns(car):
+        return ['--ros-args', '-r', f'__ns:=/{car}']
+    trackers = {car: procs.Node('order_tracker', ns(car) + ['-p', 'exit_at_end:=true'],
+                                ros_env) for car in ('car1', 'car2')}
+    rec = procs.Node('bag_recorder', ns('car1') + ['-p', f'output:={bag}',
+                                                   '-p', 'exit_at_end:=true'], ros_env)
+    want = [f'{car}/order_tracker: {what}' for car in ('car1', 'car2')
+            for what in ('input', 'estimates')]
+    diag = subprocess.Popen([sys.executable, '-c', DIAG_LISTENER] + want, env=ros_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for node in list(trackers.values()) + [rec]:
+        node.wait_line('tracking orders' if node.name == 'order_tracker' else 'recording')
+    sims = {car: procs.Node('powertrain_sim', ns(car) + [
+        '-p', 'profile:=steady', '-p', f'rpm:={rpm}', '-p', 'duration:=2.5', '-p', 'rate:=1.0',
+        '-p', f'wait_for:={n}', '-p', 'wait_timeout:=120.0'], ros_env)
+        for car, rpm, n in (('car1', 1500.0, 2), ('car2', 2500.0, 1))}
+    for car, sim in sims.items():
+        code, out = sim.finish(timeout=300)
+        assert code == 0 and f'on /{car}/dmf/speeds' in out, out
+    for car, rpm in (('car1', 1500), ('car2', 2500)):
+        code, out = trackers[car].finish(timeout=120)
+        assert code == 0, out
+        mean = re.search(r'mean speed (\d+) rpm', out)
+        assert mean and abs(int(mean.group(1)) - rpm) < 20, out     # its own car's speed
+        assert 'interleave' not in out, out
+    code, out = rec.finish(timeout=120)
+    assert code == 0, out
+    # each tracker's statuses on the shared /diagnostics carry its namespace
+    seen, _ = diag.communicate(timeout=180)
+    assert 'SEEN' in seen and all(repr(w) in seen for w in want), seen
+    with BagReader(str(bag)) as reader:
+        names = set(reader.topic_info)
+    assert '/car1/dmf/speeds' in names and '/car1/dmf/true_accel' in names, names
+    assert not any(n.startswith(('/car2', '/dmf')) for n in names), names

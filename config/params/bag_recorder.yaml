@@ -5,7 +5,7 @@
     # bag directory to create (must not exist)
     output: ''
     # topic names to record, picked up whenever their publishers appear
-    topics: [/dmf/speeds, /dmf/true_accel, /dmf/orders, /clock]
+    topics: [dmf/speeds, dmf/true_accel, dmf/orders, /clock]
     # MCAP chunk compression: none | zstd | lz4
     compression: none
     # MCAP chunk size [bytes]; SIGKILL loses at most one chunk

@@ -24,10 +24,11 @@ from ..errors import BagError, DmfCpvaError
 from .bag_qos import describe, profile
 from .common import ParamNode, message_class, qos_to_dicts, run_node, steady_timer
 
-DEFAULT_TOPICS = [topics.SPEEDS, topics.TRUE_ACCEL, topics.ORDERS, topics.CLOCK]
+# topics: relative, as the nodes create them (topics.node_topic): a recorder records the
+# streams of its own namespace
 PARAMETERS = {
     'output': ('', 'bag directory to create (must not exist)', None, True),
-    'topics': (['/dmf/speeds', '/dmf/true_accel', '/dmf/orders', '/clock'],
+    'topics': (['dmf/speeds', 'dmf/true_accel', 'dmf/orders', '/clock'],
                'topic names to record, picked up whenever their publishers appear', None, True),
     'compression': ('none', 'MCAP chunk compression: none | zstd | lz4', None, True),
     'chunk_size': (786432, 'MCAP chunk size [bytes]; SIGKILL loses at most one chunk',
@@ -117,7 +118,8 @@ class BagRecorder(ParamNode):
         log = self.get_logger()
         # /dmf/speeds last: a simulator waiting for its subscribers counts those of
         # /dmf/speeds, and discovery data arrive in order, so it then sees the others too
-        for topic in sorted(self.wanted, key=lambda t: t == topics.SPEEDS):
+        speeds = self._resolved(topics.node_topic(topics.SPEEDS))
+        for topic in sorted(self.wanted, key=lambda t: t == speeds):
             if topic not in names or self.subs.get(topic, 0) is None:
                 continue
             infos = self.get_publishers_info_by_topic(topic)

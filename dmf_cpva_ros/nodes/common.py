@@ -268,6 +268,14 @@ class ParamNode(Node):
     def param(self, name):
         return coerce(name, self.get_parameter(name).value, self._defaults[name])
 
+    def stream_topic(self, name):
+        """The name to create a publisher or subscription of the contract's topic ``name``
+        with: relative (:func:`topics.node_topic`) and expanded in the node's namespace
+        (``/dmf/speeds``, ``/car1/dmf/speeds``), so that rclpy's own messages (an
+        incompatible QoS) name it in full; remapping still applies."""
+        from .. import topics
+        return self.resolve_topic_name(topics.node_topic(name), only_expand=True)
+
     def on_params_validated(self, params):
         """An on-set-parameters callback for nodes whose parameters need no action when they
         change: validated like overrides, refused with the reason."""

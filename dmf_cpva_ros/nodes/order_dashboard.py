@@ -78,9 +78,11 @@ class OrderDashboard(ParamNode):
                                       update_hz=p['update_hz'])
         # raw subscriptions: the wire bytes go through the package's own CDR decoder, the
         # same path as a bag replayed by dmf-cpva view
-        self.create_subscription(Float64MultiArray, topics.ORDERS, self._on_orders,
+        self.create_subscription(Float64MultiArray, self.stream_topic(topics.ORDERS),
+                                 self._on_orders,
                                  STREAM_QOS, raw=True)
-        self.create_subscription(Float64MultiArray, topics.SPEEDS, self._on_speeds,
+        self.create_subscription(Float64MultiArray, self.stream_topic(topics.SPEEDS),
+                                 self._on_speeds,
                                  STREAM_QOS, raw=True)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  STATUS_QOS)
@@ -97,7 +99,14 @@ class OrderDashboard(ParamNode):
         self.feeder.speeds_raw(raw)
 
     def _on_diagnostics(self, msg):
-        self.state.add_diagnostics(diagnostics_from_msg(msg))
+        # /diagnostics is shared by every namespace: a dashboard in /car1 shows /car1's
+        # statuses (named 'car1/order_tracker: ...'), one in the root namespace all of them
+        ns = self.get_namespace().strip('/')
+        found = diagnostics_from_msg(msg)
+        if ns:
+            found = [d for d in found if d['name'].startswith(ns + '/')]
+        if found:
+            self.state.add_diagnostics(found)
 
     def spin(self):
         import rclpy

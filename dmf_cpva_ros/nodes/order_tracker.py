@@ -90,24 +90,27 @@ class OrderTracker(ParamNode):
         if self.param('input') == 'speeds':
             # raw: the serialized batch itself, read as a numpy view (no message object, no
             # conversion of 500 doubles into a Python array per batch)
-            self.create_subscription(Float64MultiArray, topics.SPEEDS,
-                                     self.guarded(self._on_speeds), STREAM_QOS,
-                                     event_callbacks=events, raw=True)
+            subs = [self.create_subscription(
+                Float64MultiArray, self.stream_topic(topics.SPEEDS), self.guarded(self._on_speeds),
+                STREAM_QOS, event_callbacks=events, raw=True)]
         else:
             self.tacho = {}
-            for ch, name in enumerate(('primary', 'gearbox')):
-                self.create_subscription(Float64MultiArray, topics.EDGES[name],
-                                         self.guarded(lambda m, c=ch: self._on_edges(c, m)),
-                                         STREAM_QOS, event_callbacks=events)
+            subs = [self.create_subscription(Float64MultiArray,
+                                             self.stream_topic(topics.EDGES[name]),
+                                             self.guarded(lambda m, c=ch: self._on_edges(c, m)),
+                                             STREAM_QOS, event_callbacks=events)
+                    for ch, name in enumerate(('primary', 'gearbox'))]
             self._edge_out = [[], []]
-        self.pub_orders = self.create_publisher(Float64MultiArray, topics.ORDERS, STREAM_QOS)
+        self.pub_orders = self.create_publisher(
+            Float64MultiArray, self.stream_topic(topics.ORDERS), STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, STATUS_QOS)
         # the diagnostics (1 Hz) and the idle check (10 Hz) run from the loop (spin), on the
         # steady clock, after messages: no timer, no wake-up of their own while data flow
         self.matched_at = None                 # when a publisher of the input first appeared
         self._warned_publishers = False
-        self._input_topics = ([topics.SPEEDS] if self.param('input') == 'speeds' else
-                              [topics.EDGES['primary'], topics.EDGES['gearbox']])
+        # the input's names as subscribed (namespace and remapping applied), for the graph
+        # queries and the messages
+        self._input_topics = [s.topic_name for s in subs]
         from collections import deque
         keep = (self.param('report') != 'none' or
                 bool(self.param('report_csv')))
@@ -183,8 +186,7 @@ class OrderTracker(ParamNode):
     # -- input --------------------------------------------------------------------------------
     def _on_incompatible(self, event):
         self.incompatible_qos += 1
-        what = (topics.SPEEDS if self.param('input') == 'speeds' else
-                ' / '.join(topics.EDGES[n] for n in ('primary', 'gearbox')))
+        what = ' / '.join(self._input_topics)
         self.get_logger().warn(f'incompatible QoS with a publisher of {what}: policy '
                                f'{event.last_policy_kind}; no data will flow')
 
@@ -258,7 +260,10 @@ class OrderTracker(ParamNode):
     def _publish_diagnostics(self):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        st = DiagnosticStatus(name='order_tracker: input', hardware_id='dmf_cpva_ros')
+        # named by the node's full name: 'order_tracker: input' in the root namespace,
+        # 'car1/order_tracker: input' in /car1 (two cars' trackers share /diagnostics)
+        who = self.get_fully_qualified_name().lstrip('/')
+        st = DiagnosticStatus(name=f'{who}: input', hardware_id='dmf_cpva_ros')
         if self.incompatible_qos:
             st.level, st.message = DiagnosticStatus.ERROR, 'incompatible QoS: no data'
         elif self.stream.dropped or self.stream.bad:
@@ -271,7 +276,7 @@ class OrderTracker(ParamNode):
             ('samples', self.stream.samples), ('dropped_samples', self.stream.dropped),
             ('gaps', self.stream.gaps), ('malformed_or_reordered', self.stream.bad),
             ('incompatible_qos', self.incompatible_qos), ('runs', self.runs))]
-        tr = DiagnosticStatus(name='order_tracker: estimates', hardware_id='dmf_cpva_ros')
+        tr = DiagnosticStatus(name=f'{who}: estimates', hardware_id='dmf_cpva_ros')
         tr.level = DiagnosticStatus.WARN if self.below_min or self.flagged else DiagnosticStatus.OK
         tr.message = 'some estimates flagged' if self.flagged else 'clean'
         tr.values = [KeyValue(key=k, value=str(v)) for k, v in (

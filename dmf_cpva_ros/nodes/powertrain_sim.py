@@ -108,13 +108,16 @@ class PowertrainSim(ParamNode):
         # publishers only now: a subscriber that sees them will get data without delay
         # /dmf/speeds last: discovery data arrive in order, so a recorder that has seen it
         # has seen the others, and subscribes to them in the same round
-        self.pub_accel = self.create_publisher(Float64MultiArray, topics.TRUE_ACCEL, STREAM_QOS)
+        self.pub_accel = self.create_publisher(
+            Float64MultiArray, self.stream_topic(topics.TRUE_ACCEL), STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self.pub_edges = None
         if self.param('publish_edges'):
-            self.pub_edges = [self.create_publisher(Float64MultiArray, topics.EDGES[c],
+            self.pub_edges = [self.create_publisher(Float64MultiArray,
+                                                    self.stream_topic(topics.EDGES[c]),
                                                     STREAM_QOS) for c in ('primary', 'gearbox')]
-        self.pub_speeds = self.create_publisher(Float64MultiArray, topics.SPEEDS, STREAM_QOS)
+        self.pub_speeds = self.create_publisher(
+            Float64MultiArray, self.stream_topic(topics.SPEEDS), STREAM_QOS)
         self.done = False
         self.batches = 0
         self.samples = 0
@@ -203,7 +206,8 @@ class PowertrainSim(ParamNode):
 
     def _wait_for_subscribers(self, want, timeout):
         import rclpy
-        self.get_logger().info(f'waiting for {want} subscriber(s) on {topics.SPEEDS} ...')
+        self.get_logger().info(f'waiting for {want} subscriber(s) on '
+                               f'{self.pub_speeds.topic_name} ...')
         end = time.monotonic() + timeout
         while rclpy.ok():
             have = self.pub_speeds.get_subscription_count()
@@ -212,7 +216,7 @@ class PowertrainSim(ParamNode):
                 return
             if time.monotonic() > end:
                 raise DmfCpvaError(f'waited {timeout:g} s for {want} subscriber(s) on '
-                                   f'{topics.SPEEDS}; {have} matched')
+                                   f'{self.pub_speeds.topic_name}; {have} matched')
             self.spin_once(timeout_sec=0.05)
 
     def _wait_for_other_subscribers(self, timeout):
@@ -222,11 +226,10 @@ class PowertrainSim(ParamNode):
         topic nobody is matched on is not published), and one on sim time does not get the
         data before its clock (its first batches at the wrong log time)."""
         import rclpy
-        pubs = [(topics.TRUE_ACCEL, self.pub_accel, STREAM_QOS),
-                (topics.CLOCK, self.pub_clock, CLOCK_QOS)]
-        if self.pub_edges:
-            pubs += [(topics.EDGES[c], pub, STREAM_QOS)
-                     for c, pub in zip(('primary', 'gearbox'), self.pub_edges)]
+        # by each publisher's own name (its namespace and remapping applied)
+        pubs = [(pub.topic_name, pub, offer) for pub, offer in (
+            [(self.pub_accel, STREAM_QOS), (self.pub_clock, CLOCK_QOS)]
+            + [(pub, STREAM_QOS) for pub in self.pub_edges or []])]
         end = time.monotonic() + timeout
         while rclpy.ok():
             short = []
