@@ -197,3 +197,20 @@ def test_two_powertrains_in_their_own_namespaces_share_a_domain(ros_env, tmp_pat
         names = set(reader.topic_info)
     assert '/car1/dmf/speeds' in names and '/car1/dmf/true_accel' in names, names
     assert not any(n.startswith(('/car2', '/dmf')) for n in names), names
+
+
+def test_a_remapped_stream_connects_and_is_named_as_remapped(ros_env):
+    """``-r /dmf/speeds:=/bench/speeds`` on simulator and tracker: they meet on
+    /bench/speeds, the simulator's wait counts the remapped topic's subscribers and names it
+    (it named /dmf/speeds), and the tracker gets every batch."""
+    remap = ['--ros-args', '-r', '/dmf/speeds:=/bench/speeds']
+    trk = procs.Node('order_tracker', remap + ['-p', 'exit_at_end:=true'], ros_env)
+    trk.wait_line('tracking orders')
+    sim = procs.Node('powertrain_sim', remap + [
+        '-p', 'profile:=steady', '-p', 'rpm:=2000.0', '-p', 'duration:=1.0', '-p', 'rate:=0.0',
+        '-p', 'wait_for:=1', '-p', 'wait_timeout:=120.0'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0 and 'subscriber(s) on /bench/speeds' in out, out
+    code, out = trk.finish(timeout=120)
+    assert code == 0 and ', 0 dropped, 0 gaps' in out, out
+    assert re.search(r'order_tracker: 19\d\d samples', out), out     # the whole second
