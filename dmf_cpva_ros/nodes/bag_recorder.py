@@ -64,6 +64,7 @@ class BagRecorder(ParamNode):
         if not out:
             raise DmfCpvaError('parameter output: expected the bag directory to create')
         self.wanted = [self._resolved(t) for t in g('topics') if t]
+        self.speeds_topic = self._resolved(topics.node_topic(topics.SPEEDS))   # of this namespace
         if not self.wanted:
             raise DmfCpvaError('parameter topics: expected at least one topic name')
         custom = {'recorder': 'dmf_cpva_ros bag_recorder'}
@@ -118,8 +119,7 @@ class BagRecorder(ParamNode):
         log = self.get_logger()
         # /dmf/speeds last: a simulator waiting for its subscribers counts those of
         # /dmf/speeds, and discovery data arrive in order, so it then sees the others too
-        speeds = self._resolved(topics.node_topic(topics.SPEEDS))
-        for topic in sorted(self.wanted, key=lambda t: t == speeds):
+        for topic in sorted(self.wanted, key=lambda t: t == self.speeds_topic):
             if topic not in names or self.subs.get(topic, 0) is None:
                 continue
             infos = self.get_publishers_info_by_topic(topic)
