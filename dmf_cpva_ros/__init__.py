@@ -31,13 +31,14 @@ def _program():
 
 
 def _early_signal(signum, frame):
-    """SIGINT / SIGTERM while the program starts (its imports, before the command or node
-    installs its own handlers): nothing has been done yet.  dmf-cpva ends with 130 / 143 and
-    its interrupted line, a node with status 0 and quietly (the nodes' status at any moment)."""
+    """SIGINT / SIGTERM / SIGHUP while the program starts (its imports, before the command
+    or node installs its own handlers): nothing has been done yet.  dmf-cpva ends with 130 /
+    143 / 129 and its interrupted line, a node with status 0 and quietly (the nodes' status
+    at any moment)."""
     if _EARLY[0] == 'cli-finished':           # the command is done, its outputs complete
         _os._exit(128 + signum)
     if _EARLY[0] == 'cli':
-        name = 'SIGINT' if signum == _signal.SIGINT else 'SIGTERM'
+        name = _signal.Signals(signum).name
         _os.write(2, f'dmf-cpva: interrupted ({name}); no output was complete yet: none '
                      f'written (outputs of earlier runs left as they were)\n'.encode())
         _os._exit(128 + signum)
@@ -46,10 +47,12 @@ def _early_signal(signum, frame):
 
 # First of all: a signal during the imports would otherwise end in a KeyboardInterrupt
 # traceback (SIGINT) or kill the process without a word (SIGTERM).  A SIGINT ignored on entry
-# (a background job of a shell without job control) stays ignored.
+# (a background job of a shell without job control) stays ignored, as SIGHUP does under nohup.
+# SIGHUP (the terminal or ssh session closed) is taken as SIGTERM everywhere: by default it
+# killed a recorder without its metadata.yaml, a simulator or a command without its line.
 _EARLY = [_program()]
 if _EARLY[0] is not None:
-    for _sig in (_signal.SIGINT, _signal.SIGTERM):
+    for _sig in (_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP):
         try:
             if _signal.getsignal(_sig) is not _signal.SIG_IGN:
                 _signal.signal(_sig, _early_signal)

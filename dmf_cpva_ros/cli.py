@@ -598,8 +598,8 @@ def main(argv=None):
     import signal
 
     from .errors import Interrupted
-    from .outputs import handle_signals
-    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    from .outputs import HANDLED, handle_signals
+    previous = {s: signal.getsignal(s) for s in HANDLED}
     # no cyclic garbage collection while the modules load (their objects are not garbage;
     # the collections cost ~5 % of a run-up's `simulate`) nor during `simulate`, which makes
     # no reference cycles to speak of; back on for the other commands and the caller
@@ -616,7 +616,7 @@ def main(argv=None):
             gc.enable()
         args.func(args)
         sys.stdout.flush()                   # a closed pipe shows here, not at exit
-    except KeyboardInterrupt as stop:        # SIGINT 130, SIGTERM 143
+    except KeyboardInterrupt as stop:        # SIGINT 130, SIGTERM 143, SIGHUP 129
         signum = stop.signum if isinstance(stop, Interrupted) else signal.SIGINT
         return _end_interrupted(signum, argv)
     except Exception as err:

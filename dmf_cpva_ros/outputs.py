@@ -211,7 +211,9 @@ _state = {'stopping': None, 'deferred': 0, 'pending': None, 'told': False, 'watc
 # dependency missing, runs on (a second Ctrl-C only says "still stopping").  The cleanup of an
 # interrupt takes at most about 10 s (children are killed after 10 s).
 WATCHDOG_S = 30.0
-SIGNAL_NAMES = {signal.SIGINT: 'SIGINT', signal.SIGTERM: 'SIGTERM'}
+# SIGHUP (the terminal or ssh session closed) is taken as SIGTERM
+SIGNAL_NAMES = {signal.SIGINT: 'SIGINT', signal.SIGTERM: 'SIGTERM', signal.SIGHUP: 'SIGHUP'}
+HANDLED = tuple(SIGNAL_NAMES)
 
 
 def kept(what):
@@ -220,7 +222,7 @@ def kept(what):
 
 
 def stopping():
-    """The signal the command is stopping on (SIGINT / SIGTERM), or None."""
+    """The signal the command is stopping on (SIGINT / SIGTERM / SIGHUP), or None."""
     return _state['stopping']
 
 
@@ -254,15 +256,16 @@ def _lost(signum):
 
 
 def handle_signals(watchdog=False):
-    """SIGINT and SIGTERM raise :class:`Interrupted` in the main thread (once: a second signal
-    while the command cleans up is noted, not acted on, so child processes are still ended and
-    temporaries removed).  A SIGINT ignored on entry (a job started in the background by a
-    shell without job control) stays ignored.  ``watchdog`` (the command itself, not a caller
-    in Python): a command still running :data:`WATCHDOG_S` after the interrupt ends then."""
+    """SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread (once: a second
+    signal while the command cleans up is noted, not acted on, so child processes are still
+    ended and temporaries removed).  A SIGINT ignored on entry (a job started in the
+    background by a shell without job control) stays ignored, as SIGHUP under nohup.
+    ``watchdog`` (the command itself, not a caller in Python): a command still running
+    :data:`WATCHDOG_S` after the interrupt ends then."""
     _state.update(stopping=None, deferred=0, pending=None, told=False, watchdog=watchdog)
     KEPT.clear()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if signal.getsignal(sig) is not signal.SIG_IGN:
+    for sig in HANDLED:
+        if signal.getsignal(sig) is not signal.SIG_IGN:       # nohup: SIGHUP stays ignored
             signal.signal(sig, _on_signal)
 
 
@@ -281,10 +284,11 @@ def signals_deferred():
 
 
 def worker_signals():
-    """Initializer of pool worker processes: they ignore SIGINT (a Ctrl-C reaches every
-    process of the terminal's group; the parent alone decides, and ends them) and die on
-    SIGTERM (what the parent sends them on an interrupt)."""
+    """Initializer of pool worker processes: they ignore SIGINT and SIGHUP (a Ctrl-C or a
+    closed terminal reaches every process of the terminal's group; the parent alone decides,
+    and ends them) and die on SIGTERM (what the parent sends them on an interrupt)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 

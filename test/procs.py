@@ -11,11 +11,12 @@ from dmf_cpva_ros import pipeline
 class Node:
     """A node process whose stdout + stderr lines are collected by a thread."""
 
-    def __init__(self, name, args, env):
+    def __init__(self, name, args, env, preexec_fn=None):
         self.name = name
         self.popen = subprocess.Popen(pipeline.executable(name) + list(args), env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      stdin=subprocess.DEVNULL, text=True)
+                                      stdin=subprocess.DEVNULL, text=True,
+                                      preexec_fn=preexec_fn)
         self.lines = []
         self._cond = threading.Condition()
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -104,6 +105,8 @@ def ctrl_c_default():
     """``preexec_fn`` for a child that a test interrupts with SIGINT as Ctrl-C would: Python
     honours an inherited SIG_IGN (a suite started in the background by a shell without job
     control has SIGINT ignored), so the child gets the default disposition back and with it
-    Python's KeyboardInterrupt."""
+    Python's KeyboardInterrupt.  SIGHUP likewise (a suite started under nohup has it
+    ignored, and the package keeps an ignored SIGHUP ignored, as nohup asks)."""
     import signal
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)

@@ -24,13 +24,19 @@ def clean(code, out, name):
     assert 'Traceback' not in out and 'Error' not in out.replace('error_', ''), out[-3000:]
 
 
-@pytest.mark.parametrize('sig', SIGNALS, ids=['SIGINT', 'SIGTERM'])
+# SIGHUP (the terminal or ssh session closed) as SIGTERM: by default it killed the process
+# (a recorder's bag without metadata.yaml)
+WITH_HUP = SIGNALS + [signal.SIGHUP]
+
+
+@pytest.mark.parametrize('sig', WITH_HUP, ids=['SIGINT', 'SIGTERM', 'SIGHUP'])
 @pytest.mark.parametrize('moment', ['waiting', 'publishing'])
 def test_simulator_stops_cleanly(ros_env, sig, moment):
     sim = procs.Node('powertrain_sim', [
         '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'rate:=1.0',
         '-p', f'wait_for:={1 if moment == "waiting" else 0}',
-        '-p', f'config:={config_path("driving_dmf.yaml")}'], ros_env)
+        '-p', f'config:={config_path("driving_dmf.yaml")}'], ros_env,
+        preexec_fn=procs.ctrl_c_default)
     if moment == 'waiting':
         sim.wait_line('waiting for 1 subscriber')
     else:
@@ -70,12 +76,13 @@ def test_tracker_stops_cleanly_and_reports_once(stream, sig, moment):
     assert out.count('order_tracker: ') == 1, out
 
 
-@pytest.mark.parametrize('sig', SIGNALS, ids=['SIGINT', 'SIGTERM'])
+@pytest.mark.parametrize('sig', WITH_HUP, ids=['SIGINT', 'SIGTERM', 'SIGHUP'])
 @pytest.mark.parametrize('moment', ['started', 'writing'])
 def test_recorder_stops_cleanly_with_a_readable_bag(stream, tmp_path, sig, moment):
     bag = str(tmp_path / 'bag')
     rec = procs.Node('bag_recorder', ['--ros-args', '-p', f'output:={bag}',
-                                      '-p', 'chunk_size:=32768'], stream)
+                                      '-p', 'chunk_size:=32768'], stream,
+                     preexec_fn=procs.ctrl_c_default)
     rec.wait_line('recording /dmf/speeds' if moment == 'writing' else 'recording ')
     if moment == 'writing':
         counter = procs.count_messages('/dmf/speeds', 20, stream)

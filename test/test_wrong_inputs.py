@@ -327,9 +327,9 @@ def test_cli_wrong_input(argv, needle, d, capsys, monkeypatch):
 
 
 def _cli(*args, **kw):
+    kw.setdefault('preexec_fn', ctrl_c_default)
     return subprocess.Popen([sys.executable, '-m', 'dmf_cpva_ros.cli', *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=ctrl_c_default, **kw)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
 def test_sigpipe_and_ctrl_c_end_quietly(tmp_path):
@@ -609,3 +609,32 @@ def test_calibrate_never_writes_over_the_chains_it_starts_from(tmp_path, capsys,
                                    '--max-evals', '1'])
         assert 'the directory of the chains the fit starts from' in line, line
     assert {n: (chains / n).read_bytes() for n in os.listdir(chains)} == before
+
+
+def test_sighup_ends_a_long_command_as_sigterm_and_nohup_keeps_it_running(tmp_path):
+    """A closed terminal (SIGHUP) killed a long command without a word; now it ends as
+    SIGTERM does: one line naming SIGHUP, status 129, no output.  Under nohup (SIGHUP ignored
+    on entry) it stays ignored and the command runs on."""
+    out = tmp_path / 'long.npz'
+    proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out))
+    assert 'profile steady' in proc.stdout.readline()
+    proc.send_signal(signal.SIGHUP)
+    try:
+        code = proc.wait(40)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail('simulate went on for 40 s after SIGHUP')
+    err = proc.stderr.read()
+    assert code == 129 and err.strip().startswith('dmf-cpva: interrupted (SIGHUP); '), (code, err)
+    assert len(err.strip().splitlines()) == 1 and not out.exists(), err
+
+    def nohup():
+        ctrl_c_default()
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out), preexec_fn=nohup)
+    assert 'profile steady' in proc.stdout.readline()
+    proc.send_signal(signal.SIGHUP)
+    with pytest.raises(subprocess.TimeoutExpired):
+        proc.wait(2)                                # still integrating
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(40) == 143, proc.stderr.read()

@@ -149,6 +149,8 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
     sys.stdout.flush()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, _interrupt)
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, _interrupt)
     try:
         c = replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop)
         out(f'dmf-cpva view: {c.samples} samples, {c.dropped} dropped, {c.gaps} gaps, '

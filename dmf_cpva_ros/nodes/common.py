@@ -424,7 +424,8 @@ def run_node(factory, args=None, doc=''):
     # rclpy's handlers chain to these; one that comes before rclpy.init has installed them
     # (while the arguments are checked) is remembered, not lost: the node is not started
     early = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    hup_ignored = signal.getsignal(signal.SIGHUP) is signal.SIG_IGN      # under nohup
+    for sig in (signal.SIGINT, signal.SIGTERM) + (() if hup_ignored else (signal.SIGHUP,)):
         signal.signal(sig, lambda signum, frame: early.append(signum))
     label = getattr(factory, 'label', 'dmf_cpva_ros')
     try:
@@ -433,6 +434,12 @@ def run_node(factory, args=None, doc=''):
         if early:                    # nothing opened yet: a quiet exit, as before the imports
             rclpy.try_shutdown()
             return 0
+        if not hup_ignored:
+            # SIGHUP (the terminal or ssh session closed) ends the node as SIGTERM does, through
+            # rclpy's handler: outputs complete (by default it killed a recorder mid-chunk,
+            # without its metadata.yaml)
+            signal.signal(signal.SIGHUP, lambda signum, frame: signal.raise_signal(
+                signal.SIGTERM))
     except DmfCpvaError as err:
         print(f'{label}: error: {err}', file=sys.stderr)
         return 2
@@ -476,8 +483,8 @@ def run_node(factory, args=None, doc=''):
             raise
         code = 1
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)     # the outputs complete first
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)           # the outputs complete first
         partial = node is None
         node = node or getattr(factory, 'instance', None)
         if node is not None:

@@ -67,8 +67,9 @@ def _run(name):
     argv = sys.argv[1:]
     if wants_help(argv):
         return print_help(name)
-    signal.signal(signal.SIGINT, _quiet_exit)
-    signal.signal(signal.SIGTERM, _quiet_exit)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        if signal.getsignal(sig) is not signal.SIG_IGN:       # nohup: SIGHUP stays ignored
+            signal.signal(sig, _quiet_exit)
     import importlib
     try:
         module = importlib.import_module(f'dmf_cpva_ros.nodes.{name}')
