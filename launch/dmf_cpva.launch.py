@@ -14,7 +14,7 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 
 
@@ -43,7 +43,11 @@ def generate_launch_description():
              output='screen',
              parameters=[params_file('powertrain_sim'),
                          {'profile': profile, 'rate': LaunchConfiguration('rate'),
-                          'wait_for': 1}]),
+                          # the tracker, and the recorder when there is one: a recording
+                          # holds every topic from the first batch
+                          'wait_for': PythonExpression(
+                              ['2 if "', LaunchConfiguration('record'), '".lower() == "true" '
+                               'else 1'])}]),
         Node(package='dmf_cpva_ros', executable='order_tracker', name='order_tracker',
              namespace=ns,
              output='screen',
