@@ -214,3 +214,42 @@ def test_a_remapped_stream_connects_and_is_named_as_remapped(ros_env):
     code, out = trk.finish(timeout=120)
     assert code == 0 and ', 0 dropped, 0 gaps' in out, out
     assert re.search(r'order_tracker: 19\d\d samples', out), out     # the whole second
+
+
+def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
+    """``-p qos_overrides./dmf/speeds.publisher.reliability:=best_effort`` (any ROS 2 node's
+    QoS overrides; it was refused as 'expected -p NAME:=VALUE').  Best effort on both ends:
+    every batch arrives; best effort offered to the tracker's reliable request: the override
+    is in force, the tracker names the incompatible QoS.  A misspelt topic or a value rclpy
+    cannot apply: one line, status 2."""
+    over = '-p qos_overrides./dmf/speeds.{}.reliability:=best_effort'
+
+    def run(sim_args, trk_args):
+        trk = procs.Node('order_tracker', ['--ros-args', '-p', 'exit_at_end:=true',
+                                           '-p', 'exit_on_idle:=5.0'] + trk_args, ros_env)
+        trk.wait_line('tracking orders')
+        sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'profile:=steady',
+                                            '-p', 'duration:=1.0', '-p', 'rate:=0.0',
+                                            '-p', 'wait_for:=1'] + sim_args, ros_env)
+        return sim, trk
+    sim, trk = run(over.format('publisher').split(), over.format('subscription').split())
+    assert sim.finish(timeout=300)[0] == 0
+    code, out = trk.finish(timeout=120)
+    assert code == 0 and re.search(r'order_tracker: 19\d\d samples, 0 dropped', out), out
+    sim, trk = run(over.format('publisher').split() + ['-p', 'wait_timeout:=3.0'], [])
+    trk.wait_line('incompatible QoS with a publisher of /dmf/speeds')
+    code, out = sim.finish(timeout=300)
+    assert code == 2 and 'subscriber(s) on /dmf/speeds; 0 matched' in out, out
+    trk.signal(signal.SIGINT)
+    assert trk.finish(timeout=60)[0] == 0
+    for args, needle in (
+            (['-p', 'qos_overrides./dmf/sped.publisher.depth:=5'],
+             "unknown QoS override 'qos_overrides./dmf/sped.publisher.depth'; did you mean "
+             'qos_overrides./dmf/speeds.publisher.depth?'),
+            (['-p', 'qos_overrides./dmf/speeds.publisher.reliability:=maybe'],
+             'qos_overrides for /dmf/speeds: ')):
+        sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'duration:=0.2'] + args, ros_env)
+        code, out = sim.finish(timeout=300)
+        errors = [ln for ln in out.splitlines() if 'error' in ln]
+        assert code == 2 and len(errors) == 1 and needle in errors[0], out
+        assert 'Traceback' not in out

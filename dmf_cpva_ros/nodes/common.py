@@ -1,4 +1,5 @@
 """Shared node plumbing: environment, QoS, the Jazzy main() pattern, parameter checks."""
+import contextlib
 import importlib
 import math
 import os
@@ -197,7 +198,9 @@ class ParamNode(Node):
             if name == 'config' and not default:
                 default = default_config()
             self._declare(name, default, text, limits, read_only)
-        self.check_overrides()
+        # a misspelt parameter before any work; the QoS overrides once the node has made its
+        # publishers and subscriptions (run_node checks again after the node's construction)
+        self.check_overrides(qos=False)
 
     def declare(self, name, default, text='', limits=None, read_only=False):
         """Declare one parameter outside ``PARAMETERS`` (same typing and checks)."""
@@ -253,13 +256,26 @@ class ParamNode(Node):
                 raise DmfCpvaError(f'parameter {name} = {value!r}: expected a value in '
                                    f'[{limits[0]:g}, {limits[1]:g}]')
 
-    def check_overrides(self):
-        """Refuse ``-p NAME:=...`` for a parameter this node does not have."""
+    def check_overrides(self, qos=True):
+        """Refuse ``-p NAME:=...`` for a parameter this node does not have (``qos``: a QoS
+        override of a topic or policy it does not offer one for included; it was ignored
+        without a word)."""
         import difflib
         known = set(self._defaults) | {'use_sim_time', 'start_type_description_service'}
+        check_qos = qos
+        qos = {n for n in self._parameters if n.startswith('qos_overrides.')}
         for name in self._parameter_overrides:
-            if name in known or name.startswith('qos_overrides.'):
+            if name in known or name in qos:
                 continue
+            if name.startswith('qos_overrides.'):
+                if not check_qos:
+                    continue
+                near = difflib.get_close_matches(name, sorted(qos), n=1)
+                hint = (f'; did you mean {near[0]}?' if near else '') + (
+                    f' ({self.get_name()} takes QoS overrides of history, depth and '
+                    f'reliability for {", ".join(sorted({q.split(".")[1] for q in qos}))})'
+                    if qos else f' ({self.get_name()} takes no QoS overrides)')
+                raise DmfCpvaError(f'unknown QoS override {name!r}{hint}')
             near = difflib.get_close_matches(name, sorted(known), n=1)
             hint = f'; did you mean {near[0]}?' if near else ''
             raise DmfCpvaError(f'unknown parameter {name!r} for {self.get_name()}{hint} '
@@ -267,6 +283,33 @@ class ParamNode(Node):
 
     def param(self, name):
         return coerce(name, self.get_parameter(name).value, self._defaults[name])
+
+    def overridable(self, qos):
+        """(a copy of ``qos``, the options) for a publisher or subscription whose history,
+        depth and reliability a user may override as in any ROS 2 node
+        (``-p qos_overrides./dmf/speeds.publisher.reliability:=best_effort``; rclpy declares
+        them as read-only parameters).  A copy: rclpy writes the overrides into the profile
+        it is given, and the module's profiles are shared."""
+        import copy
+
+        from rclpy.qos_overriding_options import QoSOverridingOptions
+        return copy.copy(qos), QoSOverridingOptions.with_default_policies()
+
+    def create_stream_publisher(self, msg_type, name, qos, **kw):
+        """A publisher of the contract's topic ``name`` (:meth:`stream_topic`), its QoS
+        overridable (:meth:`overridable`); a bad override is one line."""
+        qos, options = self.overridable(qos)
+        with _qos_override_errors(name):
+            return self.create_publisher(msg_type, self.stream_topic(name), qos,
+                                         qos_overriding_options=options, **kw)
+
+    def create_stream_subscription(self, msg_type, name, callback, qos, **kw):
+        """A subscription of the contract's topic ``name``, as
+        :meth:`create_stream_publisher`."""
+        qos, options = self.overridable(qos)
+        with _qos_override_errors(name):
+            return self.create_subscription(msg_type, self.stream_topic(name), callback, qos,
+                                            qos_overriding_options=options, **kw)
 
     def stream_topic(self, name):
         """The name to create a publisher or subscription of the contract's topic ``name``
@@ -295,6 +338,21 @@ class ParamNode(Node):
             values[p.name] = coerce(p.name, p.value, self._defaults[p.name])
             self._check(p.name, values[p.name])
         return values
+
+
+@contextlib.contextmanager
+def _qos_override_errors(topic):
+    """A QoS override rclpy cannot apply (``reliability:=maybe``, a depth of the wrong type)
+    as one line naming the topic, not a traceback."""
+    from rclpy.exceptions import InvalidParameterTypeException
+    from rclpy.qos_overriding_options import InvalidQosOverridesError
+    try:
+        yield
+    except (InvalidQosOverridesError, InvalidParameterTypeException, KeyError, ValueError,
+            TypeError, RuntimeError) as err:     # RuntimeError: 'Unexpected QoS override ...'
+        why = err.args[0] if isinstance(err, KeyError) and err.args else err
+        raise DmfCpvaError(f'qos_overrides for {topic}: {why} (history keep_last | keep_all, '
+                           f'depth an integer, reliability reliable | best_effort)') from None
 
 
 # Streams: reliable, deep history, so that a slow subscriber never loses a batch.
@@ -389,7 +447,8 @@ def check_ros_args(argv):
     for k, tok in enumerate(rest):
         nxt = rest[k + 1] if k + 1 < len(rest) else None
         if tok in ('-p', '--param'):
-            if nxt is None or not re.fullmatch(r'[A-Za-z_][\w.]*:=\S.*', nxt):
+            # a name may hold '/': qos_overrides./dmf/speeds.publisher.depth:=10
+            if nxt is None or not re.fullmatch(r'[A-Za-z_][\w./]*:=\S.*', nxt):
                 raise DmfCpvaError(f'{tok} {nxt or ""}'.rstrip() + ': expected -p NAME:=VALUE, '
                                    'e.g. -p rpm:=2000.0')
         elif tok == '--params-file':

@@ -78,10 +78,10 @@ class OrderDashboard(ParamNode):
                                       update_hz=p['update_hz'])
         # raw subscriptions: the wire bytes go through the package's own CDR decoder, the
         # same path as a bag replayed by dmf-cpva view
-        self.create_subscription(Float64MultiArray, self.stream_topic(topics.ORDERS),
-                                 self._on_orders, STREAM_QOS, raw=True)
-        self.create_subscription(Float64MultiArray, self.stream_topic(topics.SPEEDS),
-                                 self._on_speeds, STREAM_QOS, raw=True)
+        self.create_stream_subscription(Float64MultiArray, topics.ORDERS, self._on_orders,
+                                        STREAM_QOS, raw=True)
+        self.create_stream_subscription(Float64MultiArray, topics.SPEEDS, self._on_speeds,
+                                        STREAM_QOS, raw=True)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  STATUS_QOS)
         self.server.start()

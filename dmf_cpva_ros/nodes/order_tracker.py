@@ -90,19 +90,18 @@ class OrderTracker(ParamNode):
         if self.param('input') == 'speeds':
             # raw: the serialized batch itself, read as a numpy view (no message object, no
             # conversion of 500 doubles into a Python array per batch)
-            subs = [self.create_subscription(
-                Float64MultiArray, self.stream_topic(topics.SPEEDS), self.guarded(self._on_speeds),
-                STREAM_QOS, event_callbacks=events, raw=True)]
+            subs = [self.create_stream_subscription(
+                Float64MultiArray, topics.SPEEDS, self.guarded(self._on_speeds), STREAM_QOS,
+                event_callbacks=events, raw=True)]
         else:
             self.tacho = {}
-            subs = [self.create_subscription(Float64MultiArray,
-                                             self.stream_topic(topics.EDGES[name]),
-                                             self.guarded(lambda m, c=ch: self._on_edges(c, m)),
-                                             STREAM_QOS, event_callbacks=events)
-                    for ch, name in enumerate(('primary', 'gearbox'))]
+            subs = [self.create_stream_subscription(
+                Float64MultiArray, topics.EDGES[name],
+                self.guarded(lambda m, c=ch: self._on_edges(c, m)), STREAM_QOS,
+                event_callbacks=events) for ch, name in enumerate(('primary', 'gearbox'))]
             self._edge_out = [[], []]
-        self.pub_orders = self.create_publisher(
-            Float64MultiArray, self.stream_topic(topics.ORDERS), STREAM_QOS)
+        self.pub_orders = self.create_stream_publisher(Float64MultiArray, topics.ORDERS,
+                                                       STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, STATUS_QOS)
         # the diagnostics (1 Hz) and the idle check (10 Hz) run from the loop (spin), on the
         # steady clock, after messages: no timer, no wake-up of their own while data flow

@@ -108,16 +108,16 @@ class PowertrainSim(ParamNode):
         # publishers only now: a subscriber that sees them will get data without delay
         # /dmf/speeds last: discovery data arrive in order, so a recorder that has seen it
         # has seen the others, and subscribes to them in the same round
-        self.pub_accel = self.create_publisher(
-            Float64MultiArray, self.stream_topic(topics.TRUE_ACCEL), STREAM_QOS)
+        self.pub_accel = self.create_stream_publisher(Float64MultiArray, topics.TRUE_ACCEL,
+                                                      STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self.pub_edges = None
         if self.param('publish_edges'):
-            self.pub_edges = [self.create_publisher(Float64MultiArray,
-                                                    self.stream_topic(topics.EDGES[c]),
-                                                    STREAM_QOS) for c in ('primary', 'gearbox')]
-        self.pub_speeds = self.create_publisher(
-            Float64MultiArray, self.stream_topic(topics.SPEEDS), STREAM_QOS)
+            self.pub_edges = [self.create_stream_publisher(Float64MultiArray, topics.EDGES[c],
+                                                           STREAM_QOS)
+                              for c in ('primary', 'gearbox')]
+        self.pub_speeds = self.create_stream_publisher(Float64MultiArray, topics.SPEEDS,
+                                                       STREAM_QOS)
         self.done = False
         self.batches = 0
         self.samples = 0
@@ -226,10 +226,10 @@ class PowertrainSim(ParamNode):
         topic nobody is matched on is not published), and one on sim time does not get the
         data before its clock (its first batches at the wrong log time)."""
         import rclpy
-        # by each publisher's own name (its namespace and remapping applied)
-        pubs = [(pub.topic_name, pub, offer) for pub, offer in (
-            [(self.pub_accel, STREAM_QOS), (self.pub_clock, CLOCK_QOS)]
-            + [(pub, STREAM_QOS) for pub in self.pub_edges or []])]
+        # by each publisher's own name (its namespace and remapping applied) and its own QoS
+        # (a user's qos_overrides applied)
+        pubs = [(pub.topic_name, pub, pub.qos_profile)
+                for pub in [self.pub_accel, self.pub_clock] + list(self.pub_edges or [])]
         end = time.monotonic() + timeout
         while rclpy.ok():
             short = []
