@@ -352,9 +352,11 @@ def _cmd_replay(args):
     rate_flag(args.rate)
     domain_flag(args.domain)
     from .topics import SPEEDS
-    open_bag_check(args.bag, SPEEDS)
-    print(f'replaying {args.bag}: bag_player -> order_tracker ...', flush=True)
-    text, _ = replay(args.bag, args.damper, domain=args.domain, rate=args.rate)
+    speeds = open_bag_check(args.bag, SPEEDS, namespaced=True)
+    inside = f' ({speeds} as {SPEEDS})' if speeds != SPEEDS else ''
+    print(f'replaying {args.bag}{inside}: bag_player -> order_tracker ...', flush=True)
+    text, _ = replay(args.bag, args.damper, domain=args.domain, rate=args.rate,
+                     speeds_topic=speeds)
     print(text)
 
 

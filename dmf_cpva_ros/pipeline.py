@@ -256,10 +256,12 @@ def bag_labels(bag):
 
 
 def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
-           timeout=600.0, record=None):
+           timeout=600.0, record=None, speeds_topic=BAG_TOPICS[0]):
     """bag_player -> order_tracker (-> bag_recorder if ``record``); returns the report.
     ``damper`` / ``profile`` default to what the bag's metadata says it was recorded with.
-    ``rate`` 0 replays as fast as the tracker takes it (the player waits for acknowledgements)."""
+    ``rate`` 0 replays as fast as the tracker takes it (the player waits for acknowledgements).
+    ``speeds_topic``: the bag's /dmf/speeds, e.g. /car1/dmf/speeds of a recording made in a
+    namespace; the player publishes it remapped onto /dmf/speeds."""
     if not os.path.exists(bag):
         raise DmfCpvaError(f'{bag}: no such bag (a bag directory or .mcap file)')
     rec_damper, rec_profile = bag_labels(bag) if os.path.isdir(bag) else ('', 'auto')
@@ -280,9 +282,12 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
                 damper=damper or 'none', report=profile, exit_on_idle=IDLE_FALLBACK,
                 exit_at_end=True, report_csv=os.path.join(log_dir, 'orders.csv')),
                 env, log_dir))
+            remap = (['-r', f'{speeds_topic}:={BAG_TOPICS[0]}']
+                     if speeds_topic != BAG_TOPICS[0] else [])
             ply = keep(Proc('bag_player', params(bag=bag, rate=float(rate),
-                                                 topics=BAG_TOPICS[:1],
-                                                 wait_for=1 + bool(record)), env, log_dir))
+                                                 topics=[speeds_topic],
+                                                 wait_for=1 + bool(record)) + remap,
+                            env, log_dir))
         procs = [ply, trk] + procs
         run_all(procs, timeout, what)
         require_data(trk, what)

@@ -795,3 +795,32 @@ def test_replay_of_another_writers_bag_gives_the_same_table(tmp_path):
         tables[name] = res.stdout[res.stdout.index('Table 9 analog'):]
     assert tables['other'] == tables['shipped']
     assert tables['shipped'].count('\n') > 8
+
+
+def test_replay_of_a_bag_recorded_in_a_namespace(tmp_path):
+    """A recorder in /car1 writes /car1/dmf/speeds: ``dmf-cpva replay`` refused it ('no topic
+    /dmf/speeds'); now the player publishes it remapped onto /dmf/speeds, and the table is
+    the one of the same batches under /dmf/speeds.  Two cars in one bag: one line naming
+    them."""
+    with BagReader(os.path.join(BAGS, 'runup_dmf')) as b:
+        msgs = [(bytes(raw), ns) for _, _, raw, ns, _ in b.messages(['/dmf/speeds'])]
+    path = str(tmp_path / 'car1_bag')
+    with BagWriter(path, custom_data={'damper': 'dmf', 'profile': 'runup'}) as bag:
+        bag.add_topic('/car1/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
+        for raw, ns in msgs:
+            bag.write('/car1/dmf/speeds', raw, ns)
+    tables = {}
+    for name, src in (('shipped', os.path.join(BAGS, 'runup_dmf')), ('car1', path)):
+        res = cli('replay', src)
+        assert res.returncode == 0, res.stderr
+        tables[name] = res.stdout[res.stdout.index('Table 9 analog'):]
+        if name == 'car1':
+            assert '(/car1/dmf/speeds as /dmf/speeds)' in res.stdout, res.stdout
+    assert tables['car1'] == tables['shipped'] and tables['shipped'].count('\n') > 8
+    two = str(tmp_path / 'two_cars')
+    with BagWriter(two) as bag:
+        for car in ('car1', 'car2'):
+            bag.add_topic(f'/{car}/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
+            bag.write(f'/{car}/dmf/speeds', msgs[0][0], msgs[0][1])
+    res = cli('replay', two)
+    assert res.returncode == 2 and '2 namespaced /dmf/speeds topics' in res.stderr, res.stderr

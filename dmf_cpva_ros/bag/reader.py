@@ -440,19 +440,28 @@ def _storage_id(dir_reader):
     return 'sqlite3' if plugins == {'Sqlite3Reader'} else 'mcap'
 
 
-def open_bag_check(path, topic=None):
+def open_bag_check(path, topic=None, namespaced=False):
     """Open and close a bag: the one-line BagError of the reader for anything that is not a
     readable bag, before a command starts processes on it; with ``topic``, a bag without that
     Float64MultiArray topic too (``replay`` started the player and the tracker, then ended with
-    the player's error and a log line)."""
+    the player's error and a log line).  ``namespaced``: the topic may be recorded in one
+    namespace (``/car1/dmf/speeds``, a recorder run with ``-r __ns:=/car1``).  Returns the
+    topic's name in the bag."""
     with BagReader(path) as bag:
+        if namespaced and topic is not None and topic not in bag.topics:
+            inside = sorted(t for t in bag.topics if t.endswith(topic))
+            if len(inside) > 1:
+                raise BagError(f'{path}: {len(inside)} namespaced {topic} topics '
+                               f'({", ".join(inside)}); replay takes one car at a time: '
+                               f'dmf-cpva track {path} --topic NAME for each')
+            topic = inside[0] if inside else topic
         if topic is not None and topic not in bag.topics:
             raise BagError(f'{path}: no topic {topic} to replay; the bag has '
                            f'{", ".join(sorted(bag.topics)) or "no topics"}')
         if topic is not None and bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')
-    return path
+    return topic
 
 
 def read_rows(path, topic, rows=None):
