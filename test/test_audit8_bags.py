@@ -817,10 +817,18 @@ def test_replay_of_a_bag_recorded_in_a_namespace(tmp_path):
         if name == 'car1':
             assert '(/car1/dmf/speeds as /dmf/speeds)' in res.stdout, res.stdout
     assert tables['car1'] == tables['shipped'] and tables['shipped'].count('\n') > 8
+    # track (both shafts of the speeds topic, no --topic) takes it as well
+    for src, out in ((os.path.join(BAGS, 'runup_dmf'), 'shipped.csv'), (path, 'car1.csv')):
+        res = cli('track', src, '--out', str(tmp_path / out))
+        assert res.returncode == 0, res.stderr
+    assert (tmp_path / 'car1.csv').read_text() == (tmp_path / 'shipped.csv').read_text()
     two = str(tmp_path / 'two_cars')
     with BagWriter(two) as bag:
         for car in ('car1', 'car2'):
             bag.add_topic(f'/{car}/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
             bag.write(f'/{car}/dmf/speeds', msgs[0][0], msgs[0][1])
     res = cli('replay', two)
-    assert res.returncode == 2 and '2 namespaced /dmf/speeds topics' in res.stderr, res.stderr
+    for args in (['replay', two], ['track', two, '--out', str(tmp_path / 'two.csv')]):
+        res = cli(*args)
+        assert res.returncode == 2 and '2 namespaced /dmf/speeds topics' in res.stderr, \
+            res.stderr

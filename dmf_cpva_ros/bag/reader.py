@@ -306,6 +306,19 @@ class BagReader:
         return metadata_info(self.path)
 
     # -- use ------------------------------------------------------------------------------------
+    def contract_topic(self, name):
+        """The bag's name of the contract's topic ``name``: ``name`` itself, else the one
+        topic recorded in a namespace (``/car1/dmf/speeds``: a recorder run with
+        ``-r __ns:=/car1``), else None; a BagError when several namespaces hold it."""
+        if name in self.topics:
+            return name
+        inside = sorted(t for t in self.topics if t.endswith(name))
+        if len(inside) > 1:
+            raise BagError(f'{self.path}: {len(inside)} namespaced {name} topics '
+                           f'({", ".join(inside)}): one car at a time, dmf-cpva track '
+                           f'{self.path} --topic NAME for each')
+        return inside[0] if inside else None
+
     def __enter__(self):
         return self
 
@@ -448,13 +461,8 @@ def open_bag_check(path, topic=None, namespaced=False):
     namespace (``/car1/dmf/speeds``, a recorder run with ``-r __ns:=/car1``).  Returns the
     topic's name in the bag."""
     with BagReader(path) as bag:
-        if namespaced and topic is not None and topic not in bag.topics:
-            inside = sorted(t for t in bag.topics if t.endswith(topic))
-            if len(inside) > 1:
-                raise BagError(f'{path}: {len(inside)} namespaced {topic} topics '
-                               f'({", ".join(inside)}); replay takes one car at a time: '
-                               f'dmf-cpva track {path} --topic NAME for each')
-            topic = inside[0] if inside else topic
+        if namespaced and topic is not None:
+            topic = bag.contract_topic(topic) or topic
         if topic is not None and topic not in bag.topics:
             raise BagError(f'{path}: no topic {topic} to replay; the bag has '
                            f'{", ".join(sorted(bag.topics)) or "no topics"}')

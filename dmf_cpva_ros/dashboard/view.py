@@ -72,21 +72,22 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
     """Read ``bag`` and feed ``state``; rate 0: all at once.  Returns the counters."""
     stop = stop or threading.Event()
     reader = BagReader(bag)
-    if SPEEDS not in reader.topics and ORDERS not in reader.topics:
+    # the contract's names, or those of one namespace (a recording made in /car1)
+    speeds, orders_topic = reader.contract_topic(SPEEDS), reader.contract_topic(ORDERS)
+    if speeds is None and orders_topic is None:
         raise DmfCpvaError(f'{reader.path}: neither {SPEEDS} nor {ORDERS}; the bag has '
                            f'{", ".join(sorted(reader.topics)) or "no topics"}')
-    recorded = ORDERS in reader.topics
+    recorded = orders_topic is not None
     tracker = None if recorded else DualTracker(orders, min_speed=300.0 * RPM_TO_RAD_S)
     counters = InputCounters()
     source = 'view ' + os.path.basename(reader.path)
     wall0 = t0 = None
     last_diag = 0.0
     n_fields = len(order_fields(orders))
-    for topic, _, raw, _, _ in reader.messages([x for x in (SPEEDS, ORDERS)
-                                                if x in reader.topics]):
+    for topic, _, raw, _, _ in reader.messages([x for x in (speeds, orders_topic) if x]):
         if stop.is_set():
             break
-        if topic == ORDERS:
+        if topic == orders_topic:
             data, _ = decode_f64_array(raw)
             if len(data) == n_fields:
                 counters.estimate(data)

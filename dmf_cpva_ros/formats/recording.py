@@ -112,9 +112,13 @@ def load(args):
 
 def _load_bag(args):
     from .. import topics as tp
-    from ..bag.reader import read_rows
-    topic = getattr(args, 'topic', None) or tp.SPEEDS
-    _, batches, _ = read_rows(args.input, topic)
+    from ..bag.reader import BagReader, read_rows
+    topic, rows = getattr(args, 'topic', None), None
+    if not topic:                 # /dmf/speeds, or the one recorded in a namespace
+        with BagReader(args.input) as bag:
+            topic = bag.contract_topic(tp.SPEEDS) or tp.SPEEDS
+        rows = len(tp.SPEED_ROWS)                 # checked as /dmf/speeds' are
+    _, batches, _ = read_rows(args.input, topic, rows=rows)
     if not batches:
         raise DmfCpvaError(f'{args.input}: topic {topic} has no messages')
     t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), topic)
