@@ -137,7 +137,7 @@ def test_misspelt_override_is_refused_with_the_nearest_name(ros_env):
     assert 'Traceback' not in proc.stderr
 
 
-DIAG_LISTENER = r'''
+DIAG_LISTENER = r"""
 import sys, time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -151,7 +151,7 @@ end = time.monotonic() + 150
 while rclpy.ok() and not want <= seen and time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.1)
 print('SEEN', sorted(seen), flush=True)
-'''
+"""
 
 
 def test_two_powertrains_in_their_own_namespaces_share_a_domain(ros_env, tmp_path):

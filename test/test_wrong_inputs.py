@@ -197,7 +197,8 @@ CLI_CASES = [
     ('track-mcap-misnamed', 'track {d}/run.bin --out {d}/o.csv',
      'an MCAP file, but not named .mcap'),
     ('track-mcap-misnamed-topic', 'track {d}/run.bin --topic /dmf/speeds --out {d}/o.csv',
-     'run.bin: an MCAP file, but not named .mcap (a bare storage file is read by its ending); rename it to'),
+     'run.bin: an MCAP file, but not named .mcap (a bare storage file is read by its '
+     'ending); rename it to'),
     ('bag-info-mcap-misnamed', 'bag info {d}/run.bin', 'an MCAP file, but not named .mcap'),
     ('track-out-under-file', 'track {d}/speed.csv --out {d}/afile/o.csv',
      'is a file, not a directory'),
@@ -408,18 +409,25 @@ def test_ctrl_c_interrupts_a_long_simulation(tmp_path):
     """A simulation of an hour runs in pieces (Model.run), so SIGINT ends it between two of
     them: one line, status 130, no output file, long before the hour's integration (about
     80 s of wall here) could have finished."""
+    _long_simulation_ended_by(signal.SIGINT, tmp_path)
+
+
+def _long_simulation_ended_by(sig, tmp_path):
+    """An hour's simulation, ``sig`` once it integrates: one line naming the signal, status
+    128 + sig, no output file."""
+    name = signal.Signals(sig).name
     out = tmp_path / 'long.npz'
     proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out))
     first = proc.stdout.readline()                # the header: the integration starts
     assert 'profile steady' in first, first
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     try:
         code = proc.wait(40)
     except subprocess.TimeoutExpired:
         proc.kill()
-        pytest.fail('simulate went on for 40 s after SIGINT')
+        pytest.fail(f'simulate went on for 40 s after {name}')
     err = proc.stderr.read()
-    assert code == 130 and err.strip().startswith('dmf-cpva: interrupted (SIGINT); '), \
+    assert code == 128 + sig and err.strip().startswith(f'dmf-cpva: interrupted ({name}); '), \
         (code, err)
     assert len(err.strip().splitlines()) == 1, err
     assert not out.exists()
@@ -615,18 +623,8 @@ def test_sighup_ends_a_long_command_as_sigterm_and_nohup_keeps_it_running(tmp_pa
     """A closed terminal (SIGHUP) killed a long command without a word; now it ends as
     SIGTERM does: one line naming SIGHUP, status 129, no output.  Under nohup (SIGHUP ignored
     on entry) it stays ignored and the command runs on."""
+    _long_simulation_ended_by(signal.SIGHUP, tmp_path)
     out = tmp_path / 'long.npz'
-    proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out))
-    assert 'profile steady' in proc.stdout.readline()
-    proc.send_signal(signal.SIGHUP)
-    try:
-        code = proc.wait(40)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        pytest.fail('simulate went on for 40 s after SIGHUP')
-    err = proc.stderr.read()
-    assert code == 129 and err.strip().startswith('dmf-cpva: interrupted (SIGHUP); '), (code, err)
-    assert len(err.strip().splitlines()) == 1 and not out.exists(), err
 
     def nohup():
         ctrl_c_default()
