@@ -200,7 +200,7 @@ class ParamNode(Node):
             self._declare(name, default, text, limits, read_only)
         # a misspelt parameter before any work; the QoS overrides once the node has made its
         # publishers and subscriptions (run_node checks again after the node's construction)
-        self.check_overrides(qos=False)
+        self.check_overrides(qos_too=False)
 
     def declare(self, name, default, text='', limits=None, read_only=False):
         """Declare one parameter outside ``PARAMETERS`` (same typing and checks)."""
@@ -256,19 +256,18 @@ class ParamNode(Node):
                 raise DmfCpvaError(f'parameter {name} = {value!r}: expected a value in '
                                    f'[{limits[0]:g}, {limits[1]:g}]')
 
-    def check_overrides(self, qos=True):
-        """Refuse ``-p NAME:=...`` for a parameter this node does not have (``qos``: a QoS
-        override of a topic or policy it does not offer one for included; it was ignored
+    def check_overrides(self, qos_too=True):
+        """Refuse ``-p NAME:=...`` for a parameter this node does not have (``qos_too``: a
+        QoS override of a topic or policy it does not offer one for included; it was ignored
         without a word)."""
         import difflib
         known = set(self._defaults) | {'use_sim_time', 'start_type_description_service'}
-        check_qos = qos
         qos = {n for n in self._parameters if n.startswith('qos_overrides.')}
         for name in self._parameter_overrides:
             if name in known or name in qos:
                 continue
             if name.startswith('qos_overrides.'):
-                if not check_qos:
+                if not qos_too:
                     continue
                 near = difflib.get_close_matches(name, sorted(qos), n=1)
                 hint = (f'; did you mean {near[0]}?' if near else '') + (
