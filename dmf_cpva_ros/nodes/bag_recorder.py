@@ -9,8 +9,8 @@ The topics found in one discovery round are subscribed with /dmf/speeds last: a 
 that waits for its subscribers on /dmf/speeds then already sees the others.  Each message
 is stored with ``log_time`` = the rmw receive timestamp and ``publish_time`` = the source
 timestamp; with ``use_sim_time:=true`` the log time is the node clock (driven by
-``/clock``), as ``ros2 bag record --use-sim-time`` does.  SIGINT / SIGTERM
-finish a complete bag; after SIGKILL every completed chunk is recoverable with
+``/clock``), as ``ros2 bag record --use-sim-time`` does.  SIGINT / SIGTERM / SIGHUP (a
+closed terminal) finish a complete bag; after SIGKILL every completed chunk is recoverable with
 ``dmf-cpva bag repair DIR``.  ``exit_on_idle`` and ``max_duration`` count wall time.
 """
 import struct

@@ -467,7 +467,8 @@ def check_ros_args(argv):
 
 
 def run_node(factory, args=None, doc=''):
-    """The Jazzy main(): init, spin, clean shutdown on SIGINT / SIGTERM / external shutdown.
+    """The Jazzy main(): init, spin, clean shutdown on SIGINT / SIGTERM / SIGHUP / external
+    shutdown.
 
     rclpy's own signal handlers shut the context down on SIGINT and SIGTERM; the Python
     SIGINT handler is a no-op, so that no KeyboardInterrupt can land in the middle of a

@@ -22,6 +22,9 @@ def plain(text):
     return text.replace('``', '')
 
 
+STREAM_NODES = ('powertrain_sim', 'order_tracker', 'order_dashboard')   # create_stream_*
+
+
 def describe(name):
     """Usage text of node ``name``: what it does, then one line per parameter."""
     path = os.path.join(os.path.dirname(os.path.abspath(__file__)), f'{name}.py')
@@ -45,6 +48,12 @@ def describe(name):
             fixed = ' (fixed while running)' if read_only else ''
             lines.append(f'  {pname} ({kind}, default {default!r}{rng}): {text}{fixed}')
         lines.append('  use_sim_time (bool, default False): follow /clock')
+    lines += ['', 'ROS arguments: -r __ns:=/car1 (the dmf/ stream topics move with the namespace: '
+              '/car1/dmf/speeds), -r FROM:=TO (remapping), --log-level LEVEL']
+    if name in STREAM_NODES:
+        lines.append('QoS overrides of its stream topics: -p qos_overrides.TOPIC.'
+                     '{publisher|subscription}.{history|depth|reliability}:=VALUE, e.g. '
+                     'qos_overrides./dmf/speeds.publisher.reliability:=best_effort')
     return '\n'.join(lines)
 
 

@@ -9,7 +9,7 @@ possible.  The model is built (its kernels compiled on the very first run) befor
 published; with wait_for N it then waits until N subscribers are matched on /dmf/speeds,
 and until every subscriber the graph shows on its other topics is matched too.
 Parameters are validated at start and on every change; a refused change leaves the running
-simulation untouched.  SIGINT / SIGTERM end it cleanly (exit 0).
+simulation untouched.  SIGINT / SIGTERM / SIGHUP end it cleanly (exit 0).
 """
 from collections import deque
 import math
