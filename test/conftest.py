@@ -17,6 +17,16 @@ def config_path(name):
     return os.path.join(CONFIG, name)
 
 
+@pytest.fixture(autouse=True)
+def _no_node_left_behind():
+    """The nodes a test started (test/procs.Node) end with it, also when it failed half-way
+    (those of wider-scoped fixtures, started before, are theirs to end)."""
+    import procs
+    since = len(procs.STARTED)
+    yield
+    procs.stop_leftovers(since)
+
+
 @pytest.fixture
 def ros_env(tmp_path):
     """Environment for a ROS process of this test: localhost discovery, a domain of its own

@@ -8,6 +8,26 @@ import time
 from dmf_cpva_ros import pipeline
 
 
+STARTED = []      # every Node started, for conftest's clean-up of a failed test's leftovers
+
+
+def stop_leftovers(since):
+    """End the Node processes started after ``STARTED[since]`` that still run (a test that
+    failed half-way left its other nodes running, in a domain the next test may lease):
+    SIGINT, then SIGKILL after 10 s."""
+    import signal
+    left = [n for n in STARTED[since:] if n.popen.poll() is None]
+    for n in left:
+        n.popen.send_signal(signal.SIGINT)
+    for n in left:
+        try:
+            n.popen.wait(10)
+        except subprocess.TimeoutExpired:
+            n.popen.kill()
+            n.popen.wait()
+    del STARTED[since:]
+
+
 class Node:
     """A node process whose stdout + stderr lines are collected by a thread."""
 
@@ -17,6 +37,7 @@ class Node:
                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       stdin=subprocess.DEVNULL, text=True,
                                       preexec_fn=preexec_fn)
+        STARTED.append(self)
         self.lines = []
         self._cond = threading.Condition()
         self._reader = threading.Thread(target=self._read, daemon=True)
