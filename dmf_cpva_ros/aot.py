@@ -79,6 +79,34 @@ def cache_dirs(source):
     return out
 
 
+def cpu_identity():
+    """The processor the modules are built for, cheaply (no numba): the model name and the
+    instruction-set flags of /proc/cpuinfo, or None where it cannot be read.  A module built
+    for one processor's instruction set may crash on another (an illegal instruction), so
+    the identity is part of every module's name, and without one the modules are built for
+    the architecture's generic processor."""
+    global _CPU
+    if _CPU is False:
+        _CPU = None
+        try:
+            with open('/proc/cpuinfo', 'rb') as fh:
+                text = fh.read(65536).decode('ascii', 'replace')
+            keep = {}
+            for line in text.splitlines():
+                key, _, value = line.partition(':')
+                key = key.strip()
+                if key in ('model name', 'flags', 'Features', 'CPU part') and key not in keep:
+                    keep[key] = value.strip()
+            if 'flags' in keep or 'Features' in keep:
+                _CPU = hashlib.sha1(repr(sorted(keep.items())).encode()).hexdigest()[:16]
+        except OSError:
+            pass
+    return _CPU
+
+
+_CPU = False
+
+
 def _numba_version():
     """The installed numba, without importing it (importlib.metadata took 0.2 s here): the
     path, size and time of its version file."""
@@ -135,7 +163,9 @@ class Entry:
                 with open(path, 'rb') as fh:
                     h.update(fh.read())
             h.update(f'{_numba_version()}|{sys.version}|{sys.platform}|{EXT}|'
-                     f'{sorted(self.flags.items())}|{self.restype}'.encode())
+                     f'{sorted(self.flags.items())}|{self.restype}|{cpu_identity()}|'
+                     f'{os.environ.get("NUMBA_CPU_NAME")}|{os.environ.get("NUMBA_CPU_FEATURES")}'
+                     .encode())
             self._stamp = h.hexdigest()
         return self._stamp
 
@@ -215,6 +245,7 @@ class Entry:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')
             from numba.pycc import CC
+            import numba.core.codegen
             import numba.pycc.compiler as pcc
             argtypes = [numba.typeof(a) for a in args]
             disp = self.jit()
@@ -225,10 +256,13 @@ class Entry:
                 restype = eval(self.restype, {}, vars(types))  # noqa: S307 - our constant
             cc = CC(name)
             cc.verbose = False
+            host = cpu_identity() is not None
             if self.flags.get('nrt') is False:
                 cc.use_nrt = False
             tmp = tempfile.mkdtemp(prefix='build-', dir=d)
             flags, base = self.flags, pcc.Flags
+            codegen = numba.core.codegen.AOTCPUCodegen
+            features = codegen._customize_tm_features
 
             class Flags(base):                 # pycc compiles with default flags otherwise
                 def __init__(self, *a, **k):
@@ -239,10 +273,17 @@ class Entry:
                 cc.output_dir = tmp
                 cc.export(self.name, restype(*argtypes))(disp.py_func)
                 pcc.Flags = Flags
+                if host:
+                    # this processor's model and the features it reports, as the JIT
+                    # compiles (pycc's default, the generic processor, has SSE2 only: the
+                    # kernels' vector loops ran 10 - 15 % slower than under the JIT here)
+                    cc.target_cpu = 'host'
+                    codegen._customize_tm_features = codegen._get_host_cpu_features
                 try:
                     cc.compile()
                 finally:
                     pcc.Flags = base
+                    codegen._customize_tm_features = features
                 built = [f for f in os.listdir(tmp) if f.startswith(name) and f.endswith(EXT)]
                 if not built:
                     raise RuntimeError('pycc wrote no module')
