@@ -17,8 +17,10 @@ types and that source:
   left beside it (not retried for this source) and the function runs through numba's JIT,
   as it did before this module existed.  ``DMF_CPVA_AOT=0`` selects the JIT for every entry.
 
-The hash covers the kernel's source files, numba's and Python's versions, the platform and
-the argument types, so an edited kernel or other arguments build a new module.  A compiled
+The hash covers the kernel's source files, numba's and Python's versions, the platform, the
+processor (the module is built for its model and instruction-set features, as the JIT
+compiles: :func:`cpu_identity`) and the argument types, so an edited kernel, another
+processor or other arguments build a new module.  A compiled
 module does not check the types it is given (a wrong one can crash the process): the type
 description is therefore checked on every call, which costs about 20 us; the entries are
 called once per integration or per 0.25 s chunk.

@@ -153,3 +153,24 @@ def test_a_module_of_other_sources_does_not_count_as_built(tmp_path, monkeypatch
     assert entry.is_built()
     src.write_text(PROBE + '\n# edited\n')
     assert not aot.Entry('aot_probe', 'scale', [str(src)]).is_built()
+
+
+def test_a_module_built_for_another_processor_is_not_loaded(tmp_path, monkeypatch):
+    """Modules are built for this processor's instruction set (as the JIT compiles): one built
+    on another processor (a cache on a shared disk, a copied home) could crash with an
+    illegal instruction, so the processor is part of the name, and so is a NUMBA_CPU_NAME
+    asking for another target."""
+    src = tmp_path / 'aot_probe.py'
+    src.write_text(PROBE)
+    ident = aot.cpu_identity()
+    if os.path.exists('/proc/cpuinfo'):
+        assert ident is not None and ident == aot.cpu_identity()
+    names = set()
+    for cpu, env in ((ident, None), ('another processor', None), (ident, 'generic')):
+        monkeypatch.setattr(aot, '_CPU', cpu)
+        if env is None:
+            monkeypatch.delenv('NUMBA_CPU_NAME', raising=False)
+        else:
+            monkeypatch.setenv('NUMBA_CPU_NAME', env)
+        names.add(aot.Entry('aot_probe', 'scale', [str(src)]).module_name(('f8[:]',)))
+    assert len(names) == 3
