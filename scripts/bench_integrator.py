@@ -227,14 +227,19 @@ def cli_runs(config, method, repeat=3):
     exe = [sys.executable, '-m', 'dmf_cpva_ros.cli', 'simulate', config, '--method', method,
            '--out', os.path.join(ROOT, 'out', 'bench_integrator', 'cli.npz')]
     os.makedirs(os.path.join(ROOT, 'out', 'bench_integrator'), exist_ok=True)
-    subprocess.run(exe + ['--duration', '0.1'], check=True, capture_output=True)  # warm cache
+    # as an installed command runs: with its modules' bytecode cached (a shell that sets
+    # PYTHONDONTWRITEBYTECODE would have the package's modules compiled again in every
+    # process, about 30 ms here)
+    env = {k: v for k, v in os.environ.items() if k != 'PYTHONDONTWRITEBYTECODE'}
+    subprocess.run(exe + ['--duration', '0.1'], check=True, capture_output=True,
+                   env=env)                                                   # warm caches
     wall = math.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        subprocess.run(exe + ['--profile', 'runup'], check=True, capture_output=True)
+        subprocess.run(exe + ['--profile', 'runup'], check=True, capture_output=True, env=env)
         wall = min(wall, time.perf_counter() - t0)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run(exe + ['--duration', '1'], check=True, capture_output=True)
+    subprocess.run(exe + ['--duration', '1'], check=True, capture_output=True, env=env)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return wall, cpu
