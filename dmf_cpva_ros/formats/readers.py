@@ -481,7 +481,8 @@ def channel_speed(ch, opts=None):
         if ch.info.get('flags') is not None and len(ch.t) == len(t) and np.allclose(ch.t, t):
             flags = np.asarray(ch.info['flags'], dtype=np.int64)
         # --lenient: what was bridged is flagged, with the resampling's reach on either side
-        reach = (129.0 / fs if fs > 2.0 * FS else 3.0 / fs) if fs else 0.0
+        reach = (len(speed_filter_taps(fs)) / fs if fs > 2.0 * FS else 3.0 / fs) if fs \
+            else 0.0
         for (a, b), bit in spans:
             flags[(t >= a - reach) & (t <= b + reach)] |= bit
         if spans:
@@ -559,17 +560,32 @@ def _bridged(ch):
     return t, w, spans
 
 
+def speed_filter_taps(fs):
+    """The tacho chain's anti-alias FIR (:data:`..measure.tacho.FIR_TAPS` taps at the chain's
+    fine rate OVERSAMPLE * FS, Kaiser 8, -6 dB at BANDWIDTH) designed for a channel sampled at
+    ``fs``: the same length in time, so the same response (flat to 0.1 % up to 600 Hz).
+    A fixed 129 taps at 51.2 kHz (2.5 ms) had a transition band some 2 kHz wide, and run
+    twice (filtfilt) it took 5.5 % off a 200 Hz order (the 2nd at 6000 rpm)."""
+    from ..measure.tacho import FIR_TAPS, OVERSAMPLE, lowpass_taps
+    n = int(round((FIR_TAPS - 1) * fs / (OVERSAMPLE * FS))) // 2 * 2 + 1
+    return lowpass_taps(max(n, FIR_TAPS), BANDWIDTH, fs)
+
+
 def _resample_speed(t, w, fs):
-    """A speed record onto the FS grid: low-passed at BANDWIDTH (zero phase) when sampled
-    faster, cubic interpolation onto k / FS."""
+    """A speed record onto the FS grid: low-passed at BANDWIDTH when sampled faster (the
+    tacho chain's FIR, :func:`speed_filter_taps`, once, its delay taken out: zero phase; the
+    ends extended by odd reflection), cubic interpolation onto k / FS."""
     from scipy.interpolate import CubicSpline
-    from scipy.signal import filtfilt, firwin
+    from scipy.signal import oaconvolve
     if fs is not None and abs(fs - FS) < 1e-6 * FS and abs(t[0] * FS - round(t[0] * FS)) < 1e-6:
         return t, w
     if fs is not None and fs > 2.0 * FS:
-        taps = firwin(129, BANDWIDTH, fs=fs, window=('kaiser', 8.0))
+        taps = speed_filter_taps(fs)
+        half = len(taps) // 2
         if len(w) > 3 * len(taps):
-            w = filtfilt(taps, 1.0, w)
+            ext = np.concatenate([2.0 * w[0] - w[half:0:-1], w,
+                                  2.0 * w[-1] - w[-2:-half - 2:-1]])
+            w = oaconvolve(ext, taps, mode='valid')
     k0, k1 = int(math.ceil(t[0] * FS)), int(math.floor(t[-1] * FS))
     grid = np.arange(k0, k1 + 1) / FS
     return grid, CubicSpline(t, w)(grid)
