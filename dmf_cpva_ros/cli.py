@@ -261,6 +261,10 @@ def _cmd_track(args):
     plot_order_cut(png, res, orders, f'{head}, order {names}{_condition(args.input)}')
     print(f'{kind}: {len(res.t)} estimates of order {names} ({args.method}), '
           f'{n_flag} flagged; wrote {args.out} and {png}')
+    from .tracking.core import band_notes
+    for note in band_notes(res.rpm, [res.order(k) for k in res.orders], res.orders,
+                           1.0 / float(np.median(np.diff(t)))):
+        print(note)
 
 
 def _condition(path):

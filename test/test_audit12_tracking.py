@@ -54,3 +54,131 @@ def test_fast_speed_channel_keeps_the_2nd_order_at_6000_rpm(tmp_path, capsys):
         assert len(clean) > 50
         err = np.abs(clean / truth[2] - 1.0)
         assert np.max(err) < 0.003, (rpm, np.max(err))
+
+
+# -- an independent truth for run-ups: an analytic shaft angle, its tooth edges and an
+#    angle-domain tracker of its exact acceleration --------------------------------------------
+class Motion:
+    """theta(t) = Th(t) + sum c_k(t) sin(k Th + p_k), c_k = A_k / (k W)^2 (order-k acceleration
+    amplitude ~A_k); the mean speed W ramps rpm0 -> rpm1 over [t_a, t_a + ramp] by a C2
+    smoothstep.  Everything analytic, first and second derivatives included."""
+
+    def __init__(self, rpm0, rpm1, ramp, t_a, comps):
+        self.W0, self.W1 = rpm0 * math.pi / 30, rpm1 * math.pi / 30
+        self.ramp, self.ta, self.comps = ramp, t_a, comps
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        dW = self.W1 - self.W0
+        x = np.clip((t - self.ta) / self.ramp, 0.0, 1.0)
+        over = np.maximum((t - self.ta) / self.ramp - 1.0, 0.0)
+        Th = self.W0 * t + dW * self.ramp * (x ** 4 * (2.5 - 3 * x + x * x) + over)
+        W = self.W0 + dW * x ** 3 * (10 - 15 * x + 6 * x * x)
+        al = dW * 30 * x * x * (1 - x) ** 2 / self.ramp
+        dal = dW * 60 * x * (1 - x) * (1 - 2 * x) / self.ramp ** 2
+        th, w, a = Th.copy(), W.copy(), al.copy()
+        for k, A, p in self.comps:
+            c = A / (k * W) ** 2
+            dc = -2 * A * al / (k ** 2 * W ** 3)
+            ddc = -2 * A * (dal / W ** 3 - 3 * al * al / W ** 4) / k ** 2
+            s, co = np.sin(k * Th + p), np.cos(k * Th + p)
+            th += c * s
+            w += dc * s + c * k * W * co
+            a += ddc * s + 2 * dc * k * W * co + c * (k * al * co - (k * W) ** 2 * s)
+        return th, w, a
+
+
+def tooth_edges(m, z, t_end):
+    t = np.linspace(0.0, t_end, int(t_end * 20000) + 2)
+    th = m(t)[0]
+    pitch = 2 * math.pi / z
+    target = np.arange(math.floor(th[0] / pitch) + 1, math.floor(th[-1] / pitch) + 1) * pitch
+    te = np.interp(target, th, t)
+    for _ in range(6):
+        f, w, _ = m(te)
+        te -= (f - target) / w
+    return te
+
+
+def reference_orders(m, orders, t_end, revs=2.0, spr=512):
+    """(centre time, mean rpm, amplitudes) of the exact acceleration over revs-revolution
+    windows of the true angle hopping by a quarter revolution."""
+    t = np.linspace(0.0, t_end, int(t_end * 40000) + 2)
+    th = m(t)[0]
+    grid = np.arange(th[0], th[-1], 2 * math.pi / spr)
+    tg = np.interp(grid, th, t)
+    for _ in range(3):
+        f, w, _ = m(tg)
+        tg -= (f - grid) / w
+    ag = m(tg)[2]
+    n = int(spr * revs)
+    starts = np.arange(0, len(grid) - n - 1, spr // 4)
+    amp = np.array([[2 * abs(np.sum(ag[s:s + n] * np.exp(-1j * k * grid[s:s + n]))) / n
+                     for k in orders] for s in starts])
+    t0, t1 = tg[starts], tg[starts + n]
+    return 0.5 * (t0 + t1), 2 * math.pi * revs / (t1 - t0) * 30 / math.pi, amp
+
+
+COMPS = [(2.0, 1000.0, 0.3), (4.0, 300.0, 1.1)]
+
+
+@pytest.mark.parametrize('case', ['runup_133', 'coast_133', 'runup_60'])
+def test_fast_runup_through_tooth_edges_against_an_independent_tracker(case, tmp_path, capsys):
+    """800 -> 6000 rpm in 3 s (and the coast-down), a 2nd and a 4th order, exact tooth edges
+    in a CSV through ``dmf-cpva track``: amplitudes and speed against the exact acceleration
+    tracked here.  The 4th order at 6000 rpm (400 Hz on the 2 kHz line) came out 2.7 %
+    (133 teeth) and 3.3 % (60 teeth) low: the 7-point derivative's gain (0.979 at 400 Hz)
+    and the cubic spline through 20 samples a revolution.  What is left is the tooth
+    interval's averaging, sinc(k / z): -0.15 % for the 4th order on 133 teeth, -0.73 % on 60."""
+    kind, z = case.split('_')
+    z = int(z)
+    m = Motion(800, 6000, 3.0, 0.5, COMPS) if kind == 'runup' else \
+        Motion(6000, 800, 3.0, 0.5, COMPS)
+    src = tmp_path / 'edges.csv'
+    np.savetxt(src, tooth_edges(m, z, 4.0), header='t_s', comments='', fmt='%.12f')
+    out = tmp_path / 'o.csv'
+    code, text = run(['track', str(src), '--teeth', str(z), '--order', '2,4', '--out',
+                      str(out)], capsys)
+    assert code == 0, text
+    assert 'note' not in text
+    _, d = read_csv(out)
+    rt, rrpm, ra = reference_orders(m, (2.0, 4.0), 4.0)
+    ok = d[:, -1] == 0
+    assert ok.sum() > 0.95 * len(ok) and d[ok, 1].min() < 900 and d[ok, 1].max() > 5900
+    sinc = np.sinc(np.array([2.0, 4.0]) / z)
+    for j, (p95_max, max_max) in enumerate(((0.0015, 0.0025), (0.006, 0.01))):
+        ref = np.interp(d[ok, 0], rt, ra[:, j]) * sinc[j]
+        err = np.abs(d[ok, 2 + j] / ref - 1.0)
+        assert np.percentile(err, 95) < p95_max, (j, np.percentile(err, 95))
+        assert err.max() < max_max, (j, err.max(), d[ok, 1][np.argmax(err)])
+    rel = np.abs(d[ok, 1] / np.interp(d[ok, 0], rt, rrpm) - 1.0)
+    assert rel.max() < 1e-3
+
+
+@pytest.mark.parametrize('method', ['angle', 'streaming'])
+def test_orders_up_to_the_band_are_exact_and_above_it_have_no_value(method, tmp_path, capsys):
+    """Orders 2, 4 and 6 of a steady 6000 rpm on the 2 kHz line (200, 400, 600 Hz) to 0.1 % (the
+    6th to 0.3 %: the derivative's gain, divided out at the mean frequency, moves by 0.1 %
+    per Hz at 600 Hz, and the 2nd order swings the speed by 0.3 %; they were 2.1 % and 16 -
+    20 % low: the 7-point derivative's gain, and the angle tracker's spline through 20
+    samples a revolution); the 8th (800 Hz, the FIR's -6 dB) and the 12th (above the 1 kHz
+    Nyquist) have no value (nan) and a note says why: they were returned as numbers 80 % and
+    96 % low, unflagged."""
+    t, _, omega, truth = steady(6000.0, 1.0, [(2, 2.0, 0.3), (4, 0.3, 1.0), (6, 0.05, 2.0)])
+    src = tmp_path / 'speed.csv'
+    write_speed_csv(src, t, omega)
+    out = tmp_path / 'o.csv'
+    code, text = run(['track', str(src), '--order', '2,4,6,8,12', '--method', method, '--out',
+                      str(out)], capsys)
+    assert code == 0, text
+    header, d = read_csv(out)
+    assert header[2:7] == ['o2_rad_s2', 'o4_rad_s2', 'o6_rad_s2', 'o8_rad_s2', 'o12_rad_s2']
+    ok = d[:, -1] == 0
+    assert ok.sum() > 20
+    for j, (k, tol) in enumerate(((2, 1e-3), (4, 1e-3), (6, 3e-3))):
+        err = np.abs(d[ok, 2 + j] / truth[k] - 1.0)
+        assert err.max() < tol, (k, err.max())
+    assert np.isnan(d[:, 5]).all() and np.isnan(d[:, 6]).all()
+    assert 'note: order 8 is above the 600 Hz' in text and 'from 4500 rpm' in text
+    assert 'note: order 12 is above the 600 Hz' in text and 'from 3000 rpm' in text
+    assert 'order 6 ' not in text and 'order 4 ' not in text

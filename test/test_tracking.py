@@ -215,7 +215,10 @@ def _faulty_signal():
 def test_streaming_reproduces_the_reference_implementation(window, batch, signal):
     """The vectorised tracker gives the estimates of the former per-estimate implementation
     (kept verbatim in streaming_reference.py): same windows, times, speeds and flags, the
-    amplitudes and overall levels within 1e-9 (the bar is 0.1 %)."""
+    amplitudes and overall levels within 1e-9 (the bar is 0.1 %).  The reference predates the
+    derivative's gain correction: its amplitudes are corrected here as the tracker's are
+    (tracking.band_limited, checked against the analytical gain in test_audit12_tracking.py)."""
+    from dmf_cpva_ros.tracking import band_limited
     from streaming_reference import ReferenceStreamingTracker
     flags, ref, min_speed = None, None, 0.0
     if signal == 'steady':
@@ -234,6 +237,7 @@ def test_streaming_reproduces_the_reference_implementation(window, batch, signal
               min_speed=min_speed, window=window)
     new = _feed(StreamingTracker(**kw), t, omega, batch, flags, ref)
     old = _feed(ReferenceStreamingTracker(**kw), t, omega, batch, flags, ref)
+    old.amplitude = band_limited(old.amplitude, old.rpm, old.orders, 2000.0)
     assert len(old.t) > 20
     assert len(new.t) == len(old.t)
     np.testing.assert_allclose(new.t, old.t, rtol=0, atol=1e-9)

@@ -211,6 +211,11 @@ def track_recording(args):
           f'({args.method}), {n_flag} flagged; wrote {args.out} ({fmt}) and {png}')
     if slow:
         print(slow)
+    from ..tracking.core import band_notes
+    from .readers import FS
+    for note in band_notes(cols['rpm'], [cols[f'o{float(k):g}_J8_rad_s2'] for k in orders],
+                           orders, FS):
+        print(note)
 
 
 def sampling_limit(cols, meta, orders, source, lenient=False):

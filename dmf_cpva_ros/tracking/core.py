@@ -11,6 +11,14 @@ from ..measure.tacho import FLAG_BAD_INPUT
 # 6th-order central difference: f'(0) ~ sum c_j f(j h) / h, j = -3..3
 D7 = np.array([-1.0, 9.0, -45.0, 0.0, 45.0, -9.0, 1.0]) / 60.0
 
+# An order is tracked up to this fraction of the speed signal's sample rate: 600 Hz on the
+# tacho chain's 2 kHz line, where its 800 Hz anti-alias FIR is still flat (0.07 % at 600 Hz,
+# 1.7 % at 650 Hz, 8.8 % at 700 Hz, -6 dB at 800 Hz) and the 7-point derivative's gain (0.84
+# there, corrected by derivative_gain) is far from its zero at fs / 2.  Above it an estimate
+# of that order has no value (NaN): the 8th order at 6000 rpm (800 Hz) came out 80 % low,
+# the 10th (1000 Hz) 99.95 % low, unflagged.
+BAND_FRACTION = 0.3
+
 
 @dataclass
 class TrackResult:
@@ -106,6 +114,34 @@ def differentiate(omega, fs):
     return a
 
 
+def derivative_gain(f, fs):
+    """Gain of the 7-point derivative :data:`D7` relative to the exact derivative at the
+    frequency ``f`` [Hz] of a signal sampled at ``fs`` [Hz]:
+    (45 sin x - 9 sin 2x + sin 3x) / (30 x), x = 2 pi f / fs (1 at f = 0, 0.979 at 0.2 fs:
+    -2.1 % for the 4th order at 6000 rpm on the 2 kHz line, 0.84 at 0.3 fs)."""
+    x = 2.0 * math.pi * np.asarray(f, dtype=float) / fs
+    with np.errstate(divide='ignore', invalid='ignore'):
+        g = (45.0 * np.sin(x) - 9.0 * np.sin(2.0 * x) + np.sin(3.0 * x)) / (30.0 * x)
+    return np.where(np.abs(x) < 1e-8, 1.0, g)
+
+
+def band_limited(amplitude, rpm, orders, fs, max_hz=None):
+    """Order amplitudes (n, n_orders) of estimates at the speeds ``rpm`` corrected for the
+    derivative's gain at each order's frequency k rpm / 60 (:func:`derivative_gain`), NaN
+    where that frequency exceeds ``max_hz`` (default :data:`BAND_FRACTION` * fs) or the speed
+    is not known."""
+    if max_hz is None:
+        max_hz = BAND_FRACTION * fs
+    amplitude = np.asarray(amplitude, dtype=float)
+    if not amplitude.size:
+        return amplitude
+    f = np.abs(np.asarray(rpm, dtype=float))[:, None] / 60.0 * np.asarray(orders)[None, :]
+    # 0.1 % margin: the 6th order of a steady 6000 rpm is inside 600 Hz, measured a hair above
+    inside = np.isfinite(f) & (f <= max_hz * 1.001)
+    gain = derivative_gain(np.where(inside, f, 0.0), fs)
+    return np.where(inside, amplitude / gain, np.nan)
+
+
 def angle_of(t, omega):
     """Angle [rad] by trapezoidal integration of the speed, 0 at the first sample."""
     th = np.zeros(len(t))
@@ -116,3 +152,21 @@ def angle_of(t, omega):
 def attenuation(j8, j10):
     """Attenuation J8 -> J10 in percent: 100 (1 - A10 / A8)."""
     return 100.0 * (1.0 - np.asarray(j10) / np.asarray(j8))
+
+
+def band_notes(rpm, amplitudes, orders, fs, max_hz=None):
+    """The user's notes on orders that lost estimates to :func:`band_limited`: one line per
+    order whose amplitude is NaN where the speed is known, naming its limit and the speed
+    from which on it is above it."""
+    if max_hz is None:
+        max_hz = BAND_FRACTION * fs
+    rpm = np.asarray(rpm, dtype=float)
+    notes = []
+    for k, amp in zip(orders, amplitudes):
+        over = np.isfinite(rpm) & (k * rpm / 60.0 > max_hz * 1.001)
+        if over.any():
+            notes.append(f'note: order {k:g} is above the {max_hz:.4g} Hz the {fs:.6g} Hz speed '
+                         f'signal carries (0.3 fs; the tacho line\'s 800 Hz FIR rolls off '
+                         f'above) from {max_hz * 60.0 / k:.0f} rpm on: {int(over.sum())} of '
+                         f'{len(rpm)} estimates have no value for it (nan)')
+    return notes

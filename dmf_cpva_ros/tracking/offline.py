@@ -9,19 +9,22 @@ import numpy as np
 from ..errors import SignalError
 from ..measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL
 from ..units import RAD_S_TO_RPM
-from .core import TrackResult, angle_of, check_speed_signal, differentiate, sanitize
+from .core import (TrackResult, angle_of, band_limited, check_speed_signal, differentiate,
+                   sanitize)
 from .streaming import StreamingTracker
 
 
 def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flags=None,
           omega_ref=None, fs=None, min_speed=0.0, vk_bandwidth=2.0, hop=0.01, window='rect',
-          strict=True):
+          strict=True, max_hz=None):
     """Order amplitudes of d(omega)/dt; see module docstring.  ``omega_ref``: the speed whose
     angle defines the orders (default: ``omega`` itself); ``flags``: per-sample flags from the
     tacho; ``min_speed`` [rad/s]: samples below are flagged.  ``strict`` (default) refuses a
     bad signal with a :class:`SignalError` naming the problem; ``strict=False`` keeps going:
     bad samples are dropped or held and flagged (:func:`sanitize`), as the streaming tracker
-    always does."""
+    always does.  The amplitudes are corrected for the derivative's gain at each order's
+    frequency; an order above ``max_hz`` (default 0.3 fs, :func:`.core.band_limited`) has no
+    value (NaN) in that estimate."""
     if not strict:
         # keep going on bad samples: sanitise, flag, and mark gaps in the time stamps
         t = np.asarray(t, dtype=float)
@@ -49,7 +52,8 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
     if window not in ('rect', 'hann'):
         raise SignalError(f'window {window!r}: expected rect or hann')
     if method == 'streaming':
-        tracker = StreamingTracker(orders, revs=revs, hop=hop, fs=fs, window=window)
+        tracker = StreamingTracker(orders, revs=revs, hop=hop, fs=fs, window=window,
+                                   max_hz=max_hz)
         out = [tracker.push(t, omega, flags, omega_ref=ref)]
         return TrackResult.concat(out, orders)
     acc = differentiate(omega, fs)
@@ -58,27 +62,53 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
     flags[-3:] |= FLAG_NO_SIGNAL
     acc = np.nan_to_num(acc)
     if method == 'angle':
-        return _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window)
-    if method == 'vold_kalman':
-        return _track_vk(t, ref, theta, acc, flags, orders, fs, vk_bandwidth)
-    raise SignalError(f'method {method!r}: expected angle, vold_kalman or streaming')
+        res = _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window)
+    elif method == 'vold_kalman':
+        res = _track_vk(t, ref, theta, acc, flags, orders, fs, vk_bandwidth)
+    else:
+        raise SignalError(f'method {method!r}: expected angle, vold_kalman or streaming')
+    res.amplitude = band_limited(res.amplitude, res.rpm, orders, fs, max_hz)
+    return res
+
+
+UPSAMPLE = 4     # the acceleration's band-limited interpolation in time before the angle grid
 
 
 def _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window, spr=256):
     """Computed order tracking: resample onto spr samples per revolution, FFT per block
-    (rectangular, or Hann with unit mean so that an order on a bin keeps its amplitude)."""
+    (rectangular, or Hann with unit mean so that an order on a bin keeps its amplitude).
+
+    The acceleration is first interpolated in time, band-limited (UPSAMPLE x, a polyphase
+    Kaiser FIR, flat to 1e-5 up to 0.3 fs), then by a cubic spline onto the angle grid: the
+    spline straight through the samples (20 a revolution at 6000 rpm and 2 kHz) took 0.5 % off
+    an order at 0.2 fs (the 4th at 6000 rpm) and 3.7 % at 0.3 fs."""
     from scipy.interpolate import CubicSpline
+    from scipy.signal import firwin, resample_poly
+    n = len(acc)
+    a = np.array(acc, dtype=float)
+    if n > 8:                      # the derivative's 3 end samples (flagged): held, not 0
+        a[:3], a[-3:] = a[3], a[-4]
+    # flat to 1e-5 up to 0.3 fs, the images (above 0.7 fs) 100 dB down (scipy's default,
+    # Kaiser 5 in 81 taps, rippled by 0.1 %)
+    taps = firwin(32 * UPSAMPLE + 1, 1.0 / UPSAMPLE, window=('kaiser', 10.0))
+    a_f = resample_poly(a, UPSAMPLE, 1, window=taps, padtype='line')[:(n - 1) * UPSAMPLE + 1]
+    t_f = np.interp(np.arange(len(a_f)) / UPSAMPLE, np.arange(n), t)
+    th_f = CubicSpline(t, theta)(t_f)
+    th_f[::UPSAMPLE] = theta
     # a stalled or backward-turning stretch (flagged below the minimum speed) has no angle
     # grid of its own: resample only where the angle advances
+    adv = np.diff(np.maximum.accumulate(th_f), prepend=-math.inf) > 1e-12
+    if not adv.all():
+        t_f, th_f, a_f = t_f[adv], np.maximum.accumulate(th_f)[adv], a_f[adv]
     adv = np.diff(np.maximum.accumulate(theta), prepend=-math.inf) > 1e-12
     if not adv.all():
-        t, theta, acc = t[adv], np.maximum.accumulate(theta)[adv], acc[adv]
+        t, theta = t[adv], np.maximum.accumulate(theta)[adv]
         flags = flags[adv]
     n_block = int(round(spr * revs))
     dth = 2.0 * math.pi / spr
     grid = np.arange(theta[3], theta[-4], dth)
-    a_grid = CubicSpline(theta, acc)(grid)
-    t_grid = np.interp(grid, theta, t)
+    a_grid = CubicSpline(th_f, a_f)(grid)
+    t_grid = np.interp(grid, th_f, t_f)
     bad = np.cumsum(np.concatenate([[0], flags != 0]))          # flagged samples so far
     hop = max(1, int(round(spr * hop_revs)))
     starts = np.arange(0, len(grid) - n_block + 1, hop)

@@ -9,7 +9,7 @@ import numpy as np
 from .. import aot
 from ..errors import SignalError
 from ..measure.tacho import FLAG_NO_SIGNAL
-from .core import D7, TrackResult, attenuation
+from .core import D7, TrackResult, attenuation, band_limited
 
 
 def _arr(x, dtype):
@@ -41,7 +41,9 @@ class StreamingTracker:
     the time stamps larger than 1.5 sample periods, a flagged sample or a speed below
     ``min_speed`` flags every estimate whose window contains it; a time stamp that does not
     increase is dropped and flagged.  After the bad stretch the estimates are clean again as
-    soon as the window has slid past it (``revs`` revolutions).
+    soon as the window has slid past it (``revs`` revolutions).  The amplitudes are corrected
+    for the derivative's gain; an order above ``max_hz`` (default 0.3 fs) has no value (NaN)
+    in that estimate (:func:`.core.band_limited`).
 
     The work is compiled (:mod:`dmf_cpva_ros.tracking.kernel`): the window integral
     (2 / Theta) |int a e^{-i k th} dth| (trapezoidal, the first partial interval interpolated)
@@ -51,7 +53,7 @@ class StreamingTracker:
     """
 
     def __init__(self, orders=(2.0,), revs=2.0, hop=0.01, fs=2000.0, min_speed=0.0,
-                 min_rpm=200.0, window='rect'):
+                 min_rpm=200.0, window='rect', max_hz=None):
         self.orders = tuple(float(k) for k in orders)
         if not self.orders or any(k <= 0 for k in self.orders):
             raise SignalError(f'orders {orders}: expected positive orders')
@@ -63,6 +65,7 @@ class StreamingTracker:
         self.fs = float(fs)
         self.min_speed = float(min_speed)
         self.min_rpm = float(min_rpm)
+        self.max_hz = None if max_hz is None else float(max_hz)
         if window not in ('rect', 'hann'):
             raise SignalError(f'window {window!r}: expected rect or hann')
         self.window_kind = window
@@ -151,6 +154,8 @@ class StreamingTracker:
             self._push = PUSH.resolve(*args)
         kept, o_t, o_rpm, o_amp, o_f, o_ov = self._push(*args)
         self.samples += kept
+        if len(o_t):
+            o_amp = band_limited(o_amp, o_rpm, self.k, self.fs, self.max_hz)
         return TrackResult(o_t, o_rpm, o_amp, o_f, self.orders, o_ov)
 
 
