@@ -233,8 +233,12 @@ def _cmd_track(args):
             pitches = None
             if args.calibration:
                 pitches = read_pitches(args.calibration, args.teeth)
-            t, omega, flags = reconstruct_speed(t, args.teeth, pitches=pitches)
-            kind = f'{len(t)} speed samples from tooth edges ({args.teeth} teeth)'
+            from .measure.analog import gap_filled
+            edges, _, missing = gap_filled(t, args.teeth, name=args.input)
+            t, omega, flags = reconstruct_speed(edges, args.teeth, pitches=pitches)
+            wheel = (f'a {args.teeth}-{missing} wheel, the missing teeth interpolated'
+                     if missing else f'{args.teeth} teeth')
+            kind = f'{len(t)} speed samples from tooth edges ({wheel})'
         else:
             kind = f'{len(t)} speed samples'
     if not args.out.lower().endswith('.csv'):

@@ -182,3 +182,57 @@ def test_orders_up_to_the_band_are_exact_and_above_it_have_no_value(method, tmp_
     assert 'note: order 8 is above the 600 Hz' in text and 'from 4500 rpm' in text
     assert 'note: order 12 is above the 600 Hz' in text and 'from 3000 rpm' in text
     assert 'order 6 ' not in text and 'order 4 ' not in text
+
+
+def wheel_60_2(m, t_end, drop=()):
+    """Edges of a 60-2 trigger wheel (teeth 58 and 59 of every turn missing) and, by index
+    into those, edges dropped by the acquisition."""
+    te = tooth_edges(m, 60, t_end)
+    th = m(te)[0]
+    tooth = np.round(th / (2 * math.pi / 60)).astype(int) % 60
+    e = te[tooth < 58]
+    return np.delete(e, list(drop))
+
+
+@pytest.mark.parametrize('drop', [(), (2000,)], ids=['clean', 'one_dropped_edge'])
+@pytest.mark.parametrize('path', ['csv', 'recording'])
+def test_a_60_2_trigger_wheel_with_its_teeth_given(path, drop, tmp_path, capsys):
+    """A 60-2 wheel on a run-up 1000 -> 6000 rpm in 3 s, given as ``--teeth 60`` (or
+    ``--teeth-primary 60``): the gap is filled as when the teeth are estimated, the estimates
+    are clean and right (2nd order within sinc(2/60) + 0.25 %, speed 0.1 %); one dropped edge
+    flags the estimates around it only.  Every estimate was flagged (a dropout a turn), and
+    with the dropped edge the gap was not found even without --teeth."""
+    m = Motion(1000, 6000, 3.0, 0.5, COMPS)
+    src = tmp_path / 'edges.csv'
+    np.savetxt(src, wheel_60_2(m, 4.0, drop), header='t_s', comments='', fmt='%.12f')
+    out = tmp_path / 'o.csv'
+    teeth = ['--teeth', '60'] if path == 'csv' else ['--teeth-primary', '60']
+    code, text = run(['track', str(src), *teeth, '--out', str(out)], capsys)
+    assert code == 0, text
+    assert '60-2 wheel' in text
+    header, d = read_csv(out)
+    col = header.index('amplitude_rad_s2' if path == 'csv' else 'o2_J8_rad_s2')
+    ok = d[:, header.index('flags')] == 0
+    assert ok.mean() > (0.97 if not drop else 0.9)
+    rt, rrpm, ra = reference_orders(m, (2.0,), 4.0)
+    ref = np.interp(d[ok, 0], rt, ra[:, 0]) * np.sinc(2.0 / 60)
+    err = np.abs(d[ok, col] / ref - 1.0)
+    assert err.max() < 0.0025, err.max()
+    rel = np.abs(d[ok, header.index('rpm')] / np.interp(d[ok, 0], rt, rrpm) - 1.0)
+    assert rel.max() < 1e-3
+
+
+def test_a_60_2_wheel_given_as_58_teeth_is_refused(tmp_path, capsys):
+    """--teeth 58 (the teeth a 60-2 wheel has) made the chain count 60 intervals of 2 pi / 58
+    a turn: the speed 3.4 % high.  It is refused, naming the wheel and the count to give."""
+    m = Motion(1500, 1500, 1.0, 0.0, COMPS[:1])
+    src = tmp_path / 'edges.csv'
+    np.savetxt(src, wheel_60_2(m, 2.0), header='t_s', comments='', fmt='%.12f')
+    for teeth in (['--teeth', '58'], ['--teeth-primary', '58'], ['--teeth', '36']):
+        code, text = run(['track', str(src), *teeth, '--out', str(tmp_path / 'o.csv')], capsys)
+        assert code == 2, text
+        assert 'Traceback' not in text and len(text.strip().splitlines()) == 1
+        assert 'the edges are those of a 60-2 wheel' in text
+        assert ('the missing ones included: 60' if teeth[1] == '58'
+                else 'its teeth per revolution are 60') in text
+    assert not (tmp_path / 'o.csv').exists()

@@ -504,27 +504,27 @@ def channel_speed(ch, opts=None):
     if teeth is not None:
         if int(teeth) != teeth or teeth < 2:
             raise SignalError(f'teeth {teeth!r}: expected an integer >= 2')
-        info['teeth'], info['teeth_from'] = int(teeth), 'given'
+        teeth = int(teeth)
+    # a once-per-revolution gap (a 60-2 wheel) is filled whether the teeth are given or not
+    edges, teeth, missing = analog.gap_filled(edges, teeth,
+                                              name=f'{ch.source}: channel {ch.name!r}')
+    if missing:
+        info['teeth'] = teeth
+        info['teeth_from'] = (f'{"given, " if opts.teeth is not None else ""}gap: '
+                              f'{teeth}-{missing} wheel, the missing teeth interpolated')
+    elif teeth is not None:
+        info['teeth'], info['teeth_from'] = teeth, 'given'
+    elif opts.speed_hint is not None:
+        h = opts.speed_hint
+        if h.kind != 'speed':
+            raise SignalError(f'speed channel {h.name!r} is not a speed (unit {h.unit!r})')
+        teeth = analog.teeth_from_speed(edges, h.t, h.values)
+        info['teeth'], info['teeth_from'] = teeth, f'mean speed of {h.name!r}'
     else:
-        gap = analog.gap_wheel(edges)
-        if gap is not None:
-            per_rev, missing, first = gap
-            edges = analog.fill_gaps(edges, per_rev, missing, first)
-            teeth = per_rev + missing
-            info['teeth'] = teeth
-            info['teeth_from'] = (f'gap: {teeth}-{missing} wheel, the missing teeth '
-                                  f'interpolated')
-        elif opts.speed_hint is not None:
-            h = opts.speed_hint
-            if h.kind != 'speed':
-                raise SignalError(f'speed channel {h.name!r} is not a speed (unit {h.unit!r})')
-            teeth = analog.teeth_from_speed(edges, h.t, h.values)
-            info['teeth'], info['teeth_from'] = teeth, f'mean speed of {h.name!r}'
-        else:
-            raise SignalError(f'{ch.source}: channel {ch.name!r} is a tacho ({len(edges)} '
-                              f'edges, no once-per-revolution gap): give its teeth per '
-                              f'revolution (--teeth-primary / --teeth-gearbox N) or a speed '
-                              f'channel (--speed-channel NAME)')
+        raise SignalError(f'{ch.source}: channel {ch.name!r} is a tacho ({len(edges)} '
+                          f'edges, no once-per-revolution gap): give its teeth per '
+                          f'revolution (--teeth-primary / --teeth-gearbox N) or a speed '
+                          f'channel (--speed-channel NAME)')
     if opts.pitches is not None:
         if len(opts.pitches) != teeth:
             raise SignalError(f'--calibration: {len(opts.pitches)} pitches; channel '

@@ -119,8 +119,12 @@ def find_edges(t, v, level=None, hysteresis=None, name='analog signal', unit='V'
 def gap_wheel(edges, min_revs=3):
     """A once-per-revolution gap in the edge intervals (missing teeth), or None.
 
-    Returns (edges_per_rev, missing, first_gap_interval) when every edges_per_rev-th interval
-    is about (missing + 1) times its neighbours, for at least ``min_revs`` revolutions."""
+    Returns (edges_per_rev, missing, first_gap_interval, gap_intervals) when for at least
+    ``min_revs`` revolutions an interval about (missing + 1) times its neighbours comes every
+    edges_per_rev intervals.  A dropped edge elsewhere (an interval about twice its
+    neighbours, the revolution one edge short) does not hide the gap: at least 80 % of the
+    gaps must follow each other at edges_per_rev, the others at up to 4 fewer (a record of a
+    60-2 wheel with one dropped edge was taken as a plain wheel with a dropout a turn)."""
     dt = np.diff(np.asarray(edges, dtype=float))
     if len(dt) < 8:
         return None
@@ -129,27 +133,57 @@ def gap_wheel(edges, min_revs=3):
     nb[1:-1] = 0.5 * (dt[:-2] + dt[2:])
     nb[0], nb[-1] = dt[1], dt[-2]
     ratio = dt / nb
-    gaps = np.nonzero(ratio > 1.6)[0]
+    high = np.nonzero(ratio > 1.6)[0]
+    if len(high) < min_revs:
+        return None
+    missing = int(round(float(np.median(ratio[high]))) - 1)
+    if missing < 1:
+        return None
+    gaps = high[np.abs(ratio[high] - (missing + 1)) <= 0.3]
     if len(gaps) < min_revs:
         return None
     spacing = np.diff(gaps)
-    if not np.all(spacing == spacing[0]) or spacing[0] < 4:
+    per_rev = int(np.bincount(spacing).argmax())
+    if per_rev < 4 or np.mean(spacing == per_rev) < 0.8 or \
+            np.any((spacing > per_rev) | (spacing < per_rev - 4)):
         return None
-    missing = int(round(float(np.median(ratio[gaps]))) - 1)
-    if missing < 1 or np.any(np.abs(ratio[gaps] - (missing + 1)) > 0.3):
-        return None
-    return int(spacing[0]), missing, int(gaps[0])
+    return per_rev, missing, int(gaps[0]), gaps
 
 
-def fill_gaps(edges, edges_per_rev, missing, first):
+def fill_gaps(edges, edges_per_rev, missing, first, gaps=None):
     """The edges of a wheel with a gap, the missing teeth put in evenly (the speed across the
     gap is then its mean, as one long interval would give; the tacho chain sees a full
-    wheel of edges_per_rev + missing teeth instead of a dropout every revolution)."""
+    wheel of edges_per_rev + missing teeth instead of a dropout every revolution).  ``gaps``:
+    the gap intervals (:func:`gap_wheel`), default every edges_per_rev-th from ``first``."""
     edges = np.asarray(edges, dtype=float)
-    gaps = np.arange(first, len(edges) - 1, edges_per_rev)
+    if gaps is None:
+        gaps = np.arange(first, len(edges) - 1, edges_per_rev)
+    gaps = np.asarray(gaps)
     frac = np.arange(1, missing + 1) / (missing + 1.0)
     extra = edges[gaps, None] + frac[None, :] * (edges[gaps + 1] - edges[gaps])[:, None]
     return np.sort(np.concatenate([edges, extra.ravel()]))
+
+
+def gap_filled(edges, teeth=None, name='tooth edges'):
+    """Edges of a wheel with a once-per-revolution gap (:func:`gap_wheel`) with the missing
+    teeth put in (:func:`fill_gaps`), whether the teeth were given or not.  Returns (edges,
+    teeth or None, missing): without a gap the edges and ``teeth`` as given, ``missing`` 0.
+    A given count must be the wheel's tooth positions, the missing ones included (60 for a
+    60-2 wheel): the wheel's edges alone (58) are refused, as is a count the gap contradicts.
+    (A 60-2 wheel with --teeth 60 had a dropout flagged every revolution, so every estimate;
+    with --teeth 58 its speed came out 3.4 % high.)"""
+    gap = gap_wheel(edges)
+    if gap is None:
+        return edges, teeth, 0
+    per_rev, missing, first, gaps = gap
+    z = per_rev + missing
+    wheel = f'{z}-{missing} wheel ({per_rev} teeth, a gap of {missing} missing once a revolution)'
+    if teeth is not None and teeth != z:
+        hint = (f'give the tooth positions, the missing ones included: {z}' if teeth == per_rev
+                else f'its teeth per revolution are {z}')
+        raise SignalError(f'{name}: {teeth} teeth given, but the edges are those of a {wheel}; '
+                          f'{hint}')
+    return fill_gaps(edges, per_rev, missing, first, gaps), z, missing
 
 
 def teeth_from_speed(edges, t_speed, omega):
