@@ -236,3 +236,27 @@ def test_a_60_2_wheel_given_as_58_teeth_is_refused(tmp_path, capsys):
         assert ('the missing ones included: 60' if teeth[1] == '58'
                 else 'its teeth per revolution are 60') in text
     assert not (tmp_path / 'o.csv').exists()
+
+
+@pytest.mark.parametrize('rpm', [150.0, 180.0, 300.0])
+def test_the_streaming_tracker_fed_in_batches_tracks_a_crank(rpm):
+    """The node's tracker, fed 100-sample batches at 2 kHz as /dmf/speeds brings them: a
+    steady crank at 150 - 300 rpm gives an estimate every hop once the first 2-revolution
+    window is full, each the analytical amplitude.  Its memory bound was the window at
+    200 rpm, whatever the node's min_rpm: 180 rpm gave a fifth of the estimates, 150 rpm
+    none at all, and nothing said so."""
+    from dmf_cpva_ros.tracking import DualTracker, StreamingTracker, TrackResult
+    W = rpm * math.pi / 30
+    t, _, omega, truth = steady(rpm, 6.0, [(2, 0.05 * W, 0.3)])
+    tracker = StreamingTracker(orders=(2.0,), revs=2.0, hop=0.02)
+    parts = [tracker.push(t[i:i + 100], omega[i:i + 100]) for i in range(0, len(t), 100)]
+    res = TrackResult.concat(parts, (2.0,))
+    expected = (t[-1] - t[0] - 2 * 60.0 / rpm) / 0.02
+    assert len(res.t) >= expected - 5, (len(res.t), expected)
+    np.testing.assert_allclose(res.amplitude[:, 0], truth[2], rtol=1e-3)
+    dual = DualTracker(orders=(2.0,), hop=0.02)
+    rows = np.concatenate([dual.push_array(t[i:i + 100], np.vstack([omega[i:i + 100]] * 2),
+                                           np.zeros((2, len(t[i:i + 100])), dtype=np.int64))
+                           for i in range(0, len(t), 100)])
+    assert len(rows) >= expected - 5
+    np.testing.assert_allclose(rows[:, 5], truth[2], rtol=1e-3)

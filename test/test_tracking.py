@@ -234,7 +234,7 @@ def test_streaming_reproduces_the_reference_implementation(window, batch, signal
         flags = None if flags is None else flags[:2500]
         ref = None if ref is None else ref[:2500]
     kw = dict(orders=(2.0, 4.0), revs=8.0 if window == 'hann' else 2.0, hop=0.01,
-              min_speed=min_speed, window=window)
+              min_speed=min_speed, window=window, min_rpm=200.0)   # the reference's default
     new = _feed(StreamingTracker(**kw), t, omega, batch, flags, ref)
     old = _feed(ReferenceStreamingTracker(**kw), t, omega, batch, flags, ref)
     old.amplitude = band_limited(old.amplitude, old.rpm, old.orders, 2000.0)

@@ -36,7 +36,10 @@ def warm_kernel():
 class StreamingTracker:
     """Causal angle-domain sliding DFT over ``revs`` revolutions, estimates every ``hop`` s.
 
-    Memory is bounded by ``max_window`` seconds of samples (the window at ``min_rpm``).  Push
+    Memory is bounded by the window at ``min_rpm`` (default 30 rpm: 4 s, 8000 samples at 2 kHz
+    for 2 revolutions); a window longer than that gives no estimate.  (It was 200 rpm, not
+    the node's ``min_rpm``: fed in the node's 100-sample batches a 180 rpm crank gave a fifth of
+    its estimates and 150 rpm none, without a word.)  Push
     batches of (t, omega[, flags]); each push returns the estimates completed by it.  A gap in
     the time stamps larger than 1.5 sample periods, a flagged sample or a speed below
     ``min_speed`` flags every estimate whose window contains it; a time stamp that does not
@@ -53,7 +56,7 @@ class StreamingTracker:
     """
 
     def __init__(self, orders=(2.0,), revs=2.0, hop=0.01, fs=2000.0, min_speed=0.0,
-                 min_rpm=200.0, window='rect', max_hz=None):
+                 min_rpm=30.0, window='rect', max_hz=None):
         self.orders = tuple(float(k) for k in orders)
         if not self.orders or any(k <= 0 for k in self.orders):
             raise SignalError(f'orders {orders}: expected positive orders')
@@ -73,6 +76,8 @@ class StreamingTracker:
         self._d = 1.0 / self.revs
         self._freqs = (self.k if window == 'rect' else
                        np.concatenate([self.k, self.k - self._d, self.k + self._d]))
+        if not min_rpm > 0:
+            raise SignalError(f'streaming tracker: min_rpm {min_rpm!r}: expected > 0')
         cap = int(self.revs * 60.0 / min_rpm * fs) + 64
         self.cap = cap
         # kernel parameters: min_speed, gap, d, window, hop, cap, hann, n orders, D7 * fs
@@ -85,7 +90,8 @@ class StreamingTracker:
         self._si = np.zeros(4, dtype=np.int64)
         self._sf = np.zeros(2)
         self._g_last = np.zeros(len(self._freqs), dtype=complex)
-        self._alloc(2 * cap + 512)
+        # room for the window at 200 rpm to start with; _make_room grows it up to the cap
+        self._alloc(2 * min(cap, int(self.revs * 0.3 * fs) + 64) + 512)
         self.samples = 0
         self._push = None
 
