@@ -91,7 +91,10 @@ def _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window, spr=
     # flat to 1e-5 up to 0.3 fs, the images (above 0.7 fs) 100 dB down (scipy's default,
     # Kaiser 5 in 81 taps, rippled by 0.1 %)
     taps = firwin(32 * UPSAMPLE + 1, 1.0 / UPSAMPLE, window=('kaiser', 10.0))
-    a_f = resample_poly(a, UPSAMPLE, 1, window=taps, padtype='line')[:(n - 1) * UPSAMPLE + 1]
+    # odd reflection at the ends: each value from its neighbours only (a line fitted to the
+    # whole record made the first estimates depend on where the record ends)
+    a_f = resample_poly(a, UPSAMPLE, 1, window=taps, padtype='antireflect')
+    a_f = a_f[:(n - 1) * UPSAMPLE + 1]
     t_f = np.interp(np.arange(len(a_f)) / UPSAMPLE, np.arange(n), t)
     th_f = CubicSpline(t, theta)(t_f)
     th_f[::UPSAMPLE] = theta
