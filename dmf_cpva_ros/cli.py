@@ -19,6 +19,9 @@ ORDER_RANGE = (0.0, 24.0)
 CHANNELS = {'primary': 0, 'gearbox': 1, '0': 0, '1': 1}
 DOMAIN_RANGE = (0, 232)          # Fast DDS with localhost discovery (dmf_cpva_ros/domains.py)
 MAX_DURATION = 3600.0            # s of simulated time in one run (7.2 M steps of 50 us per DOF)
+# track: estimates whose window holds a speed below this are flagged (bit 3): below any
+# engine's cranking speed, far above a standstill's noise (the order_tracker node: min_rpm 300)
+MIN_RPM = 100.0
 
 
 class Parser(argparse.ArgumentParser):
@@ -254,7 +257,7 @@ def _cmd_track(args):
         if faults:
             raise min(faults, key=lambda f: f[0])[1]
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
-                strict=not args.lenient)
+                strict=not args.lenient, min_speed=args.min_rpm * RPM_TO_RAD_S)
     write_track_csv(args.out, res, orders)
     png = os.path.splitext(args.out)[0] + '.png'
     where = kind.split(', ', 1)[1] if ', ' in kind else os.path.basename(args.input)
@@ -475,6 +478,9 @@ def build_parser():
     s.add_argument('--lenient', action='store_true',
                    help='flag bad samples and holes and track through them (default: refuse '
                         'them, naming the sample)')
+    s.add_argument('--min-rpm', type=in_range(0.0, 3000.0, 'rpm'), default=MIN_RPM,
+                   help='flag estimates whose window holds a speed below this (bit 3; a '
+                        'standstill, an engine stopping or starting), in [0, 3000] rpm')
     s.add_argument('--out', required=True, help='output .csv, .uff or .mf4 (a PNG is written '
                                                 'beside it)')
     recording.add_input_args(s)

@@ -260,3 +260,44 @@ def test_the_streaming_tracker_fed_in_batches_tracks_a_crank(rpm):
                            for i in range(0, len(t), 100)])
     assert len(rows) >= expected - 5
     np.testing.assert_allclose(rows[:, 5], truth[2], rtol=1e-3)
+
+
+@pytest.mark.parametrize('method', ['angle', 'streaming', 'vold_kalman'])
+def test_a_speed_record_with_standstills_is_tracked_and_the_stops_flagged(method, tmp_path,
+                                                                         capsys):
+    """A 2 kHz speed record that starts at standstill, runs at 800 rpm, stops for a second
+    (engine off) and starts again: tracked (.csv and .mf4 alike), every estimate whose window
+    holds the standstill flagged below the minimum speed (bit 3), the steady ones clean.  The
+    .csv gave clean estimates across the stop (a window from 3.8 to 5.6 s, "75 rpm"), the
+    .mf4 refused the whole record ("speed 0 rad/s <= 0 at t = 0")."""
+    fs = 2000.0
+    t = np.arange(int(8 * fs)) / fs
+    W8 = 800 * math.pi / 30
+
+    def ramp(a, b):
+        x = np.clip((t - a) / (b - a), 0, 1)
+        return x * x * (3 - 2 * x)
+    W = W8 * (ramp(0.5, 1.5) - ramp(3.5, 4.5) + ramp(5.5, 6.5))
+    Th = np.concatenate([[0.0], np.cumsum(0.5 * (W[1:] + W[:-1]) * np.diff(t))])
+    omega = W + 0.005 * W * np.cos(2 * Th)
+    src = tmp_path / 'speed.csv'
+    write_speed_csv(src, t, omega)
+    out = tmp_path / 'o.csv'
+    code, text = run(['track', str(src), '--method', method, '--out', str(out)], capsys)
+    assert code == 0, text
+    _, d = read_csv(out)
+    code, text = run(['track', str(src), '--method', method, '--out', str(tmp_path / 'o.mf4')],
+                     capsys)
+    assert code == 0, text
+    np.testing.assert_array_equal(read_mf4(tmp_path / 'o.mf4', 'flags'), d[:, -1])
+    flags = d[:, -1].astype(int)
+    ok = flags == 0
+    assert ok.any() and (flags & 8).any()
+    # a clean estimate is above the minimum speed and its window misses the standstills
+    reach = 60.0 / d[ok, 1]                        # half of a 2-revolution window
+    assert d[ok, 1].min() > 100.0
+    for a, b in ((0.0, 0.5), (4.5, 5.5)):
+        assert not np.any((d[ok, 0] + reach > a) & (d[ok, 0] - reach < b))
+    steady_ = ok & (((d[:, 0] > 1.8) & (d[:, 0] < 3.3)) | ((d[:, 0] > 6.8) & (d[:, 0] < 7.7)))
+    assert steady_.sum() > 10
+    np.testing.assert_allclose(d[steady_, 2], 2 * 0.005 * W8 ** 2, rtol=0.01)

@@ -487,10 +487,14 @@ def channel_speed(ch, opts=None):
             flags[(t >= a - reach) & (t <= b + reach)] |= bit
         if spans:
             info['bridged'] = len(spans)
-        if np.any(w <= 0):
-            k = int(np.nonzero(w <= 0)[0][0])
-            raise SignalError(f'{ch.source}: channel {ch.name!r}: speed {w[k]:.4g} rad/s <= 0 at '
-                              f't = {t[k]:.6f} s')
+        # a standstill (an engine started or stopped in the record) is a speed of 0: kept,
+        # and flagged below the minimum speed by the tracker (track --min-rpm); it was
+        # refused, the whole record with it.  Turning backwards is refused.
+        if np.any(w_in < 0):
+            k = int(np.nonzero(w_in < 0)[0][0])
+            raise SignalError(f'{ch.source}: channel {ch.name!r}: speed {w_in[k]:.4g} rad/s < 0 '
+                              f'at t = {t_in[k]:.6f} s (the shaft turning backwards)')
+        w = np.maximum(w, 0.0)        # the cubic resampling's undershoot at a standstill
         return t, w, flags, info, None
     if ch.kind == 'voltage':
         edges, level, hyst = analog.find_edges(ch.t, ch.values, opts.level, opts.hysteresis,

@@ -128,19 +128,21 @@ def _load_bag(args):
         (None, None)
 
 
-def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0):
-    """Offline tracking of one or two shafts -> the results columns (see :mod:`.export`)."""
+def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_speed=0.0):
+    """Offline tracking of one or two shafts -> the results columns (see :mod:`.export`);
+    an estimate whose window holds a primary speed below ``min_speed`` [rad/s] is flagged."""
     from ..tracking import attenuation, differentiate, track
     wp, wg = omega
     fp, fg = flags
-    rp = track(t, wp, orders=orders, method=method, flags=fp, revs=revs)
+    rp = track(t, wp, orders=orders, method=method, flags=fp, revs=revs, min_speed=min_speed)
     cols = {'t_s': rp.t, 'rpm': rp.rpm}
     fs = 1.0 / np.median(np.diff(t))
     cols['flags'] = rp.flags.copy()
     cols['overall_J8_rad_s2'] = _overall(rp, t, differentiate(wp, fs), revs)
     rg = None
     if wg is not None:
-        rg = track(t, wg, orders=orders, method=method, flags=fg, omega_ref=wp, revs=revs)
+        rg = track(t, wg, orders=orders, method=method, flags=fg, omega_ref=wp, revs=revs,
+                   min_speed=min_speed)
         if len(rg.t) != len(rp.t) or not np.allclose(rg.t, rp.t):
             raise DmfCpvaError('the gearbox estimates do not line up with the primary ones')
         cols['flags'] = cols['flags'] | rg.flags
@@ -196,8 +198,9 @@ def track_recording(args):
     output_file(args.out)
     not_an_input(args.out, (args.input,))
     t, omega, flags, meta, _ = load(args)
+    from ..units import RPM_TO_RAD_S
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
-                      revs=args.revs)
+                      revs=args.revs, min_speed=getattr(args, 'min_rpm', 0.0) * RPM_TO_RAD_S)
     slow = sampling_limit(cols, meta, orders, args.input,
                           lenient=getattr(args, 'lenient', False))
     res = export.make_results(cols, meta)
