@@ -194,6 +194,7 @@ def _cmd_track(args):
     from .measure.tacho import reconstruct_speed
     from .tracking import track
     orders = tuple(args.order)
+    wheel_teeth = None                 # the teeth of the wheel whose edges are tracked
     if args.teeth is not None and args.teeth < 2:
         raise DmfCpvaError(f'--teeth {args.teeth}: expected at least 2 teeth per revolution')
     if args.calibration and not os.path.isfile(args.calibration):
@@ -238,6 +239,7 @@ def _cmd_track(args):
                 pitches = read_pitches(args.calibration, args.teeth)
             from .measure.analog import gap_filled
             edges, _, missing = gap_filled(t, args.teeth, name=args.input)
+            wheel_teeth = args.teeth
             t, omega, flags = reconstruct_speed(edges, args.teeth, pitches=pitches)
             wheel = (f'a {args.teeth}-{missing} wheel, the missing teeth interpolated'
                      if missing else f'{args.teeth} teeth')
@@ -258,6 +260,12 @@ def _cmd_track(args):
             raise min(faults, key=lambda f: f[0])[1]
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
                 strict=not args.lenient, min_speed=args.min_rpm * RPM_TO_RAD_S)
+    notes = []
+    if wheel_teeth:
+        # the wheel's own response to each order (tooth average, resampling) divided out
+        from .measure.tacho import wheel_corrected, wheel_notes
+        res.amplitude = wheel_corrected(res.amplitude, res.orders, args.teeth)
+        notes = wheel_notes(res.orders, args.teeth, f'{args.input}\'s wheel')
     write_track_csv(args.out, res, orders)
     png = os.path.splitext(args.out)[0] + '.png'
     where = kind.split(', ', 1)[1] if ', ' in kind else os.path.basename(args.input)
@@ -270,7 +278,7 @@ def _cmd_track(args):
           f'{n_flag} flagged; wrote {args.out} and {png}')
     from .tracking.core import band_notes
     for note in band_notes(res.rpm, [res.order(k) for k in res.orders], res.orders,
-                           1.0 / float(np.median(np.diff(t)))):
+                           1.0 / float(np.median(np.diff(t)))) + notes:
         print(note)
 
 

@@ -129,7 +129,8 @@ def test_fast_runup_through_tooth_edges_against_an_independent_tracker(case, tmp
     tracked here.  The 4th order at 6000 rpm (400 Hz on the 2 kHz line) came out 2.7 %
     (133 teeth) and 3.3 % (60 teeth) low: the 7-point derivative's gain (0.979 at 400 Hz)
     and the cubic spline through 20 samples a revolution.  What is left is the tooth
-    interval's averaging, sinc(k / z): -0.15 % for the 4th order on 133 teeth, -0.73 % on 60."""
+    interval's averaging, sinc(k / z), and the resampling between teeth, divided out now
+    (they took 0.15 % off the 4th order on 133 teeth, 0.77 % on 60)."""
     kind, z = case.split('_')
     z = int(z)
     m = Motion(800, 6000, 3.0, 0.5, COMPS) if kind == 'runup' else \
@@ -145,9 +146,8 @@ def test_fast_runup_through_tooth_edges_against_an_independent_tracker(case, tmp
     rt, rrpm, ra = reference_orders(m, (2.0, 4.0), 4.0)
     ok = d[:, -1] == 0
     assert ok.sum() > 0.95 * len(ok) and d[ok, 1].min() < 900 and d[ok, 1].max() > 5900
-    sinc = np.sinc(np.array([2.0, 4.0]) / z)
     for j, (p95_max, max_max) in enumerate(((0.0015, 0.0025), (0.006, 0.01))):
-        ref = np.interp(d[ok, 0], rt, ra[:, j]) * sinc[j]
+        ref = np.interp(d[ok, 0], rt, ra[:, j])
         err = np.abs(d[ok, 2 + j] / ref - 1.0)
         assert np.percentile(err, 95) < p95_max, (j, np.percentile(err, 95))
         assert err.max() < max_max, (j, err.max(), d[ok, 1][np.argmax(err)])
@@ -199,7 +199,7 @@ def wheel_60_2(m, t_end, drop=()):
 def test_a_60_2_trigger_wheel_with_its_teeth_given(path, drop, tmp_path, capsys):
     """A 60-2 wheel on a run-up 1000 -> 6000 rpm in 3 s, given as ``--teeth 60`` (or
     ``--teeth-primary 60``): the gap is filled as when the teeth are estimated, the estimates
-    are clean and right (2nd order within sinc(2/60) + 0.25 %, speed 0.1 %); one dropped edge
+    are clean and right (2nd order within 0.25 %, speed 0.1 %); one dropped edge
     flags the estimates around it only.  Every estimate was flagged (a dropout a turn), and
     with the dropped edge the gap was not found even without --teeth."""
     m = Motion(1000, 6000, 3.0, 0.5, COMPS)
@@ -215,7 +215,7 @@ def test_a_60_2_trigger_wheel_with_its_teeth_given(path, drop, tmp_path, capsys)
     ok = d[:, header.index('flags')] == 0
     assert ok.mean() > (0.97 if not drop else 0.9)
     rt, rrpm, ra = reference_orders(m, (2.0,), 4.0)
-    ref = np.interp(d[ok, 0], rt, ra[:, 0]) * np.sinc(2.0 / 60)
+    ref = np.interp(d[ok, 0], rt, ra[:, 0])
     err = np.abs(d[ok, col] / ref - 1.0)
     assert err.max() < 0.0025, err.max()
     rel = np.abs(d[ok, header.index('rpm')] / np.interp(d[ok, 0], rt, rrpm) - 1.0)
@@ -301,3 +301,36 @@ def test_a_speed_record_with_standstills_is_tracked_and_the_stops_flagged(method
     steady_ = ok & (((d[:, 0] > 1.8) & (d[:, 0] < 3.3)) | ((d[:, 0] > 6.8) & (d[:, 0] < 7.7)))
     assert steady_.sum() > 10
     np.testing.assert_allclose(d[steady_, 2], 2 * 0.005 * W8 ** 2, rtol=0.01)
+
+
+@pytest.mark.parametrize('z', [8, 24, 60, 133])
+@pytest.mark.parametrize('path', ['csv', 'recording'])
+def test_the_wheels_response_to_each_order_is_divided_out(z, path, tmp_path, capsys):
+    """Orders 0.5 - 10 of a steady 600 rpm on wheels of 8 - 133 teeth: the speed of a tooth
+    interval is its mean over the pitch (sinc(k / z)) and the resampling between the teeth
+    is a Catmull-Rom cubic (its kernel's transform): both divided out, every order up to a
+    quarter of the teeth within 0.05 % of the independent tracker.  They were 0.19, 0.43, 0.77,
+    1.8, 5.8 % low for orders 2, 3, 4, 6, 10 on 60 teeth, 15.5 % for the 2nd on 8 teeth; and an
+    order above z / 4 has no value (nan, a note): the 2nd on 3 teeth (aliased) was 93 % low."""
+    orders = tuple(k for k in (0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 10.0) if k <= z / 4)
+    above = tuple(k for k in (3.0, 6.0, 10.0) if k > z / 4)
+    m = Motion(600, 600, 1.0, 0.0, [(k, 30.0, 0.3 * k) for k in orders])
+    src = tmp_path / 'edges.csv'
+    np.savetxt(src, tooth_edges(m, z, 6.0), header='t_s', comments='', fmt='%.12f')
+    out = tmp_path / 'o.csv'
+    teeth = ['--teeth', str(z)] if path == 'csv' else ['--teeth-primary', str(z)]
+    names = ','.join(f'{k:g}' for k in orders + above)
+    code, text = run(['track', str(src), *teeth, '--order', names, '--out', str(out)], capsys)
+    assert code == 0, text
+    header, d = read_csv(out)
+    ok = d[:, header.index('flags')] == 0
+    assert ok.sum() > 100
+    rt, _, ra = reference_orders(m, orders, 6.0)
+    for j, k in enumerate(orders):
+        col = header.index(f'o{k:g}_rad_s2' if path == 'csv' else f'o{k:g}_J8_rad_s2')
+        err = np.abs(d[ok, col] / np.interp(d[ok, 0], rt, ra[:, j]) - 1.0)
+        assert err.max() < 5e-4, (k, err.max())
+    for k in above:
+        col = header.index(f'o{k:g}_rad_s2' if path == 'csv' else f'o{k:g}_J8_rad_s2')
+        assert np.isnan(d[:, col]).all()
+        assert f'note: order {k:g} is above {z / 4:g}, a quarter of the {z} teeth' in text

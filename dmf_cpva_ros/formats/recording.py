@@ -114,16 +114,30 @@ def _load_bag(args):
     from .. import topics as tp
     from ..bag.reader import BagReader, read_rows
     topic, rows = getattr(args, 'topic', None), None
-    if not topic:                 # /dmf/speeds, or the one recorded in a namespace
-        with BagReader(args.input) as bag:
+    with BagReader(args.input) as bag:
+        custom = dict(bag.custom_data)
+        if not topic:             # /dmf/speeds, or the one recorded in a namespace
             topic = bag.contract_topic(tp.SPEEDS) or tp.SPEEDS
-        rows = len(tp.SPEED_ROWS)                 # checked as /dmf/speeds' are
+            rows = len(tp.SPEED_ROWS)             # checked as /dmf/speeds' are
     _, batches, _ = read_rows(args.input, topic, rows=rows)
     if not batches:
         raise DmfCpvaError(f'{args.input}: topic {topic} has no messages')
     t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), topic)
     wg = omega[1] if np.isfinite(omega[1]).any() else None
     meta = {'source': os.path.abspath(args.input), 'format': 'bag', 'topic': topic}
+    # the wheels of an imported bag (dmf-cpva import writes them into metadata.yaml): its
+    # speeds came through the tacho chain with them, so their response is divided out as
+    # when the recording itself is tracked
+    wheels = {}
+    for role in ('primary', 'gearbox'):
+        try:
+            z = int(custom.get(f'{role}_teeth', ''))
+        except ValueError:
+            continue
+        if custom.get(f'{role}_kind') in ('edges', 'voltage') and z >= 2:
+            wheels[role] = (custom.get(f'{role}_channel', role), z)
+    if wheels:
+        meta['wheels'] = wheels
     return t, (omega[0], wg), (flags[0], flags[1] if wg is not None else None), meta, \
         (None, None)
 
@@ -201,6 +215,7 @@ def track_recording(args):
     from ..units import RPM_TO_RAD_S
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
                       revs=args.revs, min_speed=getattr(args, 'min_rpm', 0.0) * RPM_TO_RAD_S)
+    wheel = wheel_correction(cols, meta, orders)
     slow = sampling_limit(cols, meta, orders, args.input,
                           lenient=getattr(args, 'lenient', False))
     res = export.make_results(cols, meta)
@@ -217,8 +232,38 @@ def track_recording(args):
     from ..tracking.core import band_notes
     from .readers import FS
     for note in band_notes(cols['rpm'], [cols[f'o{float(k):g}_J8_rad_s2'] for k in orders],
-                           orders, FS):
+                           orders, FS) + wheel:
         print(note)
+
+
+def wheel_correction(cols, meta, orders):
+    """The order amplitudes of a shaft measured by a toothed wheel (tooth edges, a tacho
+    voltage) divided by the wheel's response to each order (:func:`..measure.tacho.order_gain`:
+    the tooth interval's average and the resampling between teeth), NaN above a quarter of
+    its teeth; the attenuation formed again.  Returns the notes on the orders given no value."""
+    from ..measure.tacho import wheel_corrected, wheel_notes
+    from ..tracking import attenuation
+    notes = []
+    for role, shaft in (('primary', 'J8'), ('gearbox', 'J10')):
+        info = meta.get(role) or {}
+        if role in meta.get('wheels', {}):
+            name, z = meta['wheels'][role]
+            info = {'kind': 'edges', 'teeth': z, 'name': name}
+        if info.get('kind') not in ('edges', 'voltage') or not info.get('teeth'):
+            continue
+        keys = [f'o{float(k):g}_{shaft}_rad_s2' for k in orders]
+        if not all(k in cols for k in keys):
+            continue
+        amp = wheel_corrected(np.stack([cols[k] for k in keys], axis=1), orders, info['teeth'])
+        for j, k in enumerate(keys):
+            cols[k] = amp[:, j]
+        notes += wheel_notes(orders, info['teeth'], f'channel {info["name"]!r}')
+    for k in orders:
+        a8, a10 = f'o{float(k):g}_J8_rad_s2', f'o{float(k):g}_J10_rad_s2'
+        if a10 in cols:
+            with np.errstate(divide='ignore', invalid='ignore'):
+                cols[f'o{float(k):g}_attenuation_pct'] = attenuation(cols[a8], cols[a10])
+    return notes
 
 
 def sampling_limit(cols, meta, orders, source, lenient=False):

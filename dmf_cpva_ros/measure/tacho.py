@@ -344,6 +344,45 @@ def _empty():
     return np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64)
 
 
+WHEEL_BAND = 0.25        # orders up to this fraction of the teeth (gain 0.85 there, 0.69 at 0.5)
+
+
+def order_gain(orders, teeth):
+    """Gain of the chain's speed for engine order k on a ``teeth``-tooth wheel, the exact
+    response at nu = k / z (cycles per tooth): the speed of a tooth interval is its mean over
+    one pitch, sinc(nu), and the Catmull-Rom resampling between the interval mid-points is the
+    kernel's Fourier transform H(nu) (1 - 2e-5 at nu = 1/30, 0.998 at 0.1, 0.939 at 0.25).
+    Together 0.18 % for the 2nd order on 60 teeth, 1.8 % for the 6th, 15.5 % for the 2nd on 8
+    teeth (measured through the chain to 0.01 %)."""
+    nu = np.abs(np.asarray(orders, dtype=float)) / float(teeth)
+    x = np.linspace(0.0, 2.0, 4001)
+    kern = np.where(x < 1.0, 1.5 * x ** 3 - 2.5 * x ** 2 + 1.0,
+                    -0.5 * x ** 3 + 2.5 * x ** 2 - 4.0 * x + 2.0)
+    h = 2.0 * np.trapezoid(kern[None, :] * np.cos(2.0 * math.pi * nu.reshape(-1, 1) * x[None, :]),
+                           x, axis=1)
+    return (np.sinc(nu.ravel()) * h).reshape(nu.shape)
+
+
+def wheel_corrected(amplitude, orders, teeth):
+    """Order amplitudes (n, n_orders) of a speed from a ``teeth``-tooth wheel divided by
+    :func:`order_gain`; NaN for an order above WHEEL_BAND * teeth (the wheel samples the speed
+    ``teeth`` times a revolution: such an order is mostly lost, at z / 2 aliased)."""
+    orders = np.asarray(orders, dtype=float)
+    amplitude = np.asarray(amplitude, dtype=float)
+    inside = orders <= WHEEL_BAND * teeth
+    return np.where(inside[None, :], amplitude / np.where(inside, order_gain(orders, teeth),
+                                                          1.0)[None, :], np.nan)
+
+
+def wheel_notes(orders, teeth, name='the wheel'):
+    """The user's notes on the orders :func:`wheel_corrected` gives no value."""
+    return [f'note: order {k:g} is above {WHEEL_BAND * teeth:g}, a quarter of the {teeth} teeth '
+            f'of {name} (a wheel samples the speed once a tooth: '
+            f'{100 * (1 - float(order_gain(k, teeth))):.0f} % of the order lost, at '
+            f'{teeth / 2:g} aliased): no value (nan)'
+            for k in orders if k > WHEEL_BAND * teeth]
+
+
 def reconstruct_speed(edges, teeth, fs=2000.0, bandwidth=800.0, pitches=None, tooth0=0,
                       strict=True):
     """Offline: tooth-edge times [s] -> (t, omega [rad/s], flags) at ``fs``."""
