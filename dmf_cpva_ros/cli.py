@@ -19,6 +19,9 @@ ORDER_RANGE = (0.0, 24.0)
 CHANNELS = {'primary': 0, 'gearbox': 1, '0': 0, '1': 1}
 DOMAIN_RANGE = (0, 232)          # Fast DDS with localhost discovery (dmf_cpva_ros/domains.py)
 MAX_DURATION = 3600.0            # s of simulated time in one run (7.2 M steps of 50 us per DOF)
+# track: estimates whose window holds a speed below this are flagged (bit 3): below any
+# engine's cranking speed, far above a standstill's noise (the order_tracker node: min_rpm 300)
+MIN_RPM = 100.0
 
 
 class Parser(argparse.ArgumentParser):
@@ -191,6 +194,7 @@ def _cmd_track(args):
     from .measure.tacho import reconstruct_speed
     from .tracking import track
     orders = tuple(args.order)
+    wheel_teeth = None                 # the teeth of the wheel whose edges are tracked
     if args.teeth is not None and args.teeth < 2:
         raise DmfCpvaError(f'--teeth {args.teeth}: expected at least 2 teeth per revolution')
     if args.calibration and not os.path.isfile(args.calibration):
@@ -233,8 +237,13 @@ def _cmd_track(args):
             pitches = None
             if args.calibration:
                 pitches = read_pitches(args.calibration, args.teeth)
-            t, omega, flags = reconstruct_speed(t, args.teeth, pitches=pitches)
-            kind = f'{len(t)} speed samples from tooth edges ({args.teeth} teeth)'
+            from .measure.analog import gap_filled
+            edges, _, missing = gap_filled(t, args.teeth, name=args.input)
+            wheel_teeth = args.teeth
+            t, omega, flags = reconstruct_speed(edges, args.teeth, pitches=pitches)
+            wheel = (f'a {args.teeth}-{missing} wheel, the missing teeth interpolated'
+                     if missing else f'{args.teeth} teeth')
+            kind = f'{len(t)} speed samples from tooth edges ({wheel})'
         else:
             kind = f'{len(t)} speed samples'
     if not args.out.lower().endswith('.csv'):
@@ -250,7 +259,13 @@ def _cmd_track(args):
         if faults:
             raise min(faults, key=lambda f: f[0])[1]
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
-                strict=not args.lenient)
+                strict=not args.lenient, min_speed=args.min_rpm * RPM_TO_RAD_S)
+    notes = []
+    if wheel_teeth:
+        # the wheel's own response to each order (tooth average, resampling) divided out
+        from .measure.tacho import wheel_corrected, wheel_notes
+        res.amplitude = wheel_corrected(res.amplitude, res.orders, args.teeth)
+        notes = wheel_notes(res.orders, args.teeth, f'{args.input}\'s wheel')
     write_track_csv(args.out, res, orders)
     png = os.path.splitext(args.out)[0] + '.png'
     where = kind.split(', ', 1)[1] if ', ' in kind else os.path.basename(args.input)
@@ -261,6 +276,10 @@ def _cmd_track(args):
     plot_order_cut(png, res, orders, f'{head}, order {names}{_condition(args.input)}')
     print(f'{kind}: {len(res.t)} estimates of order {names} ({args.method}), '
           f'{n_flag} flagged; wrote {args.out} and {png}')
+    from .tracking.core import band_notes
+    for note in band_notes(res.rpm, [res.order(k) for k in res.orders], res.orders,
+                           1.0 / float(np.median(np.diff(t)))) + notes:
+        print(note)
 
 
 def _condition(path):
@@ -467,6 +486,9 @@ def build_parser():
     s.add_argument('--lenient', action='store_true',
                    help='flag bad samples and holes and track through them (default: refuse '
                         'them, naming the sample)')
+    s.add_argument('--min-rpm', type=in_range(0.0, 3000.0, 'rpm'), default=MIN_RPM,
+                   help='flag estimates whose window holds a speed below this (bit 3; a '
+                        'standstill, an engine stopping or starting), in [0, 3000] rpm')
     s.add_argument('--out', required=True, help='output .csv, .uff or .mf4 (a PNG is written '
                                                 'beside it)')
     recording.add_input_args(s)
