@@ -2,7 +2,7 @@
 ``cache=True``).
 
 Imported at the first push, not with :mod:`dmf_cpva_ros.tracking`, so that a node's start-up
-(and ``--help``) does not load numba.  Two functions, both mutating the tracker's state arrays:
+(and ``--help``) does not load numba.  The functions mutate the tracker's state arrays:
 
 :func:`ingest` takes a batch sample by sample: the input handling of
 :func:`dmf_cpva_ros.tracking.sanitize` (a time stamp that does not increase is dropped and the
@@ -14,7 +14,8 @@ derivative (delayed by 3 samples) and, per acceleration sample, the running trap
 :func:`estimates` forms every estimate due (one per ``hop``): the window integral
 ``int_{th_s}^{th_1} a e^{-i k th} dth`` is ``P[i1] - P[i0 + 1]`` plus the first, partial
 interval (interpolated), so each estimate costs O(1) plus the window's max / min for the
-overall level; then it trims what no later window can reach.
+overall level; then it trims what no later window can reach.  :func:`band_limit` corrects
+the estimates for the derivative's gain (NaN above the band), as the offline trackers do.
 
 State: ``si`` = [raw samples held (<= 6 between batches), first live slot, end slot, next
 estimate time set]; ``sf`` = [next estimate time, last reference speed].
@@ -194,13 +195,33 @@ def estimates(si, sf, buf, bf, P, freqs, nk, hann, d, window, hop, cap):
 
 
 @nb.njit(cache=True)
+def band_limit(o_rpm, o_amp, freqs, fs, max_hz):
+    """In place, as :func:`..core.band_limited`: each order's amplitude divided by the 7-point
+    derivative's gain at its frequency k rpm / 60, NaN above ``max_hz`` (0.1 % margin) or
+    where the speed is not known (the same formula, compiled: numpy's calls on a batch's few
+    estimates cost more than the tracking)."""
+    for i in range(o_amp.shape[0]):
+        for k in range(o_amp.shape[1]):
+            f = abs(o_rpm[i]) / 60.0 * freqs[k]
+            if not f <= max_hz * 1.001:
+                o_amp[i, k] = np.nan
+                continue
+            x = 2.0 * math.pi * f / fs
+            if abs(x) >= 1e-8:
+                o_amp[i, k] *= 30.0 * x / (45.0 * math.sin(x) - 9.0 * math.sin(2.0 * x)
+                                           + math.sin(3.0 * x))
+
+
+@nb.njit(cache=True)
 def push(t, w, r, f, raw, raw_f, si, sf, buf, bf, P, g_last, freqs, par):
-    """:func:`ingest` then :func:`estimates` in one call (one dispatch per batch).  ``par`` =
-    [min_speed, gap, d, window, hop, cap, hann, nk, d7[0..6]]."""
+    """:func:`ingest`, :func:`estimates` and :func:`band_limit` in one call (one dispatch per
+    batch).  ``par`` = [min_speed, gap, d, window, hop, cap, hann, nk, d7[0..6], fs,
+    max_hz]."""
     kept = ingest(t, w, r, f, raw, raw_f, si, sf, buf, bf, P, g_last, freqs, par[8:15],
                   par[0], par[1])
     o_t, o_rpm, o_amp, o_f, o_ov = estimates(si, sf, buf, bf, P, freqs, int(par[7]),
                                              par[6] != 0.0, par[2], par[3], par[4],
                                              int(par[5]))
+    band_limit(o_rpm, o_amp, freqs, par[15], par[16])
     return kept, o_t, o_rpm, o_amp, o_f, o_ov
 

@@ -9,7 +9,7 @@ import numpy as np
 from .. import aot
 from ..errors import SignalError
 from ..measure.tacho import FLAG_NO_SIGNAL
-from .core import D7, TrackResult, attenuation, band_limited
+from .core import BAND_FRACTION, D7, TrackResult, attenuation
 
 
 def _arr(x, dtype):
@@ -80,10 +80,12 @@ class StreamingTracker:
             raise SignalError(f'streaming tracker: min_rpm {min_rpm!r}: expected > 0')
         cap = int(self.revs * 60.0 / min_rpm * fs) + 64
         self.cap = cap
-        # kernel parameters: min_speed, gap, d, window, hop, cap, hann, n orders, D7 * fs
+        # kernel parameters: min_speed, gap, d, window, hop, cap, hann, n orders, D7 * fs,
+        # fs, the band's upper end (core.band_limited)
+        band = BAND_FRACTION * self.fs if self.max_hz is None else self.max_hz
         self._par = np.concatenate([[self.min_speed, 1.5 / self.fs, self._d, self.window,
                                      self.hop, cap, window == 'hann', len(self.k)],
-                                    D7 * self.fs])
+                                    D7 * self.fs, [self.fs, band]])
         # raw samples held for the derivative stencil: rows t, omega, angle; their flags
         self._raw = np.zeros((3, 7))
         self._raw_f = np.zeros(7, dtype=np.int64)
@@ -160,8 +162,6 @@ class StreamingTracker:
             self._push = PUSH.resolve(*args)
         kept, o_t, o_rpm, o_amp, o_f, o_ov = self._push(*args)
         self.samples += kept
-        if len(o_t):
-            o_amp = band_limited(o_amp, o_rpm, self.k, self.fs, self.max_hz)
         return TrackResult(o_t, o_rpm, o_amp, o_f, self.orders, o_ov)
 
 
