@@ -17,7 +17,7 @@ from typing import Any, Optional
 
 import yaml
 
-from .errors import ConfigError
+from .errors import ConfigError, did_you_mean
 from .units import DEG_TO_RAD
 
 INF = math.inf
@@ -61,7 +61,7 @@ def parse_section(raw, path, schema, extra_keys=()):
     for key in raw:
         if key not in allowed:
             raise ConfigError(f'{path}: unknown key {key!r}; expected one of '
-                              f'{", ".join(sorted(allowed))}')
+                              f'{", ".join(sorted(allowed))}{did_you_mean(key, allowed)}')
     out = {}
     for name, spec in schema.items():
         key_path = f'{path}.{name}' if path else name

@@ -33,3 +33,15 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, signum):
         super().__init__(signum)
         self.signum = signum
+
+
+def did_you_mean(word, choices):
+    """'; did you mean X?' for the choice nearest a mistyped ``word`` (difflib), or ''."""
+    import difflib
+    if not isinstance(word, str):
+        return ''
+    choices = [str(c) for c in choices]
+    near = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
+    if not near:      # a case slip (k1 for K1) the ratio misses on short names
+        near = [c for c in choices if c.lower() == word.lower()]
+    return f'; did you mean {near[0]}?' if near else ''

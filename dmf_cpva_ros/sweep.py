@@ -41,7 +41,7 @@ import numpy as np
 import yaml
 
 from . import config as cfgmod
-from .errors import DmfCpvaError
+from .errors import DmfCpvaError, did_you_mean
 from .outputs import atomic_open, savefig
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
@@ -118,7 +118,8 @@ def _container(raw, tokens, key):
                 raise SweepError(f'{key}: {_fmt_key(tokens[:depth])} is not a mapping')
             if depth == 0 and tok not in cfgmod.TOP_KEYS:
                 raise SweepError(f'{key}: unknown config section {tok!r}; expected one of '
-                                 f'{", ".join(cfgmod.TOP_KEYS)}, dmf or rpm')
+                                 f'{", ".join(cfgmod.TOP_KEYS)}, dmf or rpm'
+                                 f'{did_you_mean(tok, cfgmod.TOP_KEYS + ("dmf", "rpm"))}')
             if tok not in node or node[tok] is None:
                 if isinstance(nxt, int):
                     raise SweepError(f'{key}: the chain has no {where}')
@@ -182,6 +183,12 @@ def apply_values(raw, values, spec_name='spec'):
     for tokens, value, key in plain:
         node = _container(raw, tokens, key)
         if value is None:
+            schema = _schema(tokens, raw)
+            if tokens[-1] not in node and schema and tokens[-1] not in schema:
+                # a typo here would remove nothing, silently: the config never sees it
+                raise SweepError(f'{key}: unknown key {tokens[-1]!r}; expected one of '
+                                 f'{", ".join(sorted(schema))}'
+                                 f'{did_you_mean(tokens[-1], schema)}')
             node.pop(tokens[-1], None)          # null: back to the schema's default
         else:
             node[tokens[-1]] = value
@@ -223,15 +230,24 @@ def unit_of(key, raw):
         tokens = _resolve_alias(parse_key(key), raw, key)
     except SweepError:
         return ''
-    last = tokens[-1]
-    if last in PSEUDO:
+    if tokens[-1] in PSEUDO:
         return '-'
+    spec = _schema(tokens, raw).get(tokens[-1])
+    return spec.unit if spec is not None else ''
+
+
+def _schema(tokens, raw):
+    """The config schema (name -> Field) of the section that holds key ``tokens``, or {}."""
     schemas = {'inertias': cfgmod.INERTIA_SCHEMA, 'absorbers': cfgmod.ABSORBER_SCHEMA,
                'governor': cfgmod.GOVERNOR_SCHEMA, 'loads': cfgmod.LOAD_SCHEMA,
                'torques': cfgmod.TORQUE_SCHEMA, 'solver': cfgmod.SOLVER_SCHEMA,
                'engine': cfgmod.ENGINE_SCHEMA}
+    listed = tokens[0] in ('inertias', 'absorbers', 'loads', 'torques', 'couplings')
+    if len(tokens) != (3 if listed or tokens[:2] == ('engine', 'cycle') or
+                       tokens[0] == 'profiles' else 2):
+        return {}
     schema = schemas.get(tokens[0], {})
-    if tokens[0] == 'couplings' and len(tokens) == 3:
+    if tokens[0] == 'couplings':
         try:
             kind = raw['couplings'][tokens[1]].get('type')
         except (KeyError, IndexError, AttributeError, TypeError):
@@ -239,11 +255,10 @@ def unit_of(key, raw):
         schema = cfgmod.DMF_SCHEMA if kind == 'dmf' else cfgmod.SHAFT_SCHEMA
     elif tokens[:2] == ('engine', 'cycle'):
         schema = cfgmod.CYCLE_SCHEMA
-    elif tokens[0] == 'profiles' and len(tokens) == 3:
+    elif tokens[0] == 'profiles':
         schema = {'idle': cfgmod.IDLE_SCHEMA, 'runup': cfgmod.RUNUP_SCHEMA,
                   'steady': cfgmod.STEADY_SCHEMA}.get(tokens[1], {})
-    spec = schema.get(last)
-    return spec.unit if spec is not None else ''
+    return schema
 
 
 def axis_label(key, raw):
@@ -283,8 +298,11 @@ def parameter_values(key, spec, mode, samples, rng):
     kinds = [k for k in ('values', 'range', 'uniform', 'normal') if k in spec]
     extra = set(spec) - {'values', 'range', 'points', 'uniform', 'normal'}
     if extra or len(kinds) != 1:
+        extra = sorted(map(str, extra))
+        hint = did_you_mean(extra[0], ('values', 'range', 'points', 'uniform', 'normal')) \
+            if extra else ''
         raise SweepError(f'{where}: expected exactly one of values, range (+ points), uniform, '
-                         f'normal; got {", ".join(sorted(spec))}')
+                         f'normal; got {", ".join(sorted(map(str, spec)))}{hint}')
     kind = kinds[0]
     if 'points' in spec and kind != 'range':
         raise SweepError(f'{where}: points goes with range')
@@ -345,7 +363,7 @@ class Spec:
         for key in data:
             if key not in SPEC_KEYS:
                 raise SweepError(f'{path}: unknown key {key!r}; expected one of '
-                                 f'{", ".join(SPEC_KEYS)}')
+                                 f'{", ".join(SPEC_KEYS)}{did_you_mean(key, SPEC_KEYS)}')
         self.name = str(data.get('name') or os.path.splitext(os.path.basename(path))[0])
         if not isinstance(data.get('config'), str):
             raise SweepError(f'{path}: config: expected the path of a chain config')
@@ -372,7 +390,8 @@ class Spec:
             raise SweepError(f'settle {st:g} s leaves nothing of the {dur:g} s run to analyse')
         self.mode = data.get('mode', 'grid')
         if self.mode not in ('grid', 'monte_carlo'):
-            raise SweepError(f'mode: {self.mode!r}; expected grid or monte_carlo')
+            raise SweepError(f'mode: {self.mode!r}; expected grid or monte_carlo'
+                             f'{did_you_mean(self.mode, ("grid", "monte_carlo"))}')
         samples = data.get('samples')
         if self.mode == 'monte_carlo':
             if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
@@ -409,7 +428,7 @@ class Spec:
         for r in responses:
             if r not in RESPONSES:
                 raise SweepError(f'responses: unknown response {r!r}; expected one of '
-                                 f'{", ".join(RESPONSES)}')
+                                 f'{", ".join(RESPONSES)}{did_you_mean(r, RESPONSES)}')
         self.responses = list(responses)
         self.plots = self._plots(data.get('plots'))
         self.cases = [self._case(i, v) for i, v in enumerate(self.values)]
@@ -427,15 +446,18 @@ class Spec:
                 raise SweepError(f'{where}: expected {{x: KEY, y: [RESPONSE, ...], '
                                  'group: KEY}}')
             if p['x'] not in self.keys:
-                raise SweepError(f'{where}.x: {p["x"]!r} is not a swept parameter')
+                raise SweepError(f'{where}.x: {p["x"]!r} is not a swept parameter'
+                                 f'{did_you_mean(p["x"], self.keys)}')
             y = p.get('y', self.responses)
             y = [y] if isinstance(y, str) else y
             for r in y:
                 if r not in self.responses:
-                    raise SweepError(f'{where}.y: {r!r} is not among the responses')
+                    raise SweepError(f'{where}.y: {r!r} is not among the responses'
+                                     f'{did_you_mean(r, self.responses)}')
             g = p.get('group')
             if g is not None and g not in self.keys:
-                raise SweepError(f'{where}.group: {g!r} is not a swept parameter')
+                raise SweepError(f'{where}.group: {g!r} is not a swept parameter'
+                                 f'{did_you_mean(g, self.keys)}')
             out.append({'x': p['x'], 'y': list(y), 'group': g})
         return out
 

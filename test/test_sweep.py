@@ -203,3 +203,35 @@ def test_example_specs_validate():
     r_sum = [c['raw']['absorbers'][0]['R'] + c['raw']['absorbers'][0]['l'] for c in rl.cases]
     assert min(r_sum) == pytest.approx(0.132) and max(r_sum) == pytest.approx(0.154)
     assert len(Spec(os.path.join(here, 'mistuning_mc.yaml')).cases) == 24
+
+
+@pytest.mark.parametrize('text,match', [
+    (f'config: {CONFIG}\nparamters:\n  dmf.K1: [600]\n',
+     r"unknown key 'paramters'; expected one of .*; did you mean parameters\?$"),
+    (f'config: {CONFIG}\nparameters:\n  absorber[0].R: [0.11]\n',
+     r"unknown config section 'absorber'; .*; did you mean absorbers\?$"),
+    (f'config: {CONFIG}\nparameters:\n  absorbers[0].Rr: [0.11]\n',
+     r"absorbers\[0\]: unknown key 'Rr'; .*; did you mean R\?$"),
+    (f'config: {CONFIG}\nparameters:\n  dmf.K1: {{rnage: [500, 700], points: 3}}\n',
+     r"got points, rnage; did you mean range\?$"),
+    (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nresponses: [j10_ordr]\n',
+     r"unknown response 'j10_ordr'; .*; did you mean j10_order\?$"),
+])
+def test_typo_names_the_nearest_valid_key(tmp_path, text, match):
+    with pytest.raises(SweepError, match=match):
+        Spec(write_spec(tmp_path, text))
+
+
+def test_null_under_set_with_a_typo_is_refused(tmp_path):
+    """``null`` removes a key; a mistyped one removed nothing and the sweep ran with the
+    check the user meant to lift (or the setting meant to be reset) still there."""
+    text = (f'config: {CONFIG}\nset:\n  absorbers[0].target_ordr: null\nparameters:\n'
+            '  dmf.K1: [600]\n')
+    with pytest.raises(SweepError, match=r"absorbers\[0\]\.target_ordr: unknown key "
+                                         r"'target_ordr'; .*did you mean target_order\?$"):
+        Spec(write_spec(tmp_path, text))
+    # the right key, and a valid key the config does not set, are fine
+    ok = text.replace('target_ordr', 'target_order') + 'duration: 0.5\nsettle: 0.2\n'
+    assert len(Spec(write_spec(tmp_path, ok, 'ok.yaml')).cases) == 1
+    assert len(Spec(write_spec(tmp_path, ok.replace('target_order', 'pin_friction'),
+                               'ok2.yaml')).cases) == 1
