@@ -45,6 +45,7 @@ from .errors import DmfCpvaError, did_you_mean
 from .outputs import atomic_open, savefig
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
+PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was interrupted
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
              'parameters', 'responses', 'plots')
 RESPONSES = {
@@ -498,8 +499,15 @@ def run_case(case):
                    j10_order=float(j10s), attenuation=float(100.0 * (1.0 - j10s / j8s)),
                    error='')
     except DmfCpvaError as err:
-        out.update({r: math.nan for r in RESPONSES}, error=str(err))
+        out.update({r: math.nan for r in RESPONSES}, error=_one_line(str(err)))
+    except Exception as err:  # noqa: BLE001 - one case's failure, not the sweep's: in its row
+        out.update({r: math.nan for r in RESPONSES},
+                   error=_one_line(f'unexpected {type(err).__name__}: {err}'))
     return out
+
+
+def _one_line(text):
+    return ' '.join(str(text).split())
 
 
 def default_workers():
@@ -535,10 +543,13 @@ def warm_kernel(config):
 
 
 def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None,
-              describe=None, warm=None):
+              describe=None, warm=None, on_abort=None):
     """``[fn(c) for c in cases]`` on the chosen engine, in case order.  ``progress(msg)`` gets a
     line per finished case; ``describe(case, result)`` its text; ``warm()`` runs in this
-    process before a local pool forks its workers."""
+    process before a local pool forks its workers.  A run that stops early (an interrupt, a
+    worker process that died) calls ``on_abort(results)`` (None for the cases not finished)
+    first; a SweepError then gets what it returned (the file the finished cases are in)
+    appended."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise SweepError(f'--workers {workers}: expected >= 1')
@@ -558,15 +569,22 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
             progress(f'[{done:{len(str(total))}d}/{total}] {text} '
                      f'({spent:.1f} s since the start{left})')
 
-    if dask or scheduler:
-        _run_dask(fn, cases, workers, scheduler, finished)
-    elif workers == 1 or total <= 1:
-        for k, case in enumerate(cases):
-            finished(k, fn(case))
-    else:
-        if warm is not None and _mp_context().get_start_method() == 'fork':
-            warm()
-        _run_pool(fn, cases, workers, finished)
+    try:
+        if dask or scheduler:
+            _run_dask(fn, cases, workers, scheduler, finished)
+        elif workers == 1 or total <= 1:
+            for k, case in enumerate(cases):
+                finished(k, fn(case))
+        else:
+            if warm is not None and _mp_context().get_start_method() == 'fork':
+                warm()
+            _run_pool(fn, cases, workers, finished)
+    except BaseException as err:
+        kept = on_abort(results) if on_abort is not None and state['done'] else None
+        if kept and isinstance(err, SweepError):
+            raise SweepError(f'{err}; the {state["done"]} finished case(s) are in '
+                             f'{kept}') from None
+        raise
     return results
 
 
@@ -586,14 +604,34 @@ def _run_pool(fn, cases, workers, finished):
     from .outputs import stop_pool, worker_signals
     pool = ProcessPoolExecutor(max_workers=min(workers, len(cases)), mp_context=_mp_context(),
                                initializer=worker_signals)
+    from concurrent.futures.process import BrokenProcessPool
     try:
         futures = {pool.submit(fn, case): k for k, case in enumerate(cases)}
         for fut in as_completed(futures):
             finished(futures[fut], fut.result())
+    except BrokenProcessPool:
+        # a worker ended abruptly (the kernel's out-of-memory killer, a crash, a kill -9): the
+        # pool is unusable, every pending case fails with it
+        import signal
+        procs = list((getattr(pool, '_processes', None) or {}).values())
+        stop_pool(pool)                 # the others: ended by SIGTERM (the pool, or we)
+        how = ', '.join(f'pid {p.pid} by {_signal_name(-p.exitcode)}' if p.exitcode < 0 else
+                        f'pid {p.pid} with status {p.exitcode}' for p in procs
+                        if p.exitcode not in (None, 0, -signal.SIGTERM))
+        raise SweepError(f'a worker process ended abruptly ({how or "it was ended"}: out of '
+                         'memory? see the kernel log, dmesg)') from None
     except BaseException:
         stop_pool(pool)
         raise
     pool.shutdown()
+
+
+def _signal_name(signum):
+    import signal
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f'signal {signum}'
 
 
 SCHEDULER_TIMEOUT = 30.0        # s for a scheduler to answer (connect + handshake)
@@ -649,14 +687,27 @@ def _run_dask(fn, cases, workers, scheduler, finished):
         if scheduler:
             client = _connect(Client, scheduler)
         else:
+            # the workers' logs silenced: a task's error reaches the client (one line, below);
+            # what they log besides is their heartbeats failing when the sweep is interrupted
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
         with client:
             futures = client.map(fn, cases, pure=False)
             index = {f.key: k for k, f in enumerate(futures)}
             for fut in as_completed(futures):
-                finished(index[fut.key], fut.result())
+                k = index[fut.key]
+                try:
+                    res = fut.result()
+                except Exception as err:  # noqa: BLE001 - a worker died, or cannot import us
+                    raise SweepError(f'case {k}: its Dask task failed: {type(err).__name__}: '
+                                     f'{_one_line(err)[:300]}') from None
+                finished(k, res)
+    except BaseException:
+        # the client (and a LocalCluster's scheduler, in this process) log the connections
+        # and tasks an interrupt cut: the interrupt's one line says it all
+        logging.getLogger('distributed').setLevel(logging.CRITICAL)
+        raise
     finally:
         if cluster is not None:
             cluster.close()
@@ -686,13 +737,22 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
     first = spec.cases[0]
     compile_notice(cfgmod.build_config(first['raw'], first['path']), progress)
+    partial = os.path.join(out_dir, PARTIAL_CSV)
+
+    def save_partial(results):
+        os.makedirs(out_dir, exist_ok=True)
+        write_csv(partial, spec, results)
+        return partial
     results = run_cases(run_case, spec.cases, workers=workers, dask=dask, scheduler=scheduler,
                         progress=progress, describe=describe_case,
                         warm=lambda: warm_kernel(cfgmod.build_config(first['raw'],
-                                                                     first['path'])))
+                                                                     first['path'])),
+                        on_abort=save_partial)
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, 'sweep.csv')
     write_csv(csv_path, spec, results)
+    if os.path.exists(partial):         # an interrupted earlier run's, superseded
+        os.remove(partial)
     paths = [csv_path]
     if plots:
         paths += write_plots(out_dir, spec, results)
@@ -715,6 +775,8 @@ def write_csv(path, spec, results):
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(csv_header(spec))
         for case, values, res in zip(spec.cases, spec.values, results):
+            if res is None:             # not finished (an interrupted run's partial file)
+                continue
             row = [case['index']] + [repr(float(values[k])) for k in spec.keys]
             if 'rpm' not in spec.keys:
                 row.append(repr(case['rpm']))

@@ -235,3 +235,135 @@ def test_null_under_set_with_a_typo_is_refused(tmp_path):
     assert len(Spec(write_spec(tmp_path, ok, 'ok.yaml')).cases) == 1
     assert len(Spec(write_spec(tmp_path, ok.replace('target_order', 'pin_friction'),
                                'ok2.yaml')).cases) == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# a sweep that stops early keeps what it finished
+# ---------------------------------------------------------------------------------------------
+LONG = f"""
+name: long
+config: {CONFIG}
+rpm: 1500
+duration: 12.0
+settle: 1.0
+set:
+  absorbers[0].target_order: null
+parameters:
+  dmf.K1: {{range: [500, 700], points: 40}}
+"""
+
+
+def _children(pid):
+    import psutil
+    try:
+        return psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _all_gone(procs, timeout=30.0):
+    import psutil
+    _, alive = psutil.wait_procs(procs, timeout=timeout)
+    return [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+
+
+def _own_group():
+    """preexec_fn: Ctrl-C's default disposition, and a process group of its own, as a
+    terminal's foreground job has (a Ctrl-C reaches every process of the group)."""
+    from procs import ctrl_c_default
+    ctrl_c_default()
+    os.setpgrp()
+
+
+def _sweep_proc(tmp_path, *flags):
+    from procs import Node
+    spec = write_spec(tmp_path, LONG)
+    out = tmp_path / 'out'
+    node = Node('dmf-cpva', ['sweep', spec, '--out', str(out), '--no-plots', *flags],
+                dict(os.environ), preexec_fn=_own_group)
+    return node, out
+
+
+def _partial_rows(out):
+    assert not (out / 'sweep.csv').exists()
+    rows = read_csv(out / 'sweep.partial.csv')
+    head, body = rows[0], rows[1:]
+    assert head[:3] == ['case', 'dmf.K1', 'rpm']
+    cases = [int(r[0]) for r in body]
+    assert cases == sorted(cases) and 3 <= len(cases) < 40     # finished ones, in case order
+    assert all(math.isfinite(float(r[head.index('j10_order_rad_s2')])) for r in body)
+    return body
+
+
+@pytest.mark.parametrize('sig,flags', [('SIGINT', ['--workers', '2']),
+                                       ('SIGTERM', ['--workers', '2']),
+                                       ('SIGINT', ['--workers', '1']),
+                                       ('SIGTERM', ['--dask', '--workers', '2']),
+                                       ('SIGINT', ['--dask', '--workers', '2'])])
+def test_interrupted_sweep_keeps_the_finished_cases(tmp_path, sig, flags):
+    """Ctrl-C (to the whole process group, as a terminal sends it) / SIGTERM (to the
+    command) after three cases: one line naming sweep.partial.csv (the finished cases, in
+    case order), 128 + signal, no worker process left."""
+    import signal
+    if '--dask' in flags:
+        pytest.importorskip('distributed')
+    node, out = _sweep_proc(tmp_path, *flags)
+    node.wait_line('[ 3/40]', timeout=240)
+    kids = _children(node.popen.pid)
+    if sig == 'SIGINT':
+        os.killpg(node.popen.pid, signal.SIGINT)
+    else:
+        node.signal(signal.SIGTERM)
+    code, text = node.finish(timeout=60)
+    assert code == 128 + getattr(signal, sig), text[-2000:]
+    tail = [ln for ln in text.splitlines() if not ln.startswith('[')]
+    assert tail[-1] == (f'dmf-cpva: interrupted ({sig}); kept: '
+                        f'{out / "sweep.partial.csv"}'), text[-2000:]
+    assert 'Traceback' not in text and 'ERROR' not in text, text[-2000:]
+    assert not _all_gone(kids)
+    _partial_rows(out)
+
+
+def test_a_killed_worker_ends_the_sweep_with_one_line_and_the_finished_cases(tmp_path):
+    """A worker killed (the out-of-memory killer's SIGKILL) breaks the pool: one line naming
+    it and the partial file, exit 2, not a BrokenProcessPool traceback and nothing kept."""
+    import signal
+    node, out = _sweep_proc(tmp_path, '--workers', '2')
+    node.wait_line('[ 3/40]', timeout=240)
+    kids = _children(node.popen.pid)
+    assert kids
+    victim = kids[-1]
+    victim.send_signal(signal.SIGKILL)
+    code, text = node.finish(timeout=60)
+    assert code == 2, text[-2000:]
+    last = text.strip().splitlines()[-1]
+    assert last.startswith(f'dmf-cpva: error: a worker process ended abruptly (pid '
+                           f'{victim.pid} by SIGKILL: out of memory?'), text[-2000:]
+    assert last.endswith(f'finished case(s) are in {out / "sweep.partial.csv"}')
+    assert 'Traceback' not in text
+    assert not _all_gone(kids)
+    _partial_rows(out)
+
+
+def test_unexpected_error_in_one_case_is_its_row(tmp_path, monkeypatch):
+    """Any exception of one case (not only the package's own errors) fails that case, in its
+    row, on the pool too; the other cases are written; a complete run removes an earlier
+    run's partial file."""
+    from dmf_cpva_ros.paper import study
+    real = study.steady_point
+
+    def flaky(cfg, rpm, **kw):
+        if cfg.couplings[7].params['K1'] == 700.0:
+            raise ZeroDivisionError('float division by zero\n  in a helper')
+        return real(cfg, rpm, **kw)
+    monkeypatch.setattr(study, 'steady_point', flaky)
+    spec = write_spec(tmp_path, SMALL)
+    (tmp_path / 'o').mkdir()
+    (tmp_path / 'o' / 'sweep.partial.csv').write_text('old\n')
+    _, results, paths = run_sweep(spec, str(tmp_path / 'o'), workers=2, plots=False,
+                                  progress=lambda m: None)
+    rows = read_csv(paths[0])
+    assert [r[-1] for r in rows[1:]] == [
+        '', 'unexpected ZeroDivisionError: float division by zero in a helper'] * 2
+    assert all(math.isfinite(float(r[rows[0].index('j10_order_rad_s2')])) for r in rows[1::2])
+    assert not (tmp_path / 'o' / 'sweep.partial.csv').exists()
