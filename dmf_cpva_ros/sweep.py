@@ -635,6 +635,30 @@ def _signal_name(signum):
 
 
 SCHEDULER_TIMEOUT = 30.0        # s for a scheduler to answer (connect + handshake)
+SCHEDULER_SCHEMES = ('tcp', 'tls', 'ws', 'wss')
+
+
+def scheduler_address(text):
+    """(scheme, host, port) of a Dask scheduler address ``[SCHEME://]HOST:PORT``; a
+    SweepError naming what is wrong with a malformed one (before any connection)."""
+    from urllib.parse import urlsplit
+    where = f'--scheduler {text}'
+    want = 'expected a Dask scheduler address tcp://HOST:PORT'
+    if not isinstance(text, str) or not text.strip() or any(c.isspace() for c in text):
+        raise SweepError(f'{where}: {want}')
+    parts = urlsplit(text if '://' in text else 'tcp://' + text)
+    if parts.scheme not in SCHEDULER_SCHEMES:
+        raise SweepError(f'{where}: scheme {parts.scheme!r}; {want} (or '
+                         f'{", ".join(s + "://" for s in SCHEDULER_SCHEMES[1:])})')
+    if parts.path or parts.query or parts.fragment or parts.username:
+        raise SweepError(f'{where}: {want}, nothing after the port')
+    try:
+        port = parts.port
+    except ValueError:
+        port = -1
+    if not parts.hostname or port is None or not 1 <= port <= 65535:
+        raise SweepError(f'{where}: {want} (a host and a port 1-65535)')
+    return parts.scheme, parts.hostname, port
 
 
 def _connect(Client, scheduler):
@@ -643,15 +667,13 @@ def _connect(Client, scheduler):
     scheduler (garbage, or silence) within SCHEDULER_TIMEOUT."""
     import socket
     import threading
-    from urllib.parse import urlsplit
     where = f'--scheduler {scheduler}'
-    parts = urlsplit(scheduler if '://' in scheduler else 'tcp://' + scheduler)
-    if parts.scheme in ('tcp', 'tls') and parts.hostname:
-        try:
-            with socket.create_connection((parts.hostname, parts.port or 8786), timeout=10):
-                pass
-        except OSError as err:
-            raise SweepError(f'{where}: cannot connect: {err.strerror or err}') from None
+    _, host, port = scheduler_address(scheduler)
+    try:
+        with socket.create_connection((host, port), timeout=10):
+            pass
+    except OSError as err:
+        raise SweepError(f'{where}: cannot connect: {err.strerror or err}') from None
     box = {}
 
     def connect():
@@ -831,10 +853,8 @@ def main(args):
     """``dmf-cpva sweep``: the CLI front end (args from cli.build_parser)."""
     if args.workers is not None and args.workers < 1:
         raise SweepError(f'--workers {args.workers}: expected >= 1')
-    if args.scheduler is not None and not re.fullmatch(r'(tcp|tls|inproc|ucx)://\S+:\d+|'
-                                                       r'\S+:\d+', args.scheduler):
-        raise SweepError(f'--scheduler {args.scheduler}: expected a Dask scheduler address '
-                         f'tcp://HOST:PORT')
+    if args.scheduler is not None:
+        scheduler_address(args.scheduler)
     spec = Spec(args.spec)
     from .outputs import output_dir
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))

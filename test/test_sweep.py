@@ -367,3 +367,37 @@ def test_unexpected_error_in_one_case_is_its_row(tmp_path, monkeypatch):
         '', 'unexpected ZeroDivisionError: float division by zero in a helper'] * 2
     assert all(math.isfinite(float(r[rows[0].index('j10_order_rad_s2')])) for r in rows[1::2])
     assert not (tmp_path / 'o' / 'sweep.partial.csv').exists()
+
+
+@pytest.mark.parametrize('address,match', [
+    ('tcp://:8786', r'a host and a port 1-65535'),                # no host: waited 30 s
+    ('tcp://127.0.0.1:99999', r'a host and a port 1-65535'),      # was a ValueError traceback
+    ('http://127.0.0.1:8786', r"scheme 'http'; expected"),         # "what answered is not ..."
+    ('tcp://127.0.0.1:8786/status', r'nothing after the port'),
+    ('127.0.0.1', r'a host and a port'),
+    ('tcp://host:abc', r'a host and a port'),
+])
+def test_malformed_scheduler_address_is_refused_before_connecting(tmp_path, capsys, address,
+                                                                   match):
+    import re
+    import time
+    path = write_spec(tmp_path, SMALL)
+    t0 = time.monotonic()
+    assert cli.main(['sweep', path, '--out', str(tmp_path / 'o'), '--scheduler', address]) == 2
+    assert time.monotonic() - t0 < 10.0            # no connection tried (the probe: 10 s)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f'dmf-cpva: error: --scheduler {address}: ')
+    assert re.search(match, err[0]), err[0]
+
+
+def test_running_scheduler_gives_identical_numbers(small):
+    """--scheduler ADDRESS of a running scheduler (here a LocalCluster's, one worker)."""
+    distributed = pytest.importorskip('distributed')
+    import logging
+    tmp, spec, out = small
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None,
+                                  silence_logs=logging.CRITICAL) as cluster:
+        _, _, paths = run_sweep(spec, str(tmp / 'sched'), scheduler=cluster.scheduler_address,
+                                plots=False, progress=lambda m: None)
+    assert read_csv(paths[0]) == read_csv(out['w1'][0])
