@@ -45,6 +45,7 @@ from .errors import DmfCpvaError, did_you_mean
 from .outputs import atomic_open, savefig
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
+CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced
 PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was interrupted
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
              'parameters', 'responses', 'plots')
@@ -346,7 +347,9 @@ def parameter_values(key, spec, mode, samples, rng):
 class Spec:
     """A loaded, validated sweep spec: the cases with their raw configs."""
 
-    def __init__(self, path):
+    def __init__(self, path, progress=None):
+        """``progress(msg)``: told the number of cases before they are checked, when that
+        takes a while (CHECK_NOTICE cases and more: about 0.4 ms each)."""
         self.path = os.path.abspath(path)
         try:
             with open(self.path, encoding='utf-8') as fh:
@@ -432,6 +435,9 @@ class Spec:
                                  f'{", ".join(RESPONSES)}{did_you_mean(r, RESPONSES)}')
         self.responses = list(responses)
         self.plots = self._plots(data.get('plots'))
+        if progress is not None and n_cases >= CHECK_NOTICE:
+            progress(f'sweep {self.name}: {n_cases} cases; checking the config of each before '
+                     'the first one runs ...')
         self.cases = [self._case(i, v) for i, v in enumerate(self.values)]
 
     def _plots(self, plots):
@@ -546,15 +552,22 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
               describe=None, warm=None, on_abort=None):
     """``[fn(c) for c in cases]`` on the chosen engine, in case order.  ``progress(msg)`` gets a
     line per finished case; ``describe(case, result)`` its text; ``warm()`` runs in this
-    process before a local pool forks its workers.  A run that stops early (an interrupt, a
-    worker process that died) calls ``on_abort(results)`` (None for the cases not finished)
-    first; a SweepError then gets what it returned (the file the finished cases are in)
-    appended."""
+    process before the local cases (before a local pool forks its workers).  A run that stops
+    early (an interrupt, a worker process that died) calls ``on_abort(results)`` (None for
+    the cases not finished) first; a SweepError then gets what it returned (the file the
+    finished cases are in) appended."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise SweepError(f'--workers {workers}: expected >= 1')
     total = len(cases)
     results = [None] * total
+    local = not (dask or scheduler)
+    if warm is not None and local and (workers == 1 or total <= 1 or
+                                       _mp_context().get_start_method() == 'fork'):
+        try:            # a first run's compilation (half a minute) is not in the estimates
+            warm()
+        except DmfCpvaError:
+            pass        # the case that fails so reports it in its row
     t0 = time.perf_counter()
     state = {'done': 0}
 
@@ -576,8 +589,6 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
             for k, case in enumerate(cases):
                 finished(k, fn(case))
         else:
-            if warm is not None and _mp_context().get_start_method() == 'fork':
-                warm()
             _run_pool(fn, cases, workers, finished)
     except BaseException as err:
         kept = on_abort(results) if on_abort is not None and state['done'] else None
@@ -855,7 +866,7 @@ def main(args):
         raise SweepError(f'--workers {args.workers}: expected >= 1')
     if args.scheduler is not None:
         scheduler_address(args.scheduler)
-    spec = Spec(args.spec)
+    spec = Spec(args.spec, progress=lambda m: print(m, flush=True))
     from .outputs import output_dir
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))
     _, results, paths = run_sweep(spec, out, workers=args.workers, dask=args.dask,

@@ -401,3 +401,47 @@ def test_running_scheduler_gives_identical_numbers(small):
         _, _, paths = run_sweep(spec, str(tmp / 'sched'), scheduler=cluster.scheduler_address,
                                 plots=False, progress=lambda m: None)
     assert read_csv(paths[0]) == read_csv(out['w1'][0])
+
+
+def test_a_big_grid_is_counted_before_its_cases_are_checked(tmp_path, monkeypatch):
+    """Checking every case's config takes ~0.4 ms a case (40 s for 100000): the count is
+    said first, not after a silence."""
+    from dmf_cpva_ros import sweep
+    said = []
+    real = Spec._case
+
+    def case(self, index, values):
+        assert said, 'a case was checked before the count was said'
+        return real(self, index, values)
+    monkeypatch.setattr(Spec, '_case', case)
+    text = (f'config: {CONFIG}\nparameters:\n  dmf.K1: {{range: [500, 700], points: 100}}\n'
+            f'  dmf.c: {{range: [0.5, 1.5], points: {sweep.CHECK_NOTICE // 100}}}\n')
+    spec = Spec(write_spec(tmp_path, text), progress=said.append)
+    assert len(spec.cases) == sweep.CHECK_NOTICE
+    assert said == [f'sweep spec: {sweep.CHECK_NOTICE} cases; checking the config of each '
+                    'before the first one runs ...']
+
+
+def test_estimates_leave_out_the_first_compilation(monkeypatch):
+    """A first run compiles the integrator (half a minute) in ``warm``; the time left
+    estimated after the first case is the cases' rate, not 'about 16 h left' for 2000 cases
+    of 30 ms."""
+    from dmf_cpva_ros import sweep
+    clock = [0.0]
+    monkeypatch.setattr(sweep.time, 'perf_counter', lambda: clock[0])
+
+    built = []
+
+    def compile_once():
+        if not built:
+            clock[0] += 30.0
+            built.append(True)
+
+    def fn(x):
+        compile_once()              # a case compiles what warm did not
+        clock[0] += 1.0
+        return x
+    warm = compile_once
+    lines = []
+    assert run_cases(fn, [1, 2, 3], workers=1, progress=lines.append, warm=warm) == [1, 2, 3]
+    assert lines[0] == '[1/3] case 0 (1.0 s since the start, about 2 s left)'
