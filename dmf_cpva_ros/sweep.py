@@ -289,6 +289,14 @@ def _pair(value, where, what):
     return _number(value[0], where), _number(value[1], where)
 
 
+def draws(seed, key):
+    """The random stream of one Monte Carlo parameter: numpy's default_rng seeded from
+    (seed, CRC-32 of the key), so that its draws do not depend on the other parameters or
+    their order, and more samples extend the same cases."""
+    import zlib
+    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(key.encode())]))
+
+
 def parameter_values(key, spec, mode, samples, rng):
     """The values of one parameter: a list for a grid, ``samples`` draws for Monte Carlo."""
     where = f'parameters.{key}'
@@ -417,8 +425,8 @@ class Spec:
             raise SweepError('parameters: expected a mapping of config keys to values or '
                              'ranges')
         self.keys = [str(k) for k in params]
-        rng = np.random.default_rng(self.seed)
-        cols = [parameter_values(k, params[k], self.mode, samples, rng) for k in self.keys]
+        cols = [parameter_values(k, params[k], self.mode, samples, draws(self.seed, k))
+                for k in self.keys]
         n_cases = math.prod(len(c) for c in cols) if self.mode == 'grid' else samples
         if n_cases > MAX_CASES:                   # counted before the cases are built
             raise SweepError(f'parameters: {n_cases} cases; at most {MAX_CASES}')

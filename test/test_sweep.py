@@ -445,3 +445,21 @@ def test_estimates_leave_out_the_first_compilation(monkeypatch):
     lines = []
     assert run_cases(fn, [1, 2, 3], workers=1, progress=lines.append, warm=warm) == [1, 2, 3]
     assert lines[0] == '[1/3] case 0 (1.0 s since the start, about 2 s left)'
+
+
+def test_monte_carlo_draws_of_a_parameter_are_its_own(tmp_path):
+    """A parameter's draws depend on the seed and its key only: adding a parameter before
+    it, or reordering, leaves them; 8 samples extend the 5 (the first 5 cases are those)."""
+    def spec(params, samples=5, name='s.yaml'):
+        text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: {samples}\nseed: 3\n'
+                'parameters:\n' + ''.join(f'  {p}\n' for p in params))
+        return Spec(write_spec(tmp_path, text, name)).values
+    k1 = 'dmf.K1: {normal: [600.0, 30.0]}'
+    mis = 'absorbers[0].mistuning: {uniform: [0.0, 0.08]}'
+    rpm = 'rpm: [1500, 2000, 2500]'
+    base = spec([k1, mis])
+    assert [v['dmf.K1'] for v in spec([mis, k1], name='r.yaml')] == [v['dmf.K1'] for v in base]
+    more = spec([rpm, k1, mis], name='m.yaml')
+    assert [(v['dmf.K1'], v['absorbers[0].mistuning']) for v in more] == [
+        (v['dmf.K1'], v['absorbers[0].mistuning']) for v in base]
+    assert spec([k1, mis, rpm], samples=8, name='e.yaml')[:5] == more
