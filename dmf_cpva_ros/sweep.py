@@ -304,15 +304,15 @@ def parameter_values(key, spec, mode, samples, rng):
         spec = {'values': spec}
     if not isinstance(spec, dict) or len(spec) == 0:
         raise SweepError(f'{where}: expected a list of values or one of values, '
-                         'range + points, uniform, normal')
-    kinds = [k for k in ('values', 'range', 'uniform', 'normal') if k in spec]
-    extra = set(spec) - {'values', 'range', 'points', 'uniform', 'normal'}
+                         'range + points, uniform, normal, lognormal')
+    forms = ('values', 'range', 'points', 'uniform', 'normal', 'lognormal')
+    kinds = [k for k in forms if k in spec and k != 'points']
+    extra = set(spec) - set(forms)
     if extra or len(kinds) != 1:
         extra = sorted(map(str, extra))
-        hint = did_you_mean(extra[0], ('values', 'range', 'points', 'uniform', 'normal')) \
-            if extra else ''
+        hint = did_you_mean(extra[0], forms) if extra else ''
         raise SweepError(f'{where}: expected exactly one of values, range (+ points), uniform, '
-                         f'normal; got {", ".join(sorted(map(str, spec)))}{hint}')
+                         f'normal, lognormal; got {", ".join(sorted(map(str, spec)))}{hint}')
     kind = kinds[0]
     if 'points' in spec and kind != 'range':
         raise SweepError(f'{where}: points goes with range')
@@ -327,7 +327,7 @@ def parameter_values(key, spec, mode, samples, rng):
     if kind == 'range':
         if mode != 'grid':
             raise SweepError(f'{where}: range is for grids; Monte Carlo takes uniform [lo, hi], '
-                             'normal [mean, sd] or values')
+                             'normal [mean, sd], lognormal [median, sd of ln] or values')
         lo, hi = _pair(spec['range'], f'{where}.range', 'lo, hi')
         points = spec.get('points')
         if isinstance(points, bool) or not isinstance(points, int) or points < 1:
@@ -342,13 +342,18 @@ def parameter_values(key, spec, mode, samples, rng):
     if mode == 'grid':
         raise SweepError(f'{where}: {kind} is for mode monte_carlo; a grid takes values or '
                          'range + points')
-    a, b = _pair(spec[kind], f'{where}.{kind}', 'lo, hi' if kind == 'uniform' else 'mean, sd')
+    a, b = _pair(spec[kind], f'{where}.{kind}', {'uniform': 'lo, hi', 'normal': 'mean, sd',
+                                                  'lognormal': 'median, sd of ln'}[kind])
     if kind == 'uniform':
         if b < a:
             raise SweepError(f'{where}.uniform: [{a:g}, {b:g}] is empty; expected lo <= hi')
         return [float(v) for v in rng.uniform(a, b, samples)]
     if b < 0:
-        raise SweepError(f'{where}.normal: standard deviation {b:g} < 0')
+        raise SweepError(f'{where}.{kind}: standard deviation {b:g} < 0')
+    if kind == 'lognormal':         # median a, ln(value) normal with sd b: always > 0
+        if a <= 0:
+            raise SweepError(f'{where}.lognormal: median {a:g}; expected > 0')
+        return [float(v) for v in rng.lognormal(math.log(a), b, samples)]
     return [float(v) for v in rng.normal(a, b, samples)]
 
 

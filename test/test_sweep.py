@@ -3,6 +3,7 @@ import csv
 import math
 import os
 
+import numpy as np
 import pytest
 
 from dmf_cpva_ros import cli
@@ -463,3 +464,21 @@ def test_monte_carlo_draws_of_a_parameter_are_its_own(tmp_path):
     assert [(v['dmf.K1'], v['absorbers[0].mistuning']) for v in more] == [
         (v['dmf.K1'], v['absorbers[0].mistuning']) for v in base]
     assert spec([k1, mis, rpm], samples=8, name='e.yaml')[:5] == more
+
+
+def test_lognormal_draws_are_positive_around_the_median(tmp_path):
+    """{lognormal: [median, sd of ln]}: a scatter that cannot draw a negative stiffness
+    (a normal of a wide sd can, and the config then refuses the whole sweep)."""
+    text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: 400\nseed: 1\nparameters:\n'
+            '  dmf.K1: {lognormal: [600.0, 0.05]}\n')
+    k1 = np.array([v['dmf.K1'] for v in Spec(write_spec(tmp_path, text)).values])
+    assert (k1 > 0).all()
+    assert np.median(k1) == pytest.approx(600.0, rel=0.02)
+    assert np.std(np.log(k1)) == pytest.approx(0.05, rel=0.15)
+    for bad, match in (('[0.0, 0.05]', r'lognormal: median 0; expected > 0'),
+                       ('[600.0, -0.1]', r'lognormal: standard deviation -0\.1 < 0')):
+        with pytest.raises(SweepError, match=match):
+            Spec(write_spec(tmp_path, text.replace('[600.0, 0.05]', bad), 'bad.yaml'))
+    grid = text.replace('mode: monte_carlo\nsamples: 400\n', '')
+    with pytest.raises(SweepError, match=r'lognormal is for mode monte_carlo'):
+        Spec(write_spec(tmp_path, grid, 'grid.yaml'))
