@@ -455,7 +455,10 @@ class Spec:
 
     def _plots(self, plots):
         if plots is None:
-            group = self.keys[1] if self.mode == 'grid' and len(self.keys) == 2 else None
+            if self.mode == 'monte_carlo':      # every parameter moves in every case
+                return [{'x': k, 'y': list(self.responses), 'group': None}
+                        for k in self.keys]
+            group = self.keys[1] if len(self.keys) >= 2 else None
             return [{'x': self.keys[0], 'y': list(self.responses), 'group': group}]
         if not isinstance(plots, list):
             raise SweepError('plots: expected a list of {x: KEY, y: [RESPONSE, ...]}')
@@ -806,14 +809,26 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
 
 
 def csv_header(spec):
-    cols = ['case'] + list(spec.keys)
+    """The columns, units in the names as the project's other CSVs have them (t_s,
+    j10_order_rad_s2): ``case``, each swept key with its unit from the schema
+    (``absorbers[0].R_m``, ``dmf.K1_N_m_rad``; none for dimensionless and derived keys),
+    ``rpm``, the responses, ``error``."""
+    cols = ['case'] + [key_column(k, spec.raw) for k in spec.keys]
     if 'rpm' not in spec.keys:
         cols.append('rpm')
     return cols + [f'{r}_{_unit_tag(RESPONSES[r][1])}' for r in RESPONSES] + ['error']
 
 
+def key_column(key, raw):
+    """The CSV column of a swept key: the key and its unit, ``dmf.K1_N_m_rad``."""
+    unit = unit_of(key, raw)
+    return key if unit in ('', '-', 'rpm') else f'{key}_{_unit_tag(unit)}'
+
+
 def _unit_tag(unit):
-    return {'rad/s^2': 'rad_s2', '%': 'pct'}.get(unit, unit)
+    if unit == '%':
+        return 'pct'
+    return unit.replace('^', '').replace('*', '_').replace('/', '_')
 
 
 def write_csv(path, spec, results):
@@ -847,7 +862,9 @@ def write_plots(out_dir, spec, results):
                        np.array([v[p['group']] == g for v in spec.values]))
                 order = np.argsort(x[sel], kind='stable')
                 label = None if g is None else f'{p["group"]} = {g:.5g}'
-                style = '.' if spec.mode == 'monte_carlo' else 'o-'
+                # a line only through one value per x (other keys fixed): where other swept
+                # keys vary too, a line would zig-zag between them
+                style = 'o-' if spec.mode == 'grid' and len(set(x[sel])) == sel.sum() else '.'
                 ax.plot(x[sel][order], y[sel][order], style, label=label, ms=4)
             ax.set_xlabel(axis_label(p['x'], spec.raw))
             name, unit = RESPONSES[r]

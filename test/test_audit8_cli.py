@@ -153,7 +153,8 @@ def test_sweep_signals_end_it_and_its_workers(tmp_path, long_spec, sig, group, t
         run.signal(sig, group)
     code, err = run.finish()
     line = assert_interrupted(code, err, sig)
-    assert 'none written' in line, line
+    # the cases finished (at least the one whose line was waited for) are kept, named
+    assert line.endswith(f'kept: {tmp_path / "sw" / "sweep.partial.csv"}'), line
     assert not (tmp_path / 'sw' / 'sweep.csv').exists() and not no_partials(tmp_path)
     # progress: case count and an estimate of what is left, no carriage returns in a pipe
     text = ''.join(run.out)

@@ -53,7 +53,7 @@ def small(tmp_path_factory):
 def test_grid_cases_and_csv(small):
     tmp, spec, out = small
     rows = read_csv(out['w1'][0])
-    assert rows[0][:4] == ['case', 'absorbers[0].order', 'dmf.K1', 'rpm']
+    assert rows[0][:4] == ['case', 'absorbers[0].order', 'dmf.K1_N_m_rad', 'rpm']
     assert 'j10_order_rad_s2' in rows[0] and 'attenuation_pct' in rows[0]
     assert len(rows) == 1 + 4
     # cartesian product, first key slowest
@@ -289,7 +289,7 @@ def _partial_rows(out):
     assert not (out / 'sweep.csv').exists()
     rows = read_csv(out / 'sweep.partial.csv')
     head, body = rows[0], rows[1:]
-    assert head[:3] == ['case', 'dmf.K1', 'rpm']
+    assert head[:3] == ['case', 'dmf.K1_N_m_rad', 'rpm']
     cases = [int(r[0]) for r in body]
     assert cases == sorted(cases) and 3 <= len(cases) < 40     # finished ones, in case order
     assert all(math.isfinite(float(r[head.index('j10_order_rad_s2')])) for r in body)
@@ -482,3 +482,57 @@ def test_lognormal_draws_are_positive_around_the_median(tmp_path):
     grid = text.replace('mode: monte_carlo\nsamples: 400\n', '')
     with pytest.raises(SweepError, match=r'lognormal is for mode monte_carlo'):
         Spec(write_spec(tmp_path, grid, 'grid.yaml'))
+
+
+def test_csv_reads_with_pandas_units_in_the_header(small, tmp_path):
+    """sweep.csv as the project's other CSVs: units in the column names, the swept keys'
+    from the config schema; numbers parse as numbers; the same spec writes the same file."""
+    pd = pytest.importorskip('pandas')
+    tmp, spec, out = small
+    frame = pd.read_csv(out['w1'][0], keep_default_na=False)
+    assert list(frame.columns) == [
+        'case', 'absorbers[0].order', 'dmf.K1_N_m_rad', 'rpm', 'j8_overall_rad_s2',
+        'j8_order_rad_s2', 'j10_overall_rad_s2', 'j10_order_rad_s2', 'attenuation_pct',
+        'error']
+    assert frame['dmf.K1_N_m_rad'].tolist() == [500.0, 700.0, 500.0, 700.0]
+    assert frame['j10_order_rad_s2'].dtype.kind == 'f' and (frame['error'] == '').all()
+    text = (f'config: {CONFIG}\nparameters:\n  absorbers[0].m: [1.2]\n  inertias[8].J: [0.1]\n'
+            '  engine.cycle.p_intake: [1.0e5]\n  rpm: [1500]\n')
+    from dmf_cpva_ros.sweep import csv_header
+    s = Spec(write_spec(tmp_path, text))
+    assert csv_header(s)[1:5] == ['absorbers[0].m_kg', 'inertias[8].J_kg_m2',
+                                  'engine.cycle.p_intake_Pa', 'rpm']
+
+
+def test_default_plots_show_each_monte_carlo_parameter_and_no_zigzag(tmp_path, monkeypatch):
+    """Monte Carlo: every parameter moves in every case, so the default plots are each
+    response against each parameter (mistuning_mc's attenuation is driven by the mistuning,
+    the second key, which had no plot); a grid's lines join one value per x only."""
+    import matplotlib.axes
+    from dmf_cpva_ros.sweep import write_plots
+    text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: 3\nparameters:\n'
+            '  dmf.K1: {normal: [600.0, 30.0]}\n  absorbers[0].mistuning: {uniform: [0, 0.08]}\n'
+            'responses: [attenuation]\n')
+    mc = Spec(write_spec(tmp_path, text))
+    assert [(p['x'], p['y']) for p in mc.plots] == [('dmf.K1', ['attenuation']),
+                                                    ('absorbers[0].mistuning', ['attenuation'])]
+    styles = []
+    real = matplotlib.axes.Axes.plot
+    monkeypatch.setattr(matplotlib.axes.Axes, 'plot',
+                        lambda self, x, y, fmt, **kw: styles.append(fmt) or real(self, x, y, fmt,
+                                                                                **kw))
+    fake = [{'attenuation': 90.0 + k, 'j10_order': 1.0} for k in range(12)]
+    paths = write_plots(str(tmp_path), mc, fake[:3])
+    assert [os.path.basename(p) for p in paths] == [
+        'attenuation_vs_dmf_K1.png', 'attenuation_vs_absorbers_0_mistuning.png']
+    assert styles == ['.', '.']
+    grid = (f'config: {CONFIG}\nparameters:\n  dmf.K1: [500, 600]\n  dmf.c: [0.5, 1.0]\n'
+            '  dmf.k_h: [0.0, 0.1, 0.2]\nresponses: [attenuation]\n')
+    g3 = Spec(write_spec(tmp_path, grid, 'g3.yaml'))
+    styles.clear()
+    write_plots(str(tmp_path), g3, fake)           # K1 by c: k_h varies within each line
+    assert styles == ['.', '.']
+    g2 = Spec(write_spec(tmp_path, grid.replace('  dmf.k_h: [0.0, 0.1, 0.2]\n', ''), 'g2.yaml'))
+    styles.clear()
+    write_plots(str(tmp_path), g2, fake[:4])
+    assert styles == ['o-', 'o-']
