@@ -902,5 +902,13 @@ def main(args):
     _, results, paths = run_sweep(spec, out, workers=args.workers, dask=args.dask,
                                   scheduler=args.scheduler, plots=not args.no_plots,
                                   progress=lambda m: print(m, flush=True))
-    failed = sum(1 for r in results if r['error'])
-    print(f'{len(results)} cases, {failed} failed; wrote {", ".join(paths)}')
+    failed = [k for k, r in enumerate(results) if r['error']]
+    if failed and len(failed) == len(results):
+        # no result at all: a script's `dmf-cpva sweep ... && plot` must not go on
+        raise SweepError(f'all {len(results)} cases failed (case 0: {results[0]["error"]}); '
+                         f'their reasons are in {paths[0]}')
+    print(f'{len(results)} cases, {len(failed)} failed; wrote {", ".join(paths)}')
+    if failed:
+        which = ', '.join(map(str, failed[:10])) + (', ...' if len(failed) > 10 else '')
+        print(f'failed: case {which} (case {failed[0]}: {results[failed[0]]["error"]}); '
+              'NaN and the reason in their rows')

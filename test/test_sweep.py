@@ -536,3 +536,32 @@ def test_default_plots_show_each_monte_carlo_parameter_and_no_zigzag(tmp_path, m
     styles.clear()
     write_plots(str(tmp_path), g2, fake[:4])
     assert styles == ['o-', 'o-']
+
+
+def test_failed_cases_are_named_and_all_failed_is_an_error(tmp_path, capsys):
+    """Some cases failed: the summary names them and the first reason (the CSV keeps all);
+    every case failed: no result, exit 2 (the CSV with the reasons still written)."""
+    base = f"""
+config: {CONFIG}
+duration: 0.5
+settle: 0.2
+set:
+  absorbers[0].target_order: null
+  solver.max_speed_rpm: 1800
+parameters:
+  rpm: [1500, 2500, 1600, 3000]
+"""
+    out = tmp_path / 'o'
+    assert cli.main(['sweep', write_spec(tmp_path, base), '--out', str(out), '--no-plots',
+                     '--workers', '1']) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-2].startswith('4 cases, 2 failed; wrote ')
+    assert lines[-1].startswith('failed: case 1, 3 (case 1: ') and 'rpm' in lines[-1]
+    assert lines[-1].endswith('NaN and the reason in their rows')
+    every = base.replace('[1500, 2500, 1600, 3000]', '[2500, 3000]')
+    assert cli.main(['sweep', write_spec(tmp_path, every, 'all.yaml'), '--out', str(out),
+                     '--no-plots', '--workers', '1']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('dmf-cpva: error: all 2 cases failed (case 0: ')
+    assert err[0].endswith(f'their reasons are in {out / "sweep.csv"}')
+    assert len(read_csv(out / 'sweep.csv')) == 3
