@@ -424,12 +424,24 @@ class Spec:
         fixed = data.get('set') or {}
         if not isinstance(fixed, dict):
             raise SweepError('set: expected a mapping of config keys to values')
-        self.fixed = fixed
+        self.fixed = dict(fixed)
+        if 'rpm' in self.fixed:         # the speed is no config key: set's would be ignored
+            if data.get('rpm') is not None:
+                raise SweepError('set.rpm: the speed is given twice (rpm: at the top); give it '
+                                 'once')
+            self.rpm = _number(self.fixed.pop('rpm'), 'set.rpm')
+            if not self._speed_ok(self.rpm):
+                raise SweepError(f'set.rpm: {self.rpm:g} rpm; expected '
+                                 f'{cfgmod.ENGINE_RPM.describe_range()}')
         params = data.get('parameters')
         if not isinstance(params, dict) or not params:
             raise SweepError('parameters: expected a mapping of config keys to values or '
                              'ranges')
         self.keys = [str(k) for k in params]
+        if 'rpm' in self.keys and 'rpm' in fixed:
+            raise SweepError('parameters.rpm: rpm is both under set and parameters; give it '
+                             'once')
+        self._distinct_keys()
         cols = [parameter_values(k, params[k], self.mode, samples, draws(self.seed, k))
                 for k in self.keys]
         n_cases = math.prod(len(c) for c in cols) if self.mode == 'grid' else samples
@@ -452,6 +464,24 @@ class Spec:
             progress(f'sweep {self.name}: {n_cases} cases; checking the config of each before '
                      'the first one runs ...')
         self.cases = [self._case(i, v) for i, v in enumerate(self.values)]
+
+    def _distinct_keys(self):
+        """Two names of one config key (dmf.K1 and couplings[7].K1), or a key both fixed and
+        swept: one of them would win in silence, the CSV showing the other as if it acted."""
+        seen = {}
+        for where, keys in (('set', self.fixed), ('parameters', self.keys)):
+            for key in keys:
+                tokens = _resolve_alias(parse_key(str(key)), self.raw, key)
+                name = _fmt_key(tokens)
+                if name in seen:
+                    other, other_where = seen[name]
+                    if other == key:
+                        what = f'{key} is both under {other_where} and {where}'
+                    else:
+                        under = f' (under {other_where})' if other_where != where else ''
+                        what = f'{other}{under} and {key} are the same config key ({name})'
+                    raise SweepError(f'{where}.{key}: {what}; give it once')
+                seen[name] = (str(key), where)
 
     def _plots(self, plots):
         if plots is None:

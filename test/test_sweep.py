@@ -565,3 +565,30 @@ parameters:
     assert len(err) == 1 and err[0].startswith('dmf-cpva: error: all 2 cases failed (case 0: ')
     assert err[0].endswith(f'their reasons are in {out / "sweep.csv"}')
     assert len(read_csv(out / 'sweep.csv')) == 3
+
+
+@pytest.mark.parametrize('body,match', [
+    ('parameters:\n  dmf.K1: [600, 700]\n  couplings[7].K1: [500]\n',
+     r'parameters\.couplings\[7\]\.K1: dmf\.K1 and couplings\[7\]\.K1 are the same config key '
+     r'\(couplings\[7\]\.K1\); give it once$'),
+    ('set:\n  dmf.K1: 500\nparameters:\n  dmf.K1: [600]\n',
+     r'parameters\.dmf\.K1: dmf\.K1 is both under set and parameters; give it once$'),
+    ('set:\n  dmf.K1: 500\nparameters:\n  couplings[7].K1: [600]\n',
+     r'dmf\.K1 \(under set\) and couplings\[7\]\.K1 are the same config key'),
+    ('rpm: 1500\nset:\n  rpm: 2000\nparameters:\n  dmf.K1: [600]\n',
+     r'set\.rpm: the speed is given twice'),
+    ('set:\n  rpm: 2000\nparameters:\n  rpm: [1500]\n',
+     r'parameters\.rpm: rpm is both under set and parameters'),
+])
+def test_one_key_given_twice_is_refused(tmp_path, body, match):
+    """dmf.K1 swept and couplings[7].K1 (its other name) swept too: the last applied won in
+    silence while the CSV showed the other as if it acted."""
+    with pytest.raises(SweepError, match=match):
+        Spec(write_spec(tmp_path, f'config: {CONFIG}\n{body}'))
+
+
+def test_rpm_under_set_is_the_speed(tmp_path):
+    """``set: {rpm: 3000}`` was ignored (the config's 2000 rpm ran), rpm being no config key."""
+    spec = Spec(write_spec(tmp_path, f'config: {CONFIG}\nset:\n  rpm: 3000\nparameters:\n'
+                                     '  dmf.K1: [600]\n'))
+    assert spec.rpm == 3000.0 and [c['rpm'] for c in spec.cases] == [3000.0]
