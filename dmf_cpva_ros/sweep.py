@@ -382,6 +382,9 @@ class Spec:
                 raise SweepError(f'{path}: unknown key {key!r}; expected one of '
                                  f'{", ".join(SPEC_KEYS)}{did_you_mean(key, SPEC_KEYS)}')
         self.name = str(data.get('name') or os.path.splitext(os.path.basename(path))[0])
+        if '/' in self.name or '\\' in self.name or self.name.strip() in ('', '.', '..'):
+            raise SweepError(f'name: {self.name!r}; expected a plain name (the default output '
+                             'is out/sweeps/NAME), not a path: give --out for that')
         if not isinstance(data.get('config'), str):
             raise SweepError(f'{path}: config: expected the path of a chain config')
         self.config_path = os.path.join(os.path.dirname(self.path), data['config'])

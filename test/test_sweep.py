@@ -182,6 +182,8 @@ def test_bad_spec_gets_one_clear_line(tmp_path, capsys, line, match):
     ('responses: [j11_order]', r"unknown response 'j11_order'"),
     ('mode: random', r"mode: 'random'; expected grid or monte_carlo"),
     ('colour: red', r"unknown key 'colour'"),
+    ('name: ../../elsewhere', r"name: '\.\./\.\./elsewhere'; expected a plain name"),
+    ('name: ..', r"name: '\.\.'; expected a plain name"),
     ('duration: 1.0\nsettle: 2.0', r'settle 2 s leaves nothing of the 1 s run'),
     ('plots:\n  - x: dmf.K2', r"plots\[0\]\.x: 'dmf\.K2' is not a swept parameter"),
 ])
