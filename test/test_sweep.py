@@ -334,8 +334,9 @@ def test_a_killed_worker_ends_the_sweep_with_one_line_and_the_finished_cases(tmp
     node, out = _sweep_proc(tmp_path, '--workers', '2')
     node.wait_line('[ 3/40]', timeout=240)
     kids = _children(node.popen.pid)
-    assert kids
-    victim = kids[-1]
+    workers = [k for k in kids if 'resource_tracker' not in ' '.join(k.cmdline())]
+    assert workers, kids
+    victim = workers[-1]
     victim.send_signal(signal.SIGKILL)
     code, text = node.finish(timeout=60)
     assert code == 2, text[-2000:]
