@@ -48,7 +48,11 @@ MAX_CASES = 100000                 # cases in one sweep (days of work here)
 CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced
 PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was interrupted
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
-             'parameters', 'responses', 'plots')
+             'parameters', 'responses', 'plots', 'max_steps')
+# integration steps of one case at most: 70 s here (1.4 M steps/s); a normal case takes 5e4.
+# A tiny inertia makes the step tiny (inertias[9].J = 1e-9: 1.1e9 steps, 13 min a case) and
+# the chain's own bound (an hour) let such a case hold its worker in silence
+CASE_MAX_STEPS = int(1e8)
 RESPONSES = {
     'j8_overall': ('J8 overall amplitude', 'rad/s^2'),
     'j8_order': ('J8 main-order amplitude', 'rad/s^2'),
@@ -408,6 +412,14 @@ class Spec:
         st = base.profiles['steady']['settle'] if self.settle is None else self.settle
         if st >= dur:
             raise SweepError(f'settle {st:g} s leaves nothing of the {dur:g} s run to analyse')
+        self.max_steps = data.get('max_steps', CASE_MAX_STEPS)
+        if isinstance(self.max_steps, str):
+            self.max_steps = _number(self.max_steps, 'max_steps')     # 1e9: a YAML string
+        if (isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, float))
+                or not 1 <= self.max_steps <= 1e12 or self.max_steps != int(self.max_steps)):
+            raise SweepError(f'max_steps: {self.max_steps!r}; expected a whole number of '
+                             'integration steps per case, 1 to 1e12')
+        self.max_steps = int(self.max_steps)
         self.mode = data.get('mode', 'grid')
         if self.mode not in ('grid', 'monte_carlo'):
             raise SweepError(f'mode: {self.mode!r}; expected grid or monte_carlo'
@@ -535,7 +547,8 @@ class Spec:
         except DmfCpvaError as err:
             raise SweepError(f'case {index} ({desc}): {err}') from None
         return {'index': index, 'raw': raw, 'path': self.config_path, 'rpm': rpm,
-                'duration': self.duration, 'settle': self.settle, 'desc': desc}
+                'duration': self.duration, 'settle': self.settle, 'desc': desc,
+                'max_steps': self.max_steps}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -549,7 +562,8 @@ def run_case(case):
     try:
         cfg = cfgmod.build_config(case['raw'], case['path'])
         j8o, j8s, j10o, j10s = steady_point(cfg, case['rpm'], duration=case['duration'],
-                                            settle=case['settle'])
+                                            settle=case['settle'],
+                                            max_steps=case.get('max_steps', CASE_MAX_STEPS))
         out.update(j8_overall=float(j8o), j8_order=float(j8s), j10_overall=float(j10o),
                    j10_order=float(j10s), attenuation=float(100.0 * (1.0 - j10s / j8s)),
                    error='')

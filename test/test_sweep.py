@@ -595,3 +595,27 @@ def test_rpm_under_set_is_the_speed(tmp_path):
     spec = Spec(write_spec(tmp_path, f'config: {CONFIG}\nset:\n  rpm: 3000\nparameters:\n'
                                      '  dmf.K1: [600]\n'))
     assert spec.rpm == 3000.0 and [c['rpm'] for c in spec.cases] == [3000.0]
+
+
+def test_a_case_needing_too_many_steps_fails_at_once(tmp_path):
+    """inertias[9].J = 1e-9 makes rk4's step 9e-10 s: 1.1e9 steps a second, 13 minutes a case
+    here, with no line while it held its worker (the chain's own bound is an hour).  A sweep
+    case takes at most CASE_MAX_STEPS (70 s here) unless the spec's max_steps says more."""
+    from dmf_cpva_ros.sweep import CASE_MAX_STEPS
+    text = (f'config: {CONFIG}\nduration: 1.0\nsettle: 0.5\nset:\n'
+            '  absorbers[0].target_order: null\nparameters:\n  inertias[9].J: [1.0e-9]\n')
+    spec = Spec(write_spec(tmp_path, text))
+    assert spec.cases[0]['max_steps'] == CASE_MAX_STEPS == 10 ** 8
+    res = run_case(spec.cases[0])
+    assert math.isnan(res['j10_order'])
+    assert 'would take 1.11e+09 steps (at most 1e+08)' in res['error'], res['error']
+    # the spec's max_steps: here a bound a normal case exceeds
+    small = Spec(write_spec(tmp_path, text.replace('1.0e-9', '0.01') + 'max_steps: 1000\n',
+                            'small.yaml'))
+    assert '(at most 1e+03)' in run_case(small.cases[0])['error']
+    big = Spec(write_spec(tmp_path, text + 'max_steps: 2e9\n', 'big.yaml'))
+    assert big.max_steps == 2 * 10 ** 9
+    for bad in ('0', '1.5', 'many', 'true'):
+        with pytest.raises(SweepError, match=r'max_steps: .*(; expected a whole number|is not '
+                                             r'a finite number)'):
+            Spec(write_spec(tmp_path, text + f'max_steps: {bad}\n', 'bad.yaml'))

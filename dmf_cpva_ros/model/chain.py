@@ -601,7 +601,7 @@ class Model:
         self.state = self.initial_state(omega0)
         self.t = t0
 
-    def run(self, duration, dt=None, output_rate=None, method=None):
+    def run(self, duration, dt=None, output_rate=None, method=None, max_steps=None):
         """Integrate ``duration`` seconds from the current state; return a :class:`Result`.
 
         ``method``: 'etd4' (exponential RK4: the linear shaft subsystem exact, four
@@ -609,7 +609,8 @@ class Model:
         (exponential trapezoid, one right-hand side per step, 2nd order), 'verlet'
         (Stormer-Verlet, one per step, bound by the crank modes) or 'rk4' (classic RK4, four
         per step, bound by the crank modes); all fixed-step.  The default is
-        ``solver.method`` of the config."""
+        ``solver.method`` of the config.  ``max_steps``: refuse a run of more steps (default
+        MAX_STEPS)."""
         import time
         if self.state is None:
             raise SolverError('model has no state: call reset(omega0) first')
@@ -623,10 +624,11 @@ class Model:
         if not (dt > 0 and math.isfinite(dt)):
             raise SolverError(f'time step {dt!r} s must be positive')
         stride = max(1, int(round(1.0 / (rate * dt))))
-        if duration / dt > MAX_STEPS:
+        limit = MAX_STEPS if max_steps is None else max_steps
+        if duration / dt > limit:
             raise SolverError(
                 f'{duration:g} s at a time step of {dt:.3g} s would take {duration / dt:.3g} '
-                f'steps (at most {MAX_STEPS:.0e}): check solver.dt_max and the stiffest '
+                f'steps (at most {limit:.0e}): check solver.dt_max and the stiffest '
                 'coupling against the smallest inertia')
         n_steps = int(round(duration / dt))
         n_steps -= n_steps % stride
@@ -729,12 +731,13 @@ def phi_matrices(L, h, p=2):
     return X[:d, :d], [X[:d, d + k * m:d + (k + 1) * m] for k in range(p)]
 
 
-def simulate(config, profile, rpm=None, duration=None, output_rate=None, dt=None, method=None):
+def simulate(config, profile, rpm=None, duration=None, output_rate=None, dt=None, method=None,
+             max_steps=None):
     """Build a model, run one profile from its start speed and return the Result."""
     model = Model(config)
     times, speeds, amp, hz, default_duration = profile_table(config, profile, rpm, duration)
     model.set_profile(times, speeds, amp, hz)
     model.reset(speeds[0])
     return model.run(duration or default_duration, dt=dt, output_rate=output_rate,
-                     method=method)
+                     method=method, max_steps=max_steps)
 

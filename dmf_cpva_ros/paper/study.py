@@ -54,12 +54,13 @@ def load_chain(path, absorber_override=None):
     return build_config(raw, path)
 
 
-def steady_point(config, rpm, duration=None, settle=None, keep=False):
-    """Simulate a steady speed; return (J8 overall, J8 2nd, J10 overall, J10 2nd[, result])."""
+def steady_point(config, rpm, duration=None, settle=None, keep=False, max_steps=None):
+    """Simulate a steady speed; return (J8 overall, J8 2nd, J10 overall, J10 2nd[, result]);
+    ``max_steps``: refuse a run of more steps (chain.MAX_STEPS by default)."""
     prof = config.profiles['steady']
     duration = duration or prof['duration']
     settle = prof['settle'] if settle is None else settle
-    res = simulate(config, 'steady', rpm=rpm, duration=duration)
+    res = simulate(config, 'steady', rpm=rpm, duration=duration, max_steps=max_steps)
     eng, gbx = config.role('engine'), config.role('gearbox')
     order = config.engine.main_order if config.engine else 2.0
     j8 = steady_amplitudes(res, eng, order, settle, ref=eng)
