@@ -41,12 +41,18 @@ import numpy as np
 import yaml
 
 from . import config as cfgmod
-from .errors import DmfCpvaError
+from .errors import DmfCpvaError, did_you_mean
 from .outputs import atomic_open, savefig
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
+CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced
+PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was interrupted
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
-             'parameters', 'responses', 'plots')
+             'parameters', 'responses', 'plots', 'max_steps')
+# integration steps of one case at most: 70 s here (1.4 M steps/s); a normal case takes 5e4.
+# A tiny inertia makes the step tiny (inertias[9].J = 1e-9: 1.1e9 steps, 13 min a case) and
+# the chain's own bound (an hour) let such a case hold its worker in silence
+CASE_MAX_STEPS = int(1e8)
 RESPONSES = {
     'j8_overall': ('J8 overall amplitude', 'rad/s^2'),
     'j8_order': ('J8 main-order amplitude', 'rad/s^2'),
@@ -118,7 +124,8 @@ def _container(raw, tokens, key):
                 raise SweepError(f'{key}: {_fmt_key(tokens[:depth])} is not a mapping')
             if depth == 0 and tok not in cfgmod.TOP_KEYS:
                 raise SweepError(f'{key}: unknown config section {tok!r}; expected one of '
-                                 f'{", ".join(cfgmod.TOP_KEYS)}, dmf or rpm')
+                                 f'{", ".join(cfgmod.TOP_KEYS)}, dmf or rpm'
+                                 f'{did_you_mean(tok, cfgmod.TOP_KEYS + ("dmf", "rpm"))}')
             if tok not in node or node[tok] is None:
                 if isinstance(nxt, int):
                     raise SweepError(f'{key}: the chain has no {where}')
@@ -182,6 +189,12 @@ def apply_values(raw, values, spec_name='spec'):
     for tokens, value, key in plain:
         node = _container(raw, tokens, key)
         if value is None:
+            schema = _schema(tokens, raw)
+            if tokens[-1] not in node and schema and tokens[-1] not in schema:
+                # a typo here would remove nothing, silently: the config never sees it
+                raise SweepError(f'{key}: unknown key {tokens[-1]!r}; expected one of '
+                                 f'{", ".join(sorted(schema))}'
+                                 f'{did_you_mean(tokens[-1], schema)}')
             node.pop(tokens[-1], None)          # null: back to the schema's default
         else:
             node[tokens[-1]] = value
@@ -223,15 +236,24 @@ def unit_of(key, raw):
         tokens = _resolve_alias(parse_key(key), raw, key)
     except SweepError:
         return ''
-    last = tokens[-1]
-    if last in PSEUDO:
+    if tokens[-1] in PSEUDO:
         return '-'
+    spec = _schema(tokens, raw).get(tokens[-1])
+    return spec.unit if spec is not None else ''
+
+
+def _schema(tokens, raw):
+    """The config schema (name -> Field) of the section that holds key ``tokens``, or {}."""
     schemas = {'inertias': cfgmod.INERTIA_SCHEMA, 'absorbers': cfgmod.ABSORBER_SCHEMA,
                'governor': cfgmod.GOVERNOR_SCHEMA, 'loads': cfgmod.LOAD_SCHEMA,
                'torques': cfgmod.TORQUE_SCHEMA, 'solver': cfgmod.SOLVER_SCHEMA,
                'engine': cfgmod.ENGINE_SCHEMA}
+    listed = tokens[0] in ('inertias', 'absorbers', 'loads', 'torques', 'couplings')
+    if len(tokens) != (3 if listed or tokens[:2] == ('engine', 'cycle') or
+                       tokens[0] == 'profiles' else 2):
+        return {}
     schema = schemas.get(tokens[0], {})
-    if tokens[0] == 'couplings' and len(tokens) == 3:
+    if tokens[0] == 'couplings':
         try:
             kind = raw['couplings'][tokens[1]].get('type')
         except (KeyError, IndexError, AttributeError, TypeError):
@@ -239,11 +261,10 @@ def unit_of(key, raw):
         schema = cfgmod.DMF_SCHEMA if kind == 'dmf' else cfgmod.SHAFT_SCHEMA
     elif tokens[:2] == ('engine', 'cycle'):
         schema = cfgmod.CYCLE_SCHEMA
-    elif tokens[0] == 'profiles' and len(tokens) == 3:
+    elif tokens[0] == 'profiles':
         schema = {'idle': cfgmod.IDLE_SCHEMA, 'runup': cfgmod.RUNUP_SCHEMA,
                   'steady': cfgmod.STEADY_SCHEMA}.get(tokens[1], {})
-    spec = schema.get(last)
-    return spec.unit if spec is not None else ''
+    return schema
 
 
 def axis_label(key, raw):
@@ -272,6 +293,14 @@ def _pair(value, where, what):
     return _number(value[0], where), _number(value[1], where)
 
 
+def draws(seed, key):
+    """The random stream of one Monte Carlo parameter: numpy's default_rng seeded from
+    (seed, CRC-32 of the key), so that its draws do not depend on the other parameters or
+    their order, and more samples extend the same cases."""
+    import zlib
+    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(key.encode())]))
+
+
 def parameter_values(key, spec, mode, samples, rng):
     """The values of one parameter: a list for a grid, ``samples`` draws for Monte Carlo."""
     where = f'parameters.{key}'
@@ -279,12 +308,15 @@ def parameter_values(key, spec, mode, samples, rng):
         spec = {'values': spec}
     if not isinstance(spec, dict) or len(spec) == 0:
         raise SweepError(f'{where}: expected a list of values or one of values, '
-                         'range + points, uniform, normal')
-    kinds = [k for k in ('values', 'range', 'uniform', 'normal') if k in spec]
-    extra = set(spec) - {'values', 'range', 'points', 'uniform', 'normal'}
+                         'range + points, uniform, normal, lognormal')
+    forms = ('values', 'range', 'points', 'uniform', 'normal', 'lognormal')
+    kinds = [k for k in forms if k in spec and k != 'points']
+    extra = set(spec) - set(forms)
     if extra or len(kinds) != 1:
+        extra = sorted(map(str, extra))
+        hint = did_you_mean(extra[0], forms) if extra else ''
         raise SweepError(f'{where}: expected exactly one of values, range (+ points), uniform, '
-                         f'normal; got {", ".join(sorted(spec))}')
+                         f'normal, lognormal; got {", ".join(sorted(map(str, spec)))}{hint}')
     kind = kinds[0]
     if 'points' in spec and kind != 'range':
         raise SweepError(f'{where}: points goes with range')
@@ -299,7 +331,7 @@ def parameter_values(key, spec, mode, samples, rng):
     if kind == 'range':
         if mode != 'grid':
             raise SweepError(f'{where}: range is for grids; Monte Carlo takes uniform [lo, hi], '
-                             'normal [mean, sd] or values')
+                             'normal [mean, sd], lognormal [median, sd of ln] or values')
         lo, hi = _pair(spec['range'], f'{where}.range', 'lo, hi')
         points = spec.get('points')
         if isinstance(points, bool) or not isinstance(points, int) or points < 1:
@@ -314,20 +346,27 @@ def parameter_values(key, spec, mode, samples, rng):
     if mode == 'grid':
         raise SweepError(f'{where}: {kind} is for mode monte_carlo; a grid takes values or '
                          'range + points')
-    a, b = _pair(spec[kind], f'{where}.{kind}', 'lo, hi' if kind == 'uniform' else 'mean, sd')
+    a, b = _pair(spec[kind], f'{where}.{kind}', {'uniform': 'lo, hi', 'normal': 'mean, sd',
+                                                  'lognormal': 'median, sd of ln'}[kind])
     if kind == 'uniform':
         if b < a:
             raise SweepError(f'{where}.uniform: [{a:g}, {b:g}] is empty; expected lo <= hi')
         return [float(v) for v in rng.uniform(a, b, samples)]
     if b < 0:
-        raise SweepError(f'{where}.normal: standard deviation {b:g} < 0')
+        raise SweepError(f'{where}.{kind}: standard deviation {b:g} < 0')
+    if kind == 'lognormal':         # median a, ln(value) normal with sd b: always > 0
+        if a <= 0:
+            raise SweepError(f'{where}.lognormal: median {a:g}; expected > 0')
+        return [float(v) for v in rng.lognormal(math.log(a), b, samples)]
     return [float(v) for v in rng.normal(a, b, samples)]
 
 
 class Spec:
     """A loaded, validated sweep spec: the cases with their raw configs."""
 
-    def __init__(self, path):
+    def __init__(self, path, progress=None):
+        """``progress(msg)``: told the number of cases before they are checked, when that
+        takes a while (CHECK_NOTICE cases and more: about 0.4 ms each)."""
         self.path = os.path.abspath(path)
         try:
             with open(self.path, encoding='utf-8') as fh:
@@ -345,8 +384,11 @@ class Spec:
         for key in data:
             if key not in SPEC_KEYS:
                 raise SweepError(f'{path}: unknown key {key!r}; expected one of '
-                                 f'{", ".join(SPEC_KEYS)}')
+                                 f'{", ".join(SPEC_KEYS)}{did_you_mean(key, SPEC_KEYS)}')
         self.name = str(data.get('name') or os.path.splitext(os.path.basename(path))[0])
+        if '/' in self.name or '\\' in self.name or self.name.strip() in ('', '.', '..'):
+            raise SweepError(f'name: {self.name!r}; expected a plain name (the default output '
+                             'is out/sweeps/NAME), not a path: give --out for that')
         if not isinstance(data.get('config'), str):
             raise SweepError(f'{path}: config: expected the path of a chain config')
         self.config_path = os.path.join(os.path.dirname(self.path), data['config'])
@@ -370,9 +412,18 @@ class Spec:
         st = base.profiles['steady']['settle'] if self.settle is None else self.settle
         if st >= dur:
             raise SweepError(f'settle {st:g} s leaves nothing of the {dur:g} s run to analyse')
+        self.max_steps = data.get('max_steps', CASE_MAX_STEPS)
+        if isinstance(self.max_steps, str):
+            self.max_steps = _number(self.max_steps, 'max_steps')     # 1e9: a YAML string
+        if (isinstance(self.max_steps, bool) or not isinstance(self.max_steps, (int, float))
+                or not 1 <= self.max_steps <= 1e12 or self.max_steps != int(self.max_steps)):
+            raise SweepError(f'max_steps: {self.max_steps!r}; expected a whole number of '
+                             'integration steps per case, 1 to 1e12')
+        self.max_steps = int(self.max_steps)
         self.mode = data.get('mode', 'grid')
         if self.mode not in ('grid', 'monte_carlo'):
-            raise SweepError(f'mode: {self.mode!r}; expected grid or monte_carlo')
+            raise SweepError(f'mode: {self.mode!r}; expected grid or monte_carlo'
+                             f'{did_you_mean(self.mode, ("grid", "monte_carlo"))}')
         samples = data.get('samples')
         if self.mode == 'monte_carlo':
             if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
@@ -388,14 +439,26 @@ class Spec:
         fixed = data.get('set') or {}
         if not isinstance(fixed, dict):
             raise SweepError('set: expected a mapping of config keys to values')
-        self.fixed = fixed
+        self.fixed = dict(fixed)
+        if 'rpm' in self.fixed:         # the speed is no config key: set's would be ignored
+            if data.get('rpm') is not None:
+                raise SweepError('set.rpm: the speed is given twice (rpm: at the top); give it '
+                                 'once')
+            self.rpm = _number(self.fixed.pop('rpm'), 'set.rpm')
+            if not self._speed_ok(self.rpm):
+                raise SweepError(f'set.rpm: {self.rpm:g} rpm; expected '
+                                 f'{cfgmod.ENGINE_RPM.describe_range()}')
         params = data.get('parameters')
         if not isinstance(params, dict) or not params:
             raise SweepError('parameters: expected a mapping of config keys to values or '
                              'ranges')
         self.keys = [str(k) for k in params]
-        rng = np.random.default_rng(self.seed)
-        cols = [parameter_values(k, params[k], self.mode, samples, rng) for k in self.keys]
+        if 'rpm' in self.keys and 'rpm' in fixed:
+            raise SweepError('parameters.rpm: rpm is both under set and parameters; give it '
+                             'once')
+        self._distinct_keys()
+        cols = [parameter_values(k, params[k], self.mode, samples, draws(self.seed, k))
+                for k in self.keys]
         n_cases = math.prod(len(c) for c in cols) if self.mode == 'grid' else samples
         if n_cases > MAX_CASES:                   # counted before the cases are built
             raise SweepError(f'parameters: {n_cases} cases; at most {MAX_CASES}')
@@ -409,14 +472,38 @@ class Spec:
         for r in responses:
             if r not in RESPONSES:
                 raise SweepError(f'responses: unknown response {r!r}; expected one of '
-                                 f'{", ".join(RESPONSES)}')
+                                 f'{", ".join(RESPONSES)}{did_you_mean(r, RESPONSES)}')
         self.responses = list(responses)
         self.plots = self._plots(data.get('plots'))
+        if progress is not None and n_cases >= CHECK_NOTICE:
+            progress(f'sweep {self.name}: {n_cases} cases; checking the config of each before '
+                     'the first one runs ...')
         self.cases = [self._case(i, v) for i, v in enumerate(self.values)]
+
+    def _distinct_keys(self):
+        """Two names of one config key (dmf.K1 and couplings[7].K1), or a key both fixed and
+        swept: one of them would win in silence, the CSV showing the other as if it acted."""
+        seen = {}
+        for where, keys in (('set', self.fixed), ('parameters', self.keys)):
+            for key in keys:
+                tokens = _resolve_alias(parse_key(str(key)), self.raw, key)
+                name = _fmt_key(tokens)
+                if name in seen:
+                    other, other_where = seen[name]
+                    if other == key:
+                        what = f'{key} is both under {other_where} and {where}'
+                    else:
+                        under = f' (under {other_where})' if other_where != where else ''
+                        what = f'{other}{under} and {key} are the same config key ({name})'
+                    raise SweepError(f'{where}.{key}: {what}; give it once')
+                seen[name] = (str(key), where)
 
     def _plots(self, plots):
         if plots is None:
-            group = self.keys[1] if self.mode == 'grid' and len(self.keys) == 2 else None
+            if self.mode == 'monte_carlo':      # every parameter moves in every case
+                return [{'x': k, 'y': list(self.responses), 'group': None}
+                        for k in self.keys]
+            group = self.keys[1] if len(self.keys) >= 2 else None
             return [{'x': self.keys[0], 'y': list(self.responses), 'group': group}]
         if not isinstance(plots, list):
             raise SweepError('plots: expected a list of {x: KEY, y: [RESPONSE, ...]}')
@@ -427,15 +514,18 @@ class Spec:
                 raise SweepError(f'{where}: expected {{x: KEY, y: [RESPONSE, ...], '
                                  'group: KEY}}')
             if p['x'] not in self.keys:
-                raise SweepError(f'{where}.x: {p["x"]!r} is not a swept parameter')
+                raise SweepError(f'{where}.x: {p["x"]!r} is not a swept parameter'
+                                 f'{did_you_mean(p["x"], self.keys)}')
             y = p.get('y', self.responses)
             y = [y] if isinstance(y, str) else y
             for r in y:
                 if r not in self.responses:
-                    raise SweepError(f'{where}.y: {r!r} is not among the responses')
+                    raise SweepError(f'{where}.y: {r!r} is not among the responses'
+                                     f'{did_you_mean(r, self.responses)}')
             g = p.get('group')
             if g is not None and g not in self.keys:
-                raise SweepError(f'{where}.group: {g!r} is not a swept parameter')
+                raise SweepError(f'{where}.group: {g!r} is not a swept parameter'
+                                 f'{did_you_mean(g, self.keys)}')
             out.append({'x': p['x'], 'y': list(y), 'group': g})
         return out
 
@@ -457,7 +547,8 @@ class Spec:
         except DmfCpvaError as err:
             raise SweepError(f'case {index} ({desc}): {err}') from None
         return {'index': index, 'raw': raw, 'path': self.config_path, 'rpm': rpm,
-                'duration': self.duration, 'settle': self.settle, 'desc': desc}
+                'duration': self.duration, 'settle': self.settle, 'desc': desc,
+                'max_steps': self.max_steps}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -471,13 +562,21 @@ def run_case(case):
     try:
         cfg = cfgmod.build_config(case['raw'], case['path'])
         j8o, j8s, j10o, j10s = steady_point(cfg, case['rpm'], duration=case['duration'],
-                                            settle=case['settle'])
+                                            settle=case['settle'],
+                                            max_steps=case.get('max_steps', CASE_MAX_STEPS))
         out.update(j8_overall=float(j8o), j8_order=float(j8s), j10_overall=float(j10o),
                    j10_order=float(j10s), attenuation=float(100.0 * (1.0 - j10s / j8s)),
                    error='')
     except DmfCpvaError as err:
-        out.update({r: math.nan for r in RESPONSES}, error=str(err))
+        out.update({r: math.nan for r in RESPONSES}, error=_one_line(str(err)))
+    except Exception as err:  # noqa: BLE001 - one case's failure, not the sweep's: in its row
+        out.update({r: math.nan for r in RESPONSES},
+                   error=_one_line(f'unexpected {type(err).__name__}: {err}'))
     return out
+
+
+def _one_line(text):
+    return ' '.join(str(text).split())
 
 
 def default_workers():
@@ -513,15 +612,25 @@ def warm_kernel(config):
 
 
 def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None,
-              describe=None, warm=None):
+              describe=None, warm=None, on_abort=None):
     """``[fn(c) for c in cases]`` on the chosen engine, in case order.  ``progress(msg)`` gets a
     line per finished case; ``describe(case, result)`` its text; ``warm()`` runs in this
-    process before a local pool forks its workers."""
+    process before the local cases (before a local pool forks its workers).  A run that stops
+    early (an interrupt, a worker process that died) calls ``on_abort(results)`` (None for
+    the cases not finished) first; a SweepError then gets what it returned (the file the
+    finished cases are in) appended."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise SweepError(f'--workers {workers}: expected >= 1')
     total = len(cases)
     results = [None] * total
+    local = not (dask or scheduler)
+    if warm is not None and local and (workers == 1 or total <= 1 or
+                                       _mp_context().get_start_method() == 'fork'):
+        try:            # a first run's compilation (half a minute) is not in the estimates
+            warm()
+        except DmfCpvaError:
+            pass        # the case that fails so reports it in its row
     t0 = time.perf_counter()
     state = {'done': 0}
 
@@ -536,15 +645,20 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
             progress(f'[{done:{len(str(total))}d}/{total}] {text} '
                      f'({spent:.1f} s since the start{left})')
 
-    if dask or scheduler:
-        _run_dask(fn, cases, workers, scheduler, finished)
-    elif workers == 1 or total <= 1:
-        for k, case in enumerate(cases):
-            finished(k, fn(case))
-    else:
-        if warm is not None and _mp_context().get_start_method() == 'fork':
-            warm()
-        _run_pool(fn, cases, workers, finished)
+    try:
+        if dask or scheduler:
+            _run_dask(fn, cases, workers, scheduler, finished)
+        elif workers == 1 or total <= 1:
+            for k, case in enumerate(cases):
+                finished(k, fn(case))
+        else:
+            _run_pool(fn, cases, workers, finished)
+    except BaseException as err:
+        kept = on_abort(results) if on_abort is not None and state['done'] else None
+        if kept and isinstance(err, SweepError):
+            raise SweepError(f'{err}; the {state["done"]} finished case(s) are in '
+                             f'{kept}') from None
+        raise
     return results
 
 
@@ -564,17 +678,61 @@ def _run_pool(fn, cases, workers, finished):
     from .outputs import stop_pool, worker_signals
     pool = ProcessPoolExecutor(max_workers=min(workers, len(cases)), mp_context=_mp_context(),
                                initializer=worker_signals)
+    from concurrent.futures.process import BrokenProcessPool
     try:
         futures = {pool.submit(fn, case): k for k, case in enumerate(cases)}
         for fut in as_completed(futures):
             finished(futures[fut], fut.result())
+    except BrokenProcessPool:
+        # a worker ended abruptly (the kernel's out-of-memory killer, a crash, a kill -9): the
+        # pool is unusable, every pending case fails with it
+        import signal
+        procs = list((getattr(pool, '_processes', None) or {}).values())
+        stop_pool(pool)                 # the others: ended by SIGTERM (the pool, or we)
+        how = ', '.join(f'pid {p.pid} by {_signal_name(-p.exitcode)}' if p.exitcode < 0 else
+                        f'pid {p.pid} with status {p.exitcode}' for p in procs
+                        if p.exitcode not in (None, 0, -signal.SIGTERM))
+        raise SweepError(f'a worker process ended abruptly ({how or "it was ended"}: out of '
+                         'memory? see the kernel log, dmesg)') from None
     except BaseException:
         stop_pool(pool)
         raise
     pool.shutdown()
 
 
+def _signal_name(signum):
+    import signal
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f'signal {signum}'
+
+
 SCHEDULER_TIMEOUT = 30.0        # s for a scheduler to answer (connect + handshake)
+SCHEDULER_SCHEMES = ('tcp', 'tls', 'ws', 'wss')
+
+
+def scheduler_address(text):
+    """(scheme, host, port) of a Dask scheduler address ``[SCHEME://]HOST:PORT``; a
+    SweepError naming what is wrong with a malformed one (before any connection)."""
+    from urllib.parse import urlsplit
+    where = f'--scheduler {text}'
+    want = 'expected a Dask scheduler address tcp://HOST:PORT'
+    if not isinstance(text, str) or not text.strip() or any(c.isspace() for c in text):
+        raise SweepError(f'{where}: {want}')
+    parts = urlsplit(text if '://' in text else 'tcp://' + text)
+    if parts.scheme not in SCHEDULER_SCHEMES:
+        raise SweepError(f'{where}: scheme {parts.scheme!r}; {want} (or '
+                         f'{", ".join(s + "://" for s in SCHEDULER_SCHEMES[1:])})')
+    if parts.path or parts.query or parts.fragment or parts.username:
+        raise SweepError(f'{where}: {want}, nothing after the port')
+    try:
+        port = parts.port
+    except ValueError:
+        port = -1
+    if not parts.hostname or port is None or not 1 <= port <= 65535:
+        raise SweepError(f'{where}: {want} (a host and a port 1-65535)')
+    return parts.scheme, parts.hostname, port
 
 
 def _connect(Client, scheduler):
@@ -583,15 +741,13 @@ def _connect(Client, scheduler):
     scheduler (garbage, or silence) within SCHEDULER_TIMEOUT."""
     import socket
     import threading
-    from urllib.parse import urlsplit
     where = f'--scheduler {scheduler}'
-    parts = urlsplit(scheduler if '://' in scheduler else 'tcp://' + scheduler)
-    if parts.scheme in ('tcp', 'tls') and parts.hostname:
-        try:
-            with socket.create_connection((parts.hostname, parts.port or 8786), timeout=10):
-                pass
-        except OSError as err:
-            raise SweepError(f'{where}: cannot connect: {err.strerror or err}') from None
+    _, host, port = scheduler_address(scheduler)
+    try:
+        with socket.create_connection((host, port), timeout=10):
+            pass
+    except OSError as err:
+        raise SweepError(f'{where}: cannot connect: {err.strerror or err}') from None
     box = {}
 
     def connect():
@@ -627,14 +783,27 @@ def _run_dask(fn, cases, workers, scheduler, finished):
         if scheduler:
             client = _connect(Client, scheduler)
         else:
+            # the workers' logs silenced: a task's error reaches the client (one line, below);
+            # what they log besides is their heartbeats failing when the sweep is interrupted
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
         with client:
             futures = client.map(fn, cases, pure=False)
             index = {f.key: k for k, f in enumerate(futures)}
             for fut in as_completed(futures):
-                finished(index[fut.key], fut.result())
+                k = index[fut.key]
+                try:
+                    res = fut.result()
+                except Exception as err:  # noqa: BLE001 - a worker died, or cannot import us
+                    raise SweepError(f'case {k}: its Dask task failed: {type(err).__name__}: '
+                                     f'{_one_line(err)[:300]}') from None
+                finished(k, res)
+    except BaseException:
+        # the client (and a LocalCluster's scheduler, in this process) log the connections
+        # and tasks an interrupt cut: the interrupt's one line says it all
+        logging.getLogger('distributed').setLevel(logging.CRITICAL)
+        raise
     finally:
         if cluster is not None:
             cluster.close()
@@ -664,13 +833,22 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
     first = spec.cases[0]
     compile_notice(cfgmod.build_config(first['raw'], first['path']), progress)
+    partial = os.path.join(out_dir, PARTIAL_CSV)
+
+    def save_partial(results):
+        os.makedirs(out_dir, exist_ok=True)
+        write_csv(partial, spec, results)
+        return partial
     results = run_cases(run_case, spec.cases, workers=workers, dask=dask, scheduler=scheduler,
                         progress=progress, describe=describe_case,
                         warm=lambda: warm_kernel(cfgmod.build_config(first['raw'],
-                                                                     first['path'])))
+                                                                     first['path'])),
+                        on_abort=save_partial)
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, 'sweep.csv')
     write_csv(csv_path, spec, results)
+    if os.path.exists(partial):         # an interrupted earlier run's, superseded
+        os.remove(partial)
     paths = [csv_path]
     if plots:
         paths += write_plots(out_dir, spec, results)
@@ -678,14 +856,26 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
 
 
 def csv_header(spec):
-    cols = ['case'] + list(spec.keys)
+    """The columns, units in the names as the project's other CSVs have them (t_s,
+    j10_order_rad_s2): ``case``, each swept key with its unit from the schema
+    (``absorbers[0].R_m``, ``dmf.K1_N_m_rad``; none for dimensionless and derived keys),
+    ``rpm``, the responses, ``error``."""
+    cols = ['case'] + [key_column(k, spec.raw) for k in spec.keys]
     if 'rpm' not in spec.keys:
         cols.append('rpm')
     return cols + [f'{r}_{_unit_tag(RESPONSES[r][1])}' for r in RESPONSES] + ['error']
 
 
+def key_column(key, raw):
+    """The CSV column of a swept key: the key and its unit, ``dmf.K1_N_m_rad``."""
+    unit = unit_of(key, raw)
+    return key if unit in ('', '-', 'rpm') else f'{key}_{_unit_tag(unit)}'
+
+
 def _unit_tag(unit):
-    return {'rad/s^2': 'rad_s2', '%': 'pct'}.get(unit, unit)
+    if unit == '%':
+        return 'pct'
+    return unit.replace('^', '').replace('*', '_').replace('/', '_')
 
 
 def write_csv(path, spec, results):
@@ -693,6 +883,8 @@ def write_csv(path, spec, results):
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(csv_header(spec))
         for case, values, res in zip(spec.cases, spec.values, results):
+            if res is None:             # not finished (an interrupted run's partial file)
+                continue
             row = [case['index']] + [repr(float(values[k])) for k in spec.keys]
             if 'rpm' not in spec.keys:
                 row.append(repr(case['rpm']))
@@ -717,7 +909,9 @@ def write_plots(out_dir, spec, results):
                        np.array([v[p['group']] == g for v in spec.values]))
                 order = np.argsort(x[sel], kind='stable')
                 label = None if g is None else f'{p["group"]} = {g:.5g}'
-                style = '.' if spec.mode == 'monte_carlo' else 'o-'
+                # a line only through one value per x (other keys fixed): where other swept
+                # keys vary too, a line would zig-zag between them
+                style = 'o-' if spec.mode == 'grid' and len(set(x[sel])) == sel.sum() else '.'
                 ax.plot(x[sel][order], y[sel][order], style, label=label, ms=4)
             ax.set_xlabel(axis_label(p['x'], spec.raw))
             name, unit = RESPONSES[r]
@@ -747,15 +941,21 @@ def main(args):
     """``dmf-cpva sweep``: the CLI front end (args from cli.build_parser)."""
     if args.workers is not None and args.workers < 1:
         raise SweepError(f'--workers {args.workers}: expected >= 1')
-    if args.scheduler is not None and not re.fullmatch(r'(tcp|tls|inproc|ucx)://\S+:\d+|'
-                                                       r'\S+:\d+', args.scheduler):
-        raise SweepError(f'--scheduler {args.scheduler}: expected a Dask scheduler address '
-                         f'tcp://HOST:PORT')
-    spec = Spec(args.spec)
+    if args.scheduler is not None:
+        scheduler_address(args.scheduler)
+    spec = Spec(args.spec, progress=lambda m: print(m, flush=True))
     from .outputs import output_dir
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))
     _, results, paths = run_sweep(spec, out, workers=args.workers, dask=args.dask,
                                   scheduler=args.scheduler, plots=not args.no_plots,
                                   progress=lambda m: print(m, flush=True))
-    failed = sum(1 for r in results if r['error'])
-    print(f'{len(results)} cases, {failed} failed; wrote {", ".join(paths)}')
+    failed = [k for k, r in enumerate(results) if r['error']]
+    if failed and len(failed) == len(results):
+        # no result at all: a script's `dmf-cpva sweep ... && plot` must not go on
+        raise SweepError(f'all {len(results)} cases failed (case 0: {results[0]["error"]}); '
+                         f'their reasons are in {paths[0]}')
+    print(f'{len(results)} cases, {len(failed)} failed; wrote {", ".join(paths)}')
+    if failed:
+        which = ', '.join(map(str, failed[:10])) + (', ...' if len(failed) > 10 else '')
+        print(f'failed: case {which} (case {failed[0]}: {results[failed[0]]["error"]}); '
+              'NaN and the reason in their rows')

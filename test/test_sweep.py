@@ -3,6 +3,7 @@ import csv
 import math
 import os
 
+import numpy as np
 import pytest
 
 from dmf_cpva_ros import cli
@@ -52,7 +53,7 @@ def small(tmp_path_factory):
 def test_grid_cases_and_csv(small):
     tmp, spec, out = small
     rows = read_csv(out['w1'][0])
-    assert rows[0][:4] == ['case', 'absorbers[0].order', 'dmf.K1', 'rpm']
+    assert rows[0][:4] == ['case', 'absorbers[0].order', 'dmf.K1_N_m_rad', 'rpm']
     assert 'j10_order_rad_s2' in rows[0] and 'attenuation_pct' in rows[0]
     assert len(rows) == 1 + 4
     # cartesian product, first key slowest
@@ -181,6 +182,8 @@ def test_bad_spec_gets_one_clear_line(tmp_path, capsys, line, match):
     ('responses: [j11_order]', r"unknown response 'j11_order'"),
     ('mode: random', r"mode: 'random'; expected grid or monte_carlo"),
     ('colour: red', r"unknown key 'colour'"),
+    ('name: ../../elsewhere', r"name: '\.\./\.\./elsewhere'; expected a plain name"),
+    ('name: ..', r"name: '\.\.'; expected a plain name"),
     ('duration: 1.0\nsettle: 2.0', r'settle 2 s leaves nothing of the 1 s run'),
     ('plots:\n  - x: dmf.K2', r"plots\[0\]\.x: 'dmf\.K2' is not a swept parameter"),
 ])
@@ -203,3 +206,416 @@ def test_example_specs_validate():
     r_sum = [c['raw']['absorbers'][0]['R'] + c['raw']['absorbers'][0]['l'] for c in rl.cases]
     assert min(r_sum) == pytest.approx(0.132) and max(r_sum) == pytest.approx(0.154)
     assert len(Spec(os.path.join(here, 'mistuning_mc.yaml')).cases) == 24
+
+
+@pytest.mark.parametrize('text,match', [
+    (f'config: {CONFIG}\nparamters:\n  dmf.K1: [600]\n',
+     r"unknown key 'paramters'; expected one of .*; did you mean parameters\?$"),
+    (f'config: {CONFIG}\nparameters:\n  absorber[0].R: [0.11]\n',
+     r"unknown config section 'absorber'; .*; did you mean absorbers\?$"),
+    (f'config: {CONFIG}\nparameters:\n  absorbers[0].Rr: [0.11]\n',
+     r"absorbers\[0\]: unknown key 'Rr'; .*; did you mean R\?$"),
+    (f'config: {CONFIG}\nparameters:\n  dmf.K1: {{rnage: [500, 700], points: 3}}\n',
+     r"got points, rnage; did you mean range\?$"),
+    (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nresponses: [j10_ordr]\n',
+     r"unknown response 'j10_ordr'; .*; did you mean j10_order\?$"),
+])
+def test_typo_names_the_nearest_valid_key(tmp_path, text, match):
+    with pytest.raises(SweepError, match=match):
+        Spec(write_spec(tmp_path, text))
+
+
+def test_null_under_set_with_a_typo_is_refused(tmp_path):
+    """``null`` removes a key; a mistyped one removed nothing and the sweep ran with the
+    check the user meant to lift (or the setting meant to be reset) still there."""
+    text = (f'config: {CONFIG}\nset:\n  absorbers[0].target_ordr: null\nparameters:\n'
+            '  dmf.K1: [600]\n')
+    with pytest.raises(SweepError, match=r"absorbers\[0\]\.target_ordr: unknown key "
+                                         r"'target_ordr'; .*did you mean target_order\?$"):
+        Spec(write_spec(tmp_path, text))
+    # the right key, and a valid key the config does not set, are fine
+    ok = text.replace('target_ordr', 'target_order') + 'duration: 0.5\nsettle: 0.2\n'
+    assert len(Spec(write_spec(tmp_path, ok, 'ok.yaml')).cases) == 1
+    assert len(Spec(write_spec(tmp_path, ok.replace('target_order', 'pin_friction'),
+                               'ok2.yaml')).cases) == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# a sweep that stops early keeps what it finished
+# ---------------------------------------------------------------------------------------------
+LONG = f"""
+name: long
+config: {CONFIG}
+rpm: 1500
+duration: 12.0
+settle: 1.0
+set:
+  absorbers[0].target_order: null
+parameters:
+  dmf.K1: {{range: [500, 700], points: 40}}
+"""
+
+
+def _children(pid):
+    import psutil
+    try:
+        return psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _all_gone(procs, timeout=30.0):
+    import psutil
+    _, alive = psutil.wait_procs(procs, timeout=timeout)
+    return [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+
+
+def _own_group():
+    """preexec_fn: Ctrl-C's default disposition, and a process group of its own, as a
+    terminal's foreground job has (a Ctrl-C reaches every process of the group)."""
+    from procs import ctrl_c_default
+    ctrl_c_default()
+    os.setpgrp()
+
+
+def _sweep_proc(tmp_path, *flags):
+    from procs import Node
+    spec = write_spec(tmp_path, LONG)
+    out = tmp_path / 'out'
+    node = Node('dmf-cpva', ['sweep', spec, '--out', str(out), '--no-plots', *flags],
+                dict(os.environ), preexec_fn=_own_group)
+    return node, out
+
+
+def _partial_rows(out):
+    assert not (out / 'sweep.csv').exists()
+    rows = read_csv(out / 'sweep.partial.csv')
+    head, body = rows[0], rows[1:]
+    assert head[:3] == ['case', 'dmf.K1_N_m_rad', 'rpm']
+    cases = [int(r[0]) for r in body]
+    assert cases == sorted(cases) and 3 <= len(cases) < 40     # finished ones, in case order
+    assert all(math.isfinite(float(r[head.index('j10_order_rad_s2')])) for r in body)
+    return body
+
+
+@pytest.mark.parametrize('sig,flags', [('SIGINT', ['--workers', '2']),
+                                       ('SIGTERM', ['--workers', '2']),
+                                       ('SIGINT', ['--workers', '1']),
+                                       ('SIGTERM', ['--dask', '--workers', '2']),
+                                       ('SIGINT', ['--dask', '--workers', '2'])])
+def test_interrupted_sweep_keeps_the_finished_cases(tmp_path, sig, flags):
+    """Ctrl-C (to the whole process group, as a terminal sends it) / SIGTERM (to the
+    command) after three cases: one line naming sweep.partial.csv (the finished cases, in
+    case order), 128 + signal, no worker process left."""
+    import signal
+    if '--dask' in flags:
+        pytest.importorskip('distributed')
+    node, out = _sweep_proc(tmp_path, *flags)
+    node.wait_line('[ 3/40]', timeout=240)
+    kids = _children(node.popen.pid)
+    if sig == 'SIGINT':
+        os.killpg(node.popen.pid, signal.SIGINT)
+    else:
+        node.signal(signal.SIGTERM)
+    code, text = node.finish(timeout=60)
+    assert code == 128 + getattr(signal, sig), text[-2000:]
+    tail = [ln for ln in text.splitlines() if not ln.startswith('[')]
+    assert tail[-1] == (f'dmf-cpva: interrupted ({sig}); kept: '
+                        f'{out / "sweep.partial.csv"}'), text[-2000:]
+    assert 'Traceback' not in text and 'ERROR' not in text, text[-2000:]
+    assert not _all_gone(kids)
+    _partial_rows(out)
+
+
+def test_a_killed_worker_ends_the_sweep_with_one_line_and_the_finished_cases(tmp_path):
+    """A worker killed (the out-of-memory killer's SIGKILL) breaks the pool: one line naming
+    it and the partial file, exit 2, not a BrokenProcessPool traceback and nothing kept."""
+    import signal
+    node, out = _sweep_proc(tmp_path, '--workers', '2')
+    node.wait_line('[ 3/40]', timeout=240)
+    kids = _children(node.popen.pid)
+    workers = [k for k in kids if 'resource_tracker' not in ' '.join(k.cmdline())]
+    assert workers, kids
+    victim = workers[-1]
+    victim.send_signal(signal.SIGKILL)
+    code, text = node.finish(timeout=60)
+    assert code == 2, text[-2000:]
+    last = text.strip().splitlines()[-1]
+    assert last.startswith(f'dmf-cpva: error: a worker process ended abruptly (pid '
+                           f'{victim.pid} by SIGKILL: out of memory?'), text[-2000:]
+    assert last.endswith(f'finished case(s) are in {out / "sweep.partial.csv"}')
+    assert 'Traceback' not in text
+    assert not _all_gone(kids)
+    _partial_rows(out)
+
+
+def test_unexpected_error_in_one_case_is_its_row(tmp_path, monkeypatch):
+    """Any exception of one case (not only the package's own errors) fails that case, in its
+    row, on the pool too; the other cases are written; a complete run removes an earlier
+    run's partial file."""
+    from dmf_cpva_ros.paper import study
+    real = study.steady_point
+
+    def flaky(cfg, rpm, **kw):
+        if cfg.couplings[7].params['K1'] == 700.0:
+            raise ZeroDivisionError('float division by zero\n  in a helper')
+        return real(cfg, rpm, **kw)
+    monkeypatch.setattr(study, 'steady_point', flaky)
+    spec = write_spec(tmp_path, SMALL)
+    (tmp_path / 'o').mkdir()
+    (tmp_path / 'o' / 'sweep.partial.csv').write_text('old\n')
+    _, results, paths = run_sweep(spec, str(tmp_path / 'o'), workers=2, plots=False,
+                                  progress=lambda m: None)
+    rows = read_csv(paths[0])
+    assert [r[-1] for r in rows[1:]] == [
+        '', 'unexpected ZeroDivisionError: float division by zero in a helper'] * 2
+    assert all(math.isfinite(float(r[rows[0].index('j10_order_rad_s2')])) for r in rows[1::2])
+    assert not (tmp_path / 'o' / 'sweep.partial.csv').exists()
+
+
+@pytest.mark.parametrize('address,match', [
+    ('tcp://:8786', r'a host and a port 1-65535'),                # no host: waited 30 s
+    ('tcp://127.0.0.1:99999', r'a host and a port 1-65535'),      # was a ValueError traceback
+    ('http://127.0.0.1:8786', r"scheme 'http'; expected"),         # "what answered is not ..."
+    ('tcp://127.0.0.1:8786/status', r'nothing after the port'),
+    ('127.0.0.1', r'a host and a port'),
+    ('tcp://host:abc', r'a host and a port'),
+])
+def test_malformed_scheduler_address_is_refused_before_connecting(tmp_path, capsys, address,
+                                                                   match):
+    import re
+    import time
+    path = write_spec(tmp_path, SMALL)
+    t0 = time.monotonic()
+    assert cli.main(['sweep', path, '--out', str(tmp_path / 'o'), '--scheduler', address]) == 2
+    assert time.monotonic() - t0 < 10.0            # no connection tried (the probe: 10 s)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f'dmf-cpva: error: --scheduler {address}: ')
+    assert re.search(match, err[0]), err[0]
+
+
+def test_running_scheduler_gives_identical_numbers(small):
+    """--scheduler ADDRESS of a running scheduler (here a LocalCluster's, one worker)."""
+    distributed = pytest.importorskip('distributed')
+    import logging
+    tmp, spec, out = small
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None,
+                                  silence_logs=logging.CRITICAL) as cluster:
+        _, _, paths = run_sweep(spec, str(tmp / 'sched'), scheduler=cluster.scheduler_address,
+                                plots=False, progress=lambda m: None)
+    assert read_csv(paths[0]) == read_csv(out['w1'][0])
+
+
+def test_a_big_grid_is_counted_before_its_cases_are_checked(tmp_path, monkeypatch):
+    """Checking every case's config takes ~0.4 ms a case (40 s for 100000): the count is
+    said first, not after a silence."""
+    from dmf_cpva_ros import sweep
+    said = []
+    real = Spec._case
+
+    def case(self, index, values):
+        assert said, 'a case was checked before the count was said'
+        return real(self, index, values)
+    monkeypatch.setattr(Spec, '_case', case)
+    text = (f'config: {CONFIG}\nparameters:\n  dmf.K1: {{range: [500, 700], points: 100}}\n'
+            f'  dmf.c: {{range: [0.5, 1.5], points: {sweep.CHECK_NOTICE // 100}}}\n')
+    spec = Spec(write_spec(tmp_path, text), progress=said.append)
+    assert len(spec.cases) == sweep.CHECK_NOTICE
+    assert said == [f'sweep spec: {sweep.CHECK_NOTICE} cases; checking the config of each '
+                    'before the first one runs ...']
+
+
+def test_estimates_leave_out_the_first_compilation(monkeypatch):
+    """A first run compiles the integrator (half a minute) in ``warm``; the time left
+    estimated after the first case is the cases' rate, not 'about 16 h left' for 2000 cases
+    of 30 ms."""
+    from dmf_cpva_ros import sweep
+    clock = [0.0]
+    monkeypatch.setattr(sweep.time, 'perf_counter', lambda: clock[0])
+
+    built = []
+
+    def compile_once():
+        if not built:
+            clock[0] += 30.0
+            built.append(True)
+
+    def fn(x):
+        compile_once()              # a case compiles what warm did not
+        clock[0] += 1.0
+        return x
+    warm = compile_once
+    lines = []
+    assert run_cases(fn, [1, 2, 3], workers=1, progress=lines.append, warm=warm) == [1, 2, 3]
+    assert lines[0] == '[1/3] case 0 (1.0 s since the start, about 2 s left)'
+
+
+def test_monte_carlo_draws_of_a_parameter_are_its_own(tmp_path):
+    """A parameter's draws depend on the seed and its key only: adding a parameter before
+    it, or reordering, leaves them; 8 samples extend the 5 (the first 5 cases are those)."""
+    def spec(params, samples=5, name='s.yaml'):
+        text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: {samples}\nseed: 3\n'
+                'parameters:\n' + ''.join(f'  {p}\n' for p in params))
+        return Spec(write_spec(tmp_path, text, name)).values
+    k1 = 'dmf.K1: {normal: [600.0, 30.0]}'
+    mis = 'absorbers[0].mistuning: {uniform: [0.0, 0.08]}'
+    rpm = 'rpm: [1500, 2000, 2500]'
+    base = spec([k1, mis])
+    assert [v['dmf.K1'] for v in spec([mis, k1], name='r.yaml')] == [v['dmf.K1'] for v in base]
+    more = spec([rpm, k1, mis], name='m.yaml')
+    assert [(v['dmf.K1'], v['absorbers[0].mistuning']) for v in more] == [
+        (v['dmf.K1'], v['absorbers[0].mistuning']) for v in base]
+    assert spec([k1, mis, rpm], samples=8, name='e.yaml')[:5] == more
+
+
+def test_lognormal_draws_are_positive_around_the_median(tmp_path):
+    """{lognormal: [median, sd of ln]}: a scatter that cannot draw a negative stiffness
+    (a normal of a wide sd can, and the config then refuses the whole sweep)."""
+    text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: 400\nseed: 1\nparameters:\n'
+            '  dmf.K1: {lognormal: [600.0, 0.05]}\n')
+    k1 = np.array([v['dmf.K1'] for v in Spec(write_spec(tmp_path, text)).values])
+    assert (k1 > 0).all()
+    assert np.median(k1) == pytest.approx(600.0, rel=0.02)
+    assert np.std(np.log(k1)) == pytest.approx(0.05, rel=0.15)
+    for bad, match in (('[0.0, 0.05]', r'lognormal: median 0; expected > 0'),
+                       ('[600.0, -0.1]', r'lognormal: standard deviation -0\.1 < 0')):
+        with pytest.raises(SweepError, match=match):
+            Spec(write_spec(tmp_path, text.replace('[600.0, 0.05]', bad), 'bad.yaml'))
+    grid = text.replace('mode: monte_carlo\nsamples: 400\n', '')
+    with pytest.raises(SweepError, match=r'lognormal is for mode monte_carlo'):
+        Spec(write_spec(tmp_path, grid, 'grid.yaml'))
+
+
+def test_csv_reads_with_pandas_units_in_the_header(small, tmp_path):
+    """sweep.csv as the project's other CSVs: units in the column names, the swept keys'
+    from the config schema; numbers parse as numbers; the same spec writes the same file."""
+    pd = pytest.importorskip('pandas')
+    tmp, spec, out = small
+    frame = pd.read_csv(out['w1'][0], keep_default_na=False)
+    assert list(frame.columns) == [
+        'case', 'absorbers[0].order', 'dmf.K1_N_m_rad', 'rpm', 'j8_overall_rad_s2',
+        'j8_order_rad_s2', 'j10_overall_rad_s2', 'j10_order_rad_s2', 'attenuation_pct',
+        'error']
+    assert frame['dmf.K1_N_m_rad'].tolist() == [500.0, 700.0, 500.0, 700.0]
+    assert frame['j10_order_rad_s2'].dtype.kind == 'f' and (frame['error'] == '').all()
+    text = (f'config: {CONFIG}\nparameters:\n  absorbers[0].m: [1.2]\n  inertias[8].J: [0.1]\n'
+            '  engine.cycle.p_intake: [1.0e5]\n  rpm: [1500]\n')
+    from dmf_cpva_ros.sweep import csv_header
+    s = Spec(write_spec(tmp_path, text))
+    assert csv_header(s)[1:5] == ['absorbers[0].m_kg', 'inertias[8].J_kg_m2',
+                                  'engine.cycle.p_intake_Pa', 'rpm']
+
+
+def test_default_plots_show_each_monte_carlo_parameter_and_no_zigzag(tmp_path, monkeypatch):
+    """Monte Carlo: every parameter moves in every case, so the default plots are each
+    response against each parameter (mistuning_mc's attenuation is driven by the mistuning,
+    the second key, which had no plot); a grid's lines join one value per x only."""
+    import matplotlib.axes
+    from dmf_cpva_ros.sweep import write_plots
+    text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: 3\nparameters:\n'
+            '  dmf.K1: {normal: [600.0, 30.0]}\n  absorbers[0].mistuning: {uniform: [0, 0.08]}\n'
+            'responses: [attenuation]\n')
+    mc = Spec(write_spec(tmp_path, text))
+    assert [(p['x'], p['y']) for p in mc.plots] == [('dmf.K1', ['attenuation']),
+                                                    ('absorbers[0].mistuning', ['attenuation'])]
+    styles = []
+    real = matplotlib.axes.Axes.plot
+    monkeypatch.setattr(matplotlib.axes.Axes, 'plot',
+                        lambda self, x, y, fmt, **kw: styles.append(fmt) or real(self, x, y, fmt,
+                                                                                **kw))
+    fake = [{'attenuation': 90.0 + k, 'j10_order': 1.0} for k in range(12)]
+    paths = write_plots(str(tmp_path), mc, fake[:3])
+    assert [os.path.basename(p) for p in paths] == [
+        'attenuation_vs_dmf_K1.png', 'attenuation_vs_absorbers_0_mistuning.png']
+    assert styles == ['.', '.']
+    grid = (f'config: {CONFIG}\nparameters:\n  dmf.K1: [500, 600]\n  dmf.c: [0.5, 1.0]\n'
+            '  dmf.k_h: [0.0, 0.1, 0.2]\nresponses: [attenuation]\n')
+    g3 = Spec(write_spec(tmp_path, grid, 'g3.yaml'))
+    styles.clear()
+    write_plots(str(tmp_path), g3, fake)           # K1 by c: k_h varies within each line
+    assert styles == ['.', '.']
+    g2 = Spec(write_spec(tmp_path, grid.replace('  dmf.k_h: [0.0, 0.1, 0.2]\n', ''), 'g2.yaml'))
+    styles.clear()
+    write_plots(str(tmp_path), g2, fake[:4])
+    assert styles == ['o-', 'o-']
+
+
+def test_failed_cases_are_named_and_all_failed_is_an_error(tmp_path, capsys):
+    """Some cases failed: the summary names them and the first reason (the CSV keeps all);
+    every case failed: no result, exit 2 (the CSV with the reasons still written)."""
+    base = f"""
+config: {CONFIG}
+duration: 0.5
+settle: 0.2
+set:
+  absorbers[0].target_order: null
+  solver.max_speed_rpm: 1800
+parameters:
+  rpm: [1500, 2500, 1600, 3000]
+"""
+    out = tmp_path / 'o'
+    assert cli.main(['sweep', write_spec(tmp_path, base), '--out', str(out), '--no-plots',
+                     '--workers', '1']) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-2].startswith('4 cases, 2 failed; wrote ')
+    assert lines[-1].startswith('failed: case 1, 3 (case 1: ') and 'rpm' in lines[-1]
+    assert lines[-1].endswith('NaN and the reason in their rows')
+    every = base.replace('[1500, 2500, 1600, 3000]', '[2500, 3000]')
+    assert cli.main(['sweep', write_spec(tmp_path, every, 'all.yaml'), '--out', str(out),
+                     '--no-plots', '--workers', '1']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('dmf-cpva: error: all 2 cases failed (case 0: ')
+    assert err[0].endswith(f'their reasons are in {out / "sweep.csv"}')
+    assert len(read_csv(out / 'sweep.csv')) == 3
+
+
+@pytest.mark.parametrize('body,match', [
+    ('parameters:\n  dmf.K1: [600, 700]\n  couplings[7].K1: [500]\n',
+     r'parameters\.couplings\[7\]\.K1: dmf\.K1 and couplings\[7\]\.K1 are the same config key '
+     r'\(couplings\[7\]\.K1\); give it once$'),
+    ('set:\n  dmf.K1: 500\nparameters:\n  dmf.K1: [600]\n',
+     r'parameters\.dmf\.K1: dmf\.K1 is both under set and parameters; give it once$'),
+    ('set:\n  dmf.K1: 500\nparameters:\n  couplings[7].K1: [600]\n',
+     r'dmf\.K1 \(under set\) and couplings\[7\]\.K1 are the same config key'),
+    ('rpm: 1500\nset:\n  rpm: 2000\nparameters:\n  dmf.K1: [600]\n',
+     r'set\.rpm: the speed is given twice'),
+    ('set:\n  rpm: 2000\nparameters:\n  rpm: [1500]\n',
+     r'parameters\.rpm: rpm is both under set and parameters'),
+])
+def test_one_key_given_twice_is_refused(tmp_path, body, match):
+    """dmf.K1 swept and couplings[7].K1 (its other name) swept too: the last applied won in
+    silence while the CSV showed the other as if it acted."""
+    with pytest.raises(SweepError, match=match):
+        Spec(write_spec(tmp_path, f'config: {CONFIG}\n{body}'))
+
+
+def test_rpm_under_set_is_the_speed(tmp_path):
+    """``set: {rpm: 3000}`` was ignored (the config's 2000 rpm ran), rpm being no config key."""
+    spec = Spec(write_spec(tmp_path, f'config: {CONFIG}\nset:\n  rpm: 3000\nparameters:\n'
+                                     '  dmf.K1: [600]\n'))
+    assert spec.rpm == 3000.0 and [c['rpm'] for c in spec.cases] == [3000.0]
+
+
+def test_a_case_needing_too_many_steps_fails_at_once(tmp_path):
+    """inertias[9].J = 1e-9 makes rk4's step 9e-10 s: 1.1e9 steps a second, 13 minutes a case
+    here, with no line while it held its worker (the chain's own bound is an hour).  A sweep
+    case takes at most CASE_MAX_STEPS (70 s here) unless the spec's max_steps says more."""
+    from dmf_cpva_ros.sweep import CASE_MAX_STEPS
+    text = (f'config: {CONFIG}\nduration: 1.0\nsettle: 0.5\nset:\n'
+            '  absorbers[0].target_order: null\nparameters:\n  inertias[9].J: [1.0e-9]\n')
+    spec = Spec(write_spec(tmp_path, text))
+    assert spec.cases[0]['max_steps'] == CASE_MAX_STEPS == 10 ** 8
+    res = run_case(spec.cases[0])
+    assert math.isnan(res['j10_order'])
+    assert 'would take 1.11e+09 steps (at most 1e+08)' in res['error'], res['error']
+    # the spec's max_steps: here a bound a normal case exceeds
+    small = Spec(write_spec(tmp_path, text.replace('1.0e-9', '0.01') + 'max_steps: 1000\n',
+                            'small.yaml'))
+    assert '(at most 1e+03)' in run_case(small.cases[0])['error']
+    big = Spec(write_spec(tmp_path, text + 'max_steps: 2e9\n', 'big.yaml'))
+    assert big.max_steps == 2 * 10 ** 9
+    for bad in ('0', '1.5', 'many', 'true'):
+        with pytest.raises(SweepError, match=r'max_steps: .*(; expected a whole number|is not '
+                                             r'a finite number)'):
+            Spec(write_spec(tmp_path, text + f'max_steps: {bad}\n', 'bad.yaml'))
