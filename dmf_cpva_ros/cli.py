@@ -176,11 +176,10 @@ def _cmd_study(args):
     output_dir(args.out)
     overall, second, rl_rows = run_study(args.out, config_dir=args.config_dir,
                                          plots=not args.no_plots, workers=args.workers)
-    print(format_table('Table 4: overall amplitude [rad/s^2], model (paper)', overall,
-                       PAPER_TABLE4))
+    print(format_table('Table 4: overall amplitude, model (paper)', overall, PAPER_TABLE4))
     print()
-    print(format_table("Table 5: 2nd-order amplitude [rad/s^2], model (the paper's Table 5 "
-                       'values were lost with its tables)', second))
+    print(format_table("Table 5: 2nd-order amplitude, model (the paper's Table 5 values were "
+                       'lost with its tables)', second))
     print()
     print('R + l study (R = 4 l): J10 2nd-order amplitude')
     for r_sum, amp in rl_rows:

@@ -21,8 +21,7 @@ def test_csv_files(study):
     out, overall, _, rl = study
     with open(out / 'table4.csv') as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ['rpm', 'J8_rad_s2', 'J10_dmf_rad_s2', 'J10_simple_rad_s2',
-                       'J10_bifilar_rad_s2']
+    assert rows[0] == ['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar']
     assert [int(r[0]) for r in rows[1:]] == [800, 1000, 1500, 2000, 2500, 3000]
     assert float(rows[1][4]) == pytest.approx(overall[800, 'bifilar'][1], rel=1e-3)
     with open(out / 'rl_study.csv') as fh:

@@ -132,8 +132,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
 def write_table(path, table):
     with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
-        w.writerow(['rpm', 'J8_rad_s2', 'J10_dmf_rad_s2', 'J10_simple_rad_s2',
-                    'J10_bifilar_rad_s2'])
+        w.writerow(['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar'])
         for rpm in SPEEDS:
             w.writerow([rpm, f'{table[rpm, "dmf"][0]:.3f}'] +
                        [f'{table[rpm, d][1]:.3f}' for d in DAMPERS])
