@@ -246,8 +246,8 @@ class Entry:
         from numba import types
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')
-            from numba.pycc import CC
             import numba.core.codegen
+            from numba.pycc import CC
             import numba.pycc.compiler as pcc
             argtypes = [numba.typeof(a) for a in args]
             disp = self.jit()

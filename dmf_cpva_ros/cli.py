@@ -265,7 +265,7 @@ def _cmd_track(args):
         # the wheel's own response to each order (tooth average, resampling) divided out
         from .measure.tacho import wheel_corrected, wheel_notes
         res.amplitude = wheel_corrected(res.amplitude, res.orders, args.teeth)
-        notes = wheel_notes(res.orders, args.teeth, f'{args.input}\'s wheel')
+        notes = wheel_notes(res.orders, args.teeth, f"{args.input}'s wheel")
     write_track_csv(args.out, res, orders)
     png = os.path.splitext(args.out)[0] + '.png'
     where = kind.split(', ', 1)[1] if ', ' in kind else os.path.basename(args.input)
@@ -277,7 +277,7 @@ def _cmd_track(args):
     print(f'{kind}: {len(res.t)} estimates of order {names} ({args.method}), '
           f'{n_flag} flagged; wrote {args.out} and {png}')
     from .tracking.core import band_notes
-    for note in band_notes(res.rpm, [res.order(k) for k in res.orders], res.orders,
+    for note in band_notes(res.rpm, res.orders,
                            1.0 / float(np.median(np.diff(t)))) + notes:
         print(note)
 

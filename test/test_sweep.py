@@ -216,7 +216,7 @@ def test_example_specs_validate():
     (f'config: {CONFIG}\nparameters:\n  absorbers[0].Rr: [0.11]\n',
      r"absorbers\[0\]: unknown key 'Rr'; .*; did you mean R\?$"),
     (f'config: {CONFIG}\nparameters:\n  dmf.K1: {{rnage: [500, 700], points: 3}}\n',
-     r"got points, rnage; did you mean range\?$"),
+     r'got points, rnage; did you mean range\?$'),
     (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nresponses: [j10_ordr]\n',
      r"unknown response 'j10_ordr'; .*; did you mean j10_order\?$"),
 ])
@@ -512,6 +512,7 @@ def test_default_plots_show_each_monte_carlo_parameter_and_no_zigzag(tmp_path, m
     response against each parameter (mistuning_mc's attenuation is driven by the mistuning,
     the second key, which had no plot); a grid's lines join one value per x only."""
     import matplotlib.axes
+
     from dmf_cpva_ros.sweep import write_plots
     text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: 3\nparameters:\n'
             '  dmf.K1: {normal: [600.0, 30.0]}\n  absorbers[0].mistuning: {uniform: [0, 0.08]}\n'

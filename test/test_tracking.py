@@ -218,8 +218,9 @@ def test_streaming_reproduces_the_reference_implementation(window, batch, signal
     amplitudes and overall levels within 1e-9 (the bar is 0.1 %).  The reference predates the
     derivative's gain correction: its amplitudes are corrected here as the tracker's are
     (tracking.band_limited, checked against the analytical gain in test_audit12_tracking.py)."""
-    from dmf_cpva_ros.tracking import band_limited
     from streaming_reference import ReferenceStreamingTracker
+
+    from dmf_cpva_ros.tracking import band_limited
     flags, ref, min_speed = None, None, 0.0
     if signal == 'steady':
         t, _, omega, _ = steady(1500, 3.0, [(2, 1.0, 0.3), (4, 0.3, 1.0)], noise=0.01)

@@ -231,8 +231,7 @@ def track_recording(args):
         print(slow)
     from ..tracking.core import band_notes
     from .readers import FS
-    for note in band_notes(cols['rpm'], [cols[f'o{float(k):g}_J8_rad_s2'] for k in orders],
-                           orders, FS) + wheel:
+    for note in band_notes(cols['rpm'], orders, FS) + wheel:
         print(note)
 
 

@@ -154,19 +154,19 @@ def attenuation(j8, j10):
     return 100.0 * (1.0 - np.asarray(j10) / np.asarray(j8))
 
 
-def band_notes(rpm, amplitudes, orders, fs, max_hz=None):
+def band_notes(rpm, orders, fs, max_hz=None):
     """The user's notes on orders that lost estimates to :func:`band_limited`: one line per
-    order whose amplitude is NaN where the speed is known, naming its limit and the speed
-    from which on it is above it."""
+    order above the band at some of the estimates' known speeds ``rpm``, naming the limit
+    and the speed from which on it is above it."""
     if max_hz is None:
         max_hz = BAND_FRACTION * fs
     rpm = np.asarray(rpm, dtype=float)
     notes = []
-    for k, amp in zip(orders, amplitudes):
+    for k in orders:
         over = np.isfinite(rpm) & (k * rpm / 60.0 > max_hz * 1.001)
         if over.any():
             notes.append(f'note: order {k:g} is above the {max_hz:.4g} Hz the {fs:.6g} Hz speed '
-                         f'signal carries (0.3 fs; the tacho line\'s 800 Hz FIR rolls off '
-                         f'above) from {max_hz * 60.0 / k:.0f} rpm on: {int(over.sum())} of '
-                         f'{len(rpm)} estimates have no value for it (nan)')
+                         f"signal carries ({max_hz / fs:.2g} fs; the tacho line's 800 Hz FIR "
+                         f'rolls off above 0.3 fs) from {max_hz * 60.0 / k:.0f} rpm on: '
+                         f'{int(over.sum())} of {len(rpm)} estimates have no value for it (nan)')
     return notes

@@ -9,8 +9,7 @@ import numpy as np
 from ..errors import SignalError
 from ..measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL
 from ..units import RAD_S_TO_RPM
-from .core import (TrackResult, angle_of, band_limited, check_speed_signal, differentiate,
-                   sanitize)
+from .core import TrackResult, angle_of, band_limited, check_speed_signal, differentiate, sanitize
 from .streaming import StreamingTracker
 
 
