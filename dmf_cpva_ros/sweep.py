@@ -943,6 +943,11 @@ def main(args):
         raise SweepError(f'--workers {args.workers}: expected >= 1')
     if args.scheduler is not None:
         scheduler_address(args.scheduler)
+        if args.workers is not None:
+            # the cluster's own workers run the cases: a count here would be silently ignored
+            raise SweepError(f'--workers {args.workers} with --scheduler {args.scheduler}: '
+                             'the cluster runs the cases on its own workers; start them '
+                             'with the cluster (dask worker ...) and drop --workers')
     spec = Spec(args.spec, progress=lambda m: print(m, flush=True))
     from .outputs import output_dir
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))

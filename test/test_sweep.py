@@ -394,6 +394,18 @@ def test_malformed_scheduler_address_is_refused_before_connecting(tmp_path, caps
     assert re.search(match, err[0]), err[0]
 
 
+def test_workers_with_a_scheduler_is_refused_not_ignored(tmp_path, capsys):
+    """The cluster's workers run the cases: --workers beside --scheduler would be ignored."""
+    path = write_spec(tmp_path, SMALL)
+    out = tmp_path / 'o'
+    assert cli.main(['sweep', path, '--out', str(out), '--workers', '2',
+                     '--scheduler', 'tcp://127.0.0.1:8786']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('dmf-cpva: error: --workers 2 with --scheduler')
+    assert 'drop --workers' in err[0]
+    assert not out.exists()                         # refused before anything was written
+
+
 def test_running_scheduler_gives_identical_numbers(small):
     """--scheduler ADDRESS of a running scheduler (here a LocalCluster's, one worker)."""
     distributed = pytest.importorskip('distributed')
