@@ -245,3 +245,46 @@ def test_a_speed_csv_with_a_byte_order_mark_is_read(tmp_path, capsys):
         assert code == 0, err
         outs.append(out.read_text())
     assert outs[0] == outs[1] and len(outs[0].splitlines()) > 100
+
+
+def _speed_text(n=4000):
+    t = np.arange(n) / 2000.0
+    w = 1570.0 + 0.5 * np.sin(2.0 * 157.0 * t)
+    return 't_s,omega_rad_s\n' + ''.join(f'{a:.6f},{b:.9f}\n' for a, b in zip(t, w))
+
+
+def test_a_csv_cut_inside_its_last_row_drops_that_row_and_says_so(tmp_path, capsys):
+    """A logger killed mid-write leaves '2.000000,15' for '2.000000,1570.12...': read as a
+    number it was a speed of 15 rad/s; the cut row is not used, one note names it."""
+    from dmf_cpva_ros.formats.csv_files import read_signal_csv
+    text = _speed_text()
+    whole = tmp_path / 'whole.csv'
+    whole.write_text(text)
+    cut = tmp_path / 'cut.csv'
+    last = text.rstrip('\n').rsplit('\n', 1)[1]
+    cut.write_text(text.rstrip('\n')[:-len(last) + len(last.split(',')[0]) + 3])   # 't,15'
+    _, t0, w0, _ = read_signal_csv(str(whole))
+    capsys.readouterr()
+    _, t1, w1, _ = read_signal_csv(str(cut))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(t1) == len(t0) - 1 and np.array_equal(w1, w0[:-1])
+    assert len(err) == 1 and err[0].startswith(f'note: {cut}: row 4001 ') and 'cut off' in err[0]
+    # cut before its comma: one column where two belong, the same
+    cut.write_text(text.rstrip('\n')[:-len(last) + 4])
+    _, t2, _, _ = read_signal_csv(str(cut))
+    assert len(t2) == len(t0) - 1 and 'row 4001' in capsys.readouterr().err
+
+
+def test_a_last_row_without_a_line_break_is_kept_when_it_is_whole(tmp_path, capsys):
+    """No line break after a whole last row (a hand-written file): every row is used, quietly;
+    the same short row after a line break is a value like any other."""
+    from dmf_cpva_ros.formats.csv_files import read_signal_csv
+    text = _speed_text()
+    whole = tmp_path / 'whole.csv'
+    whole.write_text(text.rstrip('\n'))
+    _, t, w, _ = read_signal_csv(str(whole))
+    assert len(t) == 4000 and capsys.readouterr().err == ''
+    short = tmp_path / 'short.csv'
+    short.write_text(text + '2.000000,1570.1\n')
+    _, t, w, _ = read_signal_csv(str(short))
+    assert len(t) == 4001 and w[-1] == 1570.1 and capsys.readouterr().err == ''

@@ -6,6 +6,7 @@
 import csv
 import math
 import os
+import sys
 
 import numpy as np
 
@@ -20,6 +21,35 @@ def _is_number(text, blank_ok=False):
     except ValueError:
         return False
     return True
+
+
+def _ends_with_line_break(path):
+    try:
+        with open(path, 'rb') as fh:
+            fh.seek(0, os.SEEK_END)
+            if fh.tell() == 0:
+                return True
+            fh.seek(-1, os.SEEK_END)
+            return fh.read(1) in (b'\n', b'\r')
+    except OSError:
+        return True
+
+
+def _cut_last_row(path, rows, window=20):
+    """Index of the last row when a write cut off inside it: the file ends without a line
+    break (every CSV writer ends its last row with one) and one of the row's cells is shorter
+    than that cell in each of the up to ``window`` rows before it (``0.1234,2`` after rows of
+    ``0.1233,2091.4``); None otherwise, and for a row that is merely the last one."""
+    last = max((k for k, r in enumerate(rows) if r), default=None)
+    if last is None or _ends_with_line_break(path):
+        return None
+    before = [r for r in rows[max(0, last - window):last] if len(r) == len(rows[last])]
+    if not before:
+        return None if len(rows[last]) == len(rows[0]) else last
+    for j, cell in enumerate(rows[last]):
+        if all(len(cell.strip()) < len(r[j].strip()) for r in before):
+            return last
+    return None
 
 
 def read_signal_csv(path):
@@ -47,6 +77,12 @@ def read_signal_csv(path):
                           f't_s,omega_rad_s (speeds)')
     if not rows:
         raise SignalError(f'{path}: no data rows after the header')
+    cut = _cut_last_row(path, rows)
+    if cut is not None:
+        print(f'note: {path}: row {cut + 2} ({",".join(rows[cut])!r}) is not used: the file '
+              f'ends inside it without a line break, as a write cut off does (its values are '
+              f'shorter than those of the rows before)', file=sys.stderr)
+        del rows[cut]
     if sum(1 for r in rows if r) < 2:
         raise SignalError(f'{path}: a single data row; a signal needs many samples')
     # a blank speed cell is a missing sample (a logger's dropout, a spreadsheet's empty
