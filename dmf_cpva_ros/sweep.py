@@ -546,7 +546,9 @@ class Spec:
             cfgmod.build_config(raw, self.config_path)
         except DmfCpvaError as err:
             raise SweepError(f'case {index} ({desc}): {err}') from None
-        return {'index': index, 'raw': raw, 'path': self.config_path, 'rpm': rpm,
+        # the case keeps its values, not its config (10 KB each): case_raw builds it again
+        return {'index': index, 'base': self.raw, 'set': merged, 'path': self.config_path,
+                'rpm': rpm,
                 'duration': self.duration, 'settle': self.settle, 'desc': desc,
                 'max_steps': self.max_steps}
 
@@ -554,13 +556,19 @@ class Spec:
 # ---------------------------------------------------------------------------------------------
 # one case, the engines
 # ---------------------------------------------------------------------------------------------
+def case_raw(case):
+    """The raw config of a case: the spec's config with the case's values applied (checked
+    when the spec was loaded)."""
+    return apply_values(case['base'], case['set'])
+
+
 def run_case(case):
     """One steady run; a dict of every response (NaN and the error text if the solve
     failed).  A pure function of ``case``: the same numbers in any process."""
     from .paper.study import steady_point
     out = {'index': case['index']}
     try:
-        cfg = cfgmod.build_config(case['raw'], case['path'])
+        cfg = cfgmod.build_config(case_raw(case), case['path'])
         j8o, j8s, j10o, j10s = steady_point(cfg, case['rpm'], duration=case['duration'],
                                             settle=case['settle'],
                                             max_steps=case.get('max_steps', CASE_MAX_STEPS))
@@ -832,7 +840,7 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
     progress(f'sweep {spec.name}: {len(spec.cases)} cases ({spec.mode}) of '
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
     first = spec.cases[0]
-    compile_notice(cfgmod.build_config(first['raw'], first['path']), progress)
+    compile_notice(cfgmod.build_config(case_raw(first), first['path']), progress)
     partial = os.path.join(out_dir, PARTIAL_CSV)
 
     def save_partial(results):
@@ -841,7 +849,7 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
         return partial
     results = run_cases(run_case, spec.cases, workers=workers, dask=dask, scheduler=scheduler,
                         progress=progress, describe=describe_case,
-                        warm=lambda: warm_kernel(cfgmod.build_config(first['raw'],
+                        warm=lambda: warm_kernel(cfgmod.build_config(case_raw(first),
                                                                      first['path'])),
                         on_abort=save_partial)
     os.makedirs(out_dir, exist_ok=True)

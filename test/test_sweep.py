@@ -9,7 +9,8 @@ import pytest
 from dmf_cpva_ros import cli
 from dmf_cpva_ros.config import build_config, read_raw
 from dmf_cpva_ros.paper.study import default_config_dir, steady_point
-from dmf_cpva_ros.sweep import Spec, SweepError, apply_values, run_case, run_cases, run_sweep
+from dmf_cpva_ros.sweep import (Spec, SweepError, apply_values, case_raw, run_case, run_cases,
+                                run_sweep)
 
 CONFIG = os.path.join(default_config_dir(), 'driving_bifilar.yaml')
 
@@ -144,8 +145,8 @@ def test_failed_case_is_recorded_not_fatal(tmp_path):
     """A case whose solve aborts (runaway-speed limit below the case's speed) gets NaN and
     the reason in its row; the other cases are unaffected."""
     spec = Spec(write_spec(tmp_path, SMALL))
-    raw = dict(spec.cases[0]['raw'], solver={'max_speed_rpm': 100.0})
-    res = run_case(dict(spec.cases[0], raw=raw))
+    base = dict(spec.cases[0]['base'], solver={'max_speed_rpm': 100.0})
+    res = run_case(dict(spec.cases[0], base=base))
     assert math.isnan(res['j10_order']) and math.isnan(res['attenuation'])
     assert 'rpm' in res['error'] and res['error'].strip() == res['error']
 
@@ -203,7 +204,7 @@ def test_example_specs_validate():
     here = os.path.join(default_config_dir(), 'sweeps')
     rl = Spec(os.path.join(here, 'rl_study.yaml'))
     assert len(rl.cases) == 12
-    r_sum = [c['raw']['absorbers'][0]['R'] + c['raw']['absorbers'][0]['l'] for c in rl.cases]
+    r_sum = [ab['R'] + ab['l'] for ab in (case_raw(c)['absorbers'][0] for c in rl.cases)]
     assert min(r_sum) == pytest.approx(0.132) and max(r_sum) == pytest.approx(0.154)
     assert len(Spec(os.path.join(here, 'mistuning_mc.yaml')).cases) == 24
 
