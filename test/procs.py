@@ -7,7 +7,6 @@ import time
 
 from dmf_cpva_ros import pipeline
 
-
 STARTED = []      # every Node started, for conftest's clean-up of a failed test's leftovers
 
 

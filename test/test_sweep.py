@@ -9,8 +9,15 @@ import pytest
 from dmf_cpva_ros import cli
 from dmf_cpva_ros.config import build_config, read_raw
 from dmf_cpva_ros.paper.study import default_config_dir, steady_point
-from dmf_cpva_ros.sweep import (Spec, SweepError, apply_values, case_raw, run_case, run_cases,
-                                run_sweep)
+from dmf_cpva_ros.sweep import (
+    Spec,
+    SweepError,
+    apply_values,
+    case_raw,
+    run_case,
+    run_cases,
+    run_sweep,
+)
 
 CONFIG = os.path.join(default_config_dir(), 'driving_bifilar.yaml')
 
