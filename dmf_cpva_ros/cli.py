@@ -513,6 +513,8 @@ def build_parser():
     s.add_argument('--dask', action='store_true', help='run on a Dask LocalCluster')
     s.add_argument('--scheduler', help='address of a running Dask scheduler (tcp://host:port)')
     s.add_argument('--no-plots', action='store_true', help='sweep.csv only, no figures')
+    s.add_argument('--resume', action='store_true',
+                   help="run only the cases an interrupted run's OUT/sweep.partial.csv lacks")
     s.set_defaults(func=_cmd_sweep)
     s = sub.add_parser('report', help='the paper end to end: report.md, figures, attenuation.csv')
     s.add_argument('--out', required=True, help='output directory')

@@ -171,26 +171,28 @@ def partial_name(path):
 
 
 @contextlib.contextmanager
-def atomic(path):
+def atomic(path, report=True):
     """``with atomic(path) as tmp: write tmp`` - ``path`` appears only complete (renamed over
     any old one when the block ends without an exception); on an exception (an interrupt
-    included) the temporary is removed and an old ``path`` stays as it was."""
+    included) the temporary is removed and an old ``path`` stays as it was.  ``report``:
+    named among what an interrupt kept (not for a file that only accompanies another)."""
     tmp = partial_name(path)
     try:
         yield tmp
         os.replace(tmp, path)
-        kept(path)
+        if report:
+            kept(path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.remove(tmp)
         raise
 
 
-def atomic_open(path, mode='w', **kw):
+def atomic_open(path, mode='w', report=True, **kw):
     """``open`` for writing whose file appears under ``path`` only when closed complete."""
     @contextlib.contextmanager
     def opened():
-        with atomic(path) as tmp, open(tmp, mode, **kw) as fh:
+        with atomic(path, report) as tmp, open(tmp, mode, **kw) as fh:
             yield fh
     return opened()
 

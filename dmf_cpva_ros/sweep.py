@@ -29,6 +29,7 @@ engine, the worker count or the completion order.
 """
 import copy
 import csv
+import hashlib
 import itertools
 import logging
 import math
@@ -47,6 +48,7 @@ from .outputs import atomic_open, savefig
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
 CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced
 PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was interrupted
+PARTIAL_ID = 'sweep.partial.id'    # beside it: the fingerprint of the spec and config it ran
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
              'parameters', 'responses', 'plots', 'max_steps')
 # integration steps of one case at most: 70 s here (1.4 M steps/s); a normal case takes 5e4.
@@ -828,10 +830,90 @@ def describe_case(case, res):
            f'{res["attenuation"]:.1f} %'
 
 
+def spec_fingerprint(spec):
+    """sha256 of the spec file and of its chain config, as bytes: a partial file of the same
+    spec and config is resumable, whatever else changed."""
+    h = hashlib.sha256()
+    for path in (spec.path, spec.config_path):
+        try:
+            with open(path, 'rb') as fh:
+                h.update(fh.read())
+        except OSError:
+            h.update(path.encode())
+        h.update(b'\0')
+    return h.hexdigest()
+
+
+def read_partial(out_dir, spec):
+    """{case index: result} of an interrupted run's ``sweep.partial.csv`` in ``out_dir`` for
+    ``--resume``; a SweepError when there is none, or when it is not this spec's (another
+    fingerprint, other columns, a case whose values differ, a damaged row)."""
+    path = os.path.join(out_dir, PARTIAL_CSV)
+    where = f'--resume: {path}'
+    if not os.path.isfile(path):
+        whole = os.path.join(out_dir, 'sweep.csv')
+        why = (f"{whole} is a complete run's: nothing to resume" if os.path.isfile(whole)
+               else 'an interrupted run leaves it there')
+        raise SweepError(f'--resume: no {PARTIAL_CSV} in {out_dir} ({why}); run without '
+                         '--resume, or give the --out of the interrupted run')
+    id_path = os.path.join(out_dir, PARTIAL_ID)
+    try:
+        with open(id_path, encoding='utf-8') as fh:
+            ident = fh.read().strip()
+    except OSError:
+        ident = None                    # the values below are still checked case by case
+    if ident is not None and ident != spec_fingerprint(spec):
+        raise SweepError(f'{where}: it was run from another version of {spec.path} or of '
+                         f'its config {spec.config_path} (they changed since); remove it to '
+                         'run every case again')
+    header = csv_header(spec)
+    try:
+        with open(path, newline='', encoding='utf-8') as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError) as err:
+        raise SweepError(f'{where}: cannot read it ({err})') from None
+    if not rows or rows[0] != header:
+        got = ','.join(rows[0]) if rows else 'nothing'
+        raise SweepError(f"{where}: its columns ({got[:200]}) are not this spec's "
+                         f'({",".join(header)[:200]}); another sweep\'s: remove it or give '
+                         'another --out')
+    done = {}
+    n_keys = len(spec.keys) + (0 if 'rpm' in spec.keys else 1)
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(header):
+            raise SweepError(f'{where}: line {line}: {len(row)} columns, expected '
+                             f'{len(header)} (damaged: remove it to run every case again)')
+        try:
+            k = int(row[0])
+            numbers = [float(x) for x in row[1 + n_keys:-1]]
+        except ValueError:
+            raise SweepError(f'{where}: line {line}: not a case and its numbers (damaged: '
+                             'remove it to run every case again)') from None
+        if not 0 <= k < len(spec.cases) or k in done:
+            raise SweepError(f'{where}: line {line}: case {row[0]} is not a case of this spec '
+                             f'(0 to {len(spec.cases) - 1}, each once)')
+        case, values = spec.cases[k], spec.values[k]
+        want = [repr(float(values[key])) for key in spec.keys]
+        if 'rpm' not in spec.keys:
+            want.append(repr(case['rpm']))
+        if row[1:1 + n_keys] != want:
+            j = next(j for j, (a, b) in enumerate(zip(row[1:], want)) if a != b)
+            raise SweepError(f'{where}: case {k}: {header[1 + j]} is {row[1 + j]} there and '
+                             f'{want[j]} in the spec (it changed since): remove it to run '
+                             'every case again')
+        res = {'index': k, 'error': row[-1]}
+        res.update(zip(RESPONSES, numbers))
+        done[k] = res
+    return done
+
+
 def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plots=True,
-              progress=None):
-    """Load and validate the spec, run every case, write ``sweep.csv`` and the plots into
-    ``out_dir``; return (spec, results)."""
+              progress=None, resume=False):
+    """Load and validate the spec, run every case (with ``resume``, those an interrupted
+    run's ``sweep.partial.csv`` in ``out_dir`` does not hold), write ``sweep.csv`` and the
+    plots into ``out_dir``; return (spec, results, paths)."""
     spec = spec_path if isinstance(spec_path, Spec) else Spec(spec_path)
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     engine = (f'Dask scheduler {scheduler}' if scheduler else
@@ -839,24 +921,43 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
               f'{workers or default_workers()} local worker process(es)')
     progress(f'sweep {spec.name}: {len(spec.cases)} cases ({spec.mode}) of '
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
-    first = spec.cases[0]
-    compile_notice(cfgmod.build_config(case_raw(first), first['path']), progress)
+    done = read_partial(out_dir, spec) if resume else {}
+    todo = [c for c in spec.cases if c['index'] not in done]
+    if resume:
+        progress(f'--resume: {len(done)} of {len(spec.cases)} cases from '
+                 f'{os.path.join(out_dir, PARTIAL_CSV)}; {len(todo)} to run')
     partial = os.path.join(out_dir, PARTIAL_CSV)
+    partial_id = os.path.join(out_dir, PARTIAL_ID)
+
+    def merged(results):
+        out = [done.get(c['index']) for c in spec.cases]
+        for case, res in zip(todo, results):
+            if res is not None:
+                out[case['index']] = res
+        return out
 
     def save_partial(results):
         os.makedirs(out_dir, exist_ok=True)
-        write_csv(partial, spec, results)
+        with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
+            fh.write(spec_fingerprint(spec) + '\n')
+        write_csv(partial, spec, merged(results))
         return partial
-    results = run_cases(run_case, spec.cases, workers=workers, dask=dask, scheduler=scheduler,
-                        progress=progress, describe=describe_case,
-                        warm=lambda: warm_kernel(cfgmod.build_config(case_raw(first),
-                                                                     first['path'])),
-                        on_abort=save_partial)
+    results = []
+    if todo:
+        first = todo[0]
+        compile_notice(cfgmod.build_config(case_raw(first), first['path']), progress)
+        results = run_cases(run_case, todo, workers=workers, dask=dask, scheduler=scheduler,
+                            progress=progress, describe=describe_case,
+                            warm=lambda: warm_kernel(cfgmod.build_config(case_raw(first),
+                                                                         first['path'])),
+                            on_abort=save_partial)
+    results = merged(results)
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, 'sweep.csv')
     write_csv(csv_path, spec, results)
-    if os.path.exists(partial):         # an interrupted earlier run's, superseded
-        os.remove(partial)
+    for path in (partial, partial_id):  # an interrupted earlier run's, superseded
+        if os.path.exists(path):
+            os.remove(path)
     paths = [csv_path]
     if plots:
         paths += write_plots(out_dir, spec, results)
@@ -961,7 +1062,8 @@ def main(args):
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))
     _, results, paths = run_sweep(spec, out, workers=args.workers, dask=args.dask,
                                   scheduler=args.scheduler, plots=not args.no_plots,
-                                  progress=lambda m: print(m, flush=True))
+                                  progress=lambda m: print(m, flush=True),
+                                  resume=args.resume)
     failed = [k for k, r in enumerate(results) if r['error']]
     if failed and len(failed) == len(results):
         # no result at all: a script's `dmf-cpva sweep ... && plot` must not go on

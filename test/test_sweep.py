@@ -381,6 +381,83 @@ def test_unexpected_error_in_one_case_is_its_row(tmp_path, monkeypatch):
     assert not (tmp_path / 'o' / 'sweep.partial.csv').exists()
 
 
+def _interrupt_after(monkeypatch, n):
+    """steady_point that raises KeyboardInterrupt (a Ctrl-C) on its call n + 1; the calls
+    made are counted in the returned list."""
+    from dmf_cpva_ros.paper import study
+    real, calls = study.steady_point, []
+
+    def counted(cfg, rpm, **kw):
+        calls.append(cfg.couplings[7].params['K1'])
+        if len(calls) == n + 1:
+            raise KeyboardInterrupt
+        return real(cfg, rpm, **kw)
+    monkeypatch.setattr(study, 'steady_point', counted)
+    return calls
+
+
+def test_resume_runs_only_the_missing_cases_and_writes_the_whole_csv(small, tmp_path,
+                                                                      monkeypatch):
+    """An interrupted run (two of four cases done) resumed: the two others run, the CSV is
+    the uninterrupted run's byte for byte, the partial file and its id are gone."""
+    _, spec, ref = small
+    out = tmp_path / 'o'
+    calls = _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    assert [r[0] for r in read_csv(out / 'sweep.partial.csv')[1:]] == ['0', '1']
+    assert (out / 'sweep.partial.id').exists() and not (out / 'sweep.csv').exists()
+    calls.clear()
+    lines = []
+    _, results, paths = run_sweep(spec, str(out), workers=1, plots=False,
+                                  progress=lines.append, resume=True)
+    assert len(calls) == 2                                  # cases 2 and 3 only
+    assert lines[1] == f'--resume: 2 of 4 cases from {out / "sweep.partial.csv"}; 2 to run'
+    with open(paths[0]) as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+    assert not (out / 'sweep.partial.csv').exists() and not (out / 'sweep.partial.id').exists()
+    # a resumed run with nothing left to run writes the CSV of the partial file alone
+    calls.clear()
+    with open(paths[0]) as fh:
+        (out / 'sweep.partial.csv').write_text(fh.read())
+    run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None, resume=True)
+    assert calls == []
+    with open(paths[0]) as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+
+
+def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, capsys,
+                                                              monkeypatch):
+    """--resume without a partial file, with one of a changed spec (its id, or without the
+    id its values), or with a damaged row: one line naming it, exit 2, the file kept."""
+    _, spec, _ = small
+    out = tmp_path / 'o'
+
+    def resume(path=spec):
+        code = cli.main(['sweep', path, '--out', str(out), '--no-plots', '--resume'])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1, err
+        return err[0]
+    assert 'no sweep.partial.csv in' in resume()
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    partial = (out / 'sweep.partial.csv').read_text()
+    changed = write_spec(tmp_path, SMALL.replace('dmf.K1: [500.0, 700.0]',
+                                                 'dmf.K1: [500.0, 600.0]'), 'changed.yaml')
+    assert 'another version of' in resume(changed)
+    (out / 'sweep.partial.id').unlink()                 # an older partial file: no id
+    err = resume(changed)
+    assert 'case 1: dmf.K1_N_m_rad is 700.0 there and 600.0 in the spec' in err, err
+    (out / 'sweep.partial.csv').write_text(partial.replace(',', ';', 3))
+    assert 'its columns' in resume()
+    lines = partial.splitlines()
+    (out / 'sweep.partial.csv').write_text('\n'.join(lines[:2] + [lines[2][:-9]]) + '\n')
+    assert 'line 3: ' in resume()
+    assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
+
+
 @pytest.mark.parametrize('address,match', [
     ('tcp://:8786', r'a host and a port 1-65535'),                # no host: waited 30 s
     ('tcp://127.0.0.1:99999', r'a host and a port 1-65535'),      # was a ValueError traceback
