@@ -401,7 +401,8 @@ def _cmd_calibrate(args):
     check_chains(config_dir, sorted(set(cal.TEST_SOURCES.values()) | set(cal.STUDY_CHAINS)))
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))
     res = cal.run_calibration(config_dir, out, max_evals=args.max_evals, warm=not args.cold,
-                              progress=lambda m: print(m, flush=True), free=free)
+                              progress=lambda m: print(m, file=sys.stderr, flush=True),
+                              free=free)
     print(cal.describe(res['values'], res['std']))
     print(f'{"point":28s} {"paper":>9s} {"model":>9s} {"error/tol":>9s}')
     for key in sorted(res['pred']):

@@ -916,12 +916,12 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
     plots into ``out_dir``; return (spec, results, paths)."""
     spec = spec_path if isinstance(spec_path, Spec) else Spec(spec_path)
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    done = read_partial(out_dir, spec) if resume else {}
     engine = (f'Dask scheduler {scheduler}' if scheduler else
               f'Dask LocalCluster of {workers or default_workers()} workers' if dask else
               f'{workers or default_workers()} local worker process(es)')
     progress(f'sweep {spec.name}: {len(spec.cases)} cases ({spec.mode}) of '
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
-    done = read_partial(out_dir, spec) if resume else {}
     todo = [c for c in spec.cases if c['index'] not in done]
     if resume:
         progress(f'--resume: {len(done)} of {len(spec.cases)} cases from '
@@ -1046,8 +1046,13 @@ def _safe(key):
     return re.sub(r'[^A-Za-z0-9_]+', '_', key).strip('_')
 
 
+def _to_stderr(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
 def main(args):
-    """``dmf-cpva sweep``: the CLI front end (args from cli.build_parser)."""
+    """``dmf-cpva sweep``: the CLI front end (args from cli.build_parser); progress on stderr
+    as every command's, the summary on stdout."""
     if args.workers is not None and args.workers < 1:
         raise SweepError(f'--workers {args.workers}: expected >= 1')
     if args.scheduler is not None:
@@ -1057,12 +1062,12 @@ def main(args):
             raise SweepError(f'--workers {args.workers} with --scheduler {args.scheduler}: '
                              'the cluster runs the cases on its own workers; start them '
                              'with the cluster (dask worker ...) and drop --workers')
-    spec = Spec(args.spec, progress=lambda m: print(m, flush=True))
+    spec = Spec(args.spec, progress=_to_stderr)
     from .outputs import output_dir
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))
     _, results, paths = run_sweep(spec, out, workers=args.workers, dask=args.dask,
                                   scheduler=args.scheduler, plots=not args.no_plots,
-                                  progress=lambda m: print(m, flush=True),
+                                  progress=_to_stderr,
                                   resume=args.resume)
     failed = [k for k, r in enumerate(results) if r['error']]
     if failed and len(failed) == len(results):

@@ -157,9 +157,9 @@ def test_sweep_signals_end_it_and_its_workers(tmp_path, long_spec, sig, group, t
     assert line.endswith(f'kept: {tmp_path / "sw" / "sweep.partial.csv"}'), line
     assert not (tmp_path / 'sw' / 'sweep.csv').exists() and not no_partials(tmp_path)
     # progress: case count and an estimate of what is left, no carriage returns in a pipe
-    text = ''.join(run.out)
+    text = ''.join(run.err)
     assert '\r' not in text
-    assert any(ln.startswith('[') and 'left)' in ln for ln in run.out), text[-2000:]
+    assert any(ln.startswith('[') and 'left)' in ln for ln in run.err), text[-2000:]
 
 
 def test_sigterm_ends_a_simulation_without_a_file(tmp_path):
@@ -181,7 +181,7 @@ def test_sigterm_during_calibrate_ends_its_pool_and_keeps_the_previous_fit(tmp_p
     (out / 'calibration.csv').write_bytes(before)
     run = Run('calibrate', '--out', str(out), '--max-evals', '3', '--cold')
     run.wait_line('evaluation   1 of at most 3')
-    assert any('more)' in ln for ln in run.out if 'evaluation   1' in ln), run.out
+    assert any('more)' in ln for ln in run.err if 'evaluation   1' in ln), run.err
     run.signal(signal.SIGTERM)
     code, err = run.finish()
     assert_interrupted(code, err, signal.SIGTERM)

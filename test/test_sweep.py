@@ -663,8 +663,10 @@ parameters:
     assert cli.main(['sweep', write_spec(tmp_path, every, 'all.yaml'), '--out', str(out),
                      '--no-plots', '--workers', '1']) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith('dmf-cpva: error: all 2 cases failed (case 0: ')
-    assert err[0].endswith(f'their reasons are in {out / "sweep.csv"}')
+    # the progress (a line a case, after the sweep's own), then the one error line
+    assert [ln[:3] for ln in err[1:-1]] == ['[1/', '[2/'] and err[0].startswith('sweep all: ')
+    assert err[-1].startswith('dmf-cpva: error: all 2 cases failed (case 0: ')
+    assert err[-1].endswith(f'their reasons are in {out / "sweep.csv"}')
     assert len(read_csv(out / 'sweep.csv')) == 3
 
 

@@ -350,8 +350,8 @@ def test_sigpipe_and_ctrl_c_end_quietly(tmp_path):
                     'responses: [j10_order]\n')
     proc = _cli('sweep', str(spec), '--workers', '2', '--out', str(tmp_path / 'sw'),
                 '--no-plots', env=env)
-    lines = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    lines = []                          # stderr: the progress, then the interrupt's line
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
     reader.start()
     end = time.monotonic() + 240
     while not any(ln.startswith('[') for ln in lines) and time.monotonic() < end and \
@@ -360,12 +360,16 @@ def test_sigpipe_and_ctrl_c_end_quietly(tmp_path):
     assert proc.poll() is None, 'the sweep ended before it could be interrupted'
     assert any(ln.startswith('[') for ln in lines), 'no case finished within 240 s'
     proc.send_signal(signal.SIGINT)
-    err = proc.stderr.read()
     code = proc.wait(120)
+    reader.join(30)
+    err = ''.join(lines)
     assert code == 130, (code, err)
     assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith('dmf-cpva: interrupted (SIGINT); '), err
+    said = [ln for ln in err.splitlines()
+            if ln.strip() and not ln.startswith('[') and not ln.startswith('sweep long: ')]
+    assert len(said) == 1 and said[0].startswith('dmf-cpva: interrupted (SIGINT); '), err
+    assert said[0] == err.strip().splitlines()[-1], err
+    assert proc.stdout.read() == ''     # nothing on stdout: no summary of a run not finished
     assert not (tmp_path / 'sw' / 'sweep.csv').exists()
 
 
