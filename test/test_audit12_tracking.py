@@ -334,3 +334,39 @@ def test_the_wheels_response_to_each_order_is_divided_out(z, path, tmp_path, cap
         col = header.index(f'o{k:g}_rad_s2' if path == 'csv' else f'o{k:g}_J8_rad_s2')
         assert np.isnan(d[:, col]).all()
         assert f'note: order {k:g} is above {z / 4:g}, a quarter of the {z} teeth' in text
+
+
+@pytest.mark.parametrize('n', [2, 5, 17, 40, 3001])
+@pytest.mark.parametrize('up,half', [(4, 64), (4, 10), (3, 10), (2, 7)])
+def test_the_band_limited_interpolation_is_scipys_resample_poly(n, up, half):
+    """offline.upsample (numpy, so that `track` does not import scipy.signal) against scipy's
+    own resample_poly with the same Kaiser taps and odd reflection at the ends, records
+    shorter than the filter included (reflected again)."""
+    from scipy.signal import firwin, resample_poly
+
+    from dmf_cpva_ros.tracking.offline import upsample
+    rng = np.random.default_rng(n + 100 * up + half)
+    a = np.cumsum(rng.normal(size=n)) + 5.0 * np.sin(0.7 * np.arange(n))
+    taps = firwin(2 * half + 1, 1.0 / up, window=('kaiser', 10.0))
+    ref = resample_poly(a, up, 1, window=taps, padtype='antireflect')[:(n - 1) * up + 1]
+    got = upsample(a, up, half)
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_track_does_not_import_scipy_signal(tmp_path):
+    """The angle tracker's interpolation is numpy: scipy.signal (0.22 s of CPU more than
+    scipy.interpolate) stays out of a `track` of a speed CSV."""
+    import subprocess
+    import sys
+    t = np.arange(4000) / 2000.0
+    w = 157.0 + 0.5 * np.sin(2.0 * 157.0 * t)
+    src = tmp_path / 's.csv'
+    src.write_text('t_s,omega_rad_s\n' + ''.join(f'{a:.6f},{b:.9f}\n' for a, b in zip(t, w)))
+    code = ('import sys; from dmf_cpva_ros import cli; '
+            f'rc = cli.main(["track", {str(src)!r}, "--out", {str(tmp_path / "o.csv")!r}]); '
+            'print("scipy.signal" in sys.modules); sys.exit(rc)')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == 'False', proc.stdout

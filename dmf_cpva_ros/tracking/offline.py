@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from ..errors import SignalError
-from ..measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL
+from ..measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL, lowpass_taps
 from ..units import RAD_S_TO_RPM
 from .core import TrackResult, angle_of, band_limited, check_speed_signal, differentiate, sanitize
 from .streaming import StreamingTracker
@@ -71,6 +71,36 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
 
 
 UPSAMPLE = 4     # the acceleration's band-limited interpolation in time before the angle grid
+UPSAMPLE_HALF = 16 * UPSAMPLE   # half the interpolation filter's length (129 taps)
+
+
+def upsample(a, up=UPSAMPLE, half=UPSAMPLE_HALF, beta=10.0):
+    """``a`` interpolated ``up`` x, band-limited: a polyphase Kaiser FIR (2 half + 1 taps, cut
+    at the input's Nyquist), the record extended at both ends by odd reflection (each end
+    value from its neighbours).  Returns (len(a) - 1) up + 1 samples, every up-th equal to
+    ``a`` up to the filter's ripple.  ``scipy.signal.resample_poly(a, up, 1, window=taps,
+    padtype='antireflect')`` (taps = ``firwin(2 half + 1, 1 / up, window=('kaiser', beta))``)
+    to rounding (test_tracking), in numpy: importing scipy.signal cost 0.22 s of CPU more
+    than scipy.interpolate alone, on every ``track``."""
+    a = np.asarray(a, dtype=float)
+    n = len(a)
+    if n < 2:
+        return a.copy()
+    h = lowpass_taps(2 * half + 1, 1.0, 2.0 * up, beta) * up
+    pad = -(-(2 * half + 1) // up) + 1                # input samples under the filter, +1
+    x, lo = a, 0                                      # lo: samples added on the left
+    while lo < pad:                                   # odd reflection (again, if n is short)
+        x = np.concatenate([2.0 * x[0] - x[:0:-1], x, 2.0 * x[-1] - x[-2::-1]])
+        lo = (len(x) - n) // 2
+    x = x[lo - pad:lo + n + pad]
+    m = (n - 1) * up + 1
+    out = np.empty(n * up)
+    for p in range(up):
+        # output j up + p (tap ``half`` the centre) = sum_t h[r + t up] x[j + c - t] with
+        # r = (p + half) mod up, c = (p + half) // up: one convolution per phase
+        r, c = (p + half) % up, (p + half) // up
+        out[p::up] = np.convolve(x, h[r::up])[pad + c:pad + c + n]
+    return out[:m]
 
 
 def _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window, spr=256):
@@ -82,18 +112,15 @@ def _track_angle(t, ref, theta, acc, flags, orders, revs, hop_revs, window, spr=
     spline straight through the samples (20 a revolution at 6000 rpm and 2 kHz) took 0.5 % off
     an order at 0.2 fs (the 4th at 6000 rpm) and 3.7 % at 0.3 fs."""
     from scipy.interpolate import CubicSpline
-    from scipy.signal import firwin, resample_poly
     n = len(acc)
     a = np.array(acc, dtype=float)
     if n > 8:                      # the derivative's 3 end samples (flagged): held, not 0
         a[:3], a[-3:] = a[3], a[-4]
-    # flat to 1e-5 up to 0.3 fs, the images (above 0.7 fs) 100 dB down (scipy's default,
-    # Kaiser 5 in 81 taps, rippled by 0.1 %)
-    taps = firwin(32 * UPSAMPLE + 1, 1.0 / UPSAMPLE, window=('kaiser', 10.0))
-    # odd reflection at the ends: each value from its neighbours only (a line fitted to the
-    # whole record made the first estimates depend on where the record ends)
-    a_f = resample_poly(a, UPSAMPLE, 1, window=taps, padtype='antireflect')
-    a_f = a_f[:(n - 1) * UPSAMPLE + 1]
+    # flat to 1e-5 up to 0.3 fs, the images (above 0.7 fs) 100 dB down (scipy's
+    # resample_poly default, Kaiser 5 in 81 taps, rippled by 0.1 %); odd reflection at the
+    # ends: each value from its neighbours only (a line fitted to the whole record made the
+    # first estimates depend on where the record ends)
+    a_f = upsample(a)
     t_f = np.interp(np.arange(len(a_f)) / UPSAMPLE, np.arange(n), t)
     th_f = CubicSpline(t, theta)(t_f)
     th_f[::UPSAMPLE] = theta
