@@ -130,3 +130,40 @@ def ctrl_c_default():
     import signal
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
+
+def wait_ready(proc, what, stderr_path=None, timeout=120.0, word='READY', prefix=False):
+    """Wait for ``word`` on its own line of ``proc``'s stdout (a text pipe; with ``prefix``, a
+    line that starts with it), within ``timeout``, and return that line; the lines before it
+    are skipped (Fast DDS writes its log to stdout, e.g. a shared-memory port it could not
+    lock while another suite runs, before the word).  The reading thread stops at the word:
+    the pipe is the caller's again (``communicate``).  On a timeout or an exit before it,
+    the process is killed and the test fails with what it printed."""
+    import pytest
+    seen, found, hit = [], threading.Event(), []
+
+    def read():
+        for line in proc.stdout:
+            if (line.startswith(word) if prefix else line.strip() == word):
+                hit.append(line)
+                found.set()
+                return
+            seen.append(line)
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    end = time.monotonic() + timeout
+    while not found.is_set() and reader.is_alive() and time.monotonic() < end:
+        found.wait(0.05)
+    if found.is_set():
+        return hit[0]
+    timed_out = reader.is_alive()
+    proc.kill()
+    proc.wait()
+    reader.join(10)
+    err = ''
+    if stderr_path:
+        with open(stderr_path) as fh:
+            err = fh.read()[-2000:]
+    why = f'gave no {word} in {timeout:.0f} s' if timed_out else f'ended before {word}'
+    pytest.fail(f'{what} {why}; its stdout: {"".join(seen)[-1000:]!r}; stderr: {err}')

@@ -22,7 +22,6 @@ import subprocess
 import sys
 
 import numpy as np
-import procs
 import pytest
 import yaml
 
@@ -33,6 +32,7 @@ from dmf_cpva_ros.bag.writer import BagWriter
 from dmf_cpva_ros.errors import BagError
 
 from conftest import config_path
+import procs
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 BAGS = os.path.join(HERE, '..', 'bags')
@@ -451,17 +451,7 @@ def qos_listen(env, tmp, subs, timeout=240.0, hold=False):
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True)
     # READY within a deadline: a listener stuck before it (rclpy's start-up) fails the test
     # with its stderr instead of hanging the suite on the read
-    import selectors
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    ready = sel.select(timeout=120.0)
-    sel.close()
-    if not ready:
-        proc.kill()
-        proc.wait()
-        with open(out + '.stderr') as err:
-            pytest.fail(f'the QoS listener did not start in 120 s: {err.read()[-2000:]}')
-    assert proc.stdout.readline().strip() == 'READY'
+    procs.wait_ready(proc, 'the QoS listener', out + '.stderr')
     return proc, out
 
 

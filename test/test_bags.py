@@ -30,6 +30,8 @@ from dmf_cpva_ros.bag.reader import BagReader
 from dmf_cpva_ros.bag.repair import salvage
 from dmf_cpva_ros.errors import BagError
 
+from procs import wait_ready
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 T0 = 1_700_000_000_000_000_000
 INF = (9223372036, 854775807)
@@ -359,7 +361,7 @@ def listen(env, tmp, topics_spec, timeout=90.0):
         proc = subprocess.Popen([sys.executable, os.path.join(HERE, 'bag_listener.py'),
                                  json.dumps(spec), out], env=env, stdout=subprocess.PIPE,
                                 stderr=err, text=True)
-    assert proc.stdout.readline().strip() == 'READY'
+    wait_ready(proc, 'the bag listener', out + '.stderr')
     return proc, out
 
 
@@ -481,7 +483,7 @@ def test_best_effort_publisher_is_recorded_message_for_message(ros_env, tmp_path
     rec = record(ros_env, bag, ['/be'])
     pub = talker(ros_env, topic='/be', n=300, reliability='best_effort',
                  durability='volatile', wait_subs=1)
-    assert pub.stdout.readline().strip() == 'DONE'
+    wait_ready(pub, 'the talker', word='DONE')
     out, err = rec.communicate(timeout=120)
     pub.communicate(input='', timeout=30)
     assert rec.returncode == 0, err
@@ -506,7 +508,7 @@ def test_transient_local_recording_and_replay(ros_env, tmp_path):
     bag = str(tmp_path / 'tl')
     pub = talker(ros_env, topic='/tl', n=5, reliability='reliable',
                  durability='transient_local')
-    assert pub.stdout.readline().strip() == 'DONE'
+    wait_ready(pub, 'the talker', word='DONE')
     rec = record(ros_env, bag, ['/tl'])
     out, err = rec.communicate(timeout=120)
     pub.communicate(input='', timeout=30)
@@ -530,7 +532,7 @@ def test_use_sim_time_log_times_follow_clock(ros_env, tmp_path):
     rec = record(ros_env, bag, ['/st'], 'use_sim_time:=true')
     pub = talker(ros_env, topic='/st', n=50, reliability='reliable', durability='volatile',
                  wait_subs=1, clock_start_s=1000)
-    assert pub.stdout.readline().strip() == 'DONE'
+    wait_ready(pub, 'the talker', word='DONE')
     out, err = rec.communicate(timeout=120)
     pub.communicate(input='', timeout=30)
     assert rec.returncode == 0, err
@@ -551,7 +553,7 @@ def test_use_sim_time_log_times_keep_step_with_a_burst(ros_env, tmp_path):
     n = 200
     pub = talker(ros_env, topic='/st', n=n, reliability='reliable', durability='volatile',
                  wait_subs=1, clock_start_s=1000, burst=True)
-    assert pub.stdout.readline().strip() == 'DONE'
+    wait_ready(pub, 'the talker', word='DONE')
     out, err = rec.communicate(timeout=120)
     pub.communicate(input='', timeout=30)
     assert rec.returncode == 0, err
@@ -734,10 +736,10 @@ def test_a_publisher_joining_later_keeps_the_bag_readable_by_rosbags(ros_env, tm
     rec = record(ros_env, bag, ['/late'], 'exit_on_idle:=0.0')
     first = talker(ros_env, topic='/late', n=100, reliability='reliable',
                    durability='volatile', wait_subs=1)
-    assert first.stdout.readline().strip() == 'DONE'
+    wait_ready(first, 'the talker', word='DONE')
     second = talker(ros_env, topic='/late', n=100, reliability='best_effort',
                     durability='volatile', wait_subs=1)
-    assert second.stdout.readline().strip() == 'DONE'
+    wait_ready(second, 'the talker', word='DONE')
     for p in (first, second):
         p.communicate(input='', timeout=30)
     rec.send_signal(signal.SIGINT)

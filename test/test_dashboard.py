@@ -16,7 +16,6 @@ import time
 import urllib.request
 
 import numpy as np
-from procs import ctrl_c_default
 import pytest
 
 from dmf_cpva_ros import pipeline
@@ -27,6 +26,7 @@ from dmf_cpva_ros.topics import order_fields
 from dmf_cpva_ros.tracking import track
 
 from conftest import ROOT, config_path
+from procs import ctrl_c_default
 
 needs_chromium = pytest.mark.skipif(not os.path.isfile(CHROMIUM),
                                     reason=f'{CHROMIUM} is absent: apt-get install chromium')

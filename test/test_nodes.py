@@ -7,7 +7,6 @@ import sys
 import time
 
 import numpy as np
-import procs
 import pytest
 
 from dmf_cpva_ros import pipeline
@@ -17,6 +16,7 @@ from dmf_cpva_ros.topics import unpack_speeds
 from dmf_cpva_ros.tracking import track
 
 from conftest import config_path
+import procs
 
 FS = 2000.0
 

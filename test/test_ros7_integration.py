@@ -6,17 +6,16 @@ acceleration of amplitude 2 w0 A.  Every wait is a condition with a deadline."""
 import json
 import math
 import os
-import select
 import signal
 import subprocess
 import sys
 
 import numpy as np
-import procs
 
 from dmf_cpva_ros.topics import StreamCounts
 
 from conftest import ROOT, config_path
+import procs
 
 FEEDER = os.path.join(ROOT, 'test', 'ros7_feeder.py')
 BELOW_MIN = 8                      # flag bit 3 (README: below minimum speed)
@@ -269,8 +268,8 @@ def test_a_subscriber_that_never_acknowledges_the_end_is_reported(ros_env):
         '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=3.0',
         '-p', 'wait_for:=1', '-p', f'config:={config_path("driving_dmf.yaml")}'], ros_env)
     try:
-        ready, _, _ = select.select([listener.stdout], [], [], 300.0)   # a deadline
-        assert ready and listener.stdout.readline().startswith('listener: 5 batches')
+        procs.wait_ready(listener, 'the stalled listener', timeout=300.0,
+                         word='listener: 5 batches', prefix=True)
         listener.send_signal(signal.SIGSTOP)
         code, out = sim.finish(timeout=120)
     finally:

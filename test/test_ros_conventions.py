@@ -8,12 +8,12 @@ import signal
 import subprocess
 import sys
 
-import procs
 import pytest
 
 from dmf_cpva_ros import pipeline
 
 from conftest import ROOT, config_path
+import procs
 
 NODES_DIR = os.path.join(ROOT, 'dmf_cpva_ros', 'nodes')
 

@@ -9,12 +9,12 @@ import os
 import shutil
 import signal
 
-import procs
 import pytest
 
 from dmf_cpva_ros.bag.reader import BagReader
 
 from conftest import ROOT, config_path
+import procs
 
 SIGNALS = [signal.SIGINT, signal.SIGTERM]
 

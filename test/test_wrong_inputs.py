@@ -12,12 +12,12 @@ import sys
 import threading
 import time
 
-from procs import Node, ctrl_c_default
 import pytest
 
 from dmf_cpva_ros import cli
 
 from conftest import CONFIG, ROOT
+from procs import Node, ctrl_c_default
 
 BAGS = os.path.join(ROOT, 'bags')
 IDLE_BAG = os.path.join(BAGS, 'idle_dmf')
