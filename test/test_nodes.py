@@ -361,3 +361,43 @@ def test_profile_hook_writes_a_readable_profile(ros_env, tmp_path):
     assert len(files) == 1, files
     names = {key[2] for key in pstats.Stats(files[0]).stats}
     assert 'spin' in names and '_publish' in names
+
+
+def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
+    """order_tracker input:=edges (the simulator's publish_edges) rebuilds the speeds from the
+    tooth edges of wheels it knows (teeth_primary / teeth_gearbox): their response to each
+    order is divided out, as `track` of edges does.  Against a second tracker on the
+    simulator's /dmf/speeds of the same run (the same chain, the wheels unknown), estimate for
+    estimate: the same except for 1 / order_gain(k, z) of each order and wheel."""
+    from dmf_cpva_ros.measure.tacho import order_gain
+    orders = '[2.0, 4.0]'
+    common = ['-p', f'orders:={orders}', '-p', 'report:=none', '-p', 'exit_at_end:=true']
+    edges = procs.Node('order_tracker', [
+        '--ros-args', '-r', '__node:=edge_tracker', '-p', 'input:=edges',
+        '-p', f'report_csv:={tmp_path / "edges.csv"}', *common], ros_env)
+    speeds = procs.Node('order_tracker', [
+        '--ros-args', '-p', f'report_csv:={tmp_path / "speeds.csv"}', *common], ros_env)
+    # (a failure half-way: conftest ends the nodes still running)
+    edges.wait_line('tracker ready', timeout=300)
+    speeds.wait_line('tracker ready', timeout=300)
+    sim = procs.Node('powertrain_sim', [
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=3.0',
+        '-p', 'publish_edges:=true', '-p', 'wait_for:=1',
+        '-p', f'config:={config_path("driving_bifilar.yaml")}'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0, out
+    for node in (edges, speeds):
+        code, out = node.finish(timeout=120)
+        assert code == 0, out
+    a = np.genfromtxt(tmp_path / 'edges.csv', delimiter=',', names=True)
+    b = np.genfromtxt(tmp_path / 'speeds.csv', delimiter=',', names=True)
+    _, ia, ib = np.intersect1d(np.round(a['t_s'], 6), np.round(b['t_s'], 6),
+                               return_indices=True)
+    ok = (a['flags'][ia] == 0) & (b['flags'][ib] == 0)
+    assert ok.sum() > 50, (len(a), len(b), ok.sum())
+    ia, ib = ia[ok], ib[ok]
+    for k in (2, 4):
+        for col, z in ((f'o{k}_J8_rad_s2', 133), (f'o{k}_J10_rad_s2', 60)):
+            ratio = a[col][ia] / b[col][ib]
+            np.testing.assert_allclose(ratio, 1.0 / float(order_gain(k, z)), rtol=1e-6,
+                                       err_msg=col)

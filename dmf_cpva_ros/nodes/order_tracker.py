@@ -128,6 +128,11 @@ class OrderTracker(ParamNode):
         self._exit_at_end = self.param('exit_at_end')
         self.get_logger().info(f'tracking orders {", ".join(f"{k:g}" for k in self.orders)} '
                                f'over {self.param("revs"):g} revolutions')
+        if self.tracker.teeth is not None:
+            from ..measure.tacho import wheel_notes
+            for z, name in zip(self.tracker.teeth, ('the primary wheel', 'the gearbox wheel')):
+                for note in wheel_notes(self.orders, z, name):
+                    self.get_logger().warn(note)
 
     # -- parameters --------------------------------------------------------------------------
     @staticmethod
@@ -178,9 +183,12 @@ class OrderTracker(ParamNode):
 
     def _make_trackers(self):
         g = lambda n: self.param(n)  # noqa: E731
+        # from tooth edges the wheels are known: their response is divided out, as track of
+        # edges does; speeds from elsewhere are taken as they are
+        teeth = ((g('teeth_primary'), g('teeth_gearbox')) if g('input') == 'edges' else None)
         self.tracker = DualTracker(self.orders, revs=g('revs'), hop=g('hop'), fs=FS,
                                    min_speed=g('min_rpm') * RPM_TO_RAD_S, window=g('window'),
-                                   reference=g('reference'))
+                                   reference=g('reference'), teeth=teeth)
 
     # -- input --------------------------------------------------------------------------------
     def _on_incompatible(self, event):

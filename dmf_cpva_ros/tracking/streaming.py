@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import aot
 from ..errors import SignalError
-from ..measure.tacho import FLAG_NO_SIGNAL
+from ..measure.tacho import FLAG_NO_SIGNAL, wheel_corrected
 from .core import BAND_FRACTION, D7, TrackResult, attenuation
 
 
@@ -170,12 +170,19 @@ class DualTracker:
     ``order_tracker`` node and the report do: both on the engine angle by default
     (``reference='primary'``), so their windows coincide and the attenuation J8 -> J10 is
     formed estimate by estimate.  :meth:`push` returns rows of :func:`topics.order_fields`.
+
+    ``teeth`` (z_primary, z_gearbox): the speeds come from the tacho chain of wheels of these
+    teeth (the node's input:=edges), whose response to each order
+    (:func:`measure.tacho.order_gain`) is divided out of the order amplitudes as ``track``
+    of tooth edges does (NaN above a quarter of the teeth); None: speeds of unknown origin,
+    as they are.
     """
 
     def __init__(self, orders=(2.0,), revs=2.0, hop=0.02, fs=2000.0, min_speed=0.0,
-                 window='rect', reference='primary'):
+                 window='rect', reference='primary', teeth=None):
         if reference not in ('primary', 'own'):
             raise SignalError(f'reference {reference!r}: expected primary or own')
+        self.teeth = None if teeth is None else tuple(int(z) for z in teeth)
         self.orders = tuple(float(k) for k in orders)
         self.reference = reference
         self.hop = hop
@@ -229,6 +236,9 @@ class DualTracker:
         out[:, 1] = a.rpm
         out[:, 3] = a.overall
         a8 = a.amplitude
+        if self.teeth is not None:
+            a8 = wheel_corrected(a8, self.orders, self.teeth[0])
+            a10 = wheel_corrected(a10, self.orders, self.teeth[1])
         out[:, 5::3] = a8
         out[:, 6::3] = a10
         with np.errstate(divide='ignore', invalid='ignore'):
