@@ -830,6 +830,10 @@ def describe_case(case, res):
            f'{res["attenuation"]:.1f} %'
 
 
+def _to_stderr(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
 def spec_fingerprint(spec):
     """sha256 of the spec file and of its chain config, as bytes: a partial file of the same
     spec and config is resumable, whatever else changed."""
@@ -894,10 +898,7 @@ def read_partial(out_dir, spec):
         if not 0 <= k < len(spec.cases) or k in done:
             raise SweepError(f'{where}: line {line}: case {row[0]} is not a case of this spec '
                              f'(0 to {len(spec.cases) - 1}, each once)')
-        case, values = spec.cases[k], spec.values[k]
-        want = [repr(float(values[key])) for key in spec.keys]
-        if 'rpm' not in spec.keys:
-            want.append(repr(case['rpm']))
+        want = _key_cells(spec, k)
         if row[1:1 + n_keys] != want:
             j = next(j for j, (a, b) in enumerate(zip(row[1:], want)) if a != b)
             raise SweepError(f'{where}: case {k}: {header[1 + j]} is {row[1 + j]} there and '
@@ -915,7 +916,7 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
     run's ``sweep.partial.csv`` in ``out_dir`` does not hold), write ``sweep.csv`` and the
     plots into ``out_dir``; return (spec, results, paths)."""
     spec = spec_path if isinstance(spec_path, Spec) else Spec(spec_path)
-    progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    progress = progress or _to_stderr
     done = read_partial(out_dir, spec) if resume else {}
     engine = (f'Dask scheduler {scheduler}' if scheduler else
               f'Dask LocalCluster of {workers or default_workers()} workers' if dask else
@@ -987,16 +988,23 @@ def _unit_tag(unit):
     return unit.replace('^', '').replace('*', '_').replace('/', '_')
 
 
+def _key_cells(spec, k):
+    """The CSV cells of case k's swept values (and its speed when not swept), as written
+    (``repr``: read back to the same float)."""
+    cells = [repr(float(spec.values[k][key])) for key in spec.keys]
+    if 'rpm' not in spec.keys:
+        cells.append(repr(spec.cases[k]['rpm']))
+    return cells
+
+
 def write_csv(path, spec, results):
     with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(csv_header(spec))
-        for case, values, res in zip(spec.cases, spec.values, results):
+        for case, res in zip(spec.cases, results):
             if res is None:             # not finished (an interrupted run's partial file)
                 continue
-            row = [case['index']] + [repr(float(values[k])) for k in spec.keys]
-            if 'rpm' not in spec.keys:
-                row.append(repr(case['rpm']))
+            row = [case['index']] + _key_cells(spec, case['index'])
             row += [repr(res[r]) for r in RESPONSES] + [res['error']]
             w.writerow(row)
 
@@ -1046,10 +1054,6 @@ def _safe(key):
     return re.sub(r'[^A-Za-z0-9_]+', '_', key).strip('_')
 
 
-def _to_stderr(msg):
-    print(msg, file=sys.stderr, flush=True)
-
-
 def main(args):
     """``dmf-cpva sweep``: the CLI front end (args from cli.build_parser); progress on stderr
     as every command's, the summary on stdout."""
@@ -1067,7 +1071,6 @@ def main(args):
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))
     _, results, paths = run_sweep(spec, out, workers=args.workers, dask=args.dask,
                                   scheduler=args.scheduler, plots=not args.no_plots,
-                                  progress=_to_stderr,
                                   resume=args.resume)
     failed = [k for k, r in enumerate(results) if r['error']]
     if failed and len(failed) == len(results):
