@@ -371,9 +371,10 @@ class Spec:
         takes a while (CHECK_NOTICE cases and more: about 0.4 ms each)."""
         self.path = os.path.abspath(path)
         try:
-            with open(self.path, encoding='utf-8') as fh:
-                data = yaml.load(fh, Loader=cfgmod.SAFE_LOADER)   # duplicate keys refused
-        except FileNotFoundError:
+            with open(self.path, 'rb') as fh:
+                text = fh.read()
+            data = yaml.load(text.decode('utf-8'), Loader=cfgmod.SAFE_LOADER)  # duplicate keys
+        except FileNotFoundError:                                               # refused
             raise SweepError(f'{path}: sweep spec not found') from None
         except yaml.YAMLError as err:
             raise SweepError(f'{path}: not valid YAML{cfgmod.yaml_problem(err)}') from None
@@ -395,6 +396,10 @@ class Spec:
             raise SweepError(f'{path}: config: expected the path of a chain config')
         self.config_path = os.path.join(os.path.dirname(self.path), data['config'])
         self.raw = cfgmod.read_raw(self.config_path)
+        # what this spec runs, fixed now (the files may be edited while it runs): the spec's
+        # bytes as read and its config merged with its whole base: chain
+        self.fingerprint = hashlib.sha256(hashlib.sha256(text).digest() + hashlib.sha256(
+            repr(self.raw).encode()).digest()).hexdigest()
         base = cfgmod.build_config(self.raw, self.config_path)
         self.rpm = (_number(data['rpm'], 'rpm') if data.get('rpm') is not None
                     else base.profiles['steady']['rpm'])
@@ -831,17 +836,10 @@ def describe_case(case, res):
 
 
 def spec_fingerprint(spec):
-    """sha256 of the spec file and of its chain config, as bytes: a partial file of the same
-    spec and config is resumable, whatever else changed."""
-    h = hashlib.sha256()
-    for path in (spec.path, spec.config_path):
-        try:
-            with open(path, 'rb') as fh:
-                h.update(fh.read())
-        except OSError:
-            h.update(path.encode())
-        h.update(b'\0')
-    return h.hexdigest()
+    """The id of what ``spec`` runs (sha256 of the spec file's bytes as it was loaded, and of
+    its chain config merged with the configs of its ``base:`` chain): a partial file of the
+    same id is resumable, whatever else changed."""
+    return spec.fingerprint
 
 
 def read_partial(out_dir, spec):

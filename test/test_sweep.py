@@ -458,6 +458,47 @@ def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, c
     assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
 
 
+def test_resume_refuses_a_partial_file_of_an_edited_base_config_or_spec(tmp_path, capsys,
+                                                                         monkeypatch):
+    """The id covers the configs of the base: chain (driving_bifilar.yaml's K of the vehicle
+    shaft is in driving_dmf.yaml), and is that of the spec as loaded, not as it is when the
+    run is interrupted (an edit meanwhile had made the new spec's id, and its resume
+    mixed the two)."""
+    import shutil
+    cfg_dir = tmp_path / 'config'
+    shutil.copytree(default_config_dir(), cfg_dir)
+    spec = write_spec(tmp_path, SMALL.replace(CONFIG, str(cfg_dir / 'driving_bifilar.yaml')))
+    out = tmp_path / 'o'
+
+    def resume():
+        code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1, err
+        assert 'another version of' in err[0], err
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    base = cfg_dir / 'driving_dmf.yaml'
+    text = base.read_text()
+    assert 'K: 200.0, c: 2.0' in text
+    base.write_text(text.replace('K: 200.0, c: 2.0', 'K: 50.0, c: 2.0'))
+    resume()
+    base.write_text(text)
+    # the spec edited while the run went on: the partial file is the loaded spec's
+    loaded = Spec(spec)
+    with open(spec) as fh:
+        edited = fh.read().replace('duration: 0.8', 'duration: 0.7')
+    with open(spec, 'w') as fh:
+        fh.write(edited)
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(loaded, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    resume()
+    assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
+
+
 @pytest.mark.parametrize('address,match', [
     ('tcp://:8786', r'a host and a port 1-65535'),                # no host: waited 30 s
     ('tcp://127.0.0.1:99999', r'a host and a port 1-65535'),      # was a ValueError traceback
