@@ -388,6 +388,9 @@ class Spec:
             if key not in SPEC_KEYS:
                 raise SweepError(f'{path}: unknown key {key!r}; expected one of '
                                  f'{", ".join(SPEC_KEYS)}{did_you_mean(key, SPEC_KEYS)}')
+        if isinstance(data.get('name'), (list, dict, bool)):
+            raise SweepError(f'name: {data["name"]!r}; expected a plain name (the default '
+                             'output is out/sweeps/NAME)')
         self.name = str(data.get('name') or os.path.splitext(os.path.basename(path))[0])
         if '/' in self.name or '\\' in self.name or self.name.strip() in ('', '.', '..'):
             raise SweepError(f'name: {self.name!r}; expected a plain name (the default output '
@@ -477,7 +480,7 @@ class Spec:
         if not isinstance(responses, list) or not responses:
             raise SweepError('responses: expected a list')
         for r in responses:
-            if r not in RESPONSES:
+            if not isinstance(r, str) or r not in RESPONSES:    # [[a]]: unhashable
                 raise SweepError(f'responses: unknown response {r!r}; expected one of '
                                  f'{", ".join(RESPONSES)}{did_you_mean(r, RESPONSES)}')
         self.responses = list(responses)
@@ -525,8 +528,11 @@ class Spec:
                                  f'{did_you_mean(p["x"], self.keys)}')
             y = p.get('y', self.responses)
             y = [y] if isinstance(y, str) else y
+            if not isinstance(y, list) or not y:
+                raise SweepError(f'{where}.y: {y!r}; expected a response or a non-empty list '
+                                 f'of them (of {", ".join(self.responses)})')
             for r in y:
-                if r not in self.responses:
+                if not isinstance(r, str) or r not in self.responses:
                     raise SweepError(f'{where}.y: {r!r} is not among the responses'
                                      f'{did_you_mean(r, self.responses)}')
             g = p.get('group')
