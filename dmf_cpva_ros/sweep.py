@@ -467,6 +467,7 @@ class Spec:
             raise SweepError('parameters.rpm: rpm is both under set and parameters; give it '
                              'once')
         self._distinct_keys()
+        self._steady_profile_keys(rpm_given=data.get('rpm') is not None or 'rpm' in fixed)
         cols = [parameter_values(k, params[k], self.mode, samples, draws(self.seed, k))
                 for k in self.keys]
         n_cases = math.prod(len(c) for c in cols) if self.mode == 'grid' else samples
@@ -507,6 +508,27 @@ class Spec:
                         what = f'{other}{under} and {key} are the same config key ({name})'
                     raise SweepError(f'{where}.{key}: {what}; give it once')
                 seen[name] = (str(key), where)
+
+    def _steady_profile_keys(self, rpm_given):
+        """profiles.steady.rpm / duration / settle under set or parameters act through the
+        case's config (its steady speed had been the base config's in silence, the CSV showing
+        a column of no effect); beside the spec's own rpm / duration / settle they are refused
+        (the spec's would win)."""
+        self.profile_rpm = None         # where the cases' speed comes from, if a profile key
+        top = {'rpm': rpm_given or 'rpm' in self.keys, 'duration': self.duration is not None,
+               'settle': self.settle is not None}
+        for where, keys in (('set', self.fixed), ('parameters', self.keys)):
+            for key in keys:
+                tokens = parse_key(str(key))
+                if tokens[:2] != ('profiles', 'steady') or len(tokens) != 3 or \
+                        tokens[2] not in top:
+                    continue
+                what = tokens[2]
+                if top[what]:
+                    raise SweepError(f'{where}.{key}: the {what} of the cases is given twice '
+                                     f'({what} of the spec, and {key}); give it once')
+                if what == 'rpm':
+                    self.profile_rpm = (where, str(key))
 
     def _plots(self, plots):
         if plots is None:
@@ -556,9 +578,20 @@ class Spec:
             raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected '
                              f'{cfgmod.ENGINE_RPM.describe_range()}')
         try:
-            cfgmod.build_config(raw, self.config_path)
+            cfg = cfgmod.build_config(raw, self.config_path)
         except DmfCpvaError as err:
             raise SweepError(f'case {index} ({desc}): {err}') from None
+        if self.profile_rpm is not None:    # set / swept profiles.steady.rpm: its speed
+            rpm = float(cfg.profiles['steady']['rpm'])
+            if not self._speed_ok(rpm):
+                raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected '
+                                 f'{cfgmod.ENGINE_RPM.describe_range()}')
+        steady = cfg.profiles['steady']     # the case's, if set or swept there
+        dur = self.duration or steady['duration']
+        st = steady['settle'] if self.settle is None else self.settle
+        if st >= dur:                       # no sample to analyse: an IndexError in its row
+            raise SweepError(f'case {index} ({desc}): settle {st:g} s leaves nothing of the '
+                             f'{dur:g} s run to analyse')
         # the case keeps its values, not its config (10 KB each): case_raw builds it again
         return {'index': index, 'base': self.raw, 'set': merged, 'path': self.config_path,
                 'rpm': rpm,
@@ -1043,7 +1076,9 @@ def write_plots(out_dir, spec, results):
 
 
 def _rpm_text(spec):
-    return 'the swept speed' if 'rpm' in spec.keys else f'{spec.rpm:g} rpm'
+    if 'rpm' in spec.keys or (spec.profile_rpm or ('',))[0] == 'parameters':
+        return 'the swept speed'
+    return f'{spec.cases[0]["rpm"]:g} rpm' if spec.cases else f'{spec.rpm:g} rpm'
 
 
 def _safe(key):

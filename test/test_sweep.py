@@ -744,6 +744,40 @@ def test_rpm_under_set_is_the_speed(tmp_path):
     assert spec.rpm == 3000.0 and [c['rpm'] for c in spec.cases] == [3000.0]
 
 
+def test_steady_profile_keys_act_or_are_refused(tmp_path):
+    """profiles.steady.rpm swept or set is the cases' speed: it had been the base config's
+    2000 rpm in silence (the CSV a column of no effect, every row the same).  Beside the
+    spec's own rpm / duration / settle it is refused (the spec's would win); a case whose
+    profile leaves nothing after the settling time is refused before the first case (it had
+    been an IndexError in every row)."""
+    head = f'config: {CONFIG}\nset:\n  absorbers[0].target_order: null\n'
+    swept = Spec(write_spec(tmp_path, head + '  profiles.steady.duration: 0.8\n'
+                                             '  profiles.steady.settle: 0.4\nparameters:\n'
+                                             '  profiles.steady.rpm: [1500, 3000]\n'))
+    assert [c['rpm'] for c in swept.cases] == [1500.0, 3000.0]
+    _, results, _ = run_sweep(swept, str(tmp_path / 'o'), workers=1, plots=False,
+                              progress=lambda m: None)
+    ref = Spec(write_spec(tmp_path, head + 'duration: 0.8\nsettle: 0.4\nparameters:\n'
+                                           '  rpm: [1500, 3000]\n', 'ref.yaml'))
+    _, expected, _ = run_sweep(ref, str(tmp_path / 'r'), workers=1, plots=False,
+                               progress=lambda m: None)
+    assert [r['j10_order'] for r in results] == [r['j10_order'] for r in expected]
+    assert results[0]['j10_order'] != results[1]['j10_order']
+    fixed = Spec(write_spec(tmp_path, head + '  profiles.steady.rpm: 3000\nparameters:\n'
+                                             '  dmf.K1: [600]\n', 'fixed.yaml'))
+    assert [c['rpm'] for c in fixed.cases] == [3000.0]
+    for body, match in (
+            ('rpm: 1500\nparameters:\n  profiles.steady.rpm: [1500, 3000]\n',
+             r'parameters\.profiles\.steady\.rpm: the rpm of the cases is given twice'),
+            ('duration: 3.0\nparameters:\n  profiles.steady.duration: [2.5, 3.5]\n',
+             r'parameters\.profiles\.steady\.duration: the duration of the cases is given'),
+            ('parameters:\n  profiles.steady.duration: [0.5]\n',
+             r'case 0 \(profiles\.steady\.duration = 0\.5\): settle 2 s leaves nothing of '
+             r'the 0\.5 s run')):
+        with pytest.raises(SweepError, match=match):
+            Spec(write_spec(tmp_path, head + body, 'bad.yaml'))
+
+
 def test_a_case_needing_too_many_steps_fails_at_once(tmp_path):
     """inertias[9].J = 1e-9 makes rk4's step 9e-10 s: 1.1e9 steps a second, 13 minutes a case
     here, with no line while it held its worker (the chain's own bound is an hour).  A sweep
