@@ -30,6 +30,7 @@ engine, the worker count or the completion order.
 import copy
 import csv
 import hashlib
+import io
 import itertools
 import logging
 import math
@@ -896,19 +897,27 @@ def read_partial(out_dir, spec):
     id_path = os.path.join(out_dir, PARTIAL_ID)
     try:
         with open(id_path, encoding='utf-8') as fh:
-            ident = fh.read().strip()
-    except OSError:
-        ident = None                    # the values below are still checked case by case
+            lines = fh.read().split()
+    except (OSError, UnicodeDecodeError):
+        lines = None                    # the values below are still checked case by case
+    ident = lines[0] if lines else (None if lines is None else '')
     if ident is not None and ident != spec_fingerprint(spec):
         raise SweepError(f'{where}: it was run from another version of {spec.path} or of '
                          f'its config {spec.config_path} (they changed since); remove it to '
                          'run every case again')
     header = csv_header(spec)
     try:
-        with open(path, newline='', encoding='utf-8') as fh:
-            rows = list(csv.reader(fh))
+        with open(path, 'rb') as fh:
+            data = fh.read()
+        rows = list(csv.reader(io.StringIO(data.decode('utf-8'), newline='')))
     except (OSError, UnicodeDecodeError) as err:
         raise SweepError(f'{where}: cannot read it ({err})') from None
+    if lines and len(lines) >= 3 and lines[1] == 'csv' and \
+            lines[2] != hashlib.sha256(data).hexdigest():
+        # a number edited or damaged would go into sweep.csv as if computed
+        raise SweepError(f'{where}: it changed since the interrupted run wrote it (its sha256 '
+                         f'is not the one in {PARTIAL_ID}): edited or damaged; remove it to '
+                         'run every case again')
     if not rows or rows[0] != header:
         got = ','.join(rows[0]) if rows else 'nothing'
         raise SweepError(f"{where}: its columns ({got[:200]}) are not this spec's "
@@ -975,9 +984,11 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
 
     def save_partial(results):
         os.makedirs(out_dir, exist_ok=True)
-        with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
-            fh.write(spec_fingerprint(spec) + '\n')
         write_csv(partial, spec, merged(results))
+        with open(partial, 'rb') as fh:
+            digest = hashlib.sha256(fh.read()).hexdigest()
+        with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
+            fh.write(f'{spec_fingerprint(spec)}\ncsv {digest}\n')
         return partial
     results = []
     if todo:

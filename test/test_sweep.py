@@ -464,6 +464,33 @@ def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, c
     assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
 
 
+def test_resume_refuses_a_partial_file_whose_numbers_were_edited(small, tmp_path, capsys,
+                                                                  monkeypatch):
+    """A number of sweep.partial.csv changed since the run wrote it (a hand edit, a damaged
+    byte) had gone into sweep.csv as if computed: the id holds the file's sha256 too."""
+    _, spec, ref = small
+    out = tmp_path / 'o'
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    partial = out / 'sweep.partial.csv'
+    text = partial.read_text()
+    lines = text.splitlines()
+    cells = lines[1].split(',')
+    cells[4] = repr(float(cells[4]) * 1.5)
+    partial.write_text('\n'.join([lines[0], ','.join(cells)] + lines[2:]) + '\n')
+    code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert 'it changed since the interrupted run wrote it' in err[0], err
+    assert partial.exists() and not (out / 'sweep.csv').exists()
+    partial.write_text(text)                            # as written: resumed
+    assert cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume']) == 0
+    with open(out / 'sweep.csv') as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+
+
 def test_resume_refuses_a_partial_file_of_an_edited_base_config_or_spec(tmp_path, capsys,
                                                                          monkeypatch):
     """The id covers the configs of the base: chain (driving_bifilar.yaml's K of the vehicle
