@@ -27,6 +27,7 @@ running scheduler at ``scheduler``).  Cases are fixed in the parent (Monte Carlo
 ``seed``) and each is a pure function of its inputs, so the numbers do not depend on the
 engine, the worker count or the completion order.
 """
+import contextlib
 import copy
 import csv
 import hashlib
@@ -44,7 +45,7 @@ import yaml
 
 from . import config as cfgmod
 from .errors import DmfCpvaError, did_you_mean
-from .outputs import atomic_open, savefig
+from .outputs import atomic_open, kept as kept_output, savefig
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
 CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced
@@ -673,7 +674,7 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
     process before the local cases (before a local pool forks its workers).  A run that stops
     early (an interrupt, a worker process that died) calls ``on_abort(results)`` (None for
     the cases not finished) first; a SweepError then gets what it returned (the file the
-    finished cases are in) appended."""
+    finished cases are in, or None; or (file, number of cases in it)) appended."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise SweepError(f'--workers {workers}: expected >= 1')
@@ -709,9 +710,11 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
         else:
             _run_pool(fn, cases, workers, finished)
     except BaseException as err:
-        kept = on_abort(results) if on_abort is not None and state['done'] else None
+        kept, n_kept = on_abort(results) if on_abort is not None else None, state['done']
+        if isinstance(kept, tuple):     # (file, cases in it): a resumed run's has earlier ones
+            kept, n_kept = kept
         if kept and isinstance(err, SweepError):
-            raise SweepError(f'{err}; the {state["done"]} finished case(s) are in '
+            raise SweepError(f'{err}; the {n_kept} finished case(s) are in '
                              f'{kept}') from None
         raise
     return results
@@ -983,13 +986,18 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
         return out
 
     def save_partial(results):
+        if not any(r is not None for r in results):
+            if not done:
+                return None             # nothing finished: nothing to keep
+            kept_output(partial)        # a resumed run's earlier cases: still there
+            return partial, len(done)
         os.makedirs(out_dir, exist_ok=True)
         write_csv(partial, spec, merged(results))
         with open(partial, 'rb') as fh:
             digest = hashlib.sha256(fh.read()).hexdigest()
         with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
             fh.write(f'{spec_fingerprint(spec)}\ncsv {digest}\n')
-        return partial
+        return partial, len(done) + sum(r is not None for r in results)
     results = []
     if todo:
         first = todo[0]
@@ -999,10 +1007,18 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
                             warm=lambda: warm_kernel(cfgmod.build_config(case_raw(first),
                                                                          first['path'])),
                             on_abort=save_partial)
-    results = merged(results)
-    os.makedirs(out_dir, exist_ok=True)
+    new, results = results, merged(results)
     csv_path = os.path.join(out_dir, 'sweep.csv')
-    write_csv(csv_path, spec, results)
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        write_csv(csv_path, spec, results)
+    except BaseException:
+        # an interrupt (or a full disk) while sweep.csv is written: every case is finished,
+        # none may be lost with it
+        if new:
+            with contextlib.suppress(Exception):
+                save_partial(new)
+        raise
     for path in (partial, partial_id):  # an interrupted earlier run's, superseded
         if os.path.exists(path):
             os.remove(path)

@@ -464,6 +464,47 @@ def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, c
     assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
 
 
+def test_an_interrupt_while_sweep_csv_is_written_keeps_every_case(small, tmp_path, capsys,
+                                                                   monkeypatch):
+    """Every case finished, the interrupt while sweep.csv is written (100000 rows: a second):
+    the cases had been lost with it (the partial file only holds what an interrupted run
+    finished); now they are in sweep.partial.csv, and --resume runs none.  A resumed run
+    interrupted before a new case finished names the partial file it leaves as it was (it
+    said nothing was kept)."""
+    from dmf_cpva_ros import sweep as sweep_mod
+    _, spec, ref = small
+    out = tmp_path / 'o'
+    real = sweep_mod.write_csv
+
+    def cut(path, *a, **kw):
+        if os.path.basename(path) == 'sweep.csv':
+            raise KeyboardInterrupt
+        return real(path, *a, **kw)
+    monkeypatch.setattr(sweep_mod, 'write_csv', cut)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    assert [r[0] for r in read_csv(out / 'sweep.partial.csv')[1:]] == ['0', '1', '2', '3']
+    calls = _interrupt_after(monkeypatch, 0)
+    run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None, resume=True)
+    assert calls == []
+    with open(out / 'sweep.csv') as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+    # a resume cut before its first case: the earlier cases are named as kept
+    monkeypatch.undo()
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    before = (out / 'sweep.partial.csv').read_bytes()
+    _interrupt_after(monkeypatch, 0)
+    code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130, err
+    assert err[-1] == f'dmf-cpva: interrupted (SIGINT); kept: {out / "sweep.partial.csv"}'
+    assert (out / 'sweep.partial.csv').read_bytes() == before
+
+
 def test_resume_refuses_a_partial_file_whose_numbers_were_edited(small, tmp_path, capsys,
                                                                   monkeypatch):
     """A number of sweep.partial.csv changed since the run wrote it (a hand edit, a damaged
