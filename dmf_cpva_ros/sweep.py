@@ -53,6 +53,8 @@ PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was inte
 PARTIAL_ID = 'sweep.partial.id'    # beside it: the fingerprint of the spec and config it ran
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
              'parameters', 'responses', 'plots', 'max_steps')
+# spec keys that change no number of sweep.csv: a partial file survives their edit (--resume)
+PRESENTATION_KEYS = ('name', 'responses', 'plots')
 # integration steps of one case at most: 70 s here (1.4 M steps/s); a normal case takes 5e4.
 # A tiny inertia makes the step tiny (inertias[9].J = 1e-9: 1.1e9 steps, 13 min a case) and
 # the chain's own bound (an hour) let such a case hold its worker in silence
@@ -373,10 +375,9 @@ class Spec:
         takes a while (CHECK_NOTICE cases and more: about 0.4 ms each)."""
         self.path = os.path.abspath(path)
         try:
-            with open(self.path, 'rb') as fh:
-                text = fh.read()
-            data = yaml.load(text.decode('utf-8'), Loader=cfgmod.SAFE_LOADER)  # duplicate keys
-        except FileNotFoundError:                                               # refused
+            with open(self.path, encoding='utf-8') as fh:
+                data = yaml.load(fh, Loader=cfgmod.SAFE_LOADER)   # duplicate keys refused
+        except FileNotFoundError:
             raise SweepError(f'{path}: sweep spec not found') from None
         except yaml.YAMLError as err:
             raise SweepError(f'{path}: not valid YAML{cfgmod.yaml_problem(err)}') from None
@@ -401,10 +402,13 @@ class Spec:
             raise SweepError(f'{path}: config: expected the path of a chain config')
         self.config_path = os.path.join(os.path.dirname(self.path), data['config'])
         self.raw = cfgmod.read_raw(self.config_path)
-        # what this spec runs, fixed now (the files may be edited while it runs): the spec's
-        # bytes as read and its config merged with its whole base: chain
-        self.fingerprint = hashlib.sha256(hashlib.sha256(text).digest() + hashlib.sha256(
-            repr(self.raw).encode()).digest()).hexdigest()
+        # what the cases run, fixed now (the files may be edited while it runs): the spec as
+        # read but for what only names or draws the results (name, responses, plots; and
+        # comments), and its config merged with its whole base: chain
+        runs = {k: v for k, v in data.items() if k not in PRESENTATION_KEYS}
+        self.fingerprint = hashlib.sha256(hashlib.sha256(repr(runs).encode()).digest() +
+                                          hashlib.sha256(repr(self.raw).encode()).digest()
+                                          ).hexdigest()
         base = cfgmod.build_config(self.raw, self.config_path)
         self.rpm = (_number(data['rpm'], 'rpm') if data.get('rpm') is not None
                     else base.profiles['steady']['rpm'])
@@ -879,9 +883,9 @@ def describe_case(case, res):
 
 
 def spec_fingerprint(spec):
-    """The id of what ``spec`` runs (sha256 of the spec file's bytes as it was loaded, and of
-    its chain config merged with the configs of its ``base:`` chain): a partial file of the
-    same id is resumable, whatever else changed."""
+    """The id of what ``spec`` runs (sha256 of the spec as it was loaded, but for its name,
+    responses and plots, and of its chain config merged with the configs of its ``base:``
+    chain): a partial file of the same id is resumable, whatever else changed."""
     return spec.fingerprint
 
 

@@ -464,6 +464,31 @@ def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, c
     assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
 
 
+def test_resume_survives_an_edit_of_what_only_draws_the_results(small, tmp_path, monkeypatch):
+    """name, responses, plots and comments change no number of sweep.csv: a partial file
+    stays resumable across their edit (a plot's typo fixed after an interrupt had refused the
+    resume as another version of the spec); a duration does not."""
+    _, spec, ref = small
+    out = tmp_path / 'o'
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    edited = write_spec(tmp_path, '# comment\n' + SMALL.replace('name: small', 'name: other')
+                        .replace('responses: [j10_order, attenuation]',
+                                 'responses: [j8_order]\nplots:\n  - x: dmf.K1'), 'e.yaml')
+    longer = write_spec(tmp_path, SMALL.replace('duration: 0.8', 'duration: 0.9'), 'l.yaml')
+    with pytest.raises(SweepError, match='another version of'):
+        run_sweep(longer, str(out), workers=1, plots=False, progress=lambda m: None,
+                  resume=True)
+    calls = _interrupt_after(monkeypatch, 2)
+    _, _, paths = run_sweep(edited, str(out), workers=1, progress=lambda m: None, resume=True)
+    assert len(calls) == 2
+    with open(paths[0]) as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+    assert [os.path.basename(p) for p in paths[1:]] == ['j8_order_vs_dmf_K1.png']
+
+
 def test_an_interrupt_while_sweep_csv_is_written_keeps_every_case(small, tmp_path, capsys,
                                                                    monkeypatch):
     """Every case finished, the interrupt while sweep.csv is written (100000 rows: a second):
