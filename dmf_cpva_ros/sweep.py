@@ -67,6 +67,7 @@ RESPONSES = {
     'attenuation': ('attenuation J8 -> J10 of the main order', '%'),
 }
 PSEUDO = ('order', 'mistuning')
+LEGEND_GROUPS = 12                 # plot groups a legend lists; more: a colour scale
 _TOKEN = re.compile(r'([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]|(\.)')
 
 
@@ -1078,6 +1079,12 @@ def write_plots(out_dir, spec, results):
         x = np.array([v[p['x']] for v in spec.values])
         groups = ([None] if p['group'] is None else
                   sorted({v[p['group']] for v in spec.values}))
+        # more groups than a legend can list (a Monte Carlo's group: one per case): a colour
+        # scale; a legend of 1000 entries had covered the plot (and warned on stderr)
+        scale = None
+        if len(groups) > LEGEND_GROUPS:
+            scale = (matplotlib.colors.Normalize(groups[0], groups[-1]),
+                     matplotlib.colormaps['viridis'])
         for r in p['y']:
             y = np.array([res[r] for res in results])
             fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -1085,18 +1092,22 @@ def write_plots(out_dir, spec, results):
                 sel = (np.ones(len(x), bool) if g is None else
                        np.array([v[p['group']] == g for v in spec.values]))
                 order = np.argsort(x[sel], kind='stable')
-                label = None if g is None else f'{p["group"]} = {g:.5g}'
+                kw = ({'label': None if g is None else f'{p["group"]} = {g:.5g}'}
+                      if scale is None else {'color': scale[1](scale[0](g))})
                 # a line only through one value per x (other keys fixed): where other swept
                 # keys vary too, a line would zig-zag between them
                 style = 'o-' if spec.mode == 'grid' and len(set(x[sel])) == sel.sum() else '.'
-                ax.plot(x[sel][order], y[sel][order], style, label=label, ms=4)
+                ax.plot(x[sel][order], y[sel][order], style, ms=4, **kw)
             ax.set_xlabel(axis_label(p['x'], spec.raw))
             name, unit = RESPONSES[r]
             ax.set_ylabel(f'{name} [{unit}]')
             ax.set_title(f'{spec.name}: {name}, steady runs at {_rpm_text(spec)}',
                          fontsize=10)
             ax.grid(alpha=0.3)
-            if p['group'] is not None:
+            if scale is not None:
+                fig.colorbar(matplotlib.cm.ScalarMappable(*scale), ax=ax,
+                             label=axis_label(p['group'], spec.raw))
+            elif p['group'] is not None:
                 ax.legend(fontsize=8)
             fig.tight_layout()
             path = os.path.join(out_dir, f'{r}_vs_{_safe(p["x"])}.png')

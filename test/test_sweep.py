@@ -779,6 +779,35 @@ def test_default_plots_show_each_monte_carlo_parameter_and_no_zigzag(tmp_path, m
     assert styles == ['o-', 'o-']
 
 
+def test_a_group_of_many_values_is_a_colour_scale_not_a_legend(tmp_path, monkeypatch):
+    """A Monte Carlo plot grouped by a drawn parameter has one group per case: its legend of
+    one entry a case covered the plot (and matplotlib warned on stderr that the layout
+    failed); more than LEGEND_GROUPS groups get a colour bar of the group key instead.  A few
+    groups keep their legend."""
+    import warnings
+
+    from dmf_cpva_ros import sweep as sweep_mod
+    figures = []
+    real = sweep_mod.savefig
+    monkeypatch.setattr(sweep_mod, 'savefig',
+                        lambda fig, path, **kw: figures.append(fig) or real(fig, path, **kw))
+    text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: 40\nparameters:\n'
+            '  dmf.K1: {normal: [600.0, 30.0]}\n  dmf.c: {lognormal: [1.0, 0.2]}\n'
+            'responses: [attenuation]\nplots:\n  - x: dmf.K1\n    group: dmf.c\n')
+    mc = Spec(write_spec(tmp_path, text))
+    fake = [{'attenuation': 90.0 + k} for k in range(40)]
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        sweep_mod.write_plots(str(tmp_path), mc, fake)
+    (ax, bar), = [f.axes for f in figures]
+    assert ax.get_legend() is None and bar.get_ylabel() == 'dmf.c [N*m*s/rad]'
+    figures.clear()
+    few = Spec(write_spec(tmp_path, text.replace('samples: 40', 'samples: 5'), 'few.yaml'))
+    sweep_mod.write_plots(str(tmp_path), few, fake[:5])
+    (ax,), = [f.axes for f in figures]
+    assert len(ax.get_legend().get_texts()) == 5
+
+
 def test_failed_cases_are_named_and_all_failed_is_an_error(tmp_path, capsys):
     """Some cases failed: the summary names them and the first reason (the CSV keeps all);
     every case failed: no result, exit 2 (the CSV with the reasons still written)."""
