@@ -1057,7 +1057,9 @@ def _unit_tag(unit):
 
 
 def write_csv(path, spec, results):
-    with atomic_open(path, 'w', newline='') as fh:
+    # UTF-8 whatever the locale (as --resume and pandas read it): a case's error text with a
+    # non-ASCII character (a path) had been a UnicodeEncodeError traceback in a C locale
+    with atomic_open(path, 'w', newline='', encoding='utf-8') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(csv_header(spec))
         for case, values, res in zip(spec.cases, spec.values, results):

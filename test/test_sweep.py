@@ -779,6 +779,25 @@ def test_default_plots_show_each_monte_carlo_parameter_and_no_zigzag(tmp_path, m
     assert styles == ['o-', 'o-']
 
 
+def test_csv_is_utf8_in_an_ascii_locale(tmp_path):
+    """A case's error text is any exception's (a path with a non-ASCII name): in a C locale
+    without UTF-8 mode sweep.csv had been a UnicodeEncodeError (a traceback, no CSV)."""
+    import subprocess
+    import sys
+    spec = write_spec(tmp_path, SMALL)
+    code = ('import sys\nfrom dmf_cpva_ros.sweep import Spec, write_csv, RESPONSES\n'
+            'spec = Spec(sys.argv[1])\n'
+            "res = [dict({r: float('nan') for r in RESPONSES}, error='/home/j\\u00fcrgen: x')"
+            ' for _ in spec.cases]\nwrite_csv(sys.argv[2], spec, res)\n')
+    env = dict(os.environ, LC_ALL='C', PYTHONUTF8='0')
+    out = tmp_path / 'sweep.csv'
+    proc = subprocess.run([sys.executable, '-c', code, spec, str(out)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with open(out, encoding='utf-8') as fh:
+        assert fh.read().splitlines()[1].endswith(',/home/j\u00fcrgen: x')
+
+
 def test_a_group_of_many_values_is_a_colour_scale_not_a_legend(tmp_path, monkeypatch):
     """A Monte Carlo plot grouped by a drawn parameter has one group per case: its legend of
     one entry a case covered the plot (and matplotlib warned on stderr that the layout
