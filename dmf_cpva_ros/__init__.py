@@ -51,6 +51,17 @@ def _early_signal(signum, frame):
 # SIGHUP (the terminal or ssh session closed) is taken as SIGTERM everywhere: by default it
 # killed a recorder without its metadata.yaml, a simulator or a command without its line.
 _EARLY = [_program()]
+if _os.environ.get('DMF_CPVA_SWEEP_WORKER') == '1':
+    # a worker process of a sweep's Dask LocalCluster (its nanny sets this): it has the
+    # command's argv, and a Ctrl-C reaches the terminal's whole group, so each worker printed
+    # "interrupted ...; none written" beside the sweep's own line.  As a local pool's workers
+    # (outputs.worker_signals) it leaves SIGINT and SIGHUP to the sweep, which ends it.
+    _EARLY[0] = None
+    for _sig in (_signal.SIGINT, _signal.SIGHUP):
+        try:
+            _signal.signal(_sig, _signal.SIG_IGN)
+        except ValueError:                      # not the main thread
+            pass
 if _EARLY[0] is not None:
     for _sig in (_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP):
         try:

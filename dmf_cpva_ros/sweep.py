@@ -771,6 +771,7 @@ def _signal_name(signum):
         return f'signal {signum}'
 
 
+WORKER_ENV = 'DMF_CPVA_SWEEP_WORKER'   # set: a LocalCluster's worker (dmf_cpva_ros/__init__.py)
 SCHEDULER_TIMEOUT = 30.0        # s for a scheduler to answer (connect + handshake)
 SCHEDULER_SCHEMES = ('tcp', 'tls', 'ws', 'wss')
 
@@ -841,13 +842,18 @@ def _run_dask(fn, cases, workers, scheduler, finished):
     except ImportError:
         raise SweepError('the Dask engine needs the distributed package (pip install '
                          'distributed)') from None
-    cluster = None
+    cluster = worker_env = None
     try:
         if scheduler:
             client = _connect(Client, scheduler)
         else:
             # the workers' logs silenced: a task's error reaches the client (one line, below);
             # what they log besides is their heartbeats failing when the sweep is interrupted
+            # DMF_CPVA_SWEEP_WORKER: the workers leave a Ctrl-C to the sweep (__init__.py); in
+            # this process's environment while the cluster lives, as its nanny spawns them
+            # (the package is imported in a spawned worker before a nanny's env= applies)
+            worker_env = os.environ.get(WORKER_ENV)
+            os.environ[WORKER_ENV] = '1'
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
@@ -870,6 +876,11 @@ def _run_dask(fn, cases, workers, scheduler, finished):
     finally:
         if cluster is not None:
             cluster.close()
+        if not scheduler:
+            if worker_env is None:
+                os.environ.pop(WORKER_ENV, None)
+            else:
+                os.environ[WORKER_ENV] = worker_env
 
 
 # ---------------------------------------------------------------------------------------------

@@ -336,6 +336,9 @@ def test_interrupted_sweep_keeps_the_finished_cases(tmp_path, sig, flags):
     tail = [ln for ln in text.splitlines() if not ln.startswith('[')]
     assert tail[-1] == (f'dmf-cpva: interrupted ({sig}); kept: '
                         f'{out / "sweep.partial.csv"}'), text[-2000:]
+    # one line: a Ctrl-C reached each LocalCluster worker too, which printed "interrupted
+    # (SIGINT); no output was complete yet: none written" before it
+    assert [ln for ln in tail if ln.startswith('dmf-cpva:')] == tail[-1:], text[-2000:]
     assert 'Traceback' not in text and 'ERROR' not in text, text[-2000:]
     assert not _all_gone(kids)
     _partial_rows(out)
