@@ -988,11 +988,15 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
     progress(f'sweep {spec.name}: {len(spec.cases)} cases ({spec.mode}) of '
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
     todo = [c for c in spec.cases if c['index'] not in done]
-    if resume:
-        progress(f'--resume: {len(done)} of {len(spec.cases)} cases from '
-                 f'{os.path.join(out_dir, PARTIAL_CSV)}; {len(todo)} to run')
     partial = os.path.join(out_dir, PARTIAL_CSV)
     partial_id = os.path.join(out_dir, PARTIAL_ID)
+    if resume:
+        progress(f'--resume: {len(done)} of {len(spec.cases)} cases from '
+                 f'{partial}; {len(todo)} to run')
+    elif os.path.isfile(partial):
+        # an interrupt of this run would write its own cases over the file's
+        progress(f'note: {partial} holds the finished cases of an interrupted run; this run '
+                 'runs every case and replaces it (--resume runs only the others)')
 
     def merged(results):
         out = [done.get(c['index']) for c in spec.cases]

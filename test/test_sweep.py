@@ -425,6 +425,19 @@ def test_resume_runs_only_the_missing_cases_and_writes_the_whole_csv(small, tmp_
     with open(paths[0]) as a, open(ref['w1'][0]) as b:
         assert a.read() == b.read()
     assert not (out / 'sweep.partial.csv').exists() and not (out / 'sweep.partial.id').exists()
+    # a run without --resume beside a partial file says it replaces it (an interrupt of it
+    # wrote its few cases over the file's many, without a word)
+    monkeypatch.undo()
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    lines.clear()
+    run_sweep(spec, str(out), workers=1, plots=False, progress=lines.append)
+    assert lines[1] == (f'note: {out / "sweep.partial.csv"} holds the finished cases of an '
+                        'interrupted run; this run runs every case and replaces it (--resume '
+                        'runs only the others)')
+    calls = _interrupt_after(monkeypatch, 99)
     # a resumed run with nothing left to run writes the CSV of the partial file alone
     calls.clear()
     with open(paths[0]) as fh:
