@@ -67,6 +67,7 @@ RESPONSES = {
     'attenuation': ('attenuation J8 -> J10 of the main order', '%'),
 }
 PSEUDO = ('order', 'mistuning')
+POOL_AHEAD = 4                     # cases submitted to a local pool per worker at a time
 LEGEND_GROUPS = 12                 # plot groups a legend lists; more: a colour scale
 _TOKEN = re.compile(r'([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]|(\.)')
 
@@ -736,16 +737,27 @@ def _mp_context():
 def _run_pool(fn, cases, workers, finished):
     """The cases on a local process pool; an interrupt (or a failure) ends the workers at once
     (they ignore Ctrl-C themselves: outputs.worker_signals), not after their running cases."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     from .outputs import stop_pool, worker_signals
     pool = ProcessPoolExecutor(max_workers=min(workers, len(cases)), mp_context=_mp_context(),
                                initializer=worker_signals)
     from concurrent.futures.process import BrokenProcessPool
+    # a few cases ahead of the workers, not all at once: a submitted case is a Future and a
+    # work item (2.3 KB), so a 100000-case grid held 350 MB in this process (the cases
+    # themselves 120 MB)
+    ahead = iter(enumerate(cases))
+    window = POOL_AHEAD * min(workers, len(cases))
+    futures = {}
     try:
-        futures = {pool.submit(fn, case): k for k, case in enumerate(cases)}
-        for fut in as_completed(futures):
-            finished(futures[fut], fut.result())
+        for k, case in itertools.islice(ahead, window):
+            futures[pool.submit(fn, case)] = k
+        while futures:
+            done, _ = wait(futures, return_when=FIRST_COMPLETED)
+            for fut in sorted(done, key=futures.get):
+                finished(futures.pop(fut), fut.result())
+            for k, case in itertools.islice(ahead, window - len(futures)):
+                futures[pool.submit(fn, case)] = k
     except BrokenProcessPool:
         # a worker ended abruptly (the kernel's out-of-memory killer, a crash, a kill -9): the
         # pool is unusable, every pending case fails with it

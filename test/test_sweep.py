@@ -148,6 +148,27 @@ def test_run_cases_keeps_case_order_with_two_workers():
     assert run_cases(math.sqrt, [4.0, 9.0, 16.0, 25.0], workers=2) == [2.0, 3.0, 4.0, 5.0]
 
 
+def test_the_pool_gets_a_few_cases_ahead_not_all(monkeypatch):
+    """Every case was submitted at once: a Future and a work item each (2.3 KB), 350 MB in
+    the parent for a 100000-case grid whose cases hold 120 MB.  Now POOL_AHEAD a worker."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dmf_cpva_ros import sweep as sweep_mod
+    ahead = getattr(sweep_mod, 'POOL_AHEAD', 4)
+    real, live, most = ProcessPoolExecutor.submit, set(), [0]
+
+    def submit(self, fn, *args):
+        fut = real(self, fn, *args)
+        live.add(fut)
+        fut.add_done_callback(live.discard)
+        most[0] = max(most[0], len(live))
+        return fut
+    monkeypatch.setattr(ProcessPoolExecutor, 'submit', submit)
+    values = [float(k) for k in range(60)]
+    assert run_cases(math.sqrt, values, workers=2) == [math.sqrt(v) for v in values]
+    assert 2 <= most[0] <= ahead * 2, most
+
+
 def test_failed_case_is_recorded_not_fatal(tmp_path):
     """A case whose solve aborts (runaway-speed limit below the case's speed) gets NaN and
     the reason in its row; the other cases are unaffected."""
