@@ -929,8 +929,11 @@ def read_partial(out_dir, spec):
     try:
         with open(id_path, encoding='utf-8') as fh:
             lines = fh.read().split()
-    except (OSError, UnicodeDecodeError):
+    except OSError:
         lines = None                    # the values below are still checked case by case
+    except UnicodeDecodeError:          # was a traceback
+        raise SweepError(f'--resume: {id_path}: damaged (not text); remove it and the values '
+                         f'of each case in {PARTIAL_CSV} are checked instead') from None
     ident = lines[0] if lines else (None if lines is None else '')
     if ident is not None and ident != spec_fingerprint(spec):
         raise SweepError(f'{where}: it was run from another version of {spec.path} or of '

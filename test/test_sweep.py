@@ -588,7 +588,13 @@ def test_resume_refuses_a_partial_file_whose_numbers_were_edited(small, tmp_path
     assert code == 2 and len(err) == 1, err
     assert 'it changed since the interrupted run wrote it' in err[0], err
     assert partial.exists() and not (out / 'sweep.csv').exists()
-    partial.write_text(text)                            # as written: resumed
+    partial.write_text(text)
+    ident = (out / 'sweep.partial.id').read_bytes()
+    (out / 'sweep.partial.id').write_bytes(b'\xff\xfe' + ident)   # a damaged id: a traceback
+    code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and 'sweep.partial.id: damaged (not text)' in err[0], err
+    (out / 'sweep.partial.id').write_bytes(ident)      # as written: resumed
     assert cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume']) == 0
     with open(out / 'sweep.csv') as a, open(ref['w1'][0]) as b:
         assert a.read() == b.read()
