@@ -195,6 +195,16 @@ def apply_values(raw, values, spec_name='spec'):
         else:
             plain.append((tokens, value, key))
     for tokens, value, key in plain:
+        if len(tokens) == 1 and tokens[0] not in cfgmod.TOP_KEYS:
+            # a config key of no section: the config named its own keys only (Rpm: not rpm?)
+            raise SweepError(f'{key}: unknown key; expected rpm, dmf.KEY or a config key '
+                             f'SECTION.KEY{did_you_mean(tokens[0], ("rpm",) + cfgmod.TOP_KEYS)}')
+        if (len(tokens) == 3 and tokens[0] == 'absorbers' and
+                tokens[2] not in cfgmod.ABSORBER_SCHEMA and did_you_mean(tokens[2], PSEUDO)):
+            # near a derived key (mistunning): the config's list of keys has none of them
+            raise SweepError(f'{key}: unknown key {tokens[2]!r}; expected one of '
+                             f'{", ".join(sorted(cfgmod.ABSORBER_SCHEMA))} or the derived '
+                             f'{" and ".join(PSEUDO)}{did_you_mean(tokens[2], PSEUDO)}')
         node = _container(raw, tokens, key)
         if value is None:
             schema = _schema(tokens, raw)
@@ -550,9 +560,14 @@ class Spec:
         out = []
         for k, p in enumerate(plots):
             where = f'plots[{k}]'
-            if not isinstance(p, dict) or 'x' not in p or set(p) - {'x', 'y', 'group'}:
+            extra = sorted(map(str, set(p) - {'x', 'y', 'group'})) if isinstance(p, dict) \
+                else []
+            if not isinstance(p, dict) or 'x' not in p or extra:
+                # (the closing brace had been printed twice)
+                hint = (f'; unknown key {extra[0]!r}{did_you_mean(extra[0], ("x", "y", "group"))}'
+                        if extra else '')
                 raise SweepError(f'{where}: expected {{x: KEY, y: [RESPONSE, ...], '
-                                 'group: KEY}}')
+                                 f'group: KEY}}{hint}')
             if p['x'] not in self.keys:
                 raise SweepError(f'{where}.x: {p["x"]!r} is not a swept parameter'
                                  f'{did_you_mean(p["x"], self.keys)}')

@@ -254,6 +254,17 @@ def test_example_specs_validate():
      r'got points, rnage; did you mean range\?$'),
     (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nresponses: [j10_ordr]\n',
      r"unknown response 'j10_ordr'; .*; did you mean j10_order\?$"),
+    # these three named no nearest key (the config lists its own keys only), and the plot's
+    # message ended in a doubled brace
+    (f'config: {CONFIG}\nparameters:\n  absorbers[0].mistunning: [0.01]\n',
+     r"absorbers\[0\]\.mistunning: unknown key 'mistunning'; .* or the derived order and "
+     r"mistuning; did you mean mistuning\?$"),
+    (f'config: {CONFIG}\nparameters:\n  Rpm: [1500]\n',
+     r"Rpm: unknown key; .*did you mean rpm\?$"),
+    (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nplots:\n  - x: dmf.K1\n'
+     '    groop: dmf.K1\n',
+     r"plots\[0\]: expected \{x: KEY, y: \[RESPONSE, \.\.\.\], group: KEY\}; unknown key 'groop'; "
+     r"did you mean group\?$"),
 ])
 def test_typo_names_the_nearest_valid_key(tmp_path, text, match):
     with pytest.raises(SweepError, match=match):
