@@ -532,7 +532,9 @@ class Spec:
         case's config (its steady speed had been the base config's in silence, the CSV showing
         a column of no effect); beside the spec's own rpm / duration / settle they are refused
         (the spec's would win)."""
-        self.profile_rpm = None         # where the cases' speed comes from, if a profile key
+        # no rpm in the spec: each case runs at its own config's steady speed (whichever way
+        # set / parameters changed it: profiles.steady.rpm, or a whole profiles.steady)
+        self.profile_rpm = not (rpm_given or 'rpm' in self.keys)
         top = {'rpm': rpm_given or 'rpm' in self.keys, 'duration': self.duration is not None,
                'settle': self.settle is not None}
         for where, keys in (('set', self.fixed), ('parameters', self.keys)):
@@ -545,8 +547,6 @@ class Spec:
                 if top[what]:
                     raise SweepError(f'{where}.{key}: the {what} of the cases is given twice '
                                      f'({what} of the spec, and {key}); give it once')
-                if what == 'rpm':
-                    self.profile_rpm = (where, str(key))
 
     def _plots(self, plots):
         if plots is None:
@@ -604,7 +604,7 @@ class Spec:
             cfg = cfgmod.build_config(raw, self.config_path)
         except DmfCpvaError as err:
             raise SweepError(f'case {index} ({desc}): {err}') from None
-        if self.profile_rpm is not None:    # set / swept profiles.steady.rpm: its speed
+        if self.profile_rpm:                # the case's own steady speed
             rpm = float(cfg.profiles['steady']['rpm'])
             if not self._speed_ok(rpm):
                 raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected '
@@ -1165,7 +1165,7 @@ def write_plots(out_dir, spec, results):
 
 
 def _rpm_text(spec):
-    if 'rpm' in spec.keys or (spec.profile_rpm or ('',))[0] == 'parameters':
+    if 'rpm' in spec.keys or len({c['rpm'] for c in spec.cases}) > 1:
         return 'the swept speed'
     return f'{spec.cases[0]["rpm"]:g} rpm' if spec.cases else f'{spec.rpm:g} rpm'
 

@@ -961,6 +961,10 @@ def test_steady_profile_keys_act_or_are_refused(tmp_path):
     fixed = Spec(write_spec(tmp_path, head + '  profiles.steady.rpm: 3000\nparameters:\n'
                                              '  dmf.K1: [600]\n', 'fixed.yaml'))
     assert [c['rpm'] for c in fixed.cases] == [3000.0]
+    section = Spec(write_spec(tmp_path, head + '  profiles.steady: {rpm: 2500, duration: 3.0, '
+                                               'settle: 1.0}\nparameters:\n  dmf.K1: [600]\n',
+                              'section.yaml'))
+    assert [c['rpm'] for c in section.cases] == [2500.0]
     for body, match in (
             ('rpm: 1500\nparameters:\n  profiles.steady.rpm: [1500, 3000]\n',
              r'parameters\.profiles\.steady\.rpm: the rpm of the cases is given twice'),
