@@ -422,6 +422,7 @@ class Spec:
                                           hashlib.sha256(repr(self.raw).encode()).digest()
                                           ).hexdigest()
         base = cfgmod.build_config(self.raw, self.config_path)
+        self._base_steady = dict(base.profiles['steady'])
         self.rpm = (_number(data['rpm'], 'rpm') if data.get('rpm') is not None
                     else base.profiles['steady']['rpm'])
         if not self._speed_ok(self.rpm):
@@ -610,6 +611,15 @@ class Spec:
                 raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected '
                                  f'{cfgmod.ENGINE_RPM.describe_range()}')
         steady = cfg.profiles['steady']     # the case's, if set or swept there
+        for what, spec_gives in (('rpm', not self.profile_rpm),
+                                 ('duration', self.duration is not None),
+                                 ('settle', self.settle is not None)):
+            # changed in the case's config some other way than its own key (a whole
+            # profiles.steady mapping) while the spec gives it too: the spec's would win
+            if spec_gives and steady[what] != self._base_steady[what]:
+                raise SweepError(f'case {index} ({desc}): profiles.steady.{what} of its config '
+                                 f'is {steady[what]:g} and the spec gives {what} too; give it '
+                                 'once')
         dur = self.duration or steady['duration']
         st = steady['settle'] if self.settle is None else self.settle
         if st >= dur:                       # no sample to analyse: an IndexError in its row

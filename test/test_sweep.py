@@ -965,6 +965,11 @@ def test_steady_profile_keys_act_or_are_refused(tmp_path):
                                                'settle: 1.0}\nparameters:\n  dmf.K1: [600]\n',
                               'section.yaml'))
     assert [c['rpm'] for c in section.cases] == [2500.0]
+    with pytest.raises(SweepError, match=r'case 0 \(dmf\.K1 = 600\): profiles\.steady\.duration '
+                                         r'of its config is 4 and the spec gives duration too'):
+        Spec(write_spec(tmp_path, head.replace('set:', 'duration: 2.5\nset:') +
+                        '  profiles.steady: {duration: 4.0, settle: 1.0}\nparameters:\n'
+                        '  dmf.K1: [600]\n', 'section2.yaml'))
     for body, match in (
             ('rpm: 1500\nparameters:\n  profiles.steady.rpm: [1500, 3000]\n',
              r'parameters\.profiles\.steady\.rpm: the rpm of the cases is given twice'),
