@@ -544,7 +544,8 @@ def build_config(raw, path='<memory>'):
         if not isinstance(item, dict):
             raise ConfigError(f'{key_path}: expected a mapping')
         kind = item.get('type')
-        schema = {'shaft': SHAFT_SCHEMA, 'dmf': DMF_SCHEMA}.get(kind)
+        schema = ({'shaft': SHAFT_SCHEMA, 'dmf': DMF_SCHEMA}.get(kind)
+                  if isinstance(kind, str) else None)       # type: []: was a TypeError
         if schema is None:
             raise ConfigError(f'{key_path}.type: {kind!r}; expected shaft or dmf')
         between = item.get('between')

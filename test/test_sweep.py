@@ -196,6 +196,17 @@ BAD = [
 ]
 
 
+def test_a_list_as_a_coupling_type_under_set_is_one_line(tmp_path, capsys):
+    """set: {couplings[7].type: [shaft]} was a TypeError traceback (an unhashable looked up
+    in the config's table of coupling types)."""
+    path = write_spec(tmp_path, f'config: {CONFIG}\nset:\n  couplings[7].type: [shaft]\n'
+                                'parameters:\n  rpm: [1500]\n')
+    assert cli.main(['sweep', path, '--out', str(tmp_path / 'out')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dmf-cpva: error: case 0 (rpm = 1500): couplings[7].type: ['shaft']; "
+                   'expected shaft or dmf'], err
+
+
 @pytest.mark.parametrize('line,match', BAD)
 def test_bad_spec_gets_one_clear_line(tmp_path, capsys, line, match):
     path = write_spec(tmp_path, f'config: {CONFIG}\nparameters:\n  {line}\n')
