@@ -439,7 +439,12 @@ class Spec:
                 raise SweepError(f'settle: {self.settle:g} s; expected >= 0 s')
         dur = self.duration or base.profiles['steady']['duration']
         st = base.profiles['steady']['settle'] if self.settle is None else self.settle
-        if st >= dur:
+        # with the steady profile under set / parameters the case's own is checked (_case):
+        # set: {profiles.steady.settle: 0.2} beside duration: 1.0 had been refused here with
+        # the base config's settle of 2 s
+        cases_profile = any(str(k).startswith('profiles') for section in ('set', 'parameters')
+                            if isinstance(data.get(section), dict) for k in data[section])
+        if st >= dur and not cases_profile:
             raise SweepError(f'settle {st:g} s leaves nothing of the {dur:g} s run to analyse')
         self.max_steps = data.get('max_steps', CASE_MAX_STEPS)
         if isinstance(self.max_steps, str):

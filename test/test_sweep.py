@@ -972,6 +972,10 @@ def test_steady_profile_keys_act_or_are_refused(tmp_path):
     fixed = Spec(write_spec(tmp_path, head + '  profiles.steady.rpm: 3000\nparameters:\n'
                                              '  dmf.K1: [600]\n', 'fixed.yaml'))
     assert [c['rpm'] for c in fixed.cases] == [3000.0]
+    # the case's settle with the spec's duration: it had been refused with the base's 2 s
+    short = Spec(write_spec(tmp_path, 'duration: 1.0\n' + head + '  profiles.steady.settle: 0.2\n'
+                                      'parameters:\n  dmf.K1: [600]\n', 'short.yaml'))
+    assert len(short.cases) == 1
     section = Spec(write_spec(tmp_path, head + '  profiles.steady: {rpm: 2500, duration: 3.0, '
                                                'settle: 1.0}\nparameters:\n  dmf.K1: [600]\n',
                               'section.yaml'))
