@@ -27,9 +27,11 @@ running scheduler at ``scheduler``).  Cases are fixed in the parent (Monte Carlo
 ``seed``) and each is a pure function of its inputs, so the numbers do not depend on the
 engine, the worker count or the completion order.
 """
+import contextlib
 import copy
 import csv
 import hashlib
+import io
 import itertools
 import logging
 import math
@@ -43,7 +45,7 @@ import yaml
 
 from . import config as cfgmod
 from .errors import DmfCpvaError, did_you_mean
-from .outputs import atomic_open, savefig
+from .outputs import atomic_open, kept as kept_output, savefig
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
 CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced
@@ -51,6 +53,8 @@ PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was inte
 PARTIAL_ID = 'sweep.partial.id'    # beside it: the fingerprint of the spec and config it ran
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
              'parameters', 'responses', 'plots', 'max_steps')
+# spec keys that change no number of sweep.csv: a partial file survives their edit (--resume)
+PRESENTATION_KEYS = ('name', 'responses', 'plots')
 # integration steps of one case at most: 70 s here (1.4 M steps/s); a normal case takes 5e4.
 # A tiny inertia makes the step tiny (inertias[9].J = 1e-9: 1.1e9 steps, 13 min a case) and
 # the chain's own bound (an hour) let such a case hold its worker in silence
@@ -63,6 +67,8 @@ RESPONSES = {
     'attenuation': ('attenuation J8 -> J10 of the main order', '%'),
 }
 PSEUDO = ('order', 'mistuning')
+POOL_AHEAD = 4                     # cases submitted to a local pool per worker at a time
+LEGEND_GROUPS = 12                 # plot groups a legend lists; more: a colour scale
 _TOKEN = re.compile(r'([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]|(\.)')
 
 
@@ -189,6 +195,16 @@ def apply_values(raw, values, spec_name='spec'):
         else:
             plain.append((tokens, value, key))
     for tokens, value, key in plain:
+        if len(tokens) == 1 and tokens[0] not in cfgmod.TOP_KEYS:
+            # a config key of no section: the config named its own keys only (Rpm: not rpm?)
+            raise SweepError(f'{key}: unknown key; expected rpm, dmf.KEY or a config key '
+                             f'SECTION.KEY{did_you_mean(tokens[0], ("rpm",) + cfgmod.TOP_KEYS)}')
+        if (len(tokens) == 3 and tokens[0] == 'absorbers' and
+                tokens[2] not in cfgmod.ABSORBER_SCHEMA and did_you_mean(tokens[2], PSEUDO)):
+            # near a derived key (mistunning): the config's list of keys has none of them
+            raise SweepError(f'{key}: unknown key {tokens[2]!r}; expected one of '
+                             f'{", ".join(sorted(cfgmod.ABSORBER_SCHEMA))} or the derived '
+                             f'{" and ".join(PSEUDO)}{did_you_mean(tokens[2], PSEUDO)}')
         node = _container(raw, tokens, key)
         if value is None:
             schema = _schema(tokens, raw)
@@ -387,6 +403,9 @@ class Spec:
             if key not in SPEC_KEYS:
                 raise SweepError(f'{path}: unknown key {key!r}; expected one of '
                                  f'{", ".join(SPEC_KEYS)}{did_you_mean(key, SPEC_KEYS)}')
+        if isinstance(data.get('name'), (list, dict, bool)):
+            raise SweepError(f'name: {data["name"]!r}; expected a plain name (the default '
+                             'output is out/sweeps/NAME)')
         self.name = str(data.get('name') or os.path.splitext(os.path.basename(path))[0])
         if '/' in self.name or '\\' in self.name or self.name.strip() in ('', '.', '..'):
             raise SweepError(f'name: {self.name!r}; expected a plain name (the default output '
@@ -395,7 +414,15 @@ class Spec:
             raise SweepError(f'{path}: config: expected the path of a chain config')
         self.config_path = os.path.join(os.path.dirname(self.path), data['config'])
         self.raw = cfgmod.read_raw(self.config_path)
+        # what the cases run, fixed now (the files may be edited while it runs): the spec as
+        # read but for what only names or draws the results (name, responses, plots; and
+        # comments), and its config merged with its whole base: chain
+        runs = {k: v for k, v in data.items() if k not in PRESENTATION_KEYS}
+        self.fingerprint = hashlib.sha256(hashlib.sha256(repr(runs).encode()).digest() +
+                                          hashlib.sha256(repr(self.raw).encode()).digest()
+                                          ).hexdigest()
         base = cfgmod.build_config(self.raw, self.config_path)
+        self._base_steady = dict(base.profiles['steady'])
         self.rpm = (_number(data['rpm'], 'rpm') if data.get('rpm') is not None
                     else base.profiles['steady']['rpm'])
         if not self._speed_ok(self.rpm):
@@ -412,7 +439,12 @@ class Spec:
                 raise SweepError(f'settle: {self.settle:g} s; expected >= 0 s')
         dur = self.duration or base.profiles['steady']['duration']
         st = base.profiles['steady']['settle'] if self.settle is None else self.settle
-        if st >= dur:
+        # with the steady profile under set / parameters the case's own is checked (_case):
+        # set: {profiles.steady.settle: 0.2} beside duration: 1.0 had been refused here with
+        # the base config's settle of 2 s
+        cases_profile = any(str(k).startswith('profiles') for section in ('set', 'parameters')
+                            if isinstance(data.get(section), dict) for k in data[section])
+        if st >= dur and not cases_profile:
             raise SweepError(f'settle {st:g} s leaves nothing of the {dur:g} s run to analyse')
         self.max_steps = data.get('max_steps', CASE_MAX_STEPS)
         if isinstance(self.max_steps, str):
@@ -459,6 +491,7 @@ class Spec:
             raise SweepError('parameters.rpm: rpm is both under set and parameters; give it '
                              'once')
         self._distinct_keys()
+        self._steady_profile_keys(rpm_given=data.get('rpm') is not None or 'rpm' in fixed)
         cols = [parameter_values(k, params[k], self.mode, samples, draws(self.seed, k))
                 for k in self.keys]
         n_cases = math.prod(len(c) for c in cols) if self.mode == 'grid' else samples
@@ -472,7 +505,7 @@ class Spec:
         if not isinstance(responses, list) or not responses:
             raise SweepError('responses: expected a list')
         for r in responses:
-            if r not in RESPONSES:
+            if not isinstance(r, str) or r not in RESPONSES:    # [[a]]: unhashable
                 raise SweepError(f'responses: unknown response {r!r}; expected one of '
                                  f'{", ".join(RESPONSES)}{did_you_mean(r, RESPONSES)}')
         self.responses = list(responses)
@@ -500,6 +533,27 @@ class Spec:
                     raise SweepError(f'{where}.{key}: {what}; give it once')
                 seen[name] = (str(key), where)
 
+    def _steady_profile_keys(self, rpm_given):
+        """profiles.steady.rpm / duration / settle under set or parameters act through the
+        case's config (its steady speed had been the base config's in silence, the CSV showing
+        a column of no effect); beside the spec's own rpm / duration / settle they are refused
+        (the spec's would win)."""
+        # no rpm in the spec: each case runs at its own config's steady speed (whichever way
+        # set / parameters changed it: profiles.steady.rpm, or a whole profiles.steady)
+        self.profile_rpm = not (rpm_given or 'rpm' in self.keys)
+        top = {'rpm': rpm_given or 'rpm' in self.keys, 'duration': self.duration is not None,
+               'settle': self.settle is not None}
+        for where, keys in (('set', self.fixed), ('parameters', self.keys)):
+            for key in keys:
+                tokens = parse_key(str(key))
+                if tokens[:2] != ('profiles', 'steady') or len(tokens) != 3 or \
+                        tokens[2] not in top:
+                    continue
+                what = tokens[2]
+                if top[what]:
+                    raise SweepError(f'{where}.{key}: the {what} of the cases is given twice '
+                                     f'({what} of the spec, and {key}); give it once')
+
     def _plots(self, plots):
         if plots is None:
             if self.mode == 'monte_carlo':      # every parameter moves in every case
@@ -512,16 +566,24 @@ class Spec:
         out = []
         for k, p in enumerate(plots):
             where = f'plots[{k}]'
-            if not isinstance(p, dict) or 'x' not in p or set(p) - {'x', 'y', 'group'}:
+            extra = sorted(map(str, set(p) - {'x', 'y', 'group'})) if isinstance(p, dict) \
+                else []
+            if not isinstance(p, dict) or 'x' not in p or extra:
+                # (the closing brace had been printed twice)
+                hint = (f'; unknown key {extra[0]!r}{did_you_mean(extra[0], ("x", "y", "group"))}'
+                        if extra else '')
                 raise SweepError(f'{where}: expected {{x: KEY, y: [RESPONSE, ...], '
-                                 'group: KEY}}')
+                                 f'group: KEY}}{hint}')
             if p['x'] not in self.keys:
                 raise SweepError(f'{where}.x: {p["x"]!r} is not a swept parameter'
                                  f'{did_you_mean(p["x"], self.keys)}')
             y = p.get('y', self.responses)
             y = [y] if isinstance(y, str) else y
+            if not isinstance(y, list) or not y:
+                raise SweepError(f'{where}.y: {y!r}; expected a response or a non-empty list '
+                                 f'of them (of {", ".join(self.responses)})')
             for r in y:
-                if r not in self.responses:
+                if not isinstance(r, str) or r not in self.responses:
                     raise SweepError(f'{where}.y: {r!r} is not among the responses'
                                      f'{did_you_mean(r, self.responses)}')
             g = p.get('group')
@@ -545,9 +607,29 @@ class Spec:
             raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected '
                              f'{cfgmod.ENGINE_RPM.describe_range()}')
         try:
-            cfgmod.build_config(raw, self.config_path)
+            cfg = cfgmod.build_config(raw, self.config_path)
         except DmfCpvaError as err:
             raise SweepError(f'case {index} ({desc}): {err}') from None
+        if self.profile_rpm:                # the case's own steady speed
+            rpm = float(cfg.profiles['steady']['rpm'])
+            if not self._speed_ok(rpm):
+                raise SweepError(f'case {index} ({desc}): rpm {rpm:g}; expected '
+                                 f'{cfgmod.ENGINE_RPM.describe_range()}')
+        steady = cfg.profiles['steady']     # the case's, if set or swept there
+        for what, spec_gives in (('rpm', not self.profile_rpm),
+                                 ('duration', self.duration is not None),
+                                 ('settle', self.settle is not None)):
+            # changed in the case's config some other way than its own key (a whole
+            # profiles.steady mapping) while the spec gives it too: the spec's would win
+            if spec_gives and steady[what] != self._base_steady[what]:
+                raise SweepError(f'case {index} ({desc}): profiles.steady.{what} of its config '
+                                 f'is {steady[what]:g} and the spec gives {what} too; give it '
+                                 'once')
+        dur = self.duration or steady['duration']
+        st = steady['settle'] if self.settle is None else self.settle
+        if st >= dur:                       # no sample to analyse: an IndexError in its row
+            raise SweepError(f'case {index} ({desc}): settle {st:g} s leaves nothing of the '
+                             f'{dur:g} s run to analyse')
         # the case keeps its values, not its config (10 KB each): case_raw builds it again
         return {'index': index, 'base': self.raw, 'set': merged, 'path': self.config_path,
                 'rpm': rpm,
@@ -628,7 +710,7 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
     process before the local cases (before a local pool forks its workers).  A run that stops
     early (an interrupt, a worker process that died) calls ``on_abort(results)`` (None for
     the cases not finished) first; a SweepError then gets what it returned (the file the
-    finished cases are in) appended."""
+    finished cases are in, or None; or (file, number of cases in it)) appended."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise SweepError(f'--workers {workers}: expected >= 1')
@@ -664,9 +746,11 @@ def run_cases(fn, cases, workers=None, dask=False, scheduler=None, progress=None
         else:
             _run_pool(fn, cases, workers, finished)
     except BaseException as err:
-        kept = on_abort(results) if on_abort is not None and state['done'] else None
+        kept, n_kept = on_abort(results) if on_abort is not None else None, state['done']
+        if isinstance(kept, tuple):     # (file, cases in it): a resumed run's has earlier ones
+            kept, n_kept = kept
         if kept and isinstance(err, SweepError):
-            raise SweepError(f'{err}; the {state["done"]} finished case(s) are in '
+            raise SweepError(f'{err}; the {n_kept} finished case(s) are in '
                              f'{kept}') from None
         raise
     return results
@@ -683,16 +767,27 @@ def _mp_context():
 def _run_pool(fn, cases, workers, finished):
     """The cases on a local process pool; an interrupt (or a failure) ends the workers at once
     (they ignore Ctrl-C themselves: outputs.worker_signals), not after their running cases."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     from .outputs import stop_pool, worker_signals
     pool = ProcessPoolExecutor(max_workers=min(workers, len(cases)), mp_context=_mp_context(),
                                initializer=worker_signals)
     from concurrent.futures.process import BrokenProcessPool
+    # a few cases ahead of the workers, not all at once: a submitted case is a Future and a
+    # work item (2.3 KB), so a 100000-case grid held 350 MB in this process (the cases
+    # themselves 120 MB)
+    ahead = iter(enumerate(cases))
+    window = POOL_AHEAD * min(workers, len(cases))
+    futures = {}
     try:
-        futures = {pool.submit(fn, case): k for k, case in enumerate(cases)}
-        for fut in as_completed(futures):
-            finished(futures[fut], fut.result())
+        for k, case in itertools.islice(ahead, window):
+            futures[pool.submit(fn, case)] = k
+        while futures:
+            done, _ = wait(futures, return_when=FIRST_COMPLETED)
+            for fut in sorted(done, key=futures.get):
+                finished(futures.pop(fut), fut.result())
+            for k, case in itertools.islice(ahead, window - len(futures)):
+                futures[pool.submit(fn, case)] = k
     except BrokenProcessPool:
         # a worker ended abruptly (the kernel's out-of-memory killer, a crash, a kill -9): the
         # pool is unusable, every pending case fails with it
@@ -718,6 +813,7 @@ def _signal_name(signum):
         return f'signal {signum}'
 
 
+WORKER_ENV = 'DMF_CPVA_SWEEP_WORKER'   # set: a LocalCluster's worker (dmf_cpva_ros/__init__.py)
 SCHEDULER_TIMEOUT = 30.0        # s for a scheduler to answer (connect + handshake)
 SCHEDULER_SCHEMES = ('tcp', 'tls', 'ws', 'wss')
 
@@ -788,13 +884,18 @@ def _run_dask(fn, cases, workers, scheduler, finished):
     except ImportError:
         raise SweepError('the Dask engine needs the distributed package (pip install '
                          'distributed)') from None
-    cluster = None
+    cluster = worker_env = None
     try:
         if scheduler:
             client = _connect(Client, scheduler)
         else:
             # the workers' logs silenced: a task's error reaches the client (one line, below);
             # what they log besides is their heartbeats failing when the sweep is interrupted
+            # DMF_CPVA_SWEEP_WORKER: the workers leave a Ctrl-C to the sweep (__init__.py); in
+            # this process's environment while the cluster lives, as its nanny spawns them
+            # (the package is imported in a spawned worker before a nanny's env= applies)
+            worker_env = os.environ.get(WORKER_ENV)
+            os.environ[WORKER_ENV] = '1'
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
@@ -817,6 +918,11 @@ def _run_dask(fn, cases, workers, scheduler, finished):
     finally:
         if cluster is not None:
             cluster.close()
+        if not scheduler:
+            if worker_env is None:
+                os.environ.pop(WORKER_ENV, None)
+            else:
+                os.environ[WORKER_ENV] = worker_env
 
 
 # ---------------------------------------------------------------------------------------------
@@ -835,17 +941,10 @@ def _to_stderr(msg):
 
 
 def spec_fingerprint(spec):
-    """sha256 of the spec file and of its chain config, as bytes: a partial file of the same
-    spec and config is resumable, whatever else changed."""
-    h = hashlib.sha256()
-    for path in (spec.path, spec.config_path):
-        try:
-            with open(path, 'rb') as fh:
-                h.update(fh.read())
-        except OSError:
-            h.update(path.encode())
-        h.update(b'\0')
-    return h.hexdigest()
+    """The id of what ``spec`` runs (sha256 of the spec as it was loaded, but for its name,
+    responses and plots, and of its chain config merged with the configs of its ``base:``
+    chain): a partial file of the same id is resumable, whatever else changed."""
+    return spec.fingerprint
 
 
 def read_partial(out_dir, spec):
@@ -863,19 +962,30 @@ def read_partial(out_dir, spec):
     id_path = os.path.join(out_dir, PARTIAL_ID)
     try:
         with open(id_path, encoding='utf-8') as fh:
-            ident = fh.read().strip()
+            lines = fh.read().split()
     except OSError:
-        ident = None                    # the values below are still checked case by case
+        lines = None                    # the values below are still checked case by case
+    except UnicodeDecodeError:          # was a traceback
+        raise SweepError(f'--resume: {id_path}: damaged (not text); remove it and the values '
+                         f'of each case in {PARTIAL_CSV} are checked instead') from None
+    ident = lines[0] if lines else (None if lines is None else '')
     if ident is not None and ident != spec_fingerprint(spec):
         raise SweepError(f'{where}: it was run from another version of {spec.path} or of '
                          f'its config {spec.config_path} (they changed since); remove it to '
                          'run every case again')
     header = csv_header(spec)
     try:
-        with open(path, newline='', encoding='utf-8') as fh:
-            rows = list(csv.reader(fh))
+        with open(path, 'rb') as fh:
+            data = fh.read()
+        rows = list(csv.reader(io.StringIO(data.decode('utf-8'), newline='')))
     except (OSError, UnicodeDecodeError) as err:
         raise SweepError(f'{where}: cannot read it ({err})') from None
+    if lines and len(lines) >= 3 and lines[1] == 'csv' and \
+            lines[2] != hashlib.sha256(data).hexdigest():
+        # a number edited or damaged would go into sweep.csv as if computed
+        raise SweepError(f'{where}: it changed since the interrupted run wrote it (its sha256 '
+                         f'is not the one in {PARTIAL_ID}): edited or damaged; remove it to '
+                         'run every case again')
     if not rows or rows[0] != header:
         got = ','.join(rows[0]) if rows else 'nothing'
         raise SweepError(f"{where}: its columns ({got[:200]}) are not this spec's "
@@ -924,11 +1034,15 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
     progress(f'sweep {spec.name}: {len(spec.cases)} cases ({spec.mode}) of '
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
     todo = [c for c in spec.cases if c['index'] not in done]
-    if resume:
-        progress(f'--resume: {len(done)} of {len(spec.cases)} cases from '
-                 f'{os.path.join(out_dir, PARTIAL_CSV)}; {len(todo)} to run')
     partial = os.path.join(out_dir, PARTIAL_CSV)
     partial_id = os.path.join(out_dir, PARTIAL_ID)
+    if resume:
+        progress(f'--resume: {len(done)} of {len(spec.cases)} cases from '
+                 f'{partial}; {len(todo)} to run')
+    elif os.path.isfile(partial):
+        # an interrupt of this run would write its own cases over the file's
+        progress(f'note: {partial} holds the finished cases of an interrupted run; this run '
+                 'runs every case and replaces it (--resume runs only the others)')
 
     def merged(results):
         out = [done.get(c['index']) for c in spec.cases]
@@ -938,11 +1052,18 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
         return out
 
     def save_partial(results):
+        if not any(r is not None for r in results):
+            if not done:
+                return None             # nothing finished: nothing to keep
+            kept_output(partial)        # a resumed run's earlier cases: still there
+            return partial, len(done)
         os.makedirs(out_dir, exist_ok=True)
-        with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
-            fh.write(spec_fingerprint(spec) + '\n')
         write_csv(partial, spec, merged(results))
-        return partial
+        with open(partial, 'rb') as fh:
+            digest = hashlib.sha256(fh.read()).hexdigest()
+        with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
+            fh.write(f'{spec_fingerprint(spec)}\ncsv {digest}\n')
+        return partial, len(done) + sum(r is not None for r in results)
     results = []
     if todo:
         first = todo[0]
@@ -952,10 +1073,18 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
                             warm=lambda: warm_kernel(cfgmod.build_config(case_raw(first),
                                                                          first['path'])),
                             on_abort=save_partial)
-    results = merged(results)
-    os.makedirs(out_dir, exist_ok=True)
+    new, results = results, merged(results)
     csv_path = os.path.join(out_dir, 'sweep.csv')
-    write_csv(csv_path, spec, results)
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        write_csv(csv_path, spec, results)
+    except BaseException:
+        # an interrupt (or a full disk) while sweep.csv is written: every case is finished,
+        # none may be lost with it
+        if new:
+            with contextlib.suppress(Exception):
+                save_partial(new)
+        raise
     for path in (partial, partial_id):  # an interrupted earlier run's, superseded
         if os.path.exists(path):
             os.remove(path)
@@ -998,7 +1127,9 @@ def _key_cells(spec, k):
 
 
 def write_csv(path, spec, results):
-    with atomic_open(path, 'w', newline='') as fh:
+    # UTF-8 whatever the locale (as --resume and pandas read it): a case's error text with a
+    # non-ASCII character (a path) had been a UnicodeEncodeError traceback in a C locale
+    with atomic_open(path, 'w', newline='', encoding='utf-8') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(csv_header(spec))
         for case, res in zip(spec.cases, results):
@@ -1018,6 +1149,12 @@ def write_plots(out_dir, spec, results):
         x = np.array([v[p['x']] for v in spec.values])
         groups = ([None] if p['group'] is None else
                   sorted({v[p['group']] for v in spec.values}))
+        # more groups than a legend can list (a Monte Carlo's group: one per case): a colour
+        # scale; a legend of 1000 entries had covered the plot (and warned on stderr)
+        scale = None
+        if len(groups) > LEGEND_GROUPS:
+            scale = (matplotlib.colors.Normalize(groups[0], groups[-1]),
+                     matplotlib.colormaps['viridis'])
         for r in p['y']:
             y = np.array([res[r] for res in results])
             fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -1025,18 +1162,22 @@ def write_plots(out_dir, spec, results):
                 sel = (np.ones(len(x), bool) if g is None else
                        np.array([v[p['group']] == g for v in spec.values]))
                 order = np.argsort(x[sel], kind='stable')
-                label = None if g is None else f'{p["group"]} = {g:.5g}'
+                kw = ({'label': None if g is None else f'{p["group"]} = {g:.5g}'}
+                      if scale is None else {'color': scale[1](scale[0](g))})
                 # a line only through one value per x (other keys fixed): where other swept
                 # keys vary too, a line would zig-zag between them
                 style = 'o-' if spec.mode == 'grid' and len(set(x[sel])) == sel.sum() else '.'
-                ax.plot(x[sel][order], y[sel][order], style, label=label, ms=4)
+                ax.plot(x[sel][order], y[sel][order], style, ms=4, **kw)
             ax.set_xlabel(axis_label(p['x'], spec.raw))
             name, unit = RESPONSES[r]
             ax.set_ylabel(f'{name} [{unit}]')
             ax.set_title(f'{spec.name}: {name}, steady runs at {_rpm_text(spec)}',
                          fontsize=10)
             ax.grid(alpha=0.3)
-            if p['group'] is not None:
+            if scale is not None:
+                fig.colorbar(matplotlib.cm.ScalarMappable(*scale), ax=ax,
+                             label=axis_label(p['group'], spec.raw))
+            elif p['group'] is not None:
                 ax.legend(fontsize=8)
             fig.tight_layout()
             path = os.path.join(out_dir, f'{r}_vs_{_safe(p["x"])}.png')
@@ -1047,7 +1188,9 @@ def write_plots(out_dir, spec, results):
 
 
 def _rpm_text(spec):
-    return 'the swept speed' if 'rpm' in spec.keys else f'{spec.rpm:g} rpm'
+    if 'rpm' in spec.keys or len({c['rpm'] for c in spec.cases}) > 1:
+        return 'the swept speed'
+    return f'{spec.cases[0]["rpm"]:g} rpm' if spec.cases else f'{spec.rpm:g} rpm'
 
 
 def _safe(key):

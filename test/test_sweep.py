@@ -148,6 +148,27 @@ def test_run_cases_keeps_case_order_with_two_workers():
     assert run_cases(math.sqrt, [4.0, 9.0, 16.0, 25.0], workers=2) == [2.0, 3.0, 4.0, 5.0]
 
 
+def test_the_pool_gets_a_few_cases_ahead_not_all(monkeypatch):
+    """Every case was submitted at once: a Future and a work item each (2.3 KB), 350 MB in
+    the parent for a 100000-case grid whose cases hold 120 MB.  Now POOL_AHEAD a worker."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dmf_cpva_ros import sweep as sweep_mod
+    ahead = getattr(sweep_mod, 'POOL_AHEAD', 4)
+    real, live, most = ProcessPoolExecutor.submit, set(), [0]
+
+    def submit(self, fn, *args):
+        fut = real(self, fn, *args)
+        live.add(fut)
+        fut.add_done_callback(live.discard)
+        most[0] = max(most[0], len(live))
+        return fut
+    monkeypatch.setattr(ProcessPoolExecutor, 'submit', submit)
+    values = [float(k) for k in range(60)]
+    assert run_cases(math.sqrt, values, workers=2) == [math.sqrt(v) for v in values]
+    assert 2 <= most[0] <= ahead * 2, most
+
+
 def test_failed_case_is_recorded_not_fatal(tmp_path):
     """A case whose solve aborts (runaway-speed limit below the case's speed) gets NaN and
     the reason in its row; the other cases are unaffected."""
@@ -175,6 +196,17 @@ BAD = [
 ]
 
 
+def test_a_list_as_a_coupling_type_under_set_is_one_line(tmp_path, capsys):
+    """set: {couplings[7].type: [shaft]} was a TypeError traceback (an unhashable looked up
+    in the config's table of coupling types)."""
+    path = write_spec(tmp_path, f'config: {CONFIG}\nset:\n  couplings[7].type: [shaft]\n'
+                                'parameters:\n  rpm: [1500]\n')
+    assert cli.main(['sweep', path, '--out', str(tmp_path / 'out')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dmf-cpva: error: case 0 (rpm = 1500): couplings[7].type: ['shaft']; "
+                   'expected shaft or dmf'], err
+
+
 @pytest.mark.parametrize('line,match', BAD)
 def test_bad_spec_gets_one_clear_line(tmp_path, capsys, line, match):
     path = write_spec(tmp_path, f'config: {CONFIG}\nparameters:\n  {line}\n')
@@ -194,6 +226,12 @@ def test_bad_spec_gets_one_clear_line(tmp_path, capsys, line, match):
     ('name: ..', r"name: '\.\.'; expected a plain name"),
     ('duration: 1.0\nsettle: 2.0', r'settle 2 s leaves nothing of the 1 s run'),
     ('plots:\n  - x: dmf.K2', r"plots\[0\]\.x: 'dmf\.K2' is not a swept parameter"),
+    # these three were TypeError tracebacks (iterating an int, an unhashable in a dict)
+    ('plots:\n  - {x: dmf.K1, y: 5}', r"plots\[0\]\.y: 5; expected a response or a non-empty"),
+    ('responses: [[j10_order]]', r"unknown response \['j10_order'\]"),
+    ('responses: [{j10_order: 1}]', r"unknown response \{'j10_order': 1\}"),
+    ('plots:\n  - {x: dmf.K1, y: []}', r"plots\[0\]\.y: \[\]; expected a response"),
+    ('name: [a]', r"name: \['a'\]; expected a plain name"),        # was out/sweeps/['a']
 ])
 def test_bad_spec_top_level(tmp_path, extra, match):
     path = write_spec(tmp_path, f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\n{extra}\n')
@@ -227,6 +265,17 @@ def test_example_specs_validate():
      r'got points, rnage; did you mean range\?$'),
     (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nresponses: [j10_ordr]\n',
      r"unknown response 'j10_ordr'; .*; did you mean j10_order\?$"),
+    # these three named no nearest key (the config lists its own keys only), and the plot's
+    # message ended in a doubled brace
+    (f'config: {CONFIG}\nparameters:\n  absorbers[0].mistunning: [0.01]\n',
+     r"absorbers\[0\]\.mistunning: unknown key 'mistunning'; .* or the derived order and "
+     r"mistuning; did you mean mistuning\?$"),
+    (f'config: {CONFIG}\nparameters:\n  Rpm: [1500]\n',
+     r"Rpm: unknown key; .*did you mean rpm\?$"),
+    (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nplots:\n  - x: dmf.K1\n'
+     '    groop: dmf.K1\n',
+     r"plots\[0\]: expected \{x: KEY, y: \[RESPONSE, \.\.\.\], group: KEY\}; unknown key 'groop'; "
+     r"did you mean group\?$"),
 ])
 def test_typo_names_the_nearest_valid_key(tmp_path, text, match):
     with pytest.raises(SweepError, match=match):
@@ -330,6 +379,9 @@ def test_interrupted_sweep_keeps_the_finished_cases(tmp_path, sig, flags):
     tail = [ln for ln in text.splitlines() if not ln.startswith('[')]
     assert tail[-1] == (f'dmf-cpva: interrupted ({sig}); kept: '
                         f'{out / "sweep.partial.csv"}'), text[-2000:]
+    # one line: a Ctrl-C reached each LocalCluster worker too, which printed "interrupted
+    # (SIGINT); no output was complete yet: none written" before it
+    assert [ln for ln in tail if ln.startswith('dmf-cpva:')] == tail[-1:], text[-2000:]
     assert 'Traceback' not in text and 'ERROR' not in text, text[-2000:]
     assert not _all_gone(kids)
     _partial_rows(out)
@@ -416,6 +468,19 @@ def test_resume_runs_only_the_missing_cases_and_writes_the_whole_csv(small, tmp_
     with open(paths[0]) as a, open(ref['w1'][0]) as b:
         assert a.read() == b.read()
     assert not (out / 'sweep.partial.csv').exists() and not (out / 'sweep.partial.id').exists()
+    # a run without --resume beside a partial file says it replaces it (an interrupt of it
+    # wrote its few cases over the file's many, without a word)
+    monkeypatch.undo()
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    lines.clear()
+    run_sweep(spec, str(out), workers=1, plots=False, progress=lines.append)
+    assert lines[1] == (f'note: {out / "sweep.partial.csv"} holds the finished cases of an '
+                        'interrupted run; this run runs every case and replaces it (--resume '
+                        'runs only the others)')
+    calls = _interrupt_after(monkeypatch, 99)
     # a resumed run with nothing left to run writes the CSV of the partial file alone
     calls.clear()
     with open(paths[0]) as fh:
@@ -455,6 +520,146 @@ def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, c
     lines = partial.splitlines()
     (out / 'sweep.partial.csv').write_text('\n'.join(lines[:2] + [lines[2][:-9]]) + '\n')
     assert 'line 3: ' in resume()
+    assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
+
+
+def test_resume_survives_an_edit_of_what_only_draws_the_results(small, tmp_path, monkeypatch):
+    """name, responses, plots and comments change no number of sweep.csv: a partial file
+    stays resumable across their edit (a plot's typo fixed after an interrupt had refused the
+    resume as another version of the spec); a duration does not."""
+    _, spec, ref = small
+    out = tmp_path / 'o'
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    edited = write_spec(tmp_path, '# comment\n' + SMALL.replace('name: small', 'name: other')
+                        .replace('responses: [j10_order, attenuation]',
+                                 'responses: [j8_order]\nplots:\n  - x: dmf.K1'), 'e.yaml')
+    longer = write_spec(tmp_path, SMALL.replace('duration: 0.8', 'duration: 0.9'), 'l.yaml')
+    with pytest.raises(SweepError, match='another version of'):
+        run_sweep(longer, str(out), workers=1, plots=False, progress=lambda m: None,
+                  resume=True)
+    calls = _interrupt_after(monkeypatch, 2)
+    _, _, paths = run_sweep(edited, str(out), workers=1, progress=lambda m: None, resume=True)
+    assert len(calls) == 2
+    with open(paths[0]) as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+    assert [os.path.basename(p) for p in paths[1:]] == ['j8_order_vs_dmf_K1.png']
+
+
+def test_an_interrupt_while_sweep_csv_is_written_keeps_every_case(small, tmp_path, capsys,
+                                                                   monkeypatch):
+    """Every case finished, the interrupt while sweep.csv is written (100000 rows: a second):
+    the cases had been lost with it (the partial file only holds what an interrupted run
+    finished); now they are in sweep.partial.csv, and --resume runs none.  A resumed run
+    interrupted before a new case finished names the partial file it leaves as it was (it
+    said nothing was kept)."""
+    from dmf_cpva_ros import sweep as sweep_mod
+    _, spec, ref = small
+    out = tmp_path / 'o'
+    real = sweep_mod.write_csv
+
+    def cut(path, *a, **kw):
+        if os.path.basename(path) == 'sweep.csv':
+            raise KeyboardInterrupt
+        return real(path, *a, **kw)
+    monkeypatch.setattr(sweep_mod, 'write_csv', cut)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    assert [r[0] for r in read_csv(out / 'sweep.partial.csv')[1:]] == ['0', '1', '2', '3']
+    calls = _interrupt_after(monkeypatch, 0)
+    run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None, resume=True)
+    assert calls == []
+    with open(out / 'sweep.csv') as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+    # a resume cut before its first case: the earlier cases are named as kept
+    monkeypatch.undo()
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    before = (out / 'sweep.partial.csv').read_bytes()
+    _interrupt_after(monkeypatch, 0)
+    code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130, err
+    assert err[-1] == f'dmf-cpva: interrupted (SIGINT); kept: {out / "sweep.partial.csv"}'
+    assert (out / 'sweep.partial.csv').read_bytes() == before
+
+
+def test_resume_refuses_a_partial_file_whose_numbers_were_edited(small, tmp_path, capsys,
+                                                                  monkeypatch):
+    """A number of sweep.partial.csv changed since the run wrote it (a hand edit, a damaged
+    byte) had gone into sweep.csv as if computed: the id holds the file's sha256 too."""
+    _, spec, ref = small
+    out = tmp_path / 'o'
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    partial = out / 'sweep.partial.csv'
+    text = partial.read_text()
+    lines = text.splitlines()
+    cells = lines[1].split(',')
+    cells[4] = repr(float(cells[4]) * 1.5)
+    partial.write_text('\n'.join([lines[0], ','.join(cells)] + lines[2:]) + '\n')
+    code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert 'it changed since the interrupted run wrote it' in err[0], err
+    assert partial.exists() and not (out / 'sweep.csv').exists()
+    partial.write_text(text)
+    ident = (out / 'sweep.partial.id').read_bytes()
+    (out / 'sweep.partial.id').write_bytes(b'\xff\xfe' + ident)   # a damaged id: a traceback
+    code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and 'sweep.partial.id: damaged (not text)' in err[0], err
+    (out / 'sweep.partial.id').write_bytes(ident)      # as written: resumed
+    assert cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume']) == 0
+    with open(out / 'sweep.csv') as a, open(ref['w1'][0]) as b:
+        assert a.read() == b.read()
+
+
+def test_resume_refuses_a_partial_file_of_an_edited_base_config_or_spec(tmp_path, capsys,
+                                                                         monkeypatch):
+    """The id covers the configs of the base: chain (driving_bifilar.yaml's K of the vehicle
+    shaft is in driving_dmf.yaml), and is that of the spec as loaded, not as it is when the
+    run is interrupted (an edit meanwhile had made the new spec's id, and its resume
+    mixed the two)."""
+    import shutil
+    cfg_dir = tmp_path / 'config'
+    shutil.copytree(default_config_dir(), cfg_dir)
+    spec = write_spec(tmp_path, SMALL.replace(CONFIG, str(cfg_dir / 'driving_bifilar.yaml')))
+    out = tmp_path / 'o'
+
+    def resume():
+        code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1, err
+        assert 'another version of' in err[0], err
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    base = cfg_dir / 'driving_dmf.yaml'
+    text = base.read_text()
+    assert 'K: 200.0, c: 2.0' in text
+    base.write_text(text.replace('K: 200.0, c: 2.0', 'K: 50.0, c: 2.0'))
+    resume()
+    base.write_text(text)
+    # the spec edited while the run went on: the partial file is the loaded spec's
+    loaded = Spec(spec)
+    with open(spec) as fh:
+        edited = fh.read().replace('duration: 0.8', 'duration: 0.7')
+    with open(spec, 'w') as fh:
+        fh.write(edited)
+    _interrupt_after(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(loaded, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+    resume()
     assert (out / 'sweep.partial.csv').exists() and not (out / 'sweep.csv').exists()
 
 
@@ -639,6 +844,54 @@ def test_default_plots_show_each_monte_carlo_parameter_and_no_zigzag(tmp_path, m
     assert styles == ['o-', 'o-']
 
 
+def test_csv_is_utf8_in_an_ascii_locale(tmp_path):
+    """A case's error text is any exception's (a path with a non-ASCII name): in a C locale
+    without UTF-8 mode sweep.csv had been a UnicodeEncodeError (a traceback, no CSV)."""
+    import subprocess
+    import sys
+    spec = write_spec(tmp_path, SMALL)
+    code = ('import sys\nfrom dmf_cpva_ros.sweep import Spec, write_csv, RESPONSES\n'
+            'spec = Spec(sys.argv[1])\n'
+            "res = [dict({r: float('nan') for r in RESPONSES}, error='/home/j\\u00fcrgen: x')"
+            ' for _ in spec.cases]\nwrite_csv(sys.argv[2], spec, res)\n')
+    env = dict(os.environ, LC_ALL='C', PYTHONUTF8='0')
+    out = tmp_path / 'sweep.csv'
+    proc = subprocess.run([sys.executable, '-c', code, spec, str(out)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with open(out, encoding='utf-8') as fh:
+        assert fh.read().splitlines()[1].endswith(',/home/j\u00fcrgen: x')
+
+
+def test_a_group_of_many_values_is_a_colour_scale_not_a_legend(tmp_path, monkeypatch):
+    """A Monte Carlo plot grouped by a drawn parameter has one group per case: its legend of
+    one entry a case covered the plot (and matplotlib warned on stderr that the layout
+    failed); more than LEGEND_GROUPS groups get a colour bar of the group key instead.  A few
+    groups keep their legend."""
+    import warnings
+
+    from dmf_cpva_ros import sweep as sweep_mod
+    figures = []
+    real = sweep_mod.savefig
+    monkeypatch.setattr(sweep_mod, 'savefig',
+                        lambda fig, path, **kw: figures.append(fig) or real(fig, path, **kw))
+    text = (f'config: {CONFIG}\nmode: monte_carlo\nsamples: 40\nparameters:\n'
+            '  dmf.K1: {normal: [600.0, 30.0]}\n  dmf.c: {lognormal: [1.0, 0.2]}\n'
+            'responses: [attenuation]\nplots:\n  - x: dmf.K1\n    group: dmf.c\n')
+    mc = Spec(write_spec(tmp_path, text))
+    fake = [{'attenuation': 90.0 + k} for k in range(40)]
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        sweep_mod.write_plots(str(tmp_path), mc, fake)
+    (ax, bar), = [f.axes for f in figures]
+    assert ax.get_legend() is None and bar.get_ylabel() == 'dmf.c [N*m*s/rad]'
+    figures.clear()
+    few = Spec(write_spec(tmp_path, text.replace('samples: 40', 'samples: 5'), 'few.yaml'))
+    sweep_mod.write_plots(str(tmp_path), few, fake[:5])
+    (ax,), = [f.axes for f in figures]
+    assert len(ax.get_legend().get_texts()) == 5
+
+
 def test_failed_cases_are_named_and_all_failed_is_an_error(tmp_path, capsys):
     """Some cases failed: the summary names them and the first reason (the CSV keeps all);
     every case failed: no result, exit 2 (the CSV with the reasons still written)."""
@@ -695,6 +948,53 @@ def test_rpm_under_set_is_the_speed(tmp_path):
     spec = Spec(write_spec(tmp_path, f'config: {CONFIG}\nset:\n  rpm: 3000\nparameters:\n'
                                      '  dmf.K1: [600]\n'))
     assert spec.rpm == 3000.0 and [c['rpm'] for c in spec.cases] == [3000.0]
+
+
+def test_steady_profile_keys_act_or_are_refused(tmp_path):
+    """profiles.steady.rpm swept or set is the cases' speed: it had been the base config's
+    2000 rpm in silence (the CSV a column of no effect, every row the same).  Beside the
+    spec's own rpm / duration / settle it is refused (the spec's would win); a case whose
+    profile leaves nothing after the settling time is refused before the first case (it had
+    been an IndexError in every row)."""
+    head = f'config: {CONFIG}\nset:\n  absorbers[0].target_order: null\n'
+    swept = Spec(write_spec(tmp_path, head + '  profiles.steady.duration: 0.8\n'
+                                             '  profiles.steady.settle: 0.4\nparameters:\n'
+                                             '  profiles.steady.rpm: [1500, 3000]\n'))
+    assert [c['rpm'] for c in swept.cases] == [1500.0, 3000.0]
+    _, results, _ = run_sweep(swept, str(tmp_path / 'o'), workers=1, plots=False,
+                              progress=lambda m: None)
+    ref = Spec(write_spec(tmp_path, head + 'duration: 0.8\nsettle: 0.4\nparameters:\n'
+                                           '  rpm: [1500, 3000]\n', 'ref.yaml'))
+    _, expected, _ = run_sweep(ref, str(tmp_path / 'r'), workers=1, plots=False,
+                               progress=lambda m: None)
+    assert [r['j10_order'] for r in results] == [r['j10_order'] for r in expected]
+    assert results[0]['j10_order'] != results[1]['j10_order']
+    fixed = Spec(write_spec(tmp_path, head + '  profiles.steady.rpm: 3000\nparameters:\n'
+                                             '  dmf.K1: [600]\n', 'fixed.yaml'))
+    assert [c['rpm'] for c in fixed.cases] == [3000.0]
+    # the case's settle with the spec's duration: it had been refused with the base's 2 s
+    short = Spec(write_spec(tmp_path, 'duration: 1.0\n' + head + '  profiles.steady.settle: 0.2\n'
+                                      'parameters:\n  dmf.K1: [600]\n', 'short.yaml'))
+    assert len(short.cases) == 1
+    section = Spec(write_spec(tmp_path, head + '  profiles.steady: {rpm: 2500, duration: 3.0, '
+                                               'settle: 1.0}\nparameters:\n  dmf.K1: [600]\n',
+                              'section.yaml'))
+    assert [c['rpm'] for c in section.cases] == [2500.0]
+    with pytest.raises(SweepError, match=r'case 0 \(dmf\.K1 = 600\): profiles\.steady\.duration '
+                                         r'of its config is 4 and the spec gives duration too'):
+        Spec(write_spec(tmp_path, head.replace('set:', 'duration: 2.5\nset:') +
+                        '  profiles.steady: {duration: 4.0, settle: 1.0}\nparameters:\n'
+                        '  dmf.K1: [600]\n', 'section2.yaml'))
+    for body, match in (
+            ('rpm: 1500\nparameters:\n  profiles.steady.rpm: [1500, 3000]\n',
+             r'parameters\.profiles\.steady\.rpm: the rpm of the cases is given twice'),
+            ('duration: 3.0\nparameters:\n  profiles.steady.duration: [2.5, 3.5]\n',
+             r'parameters\.profiles\.steady\.duration: the duration of the cases is given'),
+            ('parameters:\n  profiles.steady.duration: [0.5]\n',
+             r'case 0 \(profiles\.steady\.duration = 0\.5\): settle 2 s leaves nothing of '
+             r'the 0\.5 s run')):
+        with pytest.raises(SweepError, match=match):
+            Spec(write_spec(tmp_path, head + body, 'bad.yaml'))
 
 
 def test_a_case_needing_too_many_steps_fails_at_once(tmp_path):
