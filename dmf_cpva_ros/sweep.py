@@ -45,7 +45,8 @@ import yaml
 
 from . import config as cfgmod
 from .errors import DmfCpvaError, did_you_mean
-from .outputs import atomic_open, kept as kept_output, savefig
+from .outputs import atomic_open, savefig
+from .outputs import kept as kept_output
 
 MAX_CASES = 100000                 # cases in one sweep (days of work here)
 CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced

@@ -227,10 +227,10 @@ def test_bad_spec_gets_one_clear_line(tmp_path, capsys, line, match):
     ('duration: 1.0\nsettle: 2.0', r'settle 2 s leaves nothing of the 1 s run'),
     ('plots:\n  - x: dmf.K2', r"plots\[0\]\.x: 'dmf\.K2' is not a swept parameter"),
     # these three were TypeError tracebacks (iterating an int, an unhashable in a dict)
-    ('plots:\n  - {x: dmf.K1, y: 5}', r"plots\[0\]\.y: 5; expected a response or a non-empty"),
+    ('plots:\n  - {x: dmf.K1, y: 5}', r'plots\[0\]\.y: 5; expected a response or a non-empty'),
     ('responses: [[j10_order]]', r"unknown response \['j10_order'\]"),
     ('responses: [{j10_order: 1}]', r"unknown response \{'j10_order': 1\}"),
-    ('plots:\n  - {x: dmf.K1, y: []}', r"plots\[0\]\.y: \[\]; expected a response"),
+    ('plots:\n  - {x: dmf.K1, y: []}', r'plots\[0\]\.y: \[\]; expected a response'),
     ('name: [a]', r"name: \['a'\]; expected a plain name"),        # was out/sweeps/['a']
 ])
 def test_bad_spec_top_level(tmp_path, extra, match):
@@ -271,7 +271,7 @@ def test_example_specs_validate():
      r"absorbers\[0\]\.mistunning: unknown key 'mistunning'; .* or the derived order and "
      r"mistuning; did you mean mistuning\?$"),
     (f'config: {CONFIG}\nparameters:\n  Rpm: [1500]\n',
-     r"Rpm: unknown key; .*did you mean rpm\?$"),
+     r'Rpm: unknown key; .*did you mean rpm\?$'),
     (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nplots:\n  - x: dmf.K1\n'
      '    groop: dmf.K1\n',
      r"plots\[0\]: expected \{x: KEY, y: \[RESPONSE, \.\.\.\], group: KEY\}; unknown key 'groop'; "
