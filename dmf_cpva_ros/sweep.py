@@ -780,21 +780,39 @@ def _run_pool(fn, cases, workers, finished):
     ahead = iter(enumerate(cases))
     window = POOL_AHEAD * min(workers, len(cases))
     futures = {}
+    # the workers as the pool starts them (remembered at every submission: the pool drops
+    # its list on shutdown)
+    workers_seen = {}
+
+    def submit(k, case):
+        futures[pool.submit(fn, case)] = k
+        workers_seen.update(getattr(pool, '_processes', None) or {})
     try:
         for k, case in itertools.islice(ahead, window):
-            futures[pool.submit(fn, case)] = k
+            submit(k, case)
         while futures:
             done, _ = wait(futures, return_when=FIRST_COMPLETED)
             for fut in sorted(done, key=futures.get):
                 finished(futures.pop(fut), fut.result())
             for k, case in itertools.islice(ahead, window - len(futures)):
-                futures[pool.submit(fn, case)] = k
+                submit(k, case)
     except BrokenProcessPool:
         # a worker ended abruptly (the kernel's out-of-memory killer, a crash, a kill -9): the
         # pool is unusable, every pending case fails with it
         import signal
-        procs = list((getattr(pool, '_processes', None) or {}).values())
+        workers_seen.update(getattr(pool, '_processes', None) or {})
+        procs = list(workers_seen.values())
         stop_pool(pool)                 # the others: ended by SIGTERM (the pool, or we)
+        for p in procs:                 # any the pool forgot, ended too; their status read
+            with contextlib.suppress(Exception):
+                if p.is_alive():
+                    p.terminate()
+                p.join(5)
+        # the pool's manager thread reaps them too: a status read while it does comes back
+        # None (ECHILD) and is there a moment later (the message had named no pid)
+        end = time.monotonic() + 2.0
+        while any(p.exitcode is None for p in procs) and time.monotonic() < end:
+            time.sleep(0.01)
         how = ', '.join(f'pid {p.pid} by {_signal_name(-p.exitcode)}' if p.exitcode < 0 else
                         f'pid {p.pid} with status {p.exitcode}' for p in procs
                         if p.exitcode not in (None, 0, -signal.SIGTERM))
