@@ -49,7 +49,8 @@ def load():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--cases', type=int, default=64, help='cases of the spec (a multiple of 4)')
+    ap.add_argument('--cases', type=int, default=256,
+                    help='cases of the spec (a multiple of 4; 256: about 5 s of work on one core)')
     ap.add_argument('--repeat', type=int, default=2)
     ap.add_argument('--dask', action='store_true', help='also time the Dask LocalCluster')
     args = ap.parse_args()
