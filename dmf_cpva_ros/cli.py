@@ -184,7 +184,8 @@ def _cmd_study(args):
     print('R + l study (R = 4 l): J10 2nd-order amplitude')
     for r_sum, amp in rl_rows:
         print(f'  R + l = {r_sum * 1000:6.1f} mm   {amp:8.2f} rad/s^2')
-    print(f'wrote {args.out}/table4.csv, table5.csv, rl_study.csv and figures')
+    print(f'wrote {args.out}/table4.csv, table5.csv, rl_study.csv'
+          + ('' if args.no_plots else ' and figures'))
 
 
 def _cmd_track(args):

@@ -282,6 +282,15 @@ def test_out_under_a_file_names_the_path_given(tmp_path, capsys):
     assert err == f'dmf-cpva: error: --out {afile}/sub: {afile} is a file, not a directory', err
 
 
+def test_study_no_plots_says_it_wrote_no_figures(tmp_path, capsys):
+    """study --no-plots said 'wrote ... rl_study.csv and figures' and wrote none."""
+    out = tmp_path / 'study'
+    assert cli.main(['study', '--out', str(out), '--no-plots', '--workers', '1']) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == f'wrote {out}/table4.csv, table5.csv, rl_study.csv', last
+    assert not glob.glob(str(out / '*.png'))
+
+
 @pytest.fixture
 def typo_dir(tmp_path):
     """A copy of the shipped chains with one key misspelt in idle_dmf.yaml."""
