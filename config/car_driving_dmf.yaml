@@ -7,7 +7,7 @@
 # Structure, values and sources: docs/model.md section 4.
 base: idle_dmf.yaml
 name: car_driving_dmf
-description: 14-DOF test-car chain (CVT forward, halfshafts, wheels, vehicle), DMF only
+description: 13-DOF test-car chain (CVT forward, halfshafts, wheels, vehicle), DMF only
 inertias+:
   - {name: gearbox, J: 0.04}       # CVT input side: forward clutch, planetary, primary pulley
   - {name: wheels, J: 0.017}       # two driven wheels + hubs + discs, 2.5 kg*m^2 / i^2 (i = 12)

@@ -1,7 +1,7 @@
 # Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 20 evaluations, rms 1.057 tolerances at the fit points
 # fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554, car_bifilar_l = 0.0239774, simple_Ca = 0.00604686, simple_pin = 3.4993e-05
 name: driving_bifilar_calibrated
-description: 14-DOF test-car chain (CVT forward, halfshafts, wheels, vehicle), DMF
+description: 13-DOF test-car chain (CVT forward, halfshafts, wheels, vehicle), DMF
   only
 roles: {engine: primary, gearbox: input_shaft}
 inertias:
