@@ -17,9 +17,10 @@ def _writable_parent(path, flag, shown=None):
     """The nearest existing ancestor of ``path`` must be a directory we can create files in;
     errors name ``shown`` (what the user gave), else ``path``."""
     shown = path if shown is None else shown
-    parent = os.path.dirname(os.path.abspath(path))
+    # walked up on the path as given, so that a relative one is named relative (as shown)
+    parent = os.path.dirname(path) or os.curdir
     while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
+        parent = os.path.dirname(parent) or os.curdir
     if not os.path.isdir(parent):
         raise DmfCpvaError(f'{flag} {shown}: {parent} is a file, not a directory')
     probe = os.path.join(parent, f'.dmf_cpva_write_test_{os.getpid()}')

@@ -282,6 +282,19 @@ def test_out_under_a_file_names_the_path_given(tmp_path, capsys):
     assert err == f'dmf-cpva: error: --out {afile}/sub: {afile} is a file, not a directory', err
 
 
+def test_out_under_a_file_given_relative_names_it_relative(tmp_path, monkeypatch, capsys):
+    """docs/errors.md's line: a relative --out under a file named the file by its absolute
+    path (/work/.../runs/afile), not as given (runs/afile)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'runs').mkdir()
+    (tmp_path / 'runs' / 'afile').write_text('')
+    assert cli.main(['simulate', os.path.join(CONFIG, 'idle_dmf.yaml'),
+                     '--out', 'runs/afile/o.npz']) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == 'dmf-cpva: error: --out runs/afile/o.npz: runs/afile is a file, not a ' \
+                  'directory', err
+
+
 def test_study_no_plots_says_it_wrote_no_figures(tmp_path, capsys):
     """study --no-plots said 'wrote ... rl_study.csv and figures' and wrote none."""
     out = tmp_path / 'study'
