@@ -111,6 +111,8 @@ def test_node_help_is_plain_text(node):
     assert proc.returncode == 0
     assert proc.stdout.startswith(f'usage: {node}')
     assert '``' not in proc.stdout and ':class:' not in proc.stdout
+    # order_dashboard's said 'Parameters: see PARAMETERS below', a heading its help lacks
+    assert 'see PARAMETERS' not in proc.stdout
     # `--ros-args --help` (rcl has no --help: it was rclpy's UnknownROSArgsError traceback)
     again = subprocess.run(pipeline.executable(node) + ['--ros-args', '--help'],
                            capture_output=True, text=True, timeout=60)

@@ -7,8 +7,6 @@ J8 and J10 apart, with the paper's points when ``damper`` is named; the attenuat
 map of the current run (computed here from the speeds over ``map_orders``); speed and overall
 levels against time; the diagnostics.  A stream's time going back, or the page's button,
 starts a new run; the last run stays for comparison.
-
-Parameters: see PARAMETERS below (order_dashboard --help).
 """
 import sys
 
