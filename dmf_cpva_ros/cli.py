@@ -476,7 +476,9 @@ def build_parser():
     s.add_argument('--order', action=Orders, default=[2.0], metavar='K[,K...]',
                    help='engine order(s) to track, in (0, 24]; repeat or separate by commas')
     s.add_argument('--teeth', type=int, help='teeth of the wheel (tooth-edge CSV input only)')
-    s.add_argument('--calibration', help='CSV tooth,pitch_rad from calibrate (tooth-edge input)')
+    s.add_argument('--calibration',
+                   help='CSV tooth,pitch_rad: the pitches of the wheel, e.g. from '
+                        'dmf_cpva_ros.measure.tacho.calibrate_pitches (tooth-edge input)')
     s.add_argument('--topic', help='speed topic in a bag directory, e.g. /dmf/speeds')
     s.add_argument('--channel', type=channel,
                    help='shaft of a bag topic: primary (J8, 0; the default) or gearbox (J10, 1)')

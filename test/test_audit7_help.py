@@ -62,3 +62,11 @@ def test_a_missing_sub_command_names_the_choices(capsys):
         err = capsys.readouterr().err
         assert f'the following arguments are required: {expect}' in err, err
         assert 'bag_command' not in err
+
+
+def test_track_calibration_names_what_writes_the_pitches():
+    """track --calibration said 'from calibrate': dmf-cpva calibrate fits the chains and
+    writes no tooth pitches; measure.tacho.calibrate_pitches computes them."""
+    text = dict(_commands()[1])['track'].format_help()
+    flat = ' '.join(text.split())
+    assert 'from calibrate' not in flat and 'measure.tacho.calibrate_pitches' in flat, flat
