@@ -448,6 +448,15 @@ def _interrupt_after(monkeypatch, n):
     return calls
 
 
+def _interrupted_run(monkeypatch, spec, out, n):
+    """A sweep of ``spec`` into ``out`` interrupted (Ctrl-C) after n cases, its partial file
+    kept; steady_point is itself again afterwards."""
+    _interrupt_after(monkeypatch, n)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
+    monkeypatch.undo()
+
+
 def test_resume_runs_only_the_missing_cases_and_writes_the_whole_csv(small, tmp_path,
                                                                       monkeypatch):
     """An interrupted run (two of four cases done) resumed: the two others run, the CSV is
@@ -471,10 +480,7 @@ def test_resume_runs_only_the_missing_cases_and_writes_the_whole_csv(small, tmp_
     # a run without --resume beside a partial file says it replaces it (an interrupt of it
     # wrote its few cases over the file's many, without a word)
     monkeypatch.undo()
-    _interrupt_after(monkeypatch, 2)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
-    monkeypatch.undo()
+    _interrupted_run(monkeypatch, spec, out, 2)
     lines.clear()
     run_sweep(spec, str(out), workers=1, plots=False, progress=lines.append)
     assert lines[1] == (f'note: {out / "sweep.partial.csv"} holds the finished cases of an '
@@ -504,10 +510,7 @@ def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, c
         assert code == 2 and len(err) == 1, err
         return err[0]
     assert 'no sweep.partial.csv in' in resume()
-    _interrupt_after(monkeypatch, 2)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
-    monkeypatch.undo()
+    _interrupted_run(monkeypatch, spec, out, 2)
     partial = (out / 'sweep.partial.csv').read_text()
     changed = write_spec(tmp_path, SMALL.replace('dmf.K1: [500.0, 700.0]',
                                                  'dmf.K1: [500.0, 600.0]'), 'changed.yaml')
@@ -529,10 +532,7 @@ def test_resume_survives_an_edit_of_what_only_draws_the_results(small, tmp_path,
     resume as another version of the spec); a duration does not."""
     _, spec, ref = small
     out = tmp_path / 'o'
-    _interrupt_after(monkeypatch, 2)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
-    monkeypatch.undo()
+    _interrupted_run(monkeypatch, spec, out, 2)
     edited = write_spec(tmp_path, '# comment\n' + SMALL.replace('name: small', 'name: other')
                         .replace('responses: [j10_order, attenuation]',
                                  'responses: [j8_order]\nplots:\n  - x: dmf.K1'), 'e.yaml')
@@ -576,10 +576,7 @@ def test_an_interrupt_while_sweep_csv_is_written_keeps_every_case(small, tmp_pat
         assert a.read() == b.read()
     # a resume cut before its first case: the earlier cases are named as kept
     monkeypatch.undo()
-    _interrupt_after(monkeypatch, 2)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
-    monkeypatch.undo()
+    _interrupted_run(monkeypatch, spec, out, 2)
     before = (out / 'sweep.partial.csv').read_bytes()
     _interrupt_after(monkeypatch, 0)
     code = cli.main(['sweep', spec, '--out', str(out), '--no-plots', '--resume'])
@@ -595,10 +592,7 @@ def test_resume_refuses_a_partial_file_whose_numbers_were_edited(small, tmp_path
     byte) had gone into sweep.csv as if computed: the id holds the file's sha256 too."""
     _, spec, ref = small
     out = tmp_path / 'o'
-    _interrupt_after(monkeypatch, 2)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
-    monkeypatch.undo()
+    _interrupted_run(monkeypatch, spec, out, 2)
     partial = out / 'sweep.partial.csv'
     text = partial.read_text()
     lines = text.splitlines()
@@ -639,10 +633,7 @@ def test_resume_refuses_a_partial_file_of_an_edited_base_config_or_spec(tmp_path
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2 and len(err) == 1, err
         assert 'another version of' in err[0], err
-    _interrupt_after(monkeypatch, 2)
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, str(out), workers=1, plots=False, progress=lambda m: None)
-    monkeypatch.undo()
+    _interrupted_run(monkeypatch, spec, out, 2)
     base = cfg_dir / 'driving_dmf.yaml'
     text = base.read_text()
     assert 'K: 200.0, c: 2.0' in text
