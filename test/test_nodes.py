@@ -363,12 +363,47 @@ def test_profile_hook_writes_a_readable_profile(ros_env, tmp_path):
     assert 'spin' in names and '_publish' in names
 
 
+def test_dual_tracker_divides_out_the_wheels_response():
+    """DualTracker(teeth=...): the order amplitudes of the same speeds divided by
+    order_gain(k, z) of each wheel, the attenuation formed from them, an order above a quarter
+    of the teeth NaN; the overall levels as they are."""
+    from dmf_cpva_ros.measure.tacho import order_gain
+    from dmf_cpva_ros.tracking.streaming import DualTracker
+    fs = 2000.0
+    t = np.arange(int(3.0 * fs)) / fs
+    w0 = 157.0 * (1.0 + 0.002 * np.sin(2.0 * 157.0 * t) + 0.001 * np.sin(4.0 * 157.0 * t))
+    omega = np.vstack([w0, 0.9 * w0])
+    flags = np.zeros((2, len(t)), dtype=np.int64)
+    orders = (2.0, 4.0, 16.0)
+    plain = DualTracker(orders, fs=fs).push_array(t, omega, flags)
+    wheel = DualTracker(orders, fs=fs, teeth=(133, 60)).push_array(t, omega, flags)
+    assert len(plain) > 100 and plain.shape == wheel.shape
+    np.testing.assert_array_equal(wheel[:, :5], plain[:, :5])    # t, rpm, flags, overall
+    for j, k in enumerate(orders):
+        a8, a10 = 5 + 3 * j, 6 + 3 * j
+        np.testing.assert_allclose(wheel[:, a8], plain[:, a8] / order_gain(k, 133), rtol=1e-12)
+        if k <= 15.0:
+            np.testing.assert_allclose(wheel[:, a10], plain[:, a10] / order_gain(k, 60),
+                                       rtol=1e-12)
+            np.testing.assert_allclose(wheel[:, a8 + 2],
+                                       100.0 * (1.0 - wheel[:, a10] / wheel[:, a8]), rtol=1e-12)
+        else:                                   # above 60 / 4: no value
+            assert np.isnan(wheel[:, a10]).all() and np.isnan(wheel[:, a8 + 2]).all()
+
+
 def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
     """order_tracker input:=edges (the simulator's publish_edges) rebuilds the speeds from the
-    tooth edges of wheels it knows (teeth_primary / teeth_gearbox): their response to each
-    order is divided out, as `track` of edges does.  Against a second tracker on the
-    simulator's /dmf/speeds of the same run (the same chain, the wheels unknown), estimate for
-    estimate: the same except for 1 / order_gain(k, z) of each order and wheel."""
+    tooth edges of wheels it knows (teeth_primary / teeth_gearbox) and divides their response
+    out of each order, as `track` of edges does.  Against a second tracker on the simulator's
+    /dmf/speeds of the same run (the same chain, the wheels unknown): higher by
+    1 / order_gain(k, z) of each order and wheel (1.0004 - 1.0077; exactly so in
+    test_dual_tracker_divides_out_the_wheels_response).  The edges tracker may start a 0.25 s
+    chunk of edges later (its subscriptions discovered after the first chunk went out), its
+    windows then half a hop off the other's: the other's estimates are interpolated to its
+    times and the median ratio must lie nearer the corrected value than halfway to the
+    uncorrected 1.0 (the interpolation at half a hop, measured: 1e-5 off for J8's 2nd order,
+    2.6e-4 for the bifilar's small J10 2nd order, against halfway marks of 1.9e-4 and
+    9.3e-4)."""
     from dmf_cpva_ros.measure.tacho import order_gain
     orders = '[2.0, 4.0]'
     common = ['-p', f'orders:={orders}', '-p', 'report:=none', '-p', 'exit_at_end:=true']
@@ -381,23 +416,27 @@ def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
     edges.wait_line('tracker ready', timeout=300)
     speeds.wait_line('tracker ready', timeout=300)
     sim = procs.Node('powertrain_sim', [
-        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=3.0',
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=5.0',
         '-p', 'publish_edges:=true', '-p', 'wait_for:=1',
         '-p', f'config:={config_path("driving_bifilar.yaml")}'], ros_env)
     code, out = sim.finish(timeout=300)
     assert code == 0, out
+    outs = []
     for node in (edges, speeds):
         code, out = node.finish(timeout=120)
         assert code == 0, out
+        outs.append(out)
+    assert (tmp_path / 'edges.csv').exists(), outs[0][-3000:]
     a = np.genfromtxt(tmp_path / 'edges.csv', delimiter=',', names=True)
     b = np.genfromtxt(tmp_path / 'speeds.csv', delimiter=',', names=True)
-    _, ia, ib = np.intersect1d(np.round(a['t_s'], 6), np.round(b['t_s'], 6),
-                               return_indices=True)
-    ok = (a['flags'][ia] == 0) & (b['flags'][ib] == 0)
-    assert ok.sum() > 50, (len(a), len(b), ok.sum())
-    ia, ib = ia[ok], ib[ok]
+    sel = ((a['flags'] == 0) & (a['t_s'] > max(2.0, a['t_s'][0] + 0.2)) &
+           (a['t_s'] >= b['t_s'][0]) & (a['t_s'] <= b['t_s'][-1]))
+    assert sel.sum() > 50, (len(a), len(b), sel.sum(), outs[0][-2000:])
+    assert not b['flags'].any()
     for k in (2, 4):
         for col, z in ((f'o{k}_J8_rad_s2', 133), (f'o{k}_J10_rad_s2', 60)):
-            ratio = a[col][ia] / b[col][ib]
-            np.testing.assert_allclose(ratio, 1.0 / float(order_gain(k, z)), rtol=1e-6,
-                                       err_msg=col)
+            ratio = a[col][sel] / np.interp(a['t_s'][sel], b['t_s'], b[col])
+            want = 1.0 / float(order_gain(k, z))
+            # nearer the corrected value than halfway to the uncorrected 1.0
+            assert abs(np.median(ratio) - want) < 0.5 * (want - 1.0), \
+                (col, np.median(ratio), want)
