@@ -131,6 +131,8 @@ def run_node(name, env, *args, timeout=60):
     ('powertrain_sim', ['-p', 'rate:=-1.0'], 'parameter rate = -1.0: expected a real-time'),
     ('powertrain_sim', ['-p', 'profile:=sprint'], "parameter profile = 'sprint': expected one"),
     ('powertrain_sim', ['-p', 'config:=/nonexistent.yaml'], 'config file not found'),
+    ('powertrain_sim', ['-p', 'wait_for_edges:=1'],
+     'parameter wait_for_edges 1: the edge topics are published only with publish_edges'),
     ('order_tracker', ['-p', 'hop:=0.5'], 'parameter hop = 0.5: expected seconds'),
     ('bag_player', ['-p', 'bag:=/nonexistent'], 'not a bag directory'),
     ('bag_recorder', [], 'parameter output: expected the bag directory'),
@@ -395,15 +397,12 @@ def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
     """order_tracker input:=edges (the simulator's publish_edges) rebuilds the speeds from the
     tooth edges of wheels it knows (teeth_primary / teeth_gearbox) and divides their response
     out of each order, as `track` of edges does.  Against a second tracker on the simulator's
-    /dmf/speeds of the same run (the same chain, the wheels unknown): higher by
-    1 / order_gain(k, z) of each order and wheel (1.0004 - 1.0077; exactly so in
-    test_dual_tracker_divides_out_the_wheels_response).  The edges tracker may start a 0.25 s
-    chunk of edges later (its subscriptions discovered after the first chunk went out), its
-    windows then half a hop off the other's: the other's estimates are interpolated to its
-    times and the median ratio must lie nearer the corrected value than halfway to the
-    uncorrected 1.0 (the interpolation at half a hop, measured: 1e-5 off for J8's 2nd order,
-    2.6e-4 for the bifilar's small J10 2nd order, against halfway marks of 1.9e-4 and
-    9.3e-4)."""
+    /dmf/speeds of the same run (the same chain, the wheels unknown), estimate for estimate:
+    the same except for 1 / order_gain(k, z) of each order and wheel.  The simulator waits
+    for both (wait_for, wait_for_edges): without wait_for_edges the edges tracker's
+    subscriptions could be discovered after the first chunk of edges went out (a clean
+    clone's run: a chunk late, its windows half a hop off the other's; by hand under load
+    3.2 s late)."""
     from dmf_cpva_ros.measure.tacho import order_gain
     orders = '[2.0, 4.0]'
     common = ['-p', f'orders:={orders}', '-p', 'report:=none', '-p', 'exit_at_end:=true']
@@ -416,8 +415,8 @@ def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
     edges.wait_line('tracker ready', timeout=300)
     speeds.wait_line('tracker ready', timeout=300)
     sim = procs.Node('powertrain_sim', [
-        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=5.0',
-        '-p', 'publish_edges:=true', '-p', 'wait_for:=1',
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=3.0',
+        '-p', 'publish_edges:=true', '-p', 'wait_for:=1', '-p', 'wait_for_edges:=1',
         '-p', f'config:={config_path("driving_bifilar.yaml")}'], ros_env)
     code, out = sim.finish(timeout=300)
     assert code == 0, out
@@ -426,17 +425,15 @@ def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
         code, out = node.finish(timeout=120)
         assert code == 0, out
         outs.append(out)
-    assert (tmp_path / 'edges.csv').exists(), outs[0][-3000:]
     a = np.genfromtxt(tmp_path / 'edges.csv', delimiter=',', names=True)
     b = np.genfromtxt(tmp_path / 'speeds.csv', delimiter=',', names=True)
-    sel = ((a['flags'] == 0) & (a['t_s'] > max(2.0, a['t_s'][0] + 0.2)) &
-           (a['t_s'] >= b['t_s'][0]) & (a['t_s'] <= b['t_s'][-1]))
-    assert sel.sum() > 50, (len(a), len(b), sel.sum(), outs[0][-2000:])
-    assert not b['flags'].any()
+    _, ia, ib = np.intersect1d(np.round(a['t_s'], 6), np.round(b['t_s'], 6),
+                               return_indices=True)
+    ok = (a['flags'][ia] == 0) & (b['flags'][ib] == 0)
+    assert ok.sum() > 100, (len(a), len(b), ok.sum(), [o[-1500:] for o in outs])
+    ia, ib = ia[ok], ib[ok]
     for k in (2, 4):
         for col, z in ((f'o{k}_J8_rad_s2', 133), (f'o{k}_J10_rad_s2', 60)):
-            ratio = a[col][sel] / np.interp(a['t_s'][sel], b['t_s'], b[col])
-            want = 1.0 / float(order_gain(k, z))
-            # nearer the corrected value than halfway to the uncorrected 1.0
-            assert abs(np.median(ratio) - want) < 0.5 * (want - 1.0), \
-                (col, np.median(ratio), want)
+            ratio = a[col][ia] / b[col][ib]
+            np.testing.assert_allclose(ratio, 1.0 / float(order_gain(k, z)), rtol=1e-6,
+                                       err_msg=col)

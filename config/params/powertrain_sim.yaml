@@ -30,6 +30,8 @@
     exit_at_end: true
     # start publishing once this many subscribers are matched on /dmf/speeds
     wait_for: 0
+    # with publish_edges, also this many on each edge topic (an edges tracker: wait_for counts /dmf/speeds only)
+    wait_for_edges: 0
     # how long to wait for them [s]; then exit with an error
     wait_timeout: 120.0
     # run the profile this many times back to back, time running on (0: forever)

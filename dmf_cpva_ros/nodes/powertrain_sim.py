@@ -50,6 +50,8 @@ PARAMETERS = {
     'exit_at_end': (True, 'exit when the profile ends (false: stay up, idle)', None, False),
     'wait_for': (0, 'start publishing once this many subscribers are matched on /dmf/speeds',
                  (0, 100), True),
+    'wait_for_edges': (0, 'with publish_edges, also this many on each edge topic (an edges '
+                          'tracker: wait_for counts /dmf/speeds only)', (0, 100), True),
     'wait_timeout': (120.0, 'how long to wait for them [s]; then exit with an error',
                      (0.0, 3600.0), True),
     'repeat': (1, 'run the profile this many times back to back, time running on '
@@ -74,6 +76,7 @@ CHECKS = {
                 'one of idle, runup, steady, command'),
     'repeat': (lambda v: v >= 0, 'a count >= 0 (0: repeat the profile forever)'),
     'wait_for': (lambda v: 0 <= v <= 100, 'a subscriber count in [0, 100]'),
+    'wait_for_edges': (lambda v: 0 <= v <= 100, 'a subscriber count in [0, 100]'),
     'wait_timeout': (lambda v: 0 <= v <= 3600, 'seconds in [0, 3600]'),
 }
 RESTART = ('config', 'profile', 'duration', 'batch', 'teeth_primary', 'teeth_gearbox',
@@ -96,6 +99,9 @@ class PowertrainSim(ParamNode):
         self.declare_all(CHECKS)
         self.add_on_set_parameters_callback(self._on_params)
         self._edges_out = self.param('publish_edges')
+        if self.param('wait_for_edges') and not self._edges_out:
+            raise DmfCpvaError(f'parameter wait_for_edges {self.param("wait_for_edges")}: the '
+                               'edge topics are published only with publish_edges:=true')
         log = self.get_logger()
         t0 = time.monotonic()
         self.sim = self._build()
@@ -176,9 +182,9 @@ class PowertrainSim(ParamNode):
         so parameter services are answered) until each batch is due; no timers, so the loop
         runs the same with use_sim_time true or false."""
         import rclpy
-        want = self.param('wait_for')
-        if want:
-            self._wait_for_subscribers(want, self.param('wait_timeout'))
+        want, want_edges = self.param('wait_for'), self.param('wait_for_edges')
+        if want or want_edges:
+            self._wait_for_subscribers(want, self.param('wait_timeout'), want_edges)
         while rclpy.ok() and not self.done:
             item = self._next()
             if item is None:
@@ -204,19 +210,27 @@ class PowertrainSim(ParamNode):
             self._publish(item)
         self._drain()
 
-    def _wait_for_subscribers(self, want, timeout):
+    def _wait_for_subscribers(self, want, timeout, want_edges=0):
+        """Until ``want`` subscribers are matched on /dmf/speeds and ``want_edges`` on each
+        edge topic (an edges tracker's subscriptions can be discovered after the first batch
+        otherwise: it lost the first 0.25 s chunk of edges, under load seconds), then the
+        others the graph shows (:meth:`_wait_for_other_subscribers`)."""
         import rclpy
-        self.get_logger().info(f'waiting for {want} subscriber(s) on '
-                               f'{self.pub_speeds.topic_name} ...')
+        pubs = [(self.pub_speeds, want)] + [(p, want_edges) for p in self.pub_edges or []]
+        pubs = [(p, n) for p, n in pubs if n]
+        self.get_logger().info('waiting for ' + ', '.join(
+            f'{n} subscriber(s) on {p.topic_name}' for p, n in pubs) + ' ...')
         end = time.monotonic() + timeout
         while rclpy.ok():
-            have = self.pub_speeds.get_subscription_count()
-            if have >= want:
+            short = [(p, n, p.get_subscription_count()) for p, n in pubs]
+            short = [(p, n, have) for p, n, have in short if have < n]
+            if not short:
                 self._wait_for_other_subscribers(min(5.0, max(0.5, end - time.monotonic())))
                 return
             if time.monotonic() > end:
-                raise DmfCpvaError(f'waited {timeout:g} s for {want} subscriber(s) on '
-                                   f'{self.pub_speeds.topic_name}; {have} matched')
+                raise DmfCpvaError(f'waited {timeout:g} s for ' + ', '.join(
+                    f'{n} subscriber(s) on {p.topic_name}; {have} matched'
+                    for p, n, have in short))
             self.spin_once(timeout_sec=0.05)
 
     def _wait_for_other_subscribers(self, timeout):
