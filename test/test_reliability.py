@@ -177,7 +177,7 @@ PARAM_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.inte
 SIM_DEFAULTS = {'rate': 1.0, 'rpm': 2000.0, 'batch': 100, 'teeth_primary': 133,
                 'teeth_gearbox': 60, 'clock_hz': 20e6, 'spacing_error_rms': 0.0,
                 'missing_probability': 0.0, 'duration': 0.0, 'profile': 'runup', 'repeat': 1,
-                'wait_for': 0, 'wait_timeout': 120.0}
+                'wait_for': 0, 'wait_for_edges': 0, 'wait_timeout': 120.0}
 
 
 @SETTINGS
