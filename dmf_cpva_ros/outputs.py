@@ -295,9 +295,11 @@ def worker_signals():
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def stop_pool(pool):
+def stop_pool(pool, procs=()):
     """End a ProcessPoolExecutor now: running cases terminated (SIGTERM, then SIGKILL), pending
-    ones cancelled, the pool shut down without waiting for its manager thread."""
+    ones cancelled, the pool shut down without waiting for its manager thread.  ``procs``:
+    worker processes the caller remembered that the pool may have dropped already, ended
+    and joined too (their exit status then readable)."""
     import threading
     manager = getattr(pool, '_executor_manager_thread', None)
     hook = threading.excepthook
@@ -306,7 +308,8 @@ def stop_pool(pool):
         if args.thread is not manager:
             hook(args)
     threading.excepthook = quiet
-    procs = list((getattr(pool, '_processes', None) or {}).values())
+    known = list((getattr(pool, '_processes', None) or {}).values())
+    procs = known + [p for p in procs if p not in known]
     for proc in procs:
         with contextlib.suppress(Exception):
             proc.terminate()

@@ -802,12 +802,7 @@ def _run_pool(fn, cases, workers, finished):
         import signal
         workers_seen.update(getattr(pool, '_processes', None) or {})
         procs = list(workers_seen.values())
-        stop_pool(pool)                 # the others: ended by SIGTERM (the pool, or we)
-        for p in procs:                 # any the pool forgot, ended too; their status read
-            with contextlib.suppress(Exception):
-                if p.is_alive():
-                    p.terminate()
-                p.join(5)
+        stop_pool(pool, procs)          # the others: ended by SIGTERM (the pool, or we)
         # the pool's manager thread reaps them too: a status read while it does comes back
         # None (ECHILD) and is there a moment later (the message had named no pid)
         end = time.monotonic() + 2.0
@@ -959,13 +954,6 @@ def _to_stderr(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
-def spec_fingerprint(spec):
-    """The id of what ``spec`` runs (sha256 of the spec as it was loaded, but for its name,
-    responses and plots, and of its chain config merged with the configs of its ``base:``
-    chain): a partial file of the same id is resumable, whatever else changed."""
-    return spec.fingerprint
-
-
 def read_partial(out_dir, spec):
     """{case index: result} of an interrupted run's ``sweep.partial.csv`` in ``out_dir`` for
     ``--resume``; a SweepError when there is none, or when it is not this spec's (another
@@ -988,7 +976,7 @@ def read_partial(out_dir, spec):
         raise SweepError(f'--resume: {id_path}: damaged (not text); remove it and the values '
                          f'of each case in {PARTIAL_CSV} are checked instead') from None
     ident = lines[0] if lines else (None if lines is None else '')
-    if ident is not None and ident != spec_fingerprint(spec):
+    if ident is not None and ident != spec.fingerprint:
         raise SweepError(f'{where}: it was run from another version of {spec.path} or of '
                          f'its config {spec.config_path} (they changed since); remove it to '
                          'run every case again')
@@ -1081,7 +1069,7 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
         with open(partial, 'rb') as fh:
             digest = hashlib.sha256(fh.read()).hexdigest()
         with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
-            fh.write(f'{spec_fingerprint(spec)}\ncsv {digest}\n')
+            fh.write(f'{spec.fingerprint}\ncsv {digest}\n')
         return partial, len(done) + sum(r is not None for r in results)
     results = []
     if todo:
