@@ -62,9 +62,10 @@ def tracker_counts(text):
     return (int(m.group(1)), int(m.group(2)), int(m.group(3))) if m else (0, -1, -1)
 
 
-def pair_run(rate, duration, log_dir, executor='events'):
-    """powertrain_sim + order_tracker for ``duration`` simulated seconds; (CPU of the two
-    processes [s], samples, dropped, gaps)."""
+def pair_run(rate, duration, log_dir, executor='events', batch=None):
+    """powertrain_sim + order_tracker for ``duration`` simulated seconds (``batch``: the
+    simulator's samples per message, default its own); (CPU of the two processes [s],
+    samples, dropped, gaps)."""
     with domains.lease() as dom:
         sub = os.path.join(log_dir, f'rate{rate:g}_{duration:g}s_{executor}')
         os.makedirs(sub, exist_ok=True)
@@ -74,7 +75,8 @@ def pair_run(rate, duration, log_dir, executor='events'):
             report='none', exit_at_end=True, exit_on_idle=pipeline.IDLE_FALLBACK), env, sub)
         sim = pipeline.Proc('powertrain_sim', pipeline.params(
             config=CONFIG, profile='steady', rpm=RPM, rate=float(rate),
-            duration=float(duration), wait_for=1, wait_timeout=300.0), env, sub)
+            duration=float(duration), wait_for=1, wait_timeout=300.0,
+            **({} if batch is None else {'batch': int(batch)})), env, sub)
         # CPU is counted from the first sample the tracker receives: start-up (imports, cache
         # loads, discovery, waiting for each other) varies by seconds here and never cancels
         # exactly; what follows (the run, the drain, the report) does between the two runs
@@ -213,6 +215,8 @@ def main():
     ap.add_argument('--executor', choices=('events', 'single'), default='events',
                     help="the nodes' executor (DMF_CPVA_EXECUTOR): events (the default) or "
                          "single (rclpy's Python SingleThreadedExecutor, for a comparison)")
+    ap.add_argument('--batch', type=int, default=None,
+                    help="the simulator's samples per message (default: its own)")
     ap.add_argument('--issue4', action='store_true', help='also the older issue-4 figures')
     args = ap.parse_args()
     if not 0 < args.short < args.long:
@@ -240,7 +244,8 @@ def main():
           f'{cli:.4f}')
     pairs = {}
     for rate in (0.0, 1.0):
-        runs = {d: pair_run(rate, d, log_dir, args.executor) for d in (args.short, args.long)}
+        runs = {d: pair_run(rate, d, log_dir, args.executor, args.batch)
+                for d in (args.short, args.long)}
         cost = (runs[args.long][0] - runs[args.short][0]) / (args.long - args.short)
         sim_m = (runs[args.long][4] - runs[args.short][4]) / (args.long - args.short)
         trk_m = (runs[args.long][5] - runs[args.short][5]) / (args.long - args.short)

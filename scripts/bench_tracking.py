@@ -157,7 +157,7 @@ def main():
     tl, _, wl = signal(600.0)                          # 1.2 M samples
     n = len(tl)
     for method in ('angle', 'vold_kalman', 'streaming'):
-        wall, _ = best(lambda: track(tl, wl, orders=(2.0,), method=method), 1)
+        wall, _ = best(lambda m=method: track(tl, wl, orders=(2.0,), method=m), 1)
         print(f'offline {method:12s}: {n / wall / 1e6:6.2f} M samples/s = '
               f'{n / wall / FS:7.0f} x the tacho rate ({n} samples, {wall:.2f} s)')
     t61, th61, w61 = signal(61.0)

@@ -5,8 +5,8 @@
 SPEC: {"topic", "n", "reliability", "durability", "wait_subs" (0: publish at once),
 "clock_start_s" (publish /clock = that + k * 0.01 s before message k; omitted: no /clock),
 "burst" (true: all n at once, no pause)}.
-Publishes std_msgs/String "msg k" for k < n every 5 ms (or in one burst), prints DONE, then stays alive (its
-transient_local history with it) until stdin closes.
+Publishes std_msgs/String "msg k" for k < n every 5 ms (or in one burst), prints DONE, then
+stays alive (its transient_local history with it) until stdin closes.
 """
 import json
 import os

@@ -74,7 +74,7 @@ for step in plan:
               flush=True)
     elif 'orders_until' in step:
         s_t, s_rpm = step['orders_until'], step.get('rpm_above', -1.0)
-        wait(lambda: any(t >= s_t and rpm > s_rpm for t, rpm in seen),
+        wait(lambda s_t=s_t, s_rpm=s_rpm: any(t >= s_t and rpm > s_rpm for t, rpm in seen),
              f'estimate at t >= {s_t} s above {s_rpm:g} rpm')
         print(f'feeder: estimates reached t = {s_t:g} s', flush=True)
     elif 'set' in step:

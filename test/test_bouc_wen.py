@@ -94,7 +94,8 @@ def test_kernel_law_matches_an_independent_scipy_integration_at_any_rate(n):
 
     runs = []
     for rate in (1.0, 1000.0):                  # path parameter u = rate * t
-        runs.append(bouc_wen_scipy(lambda t: path(rate * t), lambda t: rate * dpath(rate * t),
+        runs.append(bouc_wen_scipy(lambda t, r=rate: path(r * t),
+                                   lambda t, r=rate: r * dpath(r * t),
                                    1.0 / rate, s / rate, A, b, g, n))
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-8)
     z_kernel = integrate_path(path(s), 1000.0, A, b, g, n, substeps=10)
