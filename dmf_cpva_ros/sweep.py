@@ -470,6 +470,9 @@ class Spec:
         seed = data.get('seed', 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise SweepError(f'seed: {seed!r}; expected an integer >= 0')
+        if 'seed' in data and self.mode != 'monte_carlo':
+            # a grid draws nothing: a seed given there would be taken and change nothing
+            raise SweepError('seed: only for mode monte_carlo (a grid draws nothing)')
         self.seed = seed
         fixed = data.get('set') or {}
         if not isinstance(fixed, dict):

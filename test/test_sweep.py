@@ -1010,3 +1010,13 @@ def test_a_case_needing_too_many_steps_fails_at_once(tmp_path):
         with pytest.raises(SweepError, match=r'max_steps: .*(; expected a whole number|is not '
                                              r'a finite number)'):
             Spec(write_spec(tmp_path, text + f'max_steps: {bad}\n', 'bad.yaml'))
+
+
+@pytest.mark.parametrize('mode', ['', 'mode: grid\n'])
+def test_a_seed_on_a_grid_is_refused_not_ignored(tmp_path, mode):
+    """A grid draws nothing: ``seed: 5`` on it was taken and changed nothing (the same
+    cases as without it), so a user comparing two seeds compared one run with itself."""
+    body = f'config: {CONFIG}\n{mode}parameters:\n  dmf.K1: [600, 700]\n'
+    Spec(write_spec(tmp_path, body))                          # without the seed: a grid
+    with pytest.raises(SweepError, match=r'^seed: only for mode monte_carlo'):
+        Spec(write_spec(tmp_path, body + 'seed: 5\n', 'seeded.yaml'))
