@@ -437,3 +437,36 @@ def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
             ratio = a[col][ia] / b[col][ib]
             np.testing.assert_allclose(ratio, 1.0 / float(order_gain(k, z)), rtol=1e-6,
                                        err_msg=col)
+
+
+@pytest.mark.parametrize('subscribers', [0, 2])
+def test_the_tracker_publishes_its_estimates_only_to_subscribers(subscribers):
+    """/dmf/orders is volatile: with nobody subscribed no one could ever receive an estimate,
+    so the tracker skips the publishes (as the simulator skips its unsubscribed topics); with
+    a subscriber every estimate goes out, packed from its row, and the report keeps them all
+    either way."""
+    from types import SimpleNamespace
+
+    from dmf_cpva_ros.nodes.order_tracker import OrderTracker
+    from dmf_cpva_ros.topics import StreamCounts, pack_order_estimate
+    from dmf_cpva_ros.tracking.streaming import DualTracker
+
+    sent = []
+    node = SimpleNamespace(
+        tracker=DualTracker((2.0,), fs=FS), stream=StreamCounts(FS), rows=[], n_estimates=0,
+        flagged=0, below_min=0, last_rpm=float('nan'), last_wall=None,
+        NEW_RUN_BACK=OrderTracker.NEW_RUN_BACK,
+        get_logger=lambda: SimpleNamespace(info=lambda m: None, warn=lambda *a, **k: None),
+        pub_orders=SimpleNamespace(get_subscription_count=lambda: subscribers,
+                                   publish=sent.append))
+    t = np.arange(4000) / FS
+    w = 2000.0 * np.pi / 30.0
+    omega = np.vstack([w + 5.0 * np.sin(2.0 * w * t), w + 1.0 * np.sin(2.0 * w * t)])
+    for i in range(0, len(t), 100):
+        OrderTracker._ingest(node, t[i:i + 100], omega[:, i:i + 100],
+                             np.zeros((2, len(t[i:i + 100])), dtype=np.uint8))
+    assert node.n_estimates > 20 and len(node.rows) == node.n_estimates
+    if subscribers:
+        assert sent == [pack_order_estimate(r) for r in node.rows]
+    else:
+        assert sent == []

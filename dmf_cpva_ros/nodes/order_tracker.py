@@ -244,8 +244,12 @@ class OrderTracker(ParamNode):
         if len(rows):
             self.rows.extend(rows)
             self.n_estimates += len(rows)
-            for row in rows:
-                self.pub_orders.publish(topics.pack_order_estimate(row))
+            # nobody subscribed: skipped, as the simulator skips its unsubscribed topics
+            # (volatile durability: no subscriber could ever receive these; a paced publish
+            # costs about 0.1 ms here, 2 - 3 per input message at 50 Hz)
+            if self.pub_orders.get_subscription_count():
+                for row in rows:
+                    self.pub_orders.publish(topics.pack_order_estimate(row))
             if rows[:, 2].any():                  # flags counted only when there are some
                 fl = rows[:, 2].astype(np.int64)
                 self.flagged += int(np.count_nonzero(fl))
