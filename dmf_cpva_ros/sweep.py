@@ -470,9 +470,6 @@ class Spec:
         seed = data.get('seed', 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise SweepError(f'seed: {seed!r}; expected an integer >= 0')
-        if 'seed' in data and self.mode != 'monte_carlo':
-            # a grid draws nothing: a seed given there would be taken and change nothing
-            raise SweepError('seed: only for mode monte_carlo (a grid draws nothing)')
         self.seed = seed
         fixed = data.get('set') or {}
         if not isinstance(fixed, dict):
@@ -498,6 +495,9 @@ class Spec:
         self._steady_profile_keys(rpm_given=data.get('rpm') is not None or 'rpm' in fixed)
         cols = [parameter_values(k, params[k], self.mode, samples, draws(self.seed, k))
                 for k in self.keys]
+        if 'seed' in data and self.mode != 'monte_carlo':
+            # a grid draws nothing: a seed given there would be taken and change nothing
+            raise SweepError('seed: only for mode monte_carlo (a grid draws nothing)')
         n_cases = math.prod(len(c) for c in cols) if self.mode == 'grid' else samples
         if n_cases > MAX_CASES:                   # counted before the cases are built
             raise SweepError(f'parameters: {n_cases} cases; at most {MAX_CASES}')
