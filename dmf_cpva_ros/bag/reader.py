@@ -136,6 +136,8 @@ class BagReader:
                 r.open()
                 self._stack.callback(r.close)
                 self._readers.append(r)
+                for storage in getattr(r.storage, 'storages', None) or [r.storage]:
+                    _complete_mcap_index(storage)
         except ReaderError as err:
             self.close()
             raise _rosbags_error(self.path, err, self._storage) from None
@@ -372,6 +374,36 @@ class BagReader:
             raise BagError(f'{self.path}: damaged MCAP file ({text}); '
                            f'salvage the intact messages with "dmf-cpva bag repair '
                            f'{self.path}"') from None
+
+
+def _complete_mcap_index(storage):
+    """What rosbags (0.11) takes from an MCAP summary that a valid writer may leave out.
+
+    The MCAP writers' options (python ``mcap``: ``repeat_schemas`` / ``repeat_channels`` /
+    ``use_statistics`` off, ``index_types`` without message indexes; rosbag2's mcap storage
+    config ``noRepeatedSchemas``, ``noRepeatedChannels``, ``noStatistics``,
+    ``noMessageIndex``) give a summary with chunk indexes but without the schema and channel
+    records, or chunks without message indexes.  rosbags then finds no topics at all (the
+    channels are only in the chunks), or skips every chunk that has no message index (it picks
+    a chunk by its indexed channels): 0 messages of a topic it counted.  Such a file is scanned
+    once, as one without a summary is, and its chunks without an index are read whole."""
+    from rosbags.rosbag2.storage_mcap import McapReader
+    if not isinstance(storage, McapReader) or not storage.chunks:
+        return
+    unindexed = [c for c in storage.chunks if not c.message_index_offsets]
+    if storage.connections and not unindexed:
+        return
+    storage.meta_scan()                     # schemas, channels and counts from the records
+    stats = storage.statistics
+    storage.connections[:] = [c._replace(msgcount=stats.channel_message_counts.get(c.id, 0))
+                              for c in storage.connections]
+    n = stats.message_count
+    storage.metadata = storage.metadata._replace(
+        duration=stats.end_time - stats.start_time + 1 if n else 0,
+        start_time=stats.start_time if n else 2**63 - 1,
+        end_time=stats.end_time + 1 if n else 0, message_count=n)
+    for chunk in unindexed:                 # any channel may be in it: decompress and filter
+        chunk.channel_count.update({cid: 1 for cid in storage.channels})
 
 
 def _decompression_errors():

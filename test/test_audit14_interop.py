@@ -1,0 +1,120 @@
+"""Interoperability audit 14: files written by other tools, read by ours, and ours read by
+other tools, in the layouts the earlier audits (test_audit8_bags, test_audit8_formats) did not
+cover.  Every expected value comes from the independent library's own reading of the file.
+"""
+import os
+import subprocess
+
+import numpy as np
+import pytest
+
+from dmf_cpva_ros import pipeline
+from dmf_cpva_ros.bag.reader import BagReader, read_speed_topic
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+BAGS = os.path.join(HERE, '..', 'bags')
+
+
+def cli(*args):
+    res = subprocess.run(pipeline.executable('dmf-cpva') + list(args), capture_output=True,
+                         text=True, timeout=300)
+    assert 'Traceback' not in res.stdout + res.stderr, res.stderr
+    return res
+
+
+def shipped_messages(n=240):
+    """The first ``n`` messages of a shipped bag (every topic), log times made distinct."""
+    with BagReader(os.path.join(BAGS, 'runup_dmf')) as b:
+        return [(t, ty, bytes(raw), ns + i) for i, (t, ty, raw, ns, _)
+                in zip(range(n), b.messages())]
+
+
+# -- MCAP files whose summary leaves parts out ------------------------------------------------
+def write_mcap(path, msgs, summary=True, stats=True, message_index=True):
+    """The python ``mcap`` writer with its options: ``summary`` False writes no schema or
+    channel records into the summary (``repeat_schemas`` / ``repeat_channels`` off, as
+    rosbag2's mcap storage config ``noRepeatedSchemas`` / ``noRepeatedChannels``), ``stats``
+    False no statistics record, ``message_index`` False chunks without message indexes (the
+    chunk indexes are written either way)."""
+    from mcap.writer import CompressionType, IndexType, Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    index = IndexType.ALL if message_index else IndexType.CHUNK
+    with open(path, 'wb') as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=32 * 1024,
+                   index_types=index, repeat_schemas=summary, repeat_channels=summary,
+                   use_statistics=stats, use_summary_offsets=summary)
+        w.start(profile='ros2', library='audit14')
+        schemas, channels = {}, {}
+        for k, (topic, type_name, raw, ns) in enumerate(msgs):
+            if type_name not in schemas:
+                schemas[type_name] = w.register_schema(
+                    type_name, 'ros2msg', ts.generate_msgdef(type_name)[0].encode())
+            if topic not in channels:
+                channels[topic] = w.register_channel(topic, 'cdr', schemas[type_name])
+            w.add_message(channels[topic], log_time=ns, publish_time=ns, data=raw, sequence=k)
+        w.finish()
+    return path
+
+
+def mcap_library_reading(path):
+    """(topic, log time, data) of every message as the mcap library reads the file, record
+    by record (its indexed reader fails on a summary without channels, KeyError), in log-time
+    order."""
+    from mcap.reader import NonSeekingReader
+    with open(path, 'rb') as fh:
+        got = [(ch.topic, m.log_time, bytes(m.data))
+               for _, ch, m in NonSeekingReader(fh).iter_messages()]
+    return sorted(got, key=lambda m: m[1])
+
+
+SUMMARY_CASES = {'no_summary_records': {'summary': False, 'stats': False},
+                 'no_summary_records_with_statistics': {'summary': False},
+                 'no_message_index': {'message_index': False},
+                 'no_message_index_no_statistics': {'message_index': False, 'stats': False}}
+
+
+@pytest.mark.parametrize('case', sorted(SUMMARY_CASES))
+def test_mcap_summary_without_channels_or_message_indexes(tmp_path, case):
+    """Valid MCAP files of writers run with fewer summary records: rosbags found no topics in
+    the first two (the channels only in the chunks: 'no topic /dmf/speeds; the bag has ' and
+    nothing) and no message in the last two (it picks chunks by their message index: '/dmf/
+    speeds has no messages' after ``bag info`` had counted them).  Now every message is read,
+    in log-time order, as the mcap library reads it, bare and in a bag directory."""
+    msgs = shipped_messages()
+    path = write_mcap(str(tmp_path / f'{case}.mcap'), msgs, **SUMMARY_CASES[case])
+    ref = write_mcap(str(tmp_path / 'complete.mcap'), msgs)
+    theirs = mcap_library_reading(path)
+    assert len(theirs) == len(msgs)
+    with BagReader(path) as bag:
+        got = [(t, ns, bytes(raw)) for t, _, raw, ns, _ in bag.messages()]
+        counts = {t: i.count for t, i in bag.topic_info.items()}
+        assert (bag.message_count, bag.start_ns, bag.end_ns) == \
+            (len(theirs), theirs[0][1], theirs[-1][1])
+    assert got == theirs
+    assert counts == {t: sum(1 for m in theirs if m[0] == t) for t in {m[0] for m in theirs}}
+    for channel in (0, 1):
+        for a, b in zip(read_speed_topic(path, '/dmf/speeds', channel),
+                        read_speed_topic(ref, '/dmf/speeds', channel)):
+            np.testing.assert_array_equal(a, b)
+    info = cli('bag', 'info', path)
+    assert info.returncode == 0, info.stderr
+    assert f'Messages:          {len(theirs)}\n' in info.stdout
+    for topic, n in counts.items():
+        assert f'Topic: {topic} | ' in info.stdout and f' | Count: {n} |' in info.stdout
+    # the same file in a rosbag2 directory with its metadata.yaml (rosbag2 recording with
+    # such a storage config): rosbags matches the metadata's topics to the file's channels
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    bag_dir = tmp_path / 'bagdir'
+    with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {}
+        for topic, type_name, raw, ns in msgs:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, type_name, typestore=ts)
+            w.write(conns[topic], ns, raw)
+    (stored,) = [f for f in os.listdir(bag_dir) if f.endswith('.mcap')]
+    os.replace(path, bag_dir / stored)
+    with BagReader(str(bag_dir)) as bag:
+        assert [(t, ns, bytes(raw)) for t, _, raw, ns, _ in bag.messages()] == theirs
