@@ -118,3 +118,76 @@ def test_mcap_summary_without_channels_or_message_indexes(tmp_path, case):
     os.replace(path, bag_dir / stored)
     with BagReader(str(bag_dir)) as bag:
         assert [(t, ns, bytes(raw)) for t, _, raw, ns, _ in bag.messages()] == theirs
+
+
+# -- our metadata as rosbag2 (yaml-cpp) decodes it ---------------------------------------------
+def rosbag2_decode_problems(info):
+    """What rosbag2 Jazzy's ``convert<BagMetadata>::decode`` (rosbag2_storage yaml.hpp, on
+    yaml-cpp) would throw "bad conversion" on, for metadata version 9: every ``as<T>()`` it
+    calls, on the node kinds yaml-cpp converts (a scalar for numbers and strings, a sequence, a
+    map).  ``custom_data`` is read as ``as<std::unordered_map<std::string, std::string>>()``:
+    a map of scalars, never null (checked by hand with yaml-cpp 0.7's std::map conversion,
+    the same rule: 'yaml-cpp: error at line 57, column 16: bad conversion' on
+    ``custom_data: null``)."""
+    def scalar(v):
+        return v is not None and not isinstance(v, (dict, list))
+
+    problems = []
+    for key in ('version', 'storage_identifier', 'message_count', 'compression_format',
+                'compression_mode', 'ros_distro'):
+        if not scalar(info.get(key)):
+            problems.append(f'{key}: {info.get(key)!r}')
+    if not isinstance(info.get('relative_file_paths'), list):
+        problems.append('relative_file_paths')
+    for t in info.get('topics_with_message_count') or []:
+        meta = t['topic_metadata']
+        for key in ('name', 'type', 'serialization_format', 'type_description_hash'):
+            if not scalar(meta.get(key)) and not meta.get(key) == '':
+                problems.append(f'{meta.get("name")}: {key}')
+        if not isinstance(meta.get('offered_qos_profiles'), list):
+            problems.append(f'{meta.get("name")}: offered_qos_profiles is not a sequence')
+    custom = info.get('custom_data')
+    if not isinstance(custom, dict) or not all(scalar(v) for v in custom.values()):
+        problems.append(f'custom_data: {custom!r} (expected a map of strings)')
+    return problems
+
+
+def test_our_metadata_is_what_rosbag2_decodes(tmp_path):
+    """metadata.yaml and the MCAP 'rosbag2' records of a bag without custom data (bag_recorder
+    without its custom_data parameter, bag repair of such a bag) said ``custom_data: null``,
+    which rosbag2 Jazzy's decoder refuses (ros2 bag info / play: 'Exception on parsing info
+    file: ... bad conversion').  Now an empty mapping, as rosbag2 writes it (``{}``), and every
+    field decodes by rosbag2's rules; custom data given are kept as strings."""
+    from mcap.reader import make_reader
+    import yaml
+
+    from dmf_cpva_ros.bag.cdr import encode_rows
+    from dmf_cpva_ros.bag.repair import salvage
+    from dmf_cpva_ros.bag.writer import BagWriter
+    raw = encode_rows(np.zeros((5, 10)))
+    bags = {}
+    for name, custom in (('plain', None), ('custom', {'damper': 'dmf', 'teeth': 60})):
+        path = str(tmp_path / name)
+        with BagWriter(path, custom_data=custom) as w:
+            w.add_topic('/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
+            w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+            for k in range(3):
+                w.write('/dmf/speeds', raw, 10 + k)
+        bags[name] = path
+    salvage(bags['plain'], str(tmp_path / 'repaired'))
+    bags['repaired'] = str(tmp_path / 'repaired')
+    for name, path in bags.items():
+        with open(os.path.join(path, 'metadata.yaml'), encoding='utf-8') as fh:
+            info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+        docs = [info]
+        (mcap_file,) = [f for f in os.listdir(path) if f.endswith('.mcap')]
+        with open(os.path.join(path, mcap_file), 'rb') as fh:
+            docs += [yaml.safe_load(r.metadata['serialized_metadata'])
+                     for r in make_reader(fh).iter_metadata() if r.name == 'rosbag2']
+        assert len(docs) == 3, name
+        for doc in docs:
+            assert rosbag2_decode_problems(doc) == [], (name, doc)
+        want = {'damper': 'dmf', 'teeth': '60'} if name == 'custom' else {}
+        assert info['custom_data'] == want
+        with BagReader(path) as bag:
+            assert bag.custom_data == want

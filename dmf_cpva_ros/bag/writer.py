@@ -213,7 +213,11 @@ def metadata_yaml(topics, start, end, count, file_name, custom_data=None, inner=
             'duration': {'nanoseconds': duration},
             'message_count': count,
         }],
-        'custom_data': custom_data or None,
+        # a mapping of strings even when empty: rosbag2 reads it as
+        # node["custom_data"].as<std::unordered_map<std::string, std::string>>(), which throws
+        # "bad conversion" on null (what an empty one was written as)
+        'custom_data': {str(k): '' if v is None else str(v)
+                        for k, v in (custom_data or {}).items()},
         'ros_distro': os.environ.get('ROS_DISTRO', 'jazzy'),
     }
     doc = info if inner else {'rosbag2_bagfile_information': info}
