@@ -191,3 +191,39 @@ def test_our_metadata_is_what_rosbag2_decodes(tmp_path):
         assert info['custom_data'] == want
         with BagReader(path) as bag:
             assert bag.custom_data == want
+
+
+# -- our exports, asammdf's reading ------------------------------------------------------------
+def test_mdf_exports_keep_the_recordings_start_time(tmp_path):
+    """An .mf4 / .mdf export's channel times are relative to its header's start time; that was
+    the moment of the export (asammdf's default), so every absolute time another tool shows
+    was wrong (years off for an old recording).  Now the header starts when the
+    recording did, as asammdf reads the source, also through an imported bag."""
+    import datetime as dt
+    import math
+
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, 3.0, 1e-3)
+    w0 = 1500.0 * math.pi / 30.0
+    rpm = (w0 + 1000.0 / (2 * w0) * np.sin(2 * w0 * t)) * 30.0 / math.pi
+    src = str(tmp_path / 'run.mf4')
+    m = MDF(version='4.10')
+    m.append([Signal(rpm, t, name='n_primary', unit='rpm')])
+    m.header.start_time = dt.datetime(2019, 3, 4, 10, 30, 5, 250000,
+                                      tzinfo=dt.timezone(dt.timedelta(hours=1)))
+    m.save(src, overwrite=True)
+    m.close()
+    with MDF(src) as m:
+        start = m.header.start_time
+    assert abs((dt.datetime.now(dt.timezone.utc) - start).days) >= 1
+    bag = str(tmp_path / 'bag')
+    assert cli('import', src, '--primary', 'n_primary', '--out', bag).returncode == 0
+    for name, source, extra in (('o.mf4', src, ['--primary', 'n_primary']),
+                                ('o.mdf', src, ['--primary', 'n_primary']),
+                                ('b.mf4', bag, [])):
+        out = str(tmp_path / name)
+        res = cli('track', source, *extra, '--out', out)
+        assert res.returncode == 0, res.stderr
+        with MDF(out) as m:
+            assert m.header.start_time == start, name
+            assert m.get('rpm').timestamps[0] < 1.0          # still relative to it

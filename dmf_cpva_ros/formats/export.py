@@ -175,6 +175,11 @@ def write_mdf(path, res):
     # .mdf is written as MDF 3.30, as the tools that want that extension expect
     version = '3.30' if path.lower().endswith('.mdf') else '4.10'
     mdf = MDF(version=version)
+    start = _start_time(res.meta.get('start_time'))
+    if start is not None:
+        # the channels' times are relative to the header's start: the recording's own, not
+        # the moment of the export (asammdf's default), or every absolute time is wrong
+        mdf.header.start_time = start
     mdf.append(sigs, comment='dmf_cpva_ros order tracking: estimates over time (window '
                              'centre); order cuts vs speed = a channel over rpm; source '
                              f'{res.meta.get("source", "")}')
@@ -184,6 +189,17 @@ def write_mdf(path, res):
         mdf.close()
     if os.path.abspath(saved) != os.path.abspath(path):
         os.replace(saved, path)
+
+
+def _start_time(text):
+    """The recording's start (an ISO time, as the readers take it from an MDF header or an
+    imported bag's custom_data) as an aware datetime, or None where it is unknown."""
+    import datetime as dt
+    try:
+        start = dt.datetime.fromisoformat(str(text or ''))
+    except ValueError:
+        return None
+    return start if start.tzinfo is not None else start.replace(tzinfo=dt.timezone.utc)
 
 
 def _comment(name):

@@ -124,7 +124,8 @@ def _load_bag(args):
         raise DmfCpvaError(f'{args.input}: topic {topic} has no messages')
     t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), topic)
     wg = omega[1] if np.isfinite(omega[1]).any() else None
-    meta = {'source': os.path.abspath(args.input), 'format': 'bag', 'topic': topic}
+    meta = {'source': os.path.abspath(args.input), 'format': 'bag', 'topic': topic,
+            'start_time': custom.get('start_time', '')}     # an imported recording's
     # the wheels of an imported bag (dmf-cpva import writes them into metadata.yaml): its
     # speeds came through the tacho chain with them, so their response is divided out as
     # when the recording itself is tracked
