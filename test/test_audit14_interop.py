@@ -227,3 +227,39 @@ def test_mdf_exports_keep_the_recordings_start_time(tmp_path):
         with MDF(out) as m:
             assert m.header.start_time == start, name
             assert m.get('rpm').timestamps[0] < 1.0          # still relative to it
+
+
+# -- CSV as a spreadsheet of another locale saves it -------------------------------------------
+@pytest.mark.parametrize('kind', ['speed', 'edges'])
+def test_csv_with_semicolons_and_decimal_commas(tmp_path, kind):
+    """A t_s,omega_rad_s (or t_s) CSV opened and saved by a spreadsheet in a locale with a
+    decimal comma comes back as ``t_s;omega_rad_s`` rows of ``0,0005;157,08`` (with a BOM and
+    CRLF); a tab-separated export likewise.  They were refused ('header 't_s;omega_rad_s';
+    expected t_s ...').  Now read as pandas reads them (sep, decimal): the same estimates as
+    for a comma CSV of pandas' values."""
+    import pandas as pd
+    n, z = 6000, 60
+    if kind == 'speed':
+        t = np.arange(n) / 2000.0
+        w = 157.0 + 2.0 * np.sin(2 * 157.0 * t)
+        frame = pd.DataFrame({'t_s': t, 'omega_rad_s': w})
+    else:
+        k = np.arange(1, 40 * z)
+        frame = pd.DataFrame({'t_s': 2 * np.pi * k / z / 157.0
+                              + 2e-6 * np.sin(2 * np.pi * 2 * k / z)})
+    extra = ['--teeth', str(z)] if kind == 'edges' else []
+    outs = {}
+    for name, sep, dec, enc, eol in (('semicolon', ';', ',', 'utf-8-sig', '\r\n'),
+                                     ('tab', '\t', ',', 'utf-8', '\n'),
+                                     ('tab_point', '\t', '.', 'utf-8', '\n')):
+        path = tmp_path / f'{name}.csv'
+        frame.to_csv(path, sep=sep, decimal=dec, index=False, encoding=enc, lineterminator=eol,
+                     float_format='%.9f')
+        theirs = pd.read_csv(path, sep=sep, decimal=dec, encoding=enc)
+        ref = tmp_path / f'{name}_ref.csv'
+        theirs.to_csv(ref, index=False, float_format='%.9f')
+        for p, label in ((path, name), (ref, f'{name}_ref')):
+            res = cli('track', str(p), *extra, '--out', str(tmp_path / f'o_{label}.csv'))
+            assert res.returncode == 0, res.stderr
+            outs[label] = (tmp_path / f'o_{label}.csv').read_text()
+        assert outs[name] == outs[f'{name}_ref'] and outs[name].count('\n') > 50

@@ -6,6 +6,7 @@
 import csv
 import math
 import os
+import re
 import sys
 
 import numpy as np
@@ -52,6 +53,19 @@ def _cut_last_row(path, rows, window=20):
     return None
 
 
+_DECIMAL_COMMA = re.compile(r'^\s*[-+]?\d+,\d+([eE][-+]?\d+)?\s*$')
+
+
+def _delimiter(first_line):
+    """',' as the project writes them; ';' or a tab when the header has no comma but one of
+    those (``t_s;omega_rad_s``, what a spreadsheet saves in a locale with a decimal comma)."""
+    if ',' not in first_line:
+        for d in (';', '\t'):
+            if d in first_line:
+                return d
+    return ','
+
+
 def read_signal_csv(path):
     """Return ('edges', times, None) or ('speed', t, omega, flags) from a CSV file."""
     if not os.path.isfile(path):
@@ -59,11 +73,21 @@ def read_signal_csv(path):
     try:
         # utf-8-sig: a spreadsheet's UTF-8 export starts with a byte-order mark
         with open(path, newline='', encoding='utf-8-sig') as fh:
-            reader = csv.reader(fh)
+            delimiter = _delimiter(fh.readline())
+            fh.seek(0)
+            reader = csv.reader(fh, delimiter=delimiter)
             header = next(reader, None)
             rows = list(reader)
     except (OSError, UnicodeDecodeError) as err:
         raise SignalError(f'{path}: cannot read: {err}') from None
+    if delimiter != ',':
+        # a spreadsheet of a locale with a decimal comma (de, fr, ...) separates its cells
+        # with ';' (or a tab) and writes 0,0005: the comma is the decimal point there
+        rows = [[x.replace(',', '.') for x in r] for r in rows]
+    elif len(header or ()) == 1 and rows and all(
+            _DECIMAL_COMMA.match(','.join(r)) for r in rows if r):
+        # one column (tooth edges) in such a locale: 0,0066 split at its decimal comma
+        rows = [[','.join(r).replace(',', '.')] if r else r for r in rows]
     if header is None:
         raise SignalError(f'{path}: empty file')
     header = [h.strip() for h in header]
