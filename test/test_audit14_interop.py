@@ -263,3 +263,38 @@ def test_csv_with_semicolons_and_decimal_commas(tmp_path, kind):
             assert res.returncode == 0, res.stderr
             outs[label] = (tmp_path / f'o_{label}.csv').read_text()
         assert outs[name] == outs[f'{name}_ref'] and outs[name].count('\n') > 50
+
+
+# -- a bag whose batches do not follow each other ----------------------------------------------
+@pytest.mark.parametrize('case', ['reordered', 'duplicated'])
+def test_batches_out_of_sample_order_are_named(tmp_path, case):
+    """A bag written by rosbags' Writer whose /dmf/speeds batches, in log-time order, go back
+    in sample time (two batches logged the other way round; a batch recorded twice): track
+    said only 'speed signal: non-monotonic time stamp at sample 1100 (...)', naming neither
+    the bag nor the message.  Now one line names the bag, the topic, the message and its log
+    time, and which batch it repeats; ``--topic`` reading likewise."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    raws = [raw for topic, _, raw, _ in shipped_messages(200) if topic == '/dmf/speeds'][:40]
+    order = list(range(len(raws)))
+    if case == 'reordered':
+        order[11], order[12] = 12, 11
+        want = 'message 12 (log time '
+    else:
+        order.insert(21, 20)
+        want = 'message 21 (log time '
+    path = tmp_path / case
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection('/dmf/speeds', 'std_msgs/msg/Float64MultiArray', typestore=ts)
+        for k, i in enumerate(order):
+            w.write(c, 10**9 + k * 50_000_000, raws[i])
+    for extra in ([], ['--topic', '/dmf/speeds', '--channel', 'primary']):
+        res = cli('track', str(path), *extra, '--out', str(tmp_path / 'o.csv'))
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and len(lines) == 1, res.stderr
+        assert lines[0].startswith(f'dmf-cpva: error: {path}: /dmf/speeds {want}'), lines[0]
+        if case == 'duplicated':
+            assert 'holds a copy of message 20' in lines[0]
+        else:
+            assert 'not after the last of message 11' in lines[0]

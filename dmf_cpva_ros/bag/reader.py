@@ -540,13 +540,38 @@ def read_rows(path, topic, rows=None):
     return np.array(times, dtype=np.int64), batches, labels
 
 
+def check_sample_order(path, topic, log_ns, batches):
+    """Batches of a speed topic (row 0 t_s) in log-time order must follow each other in
+    sample time too: a BagError names the first message whose samples do not start after the
+    last sample of the one before it (a batch duplicated or reordered by another recorder),
+    where the samples' own check would only say 'non-monotonic time stamp at sample N'."""
+    last, last_k = None, None
+    for k, (ns, rows) in enumerate(zip(log_ns, batches)):
+        t = rows[0][np.isfinite(rows[0])] if rows.shape[1] else rows[0]
+        if not t.size:
+            continue
+        if last is not None and t[0] <= last:
+            same = next((j for j in range(k) if rows.shape == batches[j].shape and
+                         np.array_equal(rows, batches[j], equal_nan=True)), None)
+            what = (f'a copy of message {same}' if same is not None else
+                    f'samples from t = {t[0]:.6f} s, not after the last of message {last_k} '
+                    f'(t = {last:.6f} s)')
+            raise BagError(f'{path}: {topic} message {k} (log time {int(ns) / 1e9:.9f} s) '
+                           f'holds {what}: its batches in log-time order do not follow each '
+                           f'other in sample time (a batch duplicated or reordered where it '
+                           f'was recorded)')
+        last, last_k = t[-1], k
+    return batches
+
+
 def read_speed_topic(path, topic, channel=0):
     """Samples of a speed-batch topic (rows t_s, omega..., flags...; see README) as
     (t [s], omega [rad/s], flags) of channel ``channel``."""
     from ..topics import SPEED_ROWS, unpack_speeds
-    _, batches, _ = read_rows(path, topic, rows=len(SPEED_ROWS))
+    log_ns, batches, _ = read_rows(path, topic, rows=len(SPEED_ROWS))
     if not batches:
         raise BagError(f'{path}: topic {topic} has no messages')
+    check_sample_order(path, topic, log_ns, batches)
     t, omega, flags = unpack_speeds(np.concatenate(batches, axis=1), topic)
     if not 0 <= channel < omega.shape[0]:
         raise BagError(f'{topic}: channel {channel}; the topic carries {omega.shape[0]}')

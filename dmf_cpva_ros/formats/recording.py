@@ -112,16 +112,18 @@ def load(args):
 
 def _load_bag(args):
     from .. import topics as tp
-    from ..bag.reader import BagReader, read_rows
+    from ..bag.reader import BagReader, check_sample_order, read_rows
     topic, rows = getattr(args, 'topic', None), None
     with BagReader(args.input) as bag:
         custom = dict(bag.custom_data)
         if not topic:             # /dmf/speeds, or the one recorded in a namespace
             topic = bag.contract_topic(tp.SPEEDS) or tp.SPEEDS
             rows = len(tp.SPEED_ROWS)             # checked as /dmf/speeds' are
-    _, batches, _ = read_rows(args.input, topic, rows=rows)
+    log_ns, batches, _ = read_rows(args.input, topic, rows=rows)
     if not batches:
         raise DmfCpvaError(f'{args.input}: topic {topic} has no messages')
+    if batches[0].shape[0] == len(tp.SPEED_ROWS):
+        check_sample_order(args.input, topic, log_ns, batches)
     t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), topic)
     wg = omega[1] if np.isfinite(omega[1]).any() else None
     meta = {'source': os.path.abspath(args.input), 'format': 'bag', 'topic': topic,
