@@ -298,3 +298,38 @@ def test_batches_out_of_sample_order_are_named(tmp_path, case):
             assert 'holds a copy of message 20' in lines[0]
         else:
             assert 'not after the last of message 11' in lines[0]
+
+
+def test_csv_with_a_units_row(tmp_path):
+    """A units row under the header (``s;rad/s``, ``[s],[rad/s]``, as loggers and spreadsheets
+    write one) was refused as 'row 2: a value is not a number (t_s 's')'.  Now skipped when
+    its units are the header's, the samples read as pandas reads them past it; a units row
+    that contradicts the header (``s,rpm``) is refused naming the column and the unit, never
+    read as rad/s."""
+    import pandas as pd
+    t = np.arange(6000) / 2000.0
+    frame = pd.DataFrame({'t_s': t, 'omega_rad_s': 157.0 + 2.0 * np.sin(2 * 157.0 * t)})
+    outs = {}
+    for name, sep, dec, units in (('plain', ',', '.', 's,rad/s'),
+                                  ('brackets', ';', ',', '[s];[rad/s]'),
+                                  ('rpm', ',', '.', 's,rpm')):
+        path = tmp_path / f'{name}.csv'
+        body = frame.to_csv(sep=sep, decimal=dec, index=False, float_format='%.9f')
+        head, rest = body.split('\n', 1)
+        path.write_text(f'{head}\n{units}\n{rest}')
+        out = tmp_path / f'o_{name}.csv'
+        res = cli('track', str(path), '--out', str(out))
+        if name == 'rpm':
+            lines = res.stderr.strip().splitlines()
+            assert res.returncode == 2 and len(lines) == 1, res.stderr
+            assert f'{path}: row 2 gives the units s, rpm' in lines[0]
+            assert "column omega_rad_s is in rad/s: its unit 'rpm'" in lines[0]
+            continue
+        assert res.returncode == 0, res.stderr
+        ref = tmp_path / f'{name}_ref.csv'
+        pd.read_csv(path, sep=sep, decimal=dec, skiprows=[1]).to_csv(
+            ref, index=False, float_format='%.9f')
+        assert cli('track', str(ref), '--out', str(tmp_path / 'o_ref.csv')).returncode == 0
+        outs[name] = out.read_text()
+        assert outs[name] == (tmp_path / 'o_ref.csv').read_text() and \
+            outs[name].count('\n') > 50

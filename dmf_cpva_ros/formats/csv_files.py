@@ -56,6 +56,29 @@ def _cut_last_row(path, rows, window=20):
 _DECIMAL_COMMA = re.compile(r'^\s*[-+]?\d+,\d+([eE][-+]?\d+)?\s*$')
 
 
+UNITS = {'t_s': ('s', 'sec'), 'omega_rad_s': ('rad/s', 'rad/sec', 'rad s^-1'),
+         'flags': ('', '-', '1'), 'tooth': ('', '-', '1')}
+
+
+def _units_row(path, header, row):
+    """Whether the first row after the header is a units row (``s,rad/s``, ``[s];[rad/s]``, as
+    loggers and spreadsheets add one): its units must be those the header names; a row of
+    other units (``s,rpm``) is refused naming the column, never read as rad/s."""
+    cells = [c.strip() for c in row]
+    if len(cells) != len(header) or not cells or _is_number(cells[0], blank_ok=False):
+        return False
+    if any(c and _is_number(c) for c in cells):
+        return False                           # text among numbers: a bad value, not units
+    units = [c.strip('[]()').strip() for c in cells]
+    for name, unit in zip(header, units):
+        if name in UNITS and unit.lower() not in UNITS[name]:
+            want = UNITS[name][0] or 'none'
+            raise SignalError(f'{path}: row 2 gives the units {", ".join(cells)}, but column '
+                              f'{name} is in {want}: its unit {unit!r} does not match the '
+                              f'header; convert the column (or name it as the header expects)')
+    return True
+
+
 def _delimiter(first_line):
     """',' as the project writes them; ';' or a tab when the header has no comma but one of
     those (``t_s;omega_rad_s``, what a spreadsheet saves in a locale with a decimal comma)."""
@@ -101,9 +124,12 @@ def read_signal_csv(path):
                           f't_s,omega_rad_s (speeds)')
     if not rows:
         raise SignalError(f'{path}: no data rows after the header')
+    base = 2                                    # the file's row number of rows[0]
+    if _units_row(path, header, rows[0]):
+        rows, base = rows[1:], 3
     cut = _cut_last_row(path, rows)
     if cut is not None:
-        print(f'note: {path}: row {cut + 2} ({",".join(rows[cut])!r}) is not used: the file '
+        print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
               f'ends inside it without a line break, as a write cut off does (its values are '
               f'shorter than those of the rows before)', file=sys.stderr)
         del rows[cut]
@@ -117,14 +143,14 @@ def read_signal_csv(path):
         if not r:
             continue
         if len(r) != len(header):
-            raise SignalError(f'{path}: row {k + 2}: {len(r)} columns; every row needs '
+            raise SignalError(f'{path}: row {k + base}: {len(r)} columns; every row needs '
                               f'{len(header)} ({",".join(header)})')
         try:
             values.append([math.nan if ok and not x.strip() else float(x)
                            for x, ok in zip(r, blank_ok)])
         except ValueError:
             col = next(j for j, x in enumerate(r) if not _is_number(x, blank_ok[j]))
-            raise SignalError(f'{path}: row {k + 2}: a value is not a number ({header[col]} '
+            raise SignalError(f'{path}: row {k + base}: a value is not a number ({header[col]} '
                               f'{r[col]!r})') from None
     data = np.array(values, dtype=float)
     if not np.all(np.isfinite(data[:, 0])):
