@@ -333,3 +333,20 @@ def test_csv_with_a_units_row(tmp_path):
         outs[name] = out.read_text()
         assert outs[name] == (tmp_path / 'o_ref.csv').read_text() and \
             outs[name].count('\n') > 50
+
+
+def test_a_bag_without_topics_says_so(tmp_path):
+    """An MCAP file of the mcap writer with no channel (a recording that caught nothing) ended
+    'no topic /dmf/speeds; the bag has ' and nothing; now '... the bag has no topics', as
+    replay already said."""
+    from mcap.writer import Writer
+    path = str(tmp_path / 'empty.mcap')
+    with open(path, 'wb') as fh:
+        w = Writer(fh)
+        w.start(profile='ros2', library='audit14')
+        w.finish()
+    for extra in ([], ['--topic', '/dmf/speeds', '--channel', 'primary']):
+        res = cli('track', path, *extra, '--out', str(tmp_path / 'o.csv'))
+        assert res.returncode == 2
+        assert res.stderr.strip() == (f'dmf-cpva: error: {path}: no topic /dmf/speeds; the bag '
+                                      f'has no topics')

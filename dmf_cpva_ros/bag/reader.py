@@ -515,7 +515,7 @@ def read_rows(path, topic, rows=None):
     with BagReader(path) as bag:
         if topic not in bag.topics:
             raise BagError(f'{path}: no topic {topic}; the bag has '
-                           f'{", ".join(sorted(bag.topics))}')
+                           f'{", ".join(sorted(bag.topics)) or "no topics"}')
         if bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')
