@@ -350,3 +350,36 @@ def test_a_bag_without_topics_says_so(tmp_path):
         assert res.returncode == 2
         assert res.stderr.strip() == (f'dmf-cpva: error: {path}: no topic /dmf/speeds; the bag '
                                       f'has no topics')
+
+
+# -- MDF as loggers write it -------------------------------------------------------------------
+def test_mdf4_unit_given_by_the_conversion_only(tmp_path):
+    """MDF 4: a raw channel whose physical unit is in its conversion block only (cc_md_unit,
+    no cn_md_unit: the unit the spec then applies, as some loggers write it) was refused
+    ("unit '' cannot be converted"): asammdf's Signal.unit leaves it out.  Now the unit
+    asammdf's get_channel_unit gives is used: the same estimates as with the unit on the
+    channel."""
+    import math
+
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, 3.0, 1e-3)
+    w0 = 1500.0 * math.pi / 30.0
+    raw = np.round((w0 + 1000.0 / (2 * w0) * np.sin(2 * w0 * t)) * 30.0 / math.pi / 0.125)
+    outs = {}
+    for where in ('conversion', 'channel'):
+        path = str(tmp_path / f'{where}.mf4')
+        conv = {'a': 0.125, 'b': 0.0}
+        if where == 'conversion':
+            conv['unit'] = 'rpm'
+        m = MDF(version='4.10')
+        m.append([Signal(raw.astype(np.uint16), t, name='n', conversion=conv,
+                         unit='' if where == 'conversion' else 'rpm')])
+        m.save(path, overwrite=True)
+        m.close()
+        with MDF(path) as m:
+            assert m.get_channel_unit('n') == 'rpm'
+            assert (m.get('n').unit == '') == (where == 'conversion')
+        res = cli('track', path, '--primary', 'n', '--out', str(tmp_path / f'{where}.csv'))
+        assert res.returncode == 0, res.stderr
+        outs[where] = (tmp_path / f'{where}.csv').read_text()
+    assert outs['conversion'] == outs['channel'] and outs['channel'].count('\n') > 100

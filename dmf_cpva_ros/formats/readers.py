@@ -235,7 +235,15 @@ class Recording:
             samples[invalid] = np.nan
         else:
             invalid = None
-        ch = _make_channel(label, sig.unit, samples, np.asarray(sig.timestamps) * scale,
+        unit = sig.unit
+        if not str(unit or '').strip():
+            # MDF 4: a channel without a unit of its own takes its conversion's (cc_md_unit),
+            # which Signal.unit leaves out and get_channel_unit gives
+            try:
+                unit = self._mdf.get_channel_unit(name, group, index) or unit
+            except Exception:
+                pass
+        ch = _make_channel(label, unit, samples, np.asarray(sig.timestamps) * scale,
                            self.path)
         if invalid is not None:
             ch.info['invalid'] = invalid
