@@ -383,3 +383,44 @@ def test_mdf4_unit_given_by_the_conversion_only(tmp_path):
         assert res.returncode == 0, res.stderr
         outs[where] = (tmp_path / f'{where}.csv').read_text()
     assert outs['conversion'] == outs['channel'] and outs['channel'].count('\n') > 100
+
+
+# -- repair of a message-compressed bag ---------------------------------------------------------
+@pytest.mark.parametrize('metadata', ['with_metadata', 'killed_without_metadata'])
+def test_repair_of_a_message_compressed_bag(tmp_path, metadata):
+    """rosbag2's message compression (rosbags' Writer, compression_mode message: each payload a
+    zstd frame in a plain MCAP): ``bag repair`` copied the compressed payloads into a bag that
+    says it is not compressed, so every message of the repaired bag was unreadable ('not a
+    little-endian CDR message'; rosbags' deserializer fails on it too).  Now they are written
+    decompressed, also when metadata.yaml is gone (a killed recording): the repaired bag reads
+    with rosbags as the original does."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from dmf_cpva_ros.bag.repair import salvage
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    msgs = shipped_messages(150)
+    src = tmp_path / 'msgz'
+    w = Writer(src, version=9, storage_plugin=StoragePlugin.MCAP)
+    w.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    with w:
+        conns = {}
+        for topic, type_name, raw, ns in msgs:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, type_name, typestore=ts)
+            w.write(conns[topic], ns, raw)
+    with Reader(src) as r:
+        theirs = [(c.topic, ns, bytes(raw)) for c, ns, raw in r.messages()]
+    assert theirs == [(t, ns, raw) for t, _, raw, ns in msgs]
+    if metadata == 'killed_without_metadata':
+        os.remove(src / 'metadata.yaml')
+    out = tmp_path / 'repaired'
+    report = salvage(str(src), str(out))
+    assert report.messages == len(msgs) and report.decompressed == len(msgs)
+    with Reader(out) as r:
+        got = [(c.topic, ns, bytes(raw)) for c, ns, raw in r.messages()]
+        for c, _, raw in r.messages():
+            ts.deserialize_cdr(raw, c.msgtype)
+    assert got == theirs
+    t, omega, _ = read_speed_topic(str(out), '/dmf/speeds', 0)
+    assert t.size == 100 * sum(1 for m in msgs if m[0] == '/dmf/speeds')

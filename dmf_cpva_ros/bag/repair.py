@@ -49,12 +49,16 @@ class RepairReport:
     stop_reason: str = ''
     per_topic: dict = field(default_factory=dict)
     custom_data: dict = field(default_factory=dict)   # kept from metadata.yaml or the file
+    decompressed: int = 0                              # message-compressed payloads
 
     def summary(self):
         lines = [f'salvaged {self.messages} messages from {self.source} into {self.output}',
                  f'  chunks read {self.chunks}, damaged and skipped {self.bad_chunks}']
         if self.truncated:
             lines.append(f'  the file ends early: {self.stop_reason}')
+        if self.decompressed:
+            lines.append(f'  {self.decompressed} messages were zstd-compressed one by one '
+                         f'(compression_mode message): written decompressed')
         if self.custom_data:
             lines.append('  custom_data kept: ' + ', '.join(
                 f'{k}={v}' for k, v in sorted(self.custom_data.items())))
@@ -232,6 +236,20 @@ def _in_order(files, units, wanted):
             fh.close()
 
 
+ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
+
+
+def _decompressed(data, topic, report):
+    from backports import zstd
+    try:
+        out = zstd.decompress(bytes(data))
+    except zstd.ZstdError as err:
+        raise BagError(f'{report.source}: a message of {topic} is a damaged zstd frame '
+                       f'(message compression): {err}') from None
+    report.decompressed += 1
+    return out
+
+
 def salvage(path, out=None, overwrite=False):
     """Rebuild ``path`` (bag directory or .mcap file) into ``out`` (default ``path`` +
     '_repaired'); return a :class:`RepairReport`."""
@@ -316,7 +334,13 @@ def salvage(path, out=None, overwrite=False):
                               schema=sch)
             for f_index, m in _in_order(files, units, topics):
                 topic = topics[f_index, m.channel_id][0]
-                bag.write(topic, m.data, m.log_time, m.publish_time)
+                data = m.data
+                if bytes(data[:4]) == ZSTD_MAGIC:
+                    # rosbag2's message compression (compression_mode message): each payload
+                    # a zstd frame (a CDR payload starts with 0x00).  The new bag is not
+                    # message-compressed: its payloads are the messages themselves
+                    data = _decompressed(data, topic, report)
+                bag.write(topic, data, m.log_time, m.publish_time)
                 report.per_topic[topic] = report.per_topic.get(topic, 0) + 1
                 report.messages += 1
         if os.path.exists(out):
