@@ -424,3 +424,49 @@ def test_repair_of_a_message_compressed_bag(tmp_path, metadata):
     assert got == theirs
     t, omega, _ = read_speed_topic(str(out), '/dmf/speeds', 0)
     assert t.size == 100 * sum(1 for m in msgs if m[0] == '/dmf/speeds')
+
+
+HUMBLE_QOS = ('- history: 3\n  depth: 0\n  reliability: 2\n  durability: 1\n  deadline:\n'
+              '    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n'
+              '    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n'
+              '    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false')
+
+
+def test_repair_of_a_humble_bag_writes_v9_qos(tmp_path):
+    """A Humble / Iron MCAP (rosbag2's channel metadata of metadata v5 - v8: integer enums,
+    ``reliability: 2``) repaired: the new metadata.yaml says version 9 but kept the integers,
+    which rosbag2 reads there as policy names ('2': none; the player's offer lost its best
+    effort / transient_local).  Now the v9 strings, as rosbags' own v9 dump of the same
+    profiles gives them, in metadata.yaml and in the new file's channel."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+    from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
+    from rosbags.typesys import Stores, get_typestore
+    import yaml
+
+    from dmf_cpva_ros.bag.repair import salvage
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    msgs = [m for m in shipped_messages(60) if m[0] == '/dmf/speeds']
+    src = str(tmp_path / 'humble.mcap')
+    with open(src, 'wb') as fh:
+        w = Writer(fh)
+        w.start(profile='ros2', library='libmcap 0.8.0')
+        sid = w.register_schema('std_msgs/msg/Float64MultiArray', 'ros2msg', ts.generate_msgdef(
+            'std_msgs/msg/Float64MultiArray')[0].encode())
+        cid = w.register_channel('/dmf/speeds', 'cdr', sid,
+                                 metadata={'offered_qos_profiles': HUMBLE_QOS})
+        for _, _, raw, ns in msgs:
+            w.add_message(cid, log_time=ns, publish_time=ns, data=raw)
+        w.finish()
+    want = dump_qos_v9(parse_qos(HUMBLE_QOS))
+    assert want[0]['reliability'] == 'best_effort' and want[0]['durability'] == 'transient_local'
+    out = tmp_path / 'repaired'
+    salvage(src, str(out))
+    with open(out / 'metadata.yaml', encoding='utf-8') as fh:
+        (topic,) = yaml.safe_load(fh)['rosbag2_bagfile_information']['topics_with_message_count']
+    assert topic['topic_metadata']['offered_qos_profiles'] == want
+    with open(out / 'repaired_0.mcap', 'rb') as fh:
+        (channel,) = make_reader(fh).get_summary().channels.values()
+    assert yaml.safe_load(channel.metadata['offered_qos_profiles']) == want
+    with BagReader(str(out)) as bag:
+        assert bag.topic_info['/dmf/speeds'].qos == want

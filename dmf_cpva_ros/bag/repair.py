@@ -236,6 +236,40 @@ def _in_order(files, units, wanted):
             fh.close()
 
 
+# rmw's enum values (rmw/types.h), as metadata versions up to 8 store the policies
+POLICY_NAMES = {
+    'history': ('system_default', 'keep_last', 'keep_all', 'unknown'),
+    'reliability': ('system_default', 'reliable', 'best_effort', 'unknown', 'best_available'),
+    'durability': ('system_default', 'transient_local', 'volatile', 'unknown', 'best_available'),
+    'liveliness': ('system_default', 'automatic', 'manual_by_node', 'manual_by_topic', 'unknown',
+                   'best_available'),
+}
+
+
+def _v9_qos(text):
+    """The offered QoS of a channel's metadata as metadata version 9 has them (string
+    policies), whatever the version that wrote them: a Humble / Iron bag (v5 - v8) stores
+    integer enums (``reliability: 2``), which a v9 metadata.yaml must not carry (rosbag2 reads
+    the strings there: '2' is no policy).  None where there are none or they do not parse."""
+    try:
+        profiles = yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        return None
+    if not isinstance(profiles, list) or not all(isinstance(p, dict) for p in profiles):
+        return None
+    out = []
+    for p in profiles:
+        p = dict(p)
+        for key, names in POLICY_NAMES.items():
+            value = p.get(key)
+            if isinstance(value, int) and not isinstance(value, bool):
+                p[key] = names[value] if 0 <= value < len(names) else 'unknown'
+            elif isinstance(value, str):
+                p[key] = value.lower()
+        out.append(p)
+    return out or None
+
+
 ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
 
 
@@ -291,13 +325,7 @@ def salvage(path, out=None, overwrite=False):
         schema = schemas.get((cid[0], ch.schema_id))
         if schema is None and cid not in topics:
             continue
-        qos = None
-        text = ch.metadata.get('offered_qos_profiles')
-        if text:
-            try:
-                qos = yaml.safe_load(text)
-            except yaml.YAMLError:
-                qos = None
+        qos = _v9_qos(ch.metadata.get('offered_qos_profiles'))
         if schema is not None:
             type_name, sch = schema.name, (schema.encoding, schema.data)
         else:
