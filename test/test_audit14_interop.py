@@ -470,3 +470,43 @@ def test_repair_of_a_humble_bag_writes_v9_qos(tmp_path):
     assert yaml.safe_load(channel.metadata['offered_qos_profiles']) == want
     with BagReader(str(out)) as bag:
         assert bag.topic_info['/dmf/speeds'].qos == want
+
+
+# -- the player on another tool's topic names ---------------------------------------------------
+def test_the_player_skips_a_topic_name_ros2_does_not_allow(ros_env, tmp_path):
+    """mcap_ros2's writer takes any topic name; a bag with '/bad-name' (a hyphen: not a ROS 2
+    name) ended the player before it played anything: 'bag_player: internal error:
+    InvalidTopicNameException: ...' over three lines.  Now that topic is ignored with one
+    warning line, as rosbag2's player does, and the others are played to an independent
+    subscriber, every message's stored bytes in log-time order."""
+    import json
+
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+    from test_bags import listen, play, sha
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    path = str(tmp_path / 'names.mcap')
+    with open(path, 'wb') as fh:
+        w = Writer(fh)
+        schema = w.register_msgdef('std_msgs/msg/String',
+                                   ts.generate_msgdef('std_msgs/msg/String')[0])
+        for k in range(20):
+            w.write_message('/chatter', schema, {'data': f'msg {k}'},
+                            log_time=10**9 + k * 10**7, publish_time=10**9 + k * 10**7)
+            w.write_message('/bad-name', schema, {'data': f'bad {k}'},
+                            log_time=10**9 + k * 10**7 + 1, publish_time=10**9)
+        w.finish()
+    with BagReader(path) as bag:
+        stored = [bytes(raw) for _, _, raw, _, _ in bag.messages(['/chatter'])]
+    assert len(stored) == 20
+    listener, out = listen(ros_env, tmp_path, {'/chatter': {'type': 'std_msgs/msg/String',
+                                                            'expect': len(stored)}})
+    res = play(ros_env, path, 'rate:=0.0', 'wait_for:=1')
+    listener.wait(timeout=180)
+    log = res.stdout + res.stderr
+    assert res.returncode == 0, log
+    assert 'Traceback' not in log and 'internal error' not in log, log
+    ignored = [ln for ln in log.splitlines() if 'Ignoring topic /bad-name' in ln]
+    assert len(ignored) == 1 and 'not a valid ROS 2 topic name' in ignored[0], log
+    with open(out) as fh:
+        assert json.load(fh)['/chatter'] == [sha(r) for r in stored]

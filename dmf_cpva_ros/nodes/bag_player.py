@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.qos import QoSPolicyKind
 from rosgraph_msgs.msg import Clock
 
@@ -115,7 +116,15 @@ class BagPlayer(ParamNode):
             qos = profile(offer)
             events = PublisherEventCallbacks(
                 incompatible_qos=lambda event, t=topic, q=qos: self._on_incompatible(t, q, event))
-            self.pubs[topic] = self.create_publisher(cls, topic, qos, event_callbacks=events)
+            try:
+                self.pubs[topic] = self.create_publisher(cls, topic, qos,
+                                                         event_callbacks=events)
+            except InvalidTopicNameException as err:
+                # another tool's bag may hold names ROS 2 does not allow ('/bad-name'): rosbag2
+                # ignores such a topic with a line and plays the rest; so does this player
+                why = str(err).splitlines()[0].split(': ', 1)[-1].rstrip(':')
+                log.warning(f'Ignoring topic {topic}: not a valid ROS 2 topic name ({why})')
+                continue
             log.info(f'{topic} ({info.type}, {info.count} messages): offered {describe(qos)}')
         self.start_ns = self.reader.start_ns + int(round(g('start_offset') * 1e9))
         if self.reader.end_ns is not None and self.start_ns > self.reader.end_ns:
