@@ -255,6 +255,23 @@ def bag_labels(bag):
     return custom.get('damper', ''), custom.get('profile', 'auto')
 
 
+def _reliable_replay(bag, speeds_topic):
+    """The player's override for a bag whose /dmf/speeds was recorded from best-effort
+    publishers (a DAQ bridge with sensor-data QoS, another tool's recording): the player
+    offers the recorded profile, as rosbag2 does, which the tracker's reliable request cannot
+    match (the player waited 120 s, then named the RELIABILITY), and a best-effort stream at
+    full speed loses batches (7200 of 36000 samples in a test).  The replay is offline, into
+    our own tracker: the player offers reliable then, losing nothing."""
+    from .bag.qos import adapt_offer_to_recorded_offers
+    from .bag.reader import BagReader
+    with BagReader(bag) as reader:
+        info = reader.topic_info.get(speeds_topic)
+    offer, _ = adapt_offer_to_recorded_offers(speeds_topic, info.qos if info else [])
+    if offer and str(offer.get('reliability')).lower() == 'best_effort':
+        return ['-p', f'qos_overrides.{BAG_TOPICS[0]}.publisher.reliability:=reliable']
+    return []
+
+
 def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
            timeout=600.0, record=None, speeds_topic=BAG_TOPICS[0]):
     """bag_player -> order_tracker (-> bag_recorder if ``record``); returns the report.
@@ -286,7 +303,8 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
                      if speeds_topic != BAG_TOPICS[0] else [])
             ply = keep(Proc('bag_player', params(bag=bag, rate=float(rate),
                                                  topics=[speeds_topic],
-                                                 wait_for=1 + bool(record)) + remap,
+                                                 wait_for=1 + bool(record)) + remap
+                            + _reliable_replay(bag, speeds_topic),
                             env, log_dir))
         procs = [ply, trk] + procs
         run_all(procs, timeout, what)

@@ -510,3 +510,41 @@ def test_the_player_skips_a_topic_name_ros2_does_not_allow(ros_env, tmp_path):
     assert len(ignored) == 1 and 'not a valid ROS 2 topic name' in ignored[0], log
     with open(out) as fh:
         assert json.load(fh)['/chatter'] == [sha(r) for r in stored]
+
+
+# -- replay of a recording made from best-effort publishers -------------------------------------
+def test_replay_of_a_bag_recorded_from_a_best_effort_publisher(tmp_path):
+    """A bag (rosbags' Writer) whose /dmf/speeds was recorded from a best-effort publisher (a
+    DAQ bridge with sensor-data QoS; a Humble offer with integer enums): the player offers the
+    recorded profile, as rosbag2 does, which the tracker's reliable subscription cannot match:
+    ``dmf-cpva replay`` waited 120 s and failed naming RELIABILITY (and a best-effort request
+    would lose batches at full speed: 7200 of 36000 samples by hand).  Now replay has the
+    player offer reliable (a QoS override, -p qos_overrides./dmf/speeds.publisher.reliability,
+    which the player now takes as any ROS 2 node does): the table of the same batches
+    recorded reliable, line for line."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.metadata import parse_qos
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with BagReader(os.path.join(BAGS, 'runup_dmf')) as b:
+        msgs = [(bytes(raw), ns) for _, _, raw, ns, _ in b.messages(['/dmf/speeds'])]
+    best_effort = parse_qos(HUMBLE_QOS.replace('durability: 1', 'durability: 2'))
+    assert best_effort[0].reliability.name == 'BEST_EFFORT'
+    tables = {}
+    for name, qos in (('reliable', None), ('best_effort', best_effort)):
+        path = tmp_path / name
+        with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+            kw = {'offered_qos_profiles': qos} if qos else {}
+            c = w.add_connection('/dmf/speeds', 'std_msgs/msg/Float64MultiArray',
+                                 typestore=ts, **kw)
+            for raw, ns in msgs:
+                w.write(c, ns, raw)
+        if qos:
+            with BagReader(str(path)) as bag:
+                assert bag.topic_info['/dmf/speeds'].qos[0]['reliability'] == 'best_effort'
+        res = cli('replay', str(path), '--damper', 'dmf')
+        assert res.returncode == 0, res.stderr
+        assert ' 0 dropped, 0 gaps' in res.stdout, res.stdout
+        tables[name] = res.stdout[res.stdout.index('order_tracker:'):]
+    assert tables['best_effort'] == tables['reliable'] and tables['reliable'].count('\n') > 8

@@ -17,6 +17,7 @@ import numpy as np
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.qos import QoSPolicyKind
+from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock
 
 from .. import topics as tp
@@ -24,7 +25,7 @@ from ..bag.qos import adapt_offer_to_recorded_offers
 from ..bag.reader import BagReader
 from ..errors import DmfCpvaError
 from .bag_qos import describe, profile
-from .common import ParamNode, run_node
+from .common import ParamNode, _qos_override_errors, run_node
 
 PARAMETERS = {
     'bag': ('', 'bag directory or file (.mcap, .db3, a directory without metadata.yaml)',
@@ -113,12 +114,17 @@ class BagPlayer(ParamNode):
             offer, warnings = adapt_offer_to_recorded_offers(topic, info.qos)
             for w in warnings:
                 log.warning(w)
-            qos = profile(offer)
+            # history, depth and reliability overridable as in any ROS 2 node (-p
+            # qos_overrides./dmf/speeds.publisher.reliability:=reliable; rosbag2's player
+            # takes a QoS override file): replay offers reliable for a best-effort recording
+            qos, options = self.overridable(profile(offer))
             events = PublisherEventCallbacks(
                 incompatible_qos=lambda event, t=topic, q=qos: self._on_incompatible(t, q, event))
             try:
-                self.pubs[topic] = self.create_publisher(cls, topic, qos,
-                                                         event_callbacks=events)
+                validate_full_topic_name(topic)
+                with _qos_override_errors(topic):
+                    self.pubs[topic] = self.create_publisher(
+                        cls, topic, qos, event_callbacks=events, qos_overriding_options=options)
             except InvalidTopicNameException as err:
                 # another tool's bag may hold names ROS 2 does not allow ('/bad-name'): rosbag2
                 # ignores such a topic with a line and plays the rest; so does this player

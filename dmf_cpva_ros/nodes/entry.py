@@ -54,6 +54,10 @@ def describe(name):
         lines.append('QoS overrides of its stream topics: -p qos_overrides.TOPIC.'
                      '{publisher|subscription}.{history|depth|reliability}:=VALUE, e.g. '
                      'qos_overrides./dmf/speeds.publisher.reliability:=best_effort')
+    if name == 'bag_player':
+        lines.append('QoS overrides of the replayed topics: -p qos_overrides.TOPIC.publisher.'
+                     '{history|depth|reliability}:=VALUE (the recorded offer otherwise), e.g. '
+                     'qos_overrides./dmf/speeds.publisher.reliability:=reliable')
     return '\n'.join(lines)
 
 
