@@ -75,7 +75,8 @@ def _units_row(path, header, row):
             want = UNITS[name][0] or 'none'
             raise SignalError(f'{path}: row 2 gives the units {", ".join(cells)}, but column '
                               f'{name} is in {want}: its unit {unit!r} does not match the '
-                              f'header; convert the column (or name it as the header expects)')
+                              f"header (a units row must repeat the header's units; other "
+                              f'text there is not a sample either)')
     return True
 
 
