@@ -234,9 +234,10 @@ def test_mdf_exports_keep_the_recordings_start_time(tmp_path):
 def test_csv_with_semicolons_and_decimal_commas(tmp_path, kind):
     """A t_s,omega_rad_s (or t_s) CSV opened and saved by a spreadsheet in a locale with a
     decimal comma comes back as ``t_s;omega_rad_s`` rows of ``0,0005;157,08`` (with a BOM and
-    CRLF); a tab-separated export likewise.  They were refused ('header 't_s;omega_rad_s';
-    expected t_s ...').  Now read as pandas reads them (sep, decimal): the same estimates as
-    for a comma CSV of pandas' values."""
+    CRLF); a tab-separated export likewise, and a comma-separated one with its decimal commas
+    quoted (``"0,0005","157,08"``, as pandas writes it).  They were refused ('header
+    't_s;omega_rad_s'; expected t_s ...', 'a value is not a number').  Now read as pandas
+    reads them (sep, decimal): the same estimates as for a comma CSV of pandas' values."""
     import pandas as pd
     n, z = 6000, 60
     if kind == 'speed':
@@ -250,6 +251,7 @@ def test_csv_with_semicolons_and_decimal_commas(tmp_path, kind):
     extra = ['--teeth', str(z)] if kind == 'edges' else []
     outs = {}
     for name, sep, dec, enc, eol in (('semicolon', ';', ',', 'utf-8-sig', '\r\n'),
+                                     ('comma_quoted', ',', ',', 'utf-8', '\n'),
                                      ('tab', '\t', ',', 'utf-8', '\n'),
                                      ('tab_point', '\t', '.', 'utf-8', '\n')):
         path = tmp_path / f'{name}.csv'

@@ -112,6 +112,11 @@ def read_signal_csv(path):
             _DECIMAL_COMMA.match(','.join(r)) for r in rows if r):
         # one column (tooth edges) in such a locale: 0,0066 split at its decimal comma
         rows = [[','.join(r).replace(',', '.')] if r else r for r in rows]
+    else:
+        # comma separated with quoted decimal commas ("0,0005","157,08"): a cell holds a
+        # comma only when quoted, so there it is the decimal point
+        rows = [[x.replace(',', '.') if ',' in x and _DECIMAL_COMMA.match(x) else x
+                 for x in r] for r in rows]
     if header is None:
         raise SignalError(f'{path}: empty file')
     header = [h.strip() for h in header]
