@@ -199,8 +199,11 @@ def require_data(trk, what):
     """A run that produced no data is an error, naming what was missing."""
     text = trk.output()
     if 'order_tracker: 0 samples' in text or 'order_tracker:' not in text:
-        raise DmfCpvaError(f'{what}: order_tracker received no speeds on /dmf/speeds '
-                           f'(see {trk.log})')
+        # batches it dropped (another rate, a layout it cannot read): the first reason
+        why = next((ln.split('dropped a message: ', 1)[1].strip() for ln in text.splitlines()
+                    if 'dropped a message: ' in ln), '')
+        raise DmfCpvaError(f'{what}: order_tracker received no speeds on /dmf/speeds'
+                           + (f' it could use ({why})' if why else '') + f' (see {trk.log})')
     if ' 0 estimates' in text:
         raise DmfCpvaError(f'{what}: order_tracker made no estimate from the speeds it got '
                            f'(too short a run?) (see {trk.log})')

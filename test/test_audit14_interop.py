@@ -550,3 +550,33 @@ def test_replay_of_a_bag_recorded_from_a_best_effort_publisher(tmp_path):
         assert ' 0 dropped, 0 gaps' in res.stdout, res.stdout
         tables[name] = res.stdout[res.stdout.index('order_tracker:'):]
     assert tables['best_effort'] == tables['reliable'] and tables['reliable'].count('\n') > 8
+
+
+def test_replay_of_speeds_at_another_rate_is_one_line(tmp_path):
+    """A bag (rosbags' Writer) whose /dmf/speeds batches are sampled at 1 kHz, not the
+    contract's 2 kHz (another tool's bridge or export): the live tracker took them as 2 kHz
+    samples with a gap after every batch, flagged every estimate and ``replay`` printed a
+    table of dashes with status 0.  Now the tracker drops such batches naming their rate, and
+    replay ends with one line saying so, status 2.  (``track BAG``, the offline tracker, reads
+    the sample times and tracks such a bag.)"""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from dmf_cpva_ros.bag.cdr import decode_rows, encode_rows
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with BagReader(os.path.join(BAGS, 'runup_dmf')) as b:
+        msgs = [(decode_rows(bytes(raw))[0], ns) for _, _, raw, ns, _ in
+                b.messages(['/dmf/speeds'])][:100]
+    path = tmp_path / 'khz'
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection('/dmf/speeds', 'std_msgs/msg/Float64MultiArray', typestore=ts)
+        for rows, ns in msgs:
+            w.write(c, ns, encode_rows(np.ascontiguousarray(rows[:, ::2])))
+    res = cli('replay', str(path))
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stdout + res.stderr
+    assert lines[0].startswith(f'dmf-cpva: error: replay of {path}: order_tracker received no '
+                               f'speeds on /dmf/speeds it could use'), lines[0]
+    assert 'a batch sampled every 1 ms (1000 Hz); expected 2000 Hz samples' in lines[0]
+    res = cli('track', str(path), '--out', str(tmp_path / 'o.csv'))
+    assert res.returncode == 0 and ' 0 flagged' in res.stdout, res.stdout + res.stderr

@@ -69,6 +69,20 @@ CHECKS = {
 }
 
 
+def _check_rate(t):
+    """A batch of /dmf/speeds must be sampled at the contract's 2 kHz: a stream of another
+    rate (another tool's bag or bridge at 1 kHz) was taken as 2 kHz samples with a gap after
+    every batch, every estimate flagged and nothing said."""
+    if len(t) < 3:
+        return
+    step = float(np.median(np.diff(t)))
+    if not np.isfinite(step) or step <= 0 or abs(step * FS - 1.0) > 0.01:
+        rate = f'{1.0 / step:.6g} Hz' if np.isfinite(step) and step > 0 else 'no rate'
+        raise SignalError(f'{topics.SPEEDS}: a batch sampled every {step * 1e3:.6g} ms '
+                          f'({rate}); expected {FS:g} Hz samples (t_s step '
+                          f'{1e3 / FS:g} ms, the topic contract)')
+
+
 class OrderTracker(ParamNode):
     label = 'order_tracker'
     PARAMETERS = PARAMETERS
@@ -200,9 +214,11 @@ class OrderTracker(ParamNode):
     def _on_speeds(self, raw):
         try:
             t, omega, flags = topics.unpack_speeds(topics.rows_from_cdr(raw))
+            _check_rate(t)
             self._ingest(t, omega, flags)
         except SignalError as err:
             self.stream.bad += 1
+            self.last_wall = time.monotonic()  # data came (exit_at_end), if none it could use
             self.get_logger().error(f'dropped a message: {err}', throttle_duration_sec=5.0)
 
     def _on_edges(self, ch, msg):
@@ -365,6 +381,7 @@ class OrderTracker(ParamNode):
         print(f'order_tracker: {st.samples} samples, {st.dropped} dropped, {st.gaps} gaps, '
               f'{self.n_estimates} estimates ({self.flagged} flagged)'
               + (f', {self.runs} runs of the source' if self.runs > 1 else '')
+              + (f', {st.bad} batches dropped as malformed or reordered' if st.bad else '')
               + (f', first sample at t = {st.first_t:.4f} s' if st.first_t is not None
                  else ''), flush=True)
         mode = self.param('report')
