@@ -580,3 +580,43 @@ def test_replay_of_speeds_at_another_rate_is_one_line(tmp_path):
     assert 'a batch sampled every 1 ms (1000 Hz); expected 2000 Hz samples' in lines[0]
     res = cli('track', str(path), '--out', str(tmp_path / 'o.csv'))
     assert res.returncode == 0 and ' 0 flagged' in res.stdout, res.stdout + res.stderr
+
+
+def test_big_endian_cdr_is_read_and_xcdr2_named(tmp_path):
+    """/dmf/speeds serialized as big-endian CDR (encapsulation 0x0000: a big-endian host's
+    DDS; rosbags' serializer writes it with little_endian=False, and its deserializer reads
+    it): ``track`` refused every message as 'not a little-endian CDR message'.  Now read, the
+    same samples as rosbags deserializes and the same estimates as the little-endian bag; an
+    encapsulation neither reads (XCDR2, 0x0007) is refused naming it."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    f64 = 'std_msgs/msg/Float64MultiArray'
+    raws = [raw for topic, _, raw, _ in shipped_messages(240) if topic == '/dmf/speeds']
+    variants = {'le': raws,
+                'be': [bytes(ts.serialize_cdr(ts.deserialize_cdr(r, f64), f64,
+                                              little_endian=False)) for r in raws],
+                'xcdr2': [b'\x00\x07' + r[2:] for r in raws]}
+    assert variants['be'][0][:2] == b'\x00\x00'
+    for name, msgs in variants.items():
+        with Writer(tmp_path / name, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+            c = w.add_connection('/dmf/speeds', f64, typestore=ts)
+            for k, raw in enumerate(msgs):
+                w.write(c, 10**9 + k * 50_000_000, raw)
+    theirs = np.concatenate([np.asarray(ts.deserialize_cdr(r, f64).data)
+                             for r in variants['be']])
+    t, omega, _ = read_speed_topic(str(tmp_path / 'be'), '/dmf/speeds', 0)
+    rows = np.concatenate([np.asarray(ts.deserialize_cdr(r, f64).data).reshape(5, -1)
+                           for r in variants['be']], axis=1)
+    np.testing.assert_array_equal(np.concatenate([t, omega]), np.concatenate(rows[:2]))
+    assert theirs.size == rows.size
+    outs = {}
+    for name in ('le', 'be'):
+        res = cli('track', str(tmp_path / name), '--out', str(tmp_path / f'{name}.csv'))
+        assert res.returncode == 0, res.stderr
+        outs[name] = (tmp_path / f'{name}.csv').read_text()
+    assert outs['be'] == outs['le'] and outs['le'].count('\n') > 50
+    res = cli('track', str(tmp_path / 'xcdr2'), '--out', str(tmp_path / 'x.csv'))
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert '/dmf/speeds message 0: CDR encapsulation 0x0007 is not supported' in lines[0]

@@ -1,4 +1,5 @@
-"""Exact CDR (XCDR1, little endian) for std_msgs/msg/Float64MultiArray, without rclpy.
+"""Exact CDR (XCDR1, little endian) for std_msgs/msg/Float64MultiArray, without rclpy; read in
+either byte order (plain CDR 0x0001 little, 0x0000 big endian).
 
 Layout after the 4-byte encapsulation header (alignment counted from its end)::
 
@@ -53,15 +54,21 @@ def decode_f64_array(raw):
     ``layout.data_offset`` values other writers may put before the array are dropped: ``data``
     starts at the array's first element, as the layout describes it."""
     mv = memoryview(raw)
-    if len(mv) < 12 or bytes(mv[:2]) != b'\x00\x01':
-        raise BagError('not a little-endian CDR message')
+    if len(mv) < 12:
+        raise BagError('not a CDR message (shorter than a Float64MultiArray can be)')
+    if bytes(mv[:2]) not in (b'\x00\x00', b'\x00\x01'):
+        raise BagError(f'CDR encapsulation 0x{bytes(mv[:2]).hex()} is not supported (XCDR2 or a '
+                       f'parameter list); expected plain CDR, 0x0001 (little endian) or 0x0000 '
+                       f'(big endian)')
+    # big-endian CDR (a big-endian host's DDS; rosbags serializes it too) read as well
+    e = '<' if mv[1] == 1 else '>'
     pos = 4
 
     def align(p, a):
         return p + ((-(p - 4)) % a)
 
     def u32(p):
-        return struct.unpack_from('<I', mv, p)[0]
+        return struct.unpack_from(e + 'I', mv, p)[0]
 
     try:
         n_dims = u32(pos)
@@ -74,7 +81,7 @@ def decode_f64_array(raw):
             label = bytes(mv[pos:pos + ln - 1]).decode('utf-8')
             pos += ln
             pos = align(pos, 4)
-            size, stride = struct.unpack_from('<II', mv, pos)
+            size, stride = struct.unpack_from(e + 'II', mv, pos)
             pos += 8
             dims.append((label, size, stride))
         pos = align(pos, 4)
@@ -88,7 +95,7 @@ def decode_f64_array(raw):
         if offset > n:
             raise BagError(f'Float64MultiArray: layout.data_offset {offset} is beyond its {n} '
                            f'values')
-        data = np.frombuffer(mv[pos + 8 * offset:pos + 8 * n], dtype='<f8').copy()
+        data = np.frombuffer(mv[pos + 8 * offset:pos + 8 * n], dtype=e + 'f8').astype(float)
     except struct.error:
         raise BagError('truncated Float64MultiArray') from None
     return data, dims
