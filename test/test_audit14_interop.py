@@ -620,3 +620,27 @@ def test_big_endian_cdr_is_read_and_xcdr2_named(tmp_path):
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1, res.stderr
     assert '/dmf/speeds message 0: CDR encapsulation 0x0007 is not supported' in lines[0]
+
+
+def test_csv_with_a_separator_after_every_row(tmp_path):
+    """Loggers that end every line with the separator (``t_s;omega_rad_s;``): the header's
+    empty last cell was refused ('header 't_s,omega_rad_s,''; expected ...').  Now the empty
+    last column is dropped: the estimates of pandas' reading of the two columns."""
+    import pandas as pd
+    t = np.arange(6000) / 2000.0
+    frame = pd.DataFrame({'t_s': t, 'omega_rad_s': 157.0 + 2.0 * np.sin(2 * 157.0 * t)})
+    outs = {}
+    for name, sep, dec in (('comma', ',', '.'), ('semicolon', ';', ',')):
+        path = tmp_path / f'{name}.csv'
+        body = frame.to_csv(sep=sep, decimal=dec, index=False, float_format='%.9f')
+        path.write_text(''.join(ln + sep + '\n' for ln in body.splitlines()))
+        theirs = pd.read_csv(path, sep=sep, decimal=dec)
+        assert list(theirs.columns)[:2] == ['t_s', 'omega_rad_s']
+        assert theirs.iloc[:, 2].isna().all()
+        ref = tmp_path / f'{name}_ref.csv'
+        theirs.iloc[:, :2].to_csv(ref, index=False, float_format='%.9f')
+        for p, label in ((path, name), (ref, f'{name}_ref')):
+            res = cli('track', str(p), '--out', str(tmp_path / f'o_{label}.csv'))
+            assert res.returncode == 0, res.stderr
+            outs[label] = (tmp_path / f'o_{label}.csv').read_text()
+        assert outs[name] == outs[f'{name}_ref'] and outs[name].count('\n') > 50

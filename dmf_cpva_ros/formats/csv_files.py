@@ -120,6 +120,12 @@ def read_signal_csv(path):
     if header is None:
         raise SignalError(f'{path}: empty file')
     header = [h.strip() for h in header]
+    if len(header) > 1 and header[-1] == '' and all(
+            len(r) == len(header) and not r[-1].strip() for r in rows if r):
+        # a separator after every row's last cell (what some loggers and exports write):
+        # an empty last column, not a column of blank samples
+        header = header[:-1]
+        rows = [r[:-1] if r else r for r in rows]
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise SignalError(f'{path}: column {dup[0]} appears twice in the header '
