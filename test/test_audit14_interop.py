@@ -644,3 +644,33 @@ def test_csv_with_a_separator_after_every_row(tmp_path):
             assert res.returncode == 0, res.stderr
             outs[label] = (tmp_path / f'o_{label}.csv').read_text()
         assert outs[name] == outs[f'{name}_ref'] and outs[name].count('\n') > 50
+
+
+# -- UFF as test systems write it ----------------------------------------------------------------
+def test_uff_speed_told_by_its_data_type_without_a_unit_label(tmp_path):
+    """A UFF 58b speed record written by pyuff with the ordinate's specific data type 19
+    (rpm, as pyuff documents the codes) and no unit label was refused ("unit '' cannot be
+    converted").  Now the data type gives the unit: the same estimates as the record with the
+    label 'rpm'."""
+    import math
+
+    import pyuff
+    t = np.arange(0.0, 3.0, 1e-3)
+    w0 = 1500.0 * math.pi / 30.0
+    rpm = (w0 + 1000.0 / (2 * w0) * np.sin(2 * w0 * t)) * 30.0 / math.pi
+    outs = {}
+    for label in ('', 'rpm'):
+        path = str(tmp_path / f'speed_{label or "blank"}.uff')
+        pyuff.UFF(path).write_sets(pyuff.prepare_58(
+            binary=1, func_type=1, rsp_node=1, rsp_dir=1, ref_node=1, ref_dir=1, data=rpm, x=t,
+            id1='EngSpd', rsp_ent_name='eng', ref_ent_name='eng', abscissa_spacing=1,
+            abscissa_spec_data_type=17, abscissa_axis_units_lab='s', ordinate_spec_data_type=19,
+            ordinate_axis_units_lab=label, orddenom_spec_data_type=0, z_axis_spec_data_type=0),
+            mode='add')
+        (s,) = [pyuff.UFF(path).read_sets(0)]
+        assert s['ordinate_spec_data_type'] == 19 and s['ordinate_axis_units_lab'].strip() == label
+        out = tmp_path / f'o_{label or "blank"}.csv'
+        res = cli('track', path, '--primary', 'EngSpd', '--out', str(out))
+        assert res.returncode == 0, res.stderr
+        outs[label] = out.read_text()
+    assert outs[''] == outs['rpm'] and outs['rpm'].count('\n') > 100

@@ -49,6 +49,7 @@ UFF_FUNCTIONS = {2: 'an auto spectrum', 3: 'a cross spectrum', 4: 'a frequency r
                  24: 'a shock response spectrum', 25: 'a finite impulse response filter',
                  26: 'a multiple coherence', 27: 'an order function', 28: 'a phase '
                  'compensation'}
+UFF_DATA_TYPE_UNITS = {19: 'rpm', 17: 's'}     # UFF specific data types with one unit
 KNOWN_UNITS = 'rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us (edge times), V, mV (voltage)'
 
 
@@ -325,6 +326,12 @@ class Recording:
             raise SignalError(f'{self.path}: channel {name!r} holds complex values, not a '
                               f'time signal')
         unit = str(s.get('ordinate_axis_units_lab', '')).strip()
+        if not unit or unit.upper() == 'NONE':
+            # no unit label: the ordinate's specific data type may still say what it is
+            # (UFF data type 19 rpm, 17 time), as test systems write a speed or a tacho's
+            # edge times without a label
+            unit = UFF_DATA_TYPE_UNITS.get(int(s.get('ordinate_spec_data_type', 0) or 0),
+                                           unit)
         return _make_channel(name, unit, data, x, self.path)
 
     # -- CSV ------------------------------------------------------------------------------
