@@ -328,8 +328,7 @@ class Recording:
         unit = str(s.get('ordinate_axis_units_lab', '')).strip()
         if not unit or unit.upper() == 'NONE':
             # no unit label: the ordinate's specific data type may still say what it is
-            # (UFF data type 19 rpm, 17 time), as test systems write a speed or a tacho's
-            # edge times without a label
+            # (UFF data type 19 rpm, 17 time): a speed or edge times written without a label
             unit = UFF_DATA_TYPE_UNITS.get(int(s.get('ordinate_spec_data_type', 0) or 0),
                                            unit)
         return _make_channel(name, unit, data, x, self.path)
