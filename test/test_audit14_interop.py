@@ -674,3 +674,32 @@ def test_uff_speed_told_by_its_data_type_without_a_unit_label(tmp_path):
         assert res.returncode == 0, res.stderr
         outs[label] = out.read_text()
     assert outs[''] == outs['rpm'] and outs['rpm'].count('\n') > 100
+
+
+def test_a_type_without_a_msg_definition_is_recorded_with_an_empty_one(tmp_path):
+    """A service-event topic (``pkg/srv/T_Event``, what service introspection publishes and
+    ``ros2 bag record --all-services`` records) or any type without a .msg file here: the
+    writer refused it ("message type ... expected pkg/msg/Type"), so bag_recorder logged
+    'cannot record' and left the topic out.  Now recorded with an empty definition, as
+    rosbag2 leaves one it cannot find (encoding '', no text): rosbags reads every message
+    back, ``bag info`` lists it as a service."""
+    from rosbags.rosbag2 import Reader
+
+    from dmf_cpva_ros.bag.writer import BagWriter
+    path = str(tmp_path / 'events')
+    topic, type_name = '/node/list_parameters/_service_event', \
+        'rcl_interfaces/srv/ListParameters_Event'
+    payloads = [b'\x00\x01\x00\x00' + bytes([k]) * 12 for k in range(3)]
+    with BagWriter(path) as w:
+        w.add_topic(topic, type_name)
+        for k, raw in enumerate(payloads):
+            w.write(topic, raw, 10 + k)
+    assert w.empty_definitions == [type_name]
+    with Reader(path) as r:
+        (conn,) = r.connections
+        assert (conn.topic, conn.msgtype) == (topic, type_name)
+        assert [bytes(raw) for _, _, raw in r.messages()] == payloads
+    info = cli('bag', 'info', path)
+    assert info.returncode == 0, info.stderr
+    assert ('Service: /node/list_parameters | Type: rcl_interfaces/srv/ListParameters | '
+            'Event Count: 3 | Serialization Format: cdr') in info.stdout

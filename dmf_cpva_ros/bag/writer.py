@@ -71,6 +71,7 @@ class BagWriter:
         self._end = None
         self.message_count = 0
         self.closed = False
+        self.empty_definitions = []   # types whose definition was not found (left empty)
 
     # -- lifecycle ----------------------------------------------------------------------------
     def open(self):
@@ -106,13 +107,25 @@ class BagWriter:
             if schema is not None:
                 encoding, data = schema
             else:
-                encoding, data = 'ros2msg', definition(type_name).encode('utf-8')
+                try:
+                    encoding, data = 'ros2msg', definition(type_name).encode('utf-8')
+                except BagError:
+                    # no .msg for it here (an action's or a service event's type, a package
+                    # without its definitions): rosbag2 leaves such a definition empty
+                    # (encoding '', no text) and records the topic; so does this writer
+                    encoding, data = '', b''
+                    self.empty_definitions.append(type_name)
             self._schemas[type_name] = self._writer.register_schema(
                 name=type_name, encoding=encoding, data=bytes(data))
             self._schema_copy[type_name] = (encoding, bytes(data))
         qos = qos_profiles or DEFAULT_QOS
-        thash = type_hash(type_name) if type_description_hash is None else \
-            type_description_hash
+        if type_description_hash is None:
+            try:
+                thash = type_hash(type_name)
+            except BagError:
+                thash = ''
+        else:
+            thash = type_description_hash
         cid = self._writer.register_channel(
             topic=topic, message_encoding='cdr', schema_id=self._schemas[type_name],
             metadata={'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': thash})

@@ -135,7 +135,12 @@ class BagRecorder(ParamNode):
                     # alike, as rosbag2 records those seen at subscription: readers match
                     # the two (rosbags drops every message of a topic whose channel QoS
                     # differs from the metadata's), so publishers joining later leave them
+                    empty = len(self.bag.empty_definitions)
                     self.bag.add_topic(topic, type_name, qos_profiles=offers)
+                    if len(self.bag.empty_definitions) > empty:
+                        log.warning(f'{topic}: no message definition of {type_name} found '
+                                    f'here; left empty in the bag, as rosbag2 does (a reader '
+                                    f'that needs the definition cannot decode this topic)')
                 except DmfCpvaError as err:
                     log.error(f'cannot record {topic}: {err}')
                     self.subs[topic] = None
