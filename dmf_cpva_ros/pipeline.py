@@ -199,8 +199,11 @@ def require_data(trk, what):
     """A run that produced no data is an error, naming what was missing."""
     text = trk.output()
     if 'order_tracker: 0 samples' in text or 'order_tracker:' not in text:
-        raise DmfCpvaError(f'{what}: order_tracker received no speeds on /dmf/speeds '
-                           f'(see {trk.log})')
+        # batches it dropped (another rate, a layout it cannot read): the first reason
+        why = next((ln.split('dropped a message: ', 1)[1].strip() for ln in text.splitlines()
+                    if 'dropped a message: ' in ln), '')
+        raise DmfCpvaError(f'{what}: order_tracker received no speeds on /dmf/speeds'
+                           + (f' it could use ({why})' if why else '') + f' (see {trk.log})')
     if ' 0 estimates' in text:
         raise DmfCpvaError(f'{what}: order_tracker made no estimate from the speeds it got '
                            f'(too short a run?) (see {trk.log})')
@@ -255,6 +258,23 @@ def bag_labels(bag):
     return custom.get('damper', ''), custom.get('profile', 'auto')
 
 
+def _reliable_replay(bag, speeds_topic):
+    """The player's override for a bag whose /dmf/speeds was recorded from best-effort
+    publishers (a DAQ bridge with sensor-data QoS, another tool's recording): the player
+    offers the recorded profile, as rosbag2 does, which the tracker's reliable request cannot
+    match (the player waited 120 s, then named the RELIABILITY), and a best-effort stream at
+    full speed loses batches (7200 of 36000 samples in a test).  The replay is offline, into
+    our own tracker: the player offers reliable then, losing nothing."""
+    from .bag.qos import adapt_offer_to_recorded_offers
+    from .bag.reader import BagReader
+    with BagReader(bag) as reader:
+        info = reader.topic_info.get(speeds_topic)
+    offer, _ = adapt_offer_to_recorded_offers(speeds_topic, info.qos if info else [])
+    if offer and str(offer.get('reliability')).lower() == 'best_effort':
+        return ['-p', f'qos_overrides.{BAG_TOPICS[0]}.publisher.reliability:=reliable']
+    return []
+
+
 def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
            timeout=600.0, record=None, speeds_topic=BAG_TOPICS[0]):
     """bag_player -> order_tracker (-> bag_recorder if ``record``); returns the report.
@@ -286,7 +306,8 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
                      if speeds_topic != BAG_TOPICS[0] else [])
             ply = keep(Proc('bag_player', params(bag=bag, rate=float(rate),
                                                  topics=[speeds_topic],
-                                                 wait_for=1 + bool(record)) + remap,
+                                                 wait_for=1 + bool(record)) + remap
+                            + _reliable_replay(bag, speeds_topic),
                             env, log_dir))
         procs = [ply, trk] + procs
         run_all(procs, timeout, what)

@@ -136,6 +136,8 @@ class BagReader:
                 r.open()
                 self._stack.callback(r.close)
                 self._readers.append(r)
+                for storage in getattr(r.storage, 'storages', None) or [r.storage]:
+                    _complete_mcap_index(storage)
         except ReaderError as err:
             self.close()
             raise _rosbags_error(self.path, err, self._storage) from None
@@ -374,6 +376,36 @@ class BagReader:
                            f'{self.path}"') from None
 
 
+def _complete_mcap_index(storage):
+    """What rosbags (0.11) takes from an MCAP summary that a valid writer may leave out.
+
+    The MCAP writers' options (python ``mcap``: ``repeat_schemas`` / ``repeat_channels`` /
+    ``use_statistics`` off, ``index_types`` without message indexes; rosbag2's mcap storage
+    config ``noRepeatedSchemas``, ``noRepeatedChannels``, ``noStatistics``,
+    ``noMessageIndex``) give a summary with chunk indexes but without the schema and channel
+    records, or chunks without message indexes.  rosbags then finds no topics at all (the
+    channels are only in the chunks), or skips every chunk that has no message index (it picks
+    a chunk by its indexed channels): 0 messages of a topic it counted.  Such a file is scanned
+    once, as one without a summary is, and its chunks without an index are read whole."""
+    from rosbags.rosbag2.storage_mcap import McapReader
+    if not isinstance(storage, McapReader) or not storage.chunks:
+        return
+    unindexed = [c for c in storage.chunks if not c.message_index_offsets]
+    if storage.connections and not unindexed:
+        return
+    storage.meta_scan()                     # schemas, channels and counts from the records
+    stats = storage.statistics
+    storage.connections[:] = [c._replace(msgcount=stats.channel_message_counts.get(c.id, 0))
+                              for c in storage.connections]
+    n = stats.message_count
+    storage.metadata = storage.metadata._replace(
+        duration=stats.end_time - stats.start_time + 1 if n else 0,
+        start_time=stats.start_time if n else 2**63 - 1,
+        end_time=stats.end_time + 1 if n else 0, message_count=n)
+    for chunk in unindexed:                 # any channel may be in it: decompress and filter
+        chunk.channel_count.update({cid: 1 for cid in storage.channels})
+
+
 def _decompression_errors():
     """What a damaged compressed chunk raises: the zstd libraries' own errors (rosbags reads
     with backports.zstd, the mcap library with zstandard), lz4's RuntimeError."""
@@ -483,7 +515,7 @@ def read_rows(path, topic, rows=None):
     with BagReader(path) as bag:
         if topic not in bag.topics:
             raise BagError(f'{path}: no topic {topic}; the bag has '
-                           f'{", ".join(sorted(bag.topics))}')
+                           f'{", ".join(sorted(bag.topics)) or "no topics"}')
         if bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')
@@ -508,13 +540,38 @@ def read_rows(path, topic, rows=None):
     return np.array(times, dtype=np.int64), batches, labels
 
 
+def check_sample_order(path, topic, log_ns, batches):
+    """Batches of a speed topic (row 0 t_s) in log-time order must follow each other in
+    sample time too: a BagError names the first message whose samples do not start after the
+    last sample of the one before it (a batch duplicated or reordered by another recorder),
+    where the samples' own check would only say 'non-monotonic time stamp at sample N'."""
+    last, last_k = None, None
+    for k, (ns, rows) in enumerate(zip(log_ns, batches)):
+        t = rows[0][np.isfinite(rows[0])] if rows.shape[1] else rows[0]
+        if not t.size:
+            continue
+        if last is not None and t[0] <= last:
+            same = next((j for j in range(k) if rows.shape == batches[j].shape and
+                         np.array_equal(rows, batches[j], equal_nan=True)), None)
+            what = (f'a copy of message {same}' if same is not None else
+                    f'samples from t = {t[0]:.6f} s, not after the last of message {last_k} '
+                    f'(t = {last:.6f} s)')
+            raise BagError(f'{path}: {topic} message {k} (log time {int(ns) / 1e9:.9f} s) '
+                           f'holds {what}: its batches in log-time order do not follow each '
+                           f'other in sample time (a batch duplicated or reordered where it '
+                           f'was recorded)')
+        last, last_k = t[-1], k
+    return batches
+
+
 def read_speed_topic(path, topic, channel=0):
     """Samples of a speed-batch topic (rows t_s, omega..., flags...; see README) as
     (t [s], omega [rad/s], flags) of channel ``channel``."""
     from ..topics import SPEED_ROWS, unpack_speeds
-    _, batches, _ = read_rows(path, topic, rows=len(SPEED_ROWS))
+    log_ns, batches, _ = read_rows(path, topic, rows=len(SPEED_ROWS))
     if not batches:
         raise BagError(f'{path}: topic {topic} has no messages')
+    check_sample_order(path, topic, log_ns, batches)
     t, omega, flags = unpack_speeds(np.concatenate(batches, axis=1), topic)
     if not 0 <= channel < omega.shape[0]:
         raise BagError(f'{topic}: channel {channel}; the topic carries {omega.shape[0]}')

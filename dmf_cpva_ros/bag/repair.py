@@ -49,12 +49,16 @@ class RepairReport:
     stop_reason: str = ''
     per_topic: dict = field(default_factory=dict)
     custom_data: dict = field(default_factory=dict)   # kept from metadata.yaml or the file
+    decompressed: int = 0                              # message-compressed payloads
 
     def summary(self):
         lines = [f'salvaged {self.messages} messages from {self.source} into {self.output}',
                  f'  chunks read {self.chunks}, damaged and skipped {self.bad_chunks}']
         if self.truncated:
             lines.append(f'  the file ends early: {self.stop_reason}')
+        if self.decompressed:
+            lines.append(f'  {self.decompressed} messages were zstd-compressed one by one '
+                         f'(compression_mode message): written decompressed')
         if self.custom_data:
             lines.append('  custom_data kept: ' + ', '.join(
                 f'{k}={v}' for k, v in sorted(self.custom_data.items())))
@@ -232,6 +236,54 @@ def _in_order(files, units, wanted):
             fh.close()
 
 
+# rmw's enum values (rmw/types.h), as metadata versions up to 8 store the policies
+POLICY_NAMES = {
+    'history': ('system_default', 'keep_last', 'keep_all', 'unknown'),
+    'reliability': ('system_default', 'reliable', 'best_effort', 'unknown', 'best_available'),
+    'durability': ('system_default', 'transient_local', 'volatile', 'unknown', 'best_available'),
+    'liveliness': ('system_default', 'automatic', 'manual_by_node', 'manual_by_topic', 'unknown',
+                   'best_available'),
+}
+
+
+def _v9_qos(text):
+    """The offered QoS of a channel's metadata as metadata version 9 has them (string
+    policies), whatever the version that wrote them: a Humble / Iron bag (v5 - v8) stores
+    integer enums (``reliability: 2``), which a v9 metadata.yaml must not carry (rosbag2 reads
+    the strings there: '2' is no policy).  None where there are none or they do not parse."""
+    try:
+        profiles = yaml.safe_load(text) if text else None
+    except yaml.YAMLError:
+        return None
+    if not isinstance(profiles, list) or not all(isinstance(p, dict) for p in profiles):
+        return None
+    out = []
+    for p in profiles:
+        p = dict(p)
+        for key, names in POLICY_NAMES.items():
+            value = p.get(key)
+            if isinstance(value, int) and not isinstance(value, bool):
+                p[key] = names[value] if 0 <= value < len(names) else 'unknown'
+            elif isinstance(value, str):
+                p[key] = value.lower()
+        out.append(p)
+    return out or None
+
+
+ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
+
+
+def _decompressed(data, topic, report):
+    from backports import zstd
+    try:
+        out = zstd.decompress(bytes(data))
+    except zstd.ZstdError as err:
+        raise BagError(f'{report.source}: a message of {topic} is a damaged zstd frame '
+                       f'(message compression): {err}') from None
+    report.decompressed += 1
+    return out
+
+
 def salvage(path, out=None, overwrite=False):
     """Rebuild ``path`` (bag directory or .mcap file) into ``out`` (default ``path`` +
     '_repaired'); return a :class:`RepairReport`."""
@@ -273,13 +325,7 @@ def salvage(path, out=None, overwrite=False):
         schema = schemas.get((cid[0], ch.schema_id))
         if schema is None and cid not in topics:
             continue
-        qos = None
-        text = ch.metadata.get('offered_qos_profiles')
-        if text:
-            try:
-                qos = yaml.safe_load(text)
-            except yaml.YAMLError:
-                qos = None
+        qos = _v9_qos(ch.metadata.get('offered_qos_profiles'))
         if schema is not None:
             type_name, sch = schema.name, (schema.encoding, schema.data)
         else:
@@ -316,7 +362,13 @@ def salvage(path, out=None, overwrite=False):
                               schema=sch)
             for f_index, m in _in_order(files, units, topics):
                 topic = topics[f_index, m.channel_id][0]
-                bag.write(topic, m.data, m.log_time, m.publish_time)
+                data = m.data
+                if bytes(data[:4]) == ZSTD_MAGIC:
+                    # rosbag2's message compression (compression_mode message): each payload
+                    # a zstd frame (a CDR payload starts with 0x00).  The new bag is not
+                    # message-compressed: its payloads are the messages themselves
+                    data = _decompressed(data, topic, report)
+                bag.write(topic, data, m.log_time, m.publish_time)
                 report.per_topic[topic] = report.per_topic.get(topic, 0) + 1
                 report.messages += 1
         if os.path.exists(out):

@@ -6,6 +6,7 @@
 import csv
 import math
 import os
+import re
 import sys
 
 import numpy as np
@@ -52,6 +53,43 @@ def _cut_last_row(path, rows, window=20):
     return None
 
 
+_DECIMAL_COMMA = re.compile(r'^\s*[-+]?\d+,\d+([eE][-+]?\d+)?\s*$')
+
+
+UNITS = {'t_s': ('s', 'sec'), 'omega_rad_s': ('rad/s', 'rad/sec', 'rad s^-1'),
+         'flags': ('', '-', '1'), 'tooth': ('', '-', '1')}
+
+
+def _units_row(path, header, row):
+    """Whether the first row after the header is a units row (``s,rad/s``, ``[s];[rad/s]``, as
+    loggers and spreadsheets add one): its units must be those the header names; a row of
+    other units (``s,rpm``) is refused naming the column, never read as rad/s."""
+    cells = [c.strip() for c in row]
+    if len(cells) != len(header) or not cells or _is_number(cells[0], blank_ok=False):
+        return False
+    if any(c and _is_number(c) for c in cells):
+        return False                           # text among numbers: a bad value, not units
+    units = [c.strip('[]()').strip() for c in cells]
+    for name, unit in zip(header, units):
+        if name in UNITS and unit.lower() not in UNITS[name]:
+            want = UNITS[name][0] or 'none'
+            raise SignalError(f'{path}: row 2 gives the units {", ".join(cells)}, but column '
+                              f'{name} is in {want}: its unit {unit!r} does not match the '
+                              f"header (a units row must repeat the header's units; other "
+                              f'text there is not a sample either)')
+    return True
+
+
+def _delimiter(first_line):
+    """',' as the project writes them; ';' or a tab when the header has no comma but one of
+    those (``t_s;omega_rad_s``, what a spreadsheet saves in a locale with a decimal comma)."""
+    if ',' not in first_line:
+        for d in (';', '\t'):
+            if d in first_line:
+                return d
+    return ','
+
+
 def read_signal_csv(path):
     """Return ('edges', times, None) or ('speed', t, omega, flags) from a CSV file."""
     if not os.path.isfile(path):
@@ -59,14 +97,35 @@ def read_signal_csv(path):
     try:
         # utf-8-sig: a spreadsheet's UTF-8 export starts with a byte-order mark
         with open(path, newline='', encoding='utf-8-sig') as fh:
-            reader = csv.reader(fh)
+            delimiter = _delimiter(fh.readline())
+            fh.seek(0)
+            reader = csv.reader(fh, delimiter=delimiter)
             header = next(reader, None)
             rows = list(reader)
     except (OSError, UnicodeDecodeError) as err:
         raise SignalError(f'{path}: cannot read: {err}') from None
+    if delimiter != ',':
+        # a spreadsheet of a locale with a decimal comma (de, fr, ...) separates its cells
+        # with ';' (or a tab) and writes 0,0005: the comma is the decimal point there
+        rows = [[x.replace(',', '.') for x in r] for r in rows]
+    elif len(header or ()) == 1 and rows and all(
+            _DECIMAL_COMMA.match(','.join(r)) for r in rows if r):
+        # one column (tooth edges) in such a locale: 0,0066 split at its decimal comma
+        rows = [[','.join(r).replace(',', '.')] if r else r for r in rows]
+    else:
+        # comma separated with quoted decimal commas ("0,0005","157,08"): a cell holds a
+        # comma only when quoted, so there it is the decimal point
+        rows = [[x.replace(',', '.') if ',' in x and _DECIMAL_COMMA.match(x) else x
+                 for x in r] for r in rows]
     if header is None:
         raise SignalError(f'{path}: empty file')
     header = [h.strip() for h in header]
+    if len(header) > 1 and header[-1] == '' and all(
+            len(r) == len(header) and not r[-1].strip() for r in rows if r):
+        # a separator after every row's last cell (what some loggers and exports write):
+        # an empty last column, not a column of blank samples
+        header = header[:-1]
+        rows = [r[:-1] if r else r for r in rows]
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise SignalError(f'{path}: column {dup[0]} appears twice in the header '
@@ -77,9 +136,12 @@ def read_signal_csv(path):
                           f't_s,omega_rad_s (speeds)')
     if not rows:
         raise SignalError(f'{path}: no data rows after the header')
+    base = 2                                    # the file's row number of rows[0]
+    if _units_row(path, header, rows[0]):
+        rows, base = rows[1:], 3
     cut = _cut_last_row(path, rows)
     if cut is not None:
-        print(f'note: {path}: row {cut + 2} ({",".join(rows[cut])!r}) is not used: the file '
+        print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
               f'ends inside it without a line break, as a write cut off does (its values are '
               f'shorter than those of the rows before)', file=sys.stderr)
         del rows[cut]
@@ -93,14 +155,14 @@ def read_signal_csv(path):
         if not r:
             continue
         if len(r) != len(header):
-            raise SignalError(f'{path}: row {k + 2}: {len(r)} columns; every row needs '
+            raise SignalError(f'{path}: row {k + base}: {len(r)} columns; every row needs '
                               f'{len(header)} ({",".join(header)})')
         try:
             values.append([math.nan if ok and not x.strip() else float(x)
                            for x, ok in zip(r, blank_ok)])
         except ValueError:
             col = next(j for j, x in enumerate(r) if not _is_number(x, blank_ok[j]))
-            raise SignalError(f'{path}: row {k + 2}: a value is not a number ({header[col]} '
+            raise SignalError(f'{path}: row {k + base}: a value is not a number ({header[col]} '
                               f'{r[col]!r})') from None
     data = np.array(values, dtype=float)
     if not np.all(np.isfinite(data[:, 0])):
