@@ -75,6 +75,8 @@ def _check_rate(t):
     every batch, every estimate flagged and nothing said."""
     if len(t) < 3:
         return
+    if abs((t[-1] - t[0]) * FS - (len(t) - 1)) < 0.5:
+        return          # the usual batch, evenly at 2 kHz: no median on every message's path
     step = float(np.median(np.diff(t)))
     if not np.isfinite(step) or step <= 0 or abs(step * FS - 1.0) > 0.01:
         rate = f'{1.0 / step:.6g} Hz' if np.isfinite(step) and step > 0 else 'no rate'
