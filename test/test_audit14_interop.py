@@ -691,7 +691,7 @@ def test_a_type_without_a_msg_definition_is_recorded_with_an_empty_one(tmp_path)
         'rcl_interfaces/srv/ListParameters_Event'
     payloads = [b'\x00\x01\x00\x00' + bytes([k]) * 12 for k in range(3)]
     with BagWriter(path) as w:
-        w.add_topic(topic, type_name)
+        w.add_topic(topic, type_name, missing_definition='empty')
         for k, raw in enumerate(payloads):
             w.write(topic, raw, 10 + k)
     assert w.empty_definitions == [type_name]

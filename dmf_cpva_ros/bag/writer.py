@@ -95,10 +95,13 @@ class BagWriter:
         self.close()
 
     def add_topic(self, topic, type_name, qos_profiles=None, type_description_hash=None,
-                  schema=None):
+                  schema=None, missing_definition='error'):
         """Register a topic.  The schema text and hash come from the installed definitions,
         unless ``schema`` = (encoding, data bytes) gives the record to store as it is (``bag
-        repair`` keeps the schema records of the file it salvages)."""
+        repair`` keeps the schema records of the file it salvages).  A type without a
+        definition here is a BagError (a misspelt type written by a program), or with
+        ``missing_definition='empty'`` (a recorder taking what the graph carries) stored
+        with an empty one, as rosbag2 does, and listed in ``empty_definitions``."""
         if self._writer is None:
             raise BagError('bag is not open')
         if topic in self._topics:
@@ -110,6 +113,8 @@ class BagWriter:
                 try:
                     encoding, data = 'ros2msg', definition(type_name).encode('utf-8')
                 except BagError:
+                    if missing_definition != 'empty':
+                        raise
                     # no .msg for it here (an action's or a service event's type, a package
                     # without its definitions): rosbag2 leaves such a definition empty
                     # (encoding '', no text) and records the topic; so does this writer

@@ -136,7 +136,8 @@ class BagRecorder(ParamNode):
                     # the two (rosbags drops every message of a topic whose channel QoS
                     # differs from the metadata's), so publishers joining later leave them
                     empty = len(self.bag.empty_definitions)
-                    self.bag.add_topic(topic, type_name, qos_profiles=offers)
+                    self.bag.add_topic(topic, type_name, qos_profiles=offers,
+                                       missing_definition='empty')
                     if len(self.bag.empty_definitions) > empty:
                         log.warning(f'{topic}: no message definition of {type_name} found '
                                     f'here; left empty in the bag, as rosbag2 does (a reader '
