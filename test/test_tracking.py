@@ -298,3 +298,35 @@ def test_dual_tracker_rows_are_the_two_channels_estimates():
         np.testing.assert_allclose(rows[clean, 7 + 3 * j], 80.0, rtol=1e-3)
     assert [type(r[2]) for r in lists] == [int] * len(lists)
     np.testing.assert_array_equal(np.array(lists, dtype=float), rows)
+
+
+def test_dual_tracker_rows_divide_out_the_wheels_exactly():
+    """With the wheels known (the node's input:=edges) each channel's amplitudes are divided
+    by its wheel's gain, an order above a quarter of its teeth NaN with its attenuation, as
+    measure.tacho.wheel_corrected does, to the last bit."""
+    from dmf_cpva_ros.measure.tacho import wheel_corrected
+    from dmf_cpva_ros.tracking import DualTracker
+    orders = (2.0, 4.0, 16.0)                     # 16 > 60 / 4: no value on the gearbox
+    t, _, w8, _ = steady(1200, 2.0, [(2, 1.0, 0.3), (4, 0.3, 1.0), (16, 0.05, 0.0)])
+    w10 = w8 - 0.7 * (w8 - w8.mean())
+    omega = np.vstack([w8, w10])
+    flags = np.zeros((2, len(t)), dtype=np.int64)
+    dual = DualTracker(orders, teeth=(133, 60))
+    j8, j10 = (StreamingTracker(orders=orders, hop=0.02) for _ in range(2))
+    rows, a, b = [], [], []
+    for i in range(0, len(t), 100):
+        s = slice(i, i + 100)
+        rows.append(dual.push_array(t[s], omega[:, s], flags[:, s]))
+        a.append(j8.push(t[s], w8[s], flags[0, s]))
+        b.append(j10.push(t[s], w10[s], flags[1, s], omega_ref=w8[s]))
+    rows = np.concatenate(rows)
+    a, b = TrackResult.concat(a, orders), TrackResult.concat(b, orders)
+    a8, a10 = wheel_corrected(a.amplitude, orders, 133), wheel_corrected(b.amplitude, orders, 60)
+    assert len(a.t) > 40 and np.isnan(a10[:, 2]).all() and np.isfinite(a8[:, 2]).all()
+    np.testing.assert_array_equal(rows[:, 5::3], a8)
+    np.testing.assert_array_equal(rows[:, 6::3], a10)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        np.testing.assert_array_equal(rows[:, 7::3], np.where(a8 > 0, attenuation(a8, a10),
+                                                               np.nan))
+    np.testing.assert_array_equal(rows[:, :5], np.column_stack(
+        [a.t, a.rpm, a.flags | b.flags, a.overall, b.overall]))

@@ -191,7 +191,7 @@ class OrderTracker(ParamNode):
         data waits for it and the simulator's wait for matched subscribers covers it."""
         from .. import tracking
         t0 = time.monotonic()
-        if not tracking.PUSH.is_built():
+        if not tracking.kernels_built():
             self.get_logger().info('compiling the tracker (first run only) ...')
         tracking.warm_kernel()
         self.check_alive()

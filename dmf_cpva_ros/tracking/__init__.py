@@ -44,8 +44,8 @@ from .core import (
     sanitize,
 )
 from .offline import track
-from .streaming import PUSH, DualTracker, StreamingTracker, warm_kernel
+from .streaming import PUSH, DualTracker, StreamingTracker, kernels_built, warm_kernel
 
 __all__ = ['BAND_FRACTION', 'D7', 'PUSH', 'DualTracker', 'StreamingTracker', 'TrackResult',
            'angle_of', 'attenuation', 'band_limited', 'check_speed_signal', 'derivative_gain',
-           'differentiate', 'sanitize', 'track', 'warm_kernel']
+           'differentiate', 'kernels_built', 'sanitize', 'track', 'warm_kernel']

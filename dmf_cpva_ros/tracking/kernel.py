@@ -225,3 +225,26 @@ def push(t, w, r, f, raw, raw_f, si, sf, buf, bf, P, g_last, freqs, par):
     band_limit(o_rpm, o_amp, freqs, par[15], par[16])
     return kept, o_t, o_rpm, o_amp, o_f, o_ov
 
+
+
+@nb.njit(cache=True)
+def pair_rows(a_t, a_rpm, a_amp, a_f, a_ov, b_amp, b_f, b_ov, g8, g10, out):
+    """The rows of :class:`DualTracker` for two channels whose estimates coincide (estimate
+    i of both at the same window time): ``out[i]`` = t, rpm, flags (either channel's),
+    overall J8, overall J10, then per order A_J8, A_J10 (divided by ``g8`` / ``g10``: 1
+    without a wheel, its gain or NaN above its band) and the attenuation 100 (1 - A_J10 /
+    A_J8), NaN where A_J8 is not positive.  One call per batch, in place of a dozen numpy
+    calls, which cost some 0.1 ms a batch when the node runs paced."""
+    n, nk = a_amp.shape
+    for i in range(n):
+        out[i, 0] = a_t[i]
+        out[i, 1] = a_rpm[i]
+        out[i, 2] = a_f[i] | b_f[i]
+        out[i, 3] = a_ov[i]
+        out[i, 4] = b_ov[i]
+        for k in range(nk):
+            x8 = a_amp[i, k] / g8[k]
+            x10 = b_amp[i, k] / g10[k]
+            out[i, 5 + 3 * k] = x8
+            out[i, 6 + 3 * k] = x10
+            out[i, 7 + 3 * k] = 100.0 * (1.0 - x10 / x8) if x8 > 0.0 else np.nan

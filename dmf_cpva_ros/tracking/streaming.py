@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import aot
 from ..errors import SignalError
-from ..measure.tacho import FLAG_NO_SIGNAL, wheel_corrected
+from ..measure.tacho import FLAG_NO_SIGNAL, WHEEL_BAND, order_gain, wheel_corrected
 from .core import BAND_FRACTION, D7, TrackResult, attenuation
 
 
@@ -25,12 +25,21 @@ def _arr(x, dtype):
 # batch on a fresh machine waits for the compilation.
 PUSH = aot.Entry('dmf_cpva_ros.tracking.kernel', 'push',
                  [os.path.join(os.path.dirname(os.path.abspath(__file__)), 'kernel.py')])
+PAIR = aot.Entry('dmf_cpva_ros.tracking.kernel', 'pair_rows', PUSH.sources)
 
 
 def warm_kernel():
-    """Load (on a fresh machine: build) the compiled push, by one sample through a throwaway
-    tracker: the argument types are a tracker's own, never a list kept beside them."""
-    StreamingTracker().push(np.zeros(1), np.zeros(1))
+    """Load (on a fresh machine: build) the compiled push and the pairing of two channels'
+    estimates, by 0.2 s of a steady 3000 rpm shaft through a throwaway :class:`DualTracker`:
+    the argument types are a tracker's own, never a list kept beside them."""
+    t = np.arange(400) / 2000.0
+    omega = np.full((2, len(t)), 100.0 * math.pi)
+    DualTracker().push_array(t, omega, np.zeros((2, len(t)), dtype=np.uint8))
+
+
+def kernels_built():
+    """Whether the compiled tracker is on this machine already (a cheap check)."""
+    return PUSH.is_built() and PAIR.is_built()
 
 
 class StreamingTracker:
@@ -189,6 +198,14 @@ class DualTracker:
         kw = dict(orders=self.orders, revs=revs, hop=hop, fs=fs, min_speed=min_speed,
                   window=window)
         self.trackers = (StreamingTracker(**kw), StreamingTracker(**kw))
+        # the wheels' gain per order, what wheel_corrected divides by (NaN above the band;
+        # 1 without a wheel), for the compiled pairing
+        k = np.array(self.orders)
+        self._gains = tuple(
+            np.ones(len(k)) if z is None else
+            np.where(k <= WHEEL_BAND * z, order_gain(k, z), np.nan).astype(float)
+            for z in (self.teeth or (None, None)))
+        self._pair = None
 
     def retune(self, hop=None, min_speed=None):
         """:meth:`StreamingTracker.retune` of both channels."""
@@ -214,9 +231,12 @@ class DualTracker:
         # The usual case, both channels' windows the same (a few numpy calls per batch
         # instead of some twenty): every estimate paired with the one of its index.
         if len(b.t) == n and np.array_equal(a.t, b.t):
-            out[:, 2] = a.flags | b.flags
-            out[:, 4] = b.overall
-            a10 = b.amplitude
+            args = (a.t, a.rpm, a.amplitude, a.flags, a.overall, b.amplitude, b.flags,
+                    b.overall) + self._gains + (out,)
+            if self._pair is None:   # the push's outputs and our own arrays: fixed types
+                self._pair = PAIR.resolve(*args)
+            self._pair(*args)
+            return out
         else:
             k = np.searchsorted(b.t, a.t) if len(b.t) else np.zeros(n, dtype=np.int64)
             k = np.minimum(k, max(len(b.t) - 1, 0))
