@@ -22,6 +22,7 @@ from dmf_cpva_ros import pipeline
 from dmf_cpva_ros.dashboard.browser import CHROMIUM, Chromium
 from dmf_cpva_ros.dashboard.server import DashboardServer, static_files
 from dmf_cpva_ros.dashboard.state import State
+from dmf_cpva_ros.paper import attenuation as pa
 from dmf_cpva_ros.topics import order_fields
 from dmf_cpva_ros.tracking import track
 
@@ -163,6 +164,88 @@ def test_page_needs_nothing_from_outside():
     for name in ('index.html', 'dashboard.js', 'dashboard.css'):
         assert not re.search(r'https?://', open(os.path.join(static, name)).read()), name
     assert 'uPlot.LICENSE' in static_files()
+
+
+# -- the page on a state fed here (no ROS) -----------------------------------------------------
+class PageOn:
+    """The page in headless Chromium on a State served in-process: what it plots for
+    estimates made up here."""
+
+    def __init__(self, tmp_path, **kw):
+        self.state = State(**kw)
+        self.server = DashboardServer(self.state, port=0).start()
+        self.browser = Chromium(str(tmp_path / 'chromium'))
+        self.browser.navigate(self.server.url)
+        self.browser.wait_for('window.__dash && __dash.connected && __dash.plots.cut8', 60,
+                              'the page connected')
+
+    def run(self, rows):
+        """A new run of these estimates; waits until the page holds all of them."""
+        self.state.reset()
+        run_id = self.state.current.id
+        for r in rows:
+            self.state.add_estimate(r)
+        self.browser.wait_for(f'(() => {{ const r = __dash.runs[__dash.runs.length - 1];'
+                              f' return r.id === {run_id} && r.t.length === {len(rows)} &&'
+                              f' __dash.pending.length === 0; }})()', 30, 'the run on the page')
+
+    def close(self):
+        self.browser.close()
+        self.server.stop()
+
+
+@pytest.fixture
+def page_on(tmp_path):
+    pages = []
+
+    def make(**kw):
+        pages.append(PageOn(tmp_path, **kw))
+        return pages[-1]
+    yield make
+    for p in pages:
+        p.close()
+
+
+@needs_chromium
+def test_paper_points_follow_the_tables_rule_for_runup_idle_and_steady(page_on):
+    """The page marks the paper's points by the rule of the printed tables
+    (attenuation.pa.detect_condition): a run-up stopped at 1700 rpm and a run-down are run-ups,
+    idle gets the idle value at its mean speed, a steady 2000 rpm run has no paper value."""
+    page = page_on(damper='bifilar')
+    rng = np.random.default_rng(3)
+    ts = 0.02 * np.arange(600)
+    cases = {
+        'short run-up': 1000 + 700 * ts / ts[-1],
+        'run-down': 3500 - 2500 * ts / ts[-1],
+        'idle': 750 + 20 * np.sin(ts),
+        'steady 2000 rpm': 2000 + 20 * np.sin(ts),
+    }
+    for name, rpm in cases.items():
+        a8 = 1000 + 300 * np.sin(rpm / 300) + rng.uniform(0, 20, len(rpm))
+        rows = [row(t, r, a, 0.2 * a) for t, r, a in zip(ts, rpm, a8)]
+        page.run(rows)
+        got = page.browser.evaluate('paperPoints(cur())')
+        est = pa.estimates_from_rows(rows)
+        cond = pa.detect_condition(est)
+        want = None
+        if cond == 'runup':
+            assert got['att'] == [list(pa.PAPER_RUNUP['bifilar']),
+                                  list(pa.PAPER_RUNUP['bifilar'].values())], name
+            tab = pa.runup_table(est)
+            assert got['j10'][0] == list(tab), name
+            want = [a8m * (1 - pa.PAPER_RUNUP['bifilar'][r] / 100) for r, (a8m, _) in tab.items()]
+        elif cond == 'idle':
+            tab = pa.idle_table(est)
+            assert got['att'][0] == [pytest.approx(tab['rpm'])]
+            assert got['att'][1] == [pa.PAPER_IDLE['bifilar']['order2']]
+            want = [tab['order2'][0] * (1 - pa.PAPER_IDLE['bifilar']['order2'] / 100)]
+        else:
+            assert got['att'] == [[], []] and got['j10'] == [[], []], name
+        if want is not None:
+            assert got['j10'][1] == pytest.approx(want, rel=1e-9), name
+        assert got['mode'] == cond, name
+    assert set(pa.detect_condition(pa.estimates_from_rows([row(t, r) for t, r in zip(ts, rpm)]))
+               for rpm in cases.values()) == {'runup', 'idle', 'steady'}
 
 
 # -- the chain in a browser --------------------------------------------------------------------

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from ..paper.attenuation import PAPER_IDLE, PAPER_RUNUP
+from ..paper.attenuation import IDLE_RPM, PAPER_IDLE, PAPER_RUNUP, STEADY_SPAN_RPM
 from ..topics import order_fields
 from ..units import RAD_S_TO_RPM
 
@@ -90,12 +90,15 @@ class Run:
 
 
 def paper_points(damper):
-    """The paper's vehicle-test values (paper/attenuation.py) for a named damper, else None."""
+    """The paper's vehicle-test values (paper/attenuation.py) for a named damper, else None;
+    with the rule by which the tables tell a run-up from idle (``detect_condition``), so that
+    the page marks the same points as ``dmf-cpva replay`` prints."""
     if damper not in PAPER_RUNUP:
         return None
     return {'damper': damper,
             'runup_attenuation_pct': [[rpm, pct] for rpm, pct in PAPER_RUNUP[damper].items()],
-            'idle_attenuation_pct': dict(PAPER_IDLE[damper])}
+            'idle_attenuation_pct': dict(PAPER_IDLE[damper]),
+            'steady_span_rpm': STEADY_SPAN_RPM, 'idle_rpm': list(IDLE_RPM)}
 
 
 class State:

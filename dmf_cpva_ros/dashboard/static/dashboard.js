@@ -124,12 +124,20 @@ function ordinal(k) {
   return s + ({1: 'st', 2: 'nd', 3: 'rd'}[s] || 'th');
 }
 
-function paperMode(run) {
-  const rpm = run.rpm.filter((r, i) => run.flags[i] === 0);
-  if (!rpm.length) return null;
-  let lo = Infinity, hi = -Infinity;
-  for (const r of rpm) { if (r < lo) lo = r; if (r > hi) hi = r; }
-  return hi - lo > 800 ? 'runup' : 'idle';
+// the tables' rule (paper/attenuation.py detect_condition): clean estimates spanning
+// steady_span_rpm or more are a run-up (also one stopped early or a run-down); within it, at
+// idle speed an idle run, else a steady one, for which the paper has no vehicle-test value
+function paperMode(run, P) {
+  let lo = Infinity, hi = -Infinity, s = 0, n = 0;
+  run.rpm.forEach((r, i) => {
+    if (run.flags[i] !== 0 || r == null) return;
+    if (r < lo) lo = r;
+    if (r > hi) hi = r;
+    s += r; n++;
+  });
+  if (!n) return null;
+  if (hi - lo >= P.steady_span_rpm) return 'runup';
+  return s / n >= P.idle_rpm[0] && s / n <= P.idle_rpm[1] ? 'idle' : 'steady';
 }
 
 // the paper's J8 -> J10 attenuation applied to this run's J8 2nd order: where the paper's
@@ -146,22 +154,22 @@ function paperPoints(run) {
   const P = D.cfg && D.cfg.paper;
   const j2 = run ? run.orders.indexOf(2) : -1;
   if (!P || j2 < 0) return null;
-  const mode = paperMode(run);
-  let pts;
+  const mode = paperMode(run, P);
+  let pts = [];
   if (mode === 'idle') {
     let s = 0, n = 0;
     run.rpm.forEach((r, i) => { if (run.flags[i] === 0) { s += r; n++; } });
-    pts = [[s / n, P.idle_attenuation_pct.order2, 200]];
-  } else {
+    pts = [[s / n, P.idle_attenuation_pct.order2, P.steady_span_rpm]];
+  } else if (mode === 'runup') {
     pts = P.runup_attenuation_pct.map(([r, p]) => [r, p, 30]);
   }
   const att = [[], []], j10 = [[], []];
   for (const [r, p, band] of pts) {
     att[0].push(r); att[1].push(p);
-    const a8 = mode ? meanNear(run, run.a8[j2], r, band) : null;
+    const a8 = meanNear(run, run.a8[j2], r, band);
     if (a8 != null) { j10[0].push(r); j10[1].push(a8 * (1 - p / 100)); }
   }
-  return {att, j10, damper: P.damper};
+  return {att, j10, damper: P.damper, mode};
 }
 
 function buildPlots() {
