@@ -179,15 +179,29 @@ class PageOn:
         self.browser.wait_for('window.__dash && __dash.connected && __dash.plots.cut8', 60,
                               'the page connected')
 
-    def run(self, rows):
-        """A new run of these estimates; waits until the page holds all of them."""
-        self.state.reset()
+    def run(self, rows, new=True):
+        """A new run of these estimates (or more of the current one); waits until the page
+        holds all of them and has drawn them."""
+        if new:
+            self.state.reset()
         run_id = self.state.current.id
         for r in rows:
             self.state.add_estimate(r)
+        n = len(self.state.current.est)
         self.browser.wait_for(f'(() => {{ const r = __dash.runs[__dash.runs.length - 1];'
-                              f' return r.id === {run_id} && r.t.length === {len(rows)} &&'
-                              f' __dash.pending.length === 0; }})()', 30, 'the run on the page')
+                              f' return r.id === {run_id} && r.t.length === {n} &&'
+                              f' __dash.pending.length === 0 && !frame; }})()', 30,
+                              'the run on the page')
+
+    def cuts(self):
+        """What the J8 cut, the attenuation and the J10 paper markers plot now (x, y)."""
+        return self.browser.evaluate("""(() => {
+            const u8 = __dash.plots.cut8, ua = __dash.plots.att, u10 = __dash.plots.cut10;
+            const s = __dash.runs.length > 1 ? 2 : 1;    // the current run's first order
+            return {x_label: u8.axes[0].label, att_label: ua.axes[0].label,
+                    x: u8.data[s][0], a8: u8.data[s][1], att_x: ua.data[s][0],
+                    paper_att: ua.data[ua.data.length - 1],
+                    paper_j10: u10.data[u10.data.length - 1]}; })()""")
 
     def close(self):
         self.browser.close()
@@ -246,6 +260,35 @@ def test_paper_points_follow_the_tables_rule_for_runup_idle_and_steady(page_on):
         assert got['mode'] == cond, name
     assert set(pa.detect_condition(pa.estimates_from_rows([row(t, r) for t, r in zip(ts, rpm)]))
                for rpm in cases.values()) == {'runup', 'idle', 'steady'}
+
+
+@needs_chromium
+def test_a_run_at_one_speed_is_drawn_against_time_a_sweep_against_rpm(page_on):
+    """Idle (rpm within a few tens of rpm) against rpm is a scribble over 40 rpm: the page
+    draws a run whose clean estimates span less than the tables' STEADY_SPAN_RPM against
+    time, with the paper's idle point at the run's middle; a run-up starts so and turns to
+    rpm once it has swept that span."""
+    page = page_on(damper='dmf')
+    ts = 0.02 * np.arange(500)
+    idle = [row(t, 750 + 20 * np.sin(t), 300 + 10 * np.cos(t), 150) for t in ts]
+    page.run(idle)
+    got = page.cuts()
+    assert got['x_label'].startswith('time [s]') and got['att_label'] == got['x_label']
+    assert got['x'] == [r[0] for r in idle] and got['att_x'] == got['x']
+    assert got['a8'] == [r[5] for r in idle]
+    tab = pa.idle_table(pa.estimates_from_rows(idle))
+    assert got['paper_att'] == [[pytest.approx(np.mean(ts))], [pa.PAPER_IDLE['dmf']['order2']]]
+    assert got['paper_j10'][1] == [pytest.approx(tab['order2'][0] * 0.5)]
+    rpm = 1000 + 140 * ts                          # a run-up: 140 rpm/s
+    runup = [row(t, r, 1000 + r / 10, 200) for t, r in zip(ts, rpm)]
+    first = [r for r in runup if r[1] < 1000 + pa.STEADY_SPAN_RPM / 2]
+    page.run(first)
+    assert page.cuts()['x_label'].startswith('time [s]')
+    page.run(runup[len(first):], new=False)        # the same run has swept 700 rpm
+    got = page.cuts()
+    assert got['x_label'] == 'engine speed [rpm]'
+    assert got['x'] == [r[1] for r in runup] and got['a8'] == [r[5] for r in runup]
+    assert got['paper_att'][0] == list(pa.PAPER_RUNUP['dmf'])
 
 
 # -- the chain in a browser --------------------------------------------------------------------

@@ -240,7 +240,10 @@ class State:
     def config(self):
         return {'orders': list(self.orders), 'map_orders': list(self.map_orders),
                 'damper': self.damper, 'paper': paper_points(self.damper),
-                'max_points': self.max_points, 'source': self.source}
+                'max_points': self.max_points, 'source': self.source,
+                # a run whose clean estimates span less is at one speed: its order cuts are
+                # drawn against time (as report.py draws idle), not piled up at one rpm
+                'steady_span_rpm': STEADY_SPAN_RPM}
 
     def snapshot(self):
         with self.cond:

@@ -20,7 +20,8 @@ function newRun(r) {
                rpmBin: r.rpm_bin, nFields: r.fields.length,
                t: [], rpm: [], flags: [], ov8: [], ov10: [],
                a8: [], a10: [], att: [], recv: [],
-               st: [], srp: [], srg: [], map: new Map()};
+               st: [], srp: [], srg: [], map: new Map(),
+               lo: Infinity, hi: -Infinity, tSum: 0, nOk: 0};   // clean estimates' rpm range
   for (let j = 0; j < n; j++) { run.a8.push([]); run.a10.push([]); run.att.push([]); }
   addEst(run, r.est || [], r.recv || []);
   addSpeed(run, r.speed || []);
@@ -32,6 +33,10 @@ function addEst(run, rows, recv) {
   for (let i = 0; i < rows.length; i++) {
     const v = rows[i];
     const ok = v[F.flags] === 0;
+    if (ok && v[F.rpm] != null) {
+      run.lo = Math.min(run.lo, v[F.rpm]); run.hi = Math.max(run.hi, v[F.rpm]);
+      run.tSum += v[F.t]; run.nOk++;
+    }
     run.t.push(v[F.t]); run.rpm.push(v[F.rpm]); run.flags.push(v[F.flags]);
     run.ov8.push(ok ? v[F.ov8] : null); run.ov10.push(ok ? v[F.ov10] : null);
     for (let j = 0; j < run.orders.length; j++) {
@@ -52,6 +57,11 @@ function addMap(run, cells) {
 }
 
 const cur = () => D.runs[D.runs.length - 1];
+// x of the order cuts and the attenuation: rpm, or time for a run at one speed (its clean
+// estimates spanning less than steady_span_rpm, as the tables tell idle from a run-up); a
+// run-up starts at one speed and turns to rpm once it has swept that much, never back
+const xMode = (run) => (run && run.nOk && run.hi - run.lo < D.cfg.steady_span_rpm
+  ? 'time' : 'rpm');
 const prev = () => (D.runs.length > 1 ? D.runs[0] : null);
 
 // ---- plotting --------------------------------------------------------------------------
@@ -191,8 +201,11 @@ function buildPlots() {
     return s;
   };
   const logY = {scales: {x: {time: false}, y: {distr: 3}}};
-  makePlot('cut8', 'engine speed [rpm]', 'amplitude J8 [rad/s²]', cutSeries(8), logY);
-  makePlot('cut10', 'engine speed [rpm]', 'amplitude J10 [rad/s²]', cutSeries(10), logY);
+  D.xMode = xMode(run);
+  const xl = D.xMode === 'time'
+    ? `time [s] (at one speed, ${((run.lo + run.hi) / 2).toFixed(0)} rpm)` : 'engine speed [rpm]';
+  makePlot('cut8', xl, 'amplitude J8 [rad/s²]', cutSeries(8), logY);
+  makePlot('cut10', xl, 'amplitude J10 [rad/s²]', cutSeries(10), logY);
   const attS = [];
   orders.forEach((k, j) => {
     const c = COLOURS[j % COLOURS.length];
@@ -200,7 +213,7 @@ function buildPlots() {
     attS.push(lineSeries(`${ordinal(k)} order, ${run.label}`, c, null, 1.6));
   });
   if (paper) attS.push(markerSeries(`paper vehicle test (${D.cfg.paper.damper})`, '#000'));
-  makePlot('att', 'engine speed [rpm]', 'attenuation J8 → J10 [%]', attS);
+  makePlot('att', xl, 'attenuation J8 → J10 [%]', attS);
   const rpmS = [];
   if (hasPrev) {
     rpmS.push(lineSeries(`primary J8, ${prev().label}`, '#d6272866', [4, 3], 1));
@@ -281,15 +294,19 @@ function drawScale() {
 function plotData() {
   const run = cur(), old = prev();
   const orders = run.orders;
+  const xk = D.xMode === 'time' ? 't' : 'rpm';
   const cut = (key) => {
     const d = [null];
     orders.forEach((k, j) => {
-      if (old) d.push(old.orders.length > j ? [old.rpm, old[key][j]] : [[], []]);
-      d.push([run.rpm, run[key][j]]);
+      if (old) d.push(old.orders.length > j ? [old[xk], old[key][j]] : [[], []]);
+      d.push([run[xk], run[key][j]]);
     });
     return d;
   };
   const paper = paperPoints(run);
+  if (paper && xk === 't') {        // the idle point at the middle of the run's clean estimates
+    for (const p of [paper.att, paper.j10]) p[0] = p[0].map(() => run.tSum / run.nOk);
+  }
   const d8 = cut('a8'), d10 = cut('a10'), dAtt = cut('att');
   if (D.plots.cut10.series.length > d10.length) d10.push(paper ? paper.j10 : [[], []]);
   if (D.plots.att.series.length > dAtt.length) dAtt.push(paper ? paper.att : [[], []]);
@@ -319,6 +336,11 @@ function schedule(rows, arrived, what) {
 
 function drawNow() {
   frame = 0;
+  if (xMode(cur()) !== D.xMode) {   // the run left its speed (or came to one): new x axes
+    buildPlots();
+    dirty.est = dirty.speed = dirty.map = true;
+    mapDrawn = 0;
+  }
   const data = plotData();
   const ids = [];
   if (dirty.est) ids.push('cut8', 'cut10', 'att', 'ov');
