@@ -136,6 +136,23 @@ def test_deltas_rebuild_exactly_what_the_state_holds():
     assert flat == ref
 
 
+def test_a_long_run_is_bounded_by_max_points_with_or_without_estimates():
+    """A dashboard whose tracker is down keeps receiving speeds: they roll over into a
+    continuation at max_points as the estimates do, so two runs of max_points are all it
+    holds (one speed point per 50 ms batch: 100000 of them are 83 min)."""
+    st = State(max_points=1000)
+    t = np.arange(100) / 2000.0
+    omega = np.full((2, 100), 100.0)
+    for k in range(2500):
+        st.add_speeds(t + 0.05 * k, omega)
+    assert [len(r.speed) for r in st.runs] == [1000, 500]
+    assert st.current.label.endswith('(cont.)') and st.counts['runs'] == 3
+    for k in range(2500):                      # estimates of the same stream: same rule
+        st.add_estimate(row(125.0 + 0.02 * k, 1000))
+    assert all(len(r.est) <= 1000 and len(r.speed) <= 1000 for r in st.runs)
+    assert sum(len(r.est) for r in st.runs) == 1500 and st.counts['runs'] == 5
+
+
 def test_a_wrong_layout_is_reported_not_plotted():
     st = State(orders=(2.0,))
     st.add_estimate(row(0.0, 1000) + [1.0, 2.0, 3.0])

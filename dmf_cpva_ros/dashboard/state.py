@@ -7,8 +7,8 @@ HTTP server's event streams wait on :attr:`State.cond` and take :meth:`State.pay
 A *run* holds the estimates (one row of :func:`topics.order_fields` each, stamped with the
 wall time the dashboard received it), the speed trace (one point per speed batch) and the
 order map (amplitudes binned by rpm).  A new run starts when a stream's time goes back, on
-:meth:`State.reset` (the page's button) or when a run reaches ``max_points`` estimates (its
-continuation); the previous run is kept for comparison.
+:meth:`State.reset` (the page's button) or when a run reaches ``max_points`` estimates or
+speed points (its continuation); the previous run is kept for comparison.
 """
 import math
 import threading
@@ -174,8 +174,9 @@ class State:
                 return
             run = self._run_for('orders', values[0])
             if len(run.est) >= self.max_points:
+                last_t = run.last_t
                 run = self._new_run(f'{run.label} (cont.)')
-                run.last_t['orders'] = values[0]
+                run.last_t = dict(last_t)
             run.est.append(finite(values))
             run.recv.append(now)
             self.counts['estimates'] += 1
@@ -191,6 +192,10 @@ class State:
         with self.cond:
             self.last['speeds'] = self.clock() if received is None else received
             run = self._run_for('speeds', float(t[0]))
+            if len(run.speed) >= self.max_points:      # speeds without estimates: bounded too
+                last_t = run.last_t
+                run = self._new_run(f'{run.label} (cont.)')
+                run.last_t = dict(last_t)
             run.last_t['speeds'] = float(t[-1])
             rpm = np.nanmean(omega, axis=1) * RAD_S_TO_RPM
             run.speed.append(finite([float(np.mean(t)), rpm[0], rpm[1]]))
