@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 
 import numpy as np
@@ -171,13 +172,58 @@ def test_server_binds_loopback_only_by_default():
         server.server_close()
 
 
+def test_export_csv_is_the_run_as_plotted(tmp_path):
+    """GET /api/export.csv: the current run's estimates, every field, flagged ones and NaN
+    included, readable by numpy with the topic contract's names; ?run=previous the dashed
+    one; a 404 naming what is missing when there is none."""
+    st = State(orders=(2.0, 4.0))
+    rng = np.random.default_rng(5)
+    rows = [[0.02 * k, 1000 + 5 * k, 2 if k % 10 == 3 else 0, *rng.uniform(1, 900, 8)]
+            for k in range(200)]
+    rows[17][6] = float('nan')
+    server = DashboardServer(st, port=0).start()
+    try:
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(server.url + 'api/export.csv?run=previous', timeout=10)
+        assert err.value.code == 404 and b'no previous run' in err.value.read()
+        for r in rows[:50]:
+            st.add_estimate(r)
+        st.reset(label='second try')
+        for r in rows[50:]:
+            st.add_estimate(r)
+        got = {}
+        for which in ('', '?run=previous'):
+            with urllib.request.urlopen(server.url + 'api/export.csv' + which,
+                                        timeout=10) as r:
+                got[which] = (r.headers, r.read().decode())
+    finally:
+        server.stop()
+    head, text = got['']
+    assert head['Content-Type'].startswith('text/csv')
+    assert 'filename="second_try_orders.csv"' in head['Content-Disposition']
+    path = tmp_path / 'run.csv'
+    path.write_text(text)
+    data = np.genfromtxt(path, delimiter=',', names=True)
+    assert list(data.dtype.names) == order_fields((2.0, 4.0)) + ['received_unix_ms']
+    ref = np.array(rows[50:])
+    back = np.array([list(x)[:-1] for x in data])
+    assert back.shape == ref.shape and np.array_equal(back, ref, equal_nan=True)
+    assert np.all(data['received_unix_ms'] > 1.7e12)
+    path.write_text(got['?run=previous'][1])
+    prev = np.genfromtxt(path, delimiter=',', names=True)
+    assert len(prev) == 50 and np.isnan(prev['o2_J10_rad_s2'][17])
+    assert np.array_equal(prev['flags'], np.array(rows[:50])[:, 2])
+
+
 def test_page_needs_nothing_from_outside():
     """Every script and style the page names is a file the node serves."""
     static = os.path.join(ROOT, 'dmf_cpva_ros', 'dashboard', 'static')
     html = open(os.path.join(static, 'index.html')).read()
-    refs = re.findall(r'(?:src|href)="([^"]+)"', html)
+    refs = re.findall(r'<(?:script|link)\b[^>]*\b(?:src|href)="([^"]+)"', html)
     assert refs and all(r.startswith('/static/') for r in refs)
     assert {r[len('/static/'):] for r in refs} <= set(static_files())
+    links = re.findall(r'\b(?:src|href)="([^"]+)"', html)
+    assert set(links) - set(refs) <= {'/api/export.csv'}       # the node's own routes
     for name in ('index.html', 'dashboard.js', 'dashboard.css'):
         assert not re.search(r'https?://', open(os.path.join(static, name)).read()), name
     assert 'uPlot.LICENSE' in static_files()
@@ -306,6 +352,31 @@ def test_a_run_at_one_speed_is_drawn_against_time_a_sweep_against_rpm(page_on):
     assert got['x_label'] == 'engine speed [rpm]'
     assert got['x'] == [r[1] for r in runup] and got['a8'] == [r[5] for r in runup]
     assert got['paper_att'][0] == list(pa.PAPER_RUNUP['dmf'])
+
+
+@needs_chromium
+def test_page_reads_out_the_last_clean_estimate(page_on):
+    """The header line gives the current run's last clean estimate in numbers (rpm, every
+    order's J8, J10 and attenuation, overall levels) and says when the newest is flagged."""
+    page = page_on(orders=(2.0, 4.0))
+    rows = [[0.02 * k, 1000.0 + 7 * k, 0, 2000.0 + k, 400.0 + k, 1234.3 + k, 234.56 + k,
+             0.0, 55.3 + k, 5.55, 0.0] for k in range(60)]
+    for r in rows:
+        r[7] = 100 * (1 - r[6] / r[5])
+        r[10] = 100 * (1 - r[9] / r[8])
+    page.run(rows)
+    want = rows[-1]
+    text = page.browser.wait_for('document.getElementById("now").textContent', 10)
+    assert f'{want[1]:.0f} rpm' in text
+    assert f'2nd: J8 {want[5]:.0f}, J10 {want[6]:.0f} rad/s², {want[7]:.1f} %' in text
+    assert f'4th: J8 {want[8]:.0f}, J10 {want[9]:.3g} rad/s², {want[10]:.1f} %' in text
+    assert f'overall J8 {want[3]:.0f}, J10 {want[4]:.0f}' in text and 'flagged' not in text
+    flagged = list(rows[-1])
+    flagged[0], flagged[2] = flagged[0] + 0.02, 2           # a gap
+    page.run([flagged], new=False)
+    text = page.browser.wait_for('(() => { const t = document.getElementById("now")'
+                                 '.textContent; return t.includes("flagged") && t; })()', 10)
+    assert 'last estimate flagged: gap' in text and f'{want[1]:.0f} rpm' in text
 
 
 # -- the chain in a browser --------------------------------------------------------------------

@@ -8,6 +8,8 @@ Routes::
                              most ``update_hz`` a second), a status heartbeat when it does not
     GET  /api/snapshot       the whole state as JSON
     GET  /api/status         stream ages, counters, input errors
+    GET  /api/export.csv     the current run's estimates as CSV (``?run=previous``: the
+                             dashed one), a download named after the run
     POST /api/reset          start a new run (the page's button); the last one stays
 
 Bound to 127.0.0.1 unless told otherwise.
@@ -15,6 +17,7 @@ Bound to 127.0.0.1 unless told otherwise.
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import json
 import os
+import re
 import socket
 import threading
 import time
@@ -64,6 +67,8 @@ class Handler(BaseHTTPRequestHandler):
             return self._events()
         if path == '/api/snapshot':
             return self._send(200, dumps(state.snapshot()))
+        if path == '/api/export.csv':
+            return self._export()
         if path == '/api/status':
             with state.cond:
                 return self._send(200, dumps(state.status()))
@@ -78,6 +83,23 @@ class Handler(BaseHTTPRequestHandler):
             run = self.server.state.reset()
             return self._send(200, dumps({'run': run}))
         return self._send(404, dumps({'error': f'no such action: {path}'}))
+
+    def _export(self):
+        query = self.path.partition('?')[2]
+        which = 'previous' if 'run=previous' in query.split('&') else 'current'
+        got = self.server.state.export_csv(which)
+        if got is None:
+            return self._send(404, dumps({'error': f'no {which} run'}))
+        label, text = got
+        name = re.sub(r'[^A-Za-z0-9_.-]+', '_', label).strip('_') or 'run'
+        body = text.encode('utf-8')
+        self.send_response(200)
+        self.send_header('Content-Type', 'text/csv; charset=utf-8')
+        self.send_header('Content-Disposition', f'attachment; filename="{name}_orders.csv"')
+        self.send_header('Content-Length', str(len(body)))
+        self.send_header('Cache-Control', 'no-store')
+        self.end_headers()
+        self.wfile.write(body)
 
     def _file(self, name):
         if name not in self.server.files:          # a fixed list: no path tricks

@@ -230,6 +230,26 @@ class State:
             self.cond.notify_all()
 
     # -- consumers ------------------------------------------------------------------------
+    def export_csv(self, which='current'):
+        """(run label, CSV text) of the estimates of the current or the previous run, as
+        plotted: one row per estimate in the layout of topics.order_fields (flagged ones
+        too, with their flags), then the wall time the dashboard received it; NaN as
+        'nan'.  None when there is no such run."""
+        with self.cond:
+            if which == 'previous':
+                if len(self.runs) < 2:
+                    return None
+                run = self.runs[0]
+            else:
+                run = self.current
+            rows = list(zip(run.est, run.recv))
+            label, fields = run.label, list(run.fields)
+        lines = [','.join(fields + ['received_unix_ms'])]
+        for est, recv in rows:
+            lines.append(','.join('nan' if v is None else repr(float(v)) for v in est)
+                         + f',{recv!r}')
+        return label, '\n'.join(lines) + '\n'
+
     def status(self):
         now = self.clock()
         streams = {}

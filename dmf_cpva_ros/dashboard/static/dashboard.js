@@ -422,6 +422,25 @@ function showStatus() {
   document.getElementById('perf').textContent = `${recent.toFixed(0)} updates/s, receive -> screen ${med}`;
 }
 
+// the current values, readable: the current run's last clean estimate of every order
+const FLAG_NAMES = ['dropout', 'gap / no signal', 'bad input', 'below minimum speed'];  // README
+function num(v) { return v == null ? '-' : (Math.abs(v) >= 100 ? v.toFixed(0) : v.toPrecision(3)); }
+function showNow() {
+  const run = cur(), el = document.getElementById('now');
+  if (!run || !run.t.length) { el.textContent = ''; return; }
+  let i = run.t.length - 1;
+  while (i >= 0 && run.flags[i] !== 0) i--;
+  const last = run.flags[run.t.length - 1];
+  const flagged = last ? ' | last estimate flagged: ' +
+    FLAG_NAMES.filter((_, b) => last & (1 << b)).join(', ') : '';
+  if (i < 0) { el.textContent = 'no clean estimate yet' + flagged; return; }
+  const parts = run.orders.map((k, j) => `${ordinal(k)}: J8 ${num(run.a8[j][i])}, ` +
+    `J10 ${num(run.a10[j][i])} rad/s², ${run.att[j][i] == null ? '-' : run.att[j][i].toFixed(1)} %`);
+  el.textContent = `t ${run.t[i].toFixed(2)} s  ${run.rpm[i].toFixed(0)} rpm | ` +
+    parts.join(' | ') + ` | overall J8 ${num(run.ov8[i])}, J10 ${num(run.ov10[i])} rad/s²` +
+    flagged;
+}
+
 function showDiagnostics() {
   const rows = (D.diagnostics || []).map(s =>
     `<tr><td>${esc(s.name)}</td><td class="lvl${s.level}">${['OK', 'WARN', 'ERROR', 'STALE'][s.level] || s.level}</td>` +
@@ -464,6 +483,6 @@ window.addEventListener('resize', () => {
     u.setSize({width: Math.max(300, document.getElementById(id).clientWidth), height: 260});
   }
 });
-setInterval(() => { showStatus(); showDiagnostics(); }, 250);   // text: 4 times a second
+setInterval(() => { showStatus(); showNow(); showDiagnostics(); }, 250);   // text: 4 a second
 drawScale();
 connect();
