@@ -23,6 +23,7 @@ from dmf_cpva_ros import pipeline
 from dmf_cpva_ros.dashboard.browser import CHROMIUM, Chromium
 from dmf_cpva_ros.dashboard.server import DashboardServer, static_files
 from dmf_cpva_ros.dashboard.state import State
+from dmf_cpva_ros.errors import DmfCpvaError
 from dmf_cpva_ros.paper import attenuation as pa
 from dmf_cpva_ros.topics import order_fields
 from dmf_cpva_ros.tracking import track
@@ -608,6 +609,36 @@ def test_bad_input_fails_in_one_line(ros_env, tmp_path):
     assert p.returncode == 2, p.stdout + p.stderr
     assert 'parameter port = 70000: expected a port in [0, 65535]' in p.stderr
     assert 'Traceback' not in p.stderr
+
+
+def test_view_of_a_bag_with_estimates_of_other_orders_is_refused_in_one_line(tmp_path):
+    """A bag that holds /dmf/orders is shown as recorded; estimates of other orders than
+    --orders would all be dropped as malformed (an empty page, '0 estimates'): refused
+    before the page is served, naming the count of orders the bag holds."""
+    from dmf_cpva_ros import topics as tp
+    from dmf_cpva_ros.bag.reader import BagReader
+    from dmf_cpva_ros.bag.writer import BagWriter
+    bag = str(tmp_path / 'recorded_runup_bifilar')
+    with BagWriter(bag) as w:
+        w.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
+        w.add_topic(tp.ORDERS, tp.FLOAT_ARRAY)
+        for k in range(20):
+            t = 0.05 * k + np.arange(100) / 2000.0
+            w.write(tp.SPEEDS, tp.pack_speeds(t, np.full(100, 110.0), np.full(100, 110.0),
+                                              np.zeros(100, int), np.zeros(100, int)),
+                    int(t[-1] * 1e9))
+            est = [0.05 * k, 1050.0, 0, 9.0, 3.0] + [100.0, 20.0, 80.0] * 2   # orders 2, 4
+            w.write(tp.ORDERS, tp.pack_order_estimate(est), int(t[-1] * 1e9) + 1)
+    p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', bag, '--all', '--port', '0'],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in p.stderr and 'serving' not in p.stdout
+    assert '--orders 2:' in lines[0] and 'estimates of 2 orders' in lines[0], lines[0]
+    from dmf_cpva_ros.dashboard.view import check_recorded_orders
+    assert check_recorded_orders(BagReader(bag), (2.0, 4.0)) is None
+    with pytest.raises(DmfCpvaError, match='estimates of 2 orders'):
+        check_recorded_orders(BagReader(bag), (2.0, 4.0, 6.0))
 
 
 def test_viewer_layouts_name_the_fields_of_the_topic_contract():

@@ -123,6 +123,31 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
     return counters
 
 
+def check_recorded_orders(reader, orders):
+    """A bag that holds /dmf/orders is shown as recorded: its estimates must be in the layout
+    of ``orders`` (the page would otherwise drop every one as malformed).  Refused in one
+    line, before the page is served, when its first estimate is not."""
+    topic = reader.contract_topic(ORDERS)
+    if topic is None:
+        return
+    for _, _, raw, _, _ in reader.messages([topic]):
+        n = len(decode_f64_array(raw)[0])
+        break
+    else:
+        return
+    want = len(order_fields(orders))
+    if n == want:
+        return
+    ks = ' '.join(f'{k:g}' for k in orders)
+    k, rest = divmod(n - 5, 3)
+    if n < 8 or rest:
+        raise DmfCpvaError(f'{reader.path}: {topic} carries {n} values per estimate, not the '
+                           f"topic contract's layout (5 + 3 per order; --orders {ks}: {want})")
+    raise DmfCpvaError(f"--orders {ks}: the bag's {topic} holds estimates of {k} order"
+                       f'{"s" if k > 1 else ""} ({n} values each, {want} for --orders {ks}); '
+                       f'name the {k} its tracker ran with: --orders {" ".join(["K"] * k)}')
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -137,6 +162,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
     if not orders or any(not (0 < k <= 24) for k in orders):
         raise DmfCpvaError(f'--orders {list(orders)}: expected orders in (0, 24]')
     reader = BagReader(bag)                 # fails early, clearly, on a bad bag
+    check_recorded_orders(reader, orders)
     if damper is None:
         damper = damper_from_name(reader.path)
     state = State(orders=orders, damper=damper, map_orders=MAP_ORDERS,
