@@ -375,9 +375,11 @@ def test_page_reads_out_the_last_clean_estimate(page_on):
     flagged = list(rows[-1])
     flagged[0], flagged[2] = flagged[0] + 0.02, 2           # a gap
     page.run([flagged], new=False)
-    text = page.browser.wait_for('(() => { const t = document.getElementById("now")'
-                                 '.textContent; return t.includes("flagged") && t; })()', 10)
+    # the numbers are updated with the curves (page.run waited for those), not a tick later
+    text = page.browser.evaluate('document.getElementById("now").textContent')
     assert 'last estimate flagged: gap' in text and f'{want[1]:.0f} rpm' in text
+    assert f'({len(rows) + 1} estimates)' in page.browser.evaluate(
+        'document.getElementById("runs").textContent')
 
 
 # -- the chain in a browser --------------------------------------------------------------------

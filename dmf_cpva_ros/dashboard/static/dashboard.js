@@ -348,6 +348,7 @@ function drawNow() {
   if (dirty.map && now() - mapDrawn >= 250) { ids.push('map'); mapDrawn = now(); dirty.map = false; }
   dirty.est = dirty.speed = false;
   for (const id of ids) D.plots[id].setData(data[id]);
+  if (ids.length) { showStatus(); showNow(); showDiagnostics(); }   // numbers with the curves
   const applied = now();
   D.draws.push(applied);
   if (D.draws.length > 4000) D.draws.splice(0, 2000);
