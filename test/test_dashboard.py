@@ -643,6 +643,48 @@ def test_view_of_a_bag_with_estimates_of_other_orders_is_refused_in_one_line(tmp
         check_recorded_orders(BagReader(bag), (2.0, 4.0, 6.0))
 
 
+def test_view_marks_the_damper_the_bag_was_recorded_with(tmp_path):
+    """A bag recorded as README says (bag_recorder custom_data damper=bifilar) and named
+    my_run: view marks the bifilar's paper points, as dmf-cpva replay compares with the
+    bifilar column; the name is the fallback, --damper none still wins."""
+    from dmf_cpva_ros import topics as tp
+    from dmf_cpva_ros.bag.writer import BagWriter
+    from dmf_cpva_ros.pipeline import bag_labels
+
+    def bag(name, **custom):
+        path = str(tmp_path / name)
+        with BagWriter(path, custom_data=custom) as w:
+            w.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
+            for k in range(30):
+                t = 0.05 * k + np.arange(100) / 2000.0
+                w.write(tp.SPEEDS, tp.pack_speeds(t, np.full(100, 110.0), np.full(100, 110.0),
+                                                  np.zeros(100, int), np.zeros(100, int)),
+                        int(t[-1] * 1e9))
+        return path
+
+    def shown(path, *args):
+        proc = subprocess.Popen(pipeline.executable('dmf-cpva') + ['view', path, '--all',
+                                                                   '--port', '0', *args],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                preexec_fn=ctrl_c_default)
+        try:
+            head = proc.stdout.readline()
+            url = re.search(r'(http://127\.0\.0\.1:\d+/)', head).group(1)
+            assert 'serving until Ctrl-C' in proc.stdout.readline()
+            with urllib.request.urlopen(url + 'api/snapshot', timeout=30) as r:
+                return json.load(r)['config']['paper']
+        finally:
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(90) == 0
+
+    recorded = bag('my_run', damper='bifilar', profile='runup')
+    assert bag_labels(recorded)[0] == 'bifilar'              # what replay compares with
+    assert shown(recorded)['damper'] == 'bifilar'
+    assert shown(recorded, '--damper', 'none') is None
+    assert shown(bag('other_dmf'))['damper'] == 'dmf'        # no metadata: the name
+    assert shown(bag('run_dmf', damper='simple')) is None    # the paper tested no simple CPVA
+
+
 def test_viewer_layouts_name_the_fields_of_the_topic_contract():
     """Every /dmf/orders element the PlotJuggler and Foxglove layouts plot is the field their
     titles say it is (topics.order_fields for the default orders [2.0])."""

@@ -16,8 +16,8 @@ def add_view_parser(sub):
     s.add_argument('--port', type=int, default=8080, help='HTTP port (0: any free one)')
     s.add_argument('--host', default='127.0.0.1', help='address to listen on')
     s.add_argument('--damper', choices=('dmf', 'bifilar', 'none'),
-                   help="the paper's vehicle-test points to mark (default: from the bag name, "
-                        '..._dmf or ..._bifilar)')
+                   help="the paper's vehicle-test points to mark (default: the damper the "
+                        "bag's metadata names, as replay, else its name: ..._dmf, ..._bifilar)")
     s.add_argument('--orders', nargs='+', default=['2'], metavar='K',
                    help='orders to track, in (0, 24]: --orders 2 4 or --orders 2,4 '
                         '(default: 2)')

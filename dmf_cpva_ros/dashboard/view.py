@@ -37,6 +37,15 @@ def damper_from_name(path):
     return m.group(1) if m else ''
 
 
+def damper_of(reader):
+    """The damper whose paper points to mark: the one the bag was recorded with (its
+    metadata's custom_data, as ``dmf-cpva replay`` takes it), else the one its name says."""
+    recorded = str(reader.custom_data.get('damper', '')).strip().lower()
+    if recorded:
+        return recorded if recorded in ('dmf', 'bifilar') else ''   # 'simple': no test data
+    return damper_from_name(reader.path)
+
+
 class InputCounters(StreamCounts):
     """What order_tracker reports on /diagnostics, for a bag replayed in-process."""
 
@@ -164,7 +173,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
     reader = BagReader(bag)                 # fails early, clearly, on a bad bag
     check_recorded_orders(reader, orders)
     if damper is None:
-        damper = damper_from_name(reader.path)
+        damper = damper_of(reader)
     state = State(orders=orders, damper=damper, map_orders=MAP_ORDERS,
                   source=f'bag {os.path.basename(reader.path)}', stale_after=1.0)
     state.current.label = os.path.basename(reader.path)
