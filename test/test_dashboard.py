@@ -600,6 +600,40 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
         assert sel.sum() > 500 and np.median(err) < 0.005, np.median(err)
 
 
+@pytest.mark.parametrize('first, second', [('SIGTERM', 'SIGTERM'), ('SIGINT', 'SIGTERM'),
+                                           ('SIGTERM', 'SIGINT')])
+def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
+    """A double Ctrl-C, or `timeout` / a service manager signalling the process and then its
+    group, while the replay runs and a page is connected: status 0, nothing printed (a second
+    signal used to cut the teardown: status 130 and 'interrupted (SIGINT)')."""
+    import threading
+    proc = subprocess.Popen(pipeline.executable('dmf-cpva') + [
+        'view', os.path.join(ROOT, 'bags', 'runup_dmf'), '--port', '0'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_default)
+    got = []
+    try:
+        url = re.search(r'(http://127\.0\.0\.1:\d+/)', proc.stdout.readline()).group(1)
+
+        def page():
+            with urllib.request.urlopen(url + 'api/events', timeout=30) as r:
+                got.append(r.readline())
+                while r.read(4096):
+                    pass
+        threading.Thread(target=page, daemon=True).start()
+        end = time.monotonic() + 30
+        while not got and time.monotonic() < end:
+            time.sleep(0.02)
+        assert got, 'the event stream did not start'
+        proc.send_signal(getattr(signal, first))
+        proc.send_signal(getattr(signal, second))
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rest = proc.stdout.read()
+    assert rc == 0 and 'interrupted' not in rest and 'Traceback' not in rest, (rc, rest)
+
+
 def test_bad_input_fails_in_one_line(ros_env, tmp_path):
     p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', str(tmp_path / 'none')],
                        capture_output=True, text=True, timeout=60)

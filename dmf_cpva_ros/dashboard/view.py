@@ -157,7 +157,24 @@ def check_recorded_orders(reader, orders):
                        f'name the {k} its tracker ran with: --orders {" ".join(["K"] * k)}')
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _noted(signum, frame):
+    """A further signal while the page is taken down: that is under way already."""
+
+
+def _quiet():
+    """From the first stop signal on, the others are noted only: a second one (a double
+    Ctrl-C; `timeout` and service managers signal the process and then its group) would
+    otherwise cut the teardown and end with status 130 and an 'interrupted' line."""
+    for sig in STOP_SIGNALS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _noted)
+
+
 def _interrupt(signum, frame):
+    _quiet()
     raise KeyboardInterrupt
 
 
@@ -184,9 +201,11 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
         f'{", damper " + damper if damper else ""}); Ctrl-C to stop')
     sys.stdout.flush()
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, _interrupt)
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
-        signal.signal(signal.SIGHUP, _interrupt)
+    # Ctrl-C, SIGTERM, SIGHUP end the page with status 0, the first one only (_interrupt);
+    # one ignored on entry (nohup, a background job) stays ignored
+    for sig in STOP_SIGNALS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _interrupt)
     try:
         c = replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop)
         out(f'dmf-cpva view: {c.samples} samples, {c.dropped} dropped, {c.gaps} gaps, '
@@ -197,6 +216,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
     except KeyboardInterrupt:
         pass
     finally:
+        _quiet()
         stop.set()
         feeder.close()
         server.stop()
