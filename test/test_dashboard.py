@@ -382,6 +382,27 @@ def test_page_reads_out_the_last_clean_estimate(page_on):
         'document.getElementById("runs").textContent')
 
 
+@needs_chromium
+def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
+    """A live stream that stops is 'no data' (red); a bag replayed to its end (dmf-cpva view
+    calls State.finish) says 'replay finished' on a neutral badge instead."""
+    page = page_on(stale_after=0.2)
+    page.run([row(0.02 * k, 1000 + k) for k in range(50)])
+    page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    badges = ('[...["st-orders", "st-speeds"]].map(i => [document.getElementById(i)'
+              '.textContent, document.getElementById(i).className])')
+    got = page.browser.wait_for(f'(() => {{ const b = {badges};'
+                                ' return b[0][0].includes("no data") && b; })()', 10,
+                                '"no data" after the stream stopped')
+    assert all('stale' in cls for _, cls in got), got
+    page.state.finish('replay finished')
+    got = page.browser.wait_for(f'(() => {{ const b = {badges};'
+                                ' return b[0][0].includes("finished") && b; })()', 10,
+                                'the replay finished')
+    assert got == [['estimates: replay finished', 'badge done'],
+                   ['speeds: replay finished', 'badge done']]
+
+
 # -- the chain in a browser --------------------------------------------------------------------
 @needs_chromium
 @pytest.mark.flaky(reruns=1)    # one retry: the 200 ms budget is CPU time on a shared machine
@@ -588,6 +609,7 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
     assert proc.returncode == 0
     run = snap['runs'][-1]
     assert snap['config']['paper']['damper'] == 'dmf'
+    assert snap['status']['finished'] == 'replay finished'
     rows = np.array([[np.nan if v is None else v for v in r] for r in run['est']])
     assert len(rows) > 800 and run['map']
     t, w8, _ = read_speed_topic(bag, '/dmf/speeds', 0)

@@ -123,6 +123,7 @@ class State:
         self.counts = {'estimates': 0, 'speed_batches': 0, 'diagnostics': 0, 'malformed': 0,
                        'runs': 0}
         self.errors = []          # last few problems with the input (shown on the page)
+        self.finished = None      # what ended the input for good ('replay finished'), if so
         self._new_run('run 1')
 
     # -- runs -----------------------------------------------------------------------------
@@ -219,6 +220,14 @@ class State:
                 run.map.add(row[1], a8, a10, self.version)
             self.cond.notify_all()
 
+    def finish(self, text):
+        """The input has ended for good (a bag replayed to its end): the page says so instead
+        of 'no data'."""
+        with self.cond:
+            self.finished = text
+            self.version += 1
+            self.cond.notify_all()
+
     def add_diagnostics(self, statuses, received=None):
         """statuses: [{'name', 'level', 'message', 'values': {key: text}}, ...]"""
         with self.cond:
@@ -260,6 +269,7 @@ class State:
                              'live': age is not None and age <= limit}
         return {'now_ms': now, 'streams': streams, 'counts': dict(self.counts),
                 'errors': list(self.errors), 'source': self.source, 'damper': self.damper,
+                'finished': self.finished,
                 'stale_after_s': self.stale_after}
 
     def config(self):

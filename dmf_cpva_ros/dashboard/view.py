@@ -208,6 +208,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
             signal.signal(sig, _interrupt)
     try:
         c = replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop)
+        state.finish('replay finished')
         out(f'dmf-cpva view: {c.samples} samples, {c.dropped} dropped, {c.gaps} gaps, '
             f'{c.estimates} estimates ({c.flagged} flagged); serving until Ctrl-C')
         sys.stdout.flush()

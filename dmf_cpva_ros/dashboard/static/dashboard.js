@@ -389,9 +389,9 @@ function onDelta(ev) {
 }
 
 // ---- status, diagnostics ----------------------------------------------------------------
-function badge(id, live, text) {
+function badge(id, live, text, done) {
   const el = document.getElementById(id);
-  el.className = 'badge ' + (live ? 'live' : 'stale');
+  el.className = 'badge ' + (live ? 'live' : done ? 'done' : 'stale');
   el.textContent = text;
 }
 
@@ -406,8 +406,12 @@ function showStatus() {
   const s = st ? st.streams : {};
   const age = (x) => (x && x.age_s != null ? ` (${x.age_s.toFixed(1)} s ago)` : '');
   const live = (k) => connected && s[k] && s[k].live;
-  badge('st-orders', live('orders'), live('orders') ? 'estimates live' : 'estimates: no data' + age(s.orders));
-  badge('st-speeds', live('speeds'), live('speeds') ? 'speeds live' : 'speeds: no data' + age(s.speeds));
+  // a bag replayed to its end: its streams ended, nothing is missing
+  const done = (k) => connected && st && st.finished && s[k] && s[k].age_s != null;
+  const state = (k, what) => (live(k) ? `${what} live` : done(k) ? `${what}: ${st.finished}`
+                                                                  : `${what}: no data` + age(s[k]));
+  badge('st-orders', live('orders'), state('orders', 'estimates'), done('orders'));
+  badge('st-speeds', live('speeds'), state('speeds', 'speeds'), done('speeds'));
   badge('st-diag', live('diagnostics'), live('diagnostics') ? 'diagnostics live' : 'diagnostics: none');
   const stale = !live('orders') && !(st && st.source.startsWith('bag') && cur() && cur().t.length
                                      && connected);
