@@ -10,6 +10,7 @@ import json
 import os
 import re
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -214,6 +215,46 @@ def test_export_csv_is_the_run_as_plotted(tmp_path):
     prev = np.genfromtxt(path, delimiter=',', names=True)
     assert len(prev) == 50 and np.isnan(prev['o2_J10_rad_s2'][17])
     assert np.array_equal(prev['flags'], np.array(rows[:50])[:, 2])
+
+
+def test_clients_that_go_away_or_send_nonsense_leave_no_traceback(capfd):
+    """A page reloaded or closed while an answer is on its way (the connection reset), and a
+    POST with a Content-Length that is no byte count: the server answers or drops them and
+    goes on serving; nothing on stderr (socketserver printed a traceback for each)."""
+    import socket
+    import threading
+    st = State()
+    for k in range(40000):                        # a snapshot of several MB: still sending
+        st.add_estimate(row(0.02 * k, 1000 + 0.05 * k))
+    server = DashboardServer(st, port=0).start()
+    host, port = server.server_address[:2]
+    before = threading.active_count()
+    try:
+        for path in ('/api/snapshot', '/api/export.csv', '/static/uPlot.iife.min.js'):
+            c = socket.create_connection((host, port), timeout=10)
+            c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            c.sendall(f'GET {path} HTTP/1.1\r\nHost: x\r\n\r\n'.encode())
+            assert c.recv(64).startswith(b'HTTP/1.')
+            c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack('ii', 1, 0))
+            c.close()                             # RST with the answer half sent
+        codes = []
+        for length in ('abc', '-5', str(10 ** 9)):
+            c = socket.create_connection((host, port), timeout=10)
+            c.sendall(f'POST /api/reset HTTP/1.1\r\nHost: x\r\nContent-Length: {length}'
+                      f'\r\n\r\n'.encode())
+            codes.append(c.recv(64).split(b' ')[1])
+            c.close()
+        end = time.monotonic() + 30               # every handler thread has finished
+        while threading.active_count() > before + 1 and time.monotonic() < end:
+            time.sleep(0.05)
+        with urllib.request.urlopen(server.url + 'api/status', timeout=10) as r:
+            assert r.status == 200
+    finally:
+        server.stop()
+    assert codes == [b'400'] * 3
+    assert st.counts['runs'] == 1                 # none of them reset the run
+    err = capfd.readouterr().err
+    assert 'Traceback' not in err and err == '', err[-2000:]
 
 
 def test_page_needs_nothing_from_outside():

@@ -19,6 +19,7 @@ import json
 import os
 import re
 import socket
+import sys
 import threading
 import time
 
@@ -29,6 +30,7 @@ TYPES = {'.html': 'text/html; charset=utf-8', '.js': 'text/javascript; charset=u
          '.css': 'text/css; charset=utf-8', '.png': 'image/png', '.txt': 'text/plain',
          '.md': 'text/plain; charset=utf-8', '': 'text/plain; charset=utf-8'}
 HEARTBEAT = 0.25     # [s] a status event at least this often, data or not
+MAX_BODY = 65536     # [bytes] the most a POST may carry (the page's POSTs carry nothing)
 
 
 def static_files():
@@ -76,9 +78,13 @@ class Handler(BaseHTTPRequestHandler):
 
     def do_POST(self):                             # noqa: N802
         path = self.path.split('?', 1)[0]
-        n = int(self.headers.get('Content-Length') or 0)
-        if n:
-            self.rfile.read(n)
+        length = (self.headers.get('Content-Length') or '0').strip()
+        if not length.isdigit() or int(length) > MAX_BODY:
+            self.close_connection = True
+            return self._send(400, dumps({'error': f'Content-Length {length!r}: expected a '
+                                                   f'byte count up to {MAX_BODY}'}))
+        if int(length):
+            self.rfile.read(int(length))
         if path == '/api/reset':
             run = self.server.state.reset()
             return self._send(200, dumps({'run': run}))
@@ -163,6 +169,15 @@ class DashboardServer(ThreadingHTTPServer):
             raise DmfCpvaError(f'cannot listen on {host}:{port}: {err.strerror or err}') \
                 from None
         self._thread = None
+
+    def handle_error(self, request, client_address):
+        """A client gone mid-answer (a reload, a closed tab, a script's timeout) is no error
+        of the page; anything else is one line on stderr, not socketserver's traceback."""
+        err = sys.exc_info()[1]
+        if isinstance(err, (ConnectionError, TimeoutError)):
+            return
+        print(f'dashboard: a request from {client_address[0]} failed: '
+              f'{type(err).__name__}: {err}', file=sys.stderr, flush=True)
 
     @property
     def url(self):
