@@ -156,6 +156,33 @@ def test_a_long_run_is_bounded_by_max_points_with_or_without_estimates():
     assert sum(len(r.est) for r in st.runs) == 1500 and st.counts['runs'] == 5
 
 
+def test_diagnostics_of_two_trackers_are_shown_together_not_in_turn():
+    """/diagnostics is shared by every namespace: a dashboard in the root one hears the root
+    tracker and /car1's, each once a second.  The table holds the latest status of each
+    name (it showed whichever array came last, flipping between the two); one not heard of
+    for DIAG_EXPIRE is dropped."""
+    clock = [0.0]
+    st = State(clock=lambda: clock[0])
+
+    def tracker(prefix, n):
+        return [{'name': f'{prefix}order_tracker: {what}', 'level': 0, 'message': 'receiving',
+                 'values': {'samples': str(n)}} for what in ('input', 'estimates')]
+    for k in range(3):
+        clock[0] = 1000.0 * k
+        st.add_diagnostics(tracker('', 100 * k))
+        st.add_diagnostics(tracker('car1/', 10 * k))
+        names = [d['name'] for d in st.diagnostics]
+        assert names == ['order_tracker: input', 'order_tracker: estimates',
+                         'car1/order_tracker: input', 'car1/order_tracker: estimates']
+        assert [d['values']['samples'] for d in st.diagnostics] == [str(100 * k)] * 2 + \
+            [str(10 * k)] * 2
+    from dmf_cpva_ros.dashboard.state import DIAG_EXPIRE
+    clock[0] += 1000.0 * (DIAG_EXPIRE + 1)               # car1's tracker went away
+    st.add_diagnostics(tracker('', 400))
+    assert [d['name'] for d in st.diagnostics] == ['order_tracker: input',
+                                                   'order_tracker: estimates']
+
+
 def test_a_wrong_layout_is_reported_not_plotted():
     st = State(orders=(2.0,))
     st.add_estimate(row(0.0, 1000) + [1.0, 2.0, 3.0])

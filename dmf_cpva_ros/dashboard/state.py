@@ -21,6 +21,7 @@ from ..topics import order_fields
 from ..units import RAD_S_TO_RPM
 
 BACK_TOLERANCE = 0.5   # [s] a stream's time going back by more than this starts a new run
+DIAG_EXPIRE = 10.0     # [s] a diagnostic status not repeated for this long is dropped
 
 
 def wall_ms():
@@ -117,7 +118,8 @@ class State:
         self.cond = threading.Condition()
         self.version = 0
         self.runs = []            # previous (kept for comparison) and current
-        self.diagnostics = []     # statuses of the last DiagnosticArray
+        self.diagnostics = []     # the statuses shown: the latest of each name
+        self._statuses = {}       # name -> (wall ms received, status)
         self.diag_version = 0
         self.last = {'orders': None, 'speeds': None, 'diagnostics': None}   # wall ms
         self.counts = {'estimates': 0, 'speed_batches': 0, 'diagnostics': 0, 'malformed': 0,
@@ -231,8 +233,15 @@ class State:
     def add_diagnostics(self, statuses, received=None):
         """statuses: [{'name', 'level', 'message', 'values': {key: text}}, ...]"""
         with self.cond:
-            self.last['diagnostics'] = self.clock() if received is None else received
-            self.diagnostics = list(statuses)
+            now = self.clock() if received is None else received
+            self.last['diagnostics'] = now
+            # every publisher's statuses (two trackers, in two namespaces, seen by a dashboard
+            # in the root one), each replaced by its next; one silent for DIAG_EXPIRE is gone
+            for st in statuses:
+                self._statuses[st['name']] = (now, st)
+            limit = max(DIAG_EXPIRE, 5.0 * self.stale_after) * 1000.0
+            self._statuses = {k: v for k, v in self._statuses.items() if now - v[0] <= limit}
+            self.diagnostics = [v[1] for v in self._statuses.values()]   # first seen first
             self.counts['diagnostics'] += 1
             self.version += 1
             self.diag_version = self.version
