@@ -8,6 +8,8 @@ Routes::
                              most ``update_hz`` a second), a status heartbeat when it does not
     GET  /api/snapshot       the whole state as JSON
     GET  /api/status         stream ages, counters, input errors
+    GET  /api/export.csv     the current run's estimates as CSV (``?run=previous``: the
+                             dashed one), a download named after the run
     POST /api/reset          start a new run (the page's button); the last one stays
 
 Bound to 127.0.0.1 unless told otherwise.
@@ -15,7 +17,9 @@ Bound to 127.0.0.1 unless told otherwise.
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import json
 import os
+import re
 import socket
+import sys
 import threading
 import time
 
@@ -26,6 +30,7 @@ TYPES = {'.html': 'text/html; charset=utf-8', '.js': 'text/javascript; charset=u
          '.css': 'text/css; charset=utf-8', '.png': 'image/png', '.txt': 'text/plain',
          '.md': 'text/plain; charset=utf-8', '': 'text/plain; charset=utf-8'}
 HEARTBEAT = 0.25     # [s] a status event at least this often, data or not
+MAX_BODY = 65536     # [bytes] the most a POST may carry (the page's POSTs carry nothing)
 
 
 def static_files():
@@ -64,6 +69,8 @@ class Handler(BaseHTTPRequestHandler):
             return self._events()
         if path == '/api/snapshot':
             return self._send(200, dumps(state.snapshot()))
+        if path == '/api/export.csv':
+            return self._export()
         if path == '/api/status':
             with state.cond:
                 return self._send(200, dumps(state.status()))
@@ -71,13 +78,34 @@ class Handler(BaseHTTPRequestHandler):
 
     def do_POST(self):                             # noqa: N802
         path = self.path.split('?', 1)[0]
-        n = int(self.headers.get('Content-Length') or 0)
-        if n:
-            self.rfile.read(n)
+        length = (self.headers.get('Content-Length') or '0').strip()
+        if not length.isdigit() or int(length) > MAX_BODY:
+            self.close_connection = True
+            return self._send(400, dumps({'error': f'Content-Length {length!r}: expected a '
+                                                   f'byte count up to {MAX_BODY}'}))
+        if int(length):
+            self.rfile.read(int(length))
         if path == '/api/reset':
             run = self.server.state.reset()
             return self._send(200, dumps({'run': run}))
         return self._send(404, dumps({'error': f'no such action: {path}'}))
+
+    def _export(self):
+        query = self.path.partition('?')[2]
+        which = 'previous' if 'run=previous' in query.split('&') else 'current'
+        got = self.server.state.export_csv(which)
+        if got is None:
+            return self._send(404, dumps({'error': f'no {which} run'}))
+        label, text = got
+        name = re.sub(r'[^A-Za-z0-9_.-]+', '_', label).strip('_') or 'run'
+        body = text.encode('utf-8')
+        self.send_response(200)
+        self.send_header('Content-Type', 'text/csv; charset=utf-8')
+        self.send_header('Content-Disposition', f'attachment; filename="{name}_orders.csv"')
+        self.send_header('Content-Length', str(len(body)))
+        self.send_header('Cache-Control', 'no-store')
+        self.end_headers()
+        self.wfile.write(body)
 
     def _file(self, name):
         if name not in self.server.files:          # a fixed list: no path tricks
@@ -141,6 +169,15 @@ class DashboardServer(ThreadingHTTPServer):
             raise DmfCpvaError(f'cannot listen on {host}:{port}: {err.strerror or err}') \
                 from None
         self._thread = None
+
+    def handle_error(self, request, client_address):
+        """A client gone mid-answer (a reload, a closed tab, a script's timeout) is no error
+        of the page; anything else is one line on stderr, not socketserver's traceback."""
+        err = sys.exc_info()[1]
+        if isinstance(err, (ConnectionError, TimeoutError)):
+            return
+        print(f'dashboard: a request from {client_address[0]} failed: '
+              f'{type(err).__name__}: {err}', file=sys.stderr, flush=True)
 
     @property
     def url(self):

@@ -7,8 +7,8 @@ HTTP server's event streams wait on :attr:`State.cond` and take :meth:`State.pay
 A *run* holds the estimates (one row of :func:`topics.order_fields` each, stamped with the
 wall time the dashboard received it), the speed trace (one point per speed batch) and the
 order map (amplitudes binned by rpm).  A new run starts when a stream's time goes back, on
-:meth:`State.reset` (the page's button) or when a run reaches ``max_points`` estimates (its
-continuation); the previous run is kept for comparison.
+:meth:`State.reset` (the page's button) or when a run reaches ``max_points`` estimates or
+speed points (its continuation); the previous run is kept for comparison.
 """
 import math
 import threading
@@ -16,11 +16,12 @@ import time
 
 import numpy as np
 
-from ..paper.attenuation import PAPER_IDLE, PAPER_RUNUP
+from ..paper.attenuation import IDLE_RPM, PAPER_IDLE, PAPER_RUNUP, STEADY_SPAN_RPM
 from ..topics import order_fields
 from ..units import RAD_S_TO_RPM
 
 BACK_TOLERANCE = 0.5   # [s] a stream's time going back by more than this starts a new run
+DIAG_EXPIRE = 10.0     # [s] a diagnostic status not repeated for this long is dropped
 
 
 def wall_ms():
@@ -90,12 +91,15 @@ class Run:
 
 
 def paper_points(damper):
-    """The paper's vehicle-test values (paper/attenuation.py) for a named damper, else None."""
+    """The paper's vehicle-test values (paper/attenuation.py) for a named damper, else None;
+    with the rule by which the tables tell a run-up from idle (``detect_condition``), so that
+    the page marks the same points as ``dmf-cpva replay`` prints."""
     if damper not in PAPER_RUNUP:
         return None
     return {'damper': damper,
             'runup_attenuation_pct': [[rpm, pct] for rpm, pct in PAPER_RUNUP[damper].items()],
-            'idle_attenuation_pct': dict(PAPER_IDLE[damper])}
+            'idle_attenuation_pct': dict(PAPER_IDLE[damper]),
+            'steady_span_rpm': STEADY_SPAN_RPM, 'idle_rpm': list(IDLE_RPM)}
 
 
 class State:
@@ -114,12 +118,14 @@ class State:
         self.cond = threading.Condition()
         self.version = 0
         self.runs = []            # previous (kept for comparison) and current
-        self.diagnostics = []     # statuses of the last DiagnosticArray
+        self.diagnostics = []     # the statuses shown: the latest of each name
+        self._statuses = {}       # name -> (wall ms received, status)
         self.diag_version = 0
         self.last = {'orders': None, 'speeds': None, 'diagnostics': None}   # wall ms
         self.counts = {'estimates': 0, 'speed_batches': 0, 'diagnostics': 0, 'malformed': 0,
                        'runs': 0}
         self.errors = []          # last few problems with the input (shown on the page)
+        self.finished = None      # what ended the input for good ('replay finished'), if so
         self._new_run('run 1')
 
     # -- runs -----------------------------------------------------------------------------
@@ -171,8 +177,9 @@ class State:
                 return
             run = self._run_for('orders', values[0])
             if len(run.est) >= self.max_points:
+                last_t = run.last_t
                 run = self._new_run(f'{run.label} (cont.)')
-                run.last_t['orders'] = values[0]
+                run.last_t = dict(last_t)
             run.est.append(finite(values))
             run.recv.append(now)
             self.counts['estimates'] += 1
@@ -188,6 +195,10 @@ class State:
         with self.cond:
             self.last['speeds'] = self.clock() if received is None else received
             run = self._run_for('speeds', float(t[0]))
+            if len(run.speed) >= self.max_points:      # speeds without estimates: bounded too
+                last_t = run.last_t
+                run = self._new_run(f'{run.label} (cont.)')
+                run.last_t = dict(last_t)
             run.last_t['speeds'] = float(t[-1])
             rpm = np.nanmean(omega, axis=1) * RAD_S_TO_RPM
             run.speed.append(finite([float(np.mean(t)), rpm[0], rpm[1]]))
@@ -211,17 +222,52 @@ class State:
                 run.map.add(row[1], a8, a10, self.version)
             self.cond.notify_all()
 
+    def finish(self, text):
+        """The input has ended for good (a bag replayed to its end): the page says so instead
+        of 'no data'."""
+        with self.cond:
+            self.finished = text
+            self.version += 1
+            self.cond.notify_all()
+
     def add_diagnostics(self, statuses, received=None):
         """statuses: [{'name', 'level', 'message', 'values': {key: text}}, ...]"""
         with self.cond:
-            self.last['diagnostics'] = self.clock() if received is None else received
-            self.diagnostics = list(statuses)
+            now = self.clock() if received is None else received
+            self.last['diagnostics'] = now
+            # every publisher's statuses (two trackers, in two namespaces, seen by a dashboard
+            # in the root one), each replaced by its next; one silent for DIAG_EXPIRE is gone
+            for st in statuses:
+                self._statuses[st['name']] = (now, st)
+            limit = max(DIAG_EXPIRE, 5.0 * self.stale_after) * 1000.0
+            self._statuses = {k: v for k, v in self._statuses.items() if now - v[0] <= limit}
+            self.diagnostics = [v[1] for v in self._statuses.values()]   # first seen first
             self.counts['diagnostics'] += 1
             self.version += 1
             self.diag_version = self.version
             self.cond.notify_all()
 
     # -- consumers ------------------------------------------------------------------------
+    def export_csv(self, which='current'):
+        """(run label, CSV text) of the estimates of the current or the previous run, as
+        plotted: one row per estimate in the layout of topics.order_fields (flagged ones
+        too, with their flags), then the wall time the dashboard received it; NaN as
+        'nan'.  None when there is no such run."""
+        with self.cond:
+            if which == 'previous':
+                if len(self.runs) < 2:
+                    return None
+                run = self.runs[0]
+            else:
+                run = self.current
+            rows = list(zip(run.est, run.recv))
+            label, fields = run.label, list(run.fields)
+        lines = [','.join(fields + ['received_unix_ms'])]
+        for est, recv in rows:
+            lines.append(','.join('nan' if v is None else repr(float(v)) for v in est)
+                         + f',{recv!r}')
+        return label, '\n'.join(lines) + '\n'
+
     def status(self):
         now = self.clock()
         streams = {}
@@ -232,12 +278,16 @@ class State:
                              'live': age is not None and age <= limit}
         return {'now_ms': now, 'streams': streams, 'counts': dict(self.counts),
                 'errors': list(self.errors), 'source': self.source, 'damper': self.damper,
+                'finished': self.finished,
                 'stale_after_s': self.stale_after}
 
     def config(self):
         return {'orders': list(self.orders), 'map_orders': list(self.map_orders),
                 'damper': self.damper, 'paper': paper_points(self.damper),
-                'max_points': self.max_points, 'source': self.source}
+                'max_points': self.max_points, 'source': self.source,
+                # a run whose clean estimates span less is at one speed: its order cuts are
+                # drawn against time (as report.py draws idle), not piled up at one rpm
+                'steady_span_rpm': STEADY_SPAN_RPM}
 
     def snapshot(self):
         with self.cond:

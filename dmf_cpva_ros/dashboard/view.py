@@ -37,6 +37,15 @@ def damper_from_name(path):
     return m.group(1) if m else ''
 
 
+def damper_of(reader):
+    """The damper whose paper points to mark: the one the bag was recorded with (its
+    metadata's custom_data, as ``dmf-cpva replay`` takes it), else the one its name says."""
+    recorded = str(reader.custom_data.get('damper', '')).strip().lower()
+    if recorded:
+        return recorded if recorded in ('dmf', 'bifilar') else ''   # 'simple': no test data
+    return damper_from_name(reader.path)
+
+
 class InputCounters(StreamCounts):
     """What order_tracker reports on /diagnostics, for a bag replayed in-process."""
 
@@ -123,7 +132,49 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
     return counters
 
 
+def check_recorded_orders(reader, orders):
+    """A bag that holds /dmf/orders is shown as recorded: its estimates must be in the layout
+    of ``orders`` (the page would otherwise drop every one as malformed).  Refused in one
+    line, before the page is served, when its first estimate is not."""
+    topic = reader.contract_topic(ORDERS)
+    if topic is None:
+        return
+    for _, _, raw, _, _ in reader.messages([topic]):
+        n = len(decode_f64_array(raw)[0])
+        break
+    else:
+        return
+    want = len(order_fields(orders))
+    if n == want:
+        return
+    ks = ' '.join(f'{k:g}' for k in orders)
+    k, rest = divmod(n - 5, 3)
+    if n < 8 or rest:
+        raise DmfCpvaError(f'{reader.path}: {topic} carries {n} values per estimate, not the '
+                           f"topic contract's layout (5 + 3 per order; --orders {ks}: {want})")
+    raise DmfCpvaError(f"--orders {ks}: the bag's {topic} holds estimates of {k} order"
+                       f'{"s" if k > 1 else ""} ({n} values each, {want} for --orders {ks}); '
+                       f'name the {k} its tracker ran with: --orders {" ".join(["K"] * k)}')
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _noted(signum, frame):
+    """A further signal while the page is taken down: that is under way already."""
+
+
+def _quiet():
+    """From the first stop signal on, the others are noted only: a second one (a double
+    Ctrl-C; `timeout` and service managers signal the process and then its group) would
+    otherwise cut the teardown and end with status 130 and an 'interrupted' line."""
+    for sig in STOP_SIGNALS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _noted)
+
+
 def _interrupt(signum, frame):
+    _quiet()
     raise KeyboardInterrupt
 
 
@@ -137,8 +188,9 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
     if not orders or any(not (0 < k <= 24) for k in orders):
         raise DmfCpvaError(f'--orders {list(orders)}: expected orders in (0, 24]')
     reader = BagReader(bag)                 # fails early, clearly, on a bad bag
+    check_recorded_orders(reader, orders)
     if damper is None:
-        damper = damper_from_name(reader.path)
+        damper = damper_of(reader)
     state = State(orders=orders, damper=damper, map_orders=MAP_ORDERS,
                   source=f'bag {os.path.basename(reader.path)}', stale_after=1.0)
     state.current.label = os.path.basename(reader.path)
@@ -149,11 +201,14 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
         f'{", damper " + damper if damper else ""}); Ctrl-C to stop')
     sys.stdout.flush()
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, _interrupt)
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
-        signal.signal(signal.SIGHUP, _interrupt)
+    # Ctrl-C, SIGTERM, SIGHUP end the page with status 0, the first one only (_interrupt);
+    # one ignored on entry (nohup, a background job) stays ignored
+    for sig in STOP_SIGNALS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _interrupt)
     try:
         c = replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop)
+        state.finish('replay finished')
         out(f'dmf-cpva view: {c.samples} samples, {c.dropped} dropped, {c.gaps} gaps, '
             f'{c.estimates} estimates ({c.flagged} flagged); serving until Ctrl-C')
         sys.stdout.flush()
@@ -162,6 +217,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
     except KeyboardInterrupt:
         pass
     finally:
+        _quiet()
         stop.set()
         feeder.close()
         server.stop()
