@@ -737,24 +737,33 @@ def test_bad_input_fails_in_one_line(ros_env, tmp_path):
     assert 'Traceback' not in p.stderr
 
 
-def test_view_of_a_bag_with_estimates_of_other_orders_is_refused_in_one_line(tmp_path):
-    """A bag that holds /dmf/orders is shown as recorded; estimates of other orders than
-    --orders would all be dropped as malformed (an empty page, '0 estimates'): refused
-    before the page is served, naming the count of orders the bag holds."""
+def steady_speeds_bag(path, batches, custom_data=None, estimates=None):
+    """A bag of ``batches`` 50 ms /dmf/speeds batches of a shaft at 110 rad/s (and, given the
+    per-order part of an estimate, one /dmf/orders estimate after each)."""
     from dmf_cpva_ros import topics as tp
-    from dmf_cpva_ros.bag.reader import BagReader
     from dmf_cpva_ros.bag.writer import BagWriter
-    bag = str(tmp_path / 'recorded_runup_bifilar')
-    with BagWriter(bag) as w:
+    with BagWriter(path, custom_data=custom_data or {}) as w:
         w.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
-        w.add_topic(tp.ORDERS, tp.FLOAT_ARRAY)
-        for k in range(20):
+        if estimates is not None:
+            w.add_topic(tp.ORDERS, tp.FLOAT_ARRAY)
+        for k in range(batches):
             t = 0.05 * k + np.arange(100) / 2000.0
             w.write(tp.SPEEDS, tp.pack_speeds(t, np.full(100, 110.0), np.full(100, 110.0),
                                               np.zeros(100, int), np.zeros(100, int)),
                     int(t[-1] * 1e9))
-            est = [0.05 * k, 1050.0, 0, 9.0, 3.0] + [100.0, 20.0, 80.0] * 2   # orders 2, 4
-            w.write(tp.ORDERS, tp.pack_order_estimate(est), int(t[-1] * 1e9) + 1)
+            if estimates is not None:
+                est = [0.05 * k, 1050.0, 0, 9.0, 3.0] + list(estimates)
+                w.write(tp.ORDERS, tp.pack_order_estimate(est), int(t[-1] * 1e9) + 1)
+    return path
+
+
+def test_view_of_a_bag_with_estimates_of_other_orders_is_refused_in_one_line(tmp_path):
+    """A bag that holds /dmf/orders is shown as recorded; estimates of other orders than
+    --orders would all be dropped as malformed (an empty page, '0 estimates'): refused
+    before the page is served, naming the count of orders the bag holds."""
+    from dmf_cpva_ros.bag.reader import BagReader
+    bag = steady_speeds_bag(str(tmp_path / 'recorded_runup_bifilar'), 20, estimates=[
+        100.0, 20.0, 80.0] * 2)                                    # orders 2 and 4
     p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', bag, '--all', '--port', '0'],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stdout + p.stderr
@@ -771,20 +780,10 @@ def test_view_marks_the_damper_the_bag_was_recorded_with(tmp_path):
     """A bag recorded as README says (bag_recorder custom_data damper=bifilar) and named
     my_run: view marks the bifilar's paper points, as dmf-cpva replay compares with the
     bifilar column; the name is the fallback, --damper none still wins."""
-    from dmf_cpva_ros import topics as tp
-    from dmf_cpva_ros.bag.writer import BagWriter
     from dmf_cpva_ros.pipeline import bag_labels
 
     def bag(name, **custom):
-        path = str(tmp_path / name)
-        with BagWriter(path, custom_data=custom) as w:
-            w.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
-            for k in range(30):
-                t = 0.05 * k + np.arange(100) / 2000.0
-                w.write(tp.SPEEDS, tp.pack_speeds(t, np.full(100, 110.0), np.full(100, 110.0),
-                                                  np.zeros(100, int), np.zeros(100, int)),
-                        int(t[-1] * 1e9))
-        return path
+        return steady_speeds_bag(str(tmp_path / name), 30, custom_data=custom)
 
     def shown(path, *args):
         proc = subprocess.Popen(pipeline.executable('dmf-cpva') + ['view', path, '--all',
