@@ -27,6 +27,10 @@ def generate_launch_description():
     profile = LaunchConfiguration('profile')
     damper = LaunchConfiguration('damper')
     ns = LaunchConfiguration('namespace')
+    # the tracker's closing report: the paper's table of an idle or run-up profile; steady
+    # and command have none (report:=steady was refused by the tracker, which then exited)
+    report = PythonExpression(['"', profile, '" if "', profile,
+                               '" in ("idle", "runup") else "auto"'])
     return LaunchDescription([
         DeclareLaunchArgument('profile', default_value='runup',
                               description='idle | runup | steady | command'),
@@ -52,7 +56,7 @@ def generate_launch_description():
              namespace=ns,
              output='screen',
              parameters=[params_file('order_tracker'),
-                         {'damper': damper, 'report': profile, 'exit_at_end': True}]),
+                         {'damper': damper, 'report': report, 'exit_at_end': True}]),
         Node(package='dmf_cpva_ros', executable='bag_recorder', name='bag_recorder',
              namespace=ns,
              output='screen', condition=IfCondition(LaunchConfiguration('record')),

@@ -74,6 +74,78 @@ def test_launch_file_names_what_exists():
             assert set(names) - {'use_sim_time'} <= set(table), (exe, names)
 
 
+def launch_parameters(args):
+    """[(executable, {name: value})] of the launch file's inline parameters, its
+    substitutions (LaunchConfiguration, PythonExpression, the function's local names)
+    evaluated for the launch arguments ``args`` over the declared defaults, each resulting
+    string read as YAML, as launch_ros passes parameter values."""
+    import yaml
+    with open(os.path.join(ROOT, 'launch', 'dmf_cpva.launch.py'), encoding='utf-8') as fh:
+        tree = ast.parse(fh.read())
+    func = next(f for f in tree.body if isinstance(f, ast.FunctionDef)
+                and f.name == 'generate_launch_description')
+    values, local = {}, {}
+    for call in ast.walk(func):
+        if isinstance(call, ast.Call) and getattr(call.func, 'id', '') == \
+                'DeclareLaunchArgument':
+            kw = {k.arg: ast.literal_eval(k.value) for k in call.keywords
+                  if k.arg == 'default_value'}
+            values[ast.literal_eval(call.args[0])] = kw.get('default_value', '')
+    values.update(args)
+    for item in func.body:
+        if isinstance(item, ast.Assign) and isinstance(item.targets[0], ast.Name):
+            local[item.targets[0].id] = item.value
+
+    def text(node):
+        if isinstance(node, ast.Constant):
+            return str(node.value)
+        if isinstance(node, ast.Name):
+            return text(local[node.id])
+        kind = getattr(node.func, 'id', '')
+        if kind == 'LaunchConfiguration':
+            return str(values[ast.literal_eval(node.args[0])])
+        if kind == 'PythonExpression':
+            return str(eval(''.join(text(e) for e in node.args[0].elts)))  # noqa: S307
+        raise AssertionError(f'launch substitution {ast.dump(node)} not known to the test')
+
+    out = []
+    for call in ast.walk(func):
+        if not (isinstance(call, ast.Call) and getattr(call.func, 'id', '') == 'Node'):
+            continue
+        kw = {k.arg: k.value for k in call.keywords}
+        params = {}
+        for item in getattr(kw.get('parameters'), 'elts', []):
+            if isinstance(item, ast.Dict):
+                for k, v in zip(item.keys, item.values):
+                    value = v.value if isinstance(v, ast.Constant) else yaml.safe_load(text(v))
+                    params[ast.literal_eval(k)] = value
+        out.append((ast.literal_eval(kw['executable']), params))
+    return out
+
+
+@pytest.mark.parametrize('profile', ['idle', 'runup', 'steady', 'command'])
+@pytest.mark.parametrize('record', ['true', 'false'])
+def test_launch_parameters_pass_the_nodes_checks_for_every_profile(profile, record):
+    """Every parameter the launch file gives a node, for each profile the simulator takes,
+    passes that node's own checks (the tracker's report was the profile itself, and
+    ``profile:=steady`` or ``command`` made it refuse ``report = 'steady'`` and exit)."""
+    import importlib
+
+    from dmf_cpva_ros.nodes.common import coerce
+    from dmf_cpva_ros.nodes.powertrain_sim import CHECKS as SIM_CHECKS
+    assert SIM_CHECKS['profile'][0](profile)
+    for exe, params in launch_parameters({'profile': profile, 'record': record}):
+        module = importlib.import_module(f'dmf_cpva_ros.nodes.{exe}')
+        checks = getattr(module, 'CHECKS', {})
+        for name, value in params.items():
+            if name == 'use_sim_time':
+                assert isinstance(value, bool), (exe, name, value)
+                continue
+            value = coerce(name, value, module.PARAMETERS[name][0])
+            if name in checks:
+                assert checks[name][0](value), (exe, name, value, checks[name][1])
+
+
 @pytest.mark.parametrize('node', ['powertrain_sim', 'order_tracker', 'bag_recorder',
                                   'bag_player', 'order_dashboard'])
 def test_params_file_lists_every_parameter_at_its_default(node):
