@@ -175,6 +175,34 @@ def test_params_files_are_accepted_by_their_nodes(ros_env, tmp_path):
     assert code == 0 and 'order_tracker: 0 samples' in out, out
 
 
+def test_a_params_file_with_namespaces_as_nested_keys_is_read_as_rcl_reads_it(ros_env,
+                                                                             tmp_path):
+    """``car1: {powertrain_sim: {ros__parameters: ...}}`` is rcl's form for the node
+    /car1/powertrain_sim (namespaces as nested keys, as ``/car1/powertrain_sim:`` is): it
+    was refused as 'not a ROS 2 parameter file' before rcl saw it.  A malformed file names
+    the line."""
+    from dmf_cpva_ros.errors import DmfCpvaError
+    from dmf_cpva_ros.nodes.common import check_ros_args
+    nested = tmp_path / 'nested.yaml'
+    nested.write_text('car1:\n  powertrain_sim:\n    ros__parameters:\n'
+                      '      duration: 0.3\n      rate: 0.0\n')
+    check_ros_args(['--ros-args', '--params-file', str(nested)])
+    bad = tmp_path / 'bad.yaml'
+    for text, needle in (('/**:\n  ros__parameters:\n    rpm: [2500\n', 'at line 4'),
+                         ('car1:\n  powertrain_sim:\n    rpm: 1.0\n', 'not a ROS 2 parameter'),
+                         ('/**:\n  ros__parameters:\n', 'not a ROS 2 parameter')):
+        bad.write_text(text)
+        with pytest.raises(DmfCpvaError, match=needle):
+            check_ros_args(['--ros-args', '--params-file', str(bad)])
+    # the node in /car1 takes the file's values (its duration: 0.3 s, not the profile's 20 s)
+    sim = procs.Node('powertrain_sim', [
+        '--ros-args', '-r', '__ns:=/car1', '--params-file', str(nested),
+        '-p', 'profile:=idle', '-p', f'config:={config_path("idle_dmf.yaml")}'], ros_env)
+    code, out = sim.finish(timeout=300)
+    found = re.search(r'profile finished: (\d+) samples', out)
+    assert code == 0 and found and int(found.group(1)) < 700, out
+
+
 @pytest.mark.parametrize('node', ['powertrain_sim', 'order_tracker', 'bag_recorder',
                                   'bag_player', 'order_dashboard'])
 def test_node_help_is_plain_text(node):

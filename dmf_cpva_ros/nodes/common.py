@@ -454,16 +454,34 @@ def check_ros_args(argv):
             if nxt is None or not os.path.isfile(nxt):
                 raise DmfCpvaError(f'--params-file {nxt or ""}: no such file; expected a YAML '
                                    f'file like config/params/<node>.yaml')
+            why = ''
             try:
                 with open(nxt, encoding='utf-8') as fh:
                     data = yaml.safe_load(fh)
-            except (yaml.YAMLError, UnicodeDecodeError, OSError):
+            except yaml.YAMLError as err:
+                data, mark = None, getattr(err, 'problem_mark', None)
+                why = (f' (not valid YAML at line {mark.line + 1}, column {mark.column + 1}: '
+                       f'{getattr(err, "problem", None) or err})' if mark else
+                       ' (not valid YAML)')
+            except (UnicodeDecodeError, OSError):
                 data = None
-            if not isinstance(data, dict) or not all(
-                    isinstance(v, dict) and 'ros__parameters' in v for v in data.values()):
-                raise DmfCpvaError(f'--params-file {nxt}: not a ROS 2 parameter file; expected '
-                                   f'YAML "NODE: {{ros__parameters: {{NAME: VALUE}}}}" as in '
-                                   f'config/params/<node>.yaml')
+            if not isinstance(data, dict) or not data or \
+                    not all(_params_section(v) for v in data.values()):
+                raise DmfCpvaError(f'--params-file {nxt}: not a ROS 2 parameter file{why}; '
+                                   f'expected YAML "NODE: {{ros__parameters: {{NAME: VALUE}}}}" '
+                                   f'as in config/params/<node>.yaml (NODE /**, a name, '
+                                   f'/ns/name, or namespaces as nested keys)')
+
+
+def _params_section(value):
+    """A node's section of a parameter file as rcl reads it: ``{ros__parameters: {...}}``,
+    or a namespace holding such sections as nested keys (``car1: {powertrain_sim:
+    {ros__parameters: ...}}`` is the node /car1/powertrain_sim)."""
+    if not isinstance(value, dict) or not value:
+        return False
+    if 'ros__parameters' in value:
+        return isinstance(value['ros__parameters'], dict)
+    return all(_params_section(v) for v in value.values())
 
 
 def run_node(factory, args=None, doc=''):
