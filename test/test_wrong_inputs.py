@@ -506,6 +506,35 @@ def test_node_wrong_parameters(d, ros_env):
     assert not failures, '\n\n'.join(failures)
 
 
+# (node, ROS arguments rcl refuses, a substring of the one line)
+RCL_REFUSED = [
+    ('powertrain_sim', ['-r', '__ns:=car1'], 'not a valid namespace (namespace must be absolute'),
+    ('powertrain_sim', ['-r', '__node:=bad-name'], 'not a valid node name'),
+    ('order_tracker', ['-r', 'dmf/speeds'], '-r dmf/speeds: expected -r FROM:=TO'),
+    ('order_tracker', ['-r', 'dmf/speeds:=/bad name'], 'not a valid topic name'),
+    ('bag_player', ['--log-level', 'debug2'], '--log-level debug2: expected one of debug'),
+    ('order_tracker', ['-p', 'orders:=[2.0, 4]'], 'mixes integers and doubles'),
+    # refused by rcl itself: its message, on the node's one line
+    ('order_tracker', ['-p', 'orders:=[a, 1]'], 'Sequence should be of same type'),
+]
+
+
+def test_ros_arguments_rcl_refuses_are_one_line(ros_env):
+    """A remap rule, log level or list rcl cannot parse: the node's one line says what is
+    wrong, and nothing else is printed (rcl's own '[WARN] [rcl]: Namespace not remapped ...'
+    and '[ERROR] [rcl]: Failed to parse global arguments' came first, and the line said
+    'Expected lexeme type 19, got 18 at index 6')."""
+    failures = []
+    for node, args, needle in RCL_REFUSED:
+        proc = Node(node, ['--ros-args'] + args, ros_env)
+        code, text = proc.finish(timeout=120)
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        if code != 2 or len(lines) != 1 or not lines[0].startswith(f'{node}: error: ') or \
+                needle not in lines[0]:
+            failures.append(f'{node} {" ".join(args)}: exit {code}\n{text[-1500:]}')
+    assert not failures, '\n\n'.join(failures)
+
+
 
 @pytest.mark.parametrize('flags,orders', [(['--order', '2', '--order', '4'], [2.0, 4.0]),
                                           (['--order', '4', '--order', '2'], [4.0, 2.0]),

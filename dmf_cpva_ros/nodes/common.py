@@ -450,6 +450,11 @@ def check_ros_args(argv):
             if nxt is None or not re.fullmatch(r'[A-Za-z_][\w./]*:=\S.*', nxt):
                 raise DmfCpvaError(f'{tok} {nxt or ""}'.rstrip() + ': expected -p NAME:=VALUE, '
                                    'e.g. -p rpm:=2000.0')
+            _check_param_value(tok, nxt)
+        elif tok in ('-r', '--remap'):
+            _check_remap(tok, nxt)
+        elif tok == '--log-level':
+            _check_log_level(nxt)
         elif tok == '--params-file':
             if nxt is None or not os.path.isfile(nxt):
                 raise DmfCpvaError(f'--params-file {nxt or ""}: no such file; expected a YAML '
@@ -473,6 +478,79 @@ def check_ros_args(argv):
                                    f'/ns/name, or namespaces as nested keys)')
 
 
+def _check_param_value(tok, rule):
+    """``-p orders:=[2.0, 4]``: rcl refuses a list that mixes integers and doubles ("Sequence
+    should be of same type ... at line_num 1", after a log line of its own); said here."""
+    import yaml
+    try:
+        value = yaml.safe_load(rule.split(':=', 1)[1])
+    except yaml.YAMLError:
+        return                                  # rcl's own message (one line, run_node)
+    if isinstance(value, list):
+        kinds = {type(v) for v in value}
+        if kinds == {int, float}:
+            fixed = '[' + ', '.join(repr(float(v)) for v in value) + ']'
+            raise DmfCpvaError(f'{tok} {rule}: a ROS list holds values of one type, and this '
+                               f'one mixes integers and doubles; write every item with a '
+                               f'decimal point, e.g. {rule.split(":=", 1)[0]}:={fixed}')
+
+
+def _name_error(err):
+    """The first line of rclpy's name-validation message, without its 'Invalid ...:'."""
+    import re
+    text = str(err).splitlines()[0].split(', at /')[0].rstrip(':')
+    return re.sub(r"^(Invalid [a-z ]+: |topic name '[^']*' is invalid: )", '', text)
+
+
+def _check_remap(tok, rule):
+    """``-r FROM:=TO`` as rcl reads it (an optional ``node:`` prefix; ``__ns``, ``__node``
+    and topic names): rcl refused a bad one with its lexer's words ("Expected lexeme type
+    19, got 18 at index 6") after two log lines; here one line names what is wrong."""
+    from rclpy.exceptions import (
+        InvalidNamespaceException,
+        InvalidNodeNameException,
+        InvalidTopicNameException,
+    )
+    from rclpy.expand_topic_name import expand_topic_name
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    from rclpy.validate_namespace import validate_namespace
+    from rclpy.validate_node_name import validate_node_name
+    example = 'e.g. -r __ns:=/car1, -r __node:=sim2 or -r /dmf/speeds:=/bench/speeds'
+    lhs, sep, rhs = (rule or '').partition(':=')
+    if '://' in lhs:                              # rostopic://from, rosservice://from
+        lhs = lhs.split('://', 1)[1]
+    if ':' in lhs:                                # node:from:=to applies to one node only
+        lhs = lhs.split(':', 1)[1]
+    if not sep or not lhs or not rhs:
+        raise DmfCpvaError(f'{tok} {rule or ""}'.rstrip() + f': expected {tok} FROM:=TO, '
+                           f'{example}')
+    try:
+        if lhs == '__ns':
+            validate_namespace(rhs)
+        elif lhs in ('__node', '__name'):
+            validate_node_name(rhs)
+        else:
+            for name in (lhs, rhs):
+                validate_full_topic_name(expand_topic_name(name, 'node', '/'))
+    except (InvalidNamespaceException, InvalidNodeNameException, InvalidTopicNameException,
+            ValueError) as err:
+        what = {'__ns': 'namespace', '__node': 'node name', '__name': 'node name'}.get(
+            lhs, 'topic name')
+        raise DmfCpvaError(f'{tok} {rule}: not a valid {what} ({_name_error(err)}); '
+                           f'{example}') from None
+
+
+LOG_LEVELS = ('debug', 'info', 'warn', 'warning', 'error', 'fatal', 'unset')
+
+
+def _check_log_level(value):
+    """``--log-level LEVEL`` or ``--log-level LOGGER:=LEVEL``."""
+    level = (value or '').rpartition(':=')[2]
+    if level.lower() not in LOG_LEVELS:
+        raise DmfCpvaError(f'--log-level {value or ""}'.rstrip() + ': expected one of debug, '
+                           'info, warn, error, fatal (or LOGGER:=LEVEL)')
+
+
 def _params_section(value):
     """A node's section of a parameter file as rcl reads it: ``{ros__parameters: {...}}``,
     or a namespace holding such sections as nested keys (``car1: {powertrain_sim:
@@ -482,6 +560,31 @@ def _params_section(value):
     if 'ros__parameters' in value:
         return isinstance(value['ros__parameters'], dict)
     return all(_params_section(v) for v in value.values())
+
+
+@contextlib.contextmanager
+def _rcl_log_held():
+    """stderr (fd 2) held in a temporary file while rcl parses the arguments: for one it
+    refuses, rcl logs its own lines ('[ERROR] [rcl]: Failed to parse global arguments', a
+    [WARN] before it) before the node's one line says what is wrong; they are dropped then,
+    and passed on when the arguments are fine."""
+    import tempfile
+    sys.stderr.flush()
+    saved = os.dup(2)
+    ok = False
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
 
 
 def run_node(factory, args=None, doc=''):
@@ -507,7 +610,8 @@ def run_node(factory, args=None, doc=''):
     label = getattr(factory, 'label', 'dmf_cpva_ros')
     try:
         check_ros_args(argv)
-        rclpy.init(args=args)
+        with _rcl_log_held():
+            rclpy.init(args=args)
         if early:                    # nothing opened yet: a quiet exit, as before the imports
             rclpy.try_shutdown()
             return 0
