@@ -90,3 +90,39 @@ def test_a_relative_topic_name_is_recorded_as_ros2_bag_record_does(ros_env, tmp_
     assert len(errors) == 1 and "parameter topics: 'dmf speeds' is not a topic name" in \
         errors[0], bad.stderr
     assert not (tmp_path / 'bad').exists()
+
+
+def test_a_sim_time_recorder_without_a_clock_says_so(ros_env, tmp_path):
+    """``use_sim_time:=true`` and nothing publishing /clock (a player without clock:=true,
+    its /clock left out): every message is logged at sim time 0, as ros2 bag record
+    --use-sim-time does, and the bag replays in an instant; nothing said so.  One warning
+    now, and the closing line counts them.  With the player's /clock the bag has its time
+    line."""
+    from dmf_cpva_ros.bag.reader import BagReader
+    bag = os.path.join(ROOT, 'bags', 'idle_dmf')
+    with BagReader(bag) as reader:
+        n = reader.topic_info['/dmf/speeds'].count
+    for clock in (False, True):
+        out = str(tmp_path / f'rec_{clock}')
+        rec = subprocess.Popen(pipeline.executable('bag_recorder') + [
+            '--ros-args', '-p', f'output:={out}', '-p', 'use_sim_time:=true',
+            '-p', 'topics:=[/dmf/speeds]', '-p', 'exit_at_end:=true'], env=ros_env,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        player = subprocess.run(pipeline.executable('bag_player') + [
+            '--ros-args', '-p', f'bag:={bag}', '-p', 'rate:=0.0', '-p', 'wait_for:=1',
+            '-p', f'clock:={str(clock).lower()}', '-p', 'topics:=[/dmf/speeds]'],
+            env=ros_env, capture_output=True, text=True, timeout=180)
+        assert player.returncode == 0, player.stderr
+        text, _ = rec.communicate(timeout=120)
+        assert rec.returncode == 0, text
+        warned = [ln for ln in text.splitlines() if 'no /clock received yet' in ln]
+        line = [ln for ln in text.splitlines() if ln.startswith('bag_recorder: wrote')]
+        assert len(line) == 1 and f'wrote {n} messages' in line[0], text
+        with BagReader(out) as reader:
+            span = (reader.end_ns - reader.start_ns) * 1e-9
+        if clock:       # on the bag's time line (a first batch may beat the first /clock)
+            assert span > 1.0 and 'at sim time 0' not in line[0], (span, text)
+        else:
+            assert span == 0.0, span
+            assert len(warned) == 1, text
+            assert f'{n} logged before any /clock arrived, at sim time 0' in line[0], text

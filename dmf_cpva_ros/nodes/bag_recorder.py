@@ -194,6 +194,8 @@ class BagRecorder(ParamNode):
         if self.sim_time:
             recv_ns = self.sim_ns if self.sim_ns is not None else \
                 self.get_clock().now().nanoseconds
+            if self.sim_ns is None:
+                self._no_clock(topic, recv_ns)
         else:
             recv_ns = int(info['received_timestamp'])
         try:
@@ -203,6 +205,18 @@ class BagRecorder(ParamNode):
             self.get_logger().error(str(err))
             self.done = True
         self.last_msg = time.monotonic()
+
+    def _no_clock(self, topic, recv_ns):
+        """A message while use_sim_time has no /clock yet: logged at the sim clock's time
+        (0 before any /clock, as ros2 bag record --use-sim-time does), said once, counted for
+        the closing line (a whole bag at log time 0 replays in an instant; nothing said so)."""
+        self.before_clock = getattr(self, 'before_clock', 0) + 1
+        if self.before_clock == 1:
+            self.get_logger().warning(
+                f'use_sim_time: no /clock received yet; {topic} and every message until one '
+                f'arrives is logged at {recv_ns * 1e-9:g} s of sim time (nothing publishes '
+                f'/clock? powertrain_sim does, bag_player with clock:=true; or record without '
+                f'use_sim_time)')
 
     def spin(self):
         import rclpy
@@ -220,6 +234,11 @@ class BagRecorder(ParamNode):
                 seen = [t for t in self.wanted if self.subs.get(t) is not None]
                 counts = (f'no message arrived on {", ".join(seen)}' if seen else
                           f'no publisher of {", ".join(self.wanted)} appeared')
+            early = getattr(self, 'before_clock', 0)
+            if early:
+                counts += (f'; {early} logged before any /clock arrived, at sim time 0'
+                           if self.sim_ns is None else
+                           f'; {early} logged before the first /clock')
             print(f'bag_recorder: wrote {self.bag.message_count} messages to {self.bag.path} '
                   f'({counts})', flush=True)
         if self.error:
