@@ -355,3 +355,19 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
         errors = [ln for ln in out.splitlines() if 'error' in ln]
         assert code == 2 and len(errors) == 1 and needle in errors[0], out
         assert 'Traceback' not in out
+
+
+def test_a_second_node_of_the_same_name_is_warned_about(ros_env):
+    """Two order_trackers started without a name or namespace of their own: ROS runs both
+    silently (parameter requests reach either, their statuses share one name); each now
+    warns once, naming the fix, and still ends cleanly."""
+    first = procs.Node('order_tracker', [], ros_env)
+    first.wait_line('tracking orders')
+    second = procs.Node('order_tracker', [], ros_env)
+    for node in (first, second):
+        node.wait_line('2 nodes named /order_tracker in this domain', timeout=60)
+    for node in (first, second):
+        node.signal(signal.SIGINT)
+        code, out = node.finish()
+        assert code == 0 and out.count('nodes named /order_tracker') == 1, out
+        assert '-r __node:=NAME' in out and 'Traceback' not in out, out

@@ -188,6 +188,31 @@ class ParamNode(Node):
         except Exception:  # noqa: BLE001
             pass
 
+    NAMESAKE_CHECKS = 10       # once a second for the first 10 s (discovery takes a moment)
+
+    def watch_namesakes(self):
+        """Warn once if another node of this node's full name is in the graph (a second
+        order_tracker started without -r __node:= or a namespace): ROS runs both, and
+        ``ros2 param set /order_tracker`` then reaches either, their log lines and
+        diagnostics look like one node's.  rcl itself says nothing (only ``ros2 node list``
+        warns)."""
+        self._namesake_checks = 0
+        self._namesake_timer = steady_timer(self, 1.0, self.guarded(self._check_namesakes))
+
+    def _check_namesakes(self):
+        self._namesake_checks += 1
+        me = self.get_fully_qualified_name()
+        same = sum(1 for name, ns in self.get_node_names_and_namespaces()
+                   if ns.rstrip('/') + '/' + name == me)
+        if same > 1 or self._namesake_checks >= self.NAMESAKE_CHECKS:
+            self._namesake_timer.cancel()
+        if same > 1:
+            self.get_logger().warning(
+                f'{same} nodes named {me} in this domain (another one running, or one '
+                f'killed moments ago that DDS still lists): parameter requests (ros2 param) '
+                f"reach either one and their logs and diagnostics read as one node's; give "
+                f'each its own name (-r __node:=NAME) or namespace (-r __ns:=/car2)')
+
     def declare_all(self, checks=None):
         """Declare every parameter of ``PARAMETERS``; ``checks`` maps a name to
         ``(predicate, expected)`` for a clear message on a refused value."""
@@ -638,6 +663,7 @@ def run_node(factory, args=None, doc=''):
     try:
         node = factory()
         node.check_overrides()
+        node.watch_namesakes()
         profile_dir = os.environ.get('DMF_CPVA_PROFILE')
         if profile_dir:       # a profiling hook: cProfile of the node's loop, one file a node
             import cProfile
