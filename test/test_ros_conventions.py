@@ -371,3 +371,33 @@ def test_a_second_node_of_the_same_name_is_warned_about(ros_env):
         code, out = node.finish()
         assert code == 0 and out.count('nodes named /order_tracker') == 1, out
         assert '-r __node:=NAME' in out and 'Traceback' not in out, out
+
+
+def test_a_shared_wildcard_params_file_serves_several_nodes(ros_env, tmp_path):
+    """One ``/**:`` file for the simulator and the tracker (launch files pass one to
+    several nodes): each takes its own parameters, and a parameter of another node of the
+    suite is ignored with one line, as ROS ignores an override a node does not declare (the
+    simulator refused "unknown parameter 'damper'", exit 2).  A name no node has is still
+    refused, and so is another node's parameter given to this one by -p."""
+    shared = tmp_path / 'shared.yaml'
+    shared.write_text('/**:\n  ros__parameters:\n    rate: 0.0\n    duration: 0.3\n'
+                      '    damper: bifilar\n    exit_at_end: true\n')
+    idle = ['-p', 'profile:=idle', '-p', f'config:={config_path("idle_dmf.yaml")}']
+    trk = procs.Node('order_tracker', ['--ros-args', '--params-file', str(shared)], ros_env)
+    trk.wait_line('tracking orders')
+    sim = procs.Node('powertrain_sim', ['--ros-args', '--params-file', str(shared)] + idle +
+                     ['-p', 'wait_for:=1'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0 and 'ignoring damper of its shared section' in out, out
+    assert re.search(r'profile finished: [1-6]\d\d samples', out), out     # its 0.3 s
+    code, out = trk.finish(timeout=120)                         # exit_at_end from the file
+    assert code == 0 and 'ignoring rate of its shared section' in out, out
+    assert 'DMF + bifilar' in out, out                          # its damper from the file
+    wrong = tmp_path / 'wrong.yaml'
+    wrong.write_text(shared.read_text() + '    rmp: 2000.0\n')
+    for args, needle in ((['--params-file', str(shared), '-p', 'damper:=dmf'],
+                          "unknown parameter 'damper'"),
+                         (['--params-file', str(wrong)], "unknown parameter 'rmp'")):
+        proc = subprocess.run(pipeline.executable('powertrain_sim') + ['--ros-args'] + args +
+                              idle, env=ros_env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2 and needle in proc.stderr, proc.stderr

@@ -291,6 +291,8 @@ class ParamNode(Node):
         for name in self._parameter_overrides:
             if name in known or name in qos:
                 continue
+            if self._shared_elsewhere(name):
+                continue
             if name.startswith('qos_overrides.'):
                 if not qos_too:
                     continue
@@ -304,6 +306,26 @@ class ParamNode(Node):
             hint = f'; did you mean {near[0]}?' if near else ''
             raise DmfCpvaError(f'unknown parameter {name!r} for {self.get_name()}{hint} '
                                f'(see --help)')
+
+    def _shared_elsewhere(self, name):
+        """A name of a parameter file's wildcard section (``/**``) that another node of the
+        suite has, and no -p gave: a file shared by several nodes (``/**: {rate: 0.0,
+        damper: bifilar}`` for the simulator and the tracker), not a misspelling; ignored
+        with one line, as ROS ignores an override a node does not declare."""
+        from .entry import NODES, parameter_table
+        source = ARG_SOURCES['shared'].get(name)
+        if source is None or name in ARG_SOURCES['cmdline']:
+            return False
+        owners = [n for n in NODES if n != getattr(self, 'label', '') and
+                  name in parameter_table(n)]
+        if not owners:
+            return False
+        told = self.__dict__.setdefault('_told_shared', set())
+        if name not in told:
+            told.add(name)
+            self.get_logger().info(f'{source}: ignoring {name} of its shared section, a '
+                                   f'parameter of {", ".join(owners)}')
+        return True
 
     def param(self, name):
         return coerce(name, self.get_parameter(name).value, self._defaults[name])
@@ -451,6 +473,7 @@ def check_ros_args(argv):
     import re
 
     import yaml
+    ARG_SOURCES['cmdline'], ARG_SOURCES['shared'] = set(), {}
     extra, in_ros = [], False
     for tok in argv:
         if tok == '--ros-args':
@@ -476,6 +499,7 @@ def check_ros_args(argv):
                 raise DmfCpvaError(f'{tok} {nxt or ""}'.rstrip() + ': expected -p NAME:=VALUE, '
                                    'e.g. -p rpm:=2000.0')
             _check_param_value(tok, nxt)
+            ARG_SOURCES['cmdline'].add(nxt.split(':=', 1)[0])
         elif tok in ('-r', '--remap'):
             _check_remap(tok, nxt)
         elif tok == '--log-level':
@@ -501,6 +525,39 @@ def check_ros_args(argv):
                                    f'expected YAML "NODE: {{ros__parameters: {{NAME: VALUE}}}}" '
                                    f'as in config/params/<node>.yaml (NODE /**, a name, '
                                    f'/ns/name, or namespaces as nested keys)')
+            for path, params in _sections(data):
+                if path[-1] in ('*', '**'):      # /**, /car1/*: shared by several nodes
+                    for name in _flat_names(params):
+                        ARG_SOURCES['shared'].setdefault(name, nxt)
+
+
+# where the overrides came from (check_ros_args): the names given by -p, and those of the
+# wildcard sections of parameter files (name -> file); ParamNode.check_overrides tolerates
+# a name of another node of the suite in a shared section, as ROS ignores overrides a node
+# does not declare
+ARG_SOURCES = {'cmdline': set(), 'shared': {}}
+
+
+def _sections(data, path=()):
+    """(the node path's components, its ros__parameters) of every section of a parameter
+    file (``/car1/powertrain_sim`` and ``car1: {powertrain_sim: ...}`` alike)."""
+    for key, value in data.items():
+        here = path + tuple(c for c in str(key).split('/') if c)
+        if 'ros__parameters' in value:
+            yield here or ('',), value['ros__parameters']
+        else:
+            yield from _sections(value, here)
+
+
+def _flat_names(params, prefix=''):
+    """Parameter names of a ros__parameters mapping, nested keys joined by '.' as rcl does
+    (``qos_overrides: {/dmf/speeds: {publisher: {depth: 10}}}``)."""
+    for key, value in params.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            yield from _flat_names(value, name + '.')
+        else:
+            yield name
 
 
 def _check_param_value(tok, rule):

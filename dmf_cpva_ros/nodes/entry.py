@@ -33,11 +33,7 @@ def describe(name):
     lines = [f'usage: {name} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE]]',
              f'       ros2 run dmf_cpva_ros {name} [--ros-args ...]', '',
              plain(ast.get_docstring(tree) or '').strip(), '']
-    table = None
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(getattr(t, 'id', '') == 'PARAMETERS'
-                                                for t in node.targets):
-            table = ast.literal_eval(node.value)
+    table = parameter_table(name)
     if table:
         lines.append('parameters (name, type, default, range: description):')
         for pname, spec in table.items():
@@ -55,6 +51,21 @@ def describe(name):
                      '{publisher|subscription}.{history|depth|reliability}:=VALUE, e.g. '
                      'qos_overrides./dmf/speeds.publisher.reliability:=best_effort')
     return '\n'.join(lines)
+
+
+def parameter_table(name):
+    """The PARAMETERS table of node module ``name``, read from its source (no import)."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), f'{name}.py')
+    with open(path, encoding='utf-8') as fh:
+        tree = ast.parse(fh.read())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, 'id', '') == 'PARAMETERS'
+                                                for t in node.targets):
+            return ast.literal_eval(node.value)
+    return {}
+
+
+NODES = ('powertrain_sim', 'order_tracker', 'bag_recorder', 'bag_player', 'order_dashboard')
 
 
 def wants_help(argv):
