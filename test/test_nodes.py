@@ -292,6 +292,10 @@ rclpy.shutdown()
         _, out = trk.finish()
     assert 'incompatible QoS with a publisher of /dmf/speeds' in out
     assert 'order_tracker: 0 samples' in out
+    # the policy by name, and how to take such a source (it was 'policy
+    # rmw_qos_policy_kind_t.RMW_QOS_POLICY_RELIABILITY')
+    assert 'policy RELIABILITY (a best-effort publisher' in out, out
+    assert 'qos_overrides./dmf/speeds.subscription.reliability:=best_effort' in out, out
 
 
 def test_serialized_messages_match_rclpys_own_serialization():

@@ -192,10 +192,20 @@ class OrderTracker(ParamNode):
 
     # -- input --------------------------------------------------------------------------------
     def _on_incompatible(self, event):
+        from rclpy.qos import QoSPolicyKind
         self.incompatible_qos += 1
         what = ' / '.join(self._input_topics)
+        try:                            # the policy's name (it was the rmw enum's repr,
+            policy = QoSPolicyKind(event.last_policy_kind).name     # rmw_qos_policy_kind_t...)
+        except ValueError:
+            policy = str(event.last_policy_kind)
+        hint = ''
+        if policy == 'RELIABILITY':     # a best-effort source (qos_profile_sensor_data)
+            hint = (f' (a best-effort publisher and this reliable subscription; to take it: '
+                    f'-p qos_overrides.{self._input_topics[0]}.subscription.reliability:='
+                    f'best_effort)')
         self.get_logger().warn(f'incompatible QoS with a publisher of {what}: policy '
-                               f'{event.last_policy_kind}; no data will flow')
+                               f'{policy}{hint}; no data will flow')
 
     def _on_speeds(self, raw):
         try:
