@@ -401,3 +401,30 @@ def test_a_shared_wildcard_params_file_serves_several_nodes(ros_env, tmp_path):
         proc = subprocess.run(pipeline.executable('powertrain_sim') + ['--ros-args'] + args +
                               idle, env=ros_env, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+
+
+NO_EVENTS_EXECUTOR = r"""
+import sys
+sys.modules['rclpy.experimental.events_executor'] = None     # as rclpy before 7.1.4
+from dmf_cpva_ros.nodes import order_tracker
+order_tracker.main(sys.argv[1:])
+"""
+
+
+def test_nodes_run_on_a_jazzy_rclpy_without_the_events_executor(ros_env):
+    """rclpy.experimental.events_executor came to Jazzy with rclpy 7.1.4 (2025-04); on an
+    install from before, simulator and tracker ended at start with 'internal error:
+    ModuleNotFoundError' (status 1).  They fall back to the Python executor, say so, and
+    track the whole stream."""
+    trk = subprocess.Popen([sys.executable, '-c', NO_EVENTS_EXECUTOR, '--ros-args',
+                            '-p', 'exit_at_end:=true'], env=ros_env, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'profile:=steady',
+                                        '-p', 'duration:=1.0', '-p', 'rate:=0.0',
+                                        '-p', 'wait_for:=1'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0, out
+    text, _ = trk.communicate(timeout=120)
+    assert trk.returncode == 0, text
+    assert 'no EventsExecutor' in text and 'Traceback' not in text, text
+    assert re.search(r'order_tracker: 19\d\d samples, 0 dropped', text), text

@@ -106,7 +106,13 @@ class ParamNode(Node):
         self._events = (self.EVENTS_EXECUTOR and
                         os.environ.get('DMF_CPVA_EXECUTOR', 'events') != 'single')
         if self._events:
-            from rclpy.experimental.events_executor import EventsExecutor
+            try:
+                from rclpy.experimental.events_executor import EventsExecutor
+            except ImportError:     # rclpy of Jazzy before 7.1.4 (2025-04) has none
+                self._events = False
+                self.get_logger().info('this rclpy has no EventsExecutor (Jazzy before '
+                                       'rclpy 7.1.4): running on the Python executor')
+        if self._events:
             self._own_executor = EventsExecutor(context=self.context)
         else:
             self._own_executor = QuietExecutor(context=self.context)
