@@ -126,3 +126,43 @@ def test_a_sim_time_recorder_without_a_clock_says_so(ros_env, tmp_path):
             assert span == 0.0, span
             assert len(warned) == 1, text
             assert f'{n} logged before any /clock arrived, at sim time 0' in line[0], text
+
+
+RATE_SETTER = r"""
+import sys, time
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_msgs.msg import Float64MultiArray
+from dmf_cpva_ros.nodes.common import STREAM_QOS
+rclpy.init()
+node = rclpy.create_node('rate_setter')
+got = []
+node.create_subscription(Float64MultiArray, '/dmf/speeds', lambda m: got.append(1), STREAM_QOS)
+client = AsyncParameterClient(node, '/bag_player')
+end = time.monotonic() + 120
+while not got and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+future = client.set_parameters([Parameter('rate', value=float(sys.argv[1]))])
+rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+print('SET', [r.successful for r in future.result().results], flush=True)
+"""
+
+
+def test_a_rate_set_while_playing_acts_from_the_next_message(ros_env):
+    """``ros2 param set /bag_player rate 20`` while a bag plays at 1 x: it was accepted and
+    acted only from a loop's next pass, so the 10 s left of the bag took 10 s; as
+    ``ros2 bag play``'s rate service it paces from the next message on."""
+    bag = os.path.join(ROOT, 'bags', 'idle_dmf')
+    setter = subprocess.Popen([sys.executable, '-c', RATE_SETTER, '20.0'], env=ros_env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    player = subprocess.run(pipeline.executable('bag_player') + [
+        '--ros-args', '-p', f'bag:={bag}', '-p', 'topics:=[/dmf/speeds]', '-p', 'rate:=1.0',
+        '-p', 'start_offset:=10.0', '-p', 'wait_for:=1'], env=ros_env, capture_output=True,
+        text=True, timeout=180)
+    said, _ = setter.communicate(timeout=60)
+    assert player.returncode == 0 and 'SET [True]' in said, (player.stderr, said)
+    line = [ln for ln in player.stdout.splitlines() if ln.startswith('bag_player:')][0]
+    took = float(line.split(' replayed in ')[1].split(' s')[0])
+    spanned = float(line.split('log time spanned ')[1].split(' s')[0])
+    assert spanned > 9.5 and took < 5.0, line         # 10 s of the bag, at 20 x after the first

@@ -80,8 +80,9 @@ class BagPlayer(ParamNode):
     def __init__(self):
         super().__init__('bag_player')
         self.declare_all(CHECKS)
-        self.add_on_set_parameters_callback(self.on_params_validated)
+        self.add_on_set_parameters_callback(self._on_params)
         g = self.param
+        self._rate = g('rate')
         if not g('bag'):
             raise DmfCpvaError('parameter bag: expected a bag directory or file')
         self.reader = BagReader(g('bag'))
@@ -138,6 +139,18 @@ class BagPlayer(ParamNode):
                      f'{"full speed" if rate == 0 else f"{rate:g} x"}'
                      f'{", in a loop" if g("loop") else ""}')
 
+    def _on_params(self, params):
+        """Validated like the overrides; a new ``rate`` paces from the next message on (as
+        ``ros2 bag play``'s set_rate does; it acted only from the next pass of a loop)."""
+        from rcl_interfaces.msg import SetParametersResult
+        try:
+            values = self.validate_change(params)
+        except DmfCpvaError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        if 'rate' in values:
+            self._rate = values['rate']
+        return SetParametersResult(successful=True)
+
     def _on_incompatible(self, topic, qos, event):
         """A subscription whose requested QoS the recorded offer cannot serve: name the topic,
         the policy and the offer (rclpy's default line names neither the offer nor why)."""
@@ -148,13 +161,13 @@ class BagPlayer(ParamNode):
             f'as recorded), policy {policy}; it receives nothing from this player')
 
     # -- timing ---------------------------------------------------------------------------------
-    def _wait_until(self, deadline):
+    def _wait_until(self, deadline, stop=None):
         """Serve the node (discovery, parameter services) while waiting; block in the wait set
-        or in sleep, never spin on the CPU."""
+        or in sleep, never spin on the CPU.  Returns early once ``stop()`` is true."""
         import rclpy
         while rclpy.ok():
             left = deadline - time.monotonic()
-            if left <= 0:
+            if left <= 0 or (stop is not None and stop()):
                 return
             if left > 0.003:
                 self.spin_once(timeout_sec=min(left - 0.002, 0.05))
@@ -201,26 +214,40 @@ class BagPlayer(ParamNode):
 
     def _play_once(self, names):
         import rclpy
-        rate = self.param('rate')
+        rate = self._rate
+
+        def changed():
+            return self._rate != rate
         period_bag = int(1e9 / CLOCK_HZ * (rate if rate > 0 else 1.0))
         wall0 = None
         log0 = self.start_ns
         next_clock = log0
         self.passes.append(0)
+        last_ns = None                       # the log time of the last message published
         for topic, _, raw, log_ns, _ in self.reader.messages(names, start_ns=self.start_ns):
             if not rclpy.ok():
                 return
             if wall0 is None:
                 wall0 = time.monotonic()
-            if self.pub_clock is not None:
-                while next_clock <= log_ns:
+            while True:
+                if changed():                # ros2 param set rate: paced anew from here,
+                    rate = self._rate        # the last message published as the anchor
+                    period_bag = int(1e9 / CLOCK_HZ * (rate if rate > 0 else 1.0))
+                    wall0, log0 = time.monotonic(), last_ns if last_ns is not None else log_ns
+                if self.pub_clock is not None and next_clock <= log_ns:
                     if rate > 0:
-                        self._wait_until(wall0 + (next_clock - log0) * 1e-9 / rate)
+                        self._wait_until(wall0 + (next_clock - log0) * 1e-9 / rate, changed)
+                        if changed():
+                            continue
                     self._publish_clock(next_clock)
                     next_clock += period_bag
-            due = wall0 + (log_ns - log0) * 1e-9 / rate if rate > 0 else time.monotonic()
-            self._wait_until(due)
+                    continue
+                due = wall0 + (log_ns - log0) * 1e-9 / rate if rate > 0 else time.monotonic()
+                self._wait_until(due, changed)
+                if not changed():
+                    break
             self.pubs[topic].publish(raw)
+            last_ns = log_ns
             now = time.monotonic()
             if self.wall_first is None:
                 self.wall_first, self.log_first = now, log_ns
