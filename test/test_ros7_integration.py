@@ -92,6 +92,23 @@ def test_an_integer_for_a_double_parameter_is_accepted_at_run_time(ros_env):
     assert code_s == 0 and code_t == 0, out_s + out_t
 
 
+def test_a_report_a_tracker_cannot_give_is_refused_at_run_time(ros_env):
+    """A tracker started with report:=none (and no report_csv) keeps no estimates; ``ros2
+    param set /order_tracker report auto`` was accepted and no report ever came.  It is
+    refused now, with the reason; report none stays settable."""
+    trk = procs.Node('order_tracker', ['--ros-args', '-p', 'report:=none'], ros_env)
+    try:
+        lines = '\n'.join(feed([{'matched': True}, {'set': {'report': 'none'}},
+                                {'set': {'report': 'auto'}}], ros_env))
+    finally:
+        trk.signal(signal.SIGINT)
+        code, out = trk.finish()
+    assert "set report 'none' True" in lines, lines
+    assert "set report 'auto' False report auto: this tracker keeps no estimates" in lines, \
+        lines
+    assert code == 0, out
+
+
 def test_a_restarted_source_is_tracked_as_a_new_run(ros_env, tmp_path):
     """A simulator restarted under a running tracker (or a bag played again) starts its time
     at 0 again: the tracker takes it as a new run, with clean estimates two revolutions into

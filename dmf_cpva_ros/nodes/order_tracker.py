@@ -158,6 +158,15 @@ class OrderTracker(ParamNode):
             return SetParametersResult(successful=False,
                                        reason='orders, revs, window, input and reference are '
                                               'fixed while running; restart the node')
+        if values.get('report', 'none') != 'none' and getattr(self, 'rows', None) is not None \
+                and self.rows.maxlen == 0:
+            # started with report none and no report_csv: no estimate was kept for one (it
+            # was accepted, and no report came)
+            return SetParametersResult(
+                successful=False, reason=f'report {values["report"]}: this tracker keeps no '
+                                         f'estimates (started with report none and no '
+                                         f'report_csv); restart it with report:='
+                                         f'{values["report"]}')
         if 'hop' in values or 'min_rpm' in values:     # applied from the next batch on
             self.tracker.retune(hop=values.get('hop'), min_speed=(
                 values['min_rpm'] * RPM_TO_RAD_S if 'min_rpm' in values else None))
