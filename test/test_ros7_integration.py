@@ -109,6 +109,22 @@ def test_a_report_a_tracker_cannot_give_is_refused_at_run_time(ros_env):
     assert code == 0, out
 
 
+def test_report_csv_is_written_also_without_an_estimate(ros_env, tmp_path):
+    """A tracker stopped before any data (SIGTERM: nothing published its input) wrote no
+    report_csv at all, so a script reading it failed on a missing file; it writes the header
+    (the columns of its orders) and no row, under a temporary name renamed when complete."""
+    csv = tmp_path / 'orders.csv'
+    trk = procs.Node('order_tracker', ['--ros-args', '-p', 'orders:=[2.0, 4.0]',
+                                       '-p', f'report_csv:={csv}'], ros_env)
+    trk.wait_line('tracking orders')
+    trk.signal(signal.SIGTERM)
+    code, out = trk.finish()
+    assert code == 0 and 'order_tracker: 0 samples' in out, out
+    from dmf_cpva_ros.topics import order_fields
+    assert csv.read_text() == ','.join(order_fields((2.0, 4.0))) + '\n'
+    assert [p.name for p in tmp_path.iterdir() if p.name != 'ros_log'] == ['orders.csv']
+
+
 def test_a_restarted_source_is_tracked_as_a_new_run(ros_env, tmp_path):
     """A simulator restarted under a running tracker (or a bag played again) starts its time
     at 0 again: the tracker takes it as a new run, with clean estimates two revolutions into

@@ -388,10 +388,13 @@ class OrderTracker(ParamNode):
                  else ''), flush=True)
         mode = self.param('report')
         path = self.param('report_csv')
-        if path and self.rows:
+        if path:            # also without an estimate: the header (it wrote no file), and
+            from ..outputs import atomic  # complete or not at all under its name
             from ..topics import order_fields
-            np.savetxt(path, np.array(self.rows), delimiter=',',
-                       header=','.join(order_fields(self.orders)), comments='')
+            names = order_fields(self.orders)
+            with atomic(path, report=False) as tmp:
+                np.savetxt(tmp, np.array(self.rows).reshape(-1, len(names)), delimiter=',',
+                           header=','.join(names), comments='')
         if mode != 'none' and self.rows and 2.0 in self.orders:
             est = estimates_from_rows(self.rows, self.orders)
             damper = self.param('damper')
