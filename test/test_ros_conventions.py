@@ -428,3 +428,29 @@ def test_nodes_run_on_a_jazzy_rclpy_without_the_events_executor(ros_env):
     assert trk.returncode == 0, text
     assert 'no EventsExecutor' in text and 'Traceback' not in text, text
     assert re.search(r'order_tracker: 19\d\d samples, 0 dropped', text), text
+
+
+def test_a_shipped_chain_is_named_from_any_directory(ros_env, tmp_path):
+    """``ros2 run dmf_cpva_ros powertrain_sim --ros-args -p config:=calibrated/idle_dmf.yaml``
+    from a home directory: 'HOME/calibrated/idle_dmf.yaml: config file not found' (the
+    shipped chains live in the package's share/config).  A name not found where the node
+    runs is looked up there; one found nowhere is one line listing the shipped chains."""
+    base = ['--ros-args', '-p', 'duration:=0.05', '-p', 'rate:=0.0']
+    ok = subprocess.run(pipeline.executable('powertrain_sim') + base +
+                        ['-p', 'config:=calibrated/idle_dmf.yaml'], cwd=tmp_path, env=ros_env,
+                        capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0 and 'idle_dmf_calibrated: profile runup' in ok.stderr, ok.stderr
+    bad = subprocess.run(pipeline.executable('powertrain_sim') + base +
+                         ['-p', 'config:=calibrated/idle_dfm.yaml'], cwd=tmp_path,
+                         env=ros_env, capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in bad.stderr.splitlines() if ln.strip()]
+    assert bad.returncode == 2 and len(lines) == 1, bad.stderr
+    assert "parameter config = 'calibrated/idle_dfm.yaml': no such file in" in lines[0]
+    assert 'calibrated/idle_dmf.yaml' in lines[0] and 'params' not in lines[0], lines[0]
+    # a file of that name where the node runs comes first
+    (tmp_path / 'calibrated').mkdir()
+    (tmp_path / 'calibrated' / 'idle_dmf.yaml').write_text('nmae: x\n')
+    own = subprocess.run(pipeline.executable('powertrain_sim') + base +
+                         ['-p', 'config:=calibrated/idle_dmf.yaml'], cwd=tmp_path,
+                         env=ros_env, capture_output=True, text=True, timeout=300)
+    assert own.returncode == 2 and 'nmae' in own.stderr, own.stderr

@@ -2,7 +2,7 @@
 # Use: powertrain_sim --ros-args --params-file config/params/powertrain_sim.yaml
 /**:
   ros__parameters:
-    # chain YAML file (empty: the installed driving_bifilar.yaml)
+    # chain YAML file: a path, or a name in the package's config directory (idle_dmf.yaml, calibrated/idle_dmf.yaml; empty: driving_bifilar.yaml)
     config: ''
     # speed profile: idle | runup | steady | command
     profile: runup

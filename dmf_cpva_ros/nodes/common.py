@@ -440,6 +440,27 @@ def default_config(name='driving_bifilar.yaml'):
     return os.path.abspath(candidates[-1])
 
 
+def config_path(name):
+    """The chain config the simulator's ``config`` names: a path as given (relative to the
+    current directory), or else a file of the package's config directory
+    (``idle_dmf.yaml``, ``calibrated/idle_dmf.yaml``: share/dmf_cpva_ros/config on an
+    install, config/ of the source tree), so that ``ros2 run`` from any directory can name a
+    shipped chain (it was 'HOME/idle_dmf.yaml: config file not found')."""
+    if not name or os.path.isabs(name) or os.path.exists(name):
+        return name
+    found = default_config(name)
+    if os.path.isfile(found):
+        return found
+    folder = os.path.dirname(default_config())
+    shipped = sorted(
+        os.path.relpath(os.path.join(d, f), folder) for d, _, files in os.walk(folder)
+        for f in files if f.endswith('.yaml') and
+        os.path.basename(d) not in ('params', 'sweeps', 'study'))
+    raise DmfCpvaError(f'parameter config = {name!r}: no such file in {os.getcwd()} nor in '
+                       f"the package's config directory {folder}; expected a chain file, "
+                       f'e.g. one shipped there: {", ".join(shipped)}')
+
+
 def qos_to_dicts(infos):
     """Offered QoS of the publishers (TopicEndpointInfo list) as rosbag2 v9 dictionaries."""
     def dur(d):

@@ -26,12 +26,14 @@ from ..config import ENGINE_RPM, load_config
 from ..errors import DmfCpvaError
 from ..live import LiveSimulator
 from ..measure.pickup import WheelSpec
-from .common import STREAM_QOS, ParamNode, run_node
+from .common import STREAM_QOS, ParamNode, config_path, run_node
 
 # name: (default, description, range, read_only).  The single source of --help, the declared
 # descriptors (ros2 param describe) and config/params/powertrain_sim.yaml.
 PARAMETERS = {
-    'config': ('', 'chain YAML file (empty: the installed driving_bifilar.yaml)', None, True),
+    'config': ('', "chain YAML file: a path, or a name in the package's config directory "
+                   '(idle_dmf.yaml, calibrated/idle_dmf.yaml; empty: driving_bifilar.yaml)',
+               None, True),
     'profile': ('runup', 'speed profile: idle | runup | steady | command', None, True),
     'rpm': (2000.0, 'steady / commanded engine speed [rpm]; settable while running with '
                     'profile command', (300.0, 7000.0)),
@@ -164,7 +166,7 @@ class PowertrainSim(ParamNode):
 
     def _build(self):
         g = lambda n: self.param(n)  # noqa: E731
-        cfg = load_config(g('config'))
+        cfg = load_config(config_path(g('config')))
         self.batch = int(g('batch'))
         wheels = (WheelSpec(teeth=int(g('teeth_primary')), clock_hz=g('clock_hz'),
                             spacing_error_rms=g('spacing_error_rms'),
