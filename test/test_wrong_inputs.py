@@ -468,6 +468,10 @@ NODE_CASES = [
                                               'custom_data:=[novalue]'], 'not KEY=VALUE'),
     ('recorder-output-under-file', 'bag_recorder', ['-p', 'output:={d}/afile/rec'],
      'cannot create the bag'),
+    # a bag named by its date is a YAML integer for rcl: the answer says how to quote it
+    ('recorder-output-a-number', 'bag_recorder', ['-p', 'output:=20261224'],
+     'expected a string; ROS read the value as a number: quote it as YAML text, -p '
+     + '''output:="'20261224'"'''),
     ('player-csv-bag', 'bag_player', ['-p', 'bag:={d}/csv_bag'], 'damaged MCAP file'),
     ('player-offset-past-end', 'bag_player', ['-p', f'bag:={IDLE_BAG}', '-p',
                                               'start_offset:=1e9'], 'the bag lasts'),

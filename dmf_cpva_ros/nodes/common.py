@@ -50,6 +50,11 @@ def coerce(name, value, default):
             fail('an integer')
         return int(value)
     if isinstance(default, str):
+        if isinstance(value, (bool, int, float)):     # -p output:=20261224 is a YAML integer
+            kind = 'true or false' if isinstance(value, bool) else 'a number'
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            fail(f"a string; ROS read the value as {kind}: quote it as YAML text, "
+                 f"-p {name}:=\"'{text}'\" (in a params file {name}: '{text}')")
         if not isinstance(value, str):
             fail('a string')
         return value
