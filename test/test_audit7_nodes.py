@@ -166,3 +166,21 @@ def test_a_rate_set_while_playing_acts_from_the_next_message(ros_env):
     took = float(line.split(' replayed in ')[1].split(' s')[0])
     spanned = float(line.split('log time spanned ')[1].split(' s')[0])
     assert spanned > 9.5 and took < 5.0, line         # 10 s of the bag, at 20 x after the first
+
+
+def test_use_sim_time_set_while_recording_is_refused(ros_env, tmp_path):
+    """``ros2 param set /bag_recorder use_sim_time true`` was accepted and did nothing: the
+    recorder chose its log times' base at the start and went on with the receive times.  It
+    is refused now with the reason; other settable parameters still are set."""
+    feeder = os.path.join(HERE, 'ros7_feeder.py')
+    out = str(tmp_path / 'rec')
+    rec = subprocess.Popen(pipeline.executable('bag_recorder') + [
+        '--ros-args', '-p', f'output:={out}', '-p', 'max_duration:=60.0'], env=ros_env,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    plan = [{'set': {'use_sim_time': True, 'max_duration': 0.5}, 'node': '/bag_recorder'}]
+    said = subprocess.run([sys.executable, feeder, json.dumps(plan)], env=ros_env,
+                          capture_output=True, text=True, timeout=180).stdout
+    text, _ = rec.communicate(timeout=60)           # ends by its new max_duration
+    assert rec.returncode == 0, text
+    assert 'set use_sim_time True False use_sim_time is fixed while recording' in said, said
+    assert 'set max_duration 0.5 True' in said, said

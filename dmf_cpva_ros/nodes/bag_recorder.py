@@ -58,7 +58,7 @@ class BagRecorder(ParamNode):
     def __init__(self):
         super().__init__('bag_recorder')
         self.declare_all(CHECKS)
-        self.add_on_set_parameters_callback(self.on_params_validated)
+        self.add_on_set_parameters_callback(self._on_params)
         g = self.param
         out = g('output')
         if not out:
@@ -101,6 +101,20 @@ class BagRecorder(ParamNode):
         self._discover()
         clock = ' (log time: the last /clock received, use_sim_time)' if self.sim_time else ''
         self.get_logger().info(f'recording {", ".join(self.wanted)} into {self.bag.path}{clock}')
+
+    def _on_params(self, params):
+        """Validated like the overrides; use_sim_time is refused while recording: the log
+        times' time base is chosen at the start (it was accepted, and the bag went on at the
+        receive times)."""
+        from rcl_interfaces.msg import SetParametersResult
+        for p in params:
+            if p.name == 'use_sim_time' and bool(p.value) != getattr(self, 'sim_time', None):
+                want = str(bool(p.value)).lower()
+                return SetParametersResult(
+                    successful=False, reason=f'use_sim_time is fixed while recording (the bag '
+                                             f'keeps one time base for its log times); '
+                                             f'restart the recorder with use_sim_time:={want}')
+        return self.on_params_validated(params)
 
     def _resolved(self, name):
         """The fully qualified name, as ``ros2 bag record`` expands it: ``dmf/speeds`` is
