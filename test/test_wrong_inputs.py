@@ -464,6 +464,9 @@ NODE_CASES = [
     ('tracker-orders-twice', 'order_tracker', ['-p', 'orders:=[2.0,2.0]'],
      'distinct orders'),
     ('tracker-hop', 'order_tracker', ['-p', 'hop:=-1.0'], 'parameter hop = -1.0'),
+    # rclpy's own parameters: it was 'internal error: InvalidParameterTypeException', status 1
+    ('tracker-use-sim-time-number', 'order_tracker', ['-p', 'use_sim_time:=1'],
+     'parameter use_sim_time = 1: expected true or false'),
     ('recorder-custom-data', 'bag_recorder', ['-p', 'output:={d}/rec', '-p',
                                               'custom_data:=[novalue]'], 'not KEY=VALUE'),
     ('recorder-output-under-file', 'bag_recorder', ['-p', 'output:={d}/afile/rec'],

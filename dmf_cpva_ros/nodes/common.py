@@ -101,10 +101,28 @@ class ParamNode(Node):
 
     def __init__(self, name, **kw):
         import warnings
+
+        from rclpy.exceptions import InvalidParameterTypeException
         with warnings.catch_warnings():      # a signal during the node's creation: rclpy
             warnings.filterwarnings(          # warns while it unwinds; the exit says enough
                 'ignore', 'Failed to fini rosout publisher', RuntimeWarning)
-            super().__init__(name, **kw)
+            try:
+                super().__init__(name, **kw)
+            except InvalidParameterTypeException as err:
+                # rclpy's own parameters (use_sim_time, start_type_description_service)
+                # given a value of another type, -p use_sim_time:=1: it was 'internal error:
+                # InvalidParameterTypeException ...', status 1
+                import re
+                found = re.search(r"parameter '([^']*)' to '(.*)' of type '\w+', expecting "
+                                  r"type '(?:Type\.)?(\w+)'", str(err))
+                if found is None:
+                    raise DmfCpvaError(f'a parameter: {err}') from None
+                pname, value, kind = found.groups()
+                over = getattr(self, '_parameter_overrides', {}).get(pname)
+                value = over.value if over is not None else value
+                kind = {'BOOL': 'true or false'}.get(kind, f'a value of type {kind.lower()}')
+                raise DmfCpvaError(f'parameter {pname} = {value!r}: expected {kind}') \
+                    from None
         type(self).instance = self          # run_node closes it even if __init__ is cut short
         # an executor of its own: the global one is reset when a signal shuts the context
         # down, and re-creating it on a dead context fails noisily
