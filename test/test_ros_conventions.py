@@ -349,7 +349,13 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
              "unknown QoS override 'qos_overrides./dmf/sped.publisher.depth'; did you mean "
              'qos_overrides./dmf/speeds.publisher.depth?'),
             (['-p', 'qos_overrides./dmf/speeds.publisher.reliability:=maybe'],
-             'qos_overrides for /dmf/speeds: ')):
+             'qos_overrides for /dmf/speeds: '),
+            # a depth DDS cannot take: -5 was rcutils' multi-line error-state dump before the
+            # failure, 0 ran on the system default after a UserWarning
+            (['-p', 'qos_overrides./dmf/speeds.publisher.depth:=-5'],
+             'depth = -5: expected a history depth, an integer in [1, 2147483647]'),
+            (['-p', 'qos_overrides./dmf/speeds.publisher.depth:=0'],
+             'depth = 0: expected a history depth')):
         sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'duration:=0.2'] + args, ros_env)
         code, out = sim.finish(timeout=300)
         errors = [ln for ln in out.splitlines() if 'error' in ln]

@@ -255,6 +255,21 @@ class ParamNode(Node):
         # a misspelt parameter before any work; the QoS overrides once the node has made its
         # publishers and subscriptions (run_node checks again after the node's construction)
         self.check_overrides(qos_too=False)
+        self._check_qos_depths()
+
+    def _check_qos_depths(self):
+        """``qos_overrides.TOPIC.publisher.depth`` as DDS can take it, in [1, 2^31 - 1]: rclpy
+        passed -5 on (rcutils' multi-line error-state dump, then the failure), took 0 as the
+        system default after a UserWarning, and 3e9 was a pybind signature error."""
+        import re
+        for name, over in self._parameter_overrides.items():
+            if not re.fullmatch(r'qos_overrides\..+\.(publisher|subscription)\.depth', name):
+                continue
+            value = over.value
+            if isinstance(value, bool) or not isinstance(value, int) or \
+                    not 1 <= value <= 2 ** 31 - 1:
+                raise DmfCpvaError(f'parameter {name} = {value!r}: expected a history depth, '
+                                   f'an integer in [1, 2147483647]')
 
     def declare(self, name, default, text='', limits=None, read_only=False):
         """Declare one parameter outside ``PARAMETERS`` (same typing and checks)."""
