@@ -298,6 +298,42 @@ rclpy.shutdown()
     assert 'qos_overrides./dmf/speeds.subscription.reliability:=best_effort' in out, out
 
 
+WRONG_TYPE_SOURCE = r"""
+import time, rclpy
+from std_msgs.msg import Float32MultiArray
+from diagnostic_msgs.msg import DiagnosticArray
+rclpy.init()
+node = rclpy.create_node('float32_source')
+pub = node.create_publisher(Float32MultiArray, '/dmf/speeds', 10)
+seen = []
+node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: seen.extend(
+    {k.key: k.value for k in s.values}.get('incompatible_type') for s in m.status), 10)
+end = time.monotonic() + 120.0
+while time.monotonic() < end and '1' not in seen:
+    pub.publish(Float32MultiArray(data=[0.0] * 10))
+    rclpy.spin_once(node, timeout_sec=0.1)
+print('DIAG incompatible_type', '1' in seen, flush=True)
+rclpy.shutdown()
+"""
+
+
+def test_a_publisher_of_another_type_is_named(ros_env):
+    """A Float32MultiArray publisher of /dmf/speeds never matches the tracker (no DDS event
+    says so: Fast DDS raises no incompatible-type status): the tracker waited silently,
+    'waiting for data'.  It names the publisher, its type and the one it takes, once, and
+    counts it on /diagnostics (incompatible_type)."""
+    trk = procs.Node('order_tracker', ['--ros-args'], ros_env)
+    trk.wait_line('tracking orders')
+    src = subprocess.run([sys.executable, '-c', WRONG_TYPE_SOURCE], env=ros_env,
+                         capture_output=True, text=True, timeout=180)
+    trk.signal(signal.SIGINT)
+    code, out = trk.finish()
+    assert code == 0 and 'DIAG incompatible_type True' in src.stdout, (src.stdout, out)
+    assert out.count('publishes std_msgs/msg/Float32MultiArray') == 1, out
+    assert 'a publisher of /dmf/speeds (node /float32_source) publishes std_msgs/msg/' \
+        'Float32MultiArray; this tracker takes std_msgs/msg/Float64MultiArray' in out, out
+
+
 def test_serialized_messages_match_rclpys_own_serialization():
     """The nodes publish pre-serialized bytes (a cached CDR prefix + the samples' bytes) and
     the tracker reads raw batches: every encoding has the length of rclpy's serialize_message

@@ -107,6 +107,8 @@ class OrderTracker(ParamNode):
         # steady clock, after messages: no timer, no wake-up of their own while data flow
         self.matched_at = None                 # when a publisher of the input first appeared
         self._warned_publishers = False
+        self._publishers_seen = 0              # the input's publishers at the last graph query
+        self._wrong_types = set()              # (topic, node, type) of publishers of another type
         # the input's names as subscribed (namespace and remapping applied), for the graph
         # queries and the messages
         self._input_topics = [s.topic_name for s in subs]
@@ -292,6 +294,8 @@ class OrderTracker(ParamNode):
         st = DiagnosticStatus(name=f'{who}: input', hardware_id='dmf_cpva_ros')
         if self.incompatible_qos:
             st.level, st.message = DiagnosticStatus.ERROR, 'incompatible QoS: no data'
+        elif self._wrong_types and self.stream.samples == 0:
+            st.level, st.message = DiagnosticStatus.ERROR, 'publisher of another type: no data'
         elif self.stream.dropped or self.stream.bad:
             st.level, st.message = DiagnosticStatus.WARN, 'samples lost or malformed'
         elif self.stream.samples == 0:
@@ -301,7 +305,8 @@ class OrderTracker(ParamNode):
         st.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ('samples', self.stream.samples), ('dropped_samples', self.stream.dropped),
             ('gaps', self.stream.gaps), ('malformed_or_reordered', self.stream.bad),
-            ('incompatible_qos', self.incompatible_qos), ('runs', self.runs))]
+            ('incompatible_qos', self.incompatible_qos),
+            ('incompatible_type', len(self._wrong_types)), ('runs', self.runs))]
         tr = DiagnosticStatus(name=f'{who}: estimates', hardware_id='dmf_cpva_ros')
         tr.level = DiagnosticStatus.WARN if self.below_min or self.flagged else DiagnosticStatus.OK
         tr.message = 'some estimates flagged' if self.flagged else 'clean'
@@ -316,6 +321,9 @@ class OrderTracker(ParamNode):
         """Publishers of the input (a graph query): remembers when the first appeared and
         warns once about more than one source."""
         publishers = sum(self.count_publishers(tp) for tp in self._input_topics)
+        if publishers != self._publishers_seen:     # rare: the endpoints' types only then
+            if not publishers or self._check_publisher_types():
+                self._publishers_seen = publishers
         if publishers and self.matched_at is None:
             self.matched_at = now
         if publishers > len(self._input_topics) and not self._warned_publishers:
@@ -325,6 +333,32 @@ class OrderTracker(ParamNode):
                 f'interleave into one input (time going back and forth); one source per '
                 f'domain')
         return publishers
+
+    INPUT_TYPE = 'std_msgs/msg/Float64MultiArray'
+
+    def _check_publisher_types(self):
+        """A publisher of the input of another type (Float32MultiArray, say) never matches
+        and nothing arrives from it; DDS tells nobody (Fast DDS raises no incompatible-type
+        event), so the tracker waited silently, 'waiting for data'.  Named once per
+        publisher, and on /diagnostics.  False while a publisher's node is not known yet
+        (its endpoint is discovered before its node's name: asked again at the next query,
+        up to 10 times)."""
+        for tp in self._input_topics:
+            for info in self.get_publishers_info_by_topic(tp):
+                if info.topic_type == self.INPUT_TYPE:
+                    continue
+                if info.node_name.startswith('_NODE_NAME_UNKNOWN') and \
+                        self.__dict__.setdefault('_type_retries', 0) < 10:
+                    self._type_retries += 1
+                    return False
+                node = (info.node_namespace.rstrip('/') + '/' + info.node_name)
+                key = (tp, node, info.topic_type)
+                if key not in self._wrong_types:
+                    self._wrong_types.add(key)
+                    self.get_logger().warn(
+                        f'a publisher of {tp} (node {node}) publishes {info.topic_type}; this '
+                        f'tracker takes {self.INPUT_TYPE}: nothing arrives from it')
+        return True
 
     def _check_idle(self):
         """exit_on_idle counts from the last data, or from the first matched publisher while
