@@ -334,6 +334,41 @@ def test_a_publisher_of_another_type_is_named(ros_env):
         'Float32MultiArray; this tracker takes std_msgs/msg/Float64MultiArray' in out, out
 
 
+WRONG_TYPE_LISTENER = r"""
+import time, rclpy
+from std_msgs.msg import Float32MultiArray
+rclpy.init()
+node = rclpy.create_node('float32_listener')
+node.create_subscription(Float32MultiArray, '/dmf/speeds', lambda m: None, 10)
+print('READY', flush=True)
+end = time.monotonic() + 120.0
+try:
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+except Exception:
+    pass
+"""
+
+
+def test_a_wait_for_a_subscriber_of_another_type_names_it(ros_env):
+    """The simulator's wait_for time-out said '0 matched' of a subscriber that the graph shows
+    with another type (it never matches); the line names it and its type."""
+    lst = subprocess.Popen([sys.executable, '-c', WRONG_TYPE_LISTENER], env=ros_env,
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        procs.wait_ready(lst, 'the Float32MultiArray listener')
+        sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'wait_for:=1',
+                                            '-p', 'wait_timeout:=10.0'], ros_env)
+        code, out = sim.finish(timeout=300)
+    finally:
+        lst.kill()
+        lst.wait()
+    errors = [ln for ln in out.splitlines() if 'error' in ln]
+    assert code == 2 and len(errors) == 1, out
+    assert '0 matched (/float32_listener subscribes with std_msgs/msg/Float32MultiArray; ' \
+        'the topic is std_msgs/msg/Float64MultiArray)' in errors[0], out
+
+
 def test_serialized_messages_match_rclpys_own_serialization():
     """The nodes publish pre-serialized bytes (a cached CDR prefix + the samples' bytes) and
     the tracker reads raw batches: every encoding has the length of rclpy's serialize_message

@@ -232,8 +232,19 @@ class PowertrainSim(ParamNode):
             if time.monotonic() > end:
                 raise DmfCpvaError(f'waited {timeout:g} s for ' + ', '.join(
                     f'{n} subscriber(s) on {p.topic_name}; {have} matched'
-                    for p, n, have in short))
+                    + self._other_types(p.topic_name) for p, n, have in short))
             self.spin_once(timeout_sec=0.05)
+
+    def _other_types(self, topic):
+        """For the wait's time-out: subscribers of ``topic`` of another type than its
+        Float64MultiArray, which never match (DDS says nothing of them)."""
+        other = sorted({(i.node_namespace.rstrip('/') + '/' + i.node_name, i.topic_type)
+                        for i in self.get_subscriptions_info_by_topic(topic)
+                        if i.topic_type != 'std_msgs/msg/Float64MultiArray'})
+        if not other:
+            return ''
+        return (' (' + ', '.join(f'{node} subscribes with {kind}' for node, kind in other)
+                + '; the topic is std_msgs/msg/Float64MultiArray)')
 
     def _wait_for_other_subscribers(self, timeout):
         """Then every subscriber the graph shows on each of the other topics published here
