@@ -71,6 +71,7 @@ class BagWriter:
         self._end = None
         self.message_count = 0
         self.closed = False
+        self.empty_definitions = []   # types whose definition was not found (left empty)
 
     # -- lifecycle ----------------------------------------------------------------------------
     def open(self):
@@ -94,10 +95,13 @@ class BagWriter:
         self.close()
 
     def add_topic(self, topic, type_name, qos_profiles=None, type_description_hash=None,
-                  schema=None):
+                  schema=None, missing_definition='error'):
         """Register a topic.  The schema text and hash come from the installed definitions,
         unless ``schema`` = (encoding, data bytes) gives the record to store as it is (``bag
-        repair`` keeps the schema records of the file it salvages)."""
+        repair`` keeps the schema records of the file it salvages).  A type without a
+        definition here is a BagError (a misspelt type written by a program), or with
+        ``missing_definition='empty'`` (a recorder taking what the graph carries) stored
+        with an empty one, as rosbag2 does, and listed in ``empty_definitions``."""
         if self._writer is None:
             raise BagError('bag is not open')
         if topic in self._topics:
@@ -106,13 +110,27 @@ class BagWriter:
             if schema is not None:
                 encoding, data = schema
             else:
-                encoding, data = 'ros2msg', definition(type_name).encode('utf-8')
+                try:
+                    encoding, data = 'ros2msg', definition(type_name).encode('utf-8')
+                except BagError:
+                    if missing_definition != 'empty':
+                        raise
+                    # no .msg for it here (an action's or a service event's type, a package
+                    # without its definitions): rosbag2 leaves such a definition empty
+                    # (encoding '', no text) and records the topic; so does this writer
+                    encoding, data = '', b''
+                    self.empty_definitions.append(type_name)
             self._schemas[type_name] = self._writer.register_schema(
                 name=type_name, encoding=encoding, data=bytes(data))
             self._schema_copy[type_name] = (encoding, bytes(data))
         qos = qos_profiles or DEFAULT_QOS
-        thash = type_hash(type_name) if type_description_hash is None else \
-            type_description_hash
+        if type_description_hash is None:
+            try:
+                thash = type_hash(type_name)
+            except BagError:
+                thash = ''
+        else:
+            thash = type_description_hash
         cid = self._writer.register_channel(
             topic=topic, message_encoding='cdr', schema_id=self._schemas[type_name],
             metadata={'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': thash})
@@ -213,7 +231,11 @@ def metadata_yaml(topics, start, end, count, file_name, custom_data=None, inner=
             'duration': {'nanoseconds': duration},
             'message_count': count,
         }],
-        'custom_data': custom_data or None,
+        # a mapping of strings even when empty: rosbag2 reads it as
+        # node["custom_data"].as<std::unordered_map<std::string, std::string>>(), which throws
+        # "bad conversion" on null (what an empty one was written as)
+        'custom_data': {str(k): '' if v is None else str(v)
+                        for k, v in (custom_data or {}).items()},
         'ros_distro': os.environ.get('ROS_DISTRO', 'jazzy'),
     }
     doc = info if inner else {'rosbag2_bagfile_information': info}

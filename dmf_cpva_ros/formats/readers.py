@@ -49,6 +49,7 @@ UFF_FUNCTIONS = {2: 'an auto spectrum', 3: 'a cross spectrum', 4: 'a frequency r
                  24: 'a shock response spectrum', 25: 'a finite impulse response filter',
                  26: 'a multiple coherence', 27: 'an order function', 28: 'a phase '
                  'compensation'}
+UFF_DATA_TYPE_UNITS = {19: 'rpm', 17: 's'}     # UFF specific data types with one unit
 KNOWN_UNITS = 'rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us (edge times), V, mV (voltage)'
 
 
@@ -235,7 +236,15 @@ class Recording:
             samples[invalid] = np.nan
         else:
             invalid = None
-        ch = _make_channel(label, sig.unit, samples, np.asarray(sig.timestamps) * scale,
+        unit = sig.unit
+        if not str(unit or '').strip():
+            # MDF 4: a channel without a unit of its own takes its conversion's (cc_md_unit),
+            # which Signal.unit leaves out and get_channel_unit gives
+            try:
+                unit = self._mdf.get_channel_unit(name, group, index) or unit
+            except Exception:
+                pass
+        ch = _make_channel(label, unit, samples, np.asarray(sig.timestamps) * scale,
                            self.path)
         if invalid is not None:
             ch.info['invalid'] = invalid
@@ -317,6 +326,11 @@ class Recording:
             raise SignalError(f'{self.path}: channel {name!r} holds complex values, not a '
                               f'time signal')
         unit = str(s.get('ordinate_axis_units_lab', '')).strip()
+        if not unit or unit.upper() == 'NONE':
+            # no unit label: the ordinate's specific data type may still say what it is
+            # (UFF data type 19 rpm, 17 time): a speed or edge times written without a label
+            unit = UFF_DATA_TYPE_UNITS.get(int(s.get('ordinate_spec_data_type', 0) or 0),
+                                           unit)
         return _make_channel(name, unit, data, x, self.path)
 
     # -- CSV ------------------------------------------------------------------------------

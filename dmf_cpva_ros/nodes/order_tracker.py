@@ -69,6 +69,22 @@ CHECKS = {
 }
 
 
+def _check_rate(t):
+    """A batch of /dmf/speeds must be sampled at the contract's 2 kHz: a stream of another
+    rate (another tool's bag or bridge at 1 kHz) was taken as 2 kHz samples with a gap after
+    every batch, every estimate flagged and nothing said."""
+    if len(t) < 3:
+        return
+    if abs((t[-1] - t[0]) * FS - (len(t) - 1)) < 0.5:
+        return          # the usual batch, evenly at 2 kHz: no median on every message's path
+    step = float(np.median(np.diff(t)))
+    if not np.isfinite(step) or step <= 0 or abs(step * FS - 1.0) > 0.01:
+        rate = f'{1.0 / step:.6g} Hz' if np.isfinite(step) and step > 0 else 'no rate'
+        raise SignalError(f'{topics.SPEEDS}: a batch sampled every {step * 1e3:.6g} ms '
+                          f'({rate}); expected {FS:g} Hz samples (t_s step '
+                          f'{1e3 / FS:g} ms, the topic contract)')
+
+
 class OrderTracker(ParamNode):
     label = 'order_tracker'
     PARAMETERS = PARAMETERS
@@ -186,7 +202,7 @@ class OrderTracker(ParamNode):
         data waits for it and the simulator's wait for matched subscribers covers it."""
         from .. import tracking
         t0 = time.monotonic()
-        if not tracking.PUSH.is_built():
+        if not tracking.kernels_built():
             self.get_logger().info('compiling the tracker (first run only) ...')
         tracking.warm_kernel()
         self.check_alive()
@@ -221,9 +237,11 @@ class OrderTracker(ParamNode):
     def _on_speeds(self, raw):
         try:
             t, omega, flags = topics.unpack_speeds(topics.rows_from_cdr(raw))
+            _check_rate(t)
             self._ingest(t, omega, flags)
         except SignalError as err:
             self.stream.bad += 1
+            self.last_wall = time.monotonic()  # data came (exit_at_end), if none it could use
             self.get_logger().error(f'dropped a message: {err}', throttle_duration_sec=5.0)
 
     def _on_edges(self, ch, msg):
@@ -265,8 +283,12 @@ class OrderTracker(ParamNode):
         if len(rows):
             self.rows.extend(rows)
             self.n_estimates += len(rows)
-            for row in rows:
-                self.pub_orders.publish(topics.pack_order_estimate(row))
+            # nobody subscribed: skipped, as the simulator skips its unsubscribed topics
+            # (volatile durability: no subscriber could ever receive these; a paced publish
+            # costs about 0.1 ms here, 2 - 3 per input message at 50 Hz)
+            if self.pub_orders.get_subscription_count():
+                for row in rows:
+                    self.pub_orders.publish(topics.pack_order_estimate(row))
             if rows[:, 2].any():                  # flags counted only when there are some
                 fl = rows[:, 2].astype(np.int64)
                 self.flagged += int(np.count_nonzero(fl))
@@ -418,6 +440,7 @@ class OrderTracker(ParamNode):
         print(f'order_tracker: {st.samples} samples, {st.dropped} dropped, {st.gaps} gaps, '
               f'{self.n_estimates} estimates ({self.flagged} flagged)'
               + (f', {self.runs} runs of the source' if self.runs > 1 else '')
+              + (f', {st.bad} batches dropped as malformed or reordered' if st.bad else '')
               + (f', first sample at t = {st.first_t:.4f} s' if st.first_t is not None
                  else ''), flush=True)
         mode = self.param('report')
