@@ -10,9 +10,11 @@ import json
 import os
 import re
 import signal
+import struct
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 
 import numpy as np
@@ -22,6 +24,8 @@ from dmf_cpva_ros import pipeline
 from dmf_cpva_ros.dashboard.browser import CHROMIUM, Chromium
 from dmf_cpva_ros.dashboard.server import DashboardServer, static_files
 from dmf_cpva_ros.dashboard.state import State
+from dmf_cpva_ros.errors import DmfCpvaError
+from dmf_cpva_ros.paper import attenuation as pa
 from dmf_cpva_ros.topics import order_fields
 from dmf_cpva_ros.tracking import track
 
@@ -135,6 +139,50 @@ def test_deltas_rebuild_exactly_what_the_state_holds():
     assert flat == ref
 
 
+def test_a_long_run_is_bounded_by_max_points_with_or_without_estimates():
+    """A dashboard whose tracker is down keeps receiving speeds: they roll over into a
+    continuation at max_points as the estimates do, so two runs of max_points are all it
+    holds (one speed point per 50 ms batch: 100000 of them are 83 min)."""
+    st = State(max_points=1000)
+    t = np.arange(100) / 2000.0
+    omega = np.full((2, 100), 100.0)
+    for k in range(2500):
+        st.add_speeds(t + 0.05 * k, omega)
+    assert [len(r.speed) for r in st.runs] == [1000, 500]
+    assert st.current.label.endswith('(cont.)') and st.counts['runs'] == 3
+    for k in range(2500):                      # estimates of the same stream: same rule
+        st.add_estimate(row(125.0 + 0.02 * k, 1000))
+    assert all(len(r.est) <= 1000 and len(r.speed) <= 1000 for r in st.runs)
+    assert sum(len(r.est) for r in st.runs) == 1500 and st.counts['runs'] == 5
+
+
+def test_diagnostics_of_two_trackers_are_shown_together_not_in_turn():
+    """/diagnostics is shared by every namespace: a dashboard in the root one hears the root
+    tracker and /car1's, each once a second.  The table holds the latest status of each
+    name (it showed whichever array came last, flipping between the two); one not heard of
+    for DIAG_EXPIRE is dropped."""
+    clock = [0.0]
+    st = State(clock=lambda: clock[0])
+
+    def tracker(prefix, n):
+        return [{'name': f'{prefix}order_tracker: {what}', 'level': 0, 'message': 'receiving',
+                 'values': {'samples': str(n)}} for what in ('input', 'estimates')]
+    for k in range(3):
+        clock[0] = 1000.0 * k
+        st.add_diagnostics(tracker('', 100 * k))
+        st.add_diagnostics(tracker('car1/', 10 * k))
+        names = [d['name'] for d in st.diagnostics]
+        assert names == ['order_tracker: input', 'order_tracker: estimates',
+                         'car1/order_tracker: input', 'car1/order_tracker: estimates']
+        assert [d['values']['samples'] for d in st.diagnostics] == [str(100 * k)] * 2 + \
+            [str(10 * k)] * 2
+    from dmf_cpva_ros.dashboard.state import DIAG_EXPIRE
+    clock[0] += 1000.0 * (DIAG_EXPIRE + 1)               # car1's tracker went away
+    st.add_diagnostics(tracker('', 400))
+    assert [d['name'] for d in st.diagnostics] == ['order_tracker: input',
+                                                   'order_tracker: estimates']
+
+
 def test_a_wrong_layout_is_reported_not_plotted():
     st = State(orders=(2.0,))
     st.add_estimate(row(0.0, 1000) + [1.0, 2.0, 3.0])
@@ -153,16 +201,274 @@ def test_server_binds_loopback_only_by_default():
         server.server_close()
 
 
+def test_export_csv_is_the_run_as_plotted(tmp_path):
+    """GET /api/export.csv: the current run's estimates, every field, flagged ones and NaN
+    included, readable by numpy with the topic contract's names; ?run=previous the dashed
+    one; a 404 naming what is missing when there is none."""
+    st = State(orders=(2.0, 4.0))
+    rng = np.random.default_rng(5)
+    rows = [[0.02 * k, 1000 + 5 * k, 2 if k % 10 == 3 else 0, *rng.uniform(1, 900, 8)]
+            for k in range(200)]
+    rows[17][6] = float('nan')
+    server = DashboardServer(st, port=0).start()
+    try:
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(server.url + 'api/export.csv?run=previous', timeout=10)
+        assert err.value.code == 404 and b'no previous run' in err.value.read()
+        for r in rows[:50]:
+            st.add_estimate(r)
+        st.reset(label='second try')
+        for r in rows[50:]:
+            st.add_estimate(r)
+        got = {}
+        for which in ('', '?run=previous'):
+            with urllib.request.urlopen(server.url + 'api/export.csv' + which,
+                                        timeout=10) as r:
+                got[which] = (r.headers, r.read().decode())
+    finally:
+        server.stop()
+    head, text = got['']
+    assert head['Content-Type'].startswith('text/csv')
+    assert 'filename="second_try_orders.csv"' in head['Content-Disposition']
+    path = tmp_path / 'run.csv'
+    path.write_text(text)
+    data = np.genfromtxt(path, delimiter=',', names=True)
+    assert list(data.dtype.names) == order_fields((2.0, 4.0)) + ['received_unix_ms']
+    ref = np.array(rows[50:])
+    back = np.array([list(x)[:-1] for x in data])
+    assert back.shape == ref.shape and np.array_equal(back, ref, equal_nan=True)
+    assert np.all(data['received_unix_ms'] > 1.7e12)
+    path.write_text(got['?run=previous'][1])
+    prev = np.genfromtxt(path, delimiter=',', names=True)
+    assert len(prev) == 50 and np.isnan(prev['o2_J10_rad_s2'][17])
+    assert np.array_equal(prev['flags'], np.array(rows[:50])[:, 2])
+
+
+def test_clients_that_go_away_or_send_nonsense_leave_no_traceback(capfd):
+    """A page reloaded or closed while an answer is on its way (the connection reset), and a
+    POST with a Content-Length that is no byte count: the server answers or drops them and
+    goes on serving; nothing on stderr (socketserver printed a traceback for each)."""
+    import socket
+    import threading
+    st = State()
+    for k in range(40000):                        # a snapshot of several MB: still sending
+        st.add_estimate(row(0.02 * k, 1000 + 0.05 * k))
+    server = DashboardServer(st, port=0).start()
+    host, port = server.server_address[:2]
+    before = threading.active_count()
+    try:
+        for path in ('/api/snapshot', '/api/export.csv', '/static/uPlot.iife.min.js'):
+            c = socket.create_connection((host, port), timeout=10)
+            c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            c.sendall(f'GET {path} HTTP/1.1\r\nHost: x\r\n\r\n'.encode())
+            assert c.recv(64).startswith(b'HTTP/1.')
+            c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack('ii', 1, 0))
+            c.close()                             # RST with the answer half sent
+        codes = []
+        for length in ('abc', '-5', str(10 ** 9)):
+            c = socket.create_connection((host, port), timeout=10)
+            c.sendall(f'POST /api/reset HTTP/1.1\r\nHost: x\r\nContent-Length: {length}'
+                      f'\r\n\r\n'.encode())
+            codes.append(c.recv(64).split(b' ')[1])
+            c.close()
+        end = time.monotonic() + 30               # every handler thread has finished
+        while threading.active_count() > before + 1 and time.monotonic() < end:
+            time.sleep(0.05)
+        with urllib.request.urlopen(server.url + 'api/status', timeout=10) as r:
+            assert r.status == 200
+    finally:
+        server.stop()
+    assert codes == [b'400'] * 3
+    assert st.counts['runs'] == 1                 # none of them reset the run
+    err = capfd.readouterr().err
+    assert 'Traceback' not in err and err == '', err[-2000:]
+
+
 def test_page_needs_nothing_from_outside():
     """Every script and style the page names is a file the node serves."""
     static = os.path.join(ROOT, 'dmf_cpva_ros', 'dashboard', 'static')
     html = open(os.path.join(static, 'index.html')).read()
-    refs = re.findall(r'(?:src|href)="([^"]+)"', html)
+    refs = re.findall(r'<(?:script|link)\b[^>]*\b(?:src|href)="([^"]+)"', html)
     assert refs and all(r.startswith('/static/') for r in refs)
     assert {r[len('/static/'):] for r in refs} <= set(static_files())
+    links = re.findall(r'\b(?:src|href)="([^"]+)"', html)
+    assert set(links) - set(refs) <= {'/api/export.csv'}       # the node's own routes
     for name in ('index.html', 'dashboard.js', 'dashboard.css'):
         assert not re.search(r'https?://', open(os.path.join(static, name)).read()), name
     assert 'uPlot.LICENSE' in static_files()
+
+
+# -- the page on a state fed here (no ROS) -----------------------------------------------------
+class PageOn:
+    """The page in headless Chromium on a State served in-process: what it plots for
+    estimates made up here."""
+
+    def __init__(self, tmp_path, **kw):
+        self.state = State(**kw)
+        self.server = DashboardServer(self.state, port=0).start()
+        self.browser = Chromium(str(tmp_path / 'chromium'))
+        self.browser.navigate(self.server.url)
+        self.browser.wait_for('window.__dash && __dash.connected && __dash.plots.cut8', 60,
+                              'the page connected')
+
+    def run(self, rows, new=True):
+        """A new run of these estimates (or more of the current one); waits until the page
+        holds all of them and has drawn them."""
+        if new:
+            self.state.reset()
+        run_id = self.state.current.id
+        for r in rows:
+            self.state.add_estimate(r)
+        n = len(self.state.current.est)
+        self.browser.wait_for(f'(() => {{ const r = __dash.runs[__dash.runs.length - 1];'
+                              f' return r.id === {run_id} && r.t.length === {n} &&'
+                              f' __dash.pending.length === 0 && !frame; }})()', 30,
+                              'the run on the page')
+
+    def cuts(self):
+        """What the J8 cut, the attenuation and the J10 paper markers plot now (x, y)."""
+        return self.browser.evaluate("""(() => {
+            const u8 = __dash.plots.cut8, ua = __dash.plots.att, u10 = __dash.plots.cut10;
+            const s = __dash.runs.length > 1 ? 2 : 1;    // the current run's first order
+            return {x_label: u8.axes[0].label, att_label: ua.axes[0].label,
+                    x: u8.data[s][0], a8: u8.data[s][1], att_x: ua.data[s][0],
+                    paper_att: ua.data[ua.data.length - 1],
+                    paper_j10: u10.data[u10.data.length - 1]}; })()""")
+
+    def close(self):
+        self.browser.close()
+        self.server.stop()
+
+
+@pytest.fixture
+def page_on(tmp_path):
+    pages = []
+
+    def make(**kw):
+        pages.append(PageOn(tmp_path, **kw))
+        return pages[-1]
+    yield make
+    for p in pages:
+        p.close()
+
+
+@needs_chromium
+def test_paper_points_follow_the_tables_rule_for_runup_idle_and_steady(page_on):
+    """The page marks the paper's points by the rule of the printed tables
+    (attenuation.pa.detect_condition): a run-up stopped at 1700 rpm and a run-down are run-ups,
+    idle gets the idle value at its mean speed, a steady 2000 rpm run has no paper value."""
+    page = page_on(damper='bifilar')
+    rng = np.random.default_rng(3)
+    ts = 0.02 * np.arange(600)
+    cases = {
+        'short run-up': 1000 + 700 * ts / ts[-1],
+        'run-down': 3500 - 2500 * ts / ts[-1],
+        'idle': 750 + 20 * np.sin(ts),
+        'steady 2000 rpm': 2000 + 20 * np.sin(ts),
+    }
+    for name, rpm in cases.items():
+        a8 = 1000 + 300 * np.sin(rpm / 300) + rng.uniform(0, 20, len(rpm))
+        rows = [row(t, r, a, 0.2 * a) for t, r, a in zip(ts, rpm, a8)]
+        page.run(rows)
+        got = page.browser.evaluate('paperPoints(cur())')
+        est = pa.estimates_from_rows(rows)
+        cond = pa.detect_condition(est)
+        want = None
+        if cond == 'runup':
+            assert got['att'] == [list(pa.PAPER_RUNUP['bifilar']),
+                                  list(pa.PAPER_RUNUP['bifilar'].values())], name
+            tab = pa.runup_table(est)
+            assert got['j10'][0] == list(tab), name
+            want = [a8m * (1 - pa.PAPER_RUNUP['bifilar'][r] / 100) for r, (a8m, _) in tab.items()]
+        elif cond == 'idle':
+            tab = pa.idle_table(est)
+            assert got['att'][0] == [pytest.approx(tab['rpm'])]
+            assert got['att'][1] == [pa.PAPER_IDLE['bifilar']['order2']]
+            want = [tab['order2'][0] * (1 - pa.PAPER_IDLE['bifilar']['order2'] / 100)]
+        else:
+            assert got['att'] == [[], []] and got['j10'] == [[], []], name
+        if want is not None:
+            assert got['j10'][1] == pytest.approx(want, rel=1e-9), name
+        assert got['mode'] == cond, name
+    assert set(pa.detect_condition(pa.estimates_from_rows([row(t, r) for t, r in zip(ts, rpm)]))
+               for rpm in cases.values()) == {'runup', 'idle', 'steady'}
+
+
+@needs_chromium
+def test_a_run_at_one_speed_is_drawn_against_time_a_sweep_against_rpm(page_on):
+    """Idle (rpm within a few tens of rpm) against rpm is a scribble over 40 rpm: the page
+    draws a run whose clean estimates span less than the tables' STEADY_SPAN_RPM against
+    time, with the paper's idle point at the run's middle; a run-up starts so and turns to
+    rpm once it has swept that span."""
+    page = page_on(damper='dmf')
+    ts = 0.02 * np.arange(500)
+    idle = [row(t, 750 + 20 * np.sin(t), 300 + 10 * np.cos(t), 150) for t in ts]
+    page.run(idle)
+    got = page.cuts()
+    assert got['x_label'].startswith('time [s]') and got['att_label'] == got['x_label']
+    assert got['x'] == [r[0] for r in idle] and got['att_x'] == got['x']
+    assert got['a8'] == [r[5] for r in idle]
+    tab = pa.idle_table(pa.estimates_from_rows(idle))
+    assert got['paper_att'] == [[pytest.approx(np.mean(ts))], [pa.PAPER_IDLE['dmf']['order2']]]
+    assert got['paper_j10'][1] == [pytest.approx(tab['order2'][0] * 0.5)]
+    rpm = 1000 + 140 * ts                          # a run-up: 140 rpm/s
+    runup = [row(t, r, 1000 + r / 10, 200) for t, r in zip(ts, rpm)]
+    first = [r for r in runup if r[1] < 1000 + pa.STEADY_SPAN_RPM / 2]
+    page.run(first)
+    assert page.cuts()['x_label'].startswith('time [s]')
+    page.run(runup[len(first):], new=False)        # the same run has swept 700 rpm
+    got = page.cuts()
+    assert got['x_label'] == 'engine speed [rpm]'
+    assert got['x'] == [r[1] for r in runup] and got['a8'] == [r[5] for r in runup]
+    assert got['paper_att'][0] == list(pa.PAPER_RUNUP['dmf'])
+
+
+@needs_chromium
+def test_page_reads_out_the_last_clean_estimate(page_on):
+    """The header line gives the current run's last clean estimate in numbers (rpm, every
+    order's J8, J10 and attenuation, overall levels) and says when the newest is flagged."""
+    page = page_on(orders=(2.0, 4.0))
+    rows = [[0.02 * k, 1000.0 + 7 * k, 0, 2000.0 + k, 400.0 + k, 1234.3 + k, 234.56 + k,
+             0.0, 55.3 + k, 5.55, 0.0] for k in range(60)]
+    for r in rows:
+        r[7] = 100 * (1 - r[6] / r[5])
+        r[10] = 100 * (1 - r[9] / r[8])
+    page.run(rows)
+    want = rows[-1]
+    text = page.browser.wait_for('document.getElementById("now").textContent', 10)
+    assert f'{want[1]:.0f} rpm' in text
+    assert f'2nd: J8 {want[5]:.0f}, J10 {want[6]:.0f} rad/s², {want[7]:.1f} %' in text
+    assert f'4th: J8 {want[8]:.0f}, J10 {want[9]:.3g} rad/s², {want[10]:.1f} %' in text
+    assert f'overall J8 {want[3]:.0f}, J10 {want[4]:.0f}' in text and 'flagged' not in text
+    flagged = list(rows[-1])
+    flagged[0], flagged[2] = flagged[0] + 0.02, 2           # a gap
+    page.run([flagged], new=False)
+    # the numbers are updated with the curves (page.run waited for those), not a tick later
+    text = page.browser.evaluate('document.getElementById("now").textContent')
+    assert 'last estimate flagged: gap' in text and f'{want[1]:.0f} rpm' in text
+    assert f'({len(rows) + 1} estimates)' in page.browser.evaluate(
+        'document.getElementById("runs").textContent')
+
+
+@needs_chromium
+def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
+    """A live stream that stops is 'no data' (red); a bag replayed to its end (dmf-cpva view
+    calls State.finish) says 'replay finished' on a neutral badge instead."""
+    page = page_on(stale_after=0.2)
+    page.run([row(0.02 * k, 1000 + k) for k in range(50)])
+    page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    badges = ('[...["st-orders", "st-speeds"]].map(i => [document.getElementById(i)'
+              '.textContent, document.getElementById(i).className])')
+    got = page.browser.wait_for(f'(() => {{ const b = {badges};'
+                                ' return b[0][0].includes("no data") && b; })()', 10,
+                                '"no data" after the stream stopped')
+    assert all('stale' in cls for _, cls in got), got
+    page.state.finish('replay finished')
+    got = page.browser.wait_for(f'(() => {{ const b = {badges};'
+                                ' return b[0][0].includes("finished") && b; })()', 10,
+                                'the replay finished')
+    assert got == [['estimates: replay finished', 'badge done'],
+                   ['speeds: replay finished', 'badge done']]
 
 
 # -- the chain in a browser --------------------------------------------------------------------
@@ -371,6 +677,7 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
     assert proc.returncode == 0
     run = snap['runs'][-1]
     assert snap['config']['paper']['damper'] == 'dmf'
+    assert snap['status']['finished'] == 'replay finished'
     rows = np.array([[np.nan if v is None else v for v in r] for r in run['est']])
     assert len(rows) > 800 and run['map']
     t, w8, _ = read_speed_topic(bag, '/dmf/speeds', 0)
@@ -381,6 +688,40 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
         sel = ok & (rows[:, 0] < off.t[-1])
         err = np.abs(rows[sel, col] / np.interp(rows[sel, 0], off.t, off.order(2)) - 1)
         assert sel.sum() > 500 and np.median(err) < 0.005, np.median(err)
+
+
+@pytest.mark.parametrize('first, second', [('SIGTERM', 'SIGTERM'), ('SIGINT', 'SIGTERM'),
+                                           ('SIGTERM', 'SIGINT')])
+def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
+    """A double Ctrl-C, or `timeout` / a service manager signalling the process and then its
+    group, while the replay runs and a page is connected: status 0, nothing printed (a second
+    signal used to cut the teardown: status 130 and 'interrupted (SIGINT)')."""
+    import threading
+    proc = subprocess.Popen(pipeline.executable('dmf-cpva') + [
+        'view', os.path.join(ROOT, 'bags', 'runup_dmf'), '--port', '0'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_default)
+    got = []
+    try:
+        url = re.search(r'(http://127\.0\.0\.1:\d+/)', proc.stdout.readline()).group(1)
+
+        def page():
+            with urllib.request.urlopen(url + 'api/events', timeout=30) as r:
+                got.append(r.readline())
+                while r.read(4096):
+                    pass
+        threading.Thread(target=page, daemon=True).start()
+        end = time.monotonic() + 30
+        while not got and time.monotonic() < end:
+            time.sleep(0.02)
+        assert got, 'the event stream did not start'
+        proc.send_signal(getattr(signal, first))
+        proc.send_signal(getattr(signal, second))
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rest = proc.stdout.read()
+    assert rc == 0 and 'interrupted' not in rest and 'Traceback' not in rest, (rc, rest)
 
 
 def test_bad_input_fails_in_one_line(ros_env, tmp_path):
@@ -394,6 +735,78 @@ def test_bad_input_fails_in_one_line(ros_env, tmp_path):
     assert p.returncode == 2, p.stdout + p.stderr
     assert 'parameter port = 70000: expected a port in [0, 65535]' in p.stderr
     assert 'Traceback' not in p.stderr
+
+
+def test_view_of_a_bag_with_estimates_of_other_orders_is_refused_in_one_line(tmp_path):
+    """A bag that holds /dmf/orders is shown as recorded; estimates of other orders than
+    --orders would all be dropped as malformed (an empty page, '0 estimates'): refused
+    before the page is served, naming the count of orders the bag holds."""
+    from dmf_cpva_ros import topics as tp
+    from dmf_cpva_ros.bag.reader import BagReader
+    from dmf_cpva_ros.bag.writer import BagWriter
+    bag = str(tmp_path / 'recorded_runup_bifilar')
+    with BagWriter(bag) as w:
+        w.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
+        w.add_topic(tp.ORDERS, tp.FLOAT_ARRAY)
+        for k in range(20):
+            t = 0.05 * k + np.arange(100) / 2000.0
+            w.write(tp.SPEEDS, tp.pack_speeds(t, np.full(100, 110.0), np.full(100, 110.0),
+                                              np.zeros(100, int), np.zeros(100, int)),
+                    int(t[-1] * 1e9))
+            est = [0.05 * k, 1050.0, 0, 9.0, 3.0] + [100.0, 20.0, 80.0] * 2   # orders 2, 4
+            w.write(tp.ORDERS, tp.pack_order_estimate(est), int(t[-1] * 1e9) + 1)
+    p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', bag, '--all', '--port', '0'],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in p.stderr and 'serving' not in p.stdout
+    assert '--orders 2:' in lines[0] and 'estimates of 2 orders' in lines[0], lines[0]
+    from dmf_cpva_ros.dashboard.view import check_recorded_orders
+    assert check_recorded_orders(BagReader(bag), (2.0, 4.0)) is None
+    with pytest.raises(DmfCpvaError, match='estimates of 2 orders'):
+        check_recorded_orders(BagReader(bag), (2.0, 4.0, 6.0))
+
+
+def test_view_marks_the_damper_the_bag_was_recorded_with(tmp_path):
+    """A bag recorded as README says (bag_recorder custom_data damper=bifilar) and named
+    my_run: view marks the bifilar's paper points, as dmf-cpva replay compares with the
+    bifilar column; the name is the fallback, --damper none still wins."""
+    from dmf_cpva_ros import topics as tp
+    from dmf_cpva_ros.bag.writer import BagWriter
+    from dmf_cpva_ros.pipeline import bag_labels
+
+    def bag(name, **custom):
+        path = str(tmp_path / name)
+        with BagWriter(path, custom_data=custom) as w:
+            w.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
+            for k in range(30):
+                t = 0.05 * k + np.arange(100) / 2000.0
+                w.write(tp.SPEEDS, tp.pack_speeds(t, np.full(100, 110.0), np.full(100, 110.0),
+                                                  np.zeros(100, int), np.zeros(100, int)),
+                        int(t[-1] * 1e9))
+        return path
+
+    def shown(path, *args):
+        proc = subprocess.Popen(pipeline.executable('dmf-cpva') + ['view', path, '--all',
+                                                                   '--port', '0', *args],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                preexec_fn=ctrl_c_default)
+        try:
+            head = proc.stdout.readline()
+            url = re.search(r'(http://127\.0\.0\.1:\d+/)', head).group(1)
+            assert 'serving until Ctrl-C' in proc.stdout.readline()
+            with urllib.request.urlopen(url + 'api/snapshot', timeout=30) as r:
+                return json.load(r)['config']['paper']
+        finally:
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(90) == 0
+
+    recorded = bag('my_run', damper='bifilar', profile='runup')
+    assert bag_labels(recorded)[0] == 'bifilar'              # what replay compares with
+    assert shown(recorded)['damper'] == 'bifilar'
+    assert shown(recorded, '--damper', 'none') is None
+    assert shown(bag('other_dmf'))['damper'] == 'dmf'        # no metadata: the name
+    assert shown(bag('run_dmf', damper='simple')) is None    # the paper tested no simple CPVA
 
 
 def test_viewer_layouts_name_the_fields_of_the_topic_contract():

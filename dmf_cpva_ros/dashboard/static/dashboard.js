@@ -20,7 +20,8 @@ function newRun(r) {
                rpmBin: r.rpm_bin, nFields: r.fields.length,
                t: [], rpm: [], flags: [], ov8: [], ov10: [],
                a8: [], a10: [], att: [], recv: [],
-               st: [], srp: [], srg: [], map: new Map()};
+               st: [], srp: [], srg: [], map: new Map(),
+               lo: Infinity, hi: -Infinity, tSum: 0, nOk: 0};   // clean estimates' rpm range
   for (let j = 0; j < n; j++) { run.a8.push([]); run.a10.push([]); run.att.push([]); }
   addEst(run, r.est || [], r.recv || []);
   addSpeed(run, r.speed || []);
@@ -32,6 +33,10 @@ function addEst(run, rows, recv) {
   for (let i = 0; i < rows.length; i++) {
     const v = rows[i];
     const ok = v[F.flags] === 0;
+    if (ok && v[F.rpm] != null) {
+      run.lo = Math.min(run.lo, v[F.rpm]); run.hi = Math.max(run.hi, v[F.rpm]);
+      run.tSum += v[F.t]; run.nOk++;
+    }
     run.t.push(v[F.t]); run.rpm.push(v[F.rpm]); run.flags.push(v[F.flags]);
     run.ov8.push(ok ? v[F.ov8] : null); run.ov10.push(ok ? v[F.ov10] : null);
     for (let j = 0; j < run.orders.length; j++) {
@@ -52,6 +57,11 @@ function addMap(run, cells) {
 }
 
 const cur = () => D.runs[D.runs.length - 1];
+// x of the order cuts and the attenuation: rpm, or time for a run at one speed (its clean
+// estimates spanning less than steady_span_rpm, as the tables tell idle from a run-up); a
+// run-up starts at one speed and turns to rpm once it has swept that much, never back
+const xMode = (run) => (run && run.nOk && run.hi - run.lo < D.cfg.steady_span_rpm
+  ? 'time' : 'rpm');
 const prev = () => (D.runs.length > 1 ? D.runs[0] : null);
 
 // ---- plotting --------------------------------------------------------------------------
@@ -124,12 +134,20 @@ function ordinal(k) {
   return s + ({1: 'st', 2: 'nd', 3: 'rd'}[s] || 'th');
 }
 
-function paperMode(run) {
-  const rpm = run.rpm.filter((r, i) => run.flags[i] === 0);
-  if (!rpm.length) return null;
-  let lo = Infinity, hi = -Infinity;
-  for (const r of rpm) { if (r < lo) lo = r; if (r > hi) hi = r; }
-  return hi - lo > 800 ? 'runup' : 'idle';
+// the tables' rule (paper/attenuation.py detect_condition): clean estimates spanning
+// steady_span_rpm or more are a run-up (also one stopped early or a run-down); within it, at
+// idle speed an idle run, else a steady one, for which the paper has no vehicle-test value
+function paperMode(run, P) {
+  let lo = Infinity, hi = -Infinity, s = 0, n = 0;
+  run.rpm.forEach((r, i) => {
+    if (run.flags[i] !== 0 || r == null) return;
+    if (r < lo) lo = r;
+    if (r > hi) hi = r;
+    s += r; n++;
+  });
+  if (!n) return null;
+  if (hi - lo >= P.steady_span_rpm) return 'runup';
+  return s / n >= P.idle_rpm[0] && s / n <= P.idle_rpm[1] ? 'idle' : 'steady';
 }
 
 // the paper's J8 -> J10 attenuation applied to this run's J8 2nd order: where the paper's
@@ -146,22 +164,22 @@ function paperPoints(run) {
   const P = D.cfg && D.cfg.paper;
   const j2 = run ? run.orders.indexOf(2) : -1;
   if (!P || j2 < 0) return null;
-  const mode = paperMode(run);
-  let pts;
+  const mode = paperMode(run, P);
+  let pts = [];
   if (mode === 'idle') {
     let s = 0, n = 0;
     run.rpm.forEach((r, i) => { if (run.flags[i] === 0) { s += r; n++; } });
-    pts = [[s / n, P.idle_attenuation_pct.order2, 200]];
-  } else {
+    pts = [[s / n, P.idle_attenuation_pct.order2, P.steady_span_rpm]];
+  } else if (mode === 'runup') {
     pts = P.runup_attenuation_pct.map(([r, p]) => [r, p, 30]);
   }
   const att = [[], []], j10 = [[], []];
   for (const [r, p, band] of pts) {
     att[0].push(r); att[1].push(p);
-    const a8 = mode ? meanNear(run, run.a8[j2], r, band) : null;
+    const a8 = meanNear(run, run.a8[j2], r, band);
     if (a8 != null) { j10[0].push(r); j10[1].push(a8 * (1 - p / 100)); }
   }
-  return {att, j10, damper: P.damper};
+  return {att, j10, damper: P.damper, mode};
 }
 
 function buildPlots() {
@@ -183,8 +201,11 @@ function buildPlots() {
     return s;
   };
   const logY = {scales: {x: {time: false}, y: {distr: 3}}};
-  makePlot('cut8', 'engine speed [rpm]', 'amplitude J8 [rad/s²]', cutSeries(8), logY);
-  makePlot('cut10', 'engine speed [rpm]', 'amplitude J10 [rad/s²]', cutSeries(10), logY);
+  D.xMode = xMode(run);
+  const xl = D.xMode === 'time'
+    ? `time [s] (at one speed, ${((run.lo + run.hi) / 2).toFixed(0)} rpm)` : 'engine speed [rpm]';
+  makePlot('cut8', xl, 'amplitude J8 [rad/s²]', cutSeries(8), logY);
+  makePlot('cut10', xl, 'amplitude J10 [rad/s²]', cutSeries(10), logY);
   const attS = [];
   orders.forEach((k, j) => {
     const c = COLOURS[j % COLOURS.length];
@@ -192,7 +213,7 @@ function buildPlots() {
     attS.push(lineSeries(`${ordinal(k)} order, ${run.label}`, c, null, 1.6));
   });
   if (paper) attS.push(markerSeries(`paper vehicle test (${D.cfg.paper.damper})`, '#000'));
-  makePlot('att', 'engine speed [rpm]', 'attenuation J8 → J10 [%]', attS);
+  makePlot('att', xl, 'attenuation J8 → J10 [%]', attS);
   const rpmS = [];
   if (hasPrev) {
     rpmS.push(lineSeries(`primary J8, ${prev().label}`, '#d6272866', [4, 3], 1));
@@ -273,15 +294,19 @@ function drawScale() {
 function plotData() {
   const run = cur(), old = prev();
   const orders = run.orders;
+  const xk = D.xMode === 'time' ? 't' : 'rpm';
   const cut = (key) => {
     const d = [null];
     orders.forEach((k, j) => {
-      if (old) d.push(old.orders.length > j ? [old.rpm, old[key][j]] : [[], []]);
-      d.push([run.rpm, run[key][j]]);
+      if (old) d.push(old.orders.length > j ? [old[xk], old[key][j]] : [[], []]);
+      d.push([run[xk], run[key][j]]);
     });
     return d;
   };
   const paper = paperPoints(run);
+  if (paper && xk === 't') {        // the idle point at the middle of the run's clean estimates
+    for (const p of [paper.att, paper.j10]) p[0] = p[0].map(() => run.tSum / run.nOk);
+  }
   const d8 = cut('a8'), d10 = cut('a10'), dAtt = cut('att');
   if (D.plots.cut10.series.length > d10.length) d10.push(paper ? paper.j10 : [[], []]);
   if (D.plots.att.series.length > dAtt.length) dAtt.push(paper ? paper.att : [[], []]);
@@ -311,6 +336,11 @@ function schedule(rows, arrived, what) {
 
 function drawNow() {
   frame = 0;
+  if (xMode(cur()) !== D.xMode) {   // the run left its speed (or came to one): new x axes
+    buildPlots();
+    dirty.est = dirty.speed = dirty.map = true;
+    mapDrawn = 0;
+  }
   const data = plotData();
   const ids = [];
   if (dirty.est) ids.push('cut8', 'cut10', 'att', 'ov');
@@ -318,6 +348,7 @@ function drawNow() {
   if (dirty.map && now() - mapDrawn >= 250) { ids.push('map'); mapDrawn = now(); dirty.map = false; }
   dirty.est = dirty.speed = false;
   for (const id of ids) D.plots[id].setData(data[id]);
+  if (ids.length) { showStatus(); showNow(); showDiagnostics(); }   // numbers with the curves
   const applied = now();
   D.draws.push(applied);
   if (D.draws.length > 4000) D.draws.splice(0, 2000);
@@ -358,9 +389,9 @@ function onDelta(ev) {
 }
 
 // ---- status, diagnostics ----------------------------------------------------------------
-function badge(id, live, text) {
+function badge(id, live, text, done) {
   const el = document.getElementById(id);
-  el.className = 'badge ' + (live ? 'live' : 'stale');
+  el.className = 'badge ' + (live ? 'live' : done ? 'done' : 'stale');
   el.textContent = text;
 }
 
@@ -375,8 +406,12 @@ function showStatus() {
   const s = st ? st.streams : {};
   const age = (x) => (x && x.age_s != null ? ` (${x.age_s.toFixed(1)} s ago)` : '');
   const live = (k) => connected && s[k] && s[k].live;
-  badge('st-orders', live('orders'), live('orders') ? 'estimates live' : 'estimates: no data' + age(s.orders));
-  badge('st-speeds', live('speeds'), live('speeds') ? 'speeds live' : 'speeds: no data' + age(s.speeds));
+  // a bag replayed to its end: its streams ended, nothing is missing
+  const done = (k) => connected && st && st.finished && s[k] && s[k].age_s != null;
+  const state = (k, what) => (live(k) ? `${what} live` : done(k) ? `${what}: ${st.finished}`
+                                                                  : `${what}: no data` + age(s[k]));
+  badge('st-orders', live('orders'), state('orders', 'estimates'), done('orders'));
+  badge('st-speeds', live('speeds'), state('speeds', 'speeds'), done('speeds'));
   badge('st-diag', live('diagnostics'), live('diagnostics') ? 'diagnostics live' : 'diagnostics: none');
   const stale = !live('orders') && !(st && st.source.startsWith('bag') && cur() && cur().t.length
                                      && connected);
@@ -390,6 +425,25 @@ function showStatus() {
   const lat = D.lat.slice(-200).map(x => x[2] - x[1]).sort((a, b) => a - b);
   const med = lat.length ? lat[Math.floor(lat.length / 2)].toFixed(0) + ' ms' : '-';
   document.getElementById('perf').textContent = `${recent.toFixed(0)} updates/s, receive -> screen ${med}`;
+}
+
+// the current values, readable: the current run's last clean estimate of every order
+const FLAG_NAMES = ['dropout', 'gap / no signal', 'bad input', 'below minimum speed'];  // README
+function num(v) { return v == null ? '-' : (Math.abs(v) >= 100 ? v.toFixed(0) : v.toPrecision(3)); }
+function showNow() {
+  const run = cur(), el = document.getElementById('now');
+  if (!run || !run.t.length) { el.textContent = ''; return; }
+  let i = run.t.length - 1;
+  while (i >= 0 && run.flags[i] !== 0) i--;
+  const last = run.flags[run.t.length - 1];
+  const flagged = last ? ' | last estimate flagged: ' +
+    FLAG_NAMES.filter((_, b) => last & (1 << b)).join(', ') : '';
+  if (i < 0) { el.textContent = 'no clean estimate yet' + flagged; return; }
+  const parts = run.orders.map((k, j) => `${ordinal(k)}: J8 ${num(run.a8[j][i])}, ` +
+    `J10 ${num(run.a10[j][i])} rad/s², ${run.att[j][i] == null ? '-' : run.att[j][i].toFixed(1)} %`);
+  el.textContent = `t ${run.t[i].toFixed(2)} s  ${run.rpm[i].toFixed(0)} rpm | ` +
+    parts.join(' | ') + ` | overall J8 ${num(run.ov8[i])}, J10 ${num(run.ov10[i])} rad/s²` +
+    flagged;
 }
 
 function showDiagnostics() {
@@ -434,6 +488,6 @@ window.addEventListener('resize', () => {
     u.setSize({width: Math.max(300, document.getElementById(id).clientWidth), height: 260});
   }
 });
-setInterval(() => { showStatus(); showDiagnostics(); }, 250);   // text: 4 times a second
+setInterval(() => { showStatus(); showNow(); showDiagnostics(); }, 250);   // text: 4 a second
 drawScale();
 connect();
