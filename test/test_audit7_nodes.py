@@ -140,6 +140,7 @@ node = rclpy.create_node('rate_setter')
 got = []
 node.create_subscription(Float64MultiArray, '/dmf/speeds', lambda m: got.append(1), STREAM_QOS)
 client = AsyncParameterClient(node, '/bag_player')
+assert client.wait_for_services(timeout_sec=120), 'no parameter services of /bag_player'
 end = time.monotonic() + 120
 while not got and time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.05)

@@ -217,7 +217,10 @@ class ParamNode(Node):
         except Exception:  # noqa: BLE001
             pass
 
-    NAMESAKE_CHECKS = 10       # once a second for the first 10 s (discovery takes a moment)
+    # the graph looked at once a second for the first 10 s (discovery takes a moment), then
+    # every 10 s: a namesake started later (or slowly, on a busy machine) is found too
+    NAMESAKE_FAST = 10
+    NAMESAKE_SLOW = 10
 
     def watch_namesakes(self):
         """Warn once if another node of this node's full name is in the graph (a second
@@ -230,12 +233,14 @@ class ParamNode(Node):
 
     def _check_namesakes(self):
         self._namesake_checks += 1
+        k = self._namesake_checks
+        if k > self.NAMESAKE_FAST and k % self.NAMESAKE_SLOW:
+            return
         me = self.get_fully_qualified_name()
         same = sum(1 for name, ns in self.get_node_names_and_namespaces()
                    if ns.rstrip('/') + '/' + name == me)
-        if same > 1 or self._namesake_checks >= self.NAMESAKE_CHECKS:
-            self._namesake_timer.cancel()
         if same > 1:
+            self._namesake_timer.cancel()
             self.get_logger().warning(
                 f'{same} nodes named {me} in this domain (another one running, or one '
                 f'killed moments ago that DDS still lists): parameter requests (ros2 param) '
