@@ -90,3 +90,98 @@ def test_a_relative_topic_name_is_recorded_as_ros2_bag_record_does(ros_env, tmp_
     assert len(errors) == 1 and "parameter topics: 'dmf speeds' is not a topic name" in \
         errors[0], bad.stderr
     assert not (tmp_path / 'bad').exists()
+
+
+def test_a_sim_time_recorder_without_a_clock_says_so(ros_env, tmp_path):
+    """``use_sim_time:=true`` and nothing publishing /clock (a player without clock:=true,
+    its /clock left out): every message is logged at sim time 0, as ros2 bag record
+    --use-sim-time does, and the bag replays in an instant; nothing said so.  One warning
+    now, and the closing line counts them.  With the player's /clock the bag has its time
+    line."""
+    from dmf_cpva_ros.bag.reader import BagReader
+    bag = os.path.join(ROOT, 'bags', 'idle_dmf')
+    with BagReader(bag) as reader:
+        n = reader.topic_info['/dmf/speeds'].count
+    for clock in (False, True):
+        out = str(tmp_path / f'rec_{clock}')
+        rec = subprocess.Popen(pipeline.executable('bag_recorder') + [
+            '--ros-args', '-p', f'output:={out}', '-p', 'use_sim_time:=true',
+            '-p', 'topics:=[/dmf/speeds]', '-p', 'exit_at_end:=true'], env=ros_env,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        player = subprocess.run(pipeline.executable('bag_player') + [
+            '--ros-args', '-p', f'bag:={bag}', '-p', 'rate:=0.0', '-p', 'wait_for:=1',
+            '-p', f'clock:={str(clock).lower()}', '-p', 'topics:=[/dmf/speeds]'],
+            env=ros_env, capture_output=True, text=True, timeout=180)
+        assert player.returncode == 0, player.stderr
+        text, _ = rec.communicate(timeout=120)
+        assert rec.returncode == 0, text
+        warned = [ln for ln in text.splitlines() if 'no /clock received yet' in ln]
+        line = [ln for ln in text.splitlines() if ln.startswith('bag_recorder: wrote')]
+        assert len(line) == 1 and f'wrote {n} messages' in line[0], text
+        with BagReader(out) as reader:
+            span = (reader.end_ns - reader.start_ns) * 1e-9
+        if clock:       # on the bag's time line (a first batch may beat the first /clock)
+            assert span > 1.0 and 'at sim time 0' not in line[0], (span, text)
+        else:
+            assert span == 0.0, span
+            assert len(warned) == 1, text
+            assert f'{n} logged before any /clock arrived, at sim time 0' in line[0], text
+
+
+RATE_SETTER = r"""
+import sys, time
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_msgs.msg import Float64MultiArray
+from dmf_cpva_ros.nodes.common import STREAM_QOS
+rclpy.init()
+node = rclpy.create_node('rate_setter')
+got = []
+node.create_subscription(Float64MultiArray, '/dmf/speeds', lambda m: got.append(1), STREAM_QOS)
+client = AsyncParameterClient(node, '/bag_player')
+assert client.wait_for_services(timeout_sec=120), 'no parameter services of /bag_player'
+end = time.monotonic() + 120
+while not got and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+future = client.set_parameters([Parameter('rate', value=float(sys.argv[1]))])
+rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+print('SET', [r.successful for r in future.result().results], flush=True)
+"""
+
+
+def test_a_rate_set_while_playing_acts_from_the_next_message(ros_env):
+    """``ros2 param set /bag_player rate 20`` while a bag plays at 1 x: it was accepted and
+    acted only from a loop's next pass, so the 10 s left of the bag took 10 s; as
+    ``ros2 bag play``'s rate service it paces from the next message on."""
+    bag = os.path.join(ROOT, 'bags', 'idle_dmf')
+    setter = subprocess.Popen([sys.executable, '-c', RATE_SETTER, '20.0'], env=ros_env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    player = subprocess.run(pipeline.executable('bag_player') + [
+        '--ros-args', '-p', f'bag:={bag}', '-p', 'topics:=[/dmf/speeds]', '-p', 'rate:=1.0',
+        '-p', 'start_offset:=10.0', '-p', 'wait_for:=1'], env=ros_env, capture_output=True,
+        text=True, timeout=180)
+    said, _ = setter.communicate(timeout=60)
+    assert player.returncode == 0 and 'SET [True]' in said, (player.stderr, said)
+    line = [ln for ln in player.stdout.splitlines() if ln.startswith('bag_player:')][0]
+    took = float(line.split(' replayed in ')[1].split(' s')[0])
+    spanned = float(line.split('log time spanned ')[1].split(' s')[0])
+    assert spanned > 9.5 and took < 5.0, line         # 10 s of the bag, at 20 x after the first
+
+
+def test_use_sim_time_set_while_recording_is_refused(ros_env, tmp_path):
+    """``ros2 param set /bag_recorder use_sim_time true`` was accepted and did nothing: the
+    recorder chose its log times' base at the start and went on with the receive times.  It
+    is refused now with the reason; other settable parameters still are set."""
+    feeder = os.path.join(HERE, 'ros7_feeder.py')
+    out = str(tmp_path / 'rec')
+    rec = subprocess.Popen(pipeline.executable('bag_recorder') + [
+        '--ros-args', '-p', f'output:={out}', '-p', 'max_duration:=60.0'], env=ros_env,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    plan = [{'set': {'use_sim_time': True, 'max_duration': 0.5}, 'node': '/bag_recorder'}]
+    said = subprocess.run([sys.executable, feeder, json.dumps(plan)], env=ros_env,
+                          capture_output=True, text=True, timeout=180).stdout
+    text, _ = rec.communicate(timeout=60)           # ends by its new max_duration
+    assert rec.returncode == 0, text
+    assert 'set use_sim_time True False use_sim_time is fixed while recording' in said, said
+    assert 'set max_duration 0.5 True' in said, said

@@ -292,6 +292,81 @@ rclpy.shutdown()
         _, out = trk.finish()
     assert 'incompatible QoS with a publisher of /dmf/speeds' in out
     assert 'order_tracker: 0 samples' in out
+    # the policy by name, and how to take such a source (it was 'policy
+    # rmw_qos_policy_kind_t.RMW_QOS_POLICY_RELIABILITY')
+    assert 'policy RELIABILITY (a best-effort publisher' in out, out
+    assert 'qos_overrides./dmf/speeds.subscription.reliability:=best_effort' in out, out
+
+
+WRONG_TYPE_SOURCE = r"""
+import time, rclpy
+from std_msgs.msg import Float32MultiArray
+from diagnostic_msgs.msg import DiagnosticArray
+rclpy.init()
+node = rclpy.create_node('float32_source')
+pub = node.create_publisher(Float32MultiArray, '/dmf/speeds', 10)
+seen = []
+node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: seen.extend(
+    {k.key: k.value for k in s.values}.get('incompatible_type') for s in m.status), 10)
+end = time.monotonic() + 120.0
+while time.monotonic() < end and '1' not in seen:
+    pub.publish(Float32MultiArray(data=[0.0] * 10))
+    rclpy.spin_once(node, timeout_sec=0.1)
+print('DIAG incompatible_type', '1' in seen, flush=True)
+rclpy.shutdown()
+"""
+
+
+def test_a_publisher_of_another_type_is_named(ros_env):
+    """A Float32MultiArray publisher of /dmf/speeds never matches the tracker (no DDS event
+    says so: Fast DDS raises no incompatible-type status): the tracker waited silently,
+    'waiting for data'.  It names the publisher, its type and the one it takes, once, and
+    counts it on /diagnostics (incompatible_type)."""
+    trk = procs.Node('order_tracker', ['--ros-args'], ros_env)
+    trk.wait_line('tracking orders')
+    src = subprocess.run([sys.executable, '-c', WRONG_TYPE_SOURCE], env=ros_env,
+                         capture_output=True, text=True, timeout=180)
+    trk.signal(signal.SIGINT)
+    code, out = trk.finish()
+    assert code == 0 and 'DIAG incompatible_type True' in src.stdout, (src.stdout, out)
+    assert out.count('publishes std_msgs/msg/Float32MultiArray') == 1, out
+    assert 'a publisher of /dmf/speeds (node /float32_source) publishes std_msgs/msg/' \
+        'Float32MultiArray; this tracker takes std_msgs/msg/Float64MultiArray' in out, out
+
+
+WRONG_TYPE_LISTENER = r"""
+import time, rclpy
+from std_msgs.msg import Float32MultiArray
+rclpy.init()
+node = rclpy.create_node('float32_listener')
+node.create_subscription(Float32MultiArray, '/dmf/speeds', lambda m: None, 10)
+print('READY', flush=True)
+end = time.monotonic() + 120.0
+try:
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+except Exception:
+    pass
+"""
+
+
+def test_a_wait_for_a_subscriber_of_another_type_names_it(ros_env):
+    """The simulator's wait_for time-out said '0 matched' of a subscriber that the graph shows
+    with another type (it never matches); the line names it and its type."""
+    lst = subprocess.Popen([sys.executable, '-c', WRONG_TYPE_LISTENER], env=ros_env,
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        procs.wait_ready(lst, 'the Float32MultiArray listener')
+        sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'wait_for:=1',
+                                            '-p', 'wait_timeout:=10.0'], ros_env)
+        code, out = sim.finish(timeout=300)
+    finally:
+        lst.kill()
+        lst.wait()
+    errors = [ln for ln in out.splitlines() if 'error' in ln]
+    assert code == 2 and len(errors) == 1, out
+    assert '0 matched (/float32_listener subscribes with std_msgs/msg/Float32MultiArray; ' \
+        'the topic is std_msgs/msg/Float64MultiArray)' in errors[0], out
 
 
 def test_serialized_messages_match_rclpys_own_serialization():

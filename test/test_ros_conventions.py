@@ -74,6 +74,78 @@ def test_launch_file_names_what_exists():
             assert set(names) - {'use_sim_time'} <= set(table), (exe, names)
 
 
+def launch_parameters(args):
+    """[(executable, {name: value})] of the launch file's inline parameters, its
+    substitutions (LaunchConfiguration, PythonExpression, the function's local names)
+    evaluated for the launch arguments ``args`` over the declared defaults, each resulting
+    string read as YAML, as launch_ros passes parameter values."""
+    import yaml
+    with open(os.path.join(ROOT, 'launch', 'dmf_cpva.launch.py'), encoding='utf-8') as fh:
+        tree = ast.parse(fh.read())
+    func = next(f for f in tree.body if isinstance(f, ast.FunctionDef)
+                and f.name == 'generate_launch_description')
+    values, local = {}, {}
+    for call in ast.walk(func):
+        if isinstance(call, ast.Call) and getattr(call.func, 'id', '') == \
+                'DeclareLaunchArgument':
+            kw = {k.arg: ast.literal_eval(k.value) for k in call.keywords
+                  if k.arg == 'default_value'}
+            values[ast.literal_eval(call.args[0])] = kw.get('default_value', '')
+    values.update(args)
+    for item in func.body:
+        if isinstance(item, ast.Assign) and isinstance(item.targets[0], ast.Name):
+            local[item.targets[0].id] = item.value
+
+    def text(node):
+        if isinstance(node, ast.Constant):
+            return str(node.value)
+        if isinstance(node, ast.Name):
+            return text(local[node.id])
+        kind = getattr(node.func, 'id', '')
+        if kind == 'LaunchConfiguration':
+            return str(values[ast.literal_eval(node.args[0])])
+        if kind == 'PythonExpression':
+            return str(eval(''.join(text(e) for e in node.args[0].elts)))  # noqa: S307
+        raise AssertionError(f'launch substitution {ast.dump(node)} not known to the test')
+
+    out = []
+    for call in ast.walk(func):
+        if not (isinstance(call, ast.Call) and getattr(call.func, 'id', '') == 'Node'):
+            continue
+        kw = {k.arg: k.value for k in call.keywords}
+        params = {}
+        for item in getattr(kw.get('parameters'), 'elts', []):
+            if isinstance(item, ast.Dict):
+                for k, v in zip(item.keys, item.values):
+                    value = v.value if isinstance(v, ast.Constant) else yaml.safe_load(text(v))
+                    params[ast.literal_eval(k)] = value
+        out.append((ast.literal_eval(kw['executable']), params))
+    return out
+
+
+@pytest.mark.parametrize('profile', ['idle', 'runup', 'steady', 'command'])
+@pytest.mark.parametrize('record', ['true', 'false'])
+def test_launch_parameters_pass_the_nodes_checks_for_every_profile(profile, record):
+    """Every parameter the launch file gives a node, for each profile the simulator takes,
+    passes that node's own checks (the tracker's report was the profile itself, and
+    ``profile:=steady`` or ``command`` made it refuse ``report = 'steady'`` and exit)."""
+    import importlib
+
+    from dmf_cpva_ros.nodes.common import coerce
+    from dmf_cpva_ros.nodes.powertrain_sim import CHECKS as SIM_CHECKS
+    assert SIM_CHECKS['profile'][0](profile)
+    for exe, params in launch_parameters({'profile': profile, 'record': record}):
+        module = importlib.import_module(f'dmf_cpva_ros.nodes.{exe}')
+        checks = getattr(module, 'CHECKS', {})
+        for name, value in params.items():
+            if name == 'use_sim_time':
+                assert isinstance(value, bool), (exe, name, value)
+                continue
+            value = coerce(name, value, module.PARAMETERS[name][0])
+            if name in checks:
+                assert checks[name][0](value), (exe, name, value, checks[name][1])
+
+
 @pytest.mark.parametrize('node', ['powertrain_sim', 'order_tracker', 'bag_recorder',
                                   'bag_player', 'order_dashboard'])
 def test_params_file_lists_every_parameter_at_its_default(node):
@@ -101,6 +173,34 @@ def test_params_files_are_accepted_by_their_nodes(ros_env, tmp_path):
     trk.signal(signal.SIGTERM)
     code, out = trk.finish()
     assert code == 0 and 'order_tracker: 0 samples' in out, out
+
+
+def test_a_params_file_with_namespaces_as_nested_keys_is_read_as_rcl_reads_it(ros_env,
+                                                                             tmp_path):
+    """``car1: {powertrain_sim: {ros__parameters: ...}}`` is rcl's form for the node
+    /car1/powertrain_sim (namespaces as nested keys, as ``/car1/powertrain_sim:`` is): it
+    was refused as 'not a ROS 2 parameter file' before rcl saw it.  A malformed file names
+    the line."""
+    from dmf_cpva_ros.errors import DmfCpvaError
+    from dmf_cpva_ros.nodes.common import check_ros_args
+    nested = tmp_path / 'nested.yaml'
+    nested.write_text('car1:\n  powertrain_sim:\n    ros__parameters:\n'
+                      '      duration: 0.3\n      rate: 0.0\n')
+    check_ros_args(['--ros-args', '--params-file', str(nested)])
+    bad = tmp_path / 'bad.yaml'
+    for text, needle in (('/**:\n  ros__parameters:\n    rpm: [2500\n', 'at line 4'),
+                         ('car1:\n  powertrain_sim:\n    rpm: 1.0\n', 'not a ROS 2 parameter'),
+                         ('/**:\n  ros__parameters:\n', 'not a ROS 2 parameter')):
+        bad.write_text(text)
+        with pytest.raises(DmfCpvaError, match=needle):
+            check_ros_args(['--ros-args', '--params-file', str(bad)])
+    # the node in /car1 takes the file's values (its duration: 0.3 s, not the profile's 20 s)
+    sim = procs.Node('powertrain_sim', [
+        '--ros-args', '-r', '__ns:=/car1', '--params-file', str(nested),
+        '-p', 'profile:=idle', '-p', f'config:={config_path("idle_dmf.yaml")}'], ros_env)
+    code, out = sim.finish(timeout=300)
+    found = re.search(r'profile finished: (\d+) samples', out)
+    assert code == 0 and found and int(found.group(1)) < 700, out
 
 
 @pytest.mark.parametrize('node', ['powertrain_sim', 'order_tracker', 'bag_recorder',
@@ -249,9 +349,114 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
              "unknown QoS override 'qos_overrides./dmf/sped.publisher.depth'; did you mean "
              'qos_overrides./dmf/speeds.publisher.depth?'),
             (['-p', 'qos_overrides./dmf/speeds.publisher.reliability:=maybe'],
-             'qos_overrides for /dmf/speeds: ')):
+             'qos_overrides for /dmf/speeds: '),
+            # a depth DDS cannot take: -5 was rcutils' multi-line error-state dump before the
+            # failure, 0 ran on the system default after a UserWarning
+            (['-p', 'qos_overrides./dmf/speeds.publisher.depth:=-5'],
+             'depth = -5: expected a history depth, an integer in [1, 2147483647]'),
+            (['-p', 'qos_overrides./dmf/speeds.publisher.depth:=0'],
+             'depth = 0: expected a history depth')):
         sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'duration:=0.2'] + args, ros_env)
         code, out = sim.finish(timeout=300)
         errors = [ln for ln in out.splitlines() if 'error' in ln]
         assert code == 2 and len(errors) == 1 and needle in errors[0], out
         assert 'Traceback' not in out
+
+
+def test_a_second_node_of_the_same_name_is_warned_about(ros_env):
+    """Two order_trackers started without a name or namespace of their own: ROS runs both
+    silently (parameter requests reach either, their statuses share one name); each now
+    warns once, naming the fix, and still ends cleanly."""
+    first = procs.Node('order_tracker', [], ros_env)
+    first.wait_line('tracking orders')
+    second = procs.Node('order_tracker', [], ros_env)
+    for node in (first, second):
+        node.wait_line('2 nodes named /order_tracker in this domain', timeout=60)
+    for node in (first, second):
+        node.signal(signal.SIGINT)
+        code, out = node.finish()
+        assert code == 0 and out.count('nodes named /order_tracker') == 1, out
+        assert '-r __node:=NAME' in out and 'Traceback' not in out, out
+
+
+def test_a_shared_wildcard_params_file_serves_several_nodes(ros_env, tmp_path):
+    """One ``/**:`` file for the simulator and the tracker (launch files pass one to
+    several nodes): each takes its own parameters, and a parameter of another node of the
+    suite is ignored with one line, as ROS ignores an override a node does not declare (the
+    simulator refused "unknown parameter 'damper'", exit 2).  A name no node has is still
+    refused, and so is another node's parameter given to this one by -p."""
+    shared = tmp_path / 'shared.yaml'
+    shared.write_text('/**:\n  ros__parameters:\n    rate: 0.0\n    duration: 0.3\n'
+                      '    damper: bifilar\n    exit_at_end: true\n')
+    idle = ['-p', 'profile:=idle', '-p', f'config:={config_path("idle_dmf.yaml")}']
+    trk = procs.Node('order_tracker', ['--ros-args', '--params-file', str(shared)], ros_env)
+    trk.wait_line('tracking orders')
+    sim = procs.Node('powertrain_sim', ['--ros-args', '--params-file', str(shared)] + idle +
+                     ['-p', 'wait_for:=1'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0 and 'ignoring damper of its shared section' in out, out
+    assert re.search(r'profile finished: [1-6]\d\d samples', out), out     # its 0.3 s
+    code, out = trk.finish(timeout=120)                         # exit_at_end from the file
+    assert code == 0 and 'ignoring rate of its shared section' in out, out
+    assert 'DMF + bifilar' in out, out                          # its damper from the file
+    wrong = tmp_path / 'wrong.yaml'
+    wrong.write_text(shared.read_text() + '    rmp: 2000.0\n')
+    for args, needle in ((['--params-file', str(shared), '-p', 'damper:=dmf'],
+                          "unknown parameter 'damper'"),
+                         (['--params-file', str(wrong)], "unknown parameter 'rmp'")):
+        proc = subprocess.run(pipeline.executable('powertrain_sim') + ['--ros-args'] + args +
+                              idle, env=ros_env, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+
+
+NO_EVENTS_EXECUTOR = r"""
+import sys
+sys.modules['rclpy.experimental.events_executor'] = None     # as rclpy before 7.1.4
+from dmf_cpva_ros.nodes import order_tracker
+order_tracker.main(sys.argv[1:])
+"""
+
+
+def test_nodes_run_on_a_jazzy_rclpy_without_the_events_executor(ros_env):
+    """rclpy.experimental.events_executor came to Jazzy with rclpy 7.1.4 (2025-04); on an
+    install from before, simulator and tracker ended at start with 'internal error:
+    ModuleNotFoundError' (status 1).  They fall back to the Python executor, say so, and
+    track the whole stream."""
+    trk = subprocess.Popen([sys.executable, '-c', NO_EVENTS_EXECUTOR, '--ros-args',
+                            '-p', 'exit_at_end:=true'], env=ros_env, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'profile:=steady',
+                                        '-p', 'duration:=1.0', '-p', 'rate:=0.0',
+                                        '-p', 'wait_for:=1'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0, out
+    text, _ = trk.communicate(timeout=120)
+    assert trk.returncode == 0, text
+    assert 'no EventsExecutor' in text and 'Traceback' not in text, text
+    assert re.search(r'order_tracker: 19\d\d samples, 0 dropped', text), text
+
+
+def test_a_shipped_chain_is_named_from_any_directory(ros_env, tmp_path):
+    """``ros2 run dmf_cpva_ros powertrain_sim --ros-args -p config:=calibrated/idle_dmf.yaml``
+    from a home directory: 'HOME/calibrated/idle_dmf.yaml: config file not found' (the
+    shipped chains live in the package's share/config).  A name not found where the node
+    runs is looked up there; one found nowhere is one line listing the shipped chains."""
+    base = ['--ros-args', '-p', 'duration:=0.05', '-p', 'rate:=0.0']
+    ok = subprocess.run(pipeline.executable('powertrain_sim') + base +
+                        ['-p', 'config:=calibrated/idle_dmf.yaml'], cwd=tmp_path, env=ros_env,
+                        capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0 and 'idle_dmf_calibrated: profile runup' in ok.stderr, ok.stderr
+    bad = subprocess.run(pipeline.executable('powertrain_sim') + base +
+                         ['-p', 'config:=calibrated/idle_dfm.yaml'], cwd=tmp_path,
+                         env=ros_env, capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in bad.stderr.splitlines() if ln.strip()]
+    assert bad.returncode == 2 and len(lines) == 1, bad.stderr
+    assert "parameter config = 'calibrated/idle_dfm.yaml': no such file in" in lines[0]
+    assert 'calibrated/idle_dmf.yaml' in lines[0] and 'params' not in lines[0], lines[0]
+    # a file of that name where the node runs comes first
+    (tmp_path / 'calibrated').mkdir()
+    (tmp_path / 'calibrated' / 'idle_dmf.yaml').write_text('nmae: x\n')
+    own = subprocess.run(pipeline.executable('powertrain_sim') + base +
+                         ['-p', 'config:=calibrated/idle_dmf.yaml'], cwd=tmp_path,
+                         env=ros_env, capture_output=True, text=True, timeout=300)
+    assert own.returncode == 2 and 'nmae' in own.stderr, own.stderr

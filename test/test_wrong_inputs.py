@@ -466,10 +466,17 @@ NODE_CASES = [
     ('tracker-orders-twice', 'order_tracker', ['-p', 'orders:=[2.0,2.0]'],
      'distinct orders'),
     ('tracker-hop', 'order_tracker', ['-p', 'hop:=-1.0'], 'parameter hop = -1.0'),
+    # rclpy's own parameters: it was 'internal error: InvalidParameterTypeException', status 1
+    ('tracker-use-sim-time-number', 'order_tracker', ['-p', 'use_sim_time:=1'],
+     'parameter use_sim_time = 1: expected true or false'),
     ('recorder-custom-data', 'bag_recorder', ['-p', 'output:={d}/rec', '-p',
                                               'custom_data:=[novalue]'], 'not KEY=VALUE'),
     ('recorder-output-under-file', 'bag_recorder', ['-p', 'output:={d}/afile/rec'],
      'cannot create the bag'),
+    # a bag named by its date is a YAML integer for rcl: the answer says how to quote it
+    ('recorder-output-a-number', 'bag_recorder', ['-p', 'output:=20261224'],
+     'expected a string; ROS read the value as a number: quote it as YAML text, -p '
+     + '''output:="'20261224'"'''),
     ('player-csv-bag', 'bag_player', ['-p', 'bag:={d}/csv_bag'], 'damaged MCAP file'),
     ('player-offset-past-end', 'bag_player', ['-p', f'bag:={IDLE_BAG}', '-p',
                                               'start_offset:=1e9'], 'the bag lasts'),
@@ -505,6 +512,35 @@ def test_node_wrong_parameters(d, ros_env):
             errors = [ln for ln in text.splitlines() if f'{node}: error' in ln]
             if code == 0 or 'Traceback' in text or len(errors) != 1 or needle not in errors[0]:
                 failures.append(f'{name}: exit {code}\n{text[-1500:]}')
+    assert not failures, '\n\n'.join(failures)
+
+
+# (node, ROS arguments rcl refuses, a substring of the one line)
+RCL_REFUSED = [
+    ('powertrain_sim', ['-r', '__ns:=car1'], 'not a valid namespace (namespace must be absolute'),
+    ('powertrain_sim', ['-r', '__node:=bad-name'], 'not a valid node name'),
+    ('order_tracker', ['-r', 'dmf/speeds'], '-r dmf/speeds: expected -r FROM:=TO'),
+    ('order_tracker', ['-r', 'dmf/speeds:=/bad name'], 'not a valid topic name'),
+    ('bag_player', ['--log-level', 'debug2'], '--log-level debug2: expected one of debug'),
+    ('order_tracker', ['-p', 'orders:=[2.0, 4]'], 'mixes integers and doubles'),
+    # refused by rcl itself: its message, on the node's one line
+    ('order_tracker', ['-p', 'orders:=[a, 1]'], 'Sequence should be of same type'),
+]
+
+
+def test_ros_arguments_rcl_refuses_are_one_line(ros_env):
+    """A remap rule, log level or list rcl cannot parse: the node's one line says what is
+    wrong, and nothing else is printed (rcl's own '[WARN] [rcl]: Namespace not remapped ...'
+    and '[ERROR] [rcl]: Failed to parse global arguments' came first, and the line said
+    'Expected lexeme type 19, got 18 at index 6')."""
+    failures = []
+    for node, args, needle in RCL_REFUSED:
+        proc = Node(node, ['--ros-args'] + args, ros_env)
+        code, text = proc.finish(timeout=120)
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        if code != 2 or len(lines) != 1 or not lines[0].startswith(f'{node}: error: ') or \
+                needle not in lines[0]:
+            failures.append(f'{node} {" ".join(args)}: exit {code}\n{text[-1500:]}')
     assert not failures, '\n\n'.join(failures)
 
 

@@ -58,7 +58,7 @@ class BagRecorder(ParamNode):
     def __init__(self):
         super().__init__('bag_recorder')
         self.declare_all(CHECKS)
-        self.add_on_set_parameters_callback(self.on_params_validated)
+        self.add_on_set_parameters_callback(self._on_params)
         g = self.param
         out = g('output')
         if not out:
@@ -101,6 +101,20 @@ class BagRecorder(ParamNode):
         self._discover()
         clock = ' (log time: the last /clock received, use_sim_time)' if self.sim_time else ''
         self.get_logger().info(f'recording {", ".join(self.wanted)} into {self.bag.path}{clock}')
+
+    def _on_params(self, params):
+        """Validated like the overrides; use_sim_time is refused while recording: the log
+        times' time base is chosen at the start (it was accepted, and the bag went on at the
+        receive times)."""
+        from rcl_interfaces.msg import SetParametersResult
+        for p in params:
+            if p.name == 'use_sim_time' and bool(p.value) != getattr(self, 'sim_time', None):
+                want = str(bool(p.value)).lower()
+                return SetParametersResult(
+                    successful=False, reason=f'use_sim_time is fixed while recording (the bag '
+                                             f'keeps one time base for its log times); '
+                                             f'restart the recorder with use_sim_time:={want}')
+        return self.on_params_validated(params)
 
     def _resolved(self, name):
         """The fully qualified name, as ``ros2 bag record`` expands it: ``dmf/speeds`` is
@@ -200,6 +214,8 @@ class BagRecorder(ParamNode):
         if self.sim_time:
             recv_ns = self.sim_ns if self.sim_ns is not None else \
                 self.get_clock().now().nanoseconds
+            if self.sim_ns is None:
+                self._no_clock(topic, recv_ns)
         else:
             recv_ns = int(info['received_timestamp'])
         try:
@@ -209,6 +225,18 @@ class BagRecorder(ParamNode):
             self.get_logger().error(str(err))
             self.done = True
         self.last_msg = time.monotonic()
+
+    def _no_clock(self, topic, recv_ns):
+        """A message while use_sim_time has no /clock yet: logged at the sim clock's time
+        (0 before any /clock, as ros2 bag record --use-sim-time does), said once, counted for
+        the closing line (a whole bag at log time 0 replays in an instant; nothing said so)."""
+        self.before_clock = getattr(self, 'before_clock', 0) + 1
+        if self.before_clock == 1:
+            self.get_logger().warning(
+                f'use_sim_time: no /clock received yet; {topic} and every message until one '
+                f'arrives is logged at {recv_ns * 1e-9:g} s of sim time (nothing publishes '
+                f'/clock? powertrain_sim does, bag_player with clock:=true; or record without '
+                f'use_sim_time)')
 
     def spin(self):
         import rclpy
@@ -226,6 +254,11 @@ class BagRecorder(ParamNode):
                 seen = [t for t in self.wanted if self.subs.get(t) is not None]
                 counts = (f'no message arrived on {", ".join(seen)}' if seen else
                           f'no publisher of {", ".join(self.wanted)} appeared')
+            early = getattr(self, 'before_clock', 0)
+            if early:
+                counts += (f'; {early} logged before any /clock arrived, at sim time 0'
+                           if self.sim_ns is None else
+                           f'; {early} logged before the first /clock')
             print(f'bag_recorder: wrote {self.bag.message_count} messages to {self.bag.path} '
                   f'({counts})', flush=True)
         if self.error:

@@ -50,6 +50,11 @@ def coerce(name, value, default):
             fail('an integer')
         return int(value)
     if isinstance(default, str):
+        if isinstance(value, (bool, int, float)):     # -p output:=20261224 is a YAML integer
+            kind = 'true or false' if isinstance(value, bool) else 'a number'
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            fail(f"a string; ROS read the value as {kind}: quote it as YAML text, "
+                 f"-p {name}:=\"'{text}'\" (in a params file {name}: '{text}')")
         if not isinstance(value, str):
             fail('a string')
         return value
@@ -96,17 +101,41 @@ class ParamNode(Node):
 
     def __init__(self, name, **kw):
         import warnings
+
+        from rclpy.exceptions import InvalidParameterTypeException
         with warnings.catch_warnings():      # a signal during the node's creation: rclpy
             warnings.filterwarnings(          # warns while it unwinds; the exit says enough
                 'ignore', 'Failed to fini rosout publisher', RuntimeWarning)
-            super().__init__(name, **kw)
+            try:
+                super().__init__(name, **kw)
+            except InvalidParameterTypeException as err:
+                # rclpy's own parameters (use_sim_time, start_type_description_service)
+                # given a value of another type, -p use_sim_time:=1: it was 'internal error:
+                # InvalidParameterTypeException ...', status 1
+                import re
+                found = re.search(r"parameter '([^']*)' to '(.*)' of type '\w+', expecting "
+                                  r"type '(?:Type\.)?(\w+)'", str(err))
+                if found is None:
+                    raise DmfCpvaError(f'a parameter: {err}') from None
+                pname, value, kind = found.groups()
+                over = getattr(self, '_parameter_overrides', {}).get(pname)
+                value = over.value if over is not None else value
+                kind = {'BOOL': 'true or false'}.get(kind, f'a value of type {kind.lower()}')
+                raise DmfCpvaError(f'parameter {pname} = {value!r}: expected {kind}') \
+                    from None
         type(self).instance = self          # run_node closes it even if __init__ is cut short
         # an executor of its own: the global one is reset when a signal shuts the context
         # down, and re-creating it on a dead context fails noisily
         self._events = (self.EVENTS_EXECUTOR and
                         os.environ.get('DMF_CPVA_EXECUTOR', 'events') != 'single')
         if self._events:
-            from rclpy.experimental.events_executor import EventsExecutor
+            try:
+                from rclpy.experimental.events_executor import EventsExecutor
+            except ImportError:     # rclpy of Jazzy before 7.1.4 (2025-04) has none
+                self._events = False
+                self.get_logger().info('this rclpy has no EventsExecutor (Jazzy before '
+                                       'rclpy 7.1.4): running on the Python executor')
+        if self._events:
             self._own_executor = EventsExecutor(context=self.context)
         else:
             self._own_executor = QuietExecutor(context=self.context)
@@ -188,6 +217,36 @@ class ParamNode(Node):
         except Exception:  # noqa: BLE001
             pass
 
+    # the graph looked at once a second for the first 10 s (discovery takes a moment), then
+    # every 10 s: a namesake started later (or slowly, on a busy machine) is found too
+    NAMESAKE_FAST = 10
+    NAMESAKE_SLOW = 10
+
+    def watch_namesakes(self):
+        """Warn once if another node of this node's full name is in the graph (a second
+        order_tracker started without -r __node:= or a namespace): ROS runs both, and
+        ``ros2 param set /order_tracker`` then reaches either, their log lines and
+        diagnostics look like one node's.  rcl itself says nothing (only ``ros2 node list``
+        warns)."""
+        self._namesake_checks = 0
+        self._namesake_timer = steady_timer(self, 1.0, self.guarded(self._check_namesakes))
+
+    def _check_namesakes(self):
+        self._namesake_checks += 1
+        k = self._namesake_checks
+        if k > self.NAMESAKE_FAST and k % self.NAMESAKE_SLOW:
+            return
+        me = self.get_fully_qualified_name()
+        same = sum(1 for name, ns in self.get_node_names_and_namespaces()
+                   if ns.rstrip('/') + '/' + name == me)
+        if same > 1:
+            self._namesake_timer.cancel()
+            self.get_logger().warning(
+                f'{same} nodes named {me} in this domain (another one running, or one '
+                f'killed moments ago that DDS still lists): parameter requests (ros2 param) '
+                f"reach either one and their logs and diagnostics read as one node's; give "
+                f'each its own name (-r __node:=NAME) or namespace (-r __ns:=/car2)')
+
     def declare_all(self, checks=None):
         """Declare every parameter of ``PARAMETERS``; ``checks`` maps a name to
         ``(predicate, expected)`` for a clear message on a refused value."""
@@ -201,6 +260,21 @@ class ParamNode(Node):
         # a misspelt parameter before any work; the QoS overrides once the node has made its
         # publishers and subscriptions (run_node checks again after the node's construction)
         self.check_overrides(qos_too=False)
+        self._check_qos_depths()
+
+    def _check_qos_depths(self):
+        """``qos_overrides.TOPIC.publisher.depth`` as DDS can take it, in [1, 2^31 - 1]: rclpy
+        passed -5 on (rcutils' multi-line error-state dump, then the failure), took 0 as the
+        system default after a UserWarning, and 3e9 was a pybind signature error."""
+        import re
+        for name, over in self._parameter_overrides.items():
+            if not re.fullmatch(r'qos_overrides\..+\.(publisher|subscription)\.depth', name):
+                continue
+            value = over.value
+            if isinstance(value, bool) or not isinstance(value, int) or \
+                    not 1 <= value <= 2 ** 31 - 1:
+                raise DmfCpvaError(f'parameter {name} = {value!r}: expected a history depth, '
+                                   f'an integer in [1, 2147483647]')
 
     def declare(self, name, default, text='', limits=None, read_only=False):
         """Declare one parameter outside ``PARAMETERS`` (same typing and checks)."""
@@ -266,6 +340,8 @@ class ParamNode(Node):
         for name in self._parameter_overrides:
             if name in known or name in qos:
                 continue
+            if self._shared_elsewhere(name):
+                continue
             if name.startswith('qos_overrides.'):
                 if not qos_too:
                     continue
@@ -279,6 +355,26 @@ class ParamNode(Node):
             hint = f'; did you mean {near[0]}?' if near else ''
             raise DmfCpvaError(f'unknown parameter {name!r} for {self.get_name()}{hint} '
                                f'(see --help)')
+
+    def _shared_elsewhere(self, name):
+        """A name of a parameter file's wildcard section (``/**``) that another node of the
+        suite has, and no -p gave: a file shared by several nodes (``/**: {rate: 0.0,
+        damper: bifilar}`` for the simulator and the tracker), not a misspelling; ignored
+        with one line, as ROS ignores an override a node does not declare."""
+        from .entry import NODES, parameter_table
+        source = ARG_SOURCES['shared'].get(name)
+        if source is None or name in ARG_SOURCES['cmdline']:
+            return False
+        owners = [n for n in NODES if n != getattr(self, 'label', '') and
+                  name in parameter_table(n)]
+        if not owners:
+            return False
+        told = self.__dict__.setdefault('_told_shared', set())
+        if name not in told:
+            told.add(name)
+            self.get_logger().info(f'{source}: ignoring {name} of its shared section, a '
+                                   f'parameter of {", ".join(owners)}')
+        return True
 
     def param(self, name):
         return coerce(name, self.get_parameter(name).value, self._defaults[name])
@@ -387,6 +483,27 @@ def default_config(name='driving_bifilar.yaml'):
     return os.path.abspath(candidates[-1])
 
 
+def config_path(name):
+    """The chain config the simulator's ``config`` names: a path as given (relative to the
+    current directory), or else a file of the package's config directory
+    (``idle_dmf.yaml``, ``calibrated/idle_dmf.yaml``: share/dmf_cpva_ros/config on an
+    install, config/ of the source tree), so that ``ros2 run`` from any directory can name a
+    shipped chain (it was 'HOME/idle_dmf.yaml: config file not found')."""
+    if not name or os.path.isabs(name) or os.path.exists(name):
+        return name
+    found = default_config(name)
+    if os.path.isfile(found):
+        return found
+    folder = os.path.dirname(default_config())
+    shipped = sorted(
+        os.path.relpath(os.path.join(d, f), folder) for d, _, files in os.walk(folder)
+        for f in files if f.endswith('.yaml') and
+        os.path.basename(d) not in ('params', 'sweeps', 'study'))
+    raise DmfCpvaError(f'parameter config = {name!r}: no such file in {os.getcwd()} nor in '
+                       f"the package's config directory {folder}; expected a chain file, "
+                       f'e.g. one shipped there: {", ".join(shipped)}')
+
+
 def qos_to_dicts(infos):
     """Offered QoS of the publishers (TopicEndpointInfo list) as rosbag2 v9 dictionaries."""
     def dur(d):
@@ -426,6 +543,7 @@ def check_ros_args(argv):
     import re
 
     import yaml
+    ARG_SOURCES['cmdline'], ARG_SOURCES['shared'] = set(), {}
     extra, in_ros = [], False
     for tok in argv:
         if tok == '--ros-args':
@@ -450,20 +568,175 @@ def check_ros_args(argv):
             if nxt is None or not re.fullmatch(r'[A-Za-z_][\w./]*:=\S.*', nxt):
                 raise DmfCpvaError(f'{tok} {nxt or ""}'.rstrip() + ': expected -p NAME:=VALUE, '
                                    'e.g. -p rpm:=2000.0')
+            _check_param_value(tok, nxt)
+            ARG_SOURCES['cmdline'].add(nxt.split(':=', 1)[0])
+        elif tok in ('-r', '--remap'):
+            _check_remap(tok, nxt)
+        elif tok == '--log-level':
+            _check_log_level(nxt)
         elif tok == '--params-file':
             if nxt is None or not os.path.isfile(nxt):
                 raise DmfCpvaError(f'--params-file {nxt or ""}: no such file; expected a YAML '
                                    f'file like config/params/<node>.yaml')
+            why = ''
             try:
                 with open(nxt, encoding='utf-8') as fh:
                     data = yaml.safe_load(fh)
-            except (yaml.YAMLError, UnicodeDecodeError, OSError):
+            except yaml.YAMLError as err:
+                data, mark = None, getattr(err, 'problem_mark', None)
+                why = (f' (not valid YAML at line {mark.line + 1}, column {mark.column + 1}: '
+                       f'{getattr(err, "problem", None) or err})' if mark else
+                       ' (not valid YAML)')
+            except (UnicodeDecodeError, OSError):
                 data = None
-            if not isinstance(data, dict) or not all(
-                    isinstance(v, dict) and 'ros__parameters' in v for v in data.values()):
-                raise DmfCpvaError(f'--params-file {nxt}: not a ROS 2 parameter file; expected '
-                                   f'YAML "NODE: {{ros__parameters: {{NAME: VALUE}}}}" as in '
-                                   f'config/params/<node>.yaml')
+            if not isinstance(data, dict) or not data or \
+                    not all(_params_section(v) for v in data.values()):
+                raise DmfCpvaError(f'--params-file {nxt}: not a ROS 2 parameter file{why}; '
+                                   f'expected YAML "NODE: {{ros__parameters: {{NAME: VALUE}}}}" '
+                                   f'as in config/params/<node>.yaml (NODE /**, a name, '
+                                   f'/ns/name, or namespaces as nested keys)')
+            for path, params in _sections(data):
+                if path[-1] in ('*', '**'):      # /**, /car1/*: shared by several nodes
+                    for name in _flat_names(params):
+                        ARG_SOURCES['shared'].setdefault(name, nxt)
+
+
+# where the overrides came from (check_ros_args): the names given by -p, and those of the
+# wildcard sections of parameter files (name -> file); ParamNode.check_overrides tolerates
+# a name of another node of the suite in a shared section, as ROS ignores overrides a node
+# does not declare
+ARG_SOURCES = {'cmdline': set(), 'shared': {}}
+
+
+def _sections(data, path=()):
+    """(the node path's components, its ros__parameters) of every section of a parameter
+    file (``/car1/powertrain_sim`` and ``car1: {powertrain_sim: ...}`` alike)."""
+    for key, value in data.items():
+        here = path + tuple(c for c in str(key).split('/') if c)
+        if 'ros__parameters' in value:
+            yield here or ('',), value['ros__parameters']
+        else:
+            yield from _sections(value, here)
+
+
+def _flat_names(params, prefix=''):
+    """Parameter names of a ros__parameters mapping, nested keys joined by '.' as rcl does
+    (``qos_overrides: {/dmf/speeds: {publisher: {depth: 10}}}``)."""
+    for key, value in params.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            yield from _flat_names(value, name + '.')
+        else:
+            yield name
+
+
+def _check_param_value(tok, rule):
+    """``-p orders:=[2.0, 4]``: rcl refuses a list that mixes integers and doubles ("Sequence
+    should be of same type ... at line_num 1", after a log line of its own); said here."""
+    import yaml
+    try:
+        value = yaml.safe_load(rule.split(':=', 1)[1])
+    except yaml.YAMLError:
+        return                                  # rcl's own message (one line, run_node)
+    if isinstance(value, list):
+        kinds = {type(v) for v in value}
+        if kinds == {int, float}:
+            fixed = '[' + ', '.join(repr(float(v)) for v in value) + ']'
+            raise DmfCpvaError(f'{tok} {rule}: a ROS list holds values of one type, and this '
+                               f'one mixes integers and doubles; write every item with a '
+                               f'decimal point, e.g. {rule.split(":=", 1)[0]}:={fixed}')
+
+
+def _name_error(err):
+    """The first line of rclpy's name-validation message, without its 'Invalid ...:'."""
+    import re
+    text = str(err).splitlines()[0].split(', at /')[0].rstrip(':')
+    return re.sub(r"^(Invalid [a-z ]+: |topic name '[^']*' is invalid: )", '', text)
+
+
+def _check_remap(tok, rule):
+    """``-r FROM:=TO`` as rcl reads it (an optional ``node:`` prefix; ``__ns``, ``__node``
+    and topic names): rcl refused a bad one with its lexer's words ("Expected lexeme type
+    19, got 18 at index 6") after two log lines; here one line names what is wrong."""
+    from rclpy.exceptions import (
+        InvalidNamespaceException,
+        InvalidNodeNameException,
+        InvalidTopicNameException,
+    )
+    from rclpy.expand_topic_name import expand_topic_name
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    from rclpy.validate_namespace import validate_namespace
+    from rclpy.validate_node_name import validate_node_name
+    example = 'e.g. -r __ns:=/car1, -r __node:=sim2 or -r /dmf/speeds:=/bench/speeds'
+    lhs, sep, rhs = (rule or '').partition(':=')
+    if '://' in lhs:                              # rostopic://from, rosservice://from
+        lhs = lhs.split('://', 1)[1]
+    if ':' in lhs:                                # node:from:=to applies to one node only
+        lhs = lhs.split(':', 1)[1]
+    if not sep or not lhs or not rhs:
+        raise DmfCpvaError(f'{tok} {rule or ""}'.rstrip() + f': expected {tok} FROM:=TO, '
+                           f'{example}')
+    try:
+        if lhs == '__ns':
+            validate_namespace(rhs)
+        elif lhs in ('__node', '__name'):
+            validate_node_name(rhs)
+        else:
+            for name in (lhs, rhs):
+                validate_full_topic_name(expand_topic_name(name, 'node', '/'))
+    except (InvalidNamespaceException, InvalidNodeNameException, InvalidTopicNameException,
+            ValueError) as err:
+        what = {'__ns': 'namespace', '__node': 'node name', '__name': 'node name'}.get(
+            lhs, 'topic name')
+        raise DmfCpvaError(f'{tok} {rule}: not a valid {what} ({_name_error(err)}); '
+                           f'{example}') from None
+
+
+LOG_LEVELS = ('debug', 'info', 'warn', 'warning', 'error', 'fatal', 'unset')
+
+
+def _check_log_level(value):
+    """``--log-level LEVEL`` or ``--log-level LOGGER:=LEVEL``."""
+    level = (value or '').rpartition(':=')[2]
+    if level.lower() not in LOG_LEVELS:
+        raise DmfCpvaError(f'--log-level {value or ""}'.rstrip() + ': expected one of debug, '
+                           'info, warn, error, fatal (or LOGGER:=LEVEL)')
+
+
+def _params_section(value):
+    """A node's section of a parameter file as rcl reads it: ``{ros__parameters: {...}}``,
+    or a namespace holding such sections as nested keys (``car1: {powertrain_sim:
+    {ros__parameters: ...}}`` is the node /car1/powertrain_sim)."""
+    if not isinstance(value, dict) or not value:
+        return False
+    if 'ros__parameters' in value:
+        return isinstance(value['ros__parameters'], dict)
+    return all(_params_section(v) for v in value.values())
+
+
+@contextlib.contextmanager
+def _rcl_log_held():
+    """stderr (fd 2) held in a temporary file while rcl parses the arguments: for one it
+    refuses, rcl logs its own lines ('[ERROR] [rcl]: Failed to parse global arguments', a
+    [WARN] before it) before the node's one line says what is wrong; they are dropped then,
+    and passed on when the arguments are fine."""
+    import tempfile
+    sys.stderr.flush()
+    saved = os.dup(2)
+    ok = False
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
 
 
 def run_node(factory, args=None, doc=''):
@@ -489,7 +762,8 @@ def run_node(factory, args=None, doc=''):
     label = getattr(factory, 'label', 'dmf_cpva_ros')
     try:
         check_ros_args(argv)
-        rclpy.init(args=args)
+        with _rcl_log_held():
+            rclpy.init(args=args)
         if early:                    # nothing opened yet: a quiet exit, as before the imports
             rclpy.try_shutdown()
             return 0
@@ -516,6 +790,7 @@ def run_node(factory, args=None, doc=''):
     try:
         node = factory()
         node.check_overrides()
+        node.watch_namesakes()
         profile_dir = os.environ.get('DMF_CPVA_PROFILE')
         if profile_dir:       # a profiling hook: cProfile of the node's loop, one file a node
             import cProfile
