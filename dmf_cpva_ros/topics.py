@@ -73,6 +73,22 @@ def unpack_speeds(rows, topic=SPEEDS):
     return rows[0], rows[1:3], rows[3:5].astype(np.int64)
 
 
+def check_batch_rate(t, fs=2000.0, topic=SPEEDS):
+    """A batch of ``topic`` must be sampled at the contract's ``fs``: a stream of another rate
+    (another tool's bag or bridge at 1 kHz) was taken as 2 kHz samples with a gap after every
+    batch, every estimate flagged and nothing said.  A SignalError names the rate."""
+    if len(t) < 3:
+        return
+    if abs((t[-1] - t[0]) * fs - (len(t) - 1)) < 0.5:
+        return          # the usual batch, evenly at fs: no median on every message's path
+    step = float(np.median(np.diff(t)))
+    if not np.isfinite(step) or step <= 0 or abs(step * fs - 1.0) > 0.01:
+        rate = f'{1.0 / step:.6g} Hz' if np.isfinite(step) and step > 0 else 'no rate'
+        raise SignalError(f'{topic}: a batch sampled every {step * 1e3:.6g} ms '
+                          f'({rate}); expected {fs:g} Hz samples (t_s step '
+                          f'{1e3 / fs:g} ms, the topic contract)')
+
+
 def rows_from_cdr(raw, topic=SPEEDS, rows=len(SPEED_ROWS)):
     """A serialized Float64MultiArray (as a raw subscription delivers it) -> its (R, N) rows;
     a SignalError when it is not one or its layout does not match the data.  A message laid

@@ -737,17 +737,20 @@ def test_bad_input_fails_in_one_line(ros_env, tmp_path):
     assert 'Traceback' not in p.stderr
 
 
-def steady_speeds_bag(path, batches, custom_data=None, estimates=None):
-    """A bag of ``batches`` 50 ms /dmf/speeds batches of a shaft at 110 rad/s (and, given the
-    per-order part of an estimate, one /dmf/orders estimate after each)."""
+def steady_speeds_bag(path, batches, custom_data=None, estimates=None, fs=(2000.0,)):
+    """A bag of ``batches`` /dmf/speeds batches of 100 samples of a shaft at 110 rad/s, batch
+    k sampled at fs[k % len(fs)] (the contract's 2 kHz: 50 ms each), and, given the per-order
+    part of an estimate, one /dmf/orders estimate after each."""
     from dmf_cpva_ros import topics as tp
     from dmf_cpva_ros.bag.writer import BagWriter
     with BagWriter(path, custom_data=custom_data or {}) as w:
         w.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
         if estimates is not None:
             w.add_topic(tp.ORDERS, tp.FLOAT_ARRAY)
+        t_end = 0.0
         for k in range(batches):
-            t = 0.05 * k + np.arange(100) / 2000.0
+            t = t_end + np.arange(100) / fs[k % len(fs)]
+            t_end = t[-1] + 1.0 / fs[k % len(fs)]
             w.write(tp.SPEEDS, tp.pack_speeds(t, np.full(100, 110.0), np.full(100, 110.0),
                                               np.zeros(100, int), np.zeros(100, int)),
                     int(t[-1] * 1e9))
@@ -848,3 +851,24 @@ def test_viewer_layouts_name_the_fields_of_the_topic_contract():
                 assert ('[%]' in p['label']) == y.endswith('attenuation_pct')
     assert {'o2_J8_rad_s2', 'o2_J10_rad_s2', 'o2_attenuation_pct'} <= seen
     assert fox['configById']['DiagnosticSummary!diag']['topicToRender'] == '/diagnostics'
+
+
+def test_view_of_a_bag_at_another_rate_is_refused_and_such_batches_dropped(tmp_path):
+    """The page tracks /dmf/speeds as the contract's 2 kHz samples: a bag of another tool at
+    1 kHz showed estimates of a wrong angle (twice the real rpm) without a word, while replay
+    and the tracker node refuse it.  Now refused in one line before serving; a 1 kHz batch
+    among 2 kHz ones is dropped and counted, as the node counts it."""
+    from dmf_cpva_ros.dashboard.feed import Feeder
+    from dmf_cpva_ros.dashboard.view import replay_into
+    slow = steady_speeds_bag(str(tmp_path / 'slow_runup_dmf'), 20, fs=(1000.0,))
+    p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', slow, '--all', '--port',
+                                                          '0'],
+                       capture_output=True, text=True, timeout=60)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and 'serving' not in p.stdout, p
+    assert f'{slow}: /dmf/speeds: a batch sampled every 1 ms (1000 Hz); expected 2000 Hz' \
+        in lines[0], lines[0]
+    mixed = steady_speeds_bag(str(tmp_path / 'mixed'), 12, fs=(2000.0, 2000.0, 1000.0))
+    state = State(orders=(2.0,))
+    counters = replay_into(state, Feeder(state, threaded=False), mixed, rate=0.0)
+    assert counters.bad == 4 and counters.samples == 8 * 100, vars(counters)

@@ -19,9 +19,16 @@ import numpy as np
 
 from ..bag.cdr import decode_f64_array, decode_rows
 from ..bag.reader import BagReader
-from ..errors import DmfCpvaError
+from ..errors import DmfCpvaError, SignalError
 from ..measure.tacho import FLAG_BELOW_MIN
-from ..topics import ORDERS, SPEEDS, StreamCounts, order_fields, unpack_speeds
+from ..topics import (
+    ORDERS,
+    SPEEDS,
+    StreamCounts,
+    check_batch_rate,
+    order_fields,
+    unpack_speeds,
+)
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
 from .feed import Feeder
@@ -105,6 +112,11 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
         else:
             r, _ = decode_rows(raw)
             t, omega, flags = unpack_speeds(r)
+            try:
+                check_batch_rate(t, topic=speeds)
+            except SignalError:       # a batch of another rate among 2 kHz ones: dropped,
+                counters.bad += 1     # counted as the tracker node counts it
+                continue
             t_data = float(t[-1]) if len(t) else None
             rows, batch = [], (t, omega, flags)
         if rate > 0 and t_data is not None:
@@ -130,6 +142,24 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
     state.add_diagnostics(counters.statuses(source))
     feeder.drain()
     return counters
+
+
+def check_speed_rate(reader):
+    """The page tracks a bag's /dmf/speeds as 2 kHz samples (the topic contract): a bag of
+    another rate (another tool's recording at 1 kHz) would show estimates of a wrong angle,
+    or none.  Refused in one line, before the page is served, when its first batch is not;
+    ``dmf-cpva replay`` and the tracker node refuse it as well."""
+    topic = reader.contract_topic(SPEEDS)
+    if topic is None or reader.contract_topic(ORDERS) is not None:
+        return                             # estimates recorded: shown as they are
+    for _, _, raw, _, _ in reader.messages([topic]):
+        t, _, _ = unpack_speeds(decode_rows(raw)[0], topic)
+        if len(t) >= 3:
+            try:
+                check_batch_rate(t, topic=topic)
+            except SignalError as err:
+                raise DmfCpvaError(f'{reader.path}: {err}') from None
+            return
 
 
 def check_recorded_orders(reader, orders):
@@ -189,6 +219,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
         raise DmfCpvaError(f'--orders {list(orders)}: expected orders in (0, 24]')
     reader = BagReader(bag)                 # fails early, clearly, on a bad bag
     check_recorded_orders(reader, orders)
+    check_speed_rate(reader)
     if damper is None:
         damper = damper_of(reader)
     state = State(orders=orders, damper=damper, map_orders=MAP_ORDERS,

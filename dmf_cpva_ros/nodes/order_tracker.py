@@ -69,22 +69,6 @@ CHECKS = {
 }
 
 
-def _check_rate(t):
-    """A batch of /dmf/speeds must be sampled at the contract's 2 kHz: a stream of another
-    rate (another tool's bag or bridge at 1 kHz) was taken as 2 kHz samples with a gap after
-    every batch, every estimate flagged and nothing said."""
-    if len(t) < 3:
-        return
-    if abs((t[-1] - t[0]) * FS - (len(t) - 1)) < 0.5:
-        return          # the usual batch, evenly at 2 kHz: no median on every message's path
-    step = float(np.median(np.diff(t)))
-    if not np.isfinite(step) or step <= 0 or abs(step * FS - 1.0) > 0.01:
-        rate = f'{1.0 / step:.6g} Hz' if np.isfinite(step) and step > 0 else 'no rate'
-        raise SignalError(f'{topics.SPEEDS}: a batch sampled every {step * 1e3:.6g} ms '
-                          f'({rate}); expected {FS:g} Hz samples (t_s step '
-                          f'{1e3 / FS:g} ms, the topic contract)')
-
-
 class OrderTracker(ParamNode):
     label = 'order_tracker'
     PARAMETERS = PARAMETERS
@@ -237,7 +221,7 @@ class OrderTracker(ParamNode):
     def _on_speeds(self, raw):
         try:
             t, omega, flags = topics.unpack_speeds(topics.rows_from_cdr(raw))
-            _check_rate(t)
+            topics.check_batch_rate(t, FS)
             self._ingest(t, omega, flags)
         except SignalError as err:
             self.stream.bad += 1
