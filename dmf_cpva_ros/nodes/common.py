@@ -750,6 +750,7 @@ def run_node(factory, args=None, doc=''):
     Bad parameters or inputs end with one clear line and exit status 2."""
     from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
     argv = sys.argv[1:] if args is None else list(args)
+    from . import exit_watchdog
     from .entry import print_help, wants_help
     if wants_help(argv):                # also `--ros-args --help`, and `| head` quietly
         return print_help(getattr(factory, 'label', ''))
@@ -832,6 +833,10 @@ def run_node(factory, args=None, doc=''):
                     print(f'{label}: internal error while closing: {type(err).__name__}: '
                           f'{err}', file=sys.stderr)
                     code = code or 1
+        # the outputs are complete: the teardown of the ROS entities below can hang inside
+        # rcl / Fast DDS (holding the GIL); past a deadline the process ends with this status
+        exit_watchdog.arm(code)
+        if node is not None:
             try:
                 node.stop_executor()
                 node.destroy_node()
