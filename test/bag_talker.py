@@ -21,6 +21,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
+from dmf_cpva_ros.nodes.exit_watchdog import arm  # noqa: E402
+
 
 def main():
     spec = json.loads(sys.argv[1])
@@ -62,6 +64,7 @@ def main():
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
     while not stop.is_set():
         rclpy.spin_once(node, timeout_sec=0.1)
+    arm(0)              # a teardown hung in rcl / Fast DDS ends at a deadline
     node.destroy_node()
     rclpy.try_shutdown()
 

@@ -95,6 +95,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from std_msgs.msg import Float64MultiArray
 from dmf_cpva_ros.nodes.common import STREAM_QOS
+from dmf_cpva_ros.nodes.exit_watchdog import arm
 topic, want, timeout = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 rclpy.init()
 node = rclpy.create_node('message_counter')
@@ -110,7 +111,9 @@ try:
 except ExternalShutdownException:
     pass
 print(f'counted {got[0]}', flush=True)
-sys.exit(0 if got[0] >= want else 1)
+code = 0 if got[0] >= want else 1
+arm(code)        # a teardown hung in rcl / Fast DDS ends at a deadline
+sys.exit(code)
 """
 
 

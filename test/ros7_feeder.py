@@ -24,6 +24,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from dmf_cpva_ros.nodes.exit_watchdog import arm
+
 FS, N = 2000.0, 100
 DEADLINE = 120.0
 plan = json.loads(sys.argv[1])
@@ -88,6 +90,7 @@ for step in plan:
             rclpy.spin_until_future_complete(node, fut, timeout_sec=DEADLINE)
             res = fut.result().results[0]
             print(f'set {name} {value!r} {res.successful} {res.reason}', flush=True)
+arm(0)              # a teardown hung in rcl / Fast DDS ends at a deadline
 node.destroy_node()
 rclpy.shutdown()
 print('feeder: done', flush=True)

@@ -135,6 +135,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray
 from dmf_cpva_ros.nodes.common import STREAM_QOS
+from dmf_cpva_ros.nodes.exit_watchdog import arm
 rclpy.init()
 node = rclpy.create_node('rate_setter')
 got = []
@@ -147,6 +148,7 @@ while not got and time.monotonic() < end:
 future = client.set_parameters([Parameter('rate', value=float(sys.argv[1]))])
 rclpy.spin_until_future_complete(node, future, timeout_sec=30)
 print('SET', [r.successful for r in future.result().results], flush=True)
+arm(0)
 """
 
 

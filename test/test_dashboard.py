@@ -62,6 +62,8 @@ end = time.monotonic() + 120
 while time.monotonic() < end and (last[0] is None or time.monotonic() - last[0] < 3.0):
     rclpy.spin_once(node, timeout_sec=0.05)
 out.close()
+from dmf_cpva_ros.nodes.exit_watchdog import arm
+arm(0)      # a teardown hung in rcl / Fast DDS ends at a deadline
 rclpy.shutdown()
 """
 

@@ -244,6 +244,7 @@ import sys, time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from dmf_cpva_ros.nodes.common import STATUS_QOS
+from dmf_cpva_ros.nodes.exit_watchdog import arm
 want, seen = set(sys.argv[1:]), set()
 rclpy.init()
 node = rclpy.create_node('diagnostics_listener')
@@ -253,6 +254,7 @@ end = time.monotonic() + 150
 while rclpy.ok() and not want <= seen and time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.1)
 print('SEEN', sorted(seen), flush=True)
+arm(0)
 """
 
 
