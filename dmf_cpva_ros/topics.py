@@ -89,6 +89,18 @@ def check_batch_rate(t, fs=2000.0, topic=SPEEDS):
                           f'{1e3 / fs:g} ms, the topic contract)')
 
 
+def edge_times(msg, topic='/dmf/primary/edges'):
+    """A Float64MultiArray of tooth-edge times [s] (powertrain_sim's publish_edges) -> its
+    edge times: the values after ``layout.data_offset``, which another writer may put before
+    the array (the node took them as edges); a SignalError for an offset beyond the data."""
+    data = np.frombuffer(msg.data, dtype=float) if len(msg.data) else np.zeros(0)
+    offset = int(msg.layout.data_offset)
+    if offset > len(data):
+        raise SignalError(f'{topic}: layout.data_offset {offset} is beyond its {len(data)} '
+                          f'values')
+    return data[offset:]
+
+
 def rows_from_cdr(raw, topic=SPEEDS, rows=len(SPEED_ROWS)):
     """A serialized Float64MultiArray (as a raw subscription delivers it) -> its (R, N) rows;
     a SignalError when it is not one or its layout does not match the data.  A message laid

@@ -165,6 +165,8 @@ set_('rpm', 1500.0)
 set_('rpm', 9000.0)
 set_('teeth_primary', 90)
 set_('rate', 2.0)
+from dmf_cpva_ros.nodes.exit_watchdog import arm
+arm(0)      # a teardown hung in rcl / Fast DDS ends at a deadline
 rclpy.shutdown()
 """
     sim = subprocess.Popen(pipeline.executable('powertrain_sim') + [
@@ -277,6 +279,8 @@ end = time.monotonic() + 120.0
 while time.monotonic() < end:
     pub.publish(Float64MultiArray())
     rclpy.spin_once(node, timeout_sec=0.1)
+from dmf_cpva_ros.nodes.exit_watchdog import arm
+arm(0)      # a teardown hung in rcl / Fast DDS ends at a deadline
 rclpy.shutdown()
 """
     trk = procs.Node('order_tracker', ['--ros-args'], ros_env)
@@ -313,6 +317,8 @@ while time.monotonic() < end and '1' not in seen:
     pub.publish(Float32MultiArray(data=[0.0] * 10))
     rclpy.spin_once(node, timeout_sec=0.1)
 print('DIAG incompatible_type', '1' in seen, flush=True)
+from dmf_cpva_ros.nodes.exit_watchdog import arm
+arm(0)      # a teardown hung in rcl / Fast DDS ends at a deadline
 rclpy.shutdown()
 """
 
@@ -420,6 +426,28 @@ def test_serialized_messages_match_rclpys_own_serialization():
                 topics.pack_speeds(*rng.normal(size=(5, 10)))[:-3]):
         with pytest.raises(SignalError, match='/dmf/speeds'):
             topics.unpack_speeds(topics.rows_from_cdr(raw))
+
+
+def test_edge_times_honour_a_foreign_data_offset():
+    """/dmf/*/edges from another writer with values before the array (``layout.data_offset``,
+    the MultiArrayLayout convention): the tracker's input takes the edges after the offset,
+    as the bag reader does; an offset beyond the data is refused naming the topic."""
+    from std_msgs.msg import Float64MultiArray
+
+    from dmf_cpva_ros import topics
+    from dmf_cpva_ros.errors import SignalError
+    edges = np.cumsum(np.full(7, 1e-3))
+    msg = Float64MultiArray()
+    msg.data = edges
+    np.testing.assert_array_equal(topics.edge_times(msg), edges)
+    msg.layout.data_offset = 2
+    msg.data = np.concatenate([[99.0, -1.0], edges])
+    np.testing.assert_array_equal(topics.edge_times(msg), edges)
+    assert len(topics.edge_times(Float64MultiArray())) == 0
+    msg.layout.data_offset = 10
+    with pytest.raises(SignalError, match=r'/dmf/gearbox/edges: layout.data_offset 10 is '
+                                          r'beyond its 9 values'):
+        topics.edge_times(msg, '/dmf/gearbox/edges')
 
 
 def test_profile_hook_writes_a_readable_profile(ros_env, tmp_path):

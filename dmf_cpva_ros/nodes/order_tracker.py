@@ -232,7 +232,13 @@ class OrderTracker(ParamNode):
         if ch not in self.tacho:
             self.tacho[ch] = TachoChannel(self.param(
                 'teeth_primary' if ch == 0 else 'teeth_gearbox'), fs=FS)
-        t, w, f = self.tacho[ch].push(np.frombuffer(msg.data, dtype=float))
+        try:
+            edges = topics.edge_times(msg, self._input_topics[ch])
+        except SignalError as err:
+            self.stream.bad += 1
+            self.get_logger().error(f'dropped a message: {err}', throttle_duration_sec=5.0)
+            return
+        t, w, f = self.tacho[ch].push(edges)
         self._edge_out[ch].append((t, w, f))
         # feed the samples both channels have
         a = [np.concatenate([x[k] for x in self._edge_out[c]]) if self._edge_out[c] else
