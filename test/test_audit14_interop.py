@@ -387,6 +387,52 @@ def test_mdf4_unit_given_by_the_conversion_only(tmp_path):
     assert outs['conversion'] == outs['channel'] and outs['channel'].count('\n') > 100
 
 
+def test_a_channel_without_a_unit_takes_the_unit_option(tmp_path):
+    """An MDF speed channel and a UFF record that carry no unit at all (neither on the
+    channel nor in a conversion or a data type) were refused with "unit '' cannot be
+    converted" and no way on.  ``--unit rpm`` names it: the same estimates as the file with
+    the unit written; without it the refusal says to give --unit; a unit that is not one is
+    refused naming it; a unit in the file is kept (``--unit rad/s`` does not rescale it)."""
+    import math
+
+    from asammdf import MDF, Signal
+    import pyuff
+    t = np.arange(0.0, 3.0, 1e-3)
+    w0 = 1500.0 * math.pi / 30.0
+    rpm = (w0 + 1000.0 / (2 * w0) * np.sin(2 * w0 * t)) * 30.0 / math.pi
+    paths = {}
+    for unit in ('', 'rpm'):
+        paths['mdf', unit] = path = str(tmp_path / f'n_{unit or "blank"}.mf4')
+        m = MDF(version='4.10')
+        m.append([Signal(rpm, t, name='n', unit=unit)])
+        m.save(path, overwrite=True)
+        m.close()
+        paths['uff', unit] = path = str(tmp_path / f'n_{unit or "blank"}.uff')
+        pyuff.UFF(path).write_sets(pyuff.prepare_58(
+            binary=1, func_type=1, rsp_node=1, rsp_dir=1, ref_node=1, ref_dir=1, data=rpm, x=t,
+            id1='n', rsp_ent_name='eng', ref_ent_name='eng', abscissa_spacing=1,
+            abscissa_spec_data_type=17, abscissa_axis_units_lab='s', ordinate_spec_data_type=0,
+            ordinate_axis_units_lab=unit or 'NONE', orddenom_spec_data_type=0,
+            z_axis_spec_data_type=0), mode='add')
+    with MDF(paths['mdf', '']) as m:
+        assert m.get_channel_unit('n') == ''
+    for fmt in ('mdf', 'uff'):
+        outs = {}
+        for unit, extra in (('rpm', []), ('', ['--unit', 'rpm']), ('rpm', ['--unit', 'rad/s'])):
+            out = tmp_path / f'{fmt}_{len(outs)}.csv'
+            res = cli('track', paths[fmt, unit], '--primary', 'n', *extra, '--out', str(out))
+            assert res.returncode == 0, res.stderr
+            outs[len(outs)] = out.read_text()
+        assert outs[0] == outs[1] == outs[2] and outs[0].count('\n') > 100
+        res = cli('track', paths[fmt, ''], '--primary', 'n', '--out', str(tmp_path / 'x.csv'))
+        assert res.returncode != 0 and "channel 'n' has no unit in the file; name it with " \
+            '--unit' in res.stderr, res.stderr
+    res = cli('track', paths['mdf', ''], '--primary', 'n', '--unit', 'furlongs', '--out',
+              str(tmp_path / 'x.csv'))
+    assert res.returncode != 0 and "--unit 'furlongs': not a unit" in res.stderr, res.stderr
+    assert not (tmp_path / 'x.csv').exists()
+
+
 # -- repair of a message-compressed bag ---------------------------------------------------------
 @pytest.mark.parametrize('metadata', ['with_metadata', 'killed_without_metadata'])
 def test_repair_of_a_message_compressed_bag(tmp_path, metadata):

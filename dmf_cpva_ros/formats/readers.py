@@ -139,8 +139,9 @@ def is_bag(path):
 class Recording:
     """An opened recording: ``names`` (channel names in file order), :meth:`channel`."""
 
-    def __init__(self, path):
+    def __init__(self, path, unit=None):
         self.path = path
+        self.unit = unit               # --unit: for a channel the file gives no unit
         self.format = detect_format(path)
         if self.format == 'bag':
             raise SignalError(f'{path}: a bag directory; read it with --topic (track) or '
@@ -245,7 +246,7 @@ class Recording:
             except Exception:
                 pass
         ch = _make_channel(label, unit, samples, np.asarray(sig.timestamps) * scale,
-                           self.path)
+                           self.path, self.unit)
         if invalid is not None:
             ch.info['invalid'] = invalid
         return ch
@@ -331,7 +332,7 @@ class Recording:
             # (UFF data type 19 rpm, 17 time): a speed or edge times written without a label
             unit = UFF_DATA_TYPE_UNITS.get(int(s.get('ordinate_spec_data_type', 0) or 0),
                                            unit)
-        return _make_channel(name, unit, data, x, self.path)
+        return _make_channel(name, unit, data, x, self.path, self.unit)
 
     # -- CSV ------------------------------------------------------------------------------
     def _open_csv(self):
@@ -378,11 +379,20 @@ def _quiet_finalizers():
         sys.unraisablehook = hook
 
 
-def _make_channel(name, unit, samples, t, path):
+def _make_channel(name, unit, samples, t, path, fallback=None):
+    """A Channel of ``samples``; ``fallback`` (--unit) is the unit of one the file gives
+    none for (a blank unit, UFF's NONE)."""
     samples = np.asarray(samples)
     if samples.dtype.kind not in 'fiub' or samples.ndim != 1:
         raise SignalError(f'{path}: channel {name!r} is not a numeric 1-D signal '
                           f'(dtype {samples.dtype}, shape {samples.shape})')
+    blank = str(unit or '').strip().upper() in ('', 'NONE')
+    if blank and fallback:
+        unit = fallback
+    elif blank:
+        raise SignalError(f'{path}: channel {name!r} has no unit in the file; name it with '
+                          f'--unit: rpm or rad/s (a speed), s (tooth-edge times), V (a tacho '
+                          f'voltage)')
     kind = unit_kind(unit)
     if kind is None:
         raise SignalError(f'{path}: channel {name!r}: unit {unit!r} cannot be converted; '
@@ -630,12 +640,12 @@ def speed_pair(primary, gearbox=None):
 
 def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
               hysteresis=None, speed_channel=None, lenient=False, command='track',
-              pitches=None):
+              pitches=None, unit=None):
     """The whole input side of ``track`` / ``import`` (``command``, named in a refusal's
     --lenient hint): a recording, one or two channels -> (t, (omega_p, omega_g|None),
     (flags_p, flags_g|None), meta dict, edges (p, g)); ``pitches``: a tooth calibration of
     the primary wheel."""
-    rec = Recording(path)
+    rec = Recording(path, unit)
     # the teeth are counted by the speed channel's mean: read strictly, whatever --lenient
     hint = rec.channel(speed_channel, 'speed-channel', command=None) if speed_channel else None
     meta = {'source': os.path.abspath(path), 'format': rec.format,

@@ -27,10 +27,13 @@ def add_input_args(p):
                                                     'of the range)')
     p.add_argument('--speed-channel', help='a speed channel (rpm, rad/s) to count the teeth '
                                            'of a tacho channel by')
+    p.add_argument('--unit', help='unit of the chosen channels where the file gives none '
+                                  '(MDF, UFF): rpm, rad/s (speeds), s (tooth-edge times) or V '
+                                  '(a tacho voltage); a unit in the file is kept')
 
 
 CHANNEL_OPTIONS = ('primary', 'gearbox', 'teeth_primary', 'teeth_gearbox', 'level', 'hysteresis',
-                   'speed_channel')
+                   'speed_channel', 'unit')
 
 
 def wants_recording(args):
@@ -52,7 +55,11 @@ def wants_recording(args):
 
 def load(args):
     """-> t, (omega_p, omega_g|None), (flags_p, flags_g|None), meta, edges."""
-    from .readers import detect_format, load_pair
+    from .readers import KNOWN_UNITS, detect_format, load_pair, unit_kind
+    unit = getattr(args, 'unit', None)
+    if unit is not None and unit_kind(unit) is None:
+        raise DmfCpvaError(f'--unit {unit!r}: not a unit the channels can have; expected '
+                           f'{KNOWN_UNITS}')
     for flag in ('teeth_primary', 'teeth_gearbox'):
         z = getattr(args, flag, None)
         if z is not None and z < 2:
@@ -91,7 +98,8 @@ def load(args):
     out = load_pair(args.input, args.primary, args.gearbox, teeth=teeth, level=args.level,
                     hysteresis=args.hysteresis, speed_channel=args.speed_channel,
                     lenient=getattr(args, 'lenient', False),
-                    command=getattr(args, 'command', None) or 'track', pitches=pitches)
+                    command=getattr(args, 'command', None) or 'track', pitches=pitches,
+                    unit=unit)
     kinds = {r: (out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')}
     if args.level is not None or args.hysteresis is not None:
         if 'voltage' not in kinds.values():
