@@ -957,6 +957,32 @@ def _to_stderr(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
+# the package's sources a case's numbers come from: a partial file computed by other code
+# (the package updated, or edited, between the interrupt and --resume) is not resumed
+CODE_PARTS = ('model', 'measure', 'tracking', 'paper', 'config.py', 'units.py', 'sweep.py',
+              'live.py')
+
+
+def code_identity():
+    """sha256 over the package's numerics sources (CODE_PARTS: each .py file's path and
+    bytes, in a fixed order)."""
+    root = os.path.dirname(os.path.abspath(__file__))
+    files = []
+    for part in CODE_PARTS:
+        path = os.path.join(root, part)
+        if os.path.isdir(path):
+            files += [os.path.join(d, f) for d, _, names in os.walk(path) for f in names
+                      if f.endswith('.py')]
+        elif os.path.isfile(path):
+            files.append(path)
+    h = hashlib.sha256()
+    for path in sorted(files):
+        h.update(os.path.relpath(path, root).replace(os.sep, '/').encode() + b'\0')
+        with open(path, 'rb') as fh:
+            h.update(hashlib.sha256(fh.read()).digest())
+    return h.hexdigest()
+
+
 def read_partial(out_dir, spec):
     """{case index: result} of an interrupted run's ``sweep.partial.csv`` in ``out_dir`` for
     ``--resume``; a SweepError when there is none, or when it is not this spec's (another
@@ -990,6 +1016,10 @@ def read_partial(out_dir, spec):
         rows = list(csv.reader(io.StringIO(data.decode('utf-8'), newline='')))
     except (OSError, UnicodeDecodeError) as err:
         raise SweepError(f'{where}: cannot read it ({err})') from None
+    if lines and len(lines) >= 5 and lines[3] == 'code' and lines[4] != code_identity():
+        raise SweepError(f'{where}: its cases were computed by another version of the '
+                         f'package (dmf_cpva_ros {", ".join(CODE_PARTS)} changed since the '
+                         f'interrupted run); remove it to run every case again')
     if lines and len(lines) >= 3 and lines[1] == 'csv' and \
             lines[2] != hashlib.sha256(data).hexdigest():
         # a number edited or damaged would go into sweep.csv as if computed
@@ -1072,7 +1102,7 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
         with open(partial, 'rb') as fh:
             digest = hashlib.sha256(fh.read()).hexdigest()
         with atomic_open(partial_id, 'w', report=False) as fh:    # it goes with the CSV
-            fh.write(f'{spec.fingerprint}\ncsv {digest}\n')
+            fh.write(f'{spec.fingerprint}\ncsv {digest}\ncode {code_identity()}\n')
         return partial, len(done) + sum(r is not None for r in results)
     results = []
     if todo:

@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from dmf_cpva_ros import cli
+from dmf_cpva_ros import cli, sweep
 from dmf_cpva_ros.config import build_config, read_raw
 from dmf_cpva_ros.paper.study import default_config_dir, steady_point
 from dmf_cpva_ros.sweep import (
@@ -515,6 +515,12 @@ def test_resume_refuses_a_partial_file_that_is_not_this_specs(small, tmp_path, c
     changed = write_spec(tmp_path, SMALL.replace('dmf.K1: [500.0, 700.0]',
                                                  'dmf.K1: [500.0, 600.0]'), 'changed.yaml')
     assert 'another version of' in resume(changed)
+    # computed by other numerics (the package updated or edited since): refused
+    ident = (out / 'sweep.partial.id').read_text()
+    assert ident.splitlines()[2] == f'code {sweep.code_identity()}'
+    monkeypatch.setattr(sweep, 'code_identity', lambda: '0' * 64)
+    assert 'computed by another version of the package' in resume()
+    monkeypatch.undo()
     (out / 'sweep.partial.id').unlink()                 # an older partial file: no id
     err = resume(changed)
     assert 'case 1: dmf.K1_N_m_rad is 700.0 there and 600.0 in the spec' in err, err
