@@ -461,9 +461,10 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
     page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
     badges = ('[...["st-orders", "st-speeds"]].map(i => [document.getElementById(i)'
               '.textContent, document.getElementById(i).className])')
+    # the speeds came after the estimates: each goes stale 0.2 s after its own last data
     got = page.browser.wait_for(f'(() => {{ const b = {badges};'
-                                ' return b[0][0].includes("no data") && b; })()', 10,
-                                '"no data" after the stream stopped')
+                                ' return b.every(x => x[0].includes("no data")) && b; })()', 10,
+                                '"no data" on both badges after the streams stopped')
     assert all('stale' in cls for _, cls in got), got
     page.state.finish('replay finished')
     got = page.browser.wait_for(f'(() => {{ const b = {badges};'
