@@ -104,6 +104,26 @@ def row(t, rpm, a8=1000.0, a10=100.0, flags=0):
     return [t, rpm, flags, 2 * a8, 2 * a10, a8, a10, 100 * (1 - a10 / a8)]
 
 
+def test_a_wall_clock_step_back_does_not_show_a_stopped_stream_live(monkeypatch):
+    """The streams' ages are taken on a monotonic clock: with the wall clock, a step back
+    (NTP correcting a machine's clock) made a stream that had stopped 'live' again for as
+    long as the step (a negative age), while the export's received stamps stay wall time."""
+    st = State(stale_after=0.2)
+    st.add_estimate(row(0.0, 1000.0))
+    st.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    wall = time.time() * 1000.0
+    assert abs(st.current.recv[0] - wall) < 60e3        # wall ms, as the export says
+    deadline = time.monotonic() + 30.0
+    while any(v['live'] for v in st.status()['streams'].values()):
+        assert time.monotonic() < deadline, st.status()
+        time.sleep(0.05)
+    real = time.time
+    monkeypatch.setattr(time, 'time', lambda: real() - 30.0)     # the wall clock steps back
+    streams = st.status()['streams']
+    assert not streams['orders']['live'] and not streams['speeds']['live'], streams
+    assert streams['speeds']['age_s'] > 0.2 and streams['orders']['age_s'] > 0.2, streams
+
+
 def test_time_going_back_or_reset_starts_a_run_and_keeps_the_last():
     st = State()
     for k in range(10):
@@ -461,10 +481,12 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
     page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
     badges = ('[...["st-orders", "st-speeds"]].map(i => [document.getElementById(i)'
               '.textContent, document.getElementById(i).className])')
-    # the speeds came after the estimates: each goes stale 0.2 s after its own last data
+    # each badge 'no data (X s ago)': both streams seen, then stale.  The speeds come after
+    # the estimates: under load the estimates went stale before the page had the speeds
+    # ('speeds: no data', never seen), and the speeds showed live after finish()
     got = page.browser.wait_for(f'(() => {{ const b = {badges};'
-                                ' return b.every(x => x[0].includes("no data")) && b; })()', 10,
-                                '"no data" on both badges after the streams stopped')
+                                ' return b.every(x => /no data \\(/.test(x[0])) && b; })()', 10,
+                                '"no data (... ago)" on both badges after the streams stopped')
     assert all('stale' in cls for _, cls in got), got
     page.state.finish('replay finished')
     got = page.browser.wait_for(f'(() => {{ const b = {badges};'

@@ -28,6 +28,10 @@ def wall_ms():
     return time.time() * 1000.0
 
 
+def monotonic_ms():
+    return time.monotonic() * 1000.0
+
+
 def finite(values):
     """A list of floats with NaN / inf as None (JSON has no NaN)."""
     return [float(v) if math.isfinite(v) else None for v in values]
@@ -106,7 +110,8 @@ class State:
     """Everything the page shows; ``version`` counts changes."""
 
     def __init__(self, orders=(2.0,), damper='', map_orders=None, rpm_bin=50.0,
-                 max_points=100000, stale_after=1.0, source='live', clock=wall_ms):
+                 max_points=100000, stale_after=1.0, source='live', clock=wall_ms,
+                 age_clock=None):
         self.orders = tuple(float(k) for k in orders)
         self.map_orders = tuple(float(k) for k in (map_orders or self.orders))
         self.rpm_bin = float(rpm_bin)
@@ -114,14 +119,17 @@ class State:
         self.stale_after = float(stale_after)
         self.damper = damper
         self.source = source
-        self.clock = clock
+        self.clock = clock              # wall ms: the received stamps of the export
+        # the streams' ages on a monotonic clock: with the wall clock a step back (NTP) showed
+        # a stopped stream live again for as long as the step; a test's clock serves both
+        self.age_clock = age_clock or (monotonic_ms if clock is wall_ms else clock)
         self.cond = threading.Condition()
         self.version = 0
         self.runs = []            # previous (kept for comparison) and current
         self.diagnostics = []     # the statuses shown: the latest of each name
-        self._statuses = {}       # name -> (wall ms received, status)
+        self._statuses = {}       # name -> (age-clock ms received, status)
         self.diag_version = 0
-        self.last = {'orders': None, 'speeds': None, 'diagnostics': None}   # wall ms
+        self.last = {'orders': None, 'speeds': None, 'diagnostics': None}   # age-clock ms
         self.counts = {'estimates': 0, 'speed_batches': 0, 'diagnostics': 0, 'malformed': 0,
                        'runs': 0}
         self.errors = []          # last few problems with the input (shown on the page)
@@ -166,7 +174,7 @@ class State:
         values = list(np.asarray(values, dtype=float).ravel())
         with self.cond:
             now = self.clock() if received is None else received
-            self.last['orders'] = now
+            self.last['orders'] = self.age_clock()
             if len(values) != len(self.current.fields):
                 self._error(f'/dmf/orders: {len(values)} fields, expected '
                             f'{len(self.current.fields)} for orders '
@@ -193,7 +201,7 @@ class State:
         if not len(t):
             return
         with self.cond:
-            self.last['speeds'] = self.clock() if received is None else received
+            self.last['speeds'] = self.age_clock()
             run = self._run_for('speeds', float(t[0]))
             if len(run.speed) >= self.max_points:      # speeds without estimates: bounded too
                 last_t = run.last_t
@@ -233,7 +241,7 @@ class State:
     def add_diagnostics(self, statuses, received=None):
         """statuses: [{'name', 'level', 'message', 'values': {key: text}}, ...]"""
         with self.cond:
-            now = self.clock() if received is None else received
+            now = self.age_clock()
             self.last['diagnostics'] = now
             # every publisher's statuses (two trackers, in two namespaces, seen by a dashboard
             # in the root one), each replaced by its next; one silent for DIAG_EXPIRE is gone
@@ -269,14 +277,14 @@ class State:
         return label, '\n'.join(lines) + '\n'
 
     def status(self):
-        now = self.clock()
+        now = self.age_clock()
         streams = {}
         for name, last in self.last.items():
             age = None if last is None else (now - last) / 1000.0
             limit = self.stale_after * (3.0 if name == 'diagnostics' else 1.0)
             streams[name] = {'age_s': age,
                              'live': age is not None and age <= limit}
-        return {'now_ms': now, 'streams': streams, 'counts': dict(self.counts),
+        return {'now_ms': self.clock(), 'streams': streams, 'counts': dict(self.counts),
                 'errors': list(self.errors), 'source': self.source, 'damper': self.damper,
                 'finished': self.finished,
                 'stale_after_s': self.stale_after}
