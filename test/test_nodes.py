@@ -542,6 +542,35 @@ def test_edges_input_divides_out_the_wheels_response(ros_env, tmp_path):
                                        err_msg=col)
 
 
+def test_repeated_runs_flag_the_estimates_across_their_seam(ros_env, tmp_path):
+    """powertrain_sim repeat:=2 runs the profile twice on one time line: the second run
+    starts from the profile's start (the model's start transient again), so the speeds
+    jump at the seam.  The first sample of the new run is flagged bad input: the tracker's
+    estimates whose windows hold it are flagged (bit 4), those clear of it are not (they
+    were all clean, windows of two runs' speeds among them)."""
+    from dmf_cpva_ros.measure.tacho import FLAG_BAD_INPUT
+    trk = procs.Node('order_tracker', [
+        '--ros-args', '-p', f'report_csv:={tmp_path / "o.csv"}', '-p', 'report:=none',
+        '-p', 'exit_at_end:=true'], ros_env)
+    trk.wait_line('tracker ready', timeout=300)
+    sim = procs.Node('powertrain_sim', [
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=0.6',
+        '-p', 'repeat:=2', '-p', 'rate:=0.0', '-p', 'wait_for:=1',
+        '-p', f'config:={config_path("idle_dmf.yaml")}'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0, out
+    code, out = trk.finish(timeout=120)
+    assert code == 0, out
+    est = np.genfromtxt(tmp_path / 'o.csv', delimiter=',', names=True)
+    bad = (est['flags'].astype(int) & FLAG_BAD_INPUT) != 0
+    t = est['t_s']
+    assert t[0] < 0.3 and t[-1] > 0.9, (t[0], t[-1])          # both runs tracked
+    seam = 0.6                                                 # the second run's first sample
+    near = np.abs(t - seam) < 0.2                  # a window is 2 revolutions, 80 ms here
+    assert bad.any() and bad[~near].sum() == 0, (t[bad], out[-1500:])
+    assert (~bad[near]).sum() > 0 and (~bad[~near]).sum() > 20
+
+
 @pytest.mark.parametrize('subscribers', [0, 2])
 def test_the_tracker_publishes_its_estimates_only_to_subscribers(subscribers):
     """/dmf/orders is volatile: with nobody subscribed no one could ever receive an estimate,

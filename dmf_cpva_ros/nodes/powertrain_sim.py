@@ -26,6 +26,7 @@ from ..config import ENGINE_RPM, load_config
 from ..errors import DmfCpvaError
 from ..live import LiveSimulator
 from ..measure.pickup import WheelSpec
+from ..measure.tacho import FLAG_BAD_INPUT
 from .common import STREAM_QOS, ParamNode, config_path, run_node
 
 # name: (default, description, range, read_only).  The single source of --help, the declared
@@ -57,7 +58,8 @@ PARAMETERS = {
     'wait_timeout': (120.0, 'how long to wait for them [s]; then exit with an error',
                      (0.0, 3600.0), True),
     'repeat': (1, 'run the profile this many times back to back, time running on '
-                  '(0: forever)', (0, 1000000), True),
+                  '(0: forever; each new run\'s first sample flagged bad input, 4)',
+               (0, 1000000), True),
 }
 # Clock QoS as rclcpp's ClockQoS: keep last 1, best effort.
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -344,6 +346,12 @@ class PowertrainSim(ParamNode):
         for b in out:
             b.t, b.accel_t = b.t + shift, b.accel_t + shift
             b.edges = tuple(e + shift for e in b.edges)
+        # the speeds jump there (a new run from the profile's start, a run-up's top speed
+        # back to idle): its first sample flagged bad input on both shafts, so that every
+        # estimate whose window spans the seam is flagged (they were clean, of a window
+        # holding two runs' speeds)
+        out[0].flags = out[0].flags.copy()
+        out[0].flags[:, 0] |= FLAG_BAD_INPUT
         return out
 
     def _finish(self):
