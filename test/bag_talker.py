@@ -36,7 +36,10 @@ def main():
         else DurabilityPolicy.VOLATILE)
     pub = node.create_publisher(String, spec['topic'], qos)
     clock = node.create_publisher(Clock, '/clock', 10) if 'clock_start_s' in spec else None
-    deadline = time.monotonic() + 60.0
+    # raced: after 60 s without its subscribers (a recorder's cold start on a loaded machine)
+    # the talker published all the same, to nobody, and the test failed on missing messages;
+    # now it waits longer and says so, without DONE, when they never came
+    deadline = time.monotonic() + 240.0
     n_subs = spec.get('wait_subs', 0)
 
     def ready():
@@ -45,6 +48,10 @@ def main():
 
     while n_subs and not ready() and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
+    if n_subs and not ready():
+        print(f'talker: fewer than {n_subs} subscribers within 240 s', flush=True)
+        arm(1)
+        sys.exit(1)
     if clock is not None:                    # the clock runs before the first message
         c = Clock()
         c.clock.sec = int(spec['clock_start_s'])

@@ -76,8 +76,10 @@ class Node:
         if self.popen.poll() is None:
             self.popen.send_signal(sig)
 
-    def finish(self, timeout=60.0):
-        """Wait for the exit; returns (exit status, whole output)."""
+    def finish(self, timeout=120.0):
+        """Wait for the exit; returns (exit status, whole output).  The default deadline is
+        for a loaded machine: a node's teardown (a bag's metadata, a tracker's report, rcl's
+        clean-up up to the exit watchdog's 10 s) took tens of seconds there."""
         try:
             code = self.popen.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -136,7 +138,7 @@ def ctrl_c_default():
 
 
 
-def wait_ready(proc, what, stderr_path=None, timeout=120.0, word='READY', prefix=False):
+def wait_ready(proc, what, stderr_path=None, timeout=300.0, word='READY', prefix=False):
     """Wait for ``word`` on its own line of ``proc``'s stdout (a text pipe; with ``prefix``, a
     line that starts with it), within ``timeout``, and return that line; the lines before it
     are skipped (Fast DDS writes its log to stdout, e.g. a shared-memory port it could not

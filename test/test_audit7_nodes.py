@@ -47,7 +47,7 @@ def test_a_looping_player_counts_its_passes(ros_env, tmp_path):
     listener.wait(timeout=120)
     assert len(json.load(open(heard))['/dmf/speeds']) >= 3 * n
     player.send_signal(signal.SIGINT)
-    out, err = player.communicate(timeout=60)
+    out, err = player.communicate(timeout=120)
     assert player.returncode == 0, err
     line = [ln for ln in out.splitlines() if ln.startswith('bag_player:')]
     assert len(line) == 1, out
@@ -80,7 +80,7 @@ def test_a_relative_topic_name_is_recorded_as_ros2_bag_record_does(ros_env, tmp_
         for proc in (sim, rec):
             if proc is not None and proc.popen.poll() is None:
                 proc.signal(signal.SIGINT)
-                proc.finish(timeout=60)
+                proc.finish(timeout=120)
     assert f'bag_recorder: wrote 10 messages to {out} (/dmf/speeds: 10)' in text, text
     bad = subprocess.run(pipeline.executable('bag_recorder') + [
         '--ros-args', '-p', f'output:={tmp_path / "bad"}', '-p', 'topics:=[dmf speeds]'],
@@ -145,9 +145,11 @@ assert client.wait_for_services(timeout_sec=120), 'no parameter services of /bag
 end = time.monotonic() + 120
 while not got and time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.05)
+first = time.monotonic()
 future = client.set_parameters([Parameter('rate', value=float(sys.argv[1]))])
-rclpy.spin_until_future_complete(node, future, timeout_sec=30)
+rclpy.spin_until_future_complete(node, future, timeout_sec=120)
 print('SET', [r.successful for r in future.result().results], flush=True)
+print(f'SET after {time.monotonic() - first:.3f} s', flush=True)
 arm(0)
 """
 
@@ -155,20 +157,27 @@ arm(0)
 def test_a_rate_set_while_playing_acts_from_the_next_message(ros_env):
     """``ros2 param set /bag_player rate 20`` while a bag plays at 1 x: it was accepted and
     acted only from a loop's next pass, so the 10 s left of the bag took 10 s; as
-    ``ros2 bag play``'s rate service it paces from the next message on."""
+    ``ros2 bag play``'s rate service it paces from the next message on: the bag's time left
+    when the setter had its answer (the setter's first message to the answer ran at 1 x)
+    took less than half of it, not all of it."""
     bag = os.path.join(ROOT, 'bags', 'idle_dmf')
     setter = subprocess.Popen([sys.executable, '-c', RATE_SETTER, '20.0'], env=ros_env,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     player = subprocess.run(pipeline.executable('bag_player') + [
         '--ros-args', '-p', f'bag:={bag}', '-p', 'topics:=[/dmf/speeds]', '-p', 'rate:=1.0',
-        '-p', 'start_offset:=10.0', '-p', 'wait_for:=1'], env=ros_env, capture_output=True,
-        text=True, timeout=180)
-    said, _ = setter.communicate(timeout=60)
+        '-p', 'wait_for:=1'], env=ros_env, capture_output=True, text=True, timeout=300)
+    said, _ = setter.communicate(timeout=120)
     assert player.returncode == 0 and 'SET [True]' in said, (player.stderr, said)
     line = [ln for ln in player.stdout.splitlines() if ln.startswith('bag_player:')][0]
     took = float(line.split(' replayed in ')[1].split(' s')[0])
     spanned = float(line.split('log time spanned ')[1].split(' s')[0])
-    assert spanned > 9.5 and took < 5.0, line         # 10 s of the bag, at 20 x after the first
+    # raced: 'took < 5 s' of a 10 s bag left the set 4.5 s from the first message, a time
+    # a loaded machine's parameter request exceeded.  The whole 20 s bag now, and the part
+    # of it left at the answer is what must go at least twice as fast as real time
+    t_set = float(said.split('SET after ')[1].split(' s')[0])
+    left = spanned - t_set
+    assert spanned > 19.5 and left > 2.0, (line, said)    # the answer came with bag to play
+    assert took - t_set < left / 2, (line, said)
 
 
 def test_use_sim_time_set_while_recording_is_refused(ros_env, tmp_path):
@@ -177,13 +186,16 @@ def test_use_sim_time_set_while_recording_is_refused(ros_env, tmp_path):
     is refused now with the reason; other settable parameters still are set."""
     feeder = os.path.join(HERE, 'ros7_feeder.py')
     out = str(tmp_path / 'rec')
+    # raced: max_duration 60 s (wall, from the recorder's start) against the feeder's start
+    # and request on a loaded machine: a recorder already ended had no service to answer.
+    # Its end now comes from the 0.5 s the feeder sets, the 600 s only a bound
     rec = subprocess.Popen(pipeline.executable('bag_recorder') + [
-        '--ros-args', '-p', f'output:={out}', '-p', 'max_duration:=60.0'], env=ros_env,
+        '--ros-args', '-p', f'output:={out}', '-p', 'max_duration:=600.0'], env=ros_env,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     plan = [{'set': {'use_sim_time': True, 'max_duration': 0.5}, 'node': '/bag_recorder'}]
     said = subprocess.run([sys.executable, feeder, json.dumps(plan)], env=ros_env,
                           capture_output=True, text=True, timeout=180).stdout
-    text, _ = rec.communicate(timeout=60)           # ends by its new max_duration
+    text, _ = rec.communicate(timeout=120)          # ends by its new max_duration
     assert rec.returncode == 0, text
     assert 'set use_sim_time True False use_sim_time is fixed while recording' in said, said
     assert 'set max_duration 0.5 True' in said, said

@@ -459,9 +459,12 @@ def talker(env, **spec):
 
 
 def record(env, out, topics, *params):
+    # the recorder ends 5 s after the last message, or after it saw the talker's publisher if
+    # none came: 2 s raced the talker's own match of the new subscription on a loaded machine
+    # (a recorder ended before the talker's first message)
     args = pipeline.executable('bag_recorder') + [
         '--ros-args', '-p', f'output:={out}', '-p', f'topics:=[{",".join(topics)}]',
-        '-p', 'exit_on_idle:=2.0']
+        '-p', 'exit_on_idle:=5.0']
     for p in params:
         args += ['-p', p]
     return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -485,7 +488,7 @@ def test_best_effort_publisher_is_recorded_message_for_message(ros_env, tmp_path
                  durability='volatile', wait_subs=1)
     wait_ready(pub, 'the talker', word='DONE')
     out, err = rec.communicate(timeout=120)
-    pub.communicate(input='', timeout=30)
+    pub.communicate(input='', timeout=120)
     assert rec.returncode == 0, err
     msgs = mcap_messages(bag)
     from rclpy.serialization import deserialize_message
@@ -511,7 +514,7 @@ def test_transient_local_recording_and_replay(ros_env, tmp_path):
     wait_ready(pub, 'the talker', word='DONE')
     rec = record(ros_env, bag, ['/tl'])
     out, err = rec.communicate(timeout=120)
-    pub.communicate(input='', timeout=30)
+    pub.communicate(input='', timeout=120)
     assert rec.returncode == 0, err
     msgs = mcap_messages(bag)
     assert len(msgs) == 5
@@ -534,7 +537,7 @@ def test_use_sim_time_log_times_follow_clock(ros_env, tmp_path):
                  wait_subs=1, clock_start_s=1000)
     wait_ready(pub, 'the talker', word='DONE')
     out, err = rec.communicate(timeout=120)
-    pub.communicate(input='', timeout=30)
+    pub.communicate(input='', timeout=120)
     assert rec.returncode == 0, err
     msgs = mcap_messages(bag)
     assert len(msgs) == 50
@@ -555,7 +558,7 @@ def test_use_sim_time_log_times_keep_step_with_a_burst(ros_env, tmp_path):
                  wait_subs=1, clock_start_s=1000, burst=True)
     wait_ready(pub, 'the talker', word='DONE')
     out, err = rec.communicate(timeout=120)
-    pub.communicate(input='', timeout=30)
+    pub.communicate(input='', timeout=120)
     assert rec.returncode == 0, err
     msgs = mcap_messages(bag)
     assert len(msgs) == n
@@ -741,7 +744,7 @@ def test_a_publisher_joining_later_keeps_the_bag_readable_by_rosbags(ros_env, tm
                     durability='volatile', wait_subs=1)
     wait_ready(second, 'the talker', word='DONE')
     for p in (first, second):
-        p.communicate(input='', timeout=30)
+        p.communicate(input='', timeout=120)
     rec.send_signal(signal.SIGINT)
     out, err = rec.communicate(timeout=120)
     assert rec.returncode == 0, err

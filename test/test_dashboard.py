@@ -52,19 +52,30 @@ def on(raw):
 node.create_subscription(Float64MultiArray, '/dmf/orders', on,
                          QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                                     reliability=ReliabilityPolicy.RELIABLE), raw=True)
-end = time.monotonic() + 60
-while time.monotonic() < end:
+# raced: after 60 s without the tracker and the dashboard in the graph (their cold starts on
+# a loaded machine) the probe said ready all the same, and it stopped stamping 120 s after
+# that, however long the run-up still streamed: estimates without a stamp failed the test.
+# Now it fails at once without them, and stops only 3 s after the last estimate
+def graph():
+    return node.count_publishers('/dmf/orders') >= 1 and \
+        node.count_subscribers('/dmf/orders') >= 2
+end = time.monotonic() + 300
+while time.monotonic() < end and not graph():
     rclpy.spin_once(node, timeout_sec=0.05)
-    if node.count_publishers('/dmf/orders') >= 1 and node.count_subscribers('/dmf/orders') >= 2:
-        break
+if not graph():
+    print('probe: no tracker and dashboard on /dmf/orders within 300 s', flush=True)
+    from dmf_cpva_ros.nodes.exit_watchdog import arm
+    arm(1)
+    sys.exit(1)
 print('probe ready', flush=True)
-end = time.monotonic() + 120
+end = time.monotonic() + 900
 while time.monotonic() < end and (last[0] is None or time.monotonic() - last[0] < 3.0):
     rclpy.spin_once(node, timeout_sec=0.05)
 out.close()
 from dmf_cpva_ros.nodes.exit_watchdog import arm
-arm(0)      # a teardown hung in rcl / Fast DDS ends at a deadline
+arm(0 if last[0] is not None else 1)      # a teardown hung in rcl / Fast DDS ends at a deadline
 rclpy.shutdown()
+sys.exit(0 if last[0] is not None else 1)
 """
 
 
@@ -492,7 +503,7 @@ def test_live_page_shows_the_tracker_estimates_within_200_ms(ros_env, tmp_path):
     browser = None
     try:
         dash = start('order_dashboard', port=0, damper='bifilar')
-        url = wait_line(dash.log, r'serving (http://\S+/)', 60, dash.popen).group(1)
+        url = wait_line(dash.log, r'serving (http://\S+/)', 300, dash.popen).group(1)
         port = int(url.rsplit(':', 1)[1].strip('/'))
         assert url.startswith('http://127.0.0.1:')
         assert listening(port) == ['127.0.0.1'], 'the page listens beyond loopback'
@@ -502,13 +513,13 @@ def test_live_page_shows_the_tracker_estimates_within_200_ms(ros_env, tmp_path):
                                  stdout=probe_log, stderr=subprocess.STDOUT)
         browser = Chromium(str(tmp_path / 'chromium'))
         browser.navigate(url)
-        browser.wait_for('window.__dash && __dash.connected && __dash.plots.cut8', 60,
+        browser.wait_for('window.__dash && __dash.connected && __dash.plots.cut8', 120,
                          'the page connected')
-        wait_line(logs / 'probe.log', 'probe ready', 60, probe)
+        wait_line(logs / 'probe.log', 'probe ready', 300, probe)
         sim = start('powertrain_sim', config=config_path('calibrated/driving_bifilar.yaml'),
                     profile='runup', rate=0.0, wait_for=2)
         assert sim.wait(300) == 0, sim.output()[-2000:]
-        assert probe.wait(60) == 0                 # 3 s after the last estimate
+        assert probe.wait(120) == 0, open(logs / 'probe.log').read()   # 3 s after the last
         trk.popen.send_signal(signal.SIGINT)       # writes its record of every estimate
         assert trk.wait(60) == 0, trk.output()[-2000:]
         est = np.genfromtxt(csv_path, delimiter=',', names=True)
@@ -610,17 +621,17 @@ def test_page_shows_no_data_when_the_tracker_stops_and_goes_on_when_it_restarts(
     count = '__dash.runs[__dash.runs.length - 1].t.length'
     try:
         dash = start('order_dashboard', port=0)
-        url = wait_line(dash.log, r'serving (http://\S+/)', 60, dash.popen).group(1)
+        url = wait_line(dash.log, r'serving (http://\S+/)', 300, dash.popen).group(1)
         start('powertrain_sim', config=config_path('driving_bifilar.yaml'), profile='steady',
               rpm=1200.0, rate=1.0)
         first = start('order_tracker', report='none')
         browser = Chromium(str(tmp_path / 'chromium'))
         browser.navigate(url)
         browser.wait_for(f'window.__dash && __dash.plots.cut8 && {count} > 50 && '
-                         '!document.body.classList.contains("stale")', 90, 'live estimates')
+                         '!document.body.classList.contains("stale")', 300, 'live estimates')
         run_id = browser.evaluate('__dash.runs[__dash.runs.length - 1].id')
         first.popen.send_signal(signal.SIGKILL)
-        first.wait(10)
+        first.wait(60)
         browser.wait_for('document.body.classList.contains("stale") && '
                          'document.getElementById("st-orders").textContent.includes("no data")'
                          ' && document.getElementById("st-speeds").textContent === '
@@ -628,7 +639,7 @@ def test_page_shows_no_data_when_the_tracker_stops_and_goes_on_when_it_restarts(
         n_before = browser.evaluate(count)
         start('order_tracker', report='none', exit_on_idle=0.0)
         browser.wait_for(f'{count} > {n_before} + 50 && '
-                         '!document.body.classList.contains("stale")', 90,
+                         '!document.body.classList.contains("stale")', 300,
                          'estimates again after the restart')
         after = browser.evaluate('(() => { const r = __dash.runs[__dash.runs.length - 1];'
                                  ' return {id: r.id, t: r.t}; })()')
@@ -719,7 +730,7 @@ def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
         assert got, 'the event stream did not start'
         proc.send_signal(getattr(signal, first))
         proc.send_signal(getattr(signal, second))
-        rc = proc.wait(60)
+        rc = proc.wait(120)             # a loaded machine: teardown took over 20 s
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -729,12 +740,12 @@ def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
 
 def test_bad_input_fails_in_one_line(ros_env, tmp_path):
     p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', str(tmp_path / 'none')],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and 'not a bag directory' in p.stderr
     assert 'Traceback' not in p.stderr
     p = subprocess.run(pipeline.executable('order_dashboard') + ['--ros-args', '-p',
                                                                  'port:=70000'],
-                       env=ros_env, capture_output=True, text=True, timeout=60)
+                       env=ros_env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 2, p.stdout + p.stderr
     assert 'parameter port = 70000: expected a port in [0, 65535]' in p.stderr
     assert 'Traceback' not in p.stderr
@@ -771,7 +782,7 @@ def test_view_of_a_bag_with_estimates_of_other_orders_is_refused_in_one_line(tmp
     bag = steady_speeds_bag(str(tmp_path / 'recorded_runup_bifilar'), 20, estimates=[
         100.0, 20.0, 80.0] * 2)                                    # orders 2 and 4
     p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', bag, '--all', '--port', '0'],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=300)
     assert p.returncode == 2, p.stdout + p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and 'Traceback' not in p.stderr and 'serving' not in p.stdout
@@ -866,7 +877,7 @@ def test_view_of_a_bag_at_another_rate_is_refused_and_such_batches_dropped(tmp_p
     slow = steady_speeds_bag(str(tmp_path / 'slow_runup_dmf'), 20, fs=(1000.0,))
     p = subprocess.run(pipeline.executable('dmf-cpva') + ['view', slow, '--all', '--port',
                                                           '0'],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=300)
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and 'serving' not in p.stdout, p
     assert f'{slow}: /dmf/speeds: a batch sampled every 1 ms (1000 Hz); expected 2000 Hz' \

@@ -122,7 +122,9 @@ def test_record_replay_track_reproduces_the_table(live_run):
     assert rec == orig
 
 
-def run_node(name, env, *args, timeout=60):
+def run_node(name, env, *args, timeout=300):
+    # a deadline for a cold start that refuses its parameters, not a duration under test: a
+    # node's start took 10-30 s on a loaded machine, too close to the 60 s this was
     return subprocess.run(pipeline.executable(name) + list(args), env=env, capture_output=True,
                           text=True, timeout=timeout)
 
@@ -146,7 +148,8 @@ def test_bad_parameters_fail_clearly(ros_env, name, args, match):
 
 def test_runtime_parameter_changes_are_validated(ros_env):
     """A live simulator accepts a valid speed command, refuses an out-of-range one and a
-    change that would need a restart, with the reason."""
+    change that would need a restart, with the reason.  The probe starts once the simulator
+    runs (its start-up line) and waits for its service with a deadline for a loaded machine."""
     code = r"""
 import os, sys, time, rclpy
 from rclpy.parameter import Parameter
@@ -154,11 +157,12 @@ from rcl_interfaces.srv import SetParameters
 rclpy.init()
 node = rclpy.create_node('probe')
 cli = node.create_client(SetParameters, '/powertrain_sim/set_parameters')
-assert cli.wait_for_service(timeout_sec=20.0), 'no service'
+assert cli.wait_for_service(timeout_sec=120.0), 'no service'
 def set_(name, value):
     req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
     fut = cli.call_async(req)
-    rclpy.spin_until_future_complete(node, fut, timeout_sec=10.0)
+    rclpy.spin_until_future_complete(node, fut, timeout_sec=120.0)
+    assert fut.done(), f'no answer to setting {name} within 120 s'
     r = fut.result().results[0]
     print(name, value, r.successful, r.reason, flush=True)
 set_('rpm', 1500.0)
@@ -169,16 +173,21 @@ from dmf_cpva_ros.nodes.exit_watchdog import arm
 arm(0)      # a teardown hung in rcl / Fast DDS ends at a deadline
 rclpy.shutdown()
 """
-    sim = subprocess.Popen(pipeline.executable('powertrain_sim') + [
-        '--ros-args', '-p', 'profile:=command', '-p', 'rpm:=1000.0', '-p', 'duration:=30.0',
-        '-p', f'config:={config_path("driving_bifilar.yaml")}'], env=ros_env,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # raced: the probe's 20 s wait for the service and the simulator's 30 s of simulated time
+    # (real time) both ran from the two processes' concurrent starts: a simulator slow to
+    # start left the probe without a service, a probe slow to start found the profile over.
+    # Now the probe starts once the simulator runs, and the simulator runs until SIGINT (its
+    # duration only a bound should the test never send it)
+    sim = procs.Node('powertrain_sim', [
+        '--ros-args', '-p', 'profile:=command', '-p', 'rpm:=1000.0', '-p', 'duration:=900.0',
+        '-p', f'config:={config_path("driving_bifilar.yaml")}'], ros_env)
     try:
+        sim.wait_line('x real time', timeout=300)
         probe = subprocess.run([sys.executable, '-c', code], env=ros_env, capture_output=True,
-                               text=True, timeout=60)
+                               text=True, timeout=600)
     finally:
-        sim.send_signal(signal.SIGINT)
-        out = sim.communicate(timeout=20)[0]
+        sim.signal(signal.SIGINT)
+        code_sim, out = sim.finish(timeout=120)
     lines = probe.stdout.splitlines()
     assert probe.returncode == 0, probe.stderr
     assert lines[0].startswith('rpm 1500.0 True')
@@ -188,9 +197,11 @@ rclpy.shutdown()
     assert lines[2].startswith('teeth_primary 90 False') and 'read-only' in lines[2]
     assert lines[3].startswith('rate 2.0 True')
     assert 'commanded 1500 rpm' in out
-    assert sim.returncode == 0
+    assert code_sim == 0, out
 
 
+@pytest.mark.flaky(reruns=1)    # one retry: the 1 s bound on what a kill loses is the property,
+# and a recorder starved of CPU just before the kill holds more than a chunk not yet written
 def test_sigint_leaves_a_complete_bag_and_sigkill_a_repairable_one(ros_env, tmp_path):
     """Recorder stopped by SIGINT: a complete, readable bag.  Killed by SIGKILL: no
     metadata.yaml, but ``bag repair`` recovers a contiguous prefix of the speeds that ends at

@@ -75,8 +75,11 @@ def test_an_integer_for_a_double_parameter_is_accepted_at_run_time(ros_env):
     """`ros2 param set /powertrain_sim rpm 3000` sends an integer: taken as 3000.0 rpm, as
     `-p rpm:=3000` is at start-up, not refused for its type; the same for the tracker."""
     sim = procs.Node('powertrain_sim', [
-        '--ros-args', '-p', 'profile:=command', '-p', 'rpm:=1000.0', '-p', 'duration:=60.0',
+        '--ros-args', '-p', 'profile:=command', '-p', 'rpm:=1000.0', '-p', 'duration:=900.0',
         '-p', f'config:={config_path("driving_dmf.yaml")}'], ros_env)
+    # raced: 60 s of simulated time (30 s of wall once rate 2 is set) from the simulator's
+    # start against the feeder's start and match on a loaded machine: a profile over before
+    # the feeder's requests left no parameter service.  It runs until SIGINT now
     trk = procs.Node('order_tracker', ['--ros-args', '-p', 'report:=none'], ros_env)
     try:
         lines = '\n'.join(feed([{'matched': True},
@@ -274,7 +277,7 @@ def test_true_accel_batches_carry_the_samples_of_their_speed_batches():
 
 
 STALLED = r"""
-import sys, rclpy
+import os, signal, sys, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 rclpy.init()
@@ -284,6 +287,7 @@ def on_msg(msg):
     got[0] += 1
     if got[0] == 5:
         print('listener: 5 batches', flush=True)
+        os.kill(os.getpid(), signal.SIGSTOP)       # stalled, every thread, DDS's own too
 node.create_subscription(Float64MultiArray, '/dmf/speeds', on_msg,
                          QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 while rclpy.ok():
@@ -294,16 +298,19 @@ while rclpy.ok():
 def test_a_subscriber_that_never_acknowledges_the_end_is_reported(ros_env):
     """The simulator waits (5 s) for every reliable subscriber to acknowledge the last batches
     before it exits; one that never does (stalled: SIGSTOP here) is named in a warning, not
-    passed over in silence."""
+    passed over in silence.  The listener stops itself at its 5th batch, the simulator's
+    6 s of stream still running."""
     listener = subprocess.Popen([sys.executable, '-c', STALLED], env=ros_env, text=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     sim = procs.Node('powertrain_sim', [
-        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=3.0',
+        '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'duration:=6.0',
         '-p', 'wait_for:=1', '-p', f'config:={config_path("driving_dmf.yaml")}'], ros_env)
     try:
+        # raced: the test sent SIGSTOP once it had read the 5th batch's line; a test process
+        # slow to read it (a loaded machine) let the listener's DDS threads acknowledge the
+        # whole stream first, and the simulator rightly warned of nobody
         procs.wait_ready(listener, 'the stalled listener', timeout=300.0,
                          word='listener: 5 batches', prefix=True)
-        listener.send_signal(signal.SIGSTOP)
         code, out = sim.finish(timeout=120)
     finally:
         listener.send_signal(signal.SIGCONT)

@@ -207,7 +207,7 @@ def test_a_params_file_with_namespaces_as_nested_keys_is_read_as_rcl_reads_it(ro
                                   'bag_player', 'order_dashboard'])
 def test_node_help_is_plain_text(node):
     proc = subprocess.run(pipeline.executable(node) + ['--help'], capture_output=True,
-                          text=True, timeout=60)
+                          text=True, timeout=300)     # deadlines of a loaded machine's start
     assert proc.returncode == 0
     assert proc.stdout.startswith(f'usage: {node}')
     assert '``' not in proc.stdout and ':class:' not in proc.stdout
@@ -215,7 +215,7 @@ def test_node_help_is_plain_text(node):
     assert 'see PARAMETERS' not in proc.stdout
     # `--ros-args --help` (rcl has no --help: it was rclpy's UnknownROSArgsError traceback)
     again = subprocess.run(pipeline.executable(node) + ['--ros-args', '--help'],
-                           capture_output=True, text=True, timeout=60)
+                           capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and again.stdout == proc.stdout, again.stderr
     # into a pipe nobody reads (`| head` gone): quietly, by console script and python -m
     for exe in (pipeline.executable(node), [sys.executable, '-m', f'dmf_cpva_ros.nodes.{node}']):
@@ -224,7 +224,7 @@ def test_node_help_is_plain_text(node):
             os.close(r)
             try:
                 gone = subprocess.run(exe + args, stdout=w, stderr=subprocess.PIPE, text=True,
-                                      timeout=60)
+                                      timeout=300)
             finally:
                 os.close(w)
             assert gone.returncode == 0 and not gone.stderr, (exe, args, gone.stderr)
@@ -250,7 +250,7 @@ rclpy.init()
 node = rclpy.create_node('diagnostics_listener')
 node.create_subscription(DiagnosticArray, '/diagnostics',
                          lambda m: seen.update(s.name for s in m.status), STATUS_QOS)
-end = time.monotonic() + 150
+end = time.monotonic() + 300
 while rclpy.ok() and not want <= seen and time.monotonic() < end:
     rclpy.spin_once(node, timeout_sec=0.1)
 print('SEEN', sorted(seen), flush=True)
@@ -279,6 +279,12 @@ def test_two_powertrains_in_their_own_namespaces_share_a_domain(ros_env, tmp_pat
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     for node in list(trackers.values()) + [rec]:
         node.wait_line('tracking orders' if node.name == 'order_tracker' else 'recording')
+    # each tracker's statuses on the shared /diagnostics carry its namespace: they go out
+    # once a second from the start.  Raced: the listener was read only after the trackers
+    # had ended (exit_at_end, 2.5 s of stream); one slower to start than they were lived
+    # (a loaded machine) heard nobody.  Now the streams start once it has heard all four
+    seen, _ = diag.communicate(timeout=400)
+    assert 'SEEN' in seen and all(repr(w) in seen for w in want), seen
     sims = {car: procs.Node('powertrain_sim', ns(car) + [
         '-p', 'profile:=steady', '-p', f'rpm:={rpm}', '-p', 'duration:=2.5', '-p', 'rate:=1.0',
         '-p', f'wait_for:={n}', '-p', 'wait_timeout:=120.0'], ros_env)
@@ -294,9 +300,6 @@ def test_two_powertrains_in_their_own_namespaces_share_a_domain(ros_env, tmp_pat
         assert 'interleave' not in out, out
     code, out = rec.finish(timeout=120)
     assert code == 0, out
-    # each tracker's statuses on the shared /diagnostics carry its namespace
-    seen, _ = diag.communicate(timeout=180)
-    assert 'SEEN' in seen and all(repr(w) in seen for w in want), seen
     with BagReader(str(bag)) as reader:
         names = set(reader.topic_info)
     assert '/car1/dmf/speeds' in names and '/car1/dmf/true_accel' in names, names
@@ -340,12 +343,14 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
     assert sim.finish(timeout=300)[0] == 0
     code, out = trk.finish(timeout=120)
     assert code == 0 and re.search(r'order_tracker: 19\d\d samples, 0 dropped', out), out
-    sim, trk = run(over.format('publisher').split() + ['-p', 'wait_timeout:=3.0'], [])
+    # the tracker names the incompatible QoS on discovering the publisher, which lives as
+    # long as the simulator waits for a match: 3 s raced a loaded machine's discovery
+    sim, trk = run(over.format('publisher').split() + ['-p', 'wait_timeout:=15.0'], [])
     trk.wait_line('incompatible QoS with a publisher of /dmf/speeds')
     code, out = sim.finish(timeout=300)
     assert code == 2 and 'subscriber(s) on /dmf/speeds; 0 matched' in out, out
     trk.signal(signal.SIGINT)
-    assert trk.finish(timeout=60)[0] == 0
+    assert trk.finish(timeout=120)[0] == 0
     for args, needle in (
             (['-p', 'qos_overrides./dmf/sped.publisher.depth:=5'],
              "unknown QoS override 'qos_overrides./dmf/sped.publisher.depth'; did you mean "
@@ -373,7 +378,7 @@ def test_a_second_node_of_the_same_name_is_warned_about(ros_env):
     first.wait_line('tracking orders')
     second = procs.Node('order_tracker', [], ros_env)
     for node in (first, second):
-        node.wait_line('2 nodes named /order_tracker in this domain', timeout=60)
+        node.wait_line('2 nodes named /order_tracker in this domain', timeout=300)
     for node in (first, second):
         node.signal(signal.SIGINT)
         code, out = node.finish()

@@ -321,7 +321,7 @@ def _children(pid):
         return []
 
 
-def _all_gone(procs, timeout=30.0):
+def _all_gone(procs, timeout=60.0):
     import psutil
     _, alive = psutil.wait_procs(procs, timeout=timeout)
     return [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
@@ -374,7 +374,7 @@ def test_interrupted_sweep_keeps_the_finished_cases(tmp_path, sig, flags):
         os.killpg(node.popen.pid, signal.SIGINT)
     else:
         node.signal(signal.SIGTERM)
-    code, text = node.finish(timeout=60)
+    code, text = node.finish(timeout=180)   # a pool's teardown, loaded machine
     assert code == 128 + getattr(signal, sig), text[-2000:]
     tail = [ln for ln in text.splitlines() if not ln.startswith('[')]
     assert tail[-1] == (f'dmf-cpva: interrupted ({sig}); kept: '
@@ -398,7 +398,7 @@ def test_a_killed_worker_ends_the_sweep_with_one_line_and_the_finished_cases(tmp
     assert workers, kids
     victim = workers[-1]
     victim.send_signal(signal.SIGKILL)
-    code, text = node.finish(timeout=60)
+    code, text = node.finish(timeout=180)   # a pool's teardown, loaded machine
     assert code == 2, text[-2000:]
     last = text.strip().splitlines()[-1]
     assert last.startswith(f'dmf-cpva: error: a worker process ended abruptly (pid '
