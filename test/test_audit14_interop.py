@@ -550,7 +550,7 @@ def test_the_player_skips_a_topic_name_ros2_does_not_allow(ros_env, tmp_path):
     listener, out = listen(ros_env, tmp_path, {'/chatter': {'type': 'std_msgs/msg/String',
                                                             'expect': len(stored)}})
     res = play(ros_env, path, 'rate:=0.0', 'wait_for:=1')
-    listener.wait(timeout=180)
+    listener.wait(timeout=300)
     log = res.stdout + res.stderr
     assert res.returncode == 0, log
     assert 'Traceback' not in log and 'internal error' not in log, log

@@ -87,7 +87,7 @@ def test_replay_of_a_damaged_bag_says_why(tmp_path, capsys):
     assert 'Traceback' not in err
 
 
-def _view(args, timeout=60):
+def _view(args, timeout=300):
     """dmf-cpva view as a process (a view that starts serves until stopped: the timeout)."""
     import subprocess
     import sys

@@ -44,7 +44,7 @@ def test_a_looping_player_counts_its_passes(ros_env, tmp_path):
         '--ros-args', '-p', f'bag:={bag}', '-p', 'topics:=[/dmf/speeds]', '-p', 'loop:=true',
         '-p', 'start_offset:=19.0', '-p', 'rate:=5.0', '-p', 'wait_for:=1'], env=ros_env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    listener.wait(timeout=120)
+    listener.wait(timeout=300)
     assert len(json.load(open(heard))['/dmf/speeds']) >= 3 * n
     player.send_signal(signal.SIGINT)
     out, err = player.communicate(timeout=120)

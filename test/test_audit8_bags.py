@@ -743,7 +743,7 @@ def test_the_player_plays_other_writers_bags(ros_env, tmp_path, case):
         spec['/nothing'] = {'type': 'std_msgs/msg/String', 'expect': 0}
     listener, out = listen(ros_env, tmp_path, spec)
     res = play(ros_env, path, 'rate:=0.0', 'wait_for:=1')
-    listener.wait(timeout=180)
+    listener.wait(timeout=300)
     log = res.stdout + res.stderr
     assert res.returncode == 0, log
     assert 'Traceback' not in log

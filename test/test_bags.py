@@ -352,9 +352,11 @@ def test_qos_adaptation_follows_rosbag2():
 
 
 # -- playback to an independent subscriber --------------------------------------------------------
-def listen(env, tmp, topics_spec, timeout=90.0):
+def listen(env, tmp, topics_spec, timeout=240.0):
     """The listener's stderr goes to a file: an unread pipe that fills up (DDS warnings on a
-    loaded machine) would block the listener before it writes its result."""
+    loaded machine) would block the listener before it writes its result.  Its ``timeout``
+    runs from its READY, so it spans the player's cold start (tens of seconds when loaded);
+    a listener that has all its messages ends at once."""
     out = str(tmp / f'heard_{len(os.listdir(tmp))}.json')
     spec = {'topics': topics_spec, 'timeout': timeout}
     with open(out + '.stderr', 'w') as err:
@@ -387,7 +389,7 @@ def test_player_plays_every_variant_to_an_independent_subscriber(ros_env, tmp_pa
             for t in INSTALLED}
     listener, out = listen(ros_env, tmp_path, spec)
     res = play(ros_env, path, 'rate:=0.0', 'wait_for:=1')
-    listener.wait(timeout=120)
+    listener.wait(timeout=300)
     log = res.stdout + res.stderr
     assert res.returncode == 0, log
     assert 'Traceback' not in log
@@ -413,7 +415,7 @@ def test_player_options_filter_offset_clock(ros_env, tmp_path):
     listener, out = listen(ros_env, tmp_path, spec)
     res = play(ros_env, path, 'topics:=[chatter]', 'start_offset:=0.1', 'clock:=true',
                'wait_for:=1', 'rate:=1.0')
-    listener.wait(timeout=120)
+    listener.wait(timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     heard = json.load(open(out))
     assert heard['/chatter'] == [sha(r) for r in chatter]
@@ -431,9 +433,9 @@ def test_player_loops_until_sigint_and_exits_cleanly(ros_env, tmp_path):
         '--ros-args', '-p', f'bag:={path}', '-p', 'topics:=[/chatter]', '-p', 'loop:=true',
         '-p', 'rate:=5.0', '-p', 'wait_for:=1'], env=ros_env, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
-    listener.wait(timeout=120)
+    listener.wait(timeout=300)
     player.send_signal(signal.SIGINT)
-    out_text, err_text = player.communicate(timeout=60)
+    out_text, err_text = player.communicate(timeout=120)
     assert player.returncode == 0, err_text
     assert 'Traceback' not in out_text + err_text
     heard = json.load(open(out))['/chatter']
@@ -524,7 +526,7 @@ def test_transient_local_recording_and_replay(ros_env, tmp_path):
                     'durability': 'transient_local'}}
     listener, heard_path = listen(ros_env, tmp_path, spec)
     res = play(ros_env, bag, 'wait_for:=1', 'wait_timeout:=60.0', 'rate:=0.0')
-    listener.wait(timeout=120)
+    listener.wait(timeout=300)
     assert res.returncode == 0, res.stderr
     assert 'fewer than 1 subscribers' not in res.stdout + res.stderr
     assert json.load(open(heard_path))['/tl'] == [sha(d) for _, d, _, _ in msgs]
