@@ -668,14 +668,23 @@ def test_resume_refuses_a_partial_file_of_an_edited_base_config_or_spec(tmp_path
     ('127.0.0.1', r'a host and a port'),
     ('tcp://host:abc', r'a host and a port'),
 ])
-def test_malformed_scheduler_address_is_refused_before_connecting(tmp_path, capsys, address,
-                                                                   match):
+def test_malformed_scheduler_address_is_refused_before_connecting(tmp_path, capsys, monkeypatch,
+                                                                   address, match):
+    """Refused in one line before any connection is tried (a host-less address waited 30 s
+    for one).  Connections are recorded, not timed: under 10 s of wall, as this asserted,
+    raced a loaded machine's first import of the sweep's modules."""
     import re
-    import time
+    import socket
+    tried = []
+
+    def no_connection(*args, **kw):
+        tried.append(args)
+        raise OSError('the test allows no connection')
+    monkeypatch.setattr(sweep, '_connect', no_connection)
+    monkeypatch.setattr(socket, 'create_connection', no_connection)
     path = write_spec(tmp_path, SMALL)
-    t0 = time.monotonic()
     assert cli.main(['sweep', path, '--out', str(tmp_path / 'o'), '--scheduler', address]) == 2
-    assert time.monotonic() - t0 < 10.0            # no connection tried (the probe: 10 s)
+    assert tried == []                             # no connection tried
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f'dmf-cpva: error: --scheduler {address}: ')
     assert re.search(match, err[0]), err[0]
