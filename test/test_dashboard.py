@@ -52,18 +52,22 @@ def on(raw):
 node.create_subscription(Float64MultiArray, '/dmf/orders', on,
                          QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                                     reliability=ReliabilityPolicy.RELIABLE), raw=True)
-# raced: after 60 s without the tracker and the dashboard in the graph (their cold starts on
-# a loaded machine) the probe said ready all the same, and it stopped stamping 120 s after
-# that, however long the run-up still streamed: estimates without a stamp failed the test.
-# Now it fails at once without them, and stops only 3 s after the last estimate
-def graph():
-    return node.count_publishers('/dmf/orders') >= 1 and \
-        node.count_subscribers('/dmf/orders') >= 2
+# The tracker's /dmf/orders publisher sends (reliable, volatile) only to the subscriptions it
+# has matched: the graph showing both is not that (a loaded machine's run lost the first
+# 5 s of the run-up on the page so).  A /diagnostics status of the tracker here means its
+# participant has taken this process's subscriptions, in their order of creation: /dmf/orders
+# (created first) is matched.  Raced before also: after 60 s the probe said ready without
+# them, and it stopped stamping 120 s after that however long the run-up still streamed
+from diagnostic_msgs.msg import DiagnosticArray
+from dmf_cpva_ros.nodes.common import STATUS_QOS
+heard = []
+node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: heard.extend(
+    s.name for s in m.status if s.name.startswith('order_tracker')), STATUS_QOS)
 end = time.monotonic() + 300
-while time.monotonic() < end and not graph():
+while time.monotonic() < end and not heard:
     rclpy.spin_once(node, timeout_sec=0.05)
-if not graph():
-    print('probe: no tracker and dashboard on /dmf/orders within 300 s', flush=True)
+if not heard:
+    print('probe: no status of the tracker on /diagnostics within 300 s', flush=True)
     from dmf_cpva_ros.nodes.exit_watchdog import arm
     arm(1)
     sys.exit(1)
@@ -91,6 +95,12 @@ def wait_line(proc_log, pattern, timeout, proc=None):
             raise AssertionError(f'{pattern!r} not in {proc_log} within {timeout} s:\n'
                                  f'{text[-3000:]}')
         time.sleep(0.05)
+
+
+def snapshot(url):
+    """The page's state (GET /api/snapshot)."""
+    with urllib.request.urlopen(url + 'api/snapshot', timeout=60) as r:
+        return json.load(r)
 
 
 def listening(port):
@@ -516,6 +526,12 @@ def test_live_page_shows_the_tracker_estimates_within_200_ms(ros_env, tmp_path):
         browser.wait_for('window.__dash && __dash.connected && __dash.plots.cut8', 120,
                          'the page connected')
         wait_line(logs / 'probe.log', 'probe ready', 300, probe)
+        # the dashboard's /dmf/orders subscription matched by the tracker: as the probe's
+        # (created before its /diagnostics one, which a status of the tracker has reached)
+        end = time.monotonic() + 300
+        while not any(d['name'].startswith('order_tracker') for d in snapshot(url)['diagnostics']):
+            assert time.monotonic() < end, 'no status of the tracker on the page within 300 s'
+            time.sleep(0.1)                       # polling the page, with a deadline
         sim = start('powertrain_sim', config=config_path('calibrated/driving_bifilar.yaml'),
                     profile='runup', rate=0.0, wait_for=2)
         assert sim.wait(300) == 0, sim.output()[-2000:]
