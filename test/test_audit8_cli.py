@@ -87,8 +87,10 @@ class Run:
             except ProcessLookupError:
                 pass
 
-    def finish(self, timeout=90.0):
-        """Exit status and stderr; fails if it hangs or leaves a process of its session."""
+    def finish(self, timeout=180.0):
+        """Exit status and stderr; fails if it hangs or leaves a process of its session.  The
+        deadline is a loaded machine's: the nodes' and pools' teardown took tens of seconds
+        there."""
         try:
             code = self.popen.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -97,7 +99,7 @@ class Run:
                         + ''.join(self.out[-10:] + self.err[-10:]))
         for r in self.readers:
             r.join(10)
-        end = time.monotonic() + 30
+        end = time.monotonic() + 60
         while session_pids(self.popen.pid) and time.monotonic() < end:
             time.sleep(0.1)
         left = session_pids(self.popen.pid)
