@@ -30,7 +30,7 @@ from dmf_cpva_ros.topics import order_fields
 from dmf_cpva_ros.tracking import track
 
 from conftest import ROOT, config_path
-from procs import ctrl_c_default
+from procs import ctrl_c_default, wait_ready
 
 needs_chromium = pytest.mark.skipif(not os.path.isfile(CHROMIUM),
                                     reason=f'{CHROMIUM} is absent: apt-get install chromium')
@@ -95,6 +95,13 @@ def wait_line(proc_log, pattern, timeout, proc=None):
             raise AssertionError(f'{pattern!r} not in {proc_log} within {timeout} s:\n'
                                  f'{text[-3000:]}')
         time.sleep(0.05)
+
+
+def view_line(proc, what):
+    """The next line of ``dmf-cpva view``'s (its URL, then the end of the replay), within a
+    deadline: a view stuck before it fails the test with its output instead of hanging the
+    suite on a read."""
+    return wait_ready(proc, what, word='dmf-cpva view: ', prefix=True)
 
 
 def snapshot(url):
@@ -687,10 +694,10 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             preexec_fn=ctrl_c_default)
     try:
-        head = proc.stdout.readline()
+        head = view_line(proc, 'dmf-cpva view')
         url = re.search(r'(http://127\.0\.0\.1:\d+/)', head).group(1)
         assert 'damper dmf' in head
-        done = proc.stdout.readline()
+        done = view_line(proc, 'the replay into dmf-cpva view')
         assert 'serving until Ctrl-C' in done, done
         with urllib.request.urlopen(url + 'api/snapshot', timeout=30) as r:
             snap = json.load(r)
@@ -732,7 +739,8 @@ def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_default)
     got = []
     try:
-        url = re.search(r'(http://127\.0\.0\.1:\d+/)', proc.stdout.readline()).group(1)
+        url = re.search(r'(http://127\.0\.0\.1:\d+/)',
+                        view_line(proc, 'dmf-cpva view')).group(1)
 
         def page():
             with urllib.request.urlopen(url + 'api/events', timeout=30) as r:
@@ -824,9 +832,9 @@ def test_view_marks_the_damper_the_bag_was_recorded_with(tmp_path):
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 preexec_fn=ctrl_c_default)
         try:
-            head = proc.stdout.readline()
+            head = view_line(proc, 'dmf-cpva view')
             url = re.search(r'(http://127\.0\.0\.1:\d+/)', head).group(1)
-            assert 'serving until Ctrl-C' in proc.stdout.readline()
+            assert 'serving until Ctrl-C' in view_line(proc, 'the replay into dmf-cpva view')
             with urllib.request.urlopen(url + 'api/snapshot', timeout=30) as r:
                 return json.load(r)['config']['paper']
         finally:
