@@ -284,7 +284,7 @@ def test_an_interrupt_lost_inside_a_library_still_ends_the_command(sig):
                              config_path('driving_dmf.yaml')], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=procs.ctrl_c_default)
     try:
-        assert proc.stdout.readline() == 'ready\n'
+        procs.wait_ready(proc, 'the command', word='ready')    # a read with a deadline
         proc.send_signal(sig)
         end = time.monotonic() + 60.0
         while proc.poll() is None and time.monotonic() < end:
