@@ -207,13 +207,18 @@ def test_sigint_leaves_a_complete_bag_and_sigkill_a_repairable_one(ros_env, tmp_
     metadata.yaml, but ``bag repair`` recovers a contiguous prefix of the speeds that ends at
     most one chunk (here 64 KiB, about half a second of streams) before the kill.  The
     simulator starts once both recorders and a counter are matched; the recorders are stopped
-    once the counter has seen 60 batches (3 s of streams)."""
+    once the counter has seen 80 batches (4 s of streams), and the SIGINT bag holds 3 s at
+    least."""
     bags = {how: str(tmp_path / how) for how in ('int', 'kill')}
     recs = {how: procs.Node('bag_recorder', [
         '--ros-args', '-p', f'output:={bags[how]}', '-p', 'chunk_size:=65536',
         '-p', 'topics:=["/dmf/speeds","/dmf/true_accel","/clock"]'], ros_env)
         for how in bags}
-    counter = procs.count_messages('/dmf/speeds', 60, ros_env)
+    # raced: the recorders were stopped once the counter had 60 batches and the SIGINT bag
+    # had to hold 60: a recorder a few batches behind the counter (both receive the same
+    # stream, each at its own pace when the machine is loaded; a SIGINT drops what is not
+    # yet taken) failed it.  The counter waits for 80 now: a second for the recorder's lag
+    counter = procs.count_messages('/dmf/speeds', 80, ros_env)
     sim = procs.Node('powertrain_sim', [
         '--ros-args', '-p', 'profile:=steady', '-p', 'rpm:=1500.0', '-p', 'rate:=1.0',
         '-p', 'wait_for:=3', '-p', f'config:={config_path("driving_bifilar.yaml")}'], ros_env)
