@@ -58,7 +58,7 @@ PARAMETERS = {
     'wait_timeout': (120.0, 'how long to wait for them [s]; then exit with an error',
                      (0.0, 3600.0), True),
     'repeat': (1, 'run the profile this many times back to back, time running on '
-                  '(0: forever; each new run\'s first sample flagged bad input, 4)',
+                  '(0: forever; the first sample of each new run flagged bad input, 4)',
                (0, 1000000), True),
 }
 # Clock QoS as rclcpp's ClockQoS: keep last 1, best effort.
