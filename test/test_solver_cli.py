@@ -346,3 +346,29 @@ def test_saved_npz_is_what_np_savez_writes(tmp_path):
         for key in ref.files:
             assert fast[key].dtype == ref[key].dtype and fast[key].shape == ref[key].shape, key
             assert np.array_equal(fast[key], ref[key]), key
+
+
+def test_saved_npz_of_odd_layouts(tmp_path):
+    """save_npz writes a view that is not contiguous in blocks of rows through one buffer:
+    Fortran order, strided 1-D, 3-D, rows wider than the buffer, more rows than one block,
+    empty, 0-d and strings come back from np.load as the arrays given (np.savez's file)."""
+    from dmf_cpva_ros.model.chain import save_npz
+    rng = np.random.default_rng(3)
+    cube = np.arange(60.0).reshape(3, 4, 5)
+    cases = {'fortran': np.asfortranarray(rng.random((7, 4))),
+             'strided': np.arange(20.0)[::3], 'cube': cube[:, ::2, 1:],
+             'wide': rng.random((5, 80000))[:, ::2], 'tall': rng.random((100000, 3))[:, :2],
+             'empty': np.zeros((0, 3))[:, :2], 'scalar': np.float64(2.5),
+             'ints': np.arange(10, dtype=np.int32)[::2], 'text': np.array(['ab', 'c'])}
+    save_npz(tmp_path / 'odd.npz', **cases)
+    np.savez(tmp_path / 'ref.npz', **cases)
+    with np.load(tmp_path / 'odd.npz') as got:
+        assert sorted(got.files) == sorted(cases)
+        for key, val in cases.items():
+            val = np.asarray(val)
+            assert got[key].dtype == val.dtype and got[key].shape == val.shape, key
+            assert np.array_equal(got[key], val), key
+    import zipfile
+    with zipfile.ZipFile(tmp_path / 'odd.npz') as a, zipfile.ZipFile(tmp_path / 'ref.npz') as b:
+        for key in ('tall', 'wide', 'cube'):        # the same .npy bytes as np.savez writes
+            assert a.read(key + '.npy') == b.read(key + '.npy'), key

@@ -73,20 +73,37 @@ def save_npz(path, **arrays):
     """np.savez, uncompressed (zlib on 72000 x 40 doubles took longer than the 18 s run-up's
     integration: float noise hardly compresses), each array written from its own buffer:
     np.savez copies every array through an iterator in chunks into the archive (q, w, ...
-    are column views of one state array), about half its time on a run-up's 23 MB."""
+    are column views of one state array), about half its time on a run-up's 23 MB.  A view
+    that is not contiguous goes out in blocks of rows through one small buffer: a C copy of
+    it (23 MB of fresh pages for a run-up) cost more than the writing (32 against 23 ms)."""
     import zipfile
 
     from numpy.lib import format as npy
+    buf = None
     with zipfile.ZipFile(path, mode='w', compression=zipfile.ZIP_STORED,
                          allowZip64=True) as zf:
         for key, val in arrays.items():
-            arr = np.asarray(val, order='C')
+            arr = np.asarray(val)
             if arr.dtype.hasobject:
                 raise TypeError(f'{key}: object arrays are not saved')
             with zf.open(key + '.npy', 'w', force_zip64=True) as fh:
-                npy.write_array_header_1_0(fh, npy.header_data_from_array_1_0(arr))
-                if arr.size:
+                header = npy.header_data_from_array_1_0(arr)
+                header['fortran_order'] = False         # written in C order below
+                npy.write_array_header_1_0(fh, header)
+                if not arr.size:
+                    continue
+                if arr.flags.c_contiguous:
                     fh.write(memoryview(arr.reshape(-1)).cast('B'))
+                    continue
+                row = arr[0].nbytes if arr.ndim > 1 else arr.itemsize
+                per = max(1, (1 << 18) // max(row, 1))
+                if buf is None or buf.nbytes < per * row:
+                    buf = np.empty(per * row, dtype=np.uint8)
+                for r0 in range(0, arr.shape[0], per):
+                    part = arr[r0:r0 + per]
+                    block = buf[:part.nbytes].view(arr.dtype).reshape(part.shape)
+                    np.copyto(block, part)
+                    fh.write(memoryview(block.reshape(-1)).cast('B'))
 
 
 

@@ -35,10 +35,24 @@ import numpy as np
 N_AUX_FIXED = 2  # aux[0] = IMEP [Pa], aux[1] = reference speed [rad/s], then one T_dmf per DMF
 
 
+# Every index the kernels take from an array (the chain's inertia numbers, block offsets,
+# the engine table's point) or compute from a shape goes through _nn.  numba turns a signed
+# index into ``i < 0 ? i + size : i`` (Python's negative indexing) unless it can prove
+# i >= 0, which it can for range() counters only; the mask clears the sign bit, so LLVM
+# drops that select and the address arithmetic around it.  The indices here are never
+# negative (the chain builds them from positions), so the results are bit for bit the same;
+# measured 2026-12-24 on the 18 s bifilar run-up: etd4 1.38-1.45 x, RK4 and Verlet 1.22 x,
+# exp 1.10 x faster (docs/model.md section 10).
+@nb.njit(inline='always')
+def _nn(i):
+    """``i`` (an int64 known to be >= 0) with its sign bit cleared: no wrap-around check."""
+    return i & 0x7FFFFFFFFFFFFFFF
+
+
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def profile_ref(t, prof_t, prof_w, prof_par):
     """Reference speed and its rate at time t: piecewise linear + slow sinusoidal wander."""
-    n = prof_t.shape[0]
+    n = _nn(prof_t.shape[0])
     if t <= prof_t[0]:
         w, dw = prof_w[0], 0.0
     elif t >= prof_t[n - 1]:
@@ -77,7 +91,7 @@ def cyl_torque(theta, wc, imep, e_tab, e_par):
     nt = e_tab.shape[0] - 1
     u = theta * e_par[3]
     u -= nt * math.floor(u / nt)
-    i0 = int(u)
+    i0 = _nn(int(u))
     if i0 >= nt:
         i0 = nt - 1
     fr = u - i0
@@ -105,8 +119,8 @@ def rhs(t, y, dy, aux, wk, P):
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl,
           e_phase, e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par):
-    n = J.shape[0]
-    na = a_c.shape[0]
+    n = _nn(J.shape[0])
+    na = _nn(a_c.shape[0])
     # wk[0:n] torques, wk[n:2n] effective masses, then per absorber M12, M22, G2
     for k in range(n):
         wk[k] = -cabs[k] * y[n + k]
@@ -116,8 +130,8 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
            l_p, prof_t, prof_w, prof_par)
     # linear shafts
     for k in range(s_i.shape[0]):
-        a = s_i[k]
-        b = s_j[k]
+        a = _nn(s_i[k])
+        b = _nn(s_j[k])
         tq = s_k[k] * (y[a] - y[b]) + s_c[k] * (y[n + a] - y[n + b])
         wk[a] -= tq
         wk[b] += tq
@@ -128,7 +142,7 @@ def rhs_a(t, y, dy, aux, wk, J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_
     o12 = 2 * n
     i_phid = 2 * n + na
     for k in range(na):
-        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + a_c[k]])
+        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + _nn(a_c[k])])
                           / wk[o12 + 3 * k + 1])
 
 
@@ -145,7 +159,7 @@ def _drive(t, y, dy, aux, wk, n, na, nd, e_cyl, e_phase, e_tab, e_par, g_par, l_
     w_ref, dw_ref = profile_ref(t, prof_t, prof_w, prof_par)
     imep = 0.0
     if g_par[0] > 0.0:
-        gi = int(g_par[1])
+        gi = _nn(int(g_par[1]))
         kp, ki, tau, j_tot, tpi = g_par[2], g_par[3], g_par[4], g_par[5], g_par[6]
         w_f = y[i_g]
         t_ff = j_tot * dw_ref + g_par[7] * w_ref
@@ -175,7 +189,7 @@ def _drive(t, y, dy, aux, wk, n, na, nd, e_cyl, e_phase, e_tab, e_par, g_par, l_
     # linear interpolation on a fine grid of the band-limited series
     if e_par[0] > 0.0:
         for c in range(e_cyl.shape[0]):
-            k_in = e_cyl[c]
+            k_in = _nn(e_cyl[c])
             wk[k_in] += cyl_torque(y[k_in] - e_phase[c], y[n + k_in], imep, e_tab, e_par)
 
 
@@ -183,12 +197,12 @@ def _drive(t, y, dy, aux, wk, n, na, nd, e_cyl, e_phase, e_tab, e_par, g_par, l_
 def _couplings(t, y, dy, aux, wk, n, na, d_i, d_j, d_p, l_i, l_p, x_i, x_p):
     """DMF torques (Bouc-Wen rates into dy, the torques into aux), loads and external
     torques, added into wk."""
-    nd = d_i.shape[0]
+    nd = _nn(d_i.shape[0])
     i_z = 2 * n + 2 * na
     # DMF couplings: K1,K2,knee,Kc,stop,Kstop,c,kh,A,b,g,n,kh2,kt
     for k in range(nd):
-        a = d_i[k]
-        b = d_j[k]
+        a = _nn(d_i[k])
+        b = _nn(d_j[k])
         x = y[a] - y[b]
         xd = y[n + a] - y[n + b]
         wa = y[n + a]
@@ -216,16 +230,17 @@ def _couplings(t, y, dy, aux, wk, n, na, d_i, d_j, d_p, l_i, l_p, x_i, x_p):
 
     # loads and external torques
     for k in range(l_i.shape[0]):
-        wl = y[n + l_i[k]]
-        wk[l_i[k]] -= l_p[k, 0] + l_p[k, 1] * wl + l_p[k, 2] * wl * abs(wl)
+        li = _nn(l_i[k])
+        wl = y[n + li]
+        wk[li] -= l_p[k, 0] + l_p[k, 1] * wl + l_p[k, 2] * wl * abs(wl)
     for k in range(x_i.shape[0]):
         tx = x_p[k, 0]
         if x_p[k, 1] != 0.0:
             if x_p[k, 2] > 0.0:
-                tx += x_p[k, 1] * math.sin(x_p[k, 2] * y[x_i[k]] + x_p[k, 4])
+                tx += x_p[k, 1] * math.sin(x_p[k, 2] * y[_nn(x_i[k])] + x_p[k, 4])
             else:
                 tx += x_p[k, 1] * math.sin(2.0 * math.pi * x_p[k, 3] * t + x_p[k, 4])
-        wk[x_i[k]] += tx
+        wk[_nn(x_i[k])] += tx
 
 
 @nb.njit(cache=True, error_model='numpy', inline='always')
@@ -233,12 +248,12 @@ def _absorbers(y, dy, wk, n, a_c, a_p):
     """Absorbers: the phi-dependent effective mass and torque of each carrier added into wk
     (phi'' eliminated into the carrier equation), M12, M22, G2 kept from wk[2n] on for the
     swing's acceleration, the swing angle's rate into dy."""
-    na = a_c.shape[0]
+    na = _nn(a_c.shape[0])
     i_phi = 2 * n
     i_phid = 2 * n + na
     o12 = 2 * n
     for k in range(na):
-        c = a_c[k]
+        c = _nn(a_c[k])
         m, R, l, I, ca, s = a_p[k, 0], a_p[k, 1], a_p[k, 2], a_p[k, 3], a_p[k, 4], a_p[k, 5]
         phi = y[i_phi + k]
         phid = y[i_phid + k]
@@ -267,6 +282,7 @@ def _absorbers(y, dy, wk, n, a_c, a_p):
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def store_row(row, t, y, deriv, aux, n, w_max, out_t, out_y, out_a, out_aux):
     """Store state, acceleration and aux at ``row``; 0 ok, 1 non-finite, 2 runaway speed."""
+    row = _nn(row)
     out_t[row] = t
     for q in range(y.shape[0]):
         out_y[row, q] = y[q]
@@ -298,9 +314,9 @@ def integrate(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_aux, P
     """
     (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
      g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
-    ns = y.shape[0]
-    n = J.shape[0]
-    na_ = a_c.shape[0]
+    ns = _nn(y.shape[0])
+    n = _nn(J.shape[0])
+    na_ = _nn(a_c.shape[0])
     k1 = work[0, :ns]
     k2 = work[1, :ns]
     k3 = work[2, :ns]
@@ -373,12 +389,12 @@ def rhs_vector(t, y, P, n_aux):
 @nb.njit(cache=True, error_model='numpy', inline='always')
 def linear_damping(y, out, cabs, s_i, s_j, s_c, inv_m0):
     """out = M0^-1 C w: the (positive) deceleration of every inertia by the linear dampers."""
-    n = cabs.shape[0]
+    n = _nn(cabs.shape[0])
     for k in range(n):
         out[k] = cabs[k] * y[n + k]
     for k in range(s_i.shape[0]):
-        a = s_i[k]
-        b = s_j[k]
+        a = _nn(s_i[k])
+        b = _nn(s_j[k])
         tq = s_c[k] * (y[n + a] - y[n + b])
         out[a] += tq
         out[b] -= tq
@@ -409,9 +425,9 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
     """Same contract as :func:`integrate`, with the Stormer-Verlet scheme above."""
     (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
      g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
-    ns = y.shape[0]
-    n = J.shape[0]
-    na_ = a_c.shape[0]
+    ns = _nn(y.shape[0])
+    n = _nn(J.shape[0])
+    na_ = _nn(a_c.shape[0])
     i_z = 2 * n + 2 * na_
     f = work[0, :ns]
     vh = work[1, :ns]
@@ -459,7 +475,7 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
             f[n + q] += d0[q] - d1[q]         # the acceleration at the corrected velocity
         for k in range(na_):
             v = 2 * n + na_ + k
-            c = a_c[k]
+            c = _nn(a_c[k])
             # the swing sees the carrier's corrected acceleration: phi'' = (G2 - M12 a) / M22
             f[v] -= wk[2 * n + 3 * k] / wk[2 * n + 3 * k + 1] * (d0[c] - d1[c])
             y[v] = vh[v] + 0.5 * h * f[v]
@@ -491,12 +507,12 @@ def integrate_verlet(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out
 def linear_accel(q, w, out, cabs, s_i, s_j, s_k, s_c, inv_m0):
     """out = M0^-1 (K q + C w) (the restoring deceleration of the linear shaft subsystem) for
     angles ``q`` and speeds ``w`` (length-N views)."""
-    n = cabs.shape[0]
+    n = _nn(cabs.shape[0])
     for k in range(n):
         out[k] = cabs[k] * w[k]
     for k in range(s_i.shape[0]):
-        a = s_i[k]
-        b = s_j[k]
+        a = _nn(s_i[k])
+        b = _nn(s_j[k])
         tq = s_k[k] * (q[a] - q[b]) + s_c[k] * (w[a] - w[b])
         out[a] += tq
         out[b] -= tq
@@ -530,9 +546,9 @@ def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_au
     """
     (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
      g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
-    ns = y.shape[0]
-    n = J.shape[0]
-    na_ = a_c.shape[0]
+    ns = _nn(y.shape[0])
+    n = _nn(J.shape[0])
+    na_ = _nn(a_c.shape[0])
     nc = c_ptr.shape[0] - 1
     ncy = e_cyl.shape[0] if e_par[0] > 0.0 and cmats.shape[0] > 1 else 0
     i_z = 2 * n + 2 * na_
@@ -583,13 +599,13 @@ def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_au
             m = c_ptr[k + 1] - a0
             # angles relative to the block's first one: E maps a rigid rotation onto itself,
             # and applied to the large absolute angles its rounding would be felt as twist
-            q_ref = y[c_idx[a0]]
+            q_ref = y[_nn(c_idx[a0])]
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 v[j] = y[i] - q_ref
                 v[m + j] = y[n + i]
                 v[2 * m + j] = g[i]
-            _block_apply(mats, m_ptr[k], 2 * m, 3 * m, v, o)
+            _block_apply(mats, _nn(m_ptr[k]), 2 * m, 3 * m, v, o)
             for c in range(ncy):
                 if cy_comp[c] != k:
                     continue
@@ -607,7 +623,7 @@ def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_au
                     for j in range(2 * m):
                         o[j] += cmats[wb + j] * d
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 y[i] = o[j] + q_ref
                 y[n + i] = o[m + j]
         # swings: kick + drift; first-order states: Euler predictor
@@ -633,11 +649,11 @@ def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_au
             a0 = c_ptr[k]
             m = c_ptr[k + 1] - a0
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 v[j] = dr[i]
-            _block_apply(mats, m_ptr[k] + 6 * m * m, 2 * m, m, v, o)
+            _block_apply(mats, _nn(m_ptr[k]) + 6 * m * m, 2 * m, m, v, o)
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 dq[i] = o[j]
                 dw[i] = o[m + j]
                 y[i] += o[j]
@@ -649,7 +665,7 @@ def integrate_exp(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_au
             g[q] = gn[q]
         for k in range(na_):
             vv = 2 * n + na_ + k
-            c = a_c[k]
+            c = _nn(a_c[k])
             f[vv] += wk[2 * n + 3 * k] / wk[2 * n + 3 * k + 1] * lin[c]
             y[vv] = vh[vv] + 0.5 * h * f[vv]
         for q in range(i_z, ns):
@@ -704,10 +720,10 @@ def rem_a(t, y, dy, g, aux, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase
     R = (inv_m0, a_idx, acar, cr_i, cr_pos, cs_ptr, cs_o, cs_k, cs_c): one tuple, as a call
     of more than 30 arguments compiles to f(*args), which numba does not inline."""
     inv_m0, a_idx, acar, cr_i, cr_pos, cs_ptr, cs_o, cs_k, cs_c = R
-    n = J.shape[0]
-    na = a_c.shape[0]
+    n = _nn(J.shape[0])
+    na = _nn(a_c.shape[0])
     for j in range(a_idx.shape[0]):
-        i = a_idx[j]
+        i = _nn(a_idx[j])
         wk[i] = 0.0
         wk[n + i] = J[i]
     _drive(t, y, dy, aux, wk, n, na, d_i.shape[0], e_cyl, e_phase, e_tab, e_par, g_par, l_i,
@@ -715,22 +731,22 @@ def rem_a(t, y, dy, g, aux, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase
     _couplings(t, y, dy, aux, wk, n, na, d_i, d_j, d_p, l_i, l_p, x_i, x_p)
     _absorbers(y, dy, wk, n, a_c, a_p)
     for j in range(a_idx.shape[0]):
-        i = a_idx[j]
+        i = _nn(a_idx[j])
         g[j] = wk[i] * inv_m0[i]
     for r in range(cr_i.shape[0]):
-        c = cr_i[r]
+        c = _nn(cr_i[r])
         tl = cabs[c] * y[n + c]
         for s in range(cs_ptr[r], cs_ptr[r + 1]):
-            o = cs_o[s]
+            o = _nn(cs_o[s])
             tl += cs_k[s] * (y[c] - y[o]) + cs_c[s] * (y[n + c] - y[n + o])
         ac = (wk[c] - tl) / wk[n + c]
         acar[r] = ac
         dy[n + c] = ac
-        g[cr_pos[r]] = ac + tl * inv_m0[c]
+        g[_nn(cr_pos[r])] = ac + tl * inv_m0[c]
     o12 = 2 * n
     i_phid = 2 * n + na
     for k in range(na):
-        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + a_c[k]])
+        dy[i_phid + k] = ((wk[o12 + 3 * k + 2] - wk[o12 + 3 * k] * dy[n + _nn(a_c[k])])
                           / wk[o12 + 3 * k + 1])
 
 
@@ -743,12 +759,12 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
     linear part at the stored state (the carriers' own)."""
     (J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab, e_par,
      g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par) = P
-    ns = y.shape[0]
-    n = J.shape[0]
-    na_ = a_c.shape[0]
+    ns = _nn(y.shape[0])
+    n = _nn(J.shape[0])
+    na_ = _nn(a_c.shape[0])
     nc = c_ptr.shape[0] - 1
     i_s = 2 * n                 # first state outside the shaft subsystem
-    n_act = a_idx.shape[0]
+    n_act = _nn(a_idx.shape[0])
     f = work[0, :ns]
     yt = work[1, :ns]
     acc = work[2, :ns]          # RK4 sum of the other states' rates
@@ -783,34 +799,34 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
             for q in range(n):
                 f[n + q] = -lin[q]
             for j in range(n_act):
-                f[n + a_idx[j]] += gu[j]
+                f[n + _nn(a_idx[j])] += gu[j]
             for r in range(cr_i.shape[0]):
-                f[n + cr_i[r]] = acar[r]
+                f[n + _nn(cr_i[r])] = acar[r]
             status = store_row(row, t, y, f, aux, n, w_max, out_t, out_y, out_a, out_aux)
             if status:
                 return status, t
             row += 1
         for k in range(nc):
-            a0 = c_ptr[k]
-            m = c_ptr[k + 1] - a0
-            p0 = a_ptr[k]
-            p = a_ptr[k + 1] - p0
+            a0 = _nn(c_ptr[k])
+            m = _nn(c_ptr[k + 1] - a0)
+            p0 = _nn(a_ptr[k])
+            p = _nn(a_ptr[k + 1] - p0)
             # angles relative to the block's first one: E maps a rigid rotation onto itself,
             # and applied to the large absolute angles its rounding would be felt as twist
-            q_ref = y[c_idx[a0]]
+            q_ref = y[_nn(c_idx[a0])]
             qr[k] = q_ref
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 v[j] = y[i] - q_ref
                 v[m + j] = y[n + i]
             for j in range(4 * m):
                 o[j] = 0.0
-            _cols_apply(mats, m_ptr[k], 4 * m, 2 * m, v, o)           # [E2 x; E x]
+            _cols_apply(mats, _nn(m_ptr[k]), 4 * m, 2 * m, v, o)           # [E2 x; E x]
             for j in range(4 * m):
                 ex[4 * a0 + j] = o[j]
-            _cols_apply(mats, m_ptr[k] + 8 * m * m, 2 * m, p, gu[p0:], o)   # + Q g(u)
+            _cols_apply(mats, _nn(m_ptr[k]) + 8 * m * m, 2 * m, p, gu[p0:], o)   # + Q g(u)
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 yt[i] = o[j] + q_ref
                 yt[n + i] = o[m + j]
         for q in range(i_s, ns):
@@ -820,15 +836,15 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
         rem_a(t + h2, yt, f, gab, aux_d, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase,
               e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R)
         for k in range(nc):
-            a0 = c_ptr[k]
-            m = c_ptr[k + 1] - a0
-            p0 = a_ptr[k]
-            p = a_ptr[k + 1] - p0
+            a0 = _nn(c_ptr[k])
+            m = _nn(c_ptr[k + 1] - a0)
+            p0 = _nn(a_ptr[k])
+            p = _nn(a_ptr[k + 1] - p0)
             for j in range(2 * m):
                 o[j] = ex[4 * a0 + j]
-            _cols_apply(mats, m_ptr[k] + 8 * m * m, 2 * m, p, gab[p0:], o)  # E2 x + Q g(a)
+            _cols_apply(mats, _nn(m_ptr[k]) + 8 * m * m, 2 * m, p, gab[p0:], o)  # E2 x + Q g(a)
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 yt[i] = o[j] + qr[k]
                 yt[n + i] = o[m + j]
         for q in range(i_s, ns):
@@ -838,10 +854,10 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
         rem_a(t + h2, yt, f, gb, aux_d, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase,
               e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R)
         for k in range(nc):
-            a0 = c_ptr[k]
-            m = c_ptr[k + 1] - a0
-            p0 = a_ptr[k]
-            p = a_ptr[k + 1] - p0
+            a0 = _nn(c_ptr[k])
+            m = _nn(c_ptr[k + 1] - a0)
+            p0 = _nn(a_ptr[k])
+            p = _nn(a_ptr[k + 1] - p0)
             for j in range(p):
                 v[j] = gu[p0 + j]
                 v[p + j] = gb[p0 + j]
@@ -849,9 +865,9 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
             for j in range(2 * m):
                 o[j] = ex[4 * a0 + 2 * m + j]
             # E x + (E2 Q - Q) g(u) + 2 Q g(b)
-            _cols_apply(mats, m_ptr[k] + 8 * m * m + 2 * m * p, 2 * m, 2 * p, v, o)
+            _cols_apply(mats, _nn(m_ptr[k]) + 8 * m * m + 2 * m * p, 2 * m, 2 * p, v, o)
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 yt[i] = o[j] + qr[k]
                 yt[n + i] = o[m + j]
         for q in range(i_s, ns):
@@ -861,19 +877,19 @@ def integrate_etd4(y, t0, dt, n_steps, stride, w_max, out_t, out_y, out_a, out_a
         rem_a(t + h, yt, f, gb, aux_d, wk, J, cabs, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase,
               e_tab, e_par, g_par, l_i, l_p, x_i, x_p, prof_t, prof_w, prof_par, R)        # g(c)
         for k in range(nc):
-            a0 = c_ptr[k]
-            m = c_ptr[k + 1] - a0
-            p0 = a_ptr[k]
-            p = a_ptr[k + 1] - p0
+            a0 = _nn(c_ptr[k])
+            m = _nn(c_ptr[k + 1] - a0)
+            p0 = _nn(a_ptr[k])
+            p = _nn(a_ptr[k + 1] - p0)
             for j in range(p):
                 v[j] = gu[p0 + j]
                 v[p + j] = gab[p0 + j]
                 v[2 * p + j] = gb[p0 + j]
             for j in range(2 * m):
                 o[j] = ex[4 * a0 + 2 * m + j]
-            _cols_apply(mats, m_ptr[k] + 8 * m * m + 6 * m * p, 2 * m, 3 * p, v, o)  # x'
+            _cols_apply(mats, _nn(m_ptr[k]) + 8 * m * m + 6 * m * p, 2 * m, 3 * p, v, o)  # x'
             for j in range(m):
-                i = c_idx[a0 + j]
+                i = _nn(c_idx[a0 + j])
                 y[i] = o[j] + qr[k]
                 y[n + i] = o[m + j]
         for q in range(i_s, ns):
