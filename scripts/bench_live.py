@@ -47,6 +47,16 @@ def wait_cpu(popen, timeout):
         time.sleep(0.05)
 
 
+def exited(popen):
+    """Whether the child has ended, without reaping it (its CPU is read by wait_cpu: a
+    Popen.poll() here reaped a short warm-up run's simulator that ended before the tracker's
+    first sample, and wait4 then had no child to wait for)."""
+    if popen.returncode is not None:
+        return True
+    info = os.waitid(os.P_PID, popen.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+    return info is not None
+
+
 CLK = os.sysconf('SC_CLK_TCK')
 
 
@@ -82,7 +92,7 @@ def pair_run(rate, duration, log_dir, executor='events', batch=None):
         # exactly; what follows (the run, the drain, the report) does between the two runs
         end = time.monotonic() + 300.0
         while 'receiving: first sample' not in trk.output():
-            if sim.poll() is not None or trk.poll() is not None or time.monotonic() > end:
+            if exited(sim.popen) or exited(trk.popen) or time.monotonic() > end:
                 break
             time.sleep(0.02)
         try:

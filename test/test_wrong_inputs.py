@@ -17,7 +17,7 @@ import pytest
 from dmf_cpva_ros import cli
 
 from conftest import CONFIG, ROOT
-from procs import Node, ctrl_c_default
+from procs import Node, ctrl_c_default, wait_ready
 
 BAGS = os.path.join(ROOT, 'bags')
 IDLE_BAG = os.path.join(BAGS, 'idle_dmf')
@@ -424,7 +424,9 @@ def _long_simulation_ended_by(sig, tmp_path):
     name = signal.Signals(sig).name
     out = tmp_path / 'long.npz'
     proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out))
-    first = proc.stdout.readline()                # the header: the integration starts
+    # the header (its first line): the integration starts; read with a deadline, so a
+    # process that never prints fails the test instead of hanging the suite
+    first = wait_ready(proc, 'simulate', word='', prefix=True, timeout=180)
     assert 'profile steady' in first, first
     proc.send_signal(sig)
     try:
@@ -672,7 +674,7 @@ def test_sighup_ends_a_long_command_as_sigterm_and_nohup_keeps_it_running(tmp_pa
         ctrl_c_default()
         signal.signal(signal.SIGHUP, signal.SIG_IGN)
     proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out), preexec_fn=nohup)
-    assert 'profile steady' in proc.stdout.readline()
+    assert 'profile steady' in wait_ready(proc, 'simulate', word='', prefix=True, timeout=180)
     proc.send_signal(signal.SIGHUP)
     with pytest.raises(subprocess.TimeoutExpired):
         proc.wait(2)                                # still integrating
