@@ -372,3 +372,21 @@ def test_saved_npz_of_odd_layouts(tmp_path):
     with zipfile.ZipFile(tmp_path / 'odd.npz') as a, zipfile.ZipFile(tmp_path / 'ref.npz') as b:
         for key in ('tall', 'wide', 'cube'):        # the same .npy bytes as np.savez writes
             assert a.read(key + '.npy') == b.read(key + '.npy'), key
+
+
+def test_an_inertia_index_out_of_range_is_refused_before_the_kernel():
+    """The kernels read their inertia indices as known non-negative (no wrap-around, no
+    bounds check), so a chain whose index is out of range (which the config's checks do not
+    let through; here forced past them) is refused naming it, instead of reading memory."""
+    import dataclasses
+
+    from dmf_cpva_ros.errors import ConfigError
+    from dmf_cpva_ros.model.chain import Model
+    cfg = load_config(config_path('driving_bifilar.yaml'))
+    Model(cfg)                                                   # as shipped: accepted
+    for k, bad in ((0, -1), (-1, cfg.n)):
+        c = cfg.couplings[k]
+        couplings = list(cfg.couplings)
+        couplings[k] = dataclasses.replace(c, j=bad)
+        with pytest.raises(ConfigError, match=f'inertia index .*{bad}.* outside 0..{cfg.n - 1}'):
+            Model(dataclasses.replace(cfg, couplings=tuple(couplings)))

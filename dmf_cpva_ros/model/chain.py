@@ -239,6 +239,14 @@ class Model:
         x_i = np.array([x.inertia for x in cfg.torques], dtype=np.int64)
         x_p = np.array([[x.mean, x.amplitude, x.order, x.frequency, x.phase]
                         for x in cfg.torques], dtype=float).reshape(len(cfg.torques), 5)
+        # the kernels index with these as known non-negative (kernel._nn: no wrap-around and
+        # no bounds check), so one out of range would read another array's memory
+        for what, idx in (('shaft', s_i), ('shaft', s_j), ('dmf', d_i), ('dmf', d_j),
+                          ('absorber carrier', a_c), ('engine cylinder', e_cyl),
+                          ('load', l_i), ('torque', x_i),
+                          ('governor', np.array([int(g_par[1])]))):
+            if len(idx) and not (idx.min() >= 0 and idx.max() < self.n):
+                raise ConfigError(f'{what} inertia index {idx.tolist()} outside 0..{self.n - 1}')
         return [J, cabs, s_i, s_j, s_k, s_c, d_i, d_j, d_p, a_c, a_p, e_cyl, e_phase, e_tab,
                 e_par, g_par, l_i, l_p, x_i, x_p]
 
