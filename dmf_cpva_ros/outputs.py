@@ -5,9 +5,11 @@ hidden temporary beside the target, renamed over it when complete), so an interr
 never leaves a half-written file under the final name; the command-line's signal handling
 (:func:`handle_signals`) and what a command reports as kept on an interrupt (:data:`KEPT`)
 live here too."""
+import _thread
 import contextlib
 import os
 import signal
+import sys
 import threading
 
 from .errors import DmfCpvaError, Interrupted
@@ -248,7 +250,32 @@ def _stop(signum):
         timer = threading.Timer(WATCHDOG_S, _lost, (signum,))
         timer.daemon = True
         timer.start()
+        _state['timer'] = timer
     raise Interrupted(signum)
+
+
+def _unraisable(info):
+    """``sys.unraisablehook`` while the handlers are in.  The handler's Interrupted, raised
+    where Python cannot propagate an exception (a weakref callback: a Ctrl-C 30 ms into
+    dmf-cpva's imports landed in importlib's module-lock clean-up; a ``__del__``), was
+    printed as "Exception ignored in ..." with its traceback and then lost: the command ran
+    on until the watchdog ended it 30 s later.  It is delivered again instead, silently, to
+    the main thread 1 ms later, when that callback has returned (if it lands in another such
+    place, again).  Anything else goes to the hook that was there before."""
+    exc = info.exc_value
+    if isinstance(exc, Interrupted) and _state['stopping'] == exc.signum:
+        timer = _state.pop('timer', None)
+        if timer is not None:
+            timer.cancel()
+        _state['stopping'] = None
+        again = threading.Timer(0.001, _thread.interrupt_main, (exc.signum,))
+        again.daemon = True
+        again.start()
+        return
+    _hooks['unraisable'](info)
+
+
+_hooks = {'unraisable': sys.unraisablehook}
 
 
 def _lost(signum):
@@ -267,6 +294,9 @@ def handle_signals(watchdog=False):
     :data:`WATCHDOG_S` after the interrupt ends then."""
     _state.update(stopping=None, deferred=0, pending=None, told=False, watchdog=watchdog)
     KEPT.clear()
+    if sys.unraisablehook is not _unraisable:
+        _hooks['unraisable'] = sys.unraisablehook
+        sys.unraisablehook = _unraisable
     for sig in HANDLED:
         if signal.getsignal(sig) is not signal.SIG_IGN:       # nohup: SIGHUP stays ignored
             signal.signal(sig, _on_signal)

@@ -341,3 +341,46 @@ def test_an_executor_cut_short_by_a_signal_leaves_no_traceback(ros_env):
     assert lines[1] == "SingleThreadedExecutor unraisable: ['AttributeError']", lines
     assert lines[2].startswith('QuietExecutor refused'), lines
     assert lines[3] == 'QuietExecutor unraisable: []', lines
+
+
+LOST_IN_A_CALLBACK = r"""
+import os, signal, sys, time, weakref
+from dmf_cpva_ros.outputs import handle_signals
+handle_signals(watchdog=True)
+class Thing:
+    pass
+def callback(ref):
+    # the signal arrives while Python runs this weakref callback, where an exception
+    # cannot propagate (as in importlib's module-lock clean-up during the imports)
+    os.kill(os.getpid(), signal.SIGINT)
+    for _ in range(100000):
+        pass
+thing = Thing()
+ref = weakref.ref(thing, callback)
+try:
+    del thing
+    end = time.monotonic() + 20
+    while time.monotonic() < end:         # the command going on
+        sum(range(1000))
+    print('ran on', flush=True)
+except KeyboardInterrupt as stop:
+    print('interrupted', getattr(stop, 'signum', None), flush=True)
+"""
+
+
+def test_an_interrupt_raised_inside_a_callback_is_delivered_again():
+    """A signal whose handler ran inside a weakref callback (an exception there cannot
+    propagate: Python prints "Exception ignored in ..." with a traceback and drops it) was
+    lost: seen in CI as a traceback 30 ms into dmf-cpva's start-up and the command running on
+    until its 30 s watchdog.  Now it reaches the main thread right after the callback, as
+    the command's Interrupted, with nothing printed."""
+    import subprocess
+    import sys
+    import time
+    t0 = time.monotonic()
+    done = subprocess.run([sys.executable, '-c', LOST_IN_A_CALLBACK], capture_output=True,
+                          text=True, timeout=120, preexec_fn=procs.ctrl_c_default)
+    took = time.monotonic() - t0
+    assert done.stdout.strip() == f'interrupted {int(signal.SIGINT)}', (done.stdout, done.stderr)
+    assert 'Traceback' not in done.stderr and 'Exception ignored' not in done.stderr, done.stderr
+    assert done.returncode == 0 and took < 15, (done.returncode, took)
