@@ -628,7 +628,7 @@ def main(argv=None):
     import signal
 
     from .errors import Interrupted
-    from .outputs import HANDLED, handle_signals
+    from .outputs import HANDLED, handle_signals, release_signals
     previous = {s: signal.getsignal(s) for s in HANDLED}
     # no cyclic garbage collection while the modules load (their objects are not garbage;
     # the collections cost ~5 % of a run-up's `simulate`) nor during `simulate`, which makes
@@ -681,6 +681,7 @@ def main(argv=None):
                 signal.signal(sig, handler)
             except (ValueError, TypeError):
                 pass
+        release_signals()
     return 0
 
 

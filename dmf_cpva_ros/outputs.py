@@ -278,6 +278,13 @@ def _unraisable(info):
 _hooks = {'unraisable': sys.unraisablehook}
 
 
+def release_signals():
+    """The end of a command: the unraisable hook that was there before is back (the caller
+    restores its signal handlers)."""
+    if sys.unraisablehook is _unraisable:
+        sys.unraisablehook = _hooks['unraisable']
+
+
 def _lost(signum):
     name = SIGNAL_NAMES.get(signum, f'signal {signum}')
     os.write(2, f'dmf-cpva: interrupted ({name}); still running {WATCHDOG_S:g} s after the '

@@ -384,3 +384,14 @@ def test_an_interrupt_raised_inside_a_callback_is_delivered_again():
     assert done.stdout.strip() == f'interrupted {int(signal.SIGINT)}', (done.stdout, done.stderr)
     assert 'Traceback' not in done.stderr and 'Exception ignored' not in done.stderr, done.stderr
     assert done.returncode == 0 and took < 15, (done.returncode, took)
+
+
+def test_a_command_called_from_python_leaves_the_unraisable_hook_as_it_was(tmp_path):
+    """cli.main(argv) installs its unraisable hook (the interrupts' re-delivery) for the
+    command only: the caller's hook is back afterwards."""
+    import sys
+
+    from dmf_cpva_ros import cli
+    before = sys.unraisablehook
+    assert cli.main(['modal', config_path('driving_dmf.yaml')]) == 0
+    assert sys.unraisablehook is before
