@@ -181,6 +181,9 @@ def relayout(ts, raw, kind):
                                       constant_values=-7.0)]).ravel()
     elif kind == 'empty':
         dims = []
+    elif kind == 'transposed':                   # samples x rows, the values interleaved
+        dims = [dim(label='sample', size=n, stride=r * n), dim(label='row', size=r, stride=r)]
+        data = data.reshape(r, n).T.ravel()
     lay = T['std_msgs/msg/MultiArrayLayout'](dim=dims, data_offset=offset)
     return bytes(ts.serialize_cdr(T[F64](layout=lay, data=data), F64))
 
@@ -356,6 +359,22 @@ def test_an_empty_or_mixed_layout_is_refused_naming_the_message(tmp_path):
             assert res.returncode == 2
             assert len(res.stderr.strip().splitlines()) == 1
             assert f'message {k} has an empty layout.dim' in res.stderr, res.stderr
+
+
+def test_a_layout_with_its_dimensions_swapped_is_named_with_the_bag_and_message(tmp_path):
+    """Samples x rows (another writer's order of the two dimensions) throughout the bag:
+    one line naming the bag, the first message and its layout, not a shape of the whole
+    recording concatenated."""
+    raws, _ = source(6)
+    bag = write_rosbags(str(tmp_path / 'swapped'),
+                        [relayout(typestore(), r, 'transposed') for r in raws])
+    for args in (['--topic', '/dmf/speeds', '--out', str(tmp_path / 'x.csv')],
+                 ['--out', str(tmp_path / 'x.csv')]):
+        res = cli('track', bag, *args)
+        assert res.returncode == 2
+        assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert f'{bag}: /dmf/speeds message 0 has 100 rows (layout.dim sample x row); ' \
+               f'expected 5 rows' in res.stderr, res.stderr
 
 
 def test_a_layout_that_does_not_describe_its_data_is_named():

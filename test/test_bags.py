@@ -15,6 +15,7 @@ order); uninstalled types are skipped with one warning line each; exit status 0,
 import hashlib
 import json
 import os
+import re
 import shutil
 import sqlite3
 import subprocess
@@ -287,7 +288,6 @@ def test_reader_streams_in_log_time_order_and_normalises_old_type_names(tmp_path
 
 @pytest.mark.parametrize('damage, match', [
     ('storage', "storage 'rosbag_v2' is not supported"),
-    ('serialization', "serialization format 'json'; only cdr"),
     ('not_a_bag', 'no metadata.yaml and no .mcap / .db3 file'),
 ])
 def test_unsupported_bags_get_one_line(tmp_path, damage, match):
@@ -298,8 +298,6 @@ def test_unsupported_bags_get_one_line(tmp_path, damage, match):
     info = doc['rosbag2_bagfile_information']
     if damage == 'storage':
         info['storage_identifier'] = 'rosbag_v2'
-    elif damage == 'serialization':
-        info['topics_with_message_count'][0]['topic_metadata']['serialization_format'] = 'json'
     else:
         shutil.rmtree(path)
         os.makedirs(path)
@@ -315,8 +313,96 @@ def test_unsupported_bags_get_one_line(tmp_path, damage, match):
     assert len(res.stderr.strip().splitlines()) == 1 and match.split()[0] in res.stderr
 
 
+def write_mixed_mcap(path):
+    """An MCAP file of another tool: a ROS topic (cdr, ros2msg) beside a json one with a
+    jsonschema schema and a schemaless json one (schema id 0); 5 messages each.  Returns the
+    ROS topic's payloads."""
+    from mcap.writer import Writer
+    ts = typestore()
+    typ = 'std_msgs/msg/String'
+    raws = [ts.serialize_cdr(ts.types[typ](data=f'm{k}'), typ) for k in range(5)]
+    with open(path, 'wb') as fh:
+        w = Writer(fh)
+        w.start(profile='ros2', library='test')
+        ros = w.register_channel('/chatter', 'cdr', w.register_schema(typ, 'ros2msg',
+                                                                      msgdef(ts, typ)[0].encode()))
+        js = w.register_channel('/notes', 'json', w.register_schema(
+            'Note', 'jsonschema', b'{"type": "object"}'))
+        bare = w.register_channel('/raw', 'json', 0)
+        for k, raw in enumerate(raws):
+            t = 1_000_000_000 * (k + 1)
+            w.add_message(ros, log_time=t, data=bytes(raw), publish_time=t)
+            w.add_message(js, log_time=t, data=b'{"a": %d}' % k, publish_time=t)
+            w.add_message(bare, log_time=t, data=b'{"b": %d}' % k, publish_time=t)
+        w.finish()
+    return [bytes(r) for r in raws]
+
+
+def test_topics_in_another_serialization_are_set_aside_not_the_bag(tmp_path):
+    """A json topic beside the ROS ones (an MCAP file of another tool, or such a file
+    repaired into a bag with metadata.yaml): the ROS topic reads, `bag info` lists all three
+    with their formats, asking for a json one names why it cannot be read."""
+    mixed = str(tmp_path / 'mixed.mcap')
+    raws = write_mixed_mcap(mixed)
+    res = subprocess.run(pipeline.executable('dmf-cpva') + ['bag', 'repair', mixed, '--out',
+                                                            str(tmp_path / 'rep')],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    for path in (mixed, str(tmp_path / 'rep')):
+        with BagReader(path) as bag:
+            assert [m[2] for m in bag.messages(['/chatter'])] == raws
+            assert sorted(bag.unreadable) == ['/notes', '/raw']
+            assert [m[0] for m in bag.messages()] == ['/chatter'] * 5
+            with pytest.raises(BagError, match="topic /notes uses serialization format 'json'; "
+                                               "only cdr is supported"):
+                list(bag.messages(['/notes']))
+        out = subprocess.run(pipeline.executable('dmf-cpva') + ['bag', 'info', path],
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        assert 'Messages:          15\n' in out.stdout
+        assert 'Topic: /chatter | Type: std_msgs/msg/String | Count: 5 | Serialization ' \
+               'Format: cdr' in out.stdout
+        for topic in ('/notes', '/raw'):
+            assert re.search(rf'Topic: {topic} \| Type: \S+ \| Count: 5 \| Serialization '
+                             rf'Format: json', out.stdout), out.stdout
+
+
+def test_repair_keeps_every_channel_as_it_was_written(tmp_path):
+    """bag repair of a file with json channels: each keeps its message encoding, its schema
+    record (or none: schema id 0), and every message; metadata.yaml says json for them and
+    has no YAML aliases (the topics share one default QoS list)."""
+    from mcap.reader import make_reader
+    mixed = str(tmp_path / 'mixed.mcap')
+    write_mixed_mcap(mixed)
+    out = str(tmp_path / 'rep')
+    report = salvage(mixed, out)
+    assert report.messages == 15 and not report.dropped
+    assert report.per_topic == {'/chatter': 5, '/notes': 5, '/raw': 5}
+
+    def channels(path):
+        with open(path, 'rb') as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            got = {c.topic: (c.message_encoding,
+                             summary.schemas[c.schema_id].encoding if c.schema_id else None)
+                   for c in summary.channels.values()}
+            data = sorted((channel.topic, m.log_time, bytes(m.data))
+                          for _, channel, m in reader.iter_messages())
+        return got, data
+
+    assert channels(os.path.join(out, 'rep_0.mcap')) == channels(mixed)
+    assert channels(mixed)[0] == {'/chatter': ('cdr', 'ros2msg'),
+                                  '/notes': ('json', 'jsonschema'), '/raw': ('json', None)}
+    with open(os.path.join(out, 'metadata.yaml')) as fh:
+        text = fh.read()
+    assert '&id' not in text and '*id' not in text
+    formats = {t['topic_metadata']['name']: t['topic_metadata']['serialization_format']
+               for t in yaml.safe_load(text)['rosbag2_bagfile_information'][
+                   'topics_with_message_count']}
+    assert formats == {'/chatter': 'cdr', '/notes': 'json', '/raw': 'json'}
+
+
 @pytest.mark.parametrize('profile, encoding, match', [
-    ('ros2', 'jsonschema', "encoding 'jsonschema' is not supported"),
     ('', 'ros2msg', 'Profile is not ros2'),
 ])
 def test_foreign_mcap_files_get_one_line(tmp_path, profile, encoding, match):

@@ -318,3 +318,87 @@ def test_tacho_chain_is_the_simulators(truth):
     np.testing.assert_allclose(b[0][:n], a[0][:n])
     # per-tooth speed noise from 10 mV on the pulses: ~0.05 % rms at 2 kHz
     assert np.percentile(np.abs(b[1][:n] / a[1][:n] - 1), 99) < 2e-3
+
+
+def test_pre_trigger_recording_imports_on_a_shifted_time_line(tmp_path, capsys):
+    """A triggered DAQ's recording whose time line starts before the trigger (t < 0): the bag
+    starts at 0 and keeps the shift (custom_data time_offset_s); tracking the bag gives the
+    estimates on the source's own times, as tracking the file does, and its MDF export keeps
+    the source's header start."""
+    import datetime as dt
+
+    from asammdf import MDF, Signal
+    truth = vd.Truth(rpm0=2000.0, rpm1=2000.0, t0=2.5, t_ramp=0.0, t1=0.0)
+    t = np.arange(int(truth.duration * 2000)) / 2000.0
+    w = truth.theta(t, 'primary')[1]
+    start = dt.datetime(2026, 5, 4, 10, 11, 12, tzinfo=dt.timezone.utc)
+    src = str(tmp_path / 'pretrigger.mf4')
+    mdf = MDF(version='4.10')
+    mdf.header.start_time = start
+    mdf.append([Signal(samples=w * 60 / (2 * math.pi), timestamps=t - 1.0, name='n',
+                       unit='rpm')])
+    mdf.save(src, overwrite=True)
+    mdf.close()
+    direct, bag, via_bag = (str(tmp_path / n) for n in ('direct.csv', 'bag', 'bag.csv'))
+    code, _, err = run(['track', src, '--primary', 'n', '--out', direct], capsys)
+    assert code == 0, err
+    code, out, err = run(['import', src, '--primary', 'n', '--out', bag], capsys)
+    assert code == 0, err
+    assert 'pre-trigger' in out and 'time_offset_s = -1' in out
+    with BagReader(bag) as r:
+        assert r.custom_data['time_offset_s'] == '-1'
+        first = next(r.messages(['/dmf/speeds']))
+        assert first[3] >= 0                        # the bag's log times start at 0 or later
+        assert dt.datetime.fromisoformat(r.custom_data['start_time']) == start
+    code, _, err = run(['track', bag, '--out', via_bag], capsys)
+    assert code == 0, err
+    a, b = read_csv(direct), read_csv(via_bag)
+    assert a['t_s'][0] < 0 and b['t_s'][0] < 0      # on the source's time line, both
+    common, ia, ib = np.intersect1d(np.round(a['t_s'], 6), np.round(b['t_s'], 6),
+                                    return_indices=True)
+    assert len(common) > 0.95 * len(b)
+    ia, ib = ia[:-3], ib[:-3]                        # the bag holds whole batches only
+    np.testing.assert_allclose(b['o2_J8_rad_s2'][ib], a['o2_J8_rad_s2'][ia], rtol=1e-9)
+    mf4 = str(tmp_path / 'o2.mf4')
+    code, _, err = run(['track', bag, '--out', mf4], capsys)
+    assert code == 0, err
+    with MDF(mf4) as m:
+        assert m.header.start_time == start
+        assert m.get('rpm').timestamps[0] < 0
+
+
+def _speeds_bag(path, log_offset_ns):
+    """A /dmf/speeds bag of a steady 2000 rpm (1 s), its log times the samples' own plus
+    ``log_offset_ns`` (0: recorded on simulation time; a calendar time: on the system clock)."""
+    from dmf_cpva_ros import topics as tp
+    from dmf_cpva_ros.bag.writer import BagWriter
+    t = np.arange(2000) / 2000.0
+    w = np.full(t.size, 2000 * math.pi / 30) + 20 * np.sin(2 * 2000 * math.pi / 30 * t)
+    zero = np.zeros(t.size, dtype=np.int64)
+    with BagWriter(path) as bag:
+        bag.add_topic(tp.SPEEDS, tp.FLOAT_ARRAY)
+        for i in range(0, t.size, 100):
+            s = slice(i, i + 100)
+            bag.write(tp.SPEEDS, tp.pack_speeds(t[s], w[s], w[s], zero[s], zero[s]),
+                      int(round(t[i + 99] * 1e9)) + 500_000 + log_offset_ns)
+    return path
+
+
+def test_mdf_export_header_is_the_recordings_start_or_the_epoch(tmp_path, capsys):
+    """The header of an MDF export: for a bag on the system clock the wall time of its samples'
+    t = 0 (its log times less the samples' times), for one on simulation time (no calendar
+    start known) the epoch - never the moment of the export."""
+    import datetime as dt
+
+    from asammdf import MDF
+    wall = dt.datetime(2026, 12, 23, 8, 0, 0, tzinfo=dt.timezone.utc)
+    cases = {'wall': (int(wall.timestamp()) * 1_000_000_000, wall),
+             'sim': (0, dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc))}
+    for name, (offset, want) in cases.items():
+        bag = _speeds_bag(str(tmp_path / name), offset)
+        mf4 = str(tmp_path / f'{name}.mf4')
+        code, _, err = run(['track', bag, '--out', mf4], capsys)
+        assert code == 0, err
+        with MDF(mf4) as m:
+            got = m.header.start_time
+        assert abs((got - want).total_seconds()) < 2e-3, (name, got)

@@ -41,7 +41,8 @@ def _rows(label, lines):
 def format_info(path, utc=False):
     with BagReader(path) as bag:
         topics, services = [], []
-        for t in sorted(bag.topic_info.values(), key=lambda t: t.name):
+        every = list(bag.topic_info.values()) + list(bag.other_topics.values())
+        for t in sorted(every, key=lambda t: t.name):
             if t.service_event:
                 name = t.name[:-len(EVENT_SUFFIX)] if t.name.endswith(EVENT_SUFFIX) else t.name
                 typ = t.type[:-len('_Event')] if t.type.endswith('_Event') else t.type

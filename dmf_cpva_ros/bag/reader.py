@@ -94,6 +94,36 @@ def _rosbags_error(path, err, storage=''):
                     f'the intact messages with "dmf-cpva bag repair {path}"')
 
 
+def _tolerant_mcap_storage():
+    """What rosbags (0.11) refuses of an MCAP file that describes itself well enough: a schema
+    in another encoding (jsonschema, protobuf: a topic of another tool beside the ROS ones)
+    ends the whole file with a KeyError, and channel metadata whose offered_qos_profiles are
+    not YAML end it as damaged.  Here such a schema reads as no definition (its topic is then
+    set aside by its serialization format, or read by the installed definition of its type),
+    and unreadable QoS as none recorded (a player offers its defaults).  Applied once."""
+    from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
+    from rosbags.rosbag2 import storage_mcap as sm
+    from rosbags.rosbag2.errors import ReaderError
+    if getattr(sm, '_dmf_cpva_tolerant', False):
+        return
+    get_msgdef, get_qos = sm.get_msgdef, sm.get_qos
+    known = ('ros2msg', 'ros2idl', 'omgidl', '')
+
+    def msgdef(schema):
+        if schema is not None and schema.encoding not in known:
+            return MessageDefinition(MessageDefinitionFormat.NONE, '')
+        return get_msgdef(schema)
+
+    def qos(metadata):
+        try:
+            return get_qos(metadata)
+        except (ReaderError, UnicodeDecodeError, TypeError, AttributeError):
+            return []
+
+    sm.get_msgdef, sm.get_qos = msgdef, qos
+    sm._dmf_cpva_tolerant = True
+
+
 class BagReader:
     """Any rosbag2 bag: a directory (with or without ``metadata.yaml``) or a single storage
     file.
@@ -105,12 +135,16 @@ class BagReader:
     Attributes: ``topics`` (name -> type), ``topic_info`` (name -> :class:`Topic`),
     ``files``, ``storage_id``, ``message_count``, ``start_ns``, ``end_ns`` (last message),
     ``duration_ns``, ``bag_size``, ``ros_distro``, ``version`` (None without metadata.yaml),
-    ``compression``, ``source`` ('metadata.yaml' / 'mcap summary' / 'scan' / ...).
+    ``compression``, ``source`` ('metadata.yaml' / 'mcap summary' / 'scan' / ...),
+    ``other_topics`` and ``unreadable`` (name -> :class:`Topic` / why: topics in another
+    serialization than cdr, set aside; asking :meth:`messages` for one is a BagError).
     """
 
     def __init__(self, path):
         from rosbags.rosbag2 import Reader
         from rosbags.rosbag2.errors import ReaderError
+        _tolerant_mcap_storage()
+        self.unreadable, self.other_topics = {}, {}     # topics set aside: why, and their Topic
         self.path = os.path.abspath(str(path))
         if not os.path.exists(self.path):
             raise BagError(f'{self.path}: not a bag directory or file (it does not exist)')
@@ -123,9 +157,15 @@ class BagReader:
         try:
             if os.path.isdir(self.path):
                 if os.path.isfile(os.path.join(self.path, 'metadata.yaml')):
-                    self._check_metadata()
+                    other = self._check_metadata()
                     parts = [self.path]
                     self.source = 'metadata.yaml'
+                    if other and self._storage == 'mcap':
+                        # rosbags refuses a metadata.yaml listing a topic that is not cdr;
+                        # its MCAP files describe themselves and are read without it
+                        parts = self._storage_files(self.path)
+                        self.source = 'mcap summary (metadata.yaml lists topics in ' \
+                            'another serialization)'
                 else:
                     parts = self._storage_files(self.path)
             else:
@@ -197,11 +237,10 @@ class BagReader:
                 raise BagError(f'{meta_path}: compression format {fmt!r} is not supported; '
                                f'expected zstd')
             self.compression = f'{fmt} ({mode})'
-        for t in info.get('topics_with_message_count') or []:
-            fmt = t['topic_metadata'].get('serialization_format', '')
-            if fmt != 'cdr':
-                raise BagError(f'{meta_path}: topic {t["topic_metadata"].get("name")} uses '
-                               f'serialization format {fmt!r}; only cdr is supported')
+        return [str(t['topic_metadata'].get('name'))
+                for t in info.get('topics_with_message_count') or []
+                if isinstance(t, dict) and isinstance(t.get('topic_metadata'), dict)
+                and t['topic_metadata'].get('serialization_format', 'cdr') != 'cdr']
 
     def _storage_files(self, path):
         found = sorted(glob.glob(os.path.join(path, '*.mcap')), key=_natural)
@@ -278,11 +317,14 @@ class BagReader:
                     self.topic_info[c.topic] = t
                 t.count += int(c.msgcount or 0)
                 self._conns.append((r, c, t))
-        for t in self.topic_info.values():
-            if t.serialization_format != 'cdr':
-                self.close()
-                raise BagError(f'{self.path}: topic {t.name} uses serialization format '
-                               f'{t.serialization_format!r}; only cdr is supported')
+        # A topic in another serialization (json, protobuf: MCAP files of other tools, or a
+        # repaired mixed bag) is set aside: the bag's ROS topics read as ever, and asking
+        # for that one names why it cannot be read here.
+        self.unreadable = {t.name: f'serialization format {t.serialization_format!r}; only '
+                                   f'cdr is supported'
+                           for t in self.topic_info.values() if t.serialization_format != 'cdr'}
+        self.other_topics = {name: self.topic_info.pop(name) for name in self.unreadable}
+        self._conns = [rct for rct in self._conns if rct[2].name not in self.unreadable]
         for f in self.files:
             try:
                 size += os.path.getsize(os.path.join(os.path.dirname(self.path), f)
@@ -321,6 +363,18 @@ class BagReader:
                            f'{self.path} --topic NAME for each')
         return inside[0] if inside else None
 
+    def check_topics(self, names, doing=''):
+        """A BagError unless every topic of ``names`` is in the bag and readable here: one in
+        another serialization is named with it, missing ones with the bag's topics.
+        ``doing``: ' to replay' and the like, for the message."""
+        other = sorted(set(names) & set(self.unreadable))
+        if other:
+            raise BagError(f'{self.path}: topic {other[0]} uses {self.unreadable[other[0]]}')
+        missing = sorted(set(names) - set(self.topic_info))
+        if missing:
+            raise BagError(f'{self.path}: no topic {", ".join(missing)}{doing}; the bag has '
+                           f'{", ".join(sorted(self.topic_info)) or "no topics"}')
+
     def __enter__(self):
         return self
 
@@ -340,10 +394,7 @@ class BagReader:
         from rosbags.rosbag2.errors import ReaderError
         wanted = set(topics) if topics else None
         if wanted:
-            missing = wanted - set(self.topic_info)
-            if missing:
-                raise BagError(f'{self.path}: no topic {", ".join(sorted(missing))}; the bag has '
-                               f'{", ".join(sorted(self.topic_info)) or "no topics"}')
+            self.check_topics(wanted)
         def stream(r, conns):
             sel = [c for rr, c, _ in self._conns if id(c) in conns]
             for conn, log_ns, raw in r.messages(sel, start=start_ns):
@@ -495,9 +546,8 @@ def open_bag_check(path, topic=None, namespaced=False):
     with BagReader(path) as bag:
         if namespaced and topic is not None:
             topic = bag.contract_topic(topic) or topic
-        if topic is not None and topic not in bag.topics:
-            raise BagError(f'{path}: no topic {topic} to replay; the bag has '
-                           f'{", ".join(sorted(bag.topics)) or "no topics"}')
+        if topic is not None:
+            bag.check_topics([topic], ' to replay')
         if topic is not None and bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')
@@ -513,9 +563,7 @@ def read_rows(path, topic, rows=None):
         rows = len(tp.SPEED_ROWS)
     times, batches, labels = [], [], ()
     with BagReader(path) as bag:
-        if topic not in bag.topics:
-            raise BagError(f'{path}: no topic {topic}; the bag has '
-                           f'{", ".join(sorted(bag.topics)) or "no topics"}')
+        bag.check_topics([topic])
         if bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')
@@ -526,11 +574,14 @@ def read_rows(path, topic, rows=None):
                 raise BagError(f'{path}: {topic} message {k}: {err}') from None
             want = batches[0].shape[0] if batches else rows
             flat = not labels and r.shape[0] == 1
-            # a flat array where rows are expected, or rows that change from one message to
-            # the next; a topic of other rows throughout is named by unpack_speeds
-            if want is not None and r.shape[0] != want and (flat or batches):
+            # a flat array where rows are expected, rows that change from one message to the
+            # next, or from the first message on other rows than the topic's (a layout with
+            # its dimensions swapped); a topic whose rows nobody told is named by unpack_speeds
+            if want is not None and r.shape[0] != want and (flat or batches or
+                                                            rows is not None):
                 what = (f'an empty layout.dim (a flat array of {r.size} values)' if flat
-                        else f'{r.shape[0]} rows')
+                        else f'{r.shape[0]} rows' + (
+                            f' (layout.dim {" x ".join(map(str, labels))})' if labels else ''))
                 raise BagError(f'{path}: {topic} message {k} has {what}; expected {want} rows '
                                f'x N samples in layout.dim' + (
                                    f' ({", ".join(tp.SPEED_ROWS)})'

@@ -48,6 +48,7 @@ class RepairReport:
     truncated: bool = False
     stop_reason: str = ''
     per_topic: dict = field(default_factory=dict)
+    dropped: dict = field(default_factory=dict)        # topic -> (messages, why)
     custom_data: dict = field(default_factory=dict)   # kept from metadata.yaml or the file
     decompressed: int = 0                              # message-compressed payloads
 
@@ -64,6 +65,8 @@ class RepairReport:
                 f'{k}={v}' for k, v in sorted(self.custom_data.items())))
         for topic, n in sorted(self.per_topic.items()):
             lines.append(f'  {topic}: {n}')
+        for topic, (n, why) in sorted(self.dropped.items()):
+            lines.append(f'  not salvaged: {topic}, {n} message(s) ({why})')
         return '\n'.join(lines)
 
 
@@ -294,11 +297,14 @@ def salvage(path, out=None, overwrite=False):
     report = RepairReport(source=path, output=out)
     # Record ids are per file (split parts number their channels each on their own): every
     # id is kept with the index of its file.
-    schemas, channels, copies = {}, {}, {}
+    schemas, channels, copies, counts = {}, {}, {}, {}
     custom = [_custom_data_file(path)]         # the writer's last word, else the file's own
 
     def take(fi, rec):
-        if isinstance(rec, Metadata) and rec.name == 'rosbag2' and custom[0] is None:
+        if isinstance(rec, Message):
+            key = fi, rec.channel_id
+            counts[key] = counts.get(key, 0) + 1
+        elif isinstance(rec, Metadata) and rec.name == 'rosbag2' and custom[0] is None:
             found = _custom_data_text(rec.metadata.get('serialized_metadata'))
             if found is not None:
                 custom.append(found)              # the last readable record wins
@@ -315,28 +321,42 @@ def salvage(path, out=None, overwrite=False):
             channels[fi, rec.id] = rec
 
     units = _walk(files, report, take)
-    topics = {}                          # channel id -> (topic, type, qos, hash, schema)
+    # channel id -> (topic, type, qos, hash, schema, message encoding, schemaless); every
+    # channel as it was written: its message encoding (json stays json), and a channel without
+    # a schema (schema id 0, MCAP's self-describing encodings) stays without one
+    topics = {}
     for cid, info in copies.items():
         sch = (info['schema_encoding'], info['schema'].encode('utf-8')) \
             if 'schema_encoding' in info else None
-        topics[cid] = (info['topic'], info['type'], info.get('qos'), info.get('hash', ''), sch)
+        topics[cid] = (info['topic'], info['type'], info.get('qos'), info.get('hash', ''), sch,
+                       info.get('encoding', 'cdr'), bool(info.get('schemaless')))
     by_name = {sc.name: sc for sc in schemas.values()}
     for cid, ch in channels.items():
         schema = schemas.get((cid[0], ch.schema_id))
-        if schema is None and cid not in topics:
+        schemaless = ch.schema_id == 0
+        if schema is None and not schemaless and cid not in topics:
+            report.dropped[ch.topic] = (counts.get(cid, 0), f'its schema record {ch.schema_id} '
+                                        f'was lost: its type is not known')
             continue
         qos = _v9_qos(ch.metadata.get('offered_qos_profiles'))
         if schema is not None:
             type_name, sch = schema.name, (schema.encoding, schema.data)
+        elif schemaless:
+            type_name, sch = topics[cid][1] if cid in topics else '', None
         else:
             type_name, sch = topics[cid][1], topics[cid][4]
         topics[cid] = (ch.topic, type_name, qos if isinstance(qos, list) else None,
-                       ch.metadata.get('topic_type_hash', ''), sch)
-    for cid, (topic, type_name, qos, thash, sch) in list(topics.items()):
-        if sch is None:
+                       ch.metadata.get('topic_type_hash', ''), sch, ch.message_encoding,
+                       schemaless)
+    for cid, (topic, type_name, qos, thash, sch, enc, schemaless) in list(topics.items()):
+        if sch is None and not schemaless:
             known = by_name.get(type_name)
             sch = (known.encoding, known.data) if known is not None else ('', b'')
-            topics[cid] = (topic, type_name, qos, thash, sch)
+            topics[cid] = (topic, type_name, qos, thash, sch, enc, schemaless)
+    for cid, n in counts.items():
+        if cid not in topics and cid not in channels:
+            report.dropped[f'channel {cid[1]}' + (f' of {files[cid[0]]}' if len(files) > 1
+                                                 else '')] = (n, 'its channel record was lost')
     if not topics:
         raise BagError(f'{path}: no intact channel record; nothing to salvage')
     if os.path.exists(out) and not overwrite:
@@ -357,13 +377,14 @@ def salvage(path, out=None, overwrite=False):
         kept = next((c for c in reversed(custom) if c is not None), None)
         report.custom_data = kept or {}
         with BagWriter(staged, custom_data=kept) as bag:
-            for _, (topic, type_name, qos, thash, sch) in sorted(topics.items()):
+            for _, (topic, type_name, qos, thash, sch, enc, schemaless) in \
+                    sorted(topics.items()):
                 bag.add_topic(topic, type_name, qos_profiles=qos, type_description_hash=thash,
-                              schema=sch)
+                              schema=sch, message_encoding=enc, schemaless=schemaless)
             for f_index, m in _in_order(files, units, topics):
                 topic = topics[f_index, m.channel_id][0]
                 data = m.data
-                if bytes(data[:4]) == ZSTD_MAGIC:
+                if bytes(data[:4]) == ZSTD_MAGIC and topics[f_index, m.channel_id][5] == 'cdr':
                     # rosbag2's message compression (compression_mode message): each payload
                     # a zstd frame (a CDR payload starts with 0x00).  The new bag is not
                     # message-compressed: its payloads are the messages themselves

@@ -32,9 +32,21 @@ LIBRARY = 'dmf_cpva_ros bag writer (mcap-python)'
 TOPICS_RECORD = 'dmf_cpva_ros.topic'
 
 
+class _PlainDumper(yaml.SafeDumper):
+    """YAML without anchors and aliases: topics sharing one QoS list are written out each in
+    full, as rosbag2 writes metadata.yaml (a strict reader of it need not know aliases)."""
+
+    def ignore_aliases(self, data):
+        return True
+
+
+def _dump(doc):
+    return yaml.dump(doc, Dumper=_PlainDumper, default_flow_style=False, sort_keys=False)
+
+
 def qos_yaml(profiles):
     """The v9 channel-metadata string: a YAML sequence with string policies."""
-    return yaml.safe_dump(profiles, default_flow_style=False, sort_keys=False).rstrip('\n')
+    return _dump(profiles).rstrip('\n')
 
 
 class BagWriter:
@@ -95,18 +107,25 @@ class BagWriter:
         self.close()
 
     def add_topic(self, topic, type_name, qos_profiles=None, type_description_hash=None,
-                  schema=None, missing_definition='error'):
+                  schema=None, missing_definition='error', message_encoding='cdr',
+                  schemaless=False):
         """Register a topic.  The schema text and hash come from the installed definitions,
         unless ``schema`` = (encoding, data bytes) gives the record to store as it is (``bag
         repair`` keeps the schema records of the file it salvages).  A type without a
         definition here is a BagError (a misspelt type written by a program), or with
         ``missing_definition='empty'`` (a recorder taking what the graph carries) stored
-        with an empty one, as rosbag2 does, and listed in ``empty_definitions``."""
+        with an empty one, as rosbag2 does, and listed in ``empty_definitions``.
+        ``message_encoding`` (the channel's, and metadata.yaml's serialization_format) and
+        ``schemaless`` (a channel with schema id 0, as MCAP allows for self-describing
+        encodings such as json) are for ``bag repair``, which keeps what it salvages as it
+        was written."""
         if self._writer is None:
             raise BagError('bag is not open')
         if topic in self._topics:
             return
-        if type_name not in self._schemas:
+        if schemaless:
+            pass
+        elif type_name not in self._schemas:
             if schema is not None:
                 encoding, data = schema
             else:
@@ -124,7 +143,9 @@ class BagWriter:
                 name=type_name, encoding=encoding, data=bytes(data))
             self._schema_copy[type_name] = (encoding, bytes(data))
         qos = qos_profiles or DEFAULT_QOS
-        if type_description_hash is None:
+        if type_description_hash is None and schemaless:
+            thash = ''
+        elif type_description_hash is None:
             try:
                 thash = type_hash(type_name)
             except BagError:
@@ -132,16 +153,22 @@ class BagWriter:
         else:
             thash = type_description_hash
         cid = self._writer.register_channel(
-            topic=topic, message_encoding='cdr', schema_id=self._schemas[type_name],
+            topic=topic, message_encoding=message_encoding,
+            schema_id=0 if schemaless else self._schemas[type_name],
             metadata={'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': thash})
         self._topics[topic] = {'type': type_name, 'qos': qos, 'hash': thash, 'channel': cid,
-                               'count': 0}
+                               'count': 0, 'encoding': message_encoding}
         # The channel record sits inside the chunk being filled; a copy outside the chunks lets
         # ``bag repair`` recover the topic even if that chunk is lost.
-        sch = self._schema_copy[type_name]
-        self._writer.add_metadata(TOPICS_RECORD, {topic: json.dumps({
-            'channel_id': cid, 'type': type_name, 'qos': qos, 'hash': thash,
-            'schema_encoding': sch[0], 'schema': bytes(sch[1]).decode('utf-8', 'replace')})})
+        copy = {'channel_id': cid, 'type': type_name, 'qos': qos, 'hash': thash}
+        if message_encoding != 'cdr':
+            copy['encoding'] = message_encoding
+        if schemaless:
+            copy['schemaless'] = True
+        else:
+            sch = self._schema_copy[type_name]
+            copy.update(schema_encoding=sch[0], schema=bytes(sch[1]).decode('utf-8', 'replace'))
+        self._writer.add_metadata(TOPICS_RECORD, {topic: json.dumps(copy)})
         self._flush()
 
     def update_qos(self, topic, qos_profiles):
@@ -216,7 +243,7 @@ def metadata_yaml(topics, start, end, count, file_name, custom_data=None, inner=
             'topic_metadata': {
                 'name': name,
                 'type': t['type'],
-                'serialization_format': 'cdr',
+                'serialization_format': t.get('encoding', 'cdr'),
                 'offered_qos_profiles': t['qos'],
                 'type_description_hash': t['hash'],
             },
@@ -239,4 +266,4 @@ def metadata_yaml(topics, start, end, count, file_name, custom_data=None, inner=
         'ros_distro': os.environ.get('ROS_DISTRO', 'jazzy'),
     }
     doc = info if inner else {'rosbag2_bagfile_information': info}
-    return yaml.safe_dump(doc, default_flow_style=False, sort_keys=False)
+    return _dump(doc)

@@ -160,6 +160,8 @@ def write_uff(path, res):
 
 
 def write_mdf(path, res):
+    import datetime as dt
+
     from asammdf import MDF, Signal
     t = res.columns['t_s']
     if res.n < 1 or np.any(np.diff(t) <= 0):
@@ -175,11 +177,13 @@ def write_mdf(path, res):
     # .mdf is written as MDF 3.30, as the tools that want that extension expect
     version = '3.30' if path.lower().endswith('.mdf') else '4.10'
     mdf = MDF(version=version)
+    # the channels' times are relative to the header's start: the recording's own, not the
+    # moment of the export (asammdf's default), or every absolute time is wrong; where the
+    # recording has none (simulation time, a CSV or UFF file without one) the epoch,
+    # 1970-01-01 00:00 UTC, which no tool takes for a real date
     start = _start_time(res.meta.get('start_time'))
-    if start is not None:
-        # the channels' times are relative to the header's start: the recording's own, not
-        # the moment of the export (asammdf's default), or every absolute time is wrong
-        mdf.header.start_time = start
+    mdf.header.start_time = start if start is not None else \
+        dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)
     mdf.append(sigs, comment='dmf_cpva_ros order tracking: estimates over time (window '
                              'centre); order cuts vs speed = a channel over rpm; source '
                              f'{res.meta.get("source", "")}')

@@ -118,6 +118,33 @@ def load(args):
     return out
 
 
+def _float(text):
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return 0.0
+    return value if math.isfinite(value) else 0.0
+
+
+CALENDAR_S = 86400.0 * 365     # log times this far past the epoch are a calendar clock's
+
+
+def _clock_start(log_ns, batches):
+    """The wall-clock time of the samples' t = 0 in a bag recorded on a calendar clock (log
+    times = receive times on the system clock, the samples' t_s on the simulator's or the
+    bench's own time line): the median of log time - the batch's last sample time, as an ISO
+    time; '' for a bag on simulation time (its log times are the samples' own: no calendar
+    start is known)."""
+    import datetime as dt
+    last = np.array([b[0, -1] if b.shape[1] else np.nan for b in batches], dtype=float)
+    lag = np.asarray(log_ns, dtype=float) * 1e-9 - last
+    lag = lag[np.isfinite(lag)]
+    if not lag.size or np.median(lag) < CALENDAR_S:
+        return ''
+    start = dt.datetime.fromtimestamp(float(np.median(lag)), tz=dt.timezone.utc)
+    return start.isoformat()
+
+
 def _load_bag(args):
     from .. import topics as tp
     from ..bag.reader import BagReader, check_sample_order, read_rows
@@ -134,8 +161,13 @@ def _load_bag(args):
         check_sample_order(args.input, topic, log_ns, batches)
     t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), topic)
     wg = omega[1] if np.isfinite(omega[1]).any() else None
+    # an imported recording's time line, as its source had it (one with pre-trigger times
+    # was shifted to start at 0 in the bag: custom_data time_offset_s), and its start
+    offset = _float(custom.get('time_offset_s'))
+    if offset:
+        t = t + offset
     meta = {'source': os.path.abspath(args.input), 'format': 'bag', 'topic': topic,
-            'start_time': custom.get('start_time', '')}     # an imported recording's
+            'start_time': custom.get('start_time') or _clock_start(log_ns, batches)}
     # the wheels of an imported bag (dmf-cpva import writes them into metadata.yaml): its
     # speeds came through the tacho chain with them, so their response is divided out as
     # when the recording itself is tracked
@@ -361,6 +393,16 @@ def cmd_import(args):
               'format': meta['format']}
     if meta.get('start_time'):
         custom['start_time'] = meta['start_time']
+    shift = 0.0
+    if len(t) and t[0] < 0:
+        # pre-trigger samples (a triggered DAQ's time line starts before its trigger, at t < 0):
+        # a bag's times are >= 0, so the bag's time line starts at 0 and custom_data keeps the
+        # source's time of that 0 (track of the bag puts its estimates back on the source's
+        # time line; start_time stays the source's zero)
+        shift = float(-t[0])
+        custom['time_offset_s'] = f'{t[0]:.9g}'
+        t = t + shift
+        edges = tuple(None if e is None else np.asarray(e, dtype=float) + shift for e in edges)
     for role in ('primary', 'gearbox'):
         info = meta.get(role)
         custom[f'{role}_channel'] = info['name'] if info else 'none'
@@ -380,6 +422,11 @@ def cmd_import(args):
             raise SignalError(f'{args.input}: {e}') from None
     print(f'{describe(meta)}: {len(t)} samples at 2 kHz ({t[-1] - t[0]:.3f} s) -> {n} '
           f'/dmf/speeds batches; wrote {args.out}')
+    if shift:
+        print(f'note: the recording starts at {-shift:.6g} s (pre-trigger samples): the '
+              f"bag's time line starts at 0, {shift:.6g} s later than the source's "
+              f'(custom_data time_offset_s = {-shift:.9g}; track of the bag gives the '
+              f"source's times)")
     for role, f in zip(('primary', 'gearbox'), flags):
         info = meta.get(role) or {}
         if info.get('bridged') and f is not None:

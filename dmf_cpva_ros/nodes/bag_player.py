@@ -93,10 +93,10 @@ class BagPlayer(ParamNode):
         # that name in the root namespace, as the recorder expands it (it was refused)
         wanted = [t if t.startswith(('/', '~')) else '/' + t
                   for t in g('topics') if t] or sorted(self.reader.topic_info)
-        missing = [t for t in wanted if t not in self.reader.topic_info]
-        if missing:
-            raise DmfCpvaError(f'{self.reader.path}: no topic {", ".join(missing)}; the bag has '
-                               f'{", ".join(sorted(self.reader.topic_info)) or "no topics"}')
+        self.reader.check_topics(wanted)
+        if not g('topics'):
+            for name, why in sorted(self.reader.unreadable.items()):
+                log.info(f'not replaying {name}: it uses {why}')
         self.pub_clock = None
         if g('clock'):
             self.pub_clock = self.create_publisher(Clock, tp.CLOCK, 10)
