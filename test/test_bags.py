@@ -12,6 +12,7 @@ Playback goes to an independent subscriber (test/bag_listener.py, plain rclpy in
 process), which must receive every installed topic message for message (same bytes, same
 order); uninstalled types are skipped with one warning line each; exit status 0, no traceback.
 """
+import glob
 import hashlib
 import json
 import os
@@ -842,3 +843,86 @@ def test_a_publisher_joining_later_keeps_the_bag_readable_by_rosbags(ros_env, tm
     with Reader(bag) as r:
         theirs = [raw for c, _, raw in r.messages() if c.topic == '/late']
     assert sorted(theirs) == sorted(d for _, d, _, _ in ours)
+
+
+FULL_DISK = r'''
+import resource, sys
+resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))   # as `ulimit -f`: a full disk
+from dmf_cpva_ros.bag.writer import BagWriter
+from dmf_cpva_ros.errors import BagError
+bag = BagWriter(sys.argv[1], chunk_size=16_384).open()
+bag.add_topic('/chatter', 'std_msgs/msg/String')
+written = 0
+try:
+    for k in range(100_000):
+        bag.write('/chatter', b'\x00\x01\x00\x00' + (996).to_bytes(4, 'little') + b'x' * 996,
+                  1_000_000 * (k + 1))
+        written += 1
+except BagError as err:
+    print('write:', err)
+try:
+    bag.close()
+except BagError as err:
+    print('close:', err)
+print('accepted', written, 'kept', bag.kept_counts[0])
+'''
+
+
+def test_a_full_disk_keeps_the_completed_chunks_and_says_so(tmp_path):
+    """A write that fails (the disk full; here a file size limit): one error naming the bag,
+    then at close metadata.yaml counting the messages of the completed chunks (it was not
+    written at all, and the close raised an OSError the recorder reported as an internal
+    error), and bag repair salvages exactly those."""
+    path = str(tmp_path / 'full')
+    res = subprocess.run([sys.executable, '-c', FULL_DISK, path], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and 'Traceback' not in res.stderr, res.stderr
+    out = res.stdout
+    assert f'write: {path}: writing failed (File too large)' in out, out
+    accepted, kept = (int(x) for x in re.search(r'accepted (\d+) kept (\d+)', out).groups())
+    assert 0 < kept <= accepted
+    assert re.search(rf'close: {re.escape(path)}: writing failed \(File too large\); the bag '
+                     rf'keeps the {kept} of {accepted} messages in its completed chunks '
+                     r'\(metadata.yaml counts them\); "dmf-cpva bag repair', out), out
+    with open(os.path.join(path, 'metadata.yaml')) as fh:
+        info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+    assert info['message_count'] == kept
+    assert info['topics_with_message_count'][0]['message_count'] == kept
+    report = salvage(path, str(tmp_path / 'rep'))
+    assert report.messages == kept
+
+
+def test_repair_goes_on_after_a_damaged_record_between_chunks(tmp_path):
+    """16 damaged bytes in the message index after a chunk: the walk read a garbage length and
+    stopped there, losing every intact chunk after it (357 of 1080 messages salvaged, "the
+    file ends early" of a whole file).  It now takes the walk up again at the next intact
+    chunk: every message; and with the chunk before it damaged too, all but that chunk's."""
+    from mcap.reader import make_reader
+    src = os.path.join(os.path.dirname(__file__), '..', 'bags', 'runup_dmf')
+    with open(glob.glob(os.path.join(src, '*.mcap'))[0], 'rb') as fh:
+        data = fh.read()
+        fh.seek(0)
+        summary = make_reader(fh).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 5
+    total = sum(summary.statistics.channel_message_counts.values())
+    third = chunks[2]
+    index_at = third.chunk_start_offset + third.chunk_length     # its message index records
+    with open(glob.glob(os.path.join(src, '*.mcap'))[0], 'rb') as fh:
+        reader = make_reader(fh)
+        lost = sum(1 for _, _, m in reader.iter_messages()
+                   if third.message_start_time <= m.log_time <= third.message_end_time)
+    cases = {'index': (index_at + 11, index_at + 27, total),
+             'chunk end and index': (index_at - 1500, index_at + 500, total - lost)}
+    for name, (a, b, want) in cases.items():
+        bag = tmp_path / name.replace(' ', '_')
+        shutil.copytree(src, bag)
+        path = glob.glob(os.path.join(bag, '*.mcap'))[0]
+        damaged = bytearray(data)
+        damaged[a:b] = bytes(x ^ 0x5A for x in damaged[a:b])
+        with open(path, 'wb') as fh:
+            fh.write(damaged)
+        report = salvage(str(bag), str(tmp_path / f'{bag.name}_rep'))
+        assert report.messages == want, (name, report.summary())
+        assert not report.truncated and len(report.skipped) == 1, report.summary()
+        assert 'damaged records skipped' in report.summary()

@@ -3,7 +3,8 @@
 Walks the MCAP file record by record without trusting its summary or metadata.yaml (both are
 missing after a SIGKILL or a full disk): schemas and channels are collected, each chunk is
 decompressed and CRC-checked, a damaged chunk is skipped (its messages counted as lost), and
-the walk stops at the first unreadable record (a truncated tail).  The salvaged messages are
+a damaged record between chunks is skipped up to the next intact chunk (found by its CRC), and
+the walk stops at a truncated tail.  The salvaged messages are
 written with :class:`BagWriter`, which also writes metadata.yaml.
 
 Two passes, bounded memory: the first walk keeps the records that describe the bag (schemas,
@@ -47,6 +48,7 @@ class RepairReport:
     bad_chunks: int = 0
     truncated: bool = False
     stop_reason: str = ''
+    skipped: list = field(default_factory=list)        # (offset, bytes) of damaged stretches
     per_topic: dict = field(default_factory=dict)
     dropped: dict = field(default_factory=dict)        # topic -> (messages, why)
     custom_data: dict = field(default_factory=dict)   # kept from metadata.yaml or the file
@@ -55,6 +57,9 @@ class RepairReport:
     def summary(self):
         lines = [f'salvaged {self.messages} messages from {self.source} into {self.output}',
                  f'  chunks read {self.chunks}, damaged and skipped {self.bad_chunks}']
+        for offset, size in self.skipped:
+            lines.append(f'  {size} bytes of damaged records skipped at byte {offset}, up to '
+                         f'the next intact chunk')
         if self.truncated:
             lines.append(f'  the file ends early: {self.stop_reason}')
         if self.decompressed:
@@ -133,9 +138,60 @@ class _Unit:
     size: int = 0
 
 
+CHUNK_OPCODE = 0x06
+COMPRESSIONS = (b'', b'zstd', b'lz4')
+
+
+def _intact_chunk_at(mm, i):
+    """Whether a whole, intact chunk record starts at byte ``i`` of the mapped file ``mm``: its
+    fields consistent with its length, its records decompressed and CRC-checked."""
+    end = len(mm)
+    if i + 9 + 36 > end or mm[i] != CHUNK_OPCODE:
+        return False
+    length = int.from_bytes(mm[i + 1:i + 9], 'little')
+    body = i + 9
+    if length < 36 or body + length > end:
+        return False
+    clen = int.from_bytes(mm[body + 28:body + 32], 'little')
+    if clen > 8 or bytes(mm[body + 32:body + 32 + clen]) not in COMPRESSIONS:
+        return False
+    at = body + 32 + clen
+    if at + 8 + int.from_bytes(mm[at:at + 8], 'little') != body + length:
+        return False
+    import io
+    try:
+        chunk = next(StreamReader(io.BytesIO(bytes(mm[i:body + length])), skip_magic=True,
+                                  emit_chunks=True, record_size_limit=1 << 30).records)
+        breakup_chunk(chunk, validate_crc=True)
+    except Exception:  # noqa: BLE001 - any inconsistency: not a chunk
+        return False
+    return True
+
+
+def _next_intact_chunk(fh, start):
+    """The offset of the first intact chunk record at or after ``start``, or None."""
+    import mmap
+    try:
+        mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except (ValueError, OSError):                 # an empty file
+        return None
+    with mm:
+        i = start
+        while True:
+            i = mm.find(bytes([CHUNK_OPCODE]), i)
+            if i < 0:
+                return None
+            if _intact_chunk_at(mm, i):
+                return i
+            i += 1
+
+
 def _walk(files, report, take):
     """Pass 1: every record of every file to ``take(fi, record)`` (those inside intact chunks
-    too), each message counted; returns the units that hold messages, in reading order."""
+    too), each message counted; returns the units that hold messages, in reading order.  A
+    record that cannot be read (its bytes damaged, or a length that runs past the file) does
+    not end the walk while an intact chunk follows: the walk goes on from the first one after
+    the last chunk it read."""
     units, seq = [], 0
     for fi, f in enumerate(files):
         try:
@@ -146,45 +202,77 @@ def _walk(files, report, take):
             reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30)
             loose = None                          # the run of unchunked messages being read
             start = fh.tell()                     # where the next record begins
-            try:
-                for rec in reader.records:
-                    if isinstance(rec, Chunk):
-                        loose = None
-                        report.chunks += 1
-                        try:
-                            inner = breakup_chunk(rec, validate_crc=True)
-                        except Exception as err:  # noqa: BLE001 - any damage inside a chunk
-                            inner = None
-                            report.bad_chunks += 1
-                            report.stop_reason = f'damaged chunk skipped ({err})'
-                        times = []
-                        for r in inner or ():
-                            take(fi, r)
-                            if isinstance(r, Message):
-                                times.append(r.log_time)
-                        if times:
-                            units.append(_Unit(min(times), seq, fi, start, True,
-                                               messages=len(times)))
-                            seq += len(times)
-                    elif isinstance(rec, Message):
-                        take(fi, rec)
-                        if loose is None or loose.messages >= UNIT_MESSAGES or \
-                                loose.size >= UNIT_BYTES:
-                            loose = _Unit(rec.log_time, seq, fi, start, False)
-                            units.append(loose)
-                        loose.first = min(loose.first, rec.log_time)
-                        loose.messages += 1
-                        loose.size += len(rec.data)
-                        seq += 1
-                    else:
-                        loose = None
-                        take(fi, rec)
-                    start = fh.tell()
-            except Exception as err:  # noqa: BLE001 - a truncated or garbled tail ends the walk
-                report.truncated = True
-                report.stop_reason = f'{type(err).__name__}: {err}' if str(err) else \
-                    type(err).__name__
+            after_chunk, seen = 0, set()          # the end of the last chunk read; chunks read
+            tried = set()                         # where the walk was taken up again
+            while reader is not None:
+                try:
+                    for rec in reader.records:
+                        if isinstance(rec, Chunk) and start in seen:
+                            start = fh.tell()     # read before the resynchronisation
+                            continue
+                        if isinstance(rec, Chunk):
+                            seen.add(start)
+                        loose, seq = _take_record(fi, rec, start, loose, seq, units, report,
+                                                  take)
+                        start = fh.tell()
+                        if isinstance(rec, Chunk):
+                            after_chunk = start
+                    reader = None
+                except Exception as err:  # noqa: BLE001 - a damaged record or a truncated tail
+                    nxt = _next_intact_chunk(fh, max(after_chunk, 1))
+                    while nxt is not None and (nxt in seen or nxt in tried):
+                        nxt = _next_intact_chunk(fh, nxt + 1)
+                    if nxt is None:
+                        report.truncated = True
+                        report.stop_reason = f'{type(err).__name__}: {err}' if str(err) else \
+                            type(err).__name__
+                        reader = None
+                        continue
+                    tried.add(nxt)
+                    report.skipped.append((start, max(nxt - start, 0)))
+                    fh.seek(nxt)
+                    start = nxt
+                    loose = None
+                    reader = StreamReader(fh, skip_magic=True, emit_chunks=True,
+                                          record_size_limit=1 << 30)
     return units
+
+
+def _take_record(fi, rec, start, loose, seq, units, report, take):
+    """One record of pass 1 (``start``: its offset); -> (the run of unchunked messages being
+    read, the next message's reading-order number)."""
+    if isinstance(rec, Chunk):
+        loose = None
+        report.chunks += 1
+        try:
+            inner = breakup_chunk(rec, validate_crc=True)
+        except Exception as err:  # noqa: BLE001 - any damage inside a chunk
+            inner = None
+            report.bad_chunks += 1
+            report.stop_reason = f'damaged chunk skipped ({err})'
+        times = []
+        for r in inner or ():
+            take(fi, r)
+            if isinstance(r, Message):
+                times.append(r.log_time)
+        if times:
+            units.append(_Unit(min(times), seq, fi, start, True,
+                               messages=len(times)))
+            seq += len(times)
+    elif isinstance(rec, Message):
+        take(fi, rec)
+        if loose is None or loose.messages >= UNIT_MESSAGES or \
+                loose.size >= UNIT_BYTES:
+            loose = _Unit(rec.log_time, seq, fi, start, False)
+            units.append(loose)
+        loose.first = min(loose.first, rec.log_time)
+        loose.messages += 1
+        loose.size += len(rec.data)
+        seq += 1
+    else:
+        loose = None
+        take(fi, rec)
+    return loose, seq
 
 
 def _unit_messages(fh, unit):

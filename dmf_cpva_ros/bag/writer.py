@@ -83,6 +83,9 @@ class BagWriter:
         self._end = None
         self.message_count = 0
         self.closed = False
+        self.failed = None          # the OSError that ended the writing (a full disk)
+        self._kept = (0, {}, None, None)   # count, per topic, first and last log time of the
+        #                                    messages in completed, flushed chunks
         self.empty_definitions = []   # types whose definition was not found (left empty)
 
     # -- lifecycle ----------------------------------------------------------------------------
@@ -182,21 +185,37 @@ class BagWriter:
         info = self._topics.get(topic)
         if info is None:
             raise BagError(f'topic {topic!r} was not added to the bag')
+        if self.failed is not None:
+            raise BagError(f'{self.path}: writing failed before ({self.failed.strerror}); '
+                           f'nothing more is written')
         recv_ns = int(recv_ns)
         before = self._fh.tell()
         try:
             self._writer.add_message(info['channel'], log_time=recv_ns, data=bytes(data),
                                      publish_time=int(send_ns if send_ns is not None else recv_ns),
                                      sequence=0)
-            if self._fh.tell() != before:           # a chunk was completed: make it durable
+            completed = self._fh.tell() != before
+            if completed:                           # a chunk was completed: make it durable
                 self._flush()
         except OSError as err:
+            self.failed = err
             raise BagError(f'{self.path}: writing failed ({err.strerror}); the bag holds every '
-                           f'chunk before this one') from None
+                           f'chunk before this one ({self._kept[0]} messages)') from None
         info['count'] += 1
         self.message_count += 1
         self._start = recv_ns if self._start is None else min(self._start, recv_ns)
         self._end = recv_ns if self._end is None else max(self._end, recv_ns)
+        if completed:               # this message is in the chunk just written (mcap-python)
+            self._kept = (self.message_count, {t: i['count'] for t, i in self._topics.items()},
+                          self._start, self._end)
+
+    @property
+    def kept_counts(self):
+        """(messages, {topic: messages}) the bag holds: every one written, or after a write
+        failure those of its completed chunks."""
+        if self.failed is None:
+            return self.message_count, {t: i['count'] for t, i in self._topics.items()}
+        return self._kept[0], {t: self._kept[1].get(t, 0) for t in self._topics}
 
     def _flush(self):
         self._fh.flush()
@@ -206,19 +225,39 @@ class BagWriter:
         if self.closed or self._writer is None:
             return
         self.closed = True
+        if self.failed is None:
+            try:
+                self._writer.add_metadata('rosbag2', {'serialized_metadata':
+                                                      self._metadata_yaml(inner=True)})
+                self._writer.finish()
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
+            except OSError as err:
+                self.failed = err
         try:
-            self._writer.add_metadata('rosbag2', {'serialized_metadata': self._metadata_yaml(
-                inner=True)})
-            self._writer.finish()
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
+            self._fh.close()        # after a failure its buffer cannot be written either
         except OSError as err:
-            raise BagError(f'{self.path}: finishing failed ({err.strerror}); run '
-                           f'"dmf-cpva bag repair {self.path}"') from None
-        finally:
-            self._fh.close()
-        with open(os.path.join(self.path, 'metadata.yaml'), 'w', encoding='utf-8') as fh:
-            fh.write(self._metadata_yaml())
+            self.failed = self.failed or err
+        if self.failed is None:
+            with open(os.path.join(self.path, 'metadata.yaml'), 'w', encoding='utf-8') as fh:
+                fh.write(self._metadata_yaml())
+            return
+        # The MCAP file ends in the chunk that could not be written, without its summary:
+        # metadata.yaml (a small file, which a full disk or a size limit may still take) counts
+        # what the completed chunks hold, and the error says how to make the bag readable.
+        count, per_topic, start, end = self._kept
+        kept = {t: dict(i, count=per_topic.get(t, 0)) for t, i in self._topics.items()}
+        said = ''
+        try:
+            with open(os.path.join(self.path, 'metadata.yaml'), 'w', encoding='utf-8') as fh:
+                fh.write(metadata_yaml(kept, start, end, count, self.file_name,
+                                       self.custom_data))
+            said = ' (metadata.yaml counts them)'
+        except OSError as err:
+            said = f' (metadata.yaml could not be written either: {err.strerror})'
+        raise BagError(f'{self.path}: writing failed ({self.failed.strerror}); the bag keeps '
+                       f'the {count} of {self.message_count} messages in its completed chunks'
+                       f'{said}; "dmf-cpva bag repair {self.path}" makes them readable')
 
     # -- metadata -------------------------------------------------------------------------------
     def _metadata_yaml(self, inner=False, opening=False):

@@ -249,7 +249,8 @@ class BagRecorder(ParamNode):
         try:
             self.bag.close()
         finally:
-            counts = ', '.join(f'{t}: {i["count"]}' for t, i in self.bag._topics.items())
+            total, per_topic = self.bag.kept_counts        # after a full disk: what it kept
+            counts = ', '.join(f'{t}: {n}' for t, n in per_topic.items())
             if not self.bag.message_count:          # say why the bag is empty
                 seen = [t for t in self.wanted if self.subs.get(t) is not None]
                 counts = (f'no message arrived on {", ".join(seen)}' if seen else
@@ -259,7 +260,7 @@ class BagRecorder(ParamNode):
                 counts += (f'; {early} logged before any /clock arrived, at sim time 0'
                            if self.sim_ns is None else
                            f'; {early} logged before the first /clock')
-            print(f'bag_recorder: wrote {self.bag.message_count} messages to {self.bag.path} '
+            print(f'bag_recorder: wrote {total} messages to {self.bag.path} '
                   f'({counts})', flush=True)
         if self.error:
             raise self.error
