@@ -47,8 +47,11 @@ def _early_signal(signum, frame):
 
 # First of all: a signal during the imports would otherwise end in a KeyboardInterrupt
 # traceback (SIGINT) or kill the process without a word (SIGTERM).  A SIGINT ignored on entry
-# (a background job of a shell without job control) stays ignored, as SIGHUP does under nohup.
-# SIGHUP (the terminal or ssh session closed) is taken as SIGTERM everywhere: by default it
+# (a background job of a shell without job control: `order_tracker &` in a script) stays
+# ignored in dmf-cpva, as SIGHUP does under nohup; a node takes it from here on, as rclpy's
+# handler does from its init on (a SIGINT 0.1 s into a node's start was lost and the node ran
+# on, one 0.3 s in ended it).  SIGHUP (the terminal or ssh session closed) is taken as SIGTERM
+# everywhere: by default it
 # killed a recorder without its metadata.yaml, a simulator or a command without its line.
 _EARLY = [_program()]
 if _os.environ.get('DMF_CPVA_SWEEP_WORKER') == '1':
@@ -65,7 +68,8 @@ if _os.environ.get('DMF_CPVA_SWEEP_WORKER') == '1':
 if _EARLY[0] is not None:
     for _sig in (_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP):
         try:
-            if _signal.getsignal(_sig) is not _signal.SIG_IGN:
+            if _signal.getsignal(_sig) is not _signal.SIG_IGN or \
+                    (_sig == _signal.SIGINT and _EARLY[0] == 'node'):
                 _signal.signal(_sig, _early_signal)
         except ValueError:                      # not the main thread
             pass

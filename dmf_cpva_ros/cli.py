@@ -88,16 +88,9 @@ TEST_CHAINS = ('idle_dmf', 'idle_bifilar', 'driving_dmf', 'driving_bifilar')
 
 def load_chain_file(path):
     """A chain config loaded and validated; an error names the file (a typo'd key in one of
-    the ten chains of a --config-dir is otherwise not found)."""
+    the ten chains of a --config-dir is otherwise not found): config.load_config does."""
     from .config import load_config
-    from .errors import ConfigError
-    try:
-        return load_config(path)
-    except ConfigError as err:
-        text = str(err)
-        if path in text or os.path.basename(path) in text:
-            raise
-        raise ConfigError(f'{path}: {text}') from None
+    return load_config(path)
 
 
 def check_chains(config_dir, names=TEST_CHAINS):

@@ -67,8 +67,10 @@ def parse_section(raw, path, schema, extra_keys=()):
         key_path = f'{path}.{name}' if path else name
         if name not in raw:
             if spec.default is ...:
-                raise ConfigError(f'{key_path}: missing; expected {spec.kind} '
-                                  f'{spec.describe_range()} ({spec.doc or spec.unit})')
+                what = {'str': 'a name', 'bool': 'true or false'}.get(
+                    spec.kind, f'{spec.kind} {spec.describe_range()}')
+                raise ConfigError(f'{key_path}: missing; expected {what} '
+                                  f'({spec.doc or spec.unit})')
             out[name] = spec.default
             continue
         out[name] = check_value(raw[name], key_path, spec)
@@ -501,7 +503,13 @@ def load_config(path, overrides=None):
     raw = read_raw(path)
     if overrides:
         raw = _merge(raw, overrides)
-    return build_config(raw, path)
+    try:
+        return build_config(raw, path)
+    except ConfigError as err:          # named with its file (a node's config:= too)
+        text = str(err)
+        if str(path) in text or os.path.basename(str(path)) in text:
+            raise
+        raise ConfigError(f'{path}: {text}') from None
 
 
 def _names_to_index(names, key_path, value):

@@ -185,6 +185,15 @@ def atomic(path, report=True):
         os.replace(tmp, path)
         if report:
             kept(path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        if err.filename not in (None, tmp):
+            raise
+        # a write that failed without a name (a full disk, a file size limit: "File too
+        # large") is named with the output it was for
+        raise DmfCpvaError(f'{path}: writing failed ({err.strerror or err}); nothing was '
+                           f'written under that name') from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.remove(tmp)

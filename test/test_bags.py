@@ -845,7 +845,7 @@ def test_a_publisher_joining_later_keeps_the_bag_readable_by_rosbags(ros_env, tm
     assert sorted(theirs) == sorted(d for _, d, _, _ in ours)
 
 
-FULL_DISK = r'''
+FULL_DISK = r"""
 import resource, sys
 resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))   # as `ulimit -f`: a full disk
 from dmf_cpva_ros.bag.writer import BagWriter
@@ -865,7 +865,7 @@ try:
 except BagError as err:
     print('close:', err)
 print('accepted', written, 'kept', bag.kept_counts[0])
-'''
+"""
 
 
 def test_a_full_disk_keeps_the_completed_chunks_and_says_so(tmp_path):

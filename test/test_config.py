@@ -73,6 +73,11 @@ def test_missing_key():
     del raw['inertias'][2]['J']
     with pytest.raises(ConfigError, match=r'inertias\[2\]\.J: missing; expected float > 0'):
         build_config(raw)
+    raw = base_raw()
+    del raw['absorbers'][0]['at']          # a name: "expected str a finite number" before
+    with pytest.raises(ConfigError, match=r'absorbers\[0\]\.at: missing; expected a name '
+                                          r'\(name of the carrier inertia\)$'):
+        build_config(raw)
 
 
 def test_r_plus_l_outside_the_plate():

@@ -130,7 +130,14 @@ def test_events_executor_callbacks_raise_from_spin_once_and_not_after_shutdown(r
 START_DELAYS_MS = (0, 1, 3, 10, 30, 100)
 
 
-def _started(cmd, env, sig, delay, deadline=120.0):
+def _sigint_ignored():
+    """``preexec_fn`` of a background job of a shell without job control (`node &` in a
+    script): SIGINT ignored on entry."""
+    procs.ctrl_c_default()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _started(cmd, env, sig, delay, deadline=120.0, preexec=None):
     """Start ``cmd`` with Python's import-time report on stderr, wait until the package
     dmf_cpva_ros is imported (its line appears: the earliest point its code can act; before it
     is the interpreter's own start-up and site), then ``delay`` s more, and signal it.
@@ -142,7 +149,7 @@ def _started(cmd, env, sig, delay, deadline=120.0):
     env = dict(env, PYTHONPROFILEIMPORTTIME='1', PYTHONUNBUFFERED='1')
     # SIGINT as Ctrl-C gives it: not ignored, as a suite run in the background would pass on
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
-                            preexec_fn=procs.ctrl_c_default)
+                            preexec_fn=preexec or procs.ctrl_c_default)
     sel = selectors.DefaultSelector()
     sel.register(proc.stderr, selectors.EVENT_READ)
     end = time.monotonic() + deadline
@@ -222,6 +229,21 @@ def test_a_signal_while_a_node_starts_ends_it_quietly(ros_env, how, sig):
         assert not any('Traceback' in ln or 'KeyboardInterrupt' in ln for ln in lines), where
         assert code == 0, where
         assert all(ln.startswith('[INFO]') for ln in lines), where
+
+
+def test_a_node_started_with_sigint_ignored_takes_it_from_its_first_lines(ros_env):
+    """`order_tracker &` in a script starts it with SIGINT ignored: the package kept it
+    ignored until rclpy's init installed a handler, so a SIGINT in the first ~0.1-0.2 s was
+    lost and the node ran on (7 of 7 tries, once for ten minutes), one later ended it.  Now
+    a node ends quietly at every delay after the package is imported, as later."""
+    from dmf_cpva_ros import pipeline
+    cmd = pipeline.executable('order_tracker')
+    for delay in START_DELAYS_MS:
+        code, lines = _started(cmd, ros_env, signal.SIGINT, delay / 1000.0, deadline=60.0,
+                               preexec=_sigint_ignored)
+        where = f'{delay} ms: {lines[-12:]}'
+        assert code == 0, where
+        assert not any('Traceback' in ln for ln in lines), where
 
 
 def test_an_interrupt_that_the_code_it_cut_turned_into_another_error(monkeypatch, capsys):

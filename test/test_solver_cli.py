@@ -76,6 +76,24 @@ def test_simulate_command_writes_npz_and_reports_speed(tmp_path):
     assert 700 < rpm.mean() < 800
 
 
+def test_a_write_that_fails_is_named_with_its_output(tmp_path):
+    """A full disk (here a file size limit, as `ulimit -f`) while the .npz is written: the
+    line said only "dmf-cpva: error: File too large"; it names the output now, and nothing is
+    left under that name nor beside it."""
+    import resource
+    out = tmp_path / 'big.npz'
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100 * 1024, 100 * 1024))
+    proc = subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', 'simulate',
+                           config_path('idle_dmf.yaml'), '--duration', '2', '--out', str(out)],
+                          capture_output=True, text=True, timeout=300, preexec_fn=limit)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == (f'dmf-cpva: error: {out}: writing failed (File too large); '
+                                   f'nothing was written under that name'), proc.stderr
+    assert os.listdir(tmp_path) == []
+
+
 def test_modal_command_prints_frequencies(tmp_path):
     proc = run_cli('modal', config_path('idle_dmf.yaml'))
     assert proc.returncode == 0, proc.stderr

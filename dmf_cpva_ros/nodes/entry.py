@@ -92,7 +92,9 @@ def _run(name):
     if wants_help(argv):
         return print_help(name)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        if signal.getsignal(sig) is not signal.SIG_IGN:       # nohup: SIGHUP stays ignored
+        # nohup: SIGHUP stays ignored; an ignored SIGINT (`node &` in a script) does not, as
+        # rclpy's handler takes it once the node starts (dmf_cpva_ros/__init__.py)
+        if signal.getsignal(sig) is not signal.SIG_IGN or sig == signal.SIGINT:
             signal.signal(sig, _quiet_exit)
     import importlib
     try:
