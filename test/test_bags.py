@@ -926,3 +926,20 @@ def test_repair_goes_on_after_a_damaged_record_between_chunks(tmp_path):
         assert report.messages == want, (name, report.summary())
         assert not report.truncated and len(report.skipped) == 1, report.summary()
         assert 'damaged records skipped' in report.summary()
+
+
+def test_an_empty_storage_file_is_named_without_a_repair_to_suggest(tmp_path):
+    """A 0-byte .mcap (a recorder killed before its first write, a copy that failed): 'damaged
+    MCAP file ...; salvage the intact messages with bag repair', where repair finds nothing.
+    One line naming the empty file now."""
+    alone = tmp_path / 'empty.mcap'
+    alone.write_bytes(b'')
+    folder = tmp_path / 'bag'
+    folder.mkdir()
+    (folder / 'bag_0.mcap').write_bytes(b'')
+    for path, named in ((alone, alone), (folder, folder / 'bag_0.mcap')):
+        res = subprocess.run(pipeline.executable('dmf-cpva') + ['bag', 'info', str(path)],
+                             capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2
+        assert res.stderr == f'dmf-cpva: error: {named}: an empty file (0 bytes): nothing was ' \
+                             f'recorded into it\n', res.stderr

@@ -86,6 +86,10 @@ def _rosbags_error(path, err, storage=''):
     text = (str(err) or type(err).__name__).rstrip('.')
     if 'Profile is not ros2' in text or 'not supported' in text:
         return BagError(f'{path}: not a ROS 2 bag this reader takes ({text})')
+    if 'seems to be empty' in text:          # nothing to salvage: no repair to suggest
+        empty = re.search(r"File '(.*)' seems to be empty", text)
+        return BagError(f'{empty.group(1) if empty else path}: an empty file (0 bytes): '
+                        f'nothing was recorded into it')
     kind = 'damaged sqlite3 bag' if storage == 'sqlite3' or path.endswith('.db3') else \
         'damaged MCAP file'
     if os.path.isdir(path) and not os.path.isfile(os.path.join(path, 'metadata.yaml')):
