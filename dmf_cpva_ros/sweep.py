@@ -513,11 +513,15 @@ class Spec:
                 raise SweepError(f'responses: unknown response {r!r}; expected one of '
                                  f'{", ".join(RESPONSES)}{did_you_mean(r, RESPONSES)}')
         self.responses = list(responses)
-        self.plots = self._plots(data.get('plots'))
+        # the first case's config before the plots: a misspelt parameter (absorbers[0].Rr) is
+        # named as an unknown key, not as the plots' x that is "not a swept parameter"
         if progress is not None and n_cases >= CHECK_NOTICE:
             progress(f'sweep {self.name}: {n_cases} cases; checking the config of each before '
                      'the first one runs ...')
-        self.cases = [self._case(i, v) for i, v in enumerate(self.values)]
+        first = self._case(0, self.values[0]) if self.values else None
+        self.plots = self._plots(data.get('plots'))
+        self.cases = [first] + [self._case(i, v) for i, v in enumerate(self.values[1:], 1)] \
+            if first is not None else []
 
     def _distinct_keys(self):
         """Two names of one config key (dmf.K1 and couplings[7].K1), or a key both fixed and

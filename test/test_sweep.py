@@ -261,6 +261,10 @@ def test_example_specs_validate():
      r"unknown config section 'absorber'; .*; did you mean absorbers\?$"),
     (f'config: {CONFIG}\nparameters:\n  absorbers[0].Rr: [0.11]\n',
      r"absorbers\[0\]: unknown key 'Rr'; .*; did you mean R\?$"),
+    # with plots of the key it meant: the plot's x "is not a swept parameter; did you mean
+    # absorbers[0].Rr?" was said first
+    (f'config: {CONFIG}\nparameters:\n  absorbers[0].Rr: [0.11]\nplots:\n  - x: '
+     f'absorbers[0].R\n', r"absorbers\[0\]: unknown key 'Rr'; .*; did you mean R\?$"),
     (f'config: {CONFIG}\nparameters:\n  dmf.K1: {{rnage: [500, 700], points: 3}}\n',
      r'got points, rnage; did you mean range\?$'),
     (f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\nresponses: [j10_ordr]\n',

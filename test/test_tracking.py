@@ -152,6 +152,9 @@ def test_attenuation_percent():
     ('nan', r'non-finite speed at sample 7'),
     ('empty', r'empty'),
     ('short', r'covers 0\.\d+ revolutions, fewer than the 2-revolution window'),
+    # "covers -33.31 revolutions, fewer than the 2-revolution window" before
+    ('negative', r'negative speed from sample 0 on \(t = 0 s: -104\.\d+ rad/s\), the shaft '
+                 r'turning backwards'),
 ])
 def test_bad_speed_signals_get_clear_errors(case, match):
     t, _, omega, _ = steady(1000, 1.0, [(2, 1.0, 0.0)])
@@ -165,6 +168,8 @@ def test_bad_speed_signals_get_clear_errors(case, match):
         t, omega = t[:0], omega[:0]
     elif case == 'short':
         t, omega = t[:100], omega[:100]
+    elif case == 'negative':
+        omega = -omega
     with pytest.raises(SignalError, match=match):
         track(t, omega)
 

@@ -579,10 +579,10 @@ def read_rows(path, topic, rows=None):
             want = batches[0].shape[0] if batches else rows
             flat = not labels and r.shape[0] == 1
             # a flat array where rows are expected, rows that change from one message to the
-            # next, or from the first message on other rows than the topic's (a layout with
-            # its dimensions swapped); a topic whose rows nobody told is named by unpack_speeds
-            if want is not None and r.shape[0] != want and (flat or batches or
-                                                            rows is not None):
+            # next, or a layout with its two dimensions swapped (samples x rows); a topic of
+            # other rows throughout is named by unpack_speeds
+            swapped = rows is not None and r.ndim == 2 and r.shape[1] == want
+            if want is not None and r.shape[0] != want and (flat or batches or swapped):
                 what = (f'an empty layout.dim (a flat array of {r.size} values)' if flat
                         else f'{r.shape[0]} rows' + (
                             f' (layout.dim {" x ".join(map(str, labels))})' if labels else ''))

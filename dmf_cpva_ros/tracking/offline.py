@@ -45,6 +45,11 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
         step = np.median(np.diff(t))
         flags[1:] |= np.where(np.diff(t) > 1.5 * step, FLAG_NO_SIGNAL, 0)
     theta = angle_of(t, ref)
+    if theta[-1] < theta[0]:            # turning backwards: a channel of the other sign
+        k = int(np.flatnonzero(ref < 0)[0])
+        raise SignalError(f'negative speed from sample {k} on (t = {t[k]:.6g} s: '
+                          f'{ref[k]:.6g} rad/s), the shaft turning backwards over the record; '
+                          f'expected speeds >= 0 (a channel recorded with the other sign?)')
     if theta[-1] - theta[0] < 2.0 * math.pi * revs:
         raise SignalError(f'speed signal covers {(theta[-1] - theta[0]) / (2 * math.pi):.2f} '
                           f'revolutions, fewer than the {revs:g}-revolution window')
