@@ -147,6 +147,9 @@ def _cmd_modal(args):
     if not (0 <= args.rpm <= ENGINE_RPM.hi):      # standstill too: the linear chain at rest
         raise DmfCpvaError(f'--rpm {args.rpm:g}: expected a mean speed in '
                            f'[0, {ENGINE_RPM.hi:g}] rpm')
+    if args.order is not None and not args.resonances:
+        raise DmfCpvaError('--order is the order of --resonances; give both, or neither')
+    args.order = 2.0 if args.order is None else args.order
     if not (ORDER_RANGE[0] < args.order <= ORDER_RANGE[1]):
         raise DmfCpvaError(f'--order {args.order:g}: expected an engine order in (0, 24]')
     model = Model(load_chain_file(args.config))
@@ -452,8 +455,8 @@ def build_parser():
                    help='mean engine speed [rpm] for the pendulum stiffness')
     s.add_argument('--stick', action='store_true', help='add the stuck-friction stiffness k_h A')
     s.add_argument('--resonances', action='store_true', help='also list order resonances')
-    s.add_argument('--order', type=float, default=2.0,
-                   help='engine order of the resonances to list (with --resonances)')
+    s.add_argument('--order', type=float, default=None,
+                   help='engine order of the resonances to list (with --resonances; default 2)')
     s.set_defaults(func=_cmd_modal)
     s = sub.add_parser('study', help="the paper's simulation study: Tables 4, 5, R + l")
     s.add_argument('--out', required=True, help='output directory')

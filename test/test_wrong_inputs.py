@@ -95,6 +95,7 @@ def d(tmp_path_factory):
     for name, text in files.items():
         (root / name).write_text(text)
     (root / 'bin.dat').write_bytes(bytes(range(256)) * 2)
+    (root / 'old.bag').write_bytes(b'#ROSBAG V2.0\n' + bytes(range(256)))   # a ROS 1 bag's head
     (root / 'adir').mkdir()
     # a whole MCAP bag file under another name (its content tells what it is, its name not)
     shutil.copyfile(os.path.join(IDLE_BAG, 'idle_dmf_0.mcap'), root / 'run.bin')
@@ -172,10 +173,14 @@ CLI_CASES = [
     # modal
     ('modal-rpm-huge', f'modal {CFG} --rpm 1e12', 'mean speed in [0, 7000] rpm'),
     ('modal-order-inf', f'modal {CFG} --order inf --resonances', 'engine order in (0, 24]'),
+    # was taken and did nothing
+    ('modal-order-alone', f'modal {CFG} --order 3', '--order is the order of --resonances'),
     ('modal-missing', 'modal {d}/nonexist.yaml', 'config file not found'),
     # track
     ('track-empty', 'track {d}/empty.csv --out {d}/o.csv', 'empty file'),
     ('track-binary', 'track {d}/bin.dat --out {d}/o.csv', 'not an MDF, UFF or CSV recording'),
+    ('track-ros1-bag', 'track {d}/old.bag --out {d}/o.csv', 'a ROS 1 bag, which is not read'),
+    ('bag-info-ros1-bag', 'bag info {d}/old.bag', 'a ROS 1 bag, which is not read here'),
     ('track-text-value', 'track {d}/text.csv --out {d}/o.csv', 'a value is not a number'),
     ('track-single-row', 'track {d}/one.csv --out {d}/o.csv', 'a single data row'),
     ('track-non-monotonic', 'track {d}/nonmono.csv --out {d}/o.csv', 'non-monotonic time stamp'),
@@ -473,6 +478,10 @@ NODE_CASES = [
      'parameter use_sim_time = 1: expected true or false'),
     ('recorder-custom-data', 'bag_recorder', ['-p', 'output:={d}/rec', '-p',
                                               'custom_data:=[novalue]'], 'not KEY=VALUE'),
+    # the first value was dropped without a word
+    ('recorder-custom-data-twice', 'bag_recorder', ['-p', 'output:={d}/rec2', '-p',
+                                                     'custom_data:=[a=1,a=2]'],
+     "parameter custom_data: key 'a' is given twice"),
     ('recorder-output-under-file', 'bag_recorder', ['-p', 'output:={d}/afile/rec'],
      'cannot create the bag'),
     # a bag named by its date is a YAML integer for rcl: the answer says how to quote it

@@ -268,6 +268,14 @@ class BagReader:
             self.compression = 'zstd (file)'
             self.source = 'zstd-compressed file'
             return self._decompressed(path)
+        try:
+            with open(path, 'rb') as fh:
+                ros1 = fh.read(7) == b'#ROSBAG'
+        except OSError:
+            ros1 = False
+        if ros1:
+            raise BagError(f'{path}: a ROS 1 bag, which is not read here; convert it to a ROS 2 '
+                           f'bag first (rosbags-convert --src {path} --dst NEW_DIR)')
         kind = _storage_magic(path)
         if kind:
             # told by its content; the storage readers here (rosbags) go by the name

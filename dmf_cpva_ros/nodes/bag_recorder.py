@@ -68,12 +68,17 @@ class BagRecorder(ParamNode):
         if not self.wanted:
             raise DmfCpvaError('parameter topics: expected at least one topic name')
         custom = {'recorder': 'dmf_cpva_ros bag_recorder'}
+        given = set()
         for item in g('custom_data'):
             if not item:
                 continue
             key, sep, value = item.partition('=')
             if not sep or not key:
                 raise DmfCpvaError(f'parameter custom_data: {item!r} is not KEY=VALUE')
+            if key in given:          # one of the two would be lost without a word
+                raise DmfCpvaError(f'parameter custom_data: key {key!r} is given twice; give '
+                                   f'each key once')
+            given.add(key)
             custom[key] = value
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self.sim_ns = None
