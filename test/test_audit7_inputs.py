@@ -288,3 +288,22 @@ def test_a_last_row_without_a_line_break_is_kept_when_it_is_whole(tmp_path, caps
     short.write_text(text + '2.000000,1570.1\n')
     _, t, w, _ = read_signal_csv(str(short))
     assert len(t) == 4001 and w[-1] == 1570.1 and capsys.readouterr().err == ''
+
+
+def test_view_of_a_bag_without_the_topics_refuses_before_its_address(tmp_path):
+    """A bag with neither /dmf/speeds nor /dmf/orders: the page's address was printed, then the
+    refusal; now one line and no address."""
+    import subprocess
+    import sys
+
+    from dmf_cpva_ros.bag.writer import BagWriter
+    bag = str(tmp_path / 'other')
+    with BagWriter(bag) as w:
+        w.add_topic('/chatter', 'std_msgs/msg/String')
+        w.write('/chatter', b'\x00\x01\x00\x00\x02\x00\x00\x00a\x00', 1_000_000)
+    res = subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', 'view', bag, '--port', '0'],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert res.returncode == 2, res.stderr
+    assert res.stdout == '', res.stdout
+    assert res.stderr == (f'dmf-cpva: error: {bag}: neither /dmf/speeds nor /dmf/orders; the '
+                          f'bag has /chatter\n'), res.stderr

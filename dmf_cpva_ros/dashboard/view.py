@@ -218,6 +218,10 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
     if not orders or any(not (0 < k <= 24) for k in orders):
         raise DmfCpvaError(f'--orders {list(orders)}: expected orders in (0, 24]')
     reader = BagReader(bag)                 # fails early, clearly, on a bad bag
+    if reader.contract_topic(SPEEDS) is None and reader.contract_topic(ORDERS) is None:
+        # before the page's address is printed (it was, then the refusal)
+        raise DmfCpvaError(f'{reader.path}: neither {SPEEDS} nor {ORDERS}; the bag has '
+                           f'{", ".join(sorted(reader.topics)) or "no topics"}')
     check_recorded_orders(reader, orders)
     check_speed_rate(reader)
     if damper is None:
