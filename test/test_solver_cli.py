@@ -82,12 +82,18 @@ def test_a_write_that_fails_is_named_with_its_output(tmp_path):
     left under that name nor beside it."""
     import resource
     out = tmp_path / 'big.npz'
+    cmd = [sys.executable, '-m', 'dmf_cpva_ros.cli', 'simulate', config_path('idle_dmf.yaml'),
+           '--duration', '2', '--out', str(out)]
+    # the compiled kernels built first, without the limit (on a cold cache their files would
+    # meet it before the .npz does)
+    warm = subprocess.run(cmd[:-4] + ['--duration', '0.01', '--out', str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert warm.returncode == 0, warm.stderr
+    out.unlink()
 
     def limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (100 * 1024, 100 * 1024))
-    proc = subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', 'simulate',
-                           config_path('idle_dmf.yaml'), '--duration', '2', '--out', str(out)],
-                          capture_output=True, text=True, timeout=300, preexec_fn=limit)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, preexec_fn=limit)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == (f'dmf-cpva: error: {out}: writing failed (File too large); '
                                    f'nothing was written under that name'), proc.stderr
