@@ -518,10 +518,9 @@ class Spec:
         if progress is not None and n_cases >= CHECK_NOTICE:
             progress(f'sweep {self.name}: {n_cases} cases; checking the config of each before '
                      'the first one runs ...')
-        first = self._case(0, self.values[0]) if self.values else None
+        self.cases = [self._case(0, self.values[0])] if self.values else []
         self.plots = self._plots(data.get('plots'))
-        self.cases = [first] + [self._case(i, v) for i, v in enumerate(self.values[1:], 1)] \
-            if first is not None else []
+        self.cases += [self._case(i, v) for i, v in enumerate(self.values[1:], 1)]
 
     def _distinct_keys(self):
         """Two names of one config key (dmf.K1 and couplings[7].K1), or a key both fixed and

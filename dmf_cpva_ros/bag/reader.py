@@ -98,6 +98,16 @@ def _rosbags_error(path, err, storage=''):
                     f'the intact messages with "dmf-cpva bag repair {path}"')
 
 
+ROS1_MAGIC = b'#ROSBAG'
+
+
+def ros1_bag_error(path):
+    """The line for a ROS 1 bag (``#ROSBAG V2.0``), which neither the bag reader nor the
+    recording readers take."""
+    return (f'{path}: a ROS 1 bag, which is not read here; convert it to a ROS 2 bag first '
+            f'(rosbags-convert --src {path} --dst NEW_DIR)')
+
+
 def _tolerant_mcap_storage():
     """What rosbags (0.11) refuses of an MCAP file that describes itself well enough: a schema
     in another encoding (jsonschema, protobuf: a topic of another tool beside the ROS ones)
@@ -270,12 +280,11 @@ class BagReader:
             return self._decompressed(path)
         try:
             with open(path, 'rb') as fh:
-                ros1 = fh.read(7) == b'#ROSBAG'
+                head = fh.read(len(ROS1_MAGIC))
         except OSError:
-            ros1 = False
-        if ros1:
-            raise BagError(f'{path}: a ROS 1 bag, which is not read here; convert it to a ROS 2 '
-                           f'bag first (rosbags-convert --src {path} --dst NEW_DIR)')
+            head = b''
+        if head == ROS1_MAGIC:
+            raise BagError(ros1_bag_error(path))
         kind = _storage_magic(path)
         if kind:
             # told by its content; the storage readers here (rosbags) go by the name

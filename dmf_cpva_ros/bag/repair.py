@@ -202,16 +202,12 @@ def _walk(files, report, take):
             reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30)
             loose = None                          # the run of unchunked messages being read
             start = fh.tell()                     # where the next record begins
-            after_chunk, seen = 0, set()          # the end of the last chunk read; chunks read
-            tried = set()                         # where the walk was taken up again
+            # the end of the last chunk read (every chunk read lies before it: the walk only
+            # goes forward), and where the walk was taken up again
+            after_chunk, tried = 0, set()
             while reader is not None:
                 try:
                     for rec in reader.records:
-                        if isinstance(rec, Chunk) and start in seen:
-                            start = fh.tell()     # read before the resynchronisation
-                            continue
-                        if isinstance(rec, Chunk):
-                            seen.add(start)
                         loose, seq = _take_record(fi, rec, start, loose, seq, units, report,
                                                   take)
                         start = fh.tell()
@@ -220,7 +216,7 @@ def _walk(files, report, take):
                     reader = None
                 except Exception as err:  # noqa: BLE001 - a damaged record or a truncated tail
                     nxt = _next_intact_chunk(fh, max(after_chunk, 1))
-                    while nxt is not None and (nxt in seen or nxt in tried):
+                    while nxt is not None and nxt in tried:
                         nxt = _next_intact_chunk(fh, nxt + 1)
                     if nxt is None:
                         report.truncated = True

@@ -117,9 +117,9 @@ def detect_format(path):
         text = None
     if text is not None and (path.lower().endswith('.csv') or ',' in text.split('\n')[0]):
         return 'csv'          # a CSV with another header: io.read_signal_csv names it
-    if head.startswith(b'#ROSBAG'):
-        raise SignalError(f'{path}: a ROS 1 bag, which is not read here; convert it to a ROS 2 '
-                          f'bag first (rosbags-convert --src {path} --dst NEW_DIR)')
+    from ..bag.reader import ROS1_MAGIC, ros1_bag_error
+    if head.startswith(ROS1_MAGIC):
+        raise SignalError(ros1_bag_error(path))
     shown = head[:8]
     raise SignalError(f'{path}: not an MDF, UFF or CSV recording (starts with {shown!r}); '
                       f'expected ASAM MDF 3/4, UFF type 58/58b, or a CSV with header t_s')
