@@ -35,6 +35,7 @@ from dmf_cpva_ros.errors import BagError
 from procs import wait_ready
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 T0 = 1_700_000_000_000_000_000
 INF = (9223372036, 854775807)
 
@@ -403,21 +404,41 @@ def test_repair_keeps_every_channel_as_it_was_written(tmp_path):
     assert formats == {'/chatter': 'cdr', '/notes': 'json', '/raw': 'json'}
 
 
-@pytest.mark.parametrize('profile, encoding, match', [
-    ('', 'ros2msg', 'Profile is not ros2'),
-])
-def test_foreign_mcap_files_get_one_line(tmp_path, profile, encoding, match):
+@pytest.mark.parametrize('profile', ['', 'x-custom'])
+def test_an_mcap_file_of_another_profile_is_read_by_its_channels(tmp_path, profile):
+    """The plain ``mcap`` writer's header profile is '' (rosbags refuses anything but
+    'ros2'): its cdr channels are read as in a ros2 file, message for message, and a channel
+    in another encoding is set aside and named when asked for."""
+    from mcap.reader import make_reader
     from mcap.writer import Writer
-    path = str(tmp_path / 'x.mcap')
-    with open(path, 'wb') as fh:
-        w = Writer(fh)
-        w.start(profile=profile, library='test')
-        sid = w.register_schema('a/msg/B', encoding, b'{}')
-        c = w.register_channel('/j', 'json', sid)
-        w.add_message(c, log_time=1, data=b'{}', publish_time=1)
+    src = sorted(glob.glob(os.path.join(ROOT, 'bags', 'runup_dmf', '*.mcap')))[0]
+    path = str(tmp_path / 'plain.mcap')
+    with open(src, 'rb') as fh, open(path, 'wb') as out:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        w = Writer(out)
+        w.start(profile=profile, library='plain mcap writer')
+        sids = {k: w.register_schema(v.name, v.encoding, v.data)
+                for k, v in summary.schemas.items()}
+        cids = {k: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id])
+                for k, c in summary.channels.items()}
+        want = []
+        for _, ch, m in reader.iter_messages(topics=['/dmf/speeds']):
+            w.add_message(cids[ch.id], log_time=m.log_time, data=m.data,
+                          publish_time=m.publish_time)
+            want.append((m.log_time, bytes(m.data)))
+        jid = w.register_schema('a/msg/B', 'jsonschema', b'{}')
+        w.add_message(w.register_channel('/j', 'json', jid), log_time=1, data=b'{}',
+                      publish_time=1)
         w.finish()
-    with pytest.raises(BagError, match=match):
-        BagReader(path)
+    with BagReader(path) as bag:
+        got = [(log_ns, bytes(raw)) for _, _, raw, log_ns, _ in bag.messages(['/dmf/speeds'])]
+        assert got == want and len(got) == 360
+        assert '/j' in bag.unreadable
+        with pytest.raises(BagError, match=r'no topic /other; the bag has /clock, /dmf/speeds, '
+                                           r'/dmf/true_accel in '
+                                           r'cdr; set aside: /j \(.*json'):
+            bag.check_topics(['/other'])
 
 
 # -- QoS adaptation (pure) ------------------------------------------------------------------------

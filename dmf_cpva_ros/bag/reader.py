@@ -114,13 +114,34 @@ def _tolerant_mcap_storage():
     ends the whole file with a KeyError, and channel metadata whose offered_qos_profiles are
     not YAML end it as damaged.  Here such a schema reads as no definition (its topic is then
     set aside by its serialization format, or read by the installed definition of its type),
-    and unreadable QoS as none recorded (a player offers its defaults).  Applied once."""
+    and unreadable QoS as none recorded (a player offers its defaults).  A header whose
+    profile is not ``ros2`` (the plain ``mcap`` writer's default is ``''``) is read on: the
+    channels' message encodings decide, as in a ``ros2`` file (cdr read, others set aside).
+    Applied once."""
+    import threading
+
     from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
     from rosbags.rosbag2 import storage_mcap as sm
     from rosbags.rosbag2.errors import ReaderError
     if getattr(sm, '_dmf_cpva_tolerant', False):
         return
     get_msgdef, get_qos = sm.get_msgdef, sm.get_qos
+    read_string, header_open = sm.read_string, sm.McapReader._open
+    header = threading.local()       # set while a reader reads its header's first string
+
+    def profile_string(bio):
+        text = read_string(bio)
+        if getattr(header, 'profile_next', False):
+            header.profile_next = False
+            return 'ros2'            # the header's profile: the channels decide instead
+        return text
+
+    def open_any_profile(self):
+        header.profile_next = True
+        try:
+            return header_open(self)
+        finally:
+            header.profile_next = False
     known = ('ros2msg', 'ros2idl', 'omgidl', '')
 
     def msgdef(schema):
@@ -134,7 +155,8 @@ def _tolerant_mcap_storage():
         except (ReaderError, UnicodeDecodeError, TypeError, AttributeError):
             return []
 
-    sm.get_msgdef, sm.get_qos = msgdef, qos
+    sm.get_msgdef, sm.get_qos, sm.read_string = msgdef, qos, profile_string
+    sm.McapReader._open = open_any_profile
     sm._dmf_cpva_tolerant = True
 
 
@@ -393,8 +415,11 @@ class BagReader:
             raise BagError(f'{self.path}: topic {other[0]} uses {self.unreadable[other[0]]}')
         missing = sorted(set(names) - set(self.topic_info))
         if missing:
+            aside = ''.join(f'; set aside: {t} ({why})' for t, why in
+                            sorted(self.unreadable.items()))
             raise BagError(f'{self.path}: no topic {", ".join(missing)}{doing}; the bag has '
-                           f'{", ".join(sorted(self.topic_info)) or "no topics"}')
+                           f'{", ".join(sorted(self.topic_info)) or "no topics"}'
+                           + (' in cdr' + aside if aside else ''))
 
     def __enter__(self):
         return self
