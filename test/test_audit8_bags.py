@@ -597,8 +597,8 @@ def test_the_player_names_an_incompatible_subscriber(ros_env, tmp_path):
             'volatile, as recorded), policy DURABILITY') in log
     err = [ln for ln in res.stderr.splitlines() if 'error:' in ln]
     assert len(err) == 1, res.stderr
-    assert ('fewer matched on /chatter (/chatter offers reliable, volatile and a subscription '
-            'requested an incompatible DURABILITY)') in err[0]
+    assert ('fewer matched on /chatter (0 of 1); /chatter offers reliable, volatile and a '
+            'subscription requested an incompatible DURABILITY') in err[0]
 
 
 # -- repair of other writers' bags ---------------------------------------------------------------

@@ -207,9 +207,11 @@ class BagPlayer(ParamNode):
                 why = [f'{t} offers {describe(self.pubs[t].qos_profile)} and a subscription '
                        f'requested an incompatible {self.incompatible[t]}'
                        for t in short if t in self.incompatible]
+                seen = ', '.join(f'{t} ({pubs[t].get_subscription_count()} of {n})'
+                                 for t in short)
                 raise DmfCpvaError(f'waited {self.param("wait_timeout"):g} s for {n} '
-                                   f'subscriber(s); fewer matched on {", ".join(short)}'
-                                   + (f' ({"; ".join(why)})' if why else ''))
+                                   f'subscriber(s); fewer matched on {seen}'
+                                   + ''.join(f'; {w}' for w in why))
             self.spin_once(timeout_sec=0.05)
 
     def spin(self):
