@@ -246,6 +246,10 @@ def _cmd_track(args):
     if not args.out.lower().endswith('.csv'):
         raise DmfCpvaError(f'--out {args.out}: this input writes .csv (MDF / UFF recordings '
                            f'also write .uff and .mf4)')
+    from .tracking.core import band_error
+    err = band_error(t, omega, orders, source=args.input)
+    if err:
+        raise DmfCpvaError(err)
     output_file(args.out)
     not_an_input(args.out, (args.input,))
     if not args.lenient:

@@ -131,6 +131,45 @@ def test_dropouts_are_counted_flagged_and_never_bridged():
     assert np.abs(res.order(2)[good] / truth[2] - 1).max() < 0.01
 
 
+@pytest.mark.parametrize('teeth, profile', [(133, 'steady'), (60, 'runup')])
+def test_an_extra_edge_is_flagged_where_it_is_and_nowhere_else(teeth, profile):
+    """A double trigger of the pickup (one edge more, anywhere in a pitch): the estimates
+    around it flagged, every other estimate clean and as without it, the tooth count kept.
+    It used to be taken for a dropout of the interval after it, whose reference (a third of
+    a pitch) then made every later interval a dropout: the rest of the record read 3 x the
+    speed, all flagged.  Also with the pieces pushed split at the extra edge."""
+    if profile == 'steady':
+        t, theta, omega, _ = steady(2000, 4.0, [(2, 1.0, 0.0)], fs=FINE)
+        t_extra = 2.0
+    else:
+        t, theta, omega, _, _ = runup(fs=FINE)
+        t_extra = 0.5 * (t[0] + t[-1])
+    wheel = WheelSpec(teeth=teeth, clock_hz=20e6)
+    edges, tooth = edge_times(t, theta, omega, wheel)
+    base, _ = run_channel(TachoChannel, edges, teeth, [], tooth0=int(tooth[0]))
+    ref = track(base[0], base[1], flags=base[2])
+    i = int(np.searchsorted(edges, t_extra))
+    for frac in (0.02, 0.3, 0.5, 0.7, 0.8, 0.9, 0.98):
+        extra = edges[i] + frac * (edges[i + 1] - edges[i])
+        dirty = np.insert(edges, i + 1, extra)
+        for splits in ([], [i + 2], [i + 1]):            # whole; split after / at the extra edge
+            out, chan = run_channel(TachoChannel, dirty, teeth, splits, tooth0=int(tooth[0]))
+            assert chan.extra_edges == 1 and chan.dropouts == 0, (frac, splits)
+            res = track(out[0], out[1], flags=out[2])
+            # the flagged speeds near it shift the angle the later windows start at: by 1 %
+            # of a pitch at most (5e-6 s here), by up to 10 % (4e-5 s) where the pieces part
+            # between the halves of a pitch split late (the first half is then read as it
+            # is, flagged): the same estimates otherwise
+            late_boundary = splits == [i + 2] and frac < 0.95
+            np.testing.assert_allclose(res.t, ref.t, rtol=0,
+                                       atol=1e-4 if late_boundary else 1e-5)
+            flagged = res.flags != 0
+            near = np.abs(res.t - extra) < 0.1
+            assert flagged[near].any() and not flagged[~near].any(), (frac, splits)
+            np.testing.assert_allclose(res.order(2)[~near], ref.order(2)[~near],
+                                       rtol=1e-3 if late_boundary else 1e-4)
+
+
 @pytest.mark.parametrize('case,match', [
     ('duplicate', r'duplicate edge at index 10'),
     ('reversed', r'non-monotonic edge at index 10'),

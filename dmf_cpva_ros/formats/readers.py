@@ -483,6 +483,8 @@ class Tacho:
     hysteresis: float = None
     speed_hint: Channel = None
     pitches: np.ndarray = None          # a tooth calibration (track --calibration)
+    orders: tuple = (0.5,)              # the orders wanted (a channel that carries none is
+                                        # refused before any work)
 
 
 def channel_speed(ch, opts=None):
@@ -496,6 +498,15 @@ def channel_speed(ch, opts=None):
                           f'{ch.name!r} is a speed ({ch.unit})')
     if ch.kind == 'speed':
         fs = ch.info.get('fs_hz')
+        if fs:
+            from ..tracking.core import BAND_FRACTION, band_error
+            limit = BAND_FRACTION * FS
+            if fs < 2.0 * FS:
+                limit = min(limit, float(fs) / RESAMPLE_MARGIN)
+            err = band_error(ch.t, ch.values, opts.orders, max_hz=limit,
+                             source=f'{ch.source}: channel {ch.name!r}')
+            if err:
+                raise SignalError(err)
         t_in, w_in, spans = _bridged(ch)
         t, w = _resample_speed(t_in, w_in, fs)
         if fs is not None:
@@ -643,11 +654,12 @@ def speed_pair(primary, gearbox=None):
 
 def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
               hysteresis=None, speed_channel=None, lenient=False, command='track',
-              pitches=None, unit=None):
+              pitches=None, unit=None, orders=(0.5,)):
     """The whole input side of ``track`` / ``import`` (``command``, named in a refusal's
     --lenient hint): a recording, one or two channels -> (t, (omega_p, omega_g|None),
     (flags_p, flags_g|None), meta dict, edges (p, g)); ``pitches``: a tooth calibration of
-    the primary wheel."""
+    the primary wheel; ``orders``: those wanted (a speed channel that carries none of them
+    is refused before it is resampled)."""
     rec = Recording(path, unit)
     # the teeth are counted by the speed channel's mean: read strictly, whatever --lenient
     hint = rec.channel(speed_channel, 'speed-channel', command=None) if speed_channel else None
@@ -660,7 +672,8 @@ def load_pair(path, primary=None, gearbox=None, teeth=(None, None), level=None,
             continue
         ch = rec.channel(name, role, lenient=lenient, command=command)
         t, w, f, info, e = channel_speed(ch, Tacho(z, level, hysteresis, hint,
-                                                   pitches if role == 'primary' else None))
+                                                   pitches if role == 'primary' else None,
+                                                   tuple(orders)))
         meta[role] = info
         out.append((t, w, f))
         edges.append(e)

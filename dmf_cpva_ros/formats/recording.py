@@ -99,7 +99,7 @@ def load(args):
                     hysteresis=args.hysteresis, speed_channel=args.speed_channel,
                     lenient=getattr(args, 'lenient', False),
                     command=getattr(args, 'command', None) or 'track', pitches=pitches,
-                    unit=unit)
+                    unit=unit, orders=tuple(getattr(args, 'order', None) or (0.5,)))
     kinds = {r: (out[3].get(r) or {}).get('kind') for r in ('primary', 'gearbox')}
     if args.level is not None or args.hysteresis is not None:
         if 'voltage' not in kinds.values():

@@ -9,10 +9,12 @@ Chain, per channel::
 
 ``pitch_k`` is the nominal 2 pi / z or, after :func:`calibrate_pitches`, each tooth's measured
 angle.  A missing edge shows as an interval about twice its neighbours: it is counted (the
-tooth index stays aligned) and flagged, never bridged silently; a gap without edges (pickup
-below its minimum speed) is flagged as well.  Flags per output sample: bit 0 dropout (missing
-edge), bit 1 no signal (gap), bit 2 bad input (edge out of order, dropped); the trackers add
-bit 3, speed below the minimum.
+tooth index stays aligned) and flagged, never bridged silently; an extra edge (a double
+trigger: an interval shorter than 1 / GAP_FACTOR of its neighbour) is flagged and the pitch it
+split measured whole, so it stays local; a gap without edges (pickup below its minimum speed)
+is flagged as well.  Flags per output sample: bit 0 dropout (missing or extra edge), bit 1 no
+signal (gap), bit 2 bad input (edge out of order, dropped); the trackers add bit 3, speed below
+the minimum.
 
 The same :class:`TachoChannel` works offline (push everything, then :meth:`flush`) and
 streaming (push edges as they come; constant memory).  The per-batch work (intervals and
@@ -35,6 +37,7 @@ OVERSAMPLE = 4
 FIR_TAPS = 97
 GAP_FACTOR = 1.5          # an interval this much longer than the previous one lost edges
 MAX_MISSING = 4           # longer holes are a loss of signal, not counted dropouts
+LEARN_FACTOR = 1.1        # the reference interval follows intervals this close to it only
 
 
 def lowpass_taps(numtaps, cutoff, fs, beta=8.0):
@@ -79,6 +82,7 @@ class TachoChannel:
         self._tooth = tooth0 - 1                           # index of the last edge
         self._last_edge = None
         self._last_dt = math.nan                           # NaN: no reference interval
+        self._last_short = math.nan                        # an interval ended by an extra edge
         self._mid_t = np.zeros(0)                          # pending interval mid-times
         self._mid_w = np.zeros(0)
         self._mid_f = np.zeros(0, dtype=np.int64)
@@ -86,6 +90,7 @@ class TachoChannel:
         self._n_start = None
         self.edges_seen = 0
         self.dropouts = 0
+        self.extra_edges = 0
         self.bad_edges = 0
 
     # -- input ------------------------------------------------------------------------------
@@ -144,12 +149,14 @@ class TachoChannel:
             edges = edges[1:]
             if not len(edges):
                 return
-        mid_t, mid_w, mid_f, tooth, last_dt, lost = _jit(_intervals)(
-            np.ascontiguousarray(edges), self._last_edge, self._last_dt, self._tooth,
-            self.pitches)
+        mid_t, mid_w, mid_f, tooth, last_dt, short, lost, extra = _jit(_intervals)(
+            np.ascontiguousarray(edges), self._last_edge, self._last_dt, self._last_short,
+            self._tooth, self.pitches)
         self._tooth = int(tooth)
         self._last_dt = float(last_dt)
+        self._last_short = float(short)
         self.dropouts += int(lost)
+        self.extra_edges += int(extra)
         self._last_edge = float(edges[-1])
         if len(self._mid_t):
             self._mid_t = np.concatenate([self._mid_t, mid_t])
@@ -184,71 +191,89 @@ class TachoChannel:
         return t, y, flags
 
 
-def _intervals(edges, last_edge, last_dt, tooth, pitches):
+def _intervals(edges, last_edge, last_dt, last_short, tooth, pitches):
     """Compiled: the tooth intervals that end at ``edges`` (the first starts at
-    ``last_edge``), with dropouts resolved: an interval more than GAP_FACTOR times its
-    reference (the previous single-pitch interval) lost round(dt / ref) - 1 edges, up to
-    MAX_MISSING (flagged FLAG_DROPOUT, the tooth count advanced), more is a loss of signal
-    (FLAG_NO_SIGNAL, the reference re-learnt).  Returns (mid-times, speeds, flags, index of
-    the last tooth, new reference interval or NaN, edges lost)."""
+    ``last_edge``), with dropouts and extra edges resolved against the reference interval
+    (the last single-pitch interval).  An interval more than GAP_FACTOR times the reference
+    lost round(dt / ref) - 1 edges, up to MAX_MISSING (flagged FLAG_DROPOUT, the tooth count
+    advanced), more is a loss of signal (FLAG_NO_SIGNAL, the reference re-learnt).  One
+    shorter than ref / GAP_FACTOR ends at an extra edge (a double trigger, a spike on the
+    pickup): it is flagged FLAG_DROPOUT, does not advance the tooth count, reads the
+    reference speed, and the interval after it is measured from the edge before it (flagged
+    as well), so the reference is not learnt from the split pitch.  Nor is it learnt from
+    an interval more than LEARN_FACTOR from it (a pitch split nearer its middle: the speed
+    cannot change so much from one tooth to the next).  ``last_short``: the
+    length of such an interval left open at the end of the previous edges (NaN: none).
+    Returns (mid-times, speeds, flags, index of the last tooth, new reference interval or NaN,
+    open short interval or NaN, edges lost, extra edges)."""
     n = len(edges)
     z = len(pitches)
     dt = np.empty(n)
-    prev = np.empty(n)
-    prev[0] = last_dt
     dt[0] = edges[0] - last_edge
     for i in range(1, n):
         dt[i] = edges[i] - edges[i - 1]
-        prev[i] = dt[i - 1]
-    steps = np.ones(n, dtype=np.int64)
-    flag = np.zeros(n, dtype=np.int64)
-    ref = np.empty(n)
-    for i in range(n):
-        ref[i] = prev[i]
-    lost = 0
-    done = -1
-    for k in range(n):
-        if not dt[k] > GAP_FACTOR * prev[k]:          # NaN compares False
-            continue
-        if k <= done:
-            continue
-        m = k
-        while m < n:
-            done = m
-            if not dt[m] > GAP_FACTOR * ref[m]:
-                break                                 # back to normal
-            q = round(dt[m] / ref[m])               # half to even, as Python's
-            if q > MAX_MISSING + 1:
-                flag[m] = FLAG_NO_SIGNAL
-                nxt = np.nan                          # re-learn the speed after a gap
-            else:
-                flag[m] = FLAG_DROPOUT
-                steps[m] = q
-                nxt = dt[m] / q
-                lost += q - 1
-            if m + 1 < n:
-                ref[m + 1] = nxt
-            m += 1
     mid_t = np.empty(n)
     mid_w = np.empty(n)
+    flag = np.zeros(n, dtype=np.int64)
+    lost = 0
+    extra = 0
+    r = last_dt                     # the reference interval (NaN: none yet)
+    short = last_short              # an open interval that ended at an extra edge
     start = tooth
-    for i in range(n):
-        if steps[i] == 1:
+    odd = False                     # this interval was read as it is and not learnt from
+    for k in range(n):
+        t0 = edges[k - 1] if k > 0 else last_edge
+        d = dt[k]
+        after_odd, odd = odd, False
+        split = short == short      # not NaN: this interval completes a split pitch
+        if split:
+            t0 -= short
+            d += short
+            flag[k] = FLAG_DROPOUT
+            short = np.nan
+        steps = 1
+        if d > GAP_FACTOR * r:                        # NaN compares False
+            q = round(d / r)                          # half to even, as Python's
+            if q > MAX_MISSING + 1:
+                flag[k] = FLAG_NO_SIGNAL
+                r = np.nan                            # re-learn the speed after a gap
+            else:
+                flag[k] = FLAG_DROPOUT
+                steps = q
+                r = d / q
+                lost += q - 1
+        elif d < r / GAP_FACTOR:
+            flag[k] = FLAG_DROPOUT
+            extra += 1
+            whole = dt[k - 1] + d if after_odd else 0.0
+            if r / LEARN_FACTOR <= whole <= LEARN_FACTOR * r:
+                # the extra edge began this interval: the one before it, read as it was and
+                # not learnt from, and this one are the pitch it split
+                flag[k - 1] = FLAG_DROPOUT
+                mid_t[k - 1] = (edges[k - 2] if k > 1 else last_edge) + 0.5 * whole
+                mid_w[k - 1] = pitches[(start - 1) % z] / whole
+                mid_t[k] = t0 + 0.5 * d
+                mid_w[k] = mid_w[k - 1]
+                continue
+            short = d                                 # an extra edge ends this interval
+            mid_t[k] = t0 + 0.5 * d
+            mid_w[k] = pitches[start % z] / r
+            continue
+        elif not split and (r != r or r / LEARN_FACTOR <= d <= LEARN_FACTOR * r):
+            r = d
+        elif not split:     # this far from r: read as it is, not learnt from
+            odd = True
+        if steps == 1:
             angle = pitches[start % z]
         else:
             angle = 0.0                           # numpy's sum: first + (0 + rest)
-            for s in range(1, steps[i]):
+            for s in range(1, steps):
                 angle += pitches[(start + s) % z]
             angle = pitches[start % z] + angle
-        t0 = edges[i - 1] if i > 0 else last_edge
-        mid_t[i] = t0 + 0.5 * dt[i]
-        mid_w[i] = angle / dt[i]
-        start += steps[i]
-    if flag[n - 1] == FLAG_NO_SIGNAL:
-        new_dt = np.nan
-    else:
-        new_dt = dt[n - 1] / steps[n - 1]
-    return mid_t, mid_w, flag, start, new_dt, lost
+        mid_t[k] = t0 + 0.5 * d
+        mid_w[k] = angle / d
+        start += steps
+    return mid_t, mid_w, flag, start, r, short, lost, extra
 
 
 def _resample(mt, mw, mf, n_first, n_last, final, fs_hi, taps, x_hist, f_hist, delay,

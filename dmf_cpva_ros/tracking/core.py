@@ -154,6 +154,39 @@ def attenuation(j8, j10):
     return 100.0 * (1.0 - np.asarray(j10) / np.asarray(j8))
 
 
+def band_error(t, omega, orders, max_hz=None, source='the speed signal'):
+    """Why no estimate of ``orders`` could have a value (:func:`band_limited`) anywhere in a
+    speed record ``omega`` [rad/s] sampled at ``t`` [s], as one line; None when some can.  So a
+    record whose time stamps are in ms under an 's' label (a 2 Hz "speed" of an engine
+    running at 3000 rpm) is refused before any work (its resampling onto the 2 kHz grid of a
+    1000 times longer record took gigabytes).  Standstill does not count (the lowest speed is
+    the 5th percentile of the speeds above 1 rad/s)."""
+    t = np.asarray(t, dtype=float)
+    w = np.abs(np.asarray(omega, dtype=float))
+    if len(t) < 3:
+        return None
+    dt = np.diff(t)
+    dt = dt[np.isfinite(dt) & (dt > 0)]
+    w = w[np.isfinite(w) & (w > 1.0)]
+    if not len(dt) or not len(w):
+        return None
+    fs = 1.0 / float(np.median(dt))
+    if max_hz is None:
+        max_hz = BAND_FRACTION * fs
+    low = min(float(k) for k in orders)
+    rpm_lo = float(np.percentile(w, 5)) * 30.0 / math.pi
+    f_lo = low * rpm_lo / 60.0
+    if f_lo <= max_hz * 1.001:
+        return None
+    hint = ''
+    if f_lo <= 1000.0 * max_hz:
+        hint = ('; are its time stamps in ms (or another unit) rather than s? (its step is '
+                f'{1.0 / fs:.4g} s, {len(t)} samples over {t[-1] - t[0]:.6g} s)')
+    return (f'{source}: sampled at {fs:.6g} Hz, it carries orders up to {max_hz:.4g} Hz, but '
+            f'order {low:g} is at {f_lo:.4g} Hz already at its lowest speed ({rpm_lo:.0f} '
+            f'rpm): no estimate could have a value{hint}')
+
+
 def band_notes(rpm, orders, fs, max_hz=None):
     """The user's notes on orders that lost estimates to :func:`band_limited`: one line per
     order above the band at some of the estimates' known speeds ``rpm``, naming the limit
