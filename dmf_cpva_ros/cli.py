@@ -192,6 +192,7 @@ def _cmd_track(args):
     from .tracking import track
     orders = tuple(args.order)
     wheel_teeth = None                 # the teeth of the wheel whose edges are tracked
+    max_hz = None                      # the band the input carries (None: 0.3 fs)
     if args.teeth is not None and args.teeth < 2:
         raise DmfCpvaError(f'--teeth {args.teeth}: expected at least 2 teeth per revolution')
     if args.calibration and not os.path.isfile(args.calibration):
@@ -220,6 +221,7 @@ def _cmd_track(args):
         t, omega, flags = read_speed_topic(args.input, args.topic, channel=shaft_index)
         shaft = ('primary flywheel (J8)', 'gearbox input (J10)')[shaft_index]
         kind = f'bag {args.input} topic {args.topic}, {shaft}'
+        max_hz = _imported_band(args.input, shaft_index)
         if args.teeth or args.calibration:
             raise DmfCpvaError(f'--teeth and --calibration apply to tooth-edge input; '
                                f'{args.input} carries speeds')
@@ -247,7 +249,7 @@ def _cmd_track(args):
         raise DmfCpvaError(f'--out {args.out}: this input writes .csv (MDF / UFF recordings '
                            f'also write .uff and .mf4)')
     from .tracking.core import band_error
-    err = band_error(t, omega, orders, source=args.input)
+    err = band_error(t, omega, orders, max_hz=max_hz, source=args.input)
     if err:
         raise DmfCpvaError(err)
     output_file(args.out)
@@ -260,7 +262,8 @@ def _cmd_track(args):
         if faults:
             raise min(faults, key=lambda f: f[0])[1]
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
-                strict=not args.lenient, min_speed=args.min_rpm * RPM_TO_RAD_S)
+                strict=not args.lenient, min_speed=args.min_rpm * RPM_TO_RAD_S,
+                max_hz=max_hz)
     notes = []
     if wheel_teeth:
         # the wheel's own response to each order (tooth average, resampling) divided out
@@ -278,9 +281,31 @@ def _cmd_track(args):
     print(f'{kind}: {len(res.t)} estimates of order {names} ({args.method}), '
           f'{n_flag} flagged; wrote {args.out} and {png}')
     from .tracking.core import band_notes
-    for note in band_notes(res.rpm, res.orders,
-                           1.0 / float(np.median(np.diff(t)))) + notes:
+    why = None
+    if max_hz is not None:
+        why = (f'the bag carries (its speeds were imported from a channel sampled at '
+               f'{5 * max_hz:.6g} Hz: fs / 5, as tracking that recording)')
+    for note in band_notes(res.rpm, res.orders, 1.0 / float(np.median(np.diff(t))),
+                           max_hz, why) + notes:
         print(note)
+
+
+def _imported_band(path, shaft_index):
+    """The band a bag's speeds carry when ``dmf-cpva import`` made them from a speed channel
+    sampled below 4 kHz (its custom_data ``primary_fs_hz`` / ``gearbox_fs_hz``): the
+    resampling's fs / 5, as tracking the recording itself; None otherwise."""
+    from .bag.reader import BagReader
+    from .formats.readers import FS, RESAMPLE_MARGIN
+    role = ('primary', 'gearbox')[shaft_index]
+    with BagReader(path) as bag:
+        custom = bag.custom_data
+    if custom.get(f'{role}_kind') != 'speed':
+        return None
+    try:
+        fs = float(custom.get(f'{role}_fs_hz'))
+    except (TypeError, ValueError):
+        return None
+    return fs / RESAMPLE_MARGIN if 0 < fs < 2.0 * FS else None   # (5 fs above: the same)
 
 
 def _condition(path):

@@ -135,22 +135,21 @@ def _speed_mdf(path, fs, rpm=1500.0, amp=(1000.0, 200.0), duration=6.0):
 def test_a_slowly_sampled_speed_channel_is_not_tracked_silently(tmp_path, capsys):
     """A 100 Hz speed channel at 1500 rpm has its 2nd order (50 Hz) at the Nyquist frequency:
     the tracker gave J8 2e-11 rad/s^2, J10 166 and an attenuation of -7e14 %, unflagged,
-    exit 0.  Now refused naming the channel and its rate (--lenient: flagged); a channel
-    fast enough (1 kHz: the order at fs / 20) is tracked to the exact amplitude."""
+    exit 0.  Now refused naming the channel and its rate, before any work (with --lenient as
+    well: no estimate could be sound; a channel that carries the order over part of the
+    run is flagged there with --lenient, test_audit18_nvh); a channel fast enough (1 kHz:
+    the order at fs / 20) is tracked to the exact amplitude."""
     slow = _speed_mdf(tmp_path / 'can100.mf4', 100.0)
     argv = ['track', slow, '--primary', 'EngSpd', '--gearbox', 'GbxSpd']
     out = str(tmp_path / 'o.csv')
-    code, _, err = run(argv + ['--out', out], capsys)
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "channel 'EngSpd' is sampled at 100 Hz" in lines[0], err
-    assert re.search(r'order 2 reaches (49|50)[.0-9]* Hz at 1[45]\d\d rpm', lines[0]), err
-    assert not os.path.exists(out)
-    code, text, err = run(argv + ['--out', out, '--lenient'], capsys)
-    assert code == 0, err
-    assert 'flagged as bad input' in text
-    res = read_csv(out)
-    assert len(res) > 100 and np.all(res['flags'].astype(int) & 4)
+    for lenient in ([], ['--lenient']):
+        code, _, err = run(argv + ['--out', out] + lenient, capsys)
+        assert code == 2, err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "channel 'EngSpd' is sampled at 100 Hz" in lines[0], err
+        assert re.search(r'order 2 is at (49|50)[.0-9]* Hz already at its lowest speed '
+                         r'\(1[45]\d\d rpm\): no estimate of it is possible$', lines[0]), err
+        assert not os.path.exists(out)
     fast = _speed_mdf(tmp_path / 'daq1k.mf4', 1000.0)
     code, text, err = run(['track', fast, '--primary', 'EngSpd', '--gearbox', 'GbxSpd',
                            '--out', out], capsys)

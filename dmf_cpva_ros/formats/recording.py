@@ -181,6 +181,15 @@ def _load_bag(args):
             wheels[role] = (custom.get(f'{role}_channel', role), z)
     if wheels:
         meta['wheels'] = wheels
+    # a speed channel imported from below 4 kHz carries orders up to its fs / 5, as when the
+    # recording itself is tracked (sampling_limit)
+    from .readers import FS, RESAMPLE_MARGIN
+    for role in ('primary', 'gearbox'):
+        fs = _float(custom.get(f'{role}_fs_hz'))
+        if custom.get(f'{role}_kind') == 'speed' and fs and 0 < fs < 2.0 * FS:
+            meta[role] = {'name': custom.get(f'{role}_channel', role), 'kind': 'speed',
+                          'unit': custom.get(f'{role}_unit', 'rad/s'), 'fs_hz': fs,
+                          'max_hz': fs / RESAMPLE_MARGIN}
     return t, (omega[0], wg), (flags[0], flags[1] if wg is not None else None), meta, \
         (None, None)
 

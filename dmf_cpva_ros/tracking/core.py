@@ -154,6 +154,31 @@ def attenuation(j8, j10):
     return 100.0 * (1.0 - np.asarray(j10) / np.asarray(j8))
 
 
+MAX_REVS = 64.0
+
+
+def check_window(orders, revs, what='--revs'):
+    """A SignalError unless every order makes a whole number of cycles in the ``revs``-
+    revolution window: the window's DFT reads an order between its bins with the leakage of
+    its neighbours (order 1.5 in a 1-revolution window read 615 rad/s^2 of a true 50 beside
+    a 2nd order of 1000), for the rectangular and the Hann window alike.  The line names the
+    smallest window from ``revs`` on that fits every order."""
+    bad = [k for k in orders if abs(k * revs - round(k * revs)) > 1e-6 * max(1.0, k * revs)]
+    if not bad:
+        return
+    fit = next((r / 2.0 for r in range(max(1, int(math.ceil(2.0 * revs))),
+                                       int(2 * MAX_REVS) + 1)
+                if all(abs(k * r / 2.0 - round(k * r / 2.0)) <= 1e-6 * max(1.0, k * r / 2.0)
+                       for k in orders)), None)
+    k = bad[0]
+    raise SignalError(
+        f'order {k:g} makes {k * revs:g} cycles in the {revs:g}-revolution window: read '
+        f"between the DFT bins, it would take in its neighbours' leakage; "
+        + (f'{what} {fit:g} fits every order asked for' if fit else
+           f'no window up to {MAX_REVS:g} revolutions fits orders '
+           f'{", ".join(f"{o:g}" for o in orders)}'))
+
+
 def band_error(t, omega, orders, max_hz=None, source='the speed signal'):
     """Why no estimate of ``orders`` could have a value (:func:`band_limited`) anywhere in a
     speed record ``omega`` [rad/s] sampled at ``t`` [s], as one line; None when some can.  So a
@@ -179,27 +204,30 @@ def band_error(t, omega, orders, max_hz=None, source='the speed signal'):
     if f_lo <= max_hz * 1.001:
         return None
     hint = ''
-    if f_lo <= 1000.0 * max_hz:
+    if fs <= 20.0 and f_lo <= 1000.0 * max_hz:       # a DAQ's kHz read as Hz
         hint = ('; are its time stamps in ms (or another unit) rather than s? (its step is '
                 f'{1.0 / fs:.4g} s, {len(t)} samples over {t[-1] - t[0]:.6g} s)')
-    return (f'{source}: sampled at {fs:.6g} Hz, it carries orders up to {max_hz:.4g} Hz, but '
-            f'order {low:g} is at {f_lo:.4g} Hz already at its lowest speed ({rpm_lo:.0f} '
-            f'rpm): no estimate could have a value{hint}')
+    return (f'{source} is sampled at {fs:.6g} Hz: it carries orders up to {max_hz:.4g} Hz, '
+            f'but order {low:g} is at {f_lo:.4g} Hz already at its lowest speed '
+            f'({rpm_lo:.0f} rpm): no estimate of it is possible{hint}')
 
 
-def band_notes(rpm, orders, fs, max_hz=None):
+def band_notes(rpm, orders, fs, max_hz=None, why=None):
     """The user's notes on orders that lost estimates to :func:`band_limited`: one line per
     order above the band at some of the estimates' known speeds ``rpm``, naming the limit
-    and the speed from which on it is above it."""
+    (``why``: what sets it, when not the 0.3 fs of the signal) and the speed from which on
+    it is above it."""
     if max_hz is None:
         max_hz = BAND_FRACTION * fs
+    if why is None:
+        why = (f"the {fs:.6g} Hz speed signal carries ({max_hz / fs:.2g} fs; the tacho line's "
+               f'800 Hz FIR rolls off above 0.3 fs)')
     rpm = np.asarray(rpm, dtype=float)
     notes = []
     for k in orders:
         over = np.isfinite(rpm) & (k * rpm / 60.0 > max_hz * 1.001)
         if over.any():
-            notes.append(f'note: order {k:g} is above the {max_hz:.4g} Hz the {fs:.6g} Hz speed '
-                         f"signal carries ({max_hz / fs:.2g} fs; the tacho line's 800 Hz FIR "
-                         f'rolls off above 0.3 fs) from {max_hz * 60.0 / k:.0f} rpm on: '
-                         f'{int(over.sum())} of {len(rpm)} estimates have no value for it (nan)')
+            notes.append(f'note: order {k:g} is above the {max_hz:.4g} Hz {why} from '
+                         f'{max_hz * 60.0 / k:.0f} rpm on: {int(over.sum())} of {len(rpm)} '
+                         f'estimates have no value for it (nan)')
     return notes

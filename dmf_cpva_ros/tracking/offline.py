@@ -9,7 +9,15 @@ import numpy as np
 from ..errors import SignalError
 from ..measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL, lowpass_taps
 from ..units import RAD_S_TO_RPM
-from .core import TrackResult, angle_of, band_limited, check_speed_signal, differentiate, sanitize
+from .core import (
+    TrackResult,
+    angle_of,
+    band_limited,
+    check_speed_signal,
+    check_window,
+    differentiate,
+    sanitize,
+)
 from .streaming import StreamingTracker
 
 
@@ -24,6 +32,8 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
     always does.  The amplitudes are corrected for the derivative's gain at each order's
     frequency; an order above ``max_hz`` (default 0.3 fs, :func:`.core.band_limited`) has no
     value (NaN) in that estimate."""
+    if method in ('angle', 'streaming'):
+        check_window(orders, revs)
     if not strict:
         # keep going on bad samples: sanitise, flag, and mark gaps in the time stamps
         t = np.asarray(t, dtype=float)

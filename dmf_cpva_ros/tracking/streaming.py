@@ -9,7 +9,7 @@ import numpy as np
 from .. import aot
 from ..errors import SignalError
 from ..measure.tacho import FLAG_NO_SIGNAL, WHEEL_BAND, order_gain, wheel_corrected
-from .core import BAND_FRACTION, D7, TrackResult, attenuation
+from .core import BAND_FRACTION, D7, TrackResult, attenuation, check_window
 
 
 def _arr(x, dtype):
@@ -71,6 +71,7 @@ class StreamingTracker:
             raise SignalError(f'orders {orders}: expected positive orders')
         if not (revs > 0 and hop > 0 and fs > 0):
             raise SignalError('streaming tracker: revs, hop and fs must be positive')
+        check_window(self.orders, revs, what='revs')
         self.revs = float(revs)
         self.window = 2.0 * math.pi * self.revs
         self.hop = float(hop)
