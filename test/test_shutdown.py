@@ -417,3 +417,33 @@ def test_a_command_called_from_python_leaves_the_unraisable_hook_as_it_was(tmp_p
     before = sys.unraisablehook
     assert cli.main(['modal', config_path('driving_dmf.yaml')]) == 0
     assert sys.unraisablehook is before
+
+
+@pytest.mark.parametrize('name, ready', [('order_tracker', 'tracker ready'),
+                                         ('powertrain_sim', 'model ready')])
+def test_a_signal_while_the_entities_are_made_is_a_clean_stop(ros_env, name, ready):
+    """A signal the moment the node starts making its publishers and subscriptions (the
+    line it logs just before): rcl's "publisher's context is invalid" from a QoS-overridable
+    entity was reported as a bad qos_overrides value, exit 2 (the tracker 19 times in 20).
+    Now exit 0 and no error line, every time."""
+    import subprocess
+
+    from dmf_cpva_ros import pipeline
+    args = ['--ros-args', '-p', f'config:={config_path("driving_dmf.yaml")}'] \
+        if name == 'powertrain_sim' else ['--ros-args']
+    for i in range(4):
+        sig = SIGNALS[i % 2]
+        proc = subprocess.Popen(pipeline.executable(name) + args, env=ros_env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                preexec_fn=procs.ctrl_c_default)
+        seen = b''
+        for line in proc.stdout:                 # read directly: signalled at once
+            seen += line
+            if ready.encode() in line:
+                proc.send_signal(sig)
+                break
+        out, _ = proc.communicate(timeout=120)
+        text = (seen + out).decode(errors='replace')
+        assert ready in text, text
+        clean(proc.returncode, text, f'{name} ({sig.name}, try {i + 1})')
+        assert 'error' not in text, text

@@ -439,12 +439,18 @@ class ParamNode(Node):
 def _qos_override_errors(topic):
     """A QoS override rclpy cannot apply (``reliability:=maybe``, a depth of the wrong type)
     as one line naming the topic, not a traceback."""
+    import rclpy
     from rclpy.exceptions import InvalidParameterTypeException
     from rclpy.qos_overriding_options import InvalidQosOverridesError
     try:
         yield
     except (InvalidQosOverridesError, InvalidParameterTypeException, KeyError, ValueError,
             TypeError, RuntimeError) as err:     # RuntimeError: 'Unexpected QoS override ...'
+        if not rclpy.ok():
+            # a signal shut the context down while the entity was made (rcl: "publisher's
+            # context is invalid"): a stop, not a bad override (it exited 2 naming one)
+            from rclpy.executors import ExternalShutdownException
+            raise ExternalShutdownException() from None
         why = err.args[0] if isinstance(err, KeyError) and err.args else err
         raise DmfCpvaError(f'qos_overrides for {topic}: {why} (history keep_last | keep_all, '
                            f'depth an integer, reliability reliable | best_effort)') from None
