@@ -193,6 +193,7 @@ def _cmd_track(args):
     orders = tuple(args.order)
     wheel_teeth = None                 # the teeth of the wheel whose edges are tracked
     max_hz = None                      # the band the input carries (None: 0.3 fs)
+    read_notes = []                    # what the user should know of the reading
     if args.teeth is not None and args.teeth < 2:
         raise DmfCpvaError(f'--teeth {args.teeth}: expected at least 2 teeth per revolution')
     if args.calibration and not os.path.isfile(args.calibration):
@@ -218,7 +219,8 @@ def _cmd_track(args):
             raise DmfCpvaError(f'{args.input} is a bag: --topic is required (e.g. --topic '
                                f'/dmf/speeds)')
         shaft_index = args.channel or 0
-        t, omega, flags = read_speed_topic(args.input, args.topic, channel=shaft_index)
+        t, omega, flags = read_speed_topic(args.input, args.topic, channel=shaft_index,
+                                           notes=read_notes)
         shaft = ('primary flywheel (J8)', 'gearbox input (J10)')[shaft_index]
         kind = f'bag {args.input} topic {args.topic}, {shaft}'
         max_hz = _imported_band(args.input, shaft_index)
@@ -285,8 +287,8 @@ def _cmd_track(args):
     if max_hz is not None:
         why = (f'the bag carries (its speeds were imported from a channel sampled at '
                f'{5 * max_hz:.6g} Hz: fs / 5, as tracking that recording)')
-    for note in band_notes(res.rpm, res.orders, 1.0 / float(np.median(np.diff(t))),
-                           max_hz, why) + notes:
+    for note in read_notes + band_notes(res.rpm, res.orders, 1.0 / float(np.median(np.diff(t))),
+                                        max_hz, why) + notes:
         print(note)
 
 

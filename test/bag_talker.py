@@ -4,7 +4,8 @@
 
 SPEC: {"topic", "n", "reliability", "durability", "wait_subs" (0: publish at once),
 "clock_start_s" (publish /clock = that + k * 0.01 s before message k; omitted: no /clock),
-"burst" (true: all n at once, no pause)}.
+"burst" (true: all n at once, no pause), "clock_back_at" (from message k on, the clock starts
+over at clock_start_s: a new run)}.
 Publishes std_msgs/String "msg k" for k < n every 5 ms (or in one burst), prints DONE, then
 stays alive (its transient_local history with it) until stdin closes.
 """
@@ -60,7 +61,8 @@ def main():
     for k in range(spec['n']):
         if clock is not None:
             c = Clock()
-            ns = int(spec['clock_start_s'] * 1e9) + k * 10_000_000
+            ns = int(spec['clock_start_s'] * 1e9) + \
+                (k % spec.get('clock_back_at', spec['n'] + 1)) * 10_000_000
             c.clock.sec, c.clock.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
             clock.publish(c)
         pub.publish(String(data=f'msg {k}'))

@@ -268,32 +268,54 @@ def test_csv_with_semicolons_and_decimal_commas(tmp_path, kind):
 
 
 # -- a bag whose batches do not follow each other ----------------------------------------------
-@pytest.mark.parametrize('case', ['reordered', 'duplicated'])
+@pytest.mark.parametrize('case', ['reordered', 'duplicated', 'overlapping'])
 def test_batches_out_of_sample_order_are_named(tmp_path, case):
     """A bag written by rosbags' Writer whose /dmf/speeds batches, in log-time order, go back
-    in sample time (two batches logged the other way round; a batch recorded twice): track
+    in sample time (a batch recorded twice; one whose samples overlap the one before): track
     said only 'speed signal: non-monotonic time stamp at sample 1100 (...)', naming neither
     the bag nor the message.  Now one line names the bag, the topic, the message and its log
-    time, and which batch it repeats; ``--topic`` reading likewise."""
+    time, and which batch it repeats; ``--topic`` reading likewise.  Batches that are only
+    logged out of order (two the other way round, as a /clock that went back while a
+    use_sim_time recorder ran leaves them: session 18's audit) are read in the order of
+    their samples, with a note: the same estimates as the bag in order."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
+
+    from dmf_cpva_ros.bag.cdr import decode_rows
+    from dmf_cpva_ros.topics import encode_stack
     ts = get_typestore(Stores.ROS2_JAZZY)
     raws = [raw for topic, _, raw, _ in shipped_messages(200) if topic == '/dmf/speeds'][:40]
     order = list(range(len(raws)))
     if case == 'reordered':
         order[11], order[12] = 12, 11
-        want = 'message 12 (log time '
-    else:
+    elif case == 'duplicated':
         order.insert(21, 20)
         want = 'message 21 (log time '
+    elif case == 'overlapping':                  # message 12 starts inside message 11
+        rows = decode_rows(bytes(raws[12]))[0].copy()
+        rows[0] -= 0.5 * (rows[0][-1] - rows[0][0])
+        raws[12] = np.frombuffer(encode_stack(*rows), dtype=np.uint8)
+        want = 'message 12 (log time '
+    for name, which in ((case, order), ('in_order', range(len(raws)))):
+        with Writer(tmp_path / name, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+            c = w.add_connection('/dmf/speeds', 'std_msgs/msg/Float64MultiArray', typestore=ts)
+            for k, i in enumerate(which):
+                w.write(c, 10**9 + k * 50_000_000, raws[i])
     path = tmp_path / case
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        c = w.add_connection('/dmf/speeds', 'std_msgs/msg/Float64MultiArray', typestore=ts)
-        for k, i in enumerate(order):
-            w.write(c, 10**9 + k * 50_000_000, raws[i])
     for extra in ([], ['--topic', '/dmf/speeds', '--channel', 'primary']):
-        res = cli('track', str(path), *extra, '--out', str(tmp_path / 'o.csv'))
+        out = tmp_path / f'o_{case}{len(extra)}.csv'
+        res = cli('track', str(path), *extra, '--out', str(out))
         lines = res.stderr.strip().splitlines()
+        if case == 'reordered':
+            assert res.returncode == 0, res.stderr
+            assert ('note: /dmf/speeds: its log times do not follow its samples (message 12, '
+                    'log time 1.600000000 s') in res.stdout, res.stdout
+            assert 'read in the order of the samples' in res.stdout
+            ref = tmp_path / f'o_ref{len(extra)}.csv'
+            res = cli('track', str(tmp_path / 'in_order'), *extra, '--out', str(ref))
+            assert res.returncode == 0 and 'log times do not' not in res.stdout, res.stdout
+            assert out.read_text() == ref.read_text()
+            continue
         assert res.returncode == 2 and len(lines) == 1, res.stderr
         assert lines[0].startswith(f'dmf-cpva: error: {path}: /dmf/speeds {want}'), lines[0]
         if case == 'duplicated':

@@ -656,6 +656,28 @@ def test_use_sim_time_log_times_follow_clock(ros_env, tmp_path):
     assert all(m[3] > 10 ** 18 for m in msgs)              # publish time: the source stamp
 
 
+def test_use_sim_time_says_once_when_the_clock_goes_back(ros_env, tmp_path):
+    """A /clock that starts over (a second run of the simulator into the same recording): the
+    log times follow it, as ros2 bag record --use-sim-time does, and the recorder says so
+    once (it said nothing, and the bag's log times went back unannounced)."""
+    bag = str(tmp_path / 'back')
+    rec = record(ros_env, bag, ['/st'], 'use_sim_time:=true')
+    pub = talker(ros_env, topic='/st', n=40, reliability='reliable', durability='volatile',
+                 wait_subs=1, clock_start_s=1000, clock_back_at=20)
+    wait_ready(pub, 'the talker', word='DONE')
+    out, err = rec.communicate(timeout=120)
+    pub.communicate(input='', timeout=120)
+    assert rec.returncode == 0, err
+    said = [ln for ln in (out + err).splitlines() if '/clock went back' in ln]
+    assert len(said) == 1 and 'from 1000.19 s to 1000 s' in said[0], out + err
+    from mcap.reader import make_reader
+    f = [x for x in os.listdir(bag) if x.endswith('.mcap')][0]
+    with open(os.path.join(bag, f), 'rb') as fh:            # as written
+        logs = [m.log_time for _, _, m in make_reader(fh).iter_messages(log_time_order=False)]
+    assert len(logs) == 40 and min(logs) >= 1000 * 10**9 and \
+        any(b < a for a, b in zip(logs, logs[1:]))
+
+
 def test_use_sim_time_log_times_keep_step_with_a_burst(ros_env, tmp_path):
     """A fast simulation (rate 0) on a busy machine: the data and its /clock come faster than
     the recorder writes.  Each message keeps the clock published just before it (the node

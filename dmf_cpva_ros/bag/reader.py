@@ -637,11 +637,15 @@ def read_rows(path, topic, rows=None):
     return np.array(times, dtype=np.int64), batches, labels
 
 
-def check_sample_order(path, topic, log_ns, batches):
+def check_sample_order(path, topic, log_ns, batches, notes=None):
     """Batches of a speed topic (row 0 t_s) in log-time order must follow each other in
-    sample time too: a BagError names the first message whose samples do not start after the
-    last sample of the one before it (a batch duplicated or reordered by another recorder),
-    where the samples' own check would only say 'non-monotonic time stamp at sample N'."""
+    sample time too.  Where they do not, but every batch is distinct and, in the order of
+    their sample times, each starts after the one before it ends (the log times are off, not
+    the samples: a /clock that went back or stalled while a recorder with use_sim_time ran),
+    they are returned in sample order, with a line in ``notes``.  Otherwise a BagError names
+    the first message whose samples do not start after the last sample of the one before it
+    (a batch duplicated or overlapping), where the samples' own check would only say
+    'non-monotonic time stamp at sample N'."""
     last, last_k = None, None
     for k, (ns, rows) in enumerate(zip(log_ns, batches)):
         t = rows[0][np.isfinite(rows[0])] if rows.shape[1] else rows[0]
@@ -650,6 +654,17 @@ def check_sample_order(path, topic, log_ns, batches):
         if last is not None and t[0] <= last:
             same = next((j for j in range(k) if rows.shape == batches[j].shape and
                          np.array_equal(rows, batches[j], equal_nan=True)), None)
+            if same is None:
+                ordered = _in_sample_order(batches)
+                if ordered is not None:
+                    if notes is not None:
+                        notes.append(
+                            f'note: {topic}: its log times do not follow its samples (message '
+                            f'{k}, log time {int(ns) / 1e9:.9f} s, holds samples from t = '
+                            f'{t[0]:.6f} s, before the last of message {last_k}, t = '
+                            f'{last:.6f} s; a /clock that went back while it was recorded?): '
+                            f'read in the order of the samples, which follow each other')
+                    return ordered
             what = (f'a copy of message {same}' if same is not None else
                     f'samples from t = {t[0]:.6f} s, not after the last of message {last_k} '
                     f'(t = {last:.6f} s)')
@@ -661,14 +676,32 @@ def check_sample_order(path, topic, log_ns, batches):
     return batches
 
 
-def read_speed_topic(path, topic, channel=0):
+def _in_sample_order(batches):
+    """The batches sorted by their first sample time when, so sorted, each starts after the
+    one before it ends; None when they overlap (or one has no finite time)."""
+    firsts, lasts = [], []
+    for rows in batches:
+        t = rows[0][np.isfinite(rows[0])] if rows.shape[1] else rows[0]
+        if not t.size:
+            return None
+        firsts.append(t[0])
+        lasts.append(t[-1])
+    order = np.argsort(np.asarray(firsts), kind='stable')
+    f, la = np.asarray(firsts)[order], np.asarray(lasts)[order]
+    if np.any(f[1:] <= la[:-1]):
+        return None
+    return [batches[i] for i in order]
+
+
+def read_speed_topic(path, topic, channel=0, notes=None):
     """Samples of a speed-batch topic (rows t_s, omega..., flags...; see README) as
-    (t [s], omega [rad/s], flags) of channel ``channel``."""
+    (t [s], omega [rad/s], flags) of channel ``channel``; ``notes`` collects what the user
+    should know of the reading (:func:`check_sample_order`)."""
     from ..topics import SPEED_ROWS, unpack_speeds
     log_ns, batches, _ = read_rows(path, topic, rows=len(SPEED_ROWS))
     if not batches:
         raise BagError(f'{path}: topic {topic} has no messages')
-    check_sample_order(path, topic, log_ns, batches)
+    batches = check_sample_order(path, topic, log_ns, batches, notes)
     t, omega, flags = unpack_speeds(np.concatenate(batches, axis=1), topic)
     if not 0 <= channel < omega.shape[0]:
         raise BagError(f'{topic}: channel {channel}; the topic carries {omega.shape[0]}')

@@ -157,8 +157,9 @@ def _load_bag(args):
     log_ns, batches, _ = read_rows(args.input, topic, rows=rows)
     if not batches:
         raise DmfCpvaError(f'{args.input}: topic {topic} has no messages')
+    read_notes = []
     if batches[0].shape[0] == len(tp.SPEED_ROWS):
-        check_sample_order(args.input, topic, log_ns, batches)
+        batches = check_sample_order(args.input, topic, log_ns, batches, read_notes)
     t, omega, flags = tp.unpack_speeds(np.concatenate(batches, axis=1), topic)
     wg = omega[1] if np.isfinite(omega[1]).any() else None
     # an imported recording's time line, as its source had it (one with pre-trigger times
@@ -167,7 +168,8 @@ def _load_bag(args):
     if offset:
         t = t + offset
     meta = {'source': os.path.abspath(args.input), 'format': 'bag', 'topic': topic,
-            'start_time': custom.get('start_time') or _clock_start(log_ns, batches)}
+            'start_time': custom.get('start_time') or _clock_start(log_ns, batches),
+            'read_notes': read_notes}
     # the wheels of an imported bag (dmf-cpva import writes them into metadata.yaml): its
     # speeds came through the tacho chain with them, so their response is divided out as
     # when the recording itself is tracked
@@ -279,6 +281,8 @@ def track_recording(args):
     names = ', '.join(f'{k:g}' for k in orders)
     print(f'{describe(meta) or meta["format"]}: {res.n} estimates of order {names} '
           f'({args.method}), {n_flag} flagged; wrote {args.out} ({fmt}) and {png}')
+    for note in meta.get('read_notes', ()):
+        print(note)
     if slow:
         print(slow)
     from ..tracking.core import band_notes

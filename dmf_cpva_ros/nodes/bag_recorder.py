@@ -210,6 +210,14 @@ class BagRecorder(ParamNode):
             ns = topics.clock_ns(raw)
         except (IndexError, ValueError, struct.error):
             return
+        if self.sim_ns is not None and ns < self.sim_ns and \
+                not getattr(self, 'clock_back_said', False):
+            self.clock_back_said = True
+            self.get_logger().warning(
+                f'use_sim_time: /clock went back from {self.sim_ns * 1e-9:.6g} s to '
+                f'{ns * 1e-9:.6g} s (a new run, or a clock that jumped): log times follow it, '
+                f'as ros2 bag record --use-sim-time does, so they go back in the bag too '
+                f'(said once)')
         self.sim_ns = ns                 # in arrival order: a clock going back (a new run) too
 
     def _on_msg(self, topic, raw, info):
