@@ -222,6 +222,30 @@ def test_a_60_2_trigger_wheel_with_its_teeth_given(path, drop, tmp_path, capsys)
     assert rel.max() < 1e-3
 
 
+@pytest.mark.parametrize('rpm', [1000.0, 3000.0])
+def test_the_60_2_gap_fill_leaks_no_2nd_order_into_other_orders(rpm, tmp_path, capsys):
+    """Steady speed with the 2nd order alone (1000 rad/s^2) on a 60-2 wheel: the filled gap
+    gives the orders 1, 3, 4, 6 what a full 60-tooth wheel gives them, within 0.05 rad/s^2.
+    The missing edges, put in evenly, read 0.7 / 6.1 / 10.8 / 23.6 rad/s^2 there (session 18's
+    audit; the documentation said 1e-4 of the 2nd order)."""
+    m = Motion(rpm, rpm, 1.0, 0.5, [(2.0, 1000.0, 0.3)])
+    got = {}
+    for name, e in (('full', tooth_edges(m, 60, 4.0)), ('gap', wheel_60_2(m, 4.0))):
+        src = tmp_path / f'{name}.csv'
+        np.savetxt(src, e, header='t_s', comments='', fmt='%.12f')
+        out = tmp_path / f'{name}_o.csv'
+        code, text = run(['track', str(src), '--teeth', '60', '--order', '1,2,3,4,6', '--out',
+                          str(out)], capsys)
+        assert code == 0, text
+        header, d = read_csv(out)
+        ok = d[:, header.index('flags')] == 0
+        assert ok.mean() > 0.97
+        got[name] = {k: np.median(d[ok, header.index(f'o{k}_rad_s2')]) for k in (1, 2, 3, 4, 6)}
+    for k in (1, 3, 4, 6):
+        assert abs(got['gap'][k] - got['full'][k]) < 0.05, (k, got)
+    assert abs(got['gap'][2] / got['full'][2] - 1.0) < 1e-4, got
+
+
 def test_a_60_2_wheel_given_as_58_teeth_is_refused(tmp_path, capsys):
     """--teeth 58 (the teeth a 60-2 wheel has) made the chain count 60 intervals of 2 pi / 58
     a turn: the speed 3.4 % high.  It is refused, naming the wheel and the count to give."""

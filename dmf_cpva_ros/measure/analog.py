@@ -151,9 +151,15 @@ def gap_wheel(edges, min_revs=3):
 
 
 def fill_gaps(edges, edges_per_rev, missing, first, gaps=None):
-    """The edges of a wheel with a gap, the missing teeth put in evenly (the speed across the
-    gap is then its mean, as one long interval would give; the tacho chain sees a full
-    wheel of edges_per_rev + missing teeth instead of a dropout every revolution).  ``gaps``:
+    """The edges of a wheel with a gap, the missing teeth put in (the tacho chain sees a full
+    wheel of edges_per_rev + missing teeth instead of a dropout every revolution) where the
+    quintic through the three edges either side of the gap puts them: the time of each tooth
+    position as a function of its index, so a speed that varies across the gap (the 2nd order)
+    is followed.  Evenly spaced (the gap's mean speed), the fill put 0.6 / 1.1 / 2.4 % of a
+    2nd order into the 3rd / 4th / 6th; a cubic through two either side 0.015 / 0.03 / 0.06 %;
+    the quintic 0.001 / 0.01 / 0.001 %, as a full wheel (steady 1000 and 3000 rpm).  A gap
+    near either end of the record, or where the quintic would not keep the edges in order, is
+    filled evenly.  ``gaps``:
     the gap intervals (:func:`gap_wheel`), default every edges_per_rev-th from ``first``."""
     edges = np.asarray(edges, dtype=float)
     if gaps is None:
@@ -161,6 +167,22 @@ def fill_gaps(edges, edges_per_rev, missing, first, gaps=None):
     gaps = np.asarray(gaps)
     frac = np.arange(1, missing + 1) / (missing + 1.0)
     extra = edges[gaps, None] + frac[None, :] * (edges[gaps + 1] - edges[gaps])[:, None]
+    inner = (gaps >= 2) & (gaps + 3 < len(edges))
+    if inner.any():
+        g = gaps[inner]
+        # tooth positions -2 .. 0 | 1 .. missing | missing + 1 .. missing + 3 (Lagrange)
+        x = np.array([-2.0, -1.0, 0.0, missing + 1.0, missing + 2.0, missing + 3.0])
+        y = np.stack([edges[g + k] for k in (-2, -1, 0, 1, 2, 3)], axis=1)
+        q = np.arange(1, missing + 1, dtype=float)
+        basis = np.ones((len(q), len(x)))
+        for j in range(len(x)):
+            for m in range(len(x)):
+                if m != j:
+                    basis[:, j] *= (q - x[m]) / (x[j] - x[m])
+        fit = y @ basis.T
+        seq = np.concatenate([edges[g, None], fit, edges[g + 1, None]], axis=1)
+        ok = np.all(np.diff(seq, axis=1) > 0, axis=1)
+        extra[np.nonzero(inner)[0][ok]] = fit[ok]
     return np.sort(np.concatenate([edges, extra.ravel()]))
 
 
