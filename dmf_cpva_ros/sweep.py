@@ -52,6 +52,7 @@ MAX_CASES = 100000                 # cases in one sweep (days of work here)
 CHECK_NOTICE = 5000                # cases whose checking (2 s here) is announced
 PARTIAL_CSV = 'sweep.partial.csv'  # the finished cases of a sweep that was interrupted
 PARTIAL_ID = 'sweep.partial.id'    # beside it: the fingerprint of the spec and config it ran
+FAILED_CSV = 'sweep.failed.csv'    # a run whose every case failed, beside an earlier sweep.csv
 SPEC_KEYS = ('name', 'config', 'rpm', 'duration', 'settle', 'mode', 'samples', 'seed', 'set',
              'parameters', 'responses', 'plots', 'max_steps')
 # spec keys that change no number of sweep.csv: a partial file survives their edit (--resume)
@@ -1118,6 +1119,10 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
                             on_abort=save_partial)
     new, results = results, merged(results)
     csv_path = os.path.join(out_dir, 'sweep.csv')
+    none_ok = bool(results) and all(r['error'] for r in results)
+    if none_ok and os.path.exists(csv_path):
+        # a run of which every case failed leaves the results of the run before as they were
+        csv_path = os.path.join(out_dir, FAILED_CSV)
     try:
         os.makedirs(out_dir, exist_ok=True)
         write_csv(csv_path, spec, results)
@@ -1132,7 +1137,7 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
         if os.path.exists(path):
             os.remove(path)
     paths = [csv_path]
-    if plots:
+    if plots and not none_ok:
         paths += write_plots(out_dir, spec, results)
     return spec, results, paths
 
@@ -1261,8 +1266,10 @@ def main(args):
     failed = [k for k, r in enumerate(results) if r['error']]
     if failed and len(failed) == len(results):
         # no result at all: a script's `dmf-cpva sweep ... && plot` must not go on
+        kept = (f'; {os.path.join(out, "sweep.csv")} of the run before is left as it was'
+                if paths[0].endswith(FAILED_CSV) else '')
         raise SweepError(f'all {len(results)} cases failed (case 0: {results[0]["error"]}); '
-                         f'their reasons are in {paths[0]}')
+                         f'their reasons are in {paths[0]}{kept}')
     print(f'{len(results)} cases, {len(failed)} failed; wrote {", ".join(paths)}')
     if failed:
         which = ', '.join(map(str, failed[:10])) + (', ...' if len(failed) > 10 else '')

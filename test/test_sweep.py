@@ -904,7 +904,9 @@ def test_a_group_of_many_values_is_a_colour_scale_not_a_legend(tmp_path, monkeyp
 
 def test_failed_cases_are_named_and_all_failed_is_an_error(tmp_path, capsys):
     """Some cases failed: the summary names them and the first reason (the CSV keeps all);
-    every case failed: no result, exit 2 (the CSV with the reasons still written)."""
+    every case failed: no result, exit 2 (the CSV with the reasons still written: into
+    sweep.failed.csv where a sweep.csv of a run before is there, which is kept: it was
+    replaced by the rows of NaN, session 18's audit)."""
     base = f"""
 config: {CONFIG}
 duration: 0.5
@@ -929,8 +931,16 @@ parameters:
     # the progress (a line a case, after the sweep's own), then the one error line
     assert [ln[:3] for ln in err[1:-1]] == ['[1/', '[2/'] and err[0].startswith('sweep all: ')
     assert err[-1].startswith('dmf-cpva: error: all 2 cases failed (case 0: ')
-    assert err[-1].endswith(f'their reasons are in {out / "sweep.csv"}')
-    assert len(read_csv(out / 'sweep.csv')) == 3
+    assert err[-1].endswith(f'their reasons are in {out / "sweep.failed.csv"}; '
+                            f'{out / "sweep.csv"} of the run before is left as it was')
+    assert len(read_csv(out / 'sweep.failed.csv')) == 3
+    assert len(read_csv(out / 'sweep.csv')) == 5                 # the first run's 4 cases
+    fresh = tmp_path / 'fresh'
+    assert cli.main(['sweep', write_spec(tmp_path, every, 'all.yaml'), '--out', str(fresh),
+                     '--no-plots', '--workers', '1']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith(f'their reasons are in {fresh / "sweep.csv"}')
+    assert len(read_csv(fresh / 'sweep.csv')) == 3
 
 
 @pytest.mark.parametrize('body,match', [
