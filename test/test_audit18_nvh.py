@@ -132,3 +132,17 @@ def test_a_bag_imported_from_a_slow_speed_channel_keeps_its_band(tmp_path, capsy
     assert 'order 4 is above the 200 Hz the bag carries' in text
     res = np.genfromtxt(out, delimiter=',', names=True)
     assert np.all(np.isnan(res['o4_rad_s2'][res['rpm'] > 3010.0]))
+
+
+def test_the_live_page_takes_a_shaft_without_signal_quietly():
+    """A one-shaft bag's gearbox row is NaN: the page's speed trace took numpy's mean of
+    it, and 'RuntimeWarning: Mean of empty slice' reached the terminal of `dmf-cpva view`."""
+    import warnings
+
+    from dmf_cpva_ros.dashboard.state import State
+    state = State(orders=(2.0,))
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        run = state.add_speeds(np.arange(5) / 2000.0,
+                               np.vstack([np.full(5, W0), np.full(5, np.nan)]))
+    assert run.speed[-1][1] == pytest.approx(1500.0) and run.speed[-1][2] is None

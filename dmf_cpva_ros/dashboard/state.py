@@ -208,7 +208,9 @@ class State:
                 run = self._new_run(f'{run.label} (cont.)')
                 run.last_t = dict(last_t)
             run.last_t['speeds'] = float(t[-1])
-            rpm = np.nanmean(omega, axis=1) * RAD_S_TO_RPM
+            ok = np.isfinite(omega)        # a shaft without signal (a one-shaft bag): NaN, quietly
+            rpm = np.where(ok.any(axis=1), np.where(ok, omega, 0.0).sum(axis=1) /
+                           np.maximum(ok.sum(axis=1), 1), np.nan) * RAD_S_TO_RPM
             run.speed.append(finite([float(np.mean(t)), rpm[0], rpm[1]]))
             self.counts['speed_batches'] += 1
             self.version += 1
