@@ -186,6 +186,12 @@ def _cmd_study(args):
 
 def _cmd_track(args):
     import numpy as np
+    if args.revs is not None and args.method == 'vold_kalman':
+        raise DmfCpvaError(f'--revs {args.revs:g} sets the window of the angle and streaming '
+                           f'methods; --method vold_kalman has none (its filter bandwidth is '
+                           f'fixed)')
+    if args.revs is None:
+        args.revs = 2.0
 
     from .formats.csv_files import plot_order_cut, read_pitches, read_signal_csv, write_track_csv
     from .measure.tacho import reconstruct_speed
@@ -512,8 +518,9 @@ def build_parser():
     s.add_argument('--method', choices=('angle', 'vold_kalman', 'streaming'), default='angle',
                    help='angle-domain order sections, Vold-Kalman filter or the live '
                         "node's causal tracker")
-    s.add_argument('--revs', type=in_range(*REVS_RANGE, 'revolutions'), default=2.0,
-                   help='analysis window in revolutions, in [0.5, 64]')
+    s.add_argument('--revs', type=in_range(*REVS_RANGE, 'revolutions'), default=None,
+                   help='analysis window in revolutions, in [0.5, 64] (default 2; angle and '
+                        'streaming methods)')
     s.add_argument('--lenient', action='store_true',
                    help='flag bad samples and holes and track through them (default: refuse '
                         'them, naming the sample)')

@@ -146,3 +146,27 @@ def test_the_live_page_takes_a_shaft_without_signal_quietly():
         run = state.add_speeds(np.arange(5) / 2000.0,
                                np.vstack([np.full(5, W0), np.full(5, np.nan)]))
     assert run.speed[-1][1] == pytest.approx(1500.0) and run.speed[-1][2] is None
+
+
+def test_options_that_do_not_apply_are_refused_not_ignored(tmp_path, capsys):
+    """--revs with --method vold_kalman (no window: the same output for any) and --teeth for
+    a speed channel of a recording (refused for a speed CSV already) were accepted and
+    ignored.  (--unit for a channel the file gives a unit is kept ignored, as its help says:
+    it names the unit of those the file gives none, test_audit14_interop.)"""
+    from asammdf import MDF, Signal
+    t = np.arange(6000) / 2000.0
+    src = str(tmp_path / 'n.mf4')
+    m = MDF(version='4.10')
+    m.append([Signal(rpm_of(t), t, name='n', unit='rpm')])
+    m.save(src, overwrite=True)
+    m.close()
+    out = str(tmp_path / 'o.csv')
+    csv_src = speed_csv(tmp_path / 's.csv')
+    one_line_error(['track', csv_src, '--method', 'vold_kalman', '--revs', '3', '--out', out],
+                   capsys, '--method vold_kalman has none')
+    one_line_error(['track', src, '--primary', 'n', '--teeth', '60', '--out', out], capsys,
+                   "--teeth applies to tooth edges and tacho voltages; channel 'n' is a "
+                   "speed (rpm)")
+    assert not os.path.exists(out)
+    code, _, err = run(['track', csv_src, '--method', 'vold_kalman', '--out', out], capsys)
+    assert code == 0, err

@@ -106,10 +106,12 @@ def load(args):
             raise DmfCpvaError('--level and --hysteresis apply to tacho voltage channels; '
                                f'{args.input} gives '
                                f'{" and ".join(k for k in kinds.values() if k)}')
-    for role, z in zip(('primary', 'gearbox'), (args.teeth_primary, args.teeth_gearbox)):
+    for role, z in zip(('primary', 'gearbox'), teeth):
         if z is not None and kinds[role] == 'speed':
             info = out[3][role]
-            raise DmfCpvaError(f'--teeth-{role} applies to tooth edges and tacho voltages; '
+            option = f'--teeth-{role}' if role == 'gearbox' or args.teeth_primary is not None \
+                else '--teeth'                    # track's own, taken for the primary
+            raise DmfCpvaError(f'{option} applies to tooth edges and tacho voltages; '
                                f'channel {info["name"]!r} is a speed ({info["unit"]})')
     if args.speed_channel is not None and all(k in ('speed', None) for k in kinds.values()):
         raise DmfCpvaError(f'--speed-channel {args.speed_channel}: counts the teeth of a tooth '
