@@ -293,8 +293,9 @@ def _cmd_track(args):
     if max_hz is not None:
         why = (f'the bag carries (its speeds were imported from a channel sampled at '
                f'{5 * max_hz:.6g} Hz: fs / 5, as tracking that recording)')
-    for note in read_notes + band_notes(res.rpm, res.orders, 1.0 / float(np.median(np.diff(t))),
-                                        max_hz, why) + notes:
+    from .tracking.core import sample_rate
+    for note in read_notes + band_notes(res.rpm, res.orders, sample_rate(t), max_hz, why) + \
+            notes:
         print(note)
 
 

@@ -492,6 +492,9 @@ def read_raw(path, _seen=()):
         raise ConfigError(f'{path}: expected a mapping at the top level')
     if 'base' in raw:
         base_path = os.path.join(os.path.dirname(path), str(raw['base']))
+        if not os.path.exists(base_path):
+            raise ConfigError(f'{path}: base: {raw["base"]}: no such config ({base_path}; a '
+                              f'base is found relative to the file that names it)')
         merged = _merge(read_raw(base_path, _seen + (path,)), raw)
         merged.pop('base', None)
         return merged

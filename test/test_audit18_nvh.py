@@ -170,3 +170,15 @@ def test_options_that_do_not_apply_are_refused_not_ignored(tmp_path, capsys):
     assert not os.path.exists(out)
     code, _, err = run(['track', csv_src, '--method', 'vold_kalman', '--out', out], capsys)
     assert code == 0, err
+
+
+def test_the_sample_rate_of_epoch_time_stamps():
+    """Time stamps of the epoch (1.7e9 s) are rounded to 2.4e-7 s: the median step of a 2 kHz
+    record read 2000.14 Hz (in the tracker's derivative gain and its notes); the span over
+    the samples reads 2000 Hz.  A record with holes keeps the median step's rate."""
+    from dmf_cpva_ros.tracking.core import sample_rate
+    t = 1.7e9 + np.arange(20000) / 2000.0
+    assert 1.0 / np.median(np.diff(t)) != pytest.approx(2000.0, rel=1e-5)   # the rounding
+    assert sample_rate(t) == pytest.approx(2000.0, rel=1e-7)
+    holes = np.delete(np.arange(20000) / 2000.0, np.s_[5000:9000])
+    assert sample_rate(holes) == pytest.approx(2000.0, rel=1e-9)

@@ -1,5 +1,6 @@
 """Config validation: every bad value names the key, the value with its unit and the range."""
 import copy
+import re
 import subprocess
 import sys
 
@@ -128,6 +129,11 @@ def test_missing_file_and_bad_yaml(tmp_path):
     bad.write_text('inertias: [\n')
     with pytest.raises(ConfigError, match='not valid YAML'):
         load_config(str(bad))
+    child = tmp_path / 'child.yaml'            # a missing base is named with the file naming it
+    child.write_text('base: gone.yaml\n')
+    with pytest.raises(ConfigError, match=rf'^{re.escape(str(child))}: base: gone\.yaml: no '
+                                          rf'such config \({re.escape(str(tmp_path))}/gone'):
+        load_config(str(child))
 
 
 def test_cli_reports_config_errors_without_traceback(tmp_path):

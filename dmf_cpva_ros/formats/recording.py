@@ -206,7 +206,8 @@ def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_spe
     fp, fg = flags
     rp = track(t, wp, orders=orders, method=method, flags=fp, revs=revs, min_speed=min_speed)
     cols = {'t_s': rp.t, 'rpm': rp.rpm}
-    fs = 1.0 / np.median(np.diff(t))
+    from ..tracking.core import sample_rate
+    fs = sample_rate(t)
     cols['flags'] = rp.flags.copy()
     cols['overall_J8_rad_s2'] = _overall(rp, t, differentiate(wp, fs), revs)
     rg = None

@@ -157,6 +157,17 @@ def attenuation(j8, j10):
 MAX_REVS = 64.0
 
 
+def sample_rate(t):
+    """The sample rate [Hz] of time stamps ``t`` [s]: the record's span over its samples when
+    that agrees with the median step within 0.1 % (time stamps of the epoch, ~1.7e9 s, are
+    rounded to 2.4e-7 s, so a 0.5 ms step reads 2000.14 Hz from the median), else the
+    median step's (a record with holes)."""
+    t = np.asarray(t, dtype=float)
+    med = 1.0 / float(np.median(np.diff(t)))
+    span = (len(t) - 1) / float(t[-1] - t[0])
+    return span if abs(span / med - 1.0) < 1e-3 else med
+
+
 def check_window(orders, revs, what='--revs'):
     """A SignalError unless every order makes a whole number of cycles in the ``revs``-
     revolution window: the window's DFT reads an order between its bins with the leakage of

@@ -16,6 +16,7 @@ from .core import (
     check_speed_signal,
     check_window,
     differentiate,
+    sample_rate,
     sanitize,
 )
 from .streaming import StreamingTracker
@@ -46,7 +47,7 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
     if not orders or any(k <= 0 for k in orders):
         raise SignalError(f'orders {orders}: expected positive orders')
     ref = omega if omega_ref is None else check_speed_signal(t, omega_ref)[1]
-    fs = fs or 1.0 / np.median(np.diff(t))
+    fs = fs or sample_rate(t)
     flags = np.zeros(len(t), dtype=np.int64) if flags is None else np.asarray(flags).astype(
         np.int64)
     flags = flags | np.where(ref < min_speed, FLAG_BELOW_MIN, 0)
