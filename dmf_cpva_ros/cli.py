@@ -198,6 +198,7 @@ def _cmd_track(args):
     from .tracking import track
     orders = tuple(args.order)
     wheel_teeth = None                 # the teeth of the wheel whose edges are tracked
+    slow = None                        # an imported slow speed channel: the band it carries
     max_hz = None                      # the band the input carries (None: 0.3 fs)
     read_notes = []                    # what the user should know of the reading
     if args.teeth is not None and args.teeth < 2:
@@ -220,7 +221,7 @@ def _cmd_track(args):
     if recording.wants_recording(args):       # MDF / UFF in, channel options, UFF / MDF out
         return recording.track_recording(args)
     if is_bag:
-        from .bag.reader import read_speed_topic
+        from .bag.reader import BagReader, read_speed_topic
         if not args.topic:
             raise DmfCpvaError(f'{args.input} is a bag: --topic is required (e.g. --topic '
                                f'/dmf/speeds)')
@@ -229,7 +230,10 @@ def _cmd_track(args):
                                            notes=read_notes)
         shaft = ('primary flywheel (J8)', 'gearbox input (J10)')[shaft_index]
         kind = f'bag {args.input} topic {args.topic}, {shaft}'
-        max_hz = _imported_band(args.input, shaft_index)
+        from .formats.recording import imported_slow_speeds
+        with BagReader(args.input) as bag:
+            slow = imported_slow_speeds(bag.custom_data).get(('primary', 'gearbox')[shaft_index])
+        max_hz = slow['max_hz'] if slow else None
         if args.teeth or args.calibration:
             raise DmfCpvaError(f'--teeth and --calibration apply to tooth-edge input; '
                                f'{args.input} carries speeds')
@@ -288,33 +292,14 @@ def _cmd_track(args):
     plot_order_cut(png, res, orders, f'{head}, order {names}{_condition(args.input)}')
     print(f'{kind}: {len(res.t)} estimates of order {names} ({args.method}), '
           f'{n_flag} flagged; wrote {args.out} and {png}')
-    from .tracking.core import band_notes
+    from .tracking.core import band_notes, sample_rate
     why = None
     if max_hz is not None:
         why = (f'the bag carries (its speeds were imported from a channel sampled at '
-               f'{5 * max_hz:.6g} Hz: fs / 5, as tracking that recording)')
-    from .tracking.core import sample_rate
+               f'{slow["fs_hz"]:.6g} Hz: fs / 5, as tracking that recording)')
     for note in read_notes + band_notes(res.rpm, res.orders, sample_rate(t), max_hz, why) + \
             notes:
         print(note)
-
-
-def _imported_band(path, shaft_index):
-    """The band a bag's speeds carry when ``dmf-cpva import`` made them from a speed channel
-    sampled below 4 kHz (its custom_data ``primary_fs_hz`` / ``gearbox_fs_hz``): the
-    resampling's fs / 5, as tracking the recording itself; None otherwise."""
-    from .bag.reader import BagReader
-    from .formats.readers import FS, RESAMPLE_MARGIN
-    role = ('primary', 'gearbox')[shaft_index]
-    with BagReader(path) as bag:
-        custom = bag.custom_data
-    if custom.get(f'{role}_kind') != 'speed':
-        return None
-    try:
-        fs = float(custom.get(f'{role}_fs_hz'))
-    except (TypeError, ValueError):
-        return None
-    return fs / RESAMPLE_MARGIN if 0 < fs < 2.0 * FS else None   # (5 fs above: the same)
 
 
 def _condition(path):

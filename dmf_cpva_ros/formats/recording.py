@@ -185,17 +185,25 @@ def _load_bag(args):
             wheels[role] = (custom.get(f'{role}_channel', role), z)
     if wheels:
         meta['wheels'] = wheels
-    # a speed channel imported from below 4 kHz carries orders up to its fs / 5, as when the
-    # recording itself is tracked (sampling_limit)
-    from .readers import FS, RESAMPLE_MARGIN
-    for role in ('primary', 'gearbox'):
-        fs = _float(custom.get(f'{role}_fs_hz'))
-        if custom.get(f'{role}_kind') == 'speed' and fs and 0 < fs < 2.0 * FS:
-            meta[role] = {'name': custom.get(f'{role}_channel', role), 'kind': 'speed',
-                          'unit': custom.get(f'{role}_unit', 'rad/s'), 'fs_hz': fs,
-                          'max_hz': fs / RESAMPLE_MARGIN}
+    meta.update(imported_slow_speeds(custom))    # their band, as sampling_limit reads it
     return t, (omega[0], wg), (flags[0], flags[1] if wg is not None else None), meta, \
         (None, None)
+
+
+def imported_slow_speeds(custom):
+    """{role: channel info} of the speed channels ``import`` took from a recording sampled
+    below 4 kHz (a bag's custom_data ``primary_fs_hz`` / ``gearbox_fs_hz``, kind speed):
+    resampled onto 2 kHz, they carry orders up to fs / 5 (``max_hz``), as when the recording
+    itself is tracked."""
+    from .readers import FS, RESAMPLE_MARGIN
+    out = {}
+    for role in ('primary', 'gearbox'):
+        fs = _float(custom.get(f'{role}_fs_hz'))
+        if custom.get(f'{role}_kind') == 'speed' and 0 < fs < 2.0 * FS:
+            out[role] = {'name': custom.get(f'{role}_channel', role), 'kind': 'speed',
+                         'unit': custom.get(f'{role}_unit', 'rad/s'), 'fs_hz': fs,
+                         'max_hz': fs / RESAMPLE_MARGIN}
+    return out
 
 
 def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_speed=0.0):
