@@ -174,13 +174,14 @@ def check_window(orders, revs, what='--revs'):
     its neighbours (order 1.5 in a 1-revolution window read 615 rad/s^2 of a true 50 beside
     a 2nd order of 1000), for the rectangular and the Hann window alike.  The line names the
     smallest window from ``revs`` on that fits every order."""
-    bad = [k for k in orders if abs(k * revs - round(k * revs)) > 1e-6 * max(1.0, k * revs)]
+    def whole(cycles):
+        return abs(cycles - round(cycles)) <= 1e-6 * max(1.0, cycles)
+
+    bad = [k for k in orders if not whole(k * revs)]
     if not bad:
         return
-    fit = next((r / 2.0 for r in range(max(1, int(math.ceil(2.0 * revs))),
-                                       int(2 * MAX_REVS) + 1)
-                if all(abs(k * r / 2.0 - round(k * r / 2.0)) <= 1e-6 * max(1.0, k * r / 2.0)
-                       for k in orders)), None)
+    fit = next((r / 2.0 for r in range(max(1, math.ceil(2.0 * revs)), int(2 * MAX_REVS) + 1)
+                if all(whole(k * r / 2.0) for k in orders)), None)
     k = bad[0]
     raise SignalError(
         f'order {k:g} makes {k * revs:g} cycles in the {revs:g}-revolution window: read '
