@@ -201,8 +201,10 @@ def _intervals(edges, last_edge, last_dt, last_short, tooth, pitches):
     pickup): it is flagged FLAG_DROPOUT, does not advance the tooth count, reads the
     reference speed, and the interval after it is measured from the edge before it (flagged
     as well), so the reference is not learnt from the split pitch.  Nor is it learnt from
-    an interval more than LEARN_FACTOR from it (a pitch split nearer its middle: the speed
-    cannot change so much from one tooth to the next).  ``last_short``: the
+    an interval more than LEARN_FACTOR from it (a pitch split nearer its end: the speed
+    cannot change so much from one tooth to the next), which is read as it is; where such an
+    interval and the short one after it make one pitch (the extra edge between them), both
+    are flagged and read that pitch's speed.  ``last_short``: the
     length of such an interval left open at the end of the previous edges (NaN: none).
     Returns (mid-times, speeds, flags, index of the last tooth, new reference interval or NaN,
     open short interval or NaN, edges lost, extra edges)."""
