@@ -683,12 +683,13 @@ def _build_absorber(item, key_path, names):
         n = absorber.tuning_order
         if body_turns:
             rho = math.sqrt(p['I'] / p['m']) if p['I'] > 0 else 0.0
-            n_max = p['R'] / (2.0 * rho) if rho > 0 else INF
+            # n^2 = R l / (l^2 + rho^2) is largest at l = rho: n_max^2 = R / (2 rho)
+            n_max = math.sqrt(p['R'] / (2.0 * rho)) if rho > 0 else INF
             if n_max < target * (1.0 - p['tuning_tolerance']):
                 raise ConfigError(
                     f'{key_path}: a simple pendulum with I = {p["I"]:g} kg*m^2 and '
                     f'm = {p["m"]:g} kg on R = {p["R"]:g} m cannot reach target_order '
-                    f'{target:g} (at most R / (2 rho) = {n_max:.3f} for any l)')
+                    f'{target:g} (at most sqrt(R / (2 rho)) = {n_max:.3f} for any l, at l = rho)')
         if abs(n - target) > p['tuning_tolerance'] * target:
             raise ConfigError(f'{key_path}: tuning order {n:.4f} (R = {p["R"]:g} m, '
                               f'l = {p["l"]:g} m) misses target_order {target:g} by more than '

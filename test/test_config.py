@@ -4,6 +4,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import yaml
 
@@ -93,8 +94,24 @@ def test_impossible_tuning_of_a_simple_pendulum():
     raw['absorbers'][0]['target_order'] = 2.0
     raw['absorbers'][0]['I'] = 5e-4
     with pytest.raises(ConfigError, match=r'cannot reach target_order 2 \(at most '
-                                          r'R / \(2 rho\) = 1\.\d+ for any l\)'):
+                                          r'sqrt\(R / \(2 rho\)\) = 1\.\d+ for any l'):
         build_config(raw)
+
+
+def test_simple_pendulum_reach_is_the_largest_order_over_l():
+    """The reach quoted is the largest n of n^2 = R l / (l^2 + I / m) over every l (scanned
+    here), and a target just beyond it is refused as unreachable, not as a missed tuning."""
+    R, m, inertia = 0.112, 0.4, 1.5e-4
+    ls = np.linspace(1e-4, 0.05, 200001)
+    best = float(np.sqrt(np.max(R * ls / (ls ** 2 + inertia / m))))
+    raw = read_raw(config_path('driving_simple_inertia.yaml'))
+    ab = raw['absorbers'][0]
+    ab.update(R=R, m=m, I=inertia, target_order=round(1.1 * best, 2))
+    ab['l'] = 0.154 - R                      # R + l on the plate; l does not matter here
+    with pytest.raises(ConfigError, match=r'cannot reach target_order') as err:
+        build_config(raw)
+    quoted = float(re.search(r'= (\d+\.\d+) for any l', str(err.value)).group(1))
+    assert quoted == pytest.approx(best, abs=1e-3)
 
 
 def test_missed_tuning_of_a_bifilar_pendulum():

@@ -49,3 +49,26 @@ def test_resonance_speed_of_two_inertia_mode():
     hits = resonance_speeds(Model(uniform_chain(2, J, K)), order=2.0, rpm_range=(300, 2000))
     assert len(hits) == 1
     assert hits[0][1] == pytest.approx(600.0, rel=1e-3)
+
+
+def test_slow_mode_beside_a_stiff_one_is_kept():
+    """A driveline-shuffle-like mode of a few Hz beside a kHz one (the car chain's ~3 Hz
+    against its ~4.4 kHz crank modes): free-free three-inertia chain, closed form
+    omega^4 - omega^2 (k1 (1/J1 + 1/J2) + k2 (1/J2 + 1/J3)) + k1 k2 (J1+J2+J3)/(J1 J2 J3) = 0.
+    Only the rigid-body mode is dropped (a relative cut of 1e-6 on omega^2 lost the slow one)."""
+    from chains import build_config
+    J1, J2, J3, k1, k2 = 0.1, 0.1, 50.0, 4.0e7, 60.0
+    cfg = build_config({
+        'name': 'shuffle',
+        'inertias': [{'name': 'a', 'J': J1}, {'name': 'b', 'J': J2}, {'name': 'car', 'J': J3}],
+        'couplings': [{'type': 'shaft', 'between': ['a', 'b'], 'K': k1, 'c': 0.0},
+                      {'type': 'shaft', 'between': ['b', 'car'], 'K': k2, 'c': 0.0}],
+    })
+    p = k1 * (1 / J1 + 1 / J2) + k2 * (1 / J2 + 1 / J3)
+    q = k1 * k2 * (J1 + J2 + J3) / (J1 * J2 * J3)
+    w2 = np.array([p - math.sqrt(p * p - 4 * q), p + math.sqrt(p * p - 4 * q)]) / 2.0
+    exact = np.sqrt(w2) / (2 * math.pi)
+    assert exact[0] < 3.0 and exact[1] > 4000.0          # the case it is about
+    freqs, shapes = natural_frequencies(Model(cfg))
+    np.testing.assert_allclose(np.sort(freqs), exact, rtol=1e-7)
+    assert shapes.shape == (3, 2)

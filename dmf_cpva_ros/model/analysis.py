@@ -89,11 +89,17 @@ def steady_amplitudes(result, channel, order=2.0, settle=0.0, cycle_revs=2.0, re
 
 def natural_frequencies(model, omega=0.0, stick=False):
     """Undamped natural frequencies [Hz] (rigid-body modes dropped) and mass-normalised mode
-    shapes (columns) of the chain linearised at mean speed ``omega`` [rad/s]."""
+    shapes (columns) of the chain linearised at mean speed ``omega`` [rad/s].
+
+    A rigid-body mode (the free chain's rotation; a pendulum's swing at rest, which has no
+    centrifugal stiffness) is an eigenvalue zero to rounding: about 1e-17 of the largest
+    here (omega^2 of the ~4.4 kHz crank modes).  The cut is 1e-10 of it, 1e-5 of the highest
+    frequency (0.04 Hz here), so that the slow modes stay: the car chain's driveline
+    shuffle near 3 Hz is 5e-7 of it, and a cut of 1e-6 once dropped it."""
     from scipy.linalg import eigh
     M, K, _ = model.linear_matrices(omega=omega, stick=stick)
     vals, vecs = eigh(K, M)
-    keep = vals > 1e-6 * max(1.0, vals.max())
+    keep = vals > 1e-10 * vals.max()
     return np.sqrt(vals[keep]) / (2.0 * math.pi), vecs[:, keep]
 
 
