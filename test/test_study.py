@@ -1,11 +1,12 @@
 """The paper's simulation trends (docs/model.md section 8) with the identified study chains
 (config/calibrated/study; the defaults where there is none)."""
 import csv
+import math
 
 import numpy as np
 import pytest
 
-from dmf_cpva_ros.paper.study import DAMPERS, SPEEDS, run_study
+from dmf_cpva_ros.paper.study import DAMPERS, PAPER_TABLE4, SPEEDS, run_study
 
 DRIVING = [r for r in SPEEDS if r >= 1000]
 
@@ -21,12 +22,15 @@ def test_csv_files(study):
     out, overall, _, rl = study
     with open(out / 'table4.csv') as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar']
+    assert rows[0] == ['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar', 'J8_simple',
+                       'J8_bifilar']
     assert [int(r[0]) for r in rows[1:]] == [800, 1000, 1500, 2000, 2500, 3000]
     assert float(rows[1][4]) == pytest.approx(overall[800, 'bifilar'][1], rel=1e-3)
+    assert float(rows[1][1]) == pytest.approx(overall[800, 'dmf'][0], rel=1e-3)
+    assert float(rows[1][6]) == pytest.approx(overall[800, 'bifilar'][0], rel=1e-3)
     with open(out / 'rl_study.csv') as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ['r_plus_l_m', 'j10_amplitude_rad_s2']
+    assert rows[0] == ['r_plus_l_m', 'j10_order2_rad_s2']
     assert float(rows[1][0]) == pytest.approx(0.132) and float(rows[-1][0]) == pytest.approx(0.154)
 
 
@@ -63,12 +67,32 @@ def test_j8_stays_level_at_high_speed(study):
     assert np.ptp(j8) < 0.20 * j8.mean(), j8
 
 
+def _flattening(j1000, j2000, j3000):
+    """The fall of J10 with speed per unit of log-speed below and above 2000 rpm (slopes of
+    log J10 over log rpm, 1000 -> 2000 and 2000 -> 3000), so that the two spans (x 2 and
+    x 1.5) compare."""
+    return (math.log(j1000 / j2000) / math.log(2.0), math.log(j2000 / j3000) / math.log(1.5))
+
+
+def test_the_flattening_measure_holds_for_the_papers_table_4():
+    """The measure below says "flat" of the paper's own DMF (Table 4, overall J10 800 / 115 /
+    96 rad/s^2: slopes 2.8 below and 0.45 above 2000 rpm)."""
+    below, above = _flattening(*(PAPER_TABLE4[r][1] for r in (1000, 2000, 3000)))
+    assert above < 0.5 * below
+
+
+@pytest.mark.xfail(strict=True, reason='identified study chain: the DMF J10 2nd order keeps '
+                   'falling, slope 1.07 below 2000 rpm and 1.70 above (docs/model.md '
+                   'section 9)')
 def test_dmf_alone_flattens_above_2000_rpm(study):
+    """The paper (sections 4.3, 6.3, and its conclusion 3): with the DMF alone, J10's 2nd
+    order falls fast up to 2000 rpm and is "basically stable" above.  Flat: a fall per unit
+    of log-speed above 2000 rpm under half the one below.  (This test once compared the
+    fall over 1000 -> 2000 rpm, a doubling, with the one over 2000 -> 3000, x 1.5, and
+    passed a DMF whose fall grew steeper with speed.)"""
     second = study[2]
-    drop_low = second[1000, 'dmf'][1] / second[2000, 'dmf'][1]
-    drop_high = second[2000, 'dmf'][1] / second[3000, 'dmf'][1]
-    assert drop_high < drop_low
-    assert drop_high < 2.0
+    below, above = _flattening(*(second[r, 'dmf'][1] for r in (1000, 2000, 3000)))
+    assert above < 0.5 * below, (below, above)
 
 
 @pytest.mark.parametrize('rpm', [

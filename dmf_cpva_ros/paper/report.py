@@ -277,6 +277,8 @@ def markdown(overall, second, rl_rows, attn, files, f4041, ident, use_cal, test_
              'were themselves estimates and its Tables 1-3 (inertias, stiffnesses) were lost, '
              'so a difference of hundreds of rad/s^2 below says little.  The ratios J10 / J8 '
              'in the next table, the attenuations and the trends are what compare.\n')
+    L.append("J8 model: the DMF run's (the paper's table has one J8; each absorber run's "
+             'own is in `table4.csv` and within a few % of it).\n')
     L.append('| rpm | J8 model | J8 paper | diff | ' + ' | '.join(
         f'J10 {d} model | paper | diff' for d in DAMPERS) + ' |')
     L.append('|---' * 13 + '|')
@@ -289,7 +291,7 @@ def markdown(overall, second, rl_rows, attn, files, f4041, ident, use_cal, test_
             cells += [f'{v:.1f}', f'{p[k + 1]}', f'{v - p[k + 1]:+.1f}']
         L.append(f'| {rpm} | ' + ' | '.join(cells) + ' |')
     L.append('\n### Table 4 as ratios J10 / J8 (what the identification fits; 1500 and 2500 rpm '
-             'held out)\n')
+             "held out; each chain's J10 over the J8 of its own run)\n")
     L.append('| rpm | role | ' + ' | '.join(f'{d} model | paper | error %' for d in DAMPERS) +
              ' |')
     L.append('|---' * 11 + '|')
@@ -304,13 +306,15 @@ def markdown(overall, second, rl_rows, attn, files, f4041, ident, use_cal, test_
         L.append(f'| {rpm} | {role} | ' + ' | '.join(cells) + ' |')
     L.append("\n## Table 5: 2nd-order amplitude, simulation (rad/s^2; the paper's values "
              'did not survive)\n')
-    L.append('| rpm | J8 | J10 DMF | J10 simple | J10 bifilar | attenuation bifilar % |')
-    L.append('|---|---|---|---|---|---|')
+    L.append('| rpm | J8 (DMF run) | J10 DMF | J10 simple | J10 bifilar | J8 (bifilar run) | '
+             'attenuation bifilar % (its own J8) |')
+    L.append('|---|---|---|---|---|---|---|')
     for rpm in SPEEDS:
         j8 = second[rpm, 'dmf'][0]
+        j8b, j10b = second[rpm, 'bifilar']
         L.append(f'| {rpm} | {j8:.0f} | ' + ' | '.join(f'{second[rpm, d][1]:.2f}'
                                                      for d in DAMPERS) +
-                 f' | {100 * (1 - second[rpm, "bifilar"][1] / second[rpm, "bifilar"][0]):.1f} |')
+                 f' | {j8b:.0f} | {100 * (1 - j10b / j8b):.1f} |')
     L.append('\n![Tables 4 and 5](tables_4_5.png)\n')
     L.append('Time histories and spectra (Figs. 6-17 analogs): ' + ', '.join(
         f'[{r} rpm](time_{r}rpm.png) / [FFT](fft_{r}rpm.png)' for r in SPEEDS) + '\n')
@@ -408,15 +412,21 @@ def identification_markdown(ident):
                  f'{p["upper"]:g} | {p["std"]:.3g} | {p["unit"]} | '
                  f'{plausibility(name, p["value"], p["std"], p["lower"], p["upper"])} |')
     if ident.get('points'):
-        L.append('\n### Fit and held-out points (steady simulations; error in goal tolerances: '
-                 '25 % for Table 4, 5 %-points for the tests)\n')
-        L.append('| point | rpm | damper | role | paper | model | error / tolerance |')
-        L.append('|---|---|---|---|---|---|---|')
+        L.append('\n### Fit and held-out points (steady simulations)\n')
+        L.append("error: the goals' measure, the Table 4 points in % of the paper's value "
+                 "(goal within 25 %), the tests' attenuation in %-points (goal within 5).  "
+                 "error / tolerance: the fit's residual, for Table 4 log(model / paper) / "
+                 'log(1.25) (1.0 at +25 % and at -20 %, a ratio scale: so -24 % is 1.23), '
+                 'for the tests the difference / 5 points.\n')
+        L.append('| point | rpm | damper | role | paper | model | error | error / tolerance |')
+        L.append('|---|---|---|---|---|---|---|---|')
         for r in sorted(ident['points'], key=lambda r: (r['role'], r['point'], int(r['rpm']),
                                                        r['damper'])):
+            paper, model = float(r['paper']), float(r['model'])
+            err = (f'{100.0 * (model / paper - 1.0):+.1f} %' if r['point'].startswith('t4')
+                   else f'{model - paper:+.1f} pts')
             L.append(f'| {r["point"]} | {r["rpm"]} | {r["damper"]} | {r["role"]} | '
-                     f'{float(r["paper"]):.4g} | {float(r["model"]):.4g} | '
-                     f'{r["error_tolerances"]} |')
+                     f'{paper:.4g} | {model:.4g} | {err} | {r["error_tolerances"]} |')
     if ident.get('ablation'):
         L.append('\n### Ablation: held-out errors with one piece of the physics removed\n')
         L.append('Steady simulations at the held-out points; test attenuation error in %-points, '

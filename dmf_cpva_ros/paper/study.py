@@ -120,7 +120,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
     write_table(os.path.join(out_dir, 'table5.csv'), second)
     with atomic_open(os.path.join(out_dir, 'rl_study.csv'), 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
-        w.writerow(['r_plus_l_m', 'j10_amplitude_rad_s2'])
+        w.writerow(['r_plus_l_m', 'j10_order2_rad_s2'])
         for r_sum, amp in rl_rows:
             w.writerow([f'{r_sum:.5f}', f'{amp:.4f}'])
     if plots:
@@ -130,12 +130,17 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
 
 
 def write_table(path, table):
+    """The paper's layout (one J8 column, the DMF run's: J8 hardly depends on the damper),
+    then each absorber run's own J8, so that every chain's J10 / J8 can be formed from its
+    own run (as the report's ratio table does): J8_simple, J8_bifilar."""
     with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
-        w.writerow(['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar'])
+        w.writerow(['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar', 'J8_simple',
+                    'J8_bifilar'])
         for rpm in SPEEDS:
             w.writerow([rpm, f'{table[rpm, "dmf"][0]:.3f}'] +
-                       [f'{table[rpm, d][1]:.3f}' for d in DAMPERS])
+                       [f'{table[rpm, d][1]:.3f}' for d in DAMPERS] +
+                       [f'{table[rpm, d][0]:.3f}' for d in DAMPERS[1:]])
 
 
 def format_table(title, table, paper=None):
