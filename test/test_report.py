@@ -107,7 +107,27 @@ def test_the_stages_free_every_parameter_once_the_tuning_after_the_chain():
     freed = [n for _, stage, _ in cal.STAGES for n in stage]
     assert sorted(freed) == sorted(cal.NAMES)
     # stage 1 holds the tested bifilar at the source chains' (design) tuning, stage 2 frees it
-    assert cal.STAGES[0][2] == ('car_bifilar_l',) == cal.STAGES[-1][1]
+    assert cal.STAGES[0][2] == ('car_bifilar_l',) == cal.STAGES[1][1]
+    # the study chain's own clutch and swing damping come last, on their own
+    assert sorted(cal.STAGES[-1][1]) == sorted(cal.TIES)
+
+
+def test_tied_study_parameters_follow_their_shared_ones_and_part_when_freed():
+    """While tied, a study-only parameter takes its shared parameter's value in every trial
+    (so the study chains see the shared clutch); freed, it moves on its own and only the
+    study chains carry it."""
+    res = cal.fit(CONFIG, max_evals=2, progress=lambda m: None, names=('input_K',),
+                  jac_names=(), ties=tuple(cal.TIES))
+    for vals, _ in res['history']:
+        for name, shared in cal.TIES.items():
+            assert vals[name] == vals[shared], name
+    assert res['values']['study_input_K'] == res['values']['input_K']
+    vals = dict(res['values'], study_input_K=2.0 * res['values']['input_K'])
+    chains = cal.apply(res['raws'], vals)
+    path = cal.PARAMS[cal.NAMES.index('input_K')][2]
+    assert cal._get(chains['driving_dmf'], path(chains['driving_dmf'])) == vals['input_K']
+    study = chains['study/driving_dmf']
+    assert cal._get(study, path(study)) == vals['study_input_K']
 
 
 def test_a_fit_of_one_parameter_holds_the_others_and_gives_every_std():

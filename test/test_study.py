@@ -82,7 +82,7 @@ def test_the_flattening_measure_holds_for_the_papers_table_4():
 
 
 @pytest.mark.xfail(strict=True, reason='identified study chain: the DMF J10 2nd order keeps '
-                   'falling, slope 1.07 below 2000 rpm and 1.70 above (docs/model.md '
+                   'falling, slope 0.95 below 2000 rpm and 1.79 above (docs/model.md '
                    'section 9)')
 def test_dmf_alone_flattens_above_2000_rpm(study):
     """The paper (sections 4.3, 6.3, and its conclusion 3): with the DMF alone, J10's 2nd
@@ -95,10 +95,7 @@ def test_dmf_alone_flattens_above_2000_rpm(study):
     assert above < 0.5 * below, (below, above)
 
 
-@pytest.mark.parametrize('rpm', [
-    pytest.param(1000, marks=pytest.mark.xfail(
-        strict=True, reason='identified chains: 88 % at 1000 rpm (docs/model.md section 9)')),
-    1500, 2000, 2500, 3000])
+@pytest.mark.parametrize('rpm', [1000, 1500, 2000, 2500, 3000])
 def test_bifilar_attenuates_the_second_order_by_more_than_90_percent(study, rpm):
     j8, j10 = study[2][rpm, 'bifilar']
     assert 1 - j10 / j8 > 0.90

@@ -1,5 +1,5 @@
-# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 20 evaluations, rms 1.057 tolerances at the fit points
-# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554, car_bifilar_l = 0.0239774, simple_Ca = 0.00604686, simple_pin = 3.4993e-05
+# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 38 evaluations, rms 0.976 tolerances at the fit points
+# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, simple_Ca = 0.00604686, simple_pin = 3.4993e-05, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554, car_bifilar_l = 0.0239774, study_input_K = 5736.97, study_input_c = 9.30158, study_bifilar_Ca = 0.0226279
 name: driving_bifilar_calibrated
 description: 13-DOF test-car chain (CVT forward, halfshafts, wheels, vehicle), DMF
   only
@@ -101,5 +101,5 @@ profiles:
   runup: {start_rpm: 1000.0, end_rpm: 3500.0, ramp_time: 17.0, settle: 1.0}
   steady: {rpm: 2000.0, duration: 3.0, settle: 2.0}
 absorbers:
-- {type: bifilar, at: secondary, R: 0.112, l: 0.023977394354938217, m: 1.2, I: 0.00045,
-  Ca: 0.0326796, plate_radius: 0.154, min_radius: 0.132, target_order: 2.0, tuning_tolerance: 0.15}
+- {type: bifilar, at: secondary, R: 0.112, l: 0.0239774, m: 1.2, I: 0.00045, Ca: 0.0326796,
+  plate_radius: 0.154, min_radius: 0.132, target_order: 2.0, tuning_tolerance: 0.15}

@@ -142,7 +142,21 @@ PARAMS = (
      '2.3 .. 1.9 about the nominal 2 (R = 112 mm); CPVAs are detuned on purpose, mostly '
      'overtuned by a few percent (Haddow and Shaw 2003; Shaw, Schmitz and Haddow 2006), and '
      "a sample part's roller paths carry their manufacturing tolerance"),
+    # the paper's simulated chain's own clutch and swing damping (structure T, docs/model.md
+    # section 9): its Fig. 5 chain has a clutch where the test car has a CVT's input, and
+    # its bifilar is a design, the tested one a sample.  Tied to the shared value (TIES)
+    # until the stage that frees them; set after the shared ones, so they win on the study
+    # chains.
+    ('study_input_K', 'N*m/rad', lambda r: _input(r) + ('K',), 1.0e3, 1.0e5, 'study',
+     "the paper's simulated clutch disc + input shaft, 1e3 .. 1e5 N*m/rad"),
+    ('study_input_c', 'N*m*s/rad', lambda r: _input(r) + ('c',), 0.01, 20.0, 'study',
+     "the paper's simulated clutch: damping ratio ~0.001 .. 0.5 of its clutch mode"),
+    ('study_bifilar_Ca', 'N*m*s/rad', lambda r: _absorber('bifilar')(r) + ('Ca',), 1.0e-4,
+     1.0, 'study', "the paper's simulated bifilar: rolling pendulum damping (as bifilar_Ca)"),
 )
+# a study-only parameter -> the shared one whose value it keeps while no stage has freed it
+TIES = {'study_input_K': 'input_K', 'study_input_c': 'input_c',
+        'study_bifilar_Ca': 'bifilar_Ca'}
 # Tried and not shipped (docs/model.md section 9, structure I): the tested bifilar's swing
 # damping growing with the speed, a row
 #   ('car_bifilar_Ca_speed', 'N*m*s^2/rad^2', lambda r: _absorber('bifilar')(r) + ('Ca_speed',),
@@ -378,19 +392,30 @@ def is_held_out(key):
 
 
 # -- the fit ------------------------------------------------------------------------------------
+def tie(values, ties):
+    """``values`` with every name of ``ties`` set to its shared parameter's value (TIES)."""
+    out = dict(values)
+    for name in ties:
+        if TIES[name] in out:
+            out[name] = out[TIES[name]]
+    return out
+
+
 def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, start=None,
-        jac_names=None):
+        jac_names=None, ties=()):
     """Bounded least squares on the fit points from ``start`` (default: the documented
     defaults of the chains), ``names`` free, the others held at ``start``.  The Jacobian of
     the uncertainty is taken over ``jac_names`` (default ``names``: after a fit of a few
     parameters, all of them, so that every std accounts for the others).  Returns a dict:
     values, std (per parameter), history [(values, rms)], raws, jac (scaled residuals per
-    log-parameter), residuals, rms."""
+    log-parameter), residuals, rms.  ``ties``: study-only parameters (TIES) that follow their
+    shared parameter throughout (neither free nor held)."""
     from scipy.optimize import least_squares
     progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
     raws = load_raws(config_dir)
     start = dict(defaults(raws), **(start or {}))
     names = tuple(names)
+    ties = tuple(n for n in ties if n not in names)
     fixed = {k: v for k, v in start.items() if k not in names}
     lo = np.log([BOUNDS[n][0] for n in names])
     hi = np.log([BOUNDS[n][1] for n in names])
@@ -402,7 +427,7 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
     ev = Evaluator(raws, workers)
 
     def residual(x, over=names, base=fixed):
-        vals = dict(base, **dict(zip(over, np.exp(x))))
+        vals = tie(dict(base, **dict(zip(over, np.exp(x)))), ties)
         try:
             pred = predictions(ev.run(vals, case_list))
         except ConfigError as err:
@@ -444,7 +469,7 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
         x, r = best['x'], best['r']
         if r is None:                    # a budget of 0: the start point, evaluated once
             r = residual(x)
-        values = dict(fixed, **dict(zip(names, np.exp(x))))
+        values = tie(dict(fixed, **dict(zip(names, np.exp(x)))), ties)
         jac_names = tuple(names if jac_names is None else jac_names)
         if jac_names:
             progress(f'  Jacobian of {len(jac_names)} parameters at the best point '
@@ -597,10 +622,16 @@ def run_ablation(raws, values, workers=None, progress=None):
 # trade against each other: the clutch moves to the bifilar test points, the DMF test chain
 # then isolates too well at high speed, and dmf_K1 runs onto its bound.
 # (label, parameters free, parameters reset to the source chains' values at the stage's start)
+# Then the paper's simulated chain's own clutch and swing damping (structure T), the rest
+# held: until then they follow the shared clutch and swing damping (TIES), so that the chain
+# is identified on every point first and the study chain only then parts from the test car.
 STAGES = (
     ('the chain, the tested bifilar at its design tuning',
-     tuple(p[0] for p in PARAMS if p[0] != 'car_bifilar_l'), ('car_bifilar_l',)),
+     tuple(p[0] for p in PARAMS if p[0] != 'car_bifilar_l' and p[0] not in TIES),
+     ('car_bifilar_l',)),
     ("the tested bifilar's tuning, the chain held", ('car_bifilar_l',), ()),
+    ("the paper's simulated chain's own clutch and swing damping, the rest held",
+     tuple(TIES), ()),
 )
 
 
@@ -627,6 +658,8 @@ def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=No
     prev = os.path.join(out_dir, 'calibration.csv')
     if warm and os.path.isfile(prev):
         start = {k: v for k, v in read_values(prev).items() if k in NAMES}
+        # a calibration.csv from before the study's own parameters: they start tied
+        start.update({n: start[TIES[n]] for n in TIES if n not in start and TIES[n] in start})
         progress(f'warm start from {prev}')
     else:
         progress('cold start from the documented defaults of the chains')
@@ -641,15 +674,21 @@ def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=No
                for label, stage, reset in STAGES])
     design = defaults(load_raws(config_dir))
     values, history, wall = dict(start or {}), [], 0.0
+    freed = set()
     for k, (label, stage, reset) in enumerate(stages):
+        freed |= set(stage)
+        # the staged fit: a study-only parameter follows its shared one until its stage;
+        # --free: the named ones move, every other stays at its start
+        ties = () if free else tuple(n for n in TIES if n not in freed)
         last = k == len(stages) - 1
         progress(f'stage {k + 1} of {len(stages)}: {label}: {len(stage)} '
                  f'parameter{"s" if len(stage) != 1 else ""} free, '
-                 f'{len(NAMES) - len(stage)} held'
+                 f'{len(NAMES) - len(stage) - len(ties)} held'
+                 + (f', {len(ties)} tied to the shared ones' if ties else '')
                  + (', then the Jacobian of all (uncertainty)' if last else ''))
         res = fit(config_dir, max_evals=max_evals, progress=progress, workers=workers,
                   start=dict(values, **{n: design[n] for n in reset}), names=stage,
-                  jac_names=NAMES if last else ())
+                  jac_names=NAMES if last else (), ties=ties)
         values = res['values']
         history += res['history']
         wall += res['wall']

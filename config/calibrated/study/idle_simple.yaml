@@ -1,5 +1,5 @@
-# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 20 evaluations, rms 1.057 tolerances at the fit points
-# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554, car_bifilar_l = 0.0239774, simple_Ca = 0.00604686, simple_pin = 3.4993e-05
+# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): 38 evaluations, rms 0.976 tolerances at the fit points
+# fitted values: dmf_K1 = 127.676, dmf_K_centrifugal = 0.0370551, dmf_k_h = 341.097, dmf_c = 1.41397, bifilar_Ca = 0.0326796, simple_Ca = 0.00604686, simple_pin = 3.4993e-05, input_K = 10297.6, input_c = 19.5685, sim_gain = 0.684691, car_k_h = 1.9444, car_mu_arc = 0.178191, car_wrap_angle = 1.64554, car_bifilar_l = 0.0239774, study_input_K = 5736.97, study_input_c = 9.30158, study_bifilar_Ca = 0.0226279
 name: study_idle_simple_calibrated
 description: 10-DOF idle chain (clutch open, neutral), DMF only
 roles: {engine: primary, gearbox: input_shaft}
@@ -59,8 +59,8 @@ couplings:
   n: 1.0
 - type: shaft
   between: [secondary, input_shaft]
-  K: 10297.6
-  c: 19.5685
+  K: 5736.972569511838
+  c: 9.301579248908178
 engine:
   cylinders: [cyl1, cyl2, cyl3, cyl4]
   firing_order: [1, 3, 4, 2]
@@ -84,6 +84,6 @@ profiles:
   runup: {start_rpm: 1000.0, end_rpm: 3500.0, ramp_time: 17.0, settle: 1.0}
   steady: {rpm: 2000.0, duration: 3.0, settle: 2.0}
 absorbers:
-- {type: simple, at: secondary, R: 0.112, l: 0.028, m: 0.4, I: 0.00015, Ca: 0.006046859058540255,
+- {type: simple, at: secondary, R: 0.112, l: 0.028, m: 0.4, I: 0.00015, Ca: 0.00604686,
   plate_radius: 0.154, min_radius: 0.132, include_body_inertia: false, target_order: 2.0,
-  pin_friction: 3.499303510423352e-05}
+  pin_friction: 3.4993e-05}
