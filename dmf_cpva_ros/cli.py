@@ -476,7 +476,10 @@ def build_parser():
     s.add_argument('config')
     s.add_argument('--rpm', type=float, default=0.0,
                    help='mean engine speed [rpm] for the pendulum stiffness')
-    s.add_argument('--stick', action='store_true', help='add the stuck-friction stiffness k_h A')
+    s.add_argument('--stick', action='store_true',
+                   help='add the stuck-friction stiffness (k_h + its speed-dependent part) A '
+                        '(not the spring-force friction of wrap_angle, which depends on the '
+                        'load)')
     s.add_argument('--resonances', action='store_true', help='also list order resonances')
     s.add_argument('--order', type=float, default=None,
                    help='engine order of the resonances to list (with --resonances; default 2)')

@@ -268,7 +268,9 @@ class Model:
         """Mass, stiffness and damping matrices linearised at mean speed ``omega`` [rad/s].
 
         DOFs: the N inertias, then one swing per absorber.  DMF: K1 + K_centrifugal omega^2,
-        plus k_h A when ``stick`` (friction not slipping, small amplitude).  A pendulum
+        plus k_h A when ``stick`` (friction not slipping, small amplitude; k_h with its
+        speed-dependent part, not the spring-force friction of ``wrap_angle``, whose stuck
+        stiffness would follow the load's torque through the springs).  A pendulum
         contributes stiffness m R l omega^2 on its swing.
         """
         n, na = self.n, self.na

@@ -115,7 +115,8 @@ PARAMS = (
     ('dmf_c', 'N*m*s/rad', lambda r: _dmf(r) + ('c',), 0.02, 20.0, 'all',
      'grease drag in the spring channel'),
     ('bifilar_Ca', 'N*m*s/rad', lambda r: _absorber('bifilar')(r) + ('Ca',), 1.0e-4, 1.0,
-     'all', 'rolling pendulum damping, damping ratio 1e-4 .. 0.3'),
+     'all', 'rolling pendulum damping, damping ratio Ca / (2 m l^2 n Omega) 7e-5 .. 0.7 at '
+     '3500 rpm, 3e-4 .. 3.4 at 750 rpm'),
     ('simple_Ca', 'N*m*s/rad', lambda r: _absorber('simple')(r) + ('Ca',), 1.0e-4, 20.0,
      'study', 'single-pin pendulum: damping ratio 1e-4 at 3000 rpm up to a pendulum held by '
      'its pin friction / stops (damping ratio ~100 at 1000 rpm)'),
