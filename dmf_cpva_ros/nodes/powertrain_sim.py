@@ -97,6 +97,7 @@ class PowertrainSim(ParamNode):
     label = 'powertrain_sim'
     PARAMETERS = PARAMETERS
     EVENTS_EXECUTOR = True
+    ACCEL_BACKLOG = 200     # /dmf/true_accel batches kept for its first subscriber (10 s)
 
     def __init__(self):
         super().__init__('powertrain_sim')
@@ -116,8 +117,9 @@ class PowertrainSim(ParamNode):
         self.check_alive()
         log.info(f'model ready in {time.monotonic() - t0:.1f} s')
         # publishers only now: a subscriber that sees them will get data without delay
-        # /dmf/speeds last: discovery data arrive in order, so a recorder that has seen it
-        # has seen the others, and subscribes to them in the same round
+        # /dmf/speeds last: a recorder that has seen it has mostly seen the others too and
+        # subscribes to them in the same round (not always: the endpoints' discovery data
+        # can come out of order, a round apart; hence /dmf/true_accel's backlog)
         self.pub_accel = self.create_stream_publisher(Float64MultiArray, topics.TRUE_ACCEL,
                                                       STREAM_QOS)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
@@ -129,6 +131,10 @@ class PowertrainSim(ParamNode):
         self.pub_speeds = self.create_stream_publisher(Float64MultiArray, topics.SPEEDS,
                                                        STREAM_QOS)
         self.done = False
+        # /dmf/true_accel batches made before it had any subscriber, for its first one (a
+        # recorder can discover this publisher a discovery round after /dmf/speeds:
+        # endpoints of one process are not seen in a fixed order); None once sent
+        self._accel_backlog = deque(maxlen=self.ACCEL_BACKLOG)
         self.batches = 0
         self.samples = 0
         self.runs = 1
@@ -195,6 +201,8 @@ class PowertrainSim(ParamNode):
                 self._finish()
                 if not self.done:                # exit_at_end false: stay up, idle
                     self.spin_once(timeout_sec=0.5)
+                    if self._accel_backlog:      # a first subscriber after the profile
+                        self._flush_accel_backlog()
                 continue
             # sleep in the executor until the batch is due (one wake-up per batch, parameter
             # requests answered meanwhile); spin_once raises ExternalShutdownException once a
@@ -299,18 +307,33 @@ class PowertrainSim(ParamNode):
     def _publish(self, item):
         # A topic nobody subscribes to is skipped (volatile durability: no subscriber could
         # ever receive that message).
+        # /dmf/true_accel's first subscriber also gets the batches made before it came
+        # (ACCEL_BACKLOG of them at most), then this batch.
         b, clock, speeds, accel, edges = item
         if self.pub_clock.get_subscription_count():
             self.pub_clock.publish(clock)              # the time first, then the data
         self.pub_speeds.publish(speeds)
-        if accel is not None and self.pub_accel.get_subscription_count():
-            self.pub_accel.publish(accel)
+        if accel is not None:
+            if self._flush_accel_backlog():
+                self.pub_accel.publish(accel)
+            elif self._accel_backlog is not None:
+                self._accel_backlog.append(accel)
         if self.pub_edges:
             for pub, e in zip(self.pub_edges, edges):
                 if pub.get_subscription_count():
                     pub.publish(e)
         self.batches += 1
         self.samples += len(b.t)
+
+    def _flush_accel_backlog(self):
+        """True when /dmf/true_accel has a subscriber, the backlog (if any) sent to it first,
+        oldest first; from then on nothing is kept."""
+        if not self.pub_accel.get_subscription_count():
+            return False
+        for old in self._accel_backlog or ():
+            self.pub_accel.publish(old)
+        self._accel_backlog = None
+        return True
 
     def _drain(self):
         """Hold on until every reliable subscriber has acknowledged the last batches."""
