@@ -589,32 +589,44 @@ def test_repeated_runs_flag_the_estimates_across_their_seam(ros_env, tmp_path):
 
 @pytest.mark.parametrize('subscribers', [0, 2])
 def test_the_tracker_publishes_its_estimates_only_to_subscribers(subscribers):
-    """/dmf/orders is volatile: with nobody subscribed no one could ever receive an estimate,
-    so the tracker skips the publishes (as the simulator skips its unsubscribed topics); with
-    a subscriber every estimate goes out, packed from its row, and the report keeps them all
-    either way."""
+    """/dmf/orders is volatile: with nobody subscribed no one could receive an estimate, so
+    the tracker does not publish it (as the simulator skips its unsubscribed topics) but
+    keeps it (the last BACKLOG) for the first subscriber, which then gets them, oldest
+    first, before anything new; with a subscriber every estimate goes out at once, packed
+    from its row, and the report keeps them all either way."""
+    from collections import deque
     from types import SimpleNamespace
 
     from dmf_cpva_ros.nodes.order_tracker import OrderTracker
     from dmf_cpva_ros.topics import StreamCounts, pack_order_estimate
     from dmf_cpva_ros.tracking.streaming import DualTracker
 
-    sent = []
+    sent, count = [], [subscribers]
     node = SimpleNamespace(
         tracker=DualTracker((2.0,), fs=FS), stream=StreamCounts(FS), rows=[], n_estimates=0,
         flagged=0, below_min=0, last_rpm=float('nan'), last_wall=None,
-        NEW_RUN_BACK=OrderTracker.NEW_RUN_BACK,
+        NEW_RUN_BACK=OrderTracker.NEW_RUN_BACK, BACKLOG=30, _backlog=deque(maxlen=30),
         get_logger=lambda: SimpleNamespace(info=lambda m: None, warn=lambda *a, **k: None),
-        pub_orders=SimpleNamespace(get_subscription_count=lambda: subscribers,
+        pub_orders=SimpleNamespace(get_subscription_count=lambda: count[0],
                                    publish=sent.append))
-    t = np.arange(4000) / FS
+    node._flush_backlog = lambda: OrderTracker._flush_backlog(node)
+    t = np.arange(6000) / FS
     w = 2000.0 * np.pi / 30.0
     omega = np.vstack([w + 5.0 * np.sin(2.0 * w * t), w + 1.0 * np.sin(2.0 * w * t)])
-    for i in range(0, len(t), 100):
-        OrderTracker._ingest(node, t[i:i + 100], omega[:, i:i + 100],
-                             np.zeros((2, len(t[i:i + 100])), dtype=np.uint8))
-    assert node.n_estimates > 20 and len(node.rows) == node.n_estimates
+
+    def feed(i0, i1):
+        for i in range(i0, i1, 100):
+            OrderTracker._ingest(node, t[i:i + 100], omega[:, i:i + 100],
+                                 np.zeros((2, len(t[i:i + 100])), dtype=np.uint8))
+    feed(0, 4000)
+    assert node.n_estimates > 60 and len(node.rows) == node.n_estimates
     if subscribers:
         assert sent == [pack_order_estimate(r) for r in node.rows]
-    else:
-        assert sent == []
+        assert node._backlog is None
+        return
+    assert sent == [] and len(node._backlog) == 30
+    made = len(node.rows)
+    count[0] = 1                                         # the first subscriber comes
+    feed(4000, 6000)
+    assert sent == [pack_order_estimate(r) for r in node.rows[made - 30:]]
+    assert node._backlog is None
