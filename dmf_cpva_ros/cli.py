@@ -157,9 +157,10 @@ def _cmd_modal(args):
     for f in freqs:
         print(f'{f:.4f}')
     if args.resonances:
+        # on stdout with the frequencies (results there, messages on stderr), as comment
+        # lines: numpy.loadtxt and the like still read the frequencies alone
         for mode, rpm, f in resonance_speeds(model, args.order, stick=args.stick):
-            print(f'# mode {mode}: order {args.order:g} resonance at {rpm:.0f} rpm ({f:.2f} Hz)',
-                  file=sys.stderr)
+            print(f'# mode {mode}: order {args.order:g} resonance at {rpm:.0f} rpm ({f:.2f} Hz)')
 
 
 def _cmd_study(args):
@@ -516,8 +517,8 @@ def build_parser():
     s.add_argument('--min-rpm', type=in_range(0.0, 3000.0, 'rpm'), default=MIN_RPM,
                    help='flag estimates whose window holds a speed below this (bit 3; a '
                         'standstill, an engine stopping or starting), in [0, 3000] rpm')
-    s.add_argument('--out', required=True, help='output .csv, .uff or .mf4 (a PNG is written '
-                                                'beside it)')
+    s.add_argument('--out', required=True, help='output .csv, .uff / .unv or .mf4 / .mdf (a '
+                                                'PNG is written beside it)')
     recording.add_input_args(s)
     s.set_defaults(func=_cmd_track)
     recording.add_import_parser(sub)

@@ -208,9 +208,11 @@ CYCLE_SCHEMA = {
 }
 ENGINE_SCHEMA = {
     'strokes': Field('-', lo=2, hi=4, kind='int', default=4, doc='2 or 4 stroke'),
-    'bore': _pos('m'),
-    'stroke': _pos('m'),
-    'conrod': _pos('m', 'connecting rod length'),
+    # upper limits of piston engines (a large marine two-stroke: bore ~1 m, stroke ~3 m):
+    # a length typed in mm is refused here, not by a diverging integration
+    'bore': Field('m', lo=0.0, lo_open=True, hi=1.0, doc='cylinder bore'),
+    'stroke': Field('m', lo=0.0, lo_open=True, hi=3.5, doc='piston stroke'),
+    'conrod': Field('m', lo=0.0, lo_open=True, hi=7.0, doc='connecting rod length'),
     'compression_ratio': Field('-', lo=1.0, lo_open=True, hi=30.0),
     'm_osc': _nonneg('kg', 'reciprocating mass per cylinder'),
     'friction': _nonneg('N*m', 'Coulomb friction torque per cylinder (smoothed)', 0.0),

@@ -305,7 +305,9 @@ def handle_signals(watchdog=False):
     """SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread (once: a second
     signal while the command cleans up is noted, not acted on, so child processes are still
     ended and temporaries removed).  A SIGINT ignored on entry (a job started in the
-    background by a shell without job control) stays ignored, as SIGHUP under nohup.
+    background by a shell without job control: `dmf-cpva view BAG &` in a script) is taken
+    all the same, as the nodes take it: a script or supervisor that sends it means it; a
+    SIGHUP ignored on entry (nohup) stays ignored.
     ``watchdog`` (the command itself, not a caller in Python): a command still running
     :data:`WATCHDOG_S` after the interrupt ends then."""
     _state.update(stopping=None, deferred=0, pending=None, told=False, watchdog=watchdog)
@@ -314,8 +316,9 @@ def handle_signals(watchdog=False):
         _hooks['unraisable'] = sys.unraisablehook
         sys.unraisablehook = _unraisable
     for sig in HANDLED:
-        if signal.getsignal(sig) is not signal.SIG_IGN:       # nohup: SIGHUP stays ignored
-            signal.signal(sig, _on_signal)
+        if sig == signal.SIGHUP and signal.getsignal(sig) is signal.SIG_IGN:
+            continue                                          # nohup: SIGHUP stays ignored
+        signal.signal(sig, _on_signal)
 
 
 @contextlib.contextmanager

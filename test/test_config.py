@@ -163,3 +163,13 @@ def test_cli_reports_config_errors_without_traceback(tmp_path):
     assert 'Traceback' not in proc.stderr
     assert 'inertias[8].J: -1.0 kg*m^2 is out of range' in proc.stderr
     assert not (tmp_path / 'x.npz').exists()
+
+
+def test_an_engine_length_typed_in_mm_is_refused_naming_the_key():
+    """bore: 75 (mm meant, m read) used to pass the checks and end as "integration
+    diverged ... at t = 0.000250 s", naming no key."""
+    raw = read_raw(config_path('driving_bifilar.yaml'))
+    raw['engine']['bore'] = 75
+    with pytest.raises(ConfigError, match=r'engine\.bore: 75(\.0)? m is out of range; '
+                                          r'expected > 0 m and <= 1 m'):
+        build_config(raw)

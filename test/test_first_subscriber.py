@@ -75,3 +75,23 @@ def test_first_subscriber_after_the_data_gets_them_all(ros_env):
     assert first < 0.1 and ordered, got                # from the run's first estimate on
     n, first, ordered = got['/dmf/true_accel']
     assert n == batches and first < 0.05 and ordered, (batches, got)   # the first batch on
+
+
+def test_player_says_when_it_replayed_to_nobody(ros_env, tmp_path):
+    """`bag_player` without `wait_for` can publish before a subscriber is discovered: what
+    went out while none was matched is counted and said, instead of a bare "N messages
+    replayed" (session 19's audit: 0 of 360 batches reached a subscriber in one of two
+    plays at rate 0)."""
+    import os
+    import shutil
+    bag = str(tmp_path / 'idle_dmf')
+    shutil.copytree(os.path.join(os.path.dirname(__file__), '..', 'bags', 'idle_dmf'), bag)
+    ply = procs.Node('bag_player', ['--ros-args', '-p', f'bag:={bag}', '-p', 'rate:=0.0',
+                                    '-p', 'topics:=[/dmf/speeds]'], ros_env,
+                     preexec_fn=procs.ctrl_c_default)
+    code, text = ply.finish(300)
+    assert code == 0, text
+    sent = int(re.search(r'bag_player: (\d+) messages replayed', text).group(1))
+    warn = re.search(r'bag_player: warning: (\d+) of (\d+) on /dmf/speeds went out while no '
+                     r'subscriber was matched', text)
+    assert warn and int(warn.group(1)) == int(warn.group(2)) == sent > 0, text

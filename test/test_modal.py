@@ -72,3 +72,23 @@ def test_slow_mode_beside_a_stiff_one_is_kept():
     freqs, shapes = natural_frequencies(Model(cfg))
     np.testing.assert_allclose(np.sort(freqs), exact, rtol=1e-7)
     assert shapes.shape == (3, 2)
+
+
+def test_modal_command_writes_frequencies_and_resonances_on_stdout():
+    """`dmf-cpva modal --resonances > file`: the frequencies and the resonances (comment
+    lines, which numpy.loadtxt skips) both in the file, nothing on stderr."""
+    import io
+    import subprocess
+    import sys
+
+    from conftest import config_path
+    proc = subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', 'modal',
+                           config_path('idle_bifilar.yaml'), '--rpm', '800', '--resonances'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr
+    assert '# mode ' in proc.stdout
+    freqs = np.loadtxt(io.StringIO(proc.stdout), ndmin=1)
+    from dmf_cpva_ros.config import load_config
+    f, _ = natural_frequencies(Model(load_config(config_path('idle_bifilar.yaml'))),
+                               800 * math.pi / 30)
+    np.testing.assert_allclose(freqs, f, rtol=1e-4)

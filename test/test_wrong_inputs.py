@@ -302,7 +302,7 @@ CLI_CASES = [
     ('bag-info-bad-metadata', 'bag info {d}/badmeta_bag', 'not valid YAML at line'),
     ('bag-info-binary-metadata', 'bag info {d}/binmeta_bag', 'binary, not UTF-8'),
     ('bag-info-csv', 'bag info {d}/speed.csv', 'not a bag'),
-    ('bag-repair-missing', 'bag repair {d}/nope', 'no .mcap file to repair'),
+    ('bag-repair-missing', 'bag repair {d}/nope', 'nope: no such bag directory or .mcap file'),
     ('bag-repair-nothing', 'bag repair {d}/csv_bag --out {d}/rep', 'nothing to salvage'),
     ('bag-repair-onto-itself', f'bag repair {IDLE_BAG} --out {IDLE_BAG}/ --force',
      'the bag being repaired'),
@@ -423,12 +423,22 @@ def test_ctrl_c_interrupts_a_long_simulation(tmp_path):
     _long_simulation_ended_by(signal.SIGINT, tmp_path)
 
 
-def _long_simulation_ended_by(sig, tmp_path):
+def test_ctrl_c_interrupts_a_command_started_with_sigint_ignored(tmp_path):
+    """`dmf-cpva simulate ... &` in a script (a shell without job control starts it with
+    SIGINT ignored): a SIGINT sent to it still ends it, as it ends the nodes so started
+    (session 19's audit: `view` served on until SIGTERM)."""
+    def ignored():
+        ctrl_c_default()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _long_simulation_ended_by(signal.SIGINT, tmp_path, preexec_fn=ignored)
+
+
+def _long_simulation_ended_by(sig, tmp_path, preexec_fn=ctrl_c_default):
     """An hour's simulation, ``sig`` once it integrates: one line naming the signal, status
     128 + sig, no output file."""
     name = signal.Signals(sig).name
     out = tmp_path / 'long.npz'
-    proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out))
+    proc = _cli('simulate', BIF, '--duration', '3600', '--out', str(out), preexec_fn=preexec_fn)
     # the header (its first line): the integration starts; read with a deadline, so a
     # process that never prints fails the test instead of hanging the suite
     first = wait_ready(proc, 'simulate', word='', prefix=True, timeout=180)

@@ -76,6 +76,8 @@ class RepairReport:
 
 
 def find_mcap(path):
+    if not os.path.exists(path):
+        raise BagError(f'{path}: no such bag directory or .mcap file')
     if os.path.isfile(path) and path.endswith('.mcap'):
         return [path]
     files = sorted(glob.glob(os.path.join(path, '*.mcap')), key=_natural)

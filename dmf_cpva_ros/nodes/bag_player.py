@@ -142,6 +142,8 @@ class BagPlayer(ParamNode):
         self.err_max = 0.0
         self.err_sum = 0.0
         self.sent = 0
+        self.per_topic = {}         # topic -> messages published
+        self.unheard = {}           # topic -> of them, published with no subscriber matched
         self.passes = []            # messages published in each pass through the bag (loop)
         self.wall_first = self.wall_last = self.log_first = self.log_last = None
         self.done = False
@@ -263,7 +265,11 @@ class BagPlayer(ParamNode):
                 self._wait_until(due, changed)
                 if not changed():
                     break
-            self.pubs[topic].publish(raw)
+            pub = self.pubs[topic]
+            if not pub.get_subscription_count():     # nobody can receive it (volatile)
+                self.unheard[topic] = self.unheard.get(topic, 0) + 1
+            pub.publish(raw)
+            self.per_topic[topic] = self.per_topic.get(topic, 0) + 1
             last_ns = log_ns
             now = time.monotonic()
             if self.wall_first is None:
@@ -311,6 +317,14 @@ class BagPlayer(ParamNode):
                   f'{self.wall_last - self.wall_first:.3f} s ({span}); timing error max '
                   f'{self.err_max * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms, mean '
                   f'{self.err_sum / self.sent * 1e3:.3f} ms', flush=True)
+            unheard = getattr(self, 'unheard', {})
+            if unheard:
+                parts = ', '.join(f'{n} of {self.per_topic[t]} on {t}'
+                                  for t, n in sorted(unheard.items()))
+                print(f'bag_player: warning: {parts} went out while no subscriber was '
+                      f'matched (nobody received them); wait_for:=N waits for N '
+                      f'subscribers on every replayed topic first', file=sys.stderr,
+                      flush=True)
 
 
 def main(args=None):

@@ -86,6 +86,11 @@ class QuietExecutor(SingleThreadedExecutor):
     _sigint_gc = None
 
 
+def _num(v):
+    """A limit as written: an integer as an integer (1073741824, not 1.07374e+09)."""
+    return str(v) if isinstance(v, int) else f'{v:g}'
+
+
 class ParamNode(Node):
     """A Node whose parameters come from its module's ``PARAMETERS`` table: each typed by its
     default, with a description, a range (``ros2 param describe`` shows them) and read_only
@@ -310,7 +315,7 @@ class ParamNode(Node):
         except (InvalidParameterTypeException, InvalidParameterValueException) as err:
             if limits is not None and over is not None:
                 raise DmfCpvaError(f'parameter {name} = {over.value!r}: expected a value in '
-                                   f'[{limits[0]:g}, {limits[1]:g}]') from None
+                                   f'[{_num(limits[0])}, {_num(limits[1])}]') from None
             raise DmfCpvaError(f'parameter {name}: {err}') from None
 
     def _check(self, name, value):
@@ -328,7 +333,7 @@ class ParamNode(Node):
             if limits is not None and not isinstance(value, (bool, str)) and \
                     not all(limits[0] <= v <= limits[1] for v in values):
                 raise DmfCpvaError(f'parameter {name} = {value!r}: expected a value in '
-                                   f'[{limits[0]:g}, {limits[1]:g}]')
+                                   f'[{_num(limits[0])}, {_num(limits[1])}]')
 
     def check_overrides(self, qos_too=True):
         """Refuse ``-p NAME:=...`` for a parameter this node does not have (``qos_too``: a

@@ -40,10 +40,13 @@ def describe(name):
             default, text, limits, read_only = (tuple(spec) + (None, False))[:4]
             kind = {bool: 'bool', float: 'double', int: 'integer', str: 'string',
                     list: 'list'}[type(default)]
-            rng = f', [{limits[0]:g}, {limits[1]:g}]' if limits else ''
+            rng = (', [' + ', '.join(str(v) if isinstance(v, int) else f'{v:g}'
+                                     for v in limits[:2]) + ']') if limits else ''
             fixed = ' (fixed while running)' if read_only else ''
             lines.append(f'  {pname} ({kind}, default {default!r}{rng}): {text}{fixed}')
-        lines.append('  use_sim_time (bool, default False): follow /clock')
+        # the recorder's log time follows its clock: not switched under a running bag
+        lines.append('  use_sim_time (bool, default False): follow /clock'
+                     + (' (fixed while running)' if name == 'bag_recorder' else ''))
     lines += ['', 'ROS arguments: -r __ns:=/car1 (the dmf/ stream topics move with the namespace: '
               '/car1/dmf/speeds), -r FROM:=TO (remapping), --log-level LEVEL']
     if name in STREAM_NODES:
