@@ -594,22 +594,21 @@ def test_the_tracker_publishes_its_estimates_only_to_subscribers(subscribers):
     keeps it (the last BACKLOG) for the first subscriber, which then gets them, oldest
     first, before anything new; with a subscriber every estimate goes out at once, packed
     from its row, and the report keeps them all either way."""
-    from collections import deque
     from types import SimpleNamespace
 
+    from dmf_cpva_ros.nodes.common import FirstSubscriberBacklog
     from dmf_cpva_ros.nodes.order_tracker import OrderTracker
     from dmf_cpva_ros.topics import StreamCounts, pack_order_estimate
     from dmf_cpva_ros.tracking.streaming import DualTracker
 
     sent, count = [], [subscribers]
+    pub = SimpleNamespace(get_subscription_count=lambda: count[0], publish=sent.append)
     node = SimpleNamespace(
         tracker=DualTracker((2.0,), fs=FS), stream=StreamCounts(FS), rows=[], n_estimates=0,
         flagged=0, below_min=0, last_rpm=float('nan'), last_wall=None,
-        NEW_RUN_BACK=OrderTracker.NEW_RUN_BACK, BACKLOG=30, _backlog=deque(maxlen=30),
-        get_logger=lambda: SimpleNamespace(info=lambda m: None, warn=lambda *a, **k: None),
-        pub_orders=SimpleNamespace(get_subscription_count=lambda: count[0],
-                                   publish=sent.append))
-    node._flush_backlog = lambda: OrderTracker._flush_backlog(node)
+        NEW_RUN_BACK=OrderTracker.NEW_RUN_BACK, pub_orders=pub,
+        orders_out=FirstSubscriberBacklog(pub, 30, pack_order_estimate),
+        get_logger=lambda: SimpleNamespace(info=lambda m: None, warn=lambda *a, **k: None))
     t = np.arange(6000) / FS
     w = 2000.0 * np.pi / 30.0
     omega = np.vstack([w + 5.0 * np.sin(2.0 * w * t), w + 1.0 * np.sin(2.0 * w * t)])
@@ -622,11 +621,11 @@ def test_the_tracker_publishes_its_estimates_only_to_subscribers(subscribers):
     assert node.n_estimates > 60 and len(node.rows) == node.n_estimates
     if subscribers:
         assert sent == [pack_order_estimate(r) for r in node.rows]
-        assert node._backlog is None
+        assert node.orders_out.kept is None
         return
-    assert sent == [] and len(node._backlog) == 30
+    assert sent == [] and len(node.orders_out.kept) == 30
     made = len(node.rows)
     count[0] = 1                                         # the first subscriber comes
     feed(4000, 6000)
     assert sent == [pack_order_estimate(r) for r in node.rows[made - 30:]]
-    assert node._backlog is None
+    assert node.orders_out.kept is None

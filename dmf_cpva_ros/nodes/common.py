@@ -469,6 +469,45 @@ STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                         reliability=ReliabilityPolicy.RELIABLE)
 
 
+class FirstSubscriberBacklog:
+    """A volatile stream topic published only while someone is matched (no one else could
+    ever receive it), with what was made before its first subscriber kept (the last
+    ``keep`` items) and sent to that one first, oldest first, then nothing kept any more.
+    A recorder started with the pipeline can discover a publisher a discovery round after
+    the data began (endpoints' discovery data come in no fixed order, even one process's),
+    and at rate 0 a round is seconds of data.  ``pack``: item -> message, applied only to
+    what goes out (a tracker's estimate rows are packed only when someone listens)."""
+
+    def __init__(self, pub, keep, pack=None):
+        from collections import deque
+        self.pub, self.pack = pub, pack or (lambda item: item)
+        self.kept = deque(maxlen=keep)        # None once sent
+
+    @property
+    def waiting(self):
+        """Items kept for a first subscriber that has not come yet."""
+        return bool(self.kept)
+
+    def flush(self):
+        """True when the topic has a subscriber, what was kept (if anything) sent to it."""
+        if not self.pub.get_subscription_count():
+            return False
+        if self.kept is not None:
+            for item in self.kept:
+                self.pub.publish(self.pack(item))
+            self.kept = None
+        return True
+
+    def publish(self, items):
+        """``items`` out now if someone is matched (after the backlog); else kept, until the
+        first subscriber came once."""
+        if self.flush():
+            for item in items:
+                self.pub.publish(self.pack(item))
+        elif self.kept is not None:
+            self.kept.extend(items)
+
+
 def message_class(type_name):
     """'std_msgs/msg/Float64MultiArray' -> the Python message class."""
     try:

@@ -8,7 +8,6 @@ J8 -> J10 [%]; and /diagnostics once a second (dropped samples, gaps, flagged es
 below the minimum, incompatible QoS).  On exit (end of stream, SIGINT or SIGTERM) it prints
 its summary and the report once, and writes report_csv.
 """
-from collections import deque
 import math
 import sys
 import time
@@ -25,7 +24,7 @@ from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
 from ..paper.attenuation import estimates_from_rows, format_report
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
-from .common import STATUS_QOS, STREAM_QOS, ParamNode, run_node
+from .common import STATUS_QOS, STREAM_QOS, FirstSubscriberBacklog, ParamNode, run_node
 
 FS = 2000.0
 DAMPERS = ('dmf', 'bifilar', 'simple', 'none')
@@ -104,10 +103,9 @@ class OrderTracker(ParamNode):
             self._edge_out = [[], []]
         self.pub_orders = self.create_stream_publisher(Float64MultiArray, topics.ORDERS,
                                                        STREAM_QOS)
-        # the estimates made before /dmf/orders had any subscriber, for its first one: a
-        # recorder started with the pipeline can see this publisher only after the first
-        # estimates (discovery data of two processes arrive in no fixed order); None once sent
-        self._backlog = deque(maxlen=self.BACKLOG)
+        # the estimates made before /dmf/orders had any subscriber, for its first one
+        self.orders_out = FirstSubscriberBacklog(self.pub_orders, self.BACKLOG,
+                                                 topics.pack_order_estimate)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, STATUS_QOS)
         # the diagnostics (1 Hz) and the idle check (10 Hz) run from the loop (spin), on the
         # steady clock, after messages: no timer, no wake-up of their own while data flow
@@ -118,6 +116,7 @@ class OrderTracker(ParamNode):
         # the input's names as subscribed (namespace and remapping applied), for the graph
         # queries and the messages
         self._input_topics = [s.topic_name for s in subs]
+        from collections import deque
         keep = (self.param('report') != 'none' or
                 bool(self.param('report_csv')))
         # estimates kept for the closing report: bounded, none at all without a report
@@ -278,33 +277,15 @@ class OrderTracker(ParamNode):
         if len(rows):
             self.rows.extend(rows)
             self.n_estimates += len(rows)
-            # nobody subscribed: not published (volatile durability: no subscriber could
-            # ever receive them; a paced publish costs about 0.1 ms here, 2 - 3 per input
-            # message at 50 Hz), but kept for the first subscriber until it comes
-            if self._backlog is not None and not self._flush_backlog():
-                self._backlog.extend(rows)
-            elif self.pub_orders.get_subscription_count():
-                for row in rows:
-                    self.pub_orders.publish(topics.pack_order_estimate(row))
+            # nobody subscribed: not published (a paced publish costs about 0.1 ms here,
+            # 2 - 3 per input message at 50 Hz), but kept for the first subscriber
+            self.orders_out.publish(rows)
             if rows[:, 2].any():                  # flags counted only when there are some
                 fl = rows[:, 2].astype(np.int64)
                 self.flagged += int(np.count_nonzero(fl))
                 self.below_min += int(np.count_nonzero(fl & FLAG_BELOW_MIN))
             self.last_rpm = float(rows[-1, 1])
         self.last_wall = time.monotonic()      # idle counts from the end of the work
-
-    def _flush_backlog(self):
-        """Once /dmf/orders has a subscriber, the estimates made before it (the last
-        BACKLOG of them), oldest first; then no more keeping.  True when sent (or when there
-        is no backlog any more)."""
-        if self._backlog is None:
-            return True
-        if not self.pub_orders.get_subscription_count():
-            return False
-        for row in self._backlog:
-            self.pub_orders.publish(topics.pack_order_estimate(row))
-        self._backlog = None
-        return True
 
     def _new_run(self, last, t0):
         """The source started again: fresh trackers (clean estimates two revolutions into
@@ -433,8 +414,8 @@ class OrderTracker(ParamNode):
             if now >= next_idle and not flowing:
                 self._check_idle()
                 next_idle = now + period
-                if self._backlog:        # a first subscriber after the data stopped
-                    self._flush_backlog()
+                if self.orders_out.waiting:  # a first subscriber after the data stopped
+                    self.orders_out.flush()
             if now >= next_diag:
                 if flowing:
                     self._input_publishers(now)

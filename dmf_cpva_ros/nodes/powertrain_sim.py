@@ -27,7 +27,7 @@ from ..errors import DmfCpvaError
 from ..live import LiveSimulator
 from ..measure.pickup import WheelSpec
 from ..measure.tacho import FLAG_BAD_INPUT
-from .common import STREAM_QOS, ParamNode, config_path, run_node
+from .common import STREAM_QOS, FirstSubscriberBacklog, ParamNode, config_path, run_node
 
 # name: (default, description, range, read_only).  The single source of --help, the declared
 # descriptors (ros2 param describe) and config/params/powertrain_sim.yaml.
@@ -131,10 +131,8 @@ class PowertrainSim(ParamNode):
         self.pub_speeds = self.create_stream_publisher(Float64MultiArray, topics.SPEEDS,
                                                        STREAM_QOS)
         self.done = False
-        # /dmf/true_accel batches made before it had any subscriber, for its first one (a
-        # recorder can discover this publisher a discovery round after /dmf/speeds:
-        # endpoints of one process are not seen in a fixed order); None once sent
-        self._accel_backlog = deque(maxlen=self.ACCEL_BACKLOG)
+        # /dmf/true_accel batches made before it had any subscriber, for its first one
+        self.accel_out = FirstSubscriberBacklog(self.pub_accel, self.ACCEL_BACKLOG)
         self.batches = 0
         self.samples = 0
         self.runs = 1
@@ -201,8 +199,8 @@ class PowertrainSim(ParamNode):
                 self._finish()
                 if not self.done:                # exit_at_end false: stay up, idle
                     self.spin_once(timeout_sec=0.5)
-                    if self._accel_backlog:      # a first subscriber after the profile
-                        self._flush_accel_backlog()
+                    if self.accel_out.waiting:   # a first subscriber after the profile
+                        self.accel_out.flush()
                 continue
             # sleep in the executor until the batch is due (one wake-up per batch, parameter
             # requests answered meanwhile); spin_once raises ExternalShutdownException once a
@@ -314,26 +312,13 @@ class PowertrainSim(ParamNode):
             self.pub_clock.publish(clock)              # the time first, then the data
         self.pub_speeds.publish(speeds)
         if accel is not None:
-            if self._flush_accel_backlog():
-                self.pub_accel.publish(accel)
-            elif self._accel_backlog is not None:
-                self._accel_backlog.append(accel)
+            self.accel_out.publish((accel,))
         if self.pub_edges:
             for pub, e in zip(self.pub_edges, edges):
                 if pub.get_subscription_count():
                     pub.publish(e)
         self.batches += 1
         self.samples += len(b.t)
-
-    def _flush_accel_backlog(self):
-        """True when /dmf/true_accel has a subscriber, the backlog (if any) sent to it first,
-        oldest first; from then on nothing is kept."""
-        if not self.pub_accel.get_subscription_count():
-            return False
-        for old in self._accel_backlog or ():
-            self.pub_accel.publish(old)
-        self._accel_backlog = None
-        return True
 
     def _drain(self):
         """Hold on until every reliable subscriber has acknowledged the last batches."""
