@@ -21,6 +21,7 @@ from rclpy.qos import (  # noqa
 )
 
 from ..errors import DmfCpvaError  # noqa: E402
+from .entry import limit_text  # noqa: E402
 
 
 def coerce(name, value, default):
@@ -84,11 +85,6 @@ class QuietExecutor(SingleThreadedExecutor):
     cleanly.  With the attribute's default here there is nothing to destroy."""
 
     _sigint_gc = None
-
-
-def _num(v):
-    """A limit as written: an integer as an integer (1073741824, not 1.07374e+09)."""
-    return str(v) if isinstance(v, int) else f'{v:g}'
 
 
 class ParamNode(Node):
@@ -315,7 +311,7 @@ class ParamNode(Node):
         except (InvalidParameterTypeException, InvalidParameterValueException) as err:
             if limits is not None and over is not None:
                 raise DmfCpvaError(f'parameter {name} = {over.value!r}: expected a value in '
-                                   f'[{_num(limits[0])}, {_num(limits[1])}]') from None
+                                   f'[{limit_text(limits[0])}, {limit_text(limits[1])}]') from None
             raise DmfCpvaError(f'parameter {name}: {err}') from None
 
     def _check(self, name, value):
@@ -333,7 +329,7 @@ class ParamNode(Node):
             if limits is not None and not isinstance(value, (bool, str)) and \
                     not all(limits[0] <= v <= limits[1] for v in values):
                 raise DmfCpvaError(f'parameter {name} = {value!r}: expected a value in '
-                                   f'[{_num(limits[0])}, {_num(limits[1])}]')
+                                   f'[{limit_text(limits[0])}, {limit_text(limits[1])}]')
 
     def check_overrides(self, qos_too=True):
         """Refuse ``-p NAME:=...`` for a parameter this node does not have (``qos_too``: a

@@ -25,6 +25,12 @@ def plain(text):
 STREAM_NODES = ('powertrain_sim', 'order_tracker', 'order_dashboard')   # create_stream_*
 
 
+def limit_text(v):
+    """A parameter's limit as written: an integer as an integer (1073741824, not 1.07374e+09);
+    here, as ``--help`` must not import rclpy (nodes.common uses it too)."""
+    return str(v) if isinstance(v, int) else f'{v:g}'
+
+
 def describe(name):
     """Usage text of node ``name``: what it does, then one line per parameter."""
     path = os.path.join(os.path.dirname(os.path.abspath(__file__)), f'{name}.py')
@@ -40,8 +46,7 @@ def describe(name):
             default, text, limits, read_only = (tuple(spec) + (None, False))[:4]
             kind = {bool: 'bool', float: 'double', int: 'integer', str: 'string',
                     list: 'list'}[type(default)]
-            rng = (', [' + ', '.join(str(v) if isinstance(v, int) else f'{v:g}'
-                                     for v in limits[:2]) + ']') if limits else ''
+            rng = f', [{limit_text(limits[0])}, {limit_text(limits[1])}]' if limits else ''
             fixed = ' (fixed while running)' if read_only else ''
             lines.append(f'  {pname} ({kind}, default {default!r}{rng}): {text}{fixed}')
         # the recorder's log time follows its clock: not switched under a running bag
