@@ -3,6 +3,8 @@
 Every stream is a ``std_msgs/msg/Float64MultiArray`` whose ``layout.dim`` is
 ``[('row', R, R*N), ('sample', N, N)]``; rows are listed here and in the README.
 """
+import functools
+import re
 import struct
 
 import numpy as np
@@ -43,8 +45,8 @@ _PREFIX = {}
 def _prefix(r, n, labels=('row', 'sample')):
     key = (r, n, labels)
     if key not in _PREFIX:
-        dims = ((labels[0], r, r * n), (labels[1], n, n)) if labels else (
-            ('field', n, n),)
+        dims = ((labels[0], r, r * n), (labels[1], n, n)) if len(labels) == 2 else (
+            (labels[0] if labels else 'field', n, n),)
         full = encode_f64_array(np.zeros(r * n), dims)
         _PREFIX[key] = full[:len(full) - 8 * r * n]
     return _PREFIX[key]
@@ -145,9 +147,61 @@ def order_fields(orders):
     return names
 
 
-def pack_order_estimate(values):
+def order_label(orders):
+    """The ``layout.dim[0].label`` of a /dmf/orders estimate: its fields' names, comma
+    separated (``t_s,rpm,...,o2_J8_rad_s2,o2_J10_rad_s2,o2_attenuation_pct``), so that a
+    reader of a bag or a subscriber can tell which orders the values are of."""
+    return ','.join(order_fields(orders))
+
+
+def orders_of_label(label):
+    """The orders a /dmf/orders estimate's dim label names (:func:`order_label`), or None
+    for a label that does not list the contract's fields (``field``: estimates published
+    before the labels, or another writer's)."""
+    names = label.split(',')
+    if len(names) < 8 or (len(names) - 5) % 3 or names[:5] != order_fields(())[:5]:
+        return None
+    orders = []
+    for i in range(5, len(names), 3):
+        m = re.fullmatch(r'o([0-9.eE+-]+)_J8_rad_s2', names[i])
+        try:
+            k = float(m.group(1)) if m else None
+        except ValueError:
+            k = None
+        if k is None or names[i:i + 3] != order_fields((k,))[5:]:
+            return None
+        orders.append(k)
+    return tuple(orders)
+
+
+def pack_order_estimate(values, orders=None):
+    """One estimate (a row of :func:`order_fields`) as a serialized Float64MultiArray: one
+    dim, labelled with the fields' names when ``orders`` is given (else ``field``)."""
     values = np.asarray(values, dtype=float).ravel()
-    return _prefix(1, values.size, ()) + values.tobytes()
+    label = 'field' if orders is None else _label(tuple(orders))
+    if label.count(',') + 1 not in (1, values.size):
+        raise SignalError(f'{ORDERS}: {values.size} values, expected '
+                          f'{len(order_fields(orders))} for orders {list(orders)}')
+    return _prefix(1, values.size, (label,)) + values.tobytes()
+
+
+def check_estimate_orders(dims, orders):
+    """A SignalError when an estimate's layout (``dims`` as bag.cdr.decode_f64_array returns
+    them) labels its values as of other orders than ``orders``: with the same number of orders
+    they would be drawn as the wrong ones.  Unlabelled estimates pass (their count is all that
+    can be checked)."""
+    if len(dims) == 1 and dims[0][0] != 'field' and dims[0][0] != _label(tuple(orders)):
+        theirs = orders_of_label(dims[0][0])
+        if theirs is not None:
+            raise SignalError(f"an estimate of order {_names(theirs)} (its layout's labels), "
+                              f'expected order {_names(orders)}')
+
+
+def _names(orders):
+    return ', '.join(f'{k:g}' for k in orders)
+
+
+_label = functools.lru_cache(maxsize=16)(order_label)
 
 
 def unpack_order_estimate(data, orders):

@@ -834,7 +834,7 @@ def test_view_of_a_bag_with_estimates_of_other_orders_is_refused_in_one_line(tmp
     assert len(lines) == 1 and 'Traceback' not in p.stderr and 'serving' not in p.stdout
     assert '--orders 2:' in lines[0] and 'estimates of 2 orders' in lines[0], lines[0]
     from dmf_cpva_ros.dashboard.view import check_recorded_orders
-    assert check_recorded_orders(BagReader(bag), (2.0, 4.0)) is None
+    assert check_recorded_orders(BagReader(bag), (2.0, 4.0)) == (2.0, 4.0)
     with pytest.raises(DmfCpvaError, match='estimates of 2 orders'):
         check_recorded_orders(BagReader(bag), (2.0, 4.0, 6.0))
 

@@ -8,6 +8,8 @@ import signal
 import subprocess
 import sys
 
+from dmf_cpva_ros import topics
+
 from conftest import config_path
 import procs
 
@@ -20,9 +22,14 @@ from dmf_cpva_ros.nodes.exit_watchdog import arm
 rclpy.init()
 node = rclpy.create_node('late_subscriber')
 got = {'/dmf/orders': [], '/dmf/true_accel': []}
+labels = set()
+def take(m, t):
+    got[t].append(m.data[0])
+    if t == '/dmf/orders':
+        labels.add('|'.join(d.label for d in m.layout.dim))
 for topic in got:
-    node.create_subscription(Float64MultiArray, topic,
-                             lambda m, t=topic: got[t].append(m.data[0]), STREAM_QOS)
+    node.create_subscription(Float64MultiArray, topic, lambda m, t=topic: take(m, t),
+                             STREAM_QOS)
 print('late subscriber up', flush=True)
 end = time.monotonic() + float(sys.argv[1])
 count, quiet = 0, None
@@ -36,6 +43,7 @@ while time.monotonic() < end:
 for topic, times in got.items():
     print(f'{topic} {len(times)} first {times[0] if times else float("nan"):.4f} '
           f'ordered {all(b > a for a, b in zip(times, times[1:]))}', flush=True)
+print('labels', ' '.join(sorted(labels)), flush=True)
 arm(0)
 sys.exit(0)
 """
@@ -73,6 +81,10 @@ def test_first_subscriber_after_the_data_gets_them_all(ros_env):
     n, first, ordered = got['/dmf/orders']
     assert made > 50 and n == made, (made, got, out)
     assert first < 0.1 and ordered, got                # from the run's first estimate on
+    # every estimate says which orders its values are of (layout.dim[0].label), backlog too
+    labels = re.search(r'^labels (.*)$', out, re.M).group(1).split()
+    assert labels == [topics.order_label((2.0,))] and topics.orders_of_label(labels[0]) == (
+        2.0,), labels
     n, first, ordered = got['/dmf/true_accel']
     assert n == batches and first < 0.05 and ordered, (batches, got)   # the first batch on
 

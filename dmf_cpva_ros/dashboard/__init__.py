@@ -18,9 +18,10 @@ def add_view_parser(sub):
     s.add_argument('--damper', choices=('dmf', 'bifilar', 'none'),
                    help="the paper's vehicle-test points to mark (default: the damper the "
                         "bag's metadata names, as replay, else its name: ..._dmf, ..._bifilar)")
-    s.add_argument('--orders', nargs='+', default=['2'], metavar='K',
+    s.add_argument('--orders', nargs='+', metavar='K',
                    help='orders to track, in (0, 24]: --orders 2 4 or --orders 2,4 '
-                        '(default: 2)')
+                        "(default: those the bag's /dmf/orders estimates are labelled with, "
+                        'else 2)')
     s.set_defaults(func=_cmd_view)
 
 
@@ -45,4 +46,4 @@ def _cmd_view(args):
     from .view import view
     damper = '' if args.damper == 'none' else args.damper
     view(args.bag, rate=0.0 if args.all else args.rate, port=args.port, host=args.host,
-         damper=damper, orders=orders_arg(args.orders))
+         damper=damper, orders=orders_arg(args.orders) if args.orders else None)

@@ -11,7 +11,7 @@ import threading
 
 from ..bag.cdr import decode_f64_array, decode_rows
 from ..errors import DmfCpvaError
-from ..topics import unpack_speeds
+from ..topics import check_estimate_orders, unpack_speeds
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
 
@@ -34,7 +34,8 @@ class Feeder:
     # -- input ------------------------------------------------------------------------------
     def orders_raw(self, raw, received=None):
         try:
-            data, _ = decode_f64_array(raw)
+            data, dims = decode_f64_array(raw)
+            check_estimate_orders(dims, self.state.orders)
         except DmfCpvaError as err:
             with self.state.cond:
                 self.state._error(f'/dmf/orders: {err}')

@@ -26,7 +26,9 @@ from ..topics import (
     SPEEDS,
     StreamCounts,
     check_batch_rate,
+    check_estimate_orders,
     order_fields,
+    orders_of_label,
     unpack_speeds,
 )
 from ..tracking import DualTracker
@@ -104,7 +106,14 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
         if stop.is_set():
             break
         if topic == orders_topic:
-            data, _ = decode_f64_array(raw)
+            data, dims = decode_f64_array(raw)
+            try:
+                check_estimate_orders(dims, orders)
+            except SignalError as err:        # another tracker run's orders, later in the bag
+                with state.cond:
+                    state._error(f'{orders_topic}: {err}')
+                counters.bad += 1
+                continue
             if len(data) == n_fields:
                 counters.estimate(data)
             t_data = float(data[0]) if len(data) else None
@@ -162,22 +171,33 @@ def check_speed_rate(reader):
             return
 
 
-def check_recorded_orders(reader, orders):
-    """A bag that holds /dmf/orders is shown as recorded: its estimates must be in the layout
-    of ``orders`` (the page would otherwise drop every one as malformed).  Refused in one
-    line, before the page is served, when its first estimate is not."""
+def check_recorded_orders(reader, orders=None):
+    """The orders to show a bag with; ``orders`` None: the ones its /dmf/orders estimates are
+    labelled with (topics.order_label), else 2.  A bag that holds /dmf/orders is shown as
+    recorded: its estimates must be of ``orders`` (the page would otherwise drop every one as
+    malformed, or draw them as other orders).  Refused in one line, before the page is served,
+    when its first estimate is not."""
     topic = reader.contract_topic(ORDERS)
     if topic is None:
-        return
+        return orders or (2.0,)
     for _, _, raw, _, _ in reader.messages([topic]):
-        n = len(decode_f64_array(raw)[0])
+        data, dims = decode_f64_array(raw)
+        n = len(data)
         break
     else:
-        return
+        return orders or (2.0,)
+    theirs = orders_of_label(dims[0][0]) if len(dims) == 1 else None
+    if theirs is not None and len(order_fields(theirs)) == n:
+        if orders is None or tuple(orders) == theirs:
+            return theirs
+        raise DmfCpvaError(f"--orders {_names(orders)}: the bag's {topic} holds estimates of "
+                           f"order {', '.join(f'{k:g}' for k in theirs)} (their layout's "
+                           f'labels); leave --orders out to show those')
+    orders = orders or (2.0,)
     want = len(order_fields(orders))
     if n == want:
-        return
-    ks = ' '.join(f'{k:g}' for k in orders)
+        return orders
+    ks = _names(orders)
     k, rest = divmod(n - 5, 3)
     if n < 8 or rest:
         raise DmfCpvaError(f'{reader.path}: {topic} carries {n} values per estimate, not the '
@@ -185,6 +205,10 @@ def check_recorded_orders(reader, orders):
     raise DmfCpvaError(f"--orders {ks}: the bag's {topic} holds estimates of {k} order"
                        f'{"s" if k > 1 else ""} ({n} values each, {want} for --orders {ks}); '
                        f'name the {k} its tracker ran with: --orders {" ".join(["K"] * k)}')
+
+
+def _names(orders):
+    return ' '.join(f'{k:g}' for k in orders)
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -208,21 +232,21 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=(2.0,),
+def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
          out=print):
     """The ``dmf-cpva view`` command: serve the page and replay ``bag`` into it."""
     if not (rate >= 0 and np.isfinite(rate)):
         raise DmfCpvaError(f'--rate {rate}: expected a real-time factor >= 0')
     if not 0 <= port <= 65535:
         raise DmfCpvaError(f'--port {port}: expected 0 (any free port) ... 65535')
-    if not orders or any(not (0 < k <= 24) for k in orders):
+    if orders is not None and (not orders or any(not (0 < k <= 24) for k in orders)):
         raise DmfCpvaError(f'--orders {list(orders)}: expected orders in (0, 24]')
     reader = BagReader(bag)                 # fails early, clearly, on a bad bag
     if reader.contract_topic(SPEEDS) is None and reader.contract_topic(ORDERS) is None:
         # before the page's address is printed (it was, then the refusal)
         raise DmfCpvaError(f'{reader.path}: neither {SPEEDS} nor {ORDERS}; the bag has '
                            f'{", ".join(sorted(reader.topics)) or "no topics"}')
-    check_recorded_orders(reader, orders)
+    orders = check_recorded_orders(reader, orders)
     check_speed_rate(reader)
     if damper is None:
         damper = damper_of(reader)

@@ -104,8 +104,9 @@ class OrderTracker(ParamNode):
         self.pub_orders = self.create_stream_publisher(Float64MultiArray, topics.ORDERS,
                                                        STREAM_QOS)
         # the estimates made before /dmf/orders had any subscriber, for its first one
-        self.orders_out = FirstSubscriberBacklog(self.pub_orders, self.BACKLOG,
-                                                 topics.pack_order_estimate)
+        self.orders_out = FirstSubscriberBacklog(
+            self.pub_orders, self.BACKLOG,
+            lambda row: topics.pack_order_estimate(row, self.orders))
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, STATUS_QOS)
         # the diagnostics (1 Hz) and the idle check (10 Hz) run from the loop (spin), on the
         # steady clock, after messages: no timer, no wake-up of their own while data flow
