@@ -273,6 +273,8 @@ def test_restarted_tracker_recovers_within_two_revolutions(ros_env, tmp_path):
     est = np.genfromtxt(csv_path, delimiter=',', names=True)
     assert len(est) >= 60
     assert np.all(est['flags'] == 0)
+    # written as %.17g (each double as it was), not %.18e: the flags read as integers
+    assert {row.split(',')[2] for row in csv_path.read_text().splitlines()[1:]} == {'0'}
     t_rev = 60.0 / 1200.0
     # an estimate carries its window's centre time: the first full 2-revolution window ends
     # two revolutions after the first sample, so its centre lies one revolution after it

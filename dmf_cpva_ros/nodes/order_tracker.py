@@ -444,8 +444,9 @@ class OrderTracker(ParamNode):
             from ..topics import order_fields
             names = order_fields(self.orders)
             with atomic(path, report=False) as tmp:
+                # %.17g: every double as it was (round trip), without %.18e's padding
                 np.savetxt(tmp, np.array(self.rows).reshape(-1, len(names)), delimiter=',',
-                           header=','.join(names), comments='')
+                           header=','.join(names), comments='', fmt='%.17g')
         if mode != 'none' and self.rows and 2.0 in self.orders:
             est = estimates_from_rows(self.rows, self.orders)
             damper = self.param('damper')
