@@ -144,6 +144,7 @@ class BagPlayer(ParamNode):
         self.sent = 0
         self.per_topic = {}         # topic -> messages published
         self.unheard = {}           # topic -> of them, published with no subscriber matched
+        self._stalled = set()       # topics whose subscribers stopped acknowledging (rate 0)
         self.passes = []            # messages published in each pass through the bag (loop)
         self.wall_first = self.wall_last = self.log_first = self.log_last = None
         self.done = False
@@ -281,8 +282,32 @@ class BagPlayer(ParamNode):
             self.err_sum += err
             self.sent += 1
             self.passes[-1] += 1
-            if rate == 0 and self.sent % 200 == 0:
+            if rate == 0 and self.sent % self.WINDOW == 0:
+                self._window()
                 self.spin_once(timeout_sec=0.0)
+
+    # At rate 0, every WINDOW messages the player waits until its reliable subscribers have
+    # acknowledged what went out, so that its publishers' keep-last histories (1000) never
+    # overwrite a message a subscriber has not received yet: a 300 s bag (6000 batches) went
+    # out in 0.3 s and half of it never reached the tracker.  Subscribers then hold what they
+    # have not taken yet (the suite's keep all; one of keep-last N may still lose a burst
+    # longer than N that it is slower than).
+    WINDOW = 250
+    ACK_TIMEOUT = 5.0          # [s] a subscriber stalled longer is not waited for
+
+    def _window(self):
+        from rclpy.duration import Duration
+        from rclpy.qos import ReliabilityPolicy
+        for topic, pub in self.pubs.items():
+            if pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE or \
+                    topic in self._stalled or not pub.get_subscription_count():
+                continue
+            if not pub.wait_for_all_acked(Duration(seconds=self.ACK_TIMEOUT)):
+                self._stalled.add(topic)
+                self.get_logger().warn(
+                    f'{topic}: a subscriber did not acknowledge within {self.ACK_TIMEOUT:g} s '
+                    f'at rate 0 (stalled?); playing on without waiting for it: it may lose '
+                    f'messages')
 
     def _drain(self):
         """Let reliable subscribers acknowledge everything before the publishers go away."""

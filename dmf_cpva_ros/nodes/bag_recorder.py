@@ -180,7 +180,7 @@ class BagRecorder(ParamNode):
                 self.destroy_subscription(self.subs[topic])
             for w in warnings:
                 log.warning(w)
-            qos = profile(request)
+            qos = profile(request, keep_all=True)
             self.offers[topic], self.requests[topic] = offers, request
             self.subs[topic] = self.create_subscription(
                 cls, topic, lambda raw, info, t=topic: self._on_msg(t, raw, info), qos,

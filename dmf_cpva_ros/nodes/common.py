@@ -461,6 +461,14 @@ def _qos_override_errors(topic):
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# The suite's subscriptions of the streams keep all: a burst faster than the callback (a bag
+# played at rate 0, 20 000 batches a second) waits in the reader's history instead of
+# overwriting what was not yet taken (a keep-last 1000 tracker lost 45 % of a 180 s bag
+# played at rate 0, reporting it as dropped samples).  History does not decide QoS
+# compatibility: any publisher matches.
+STREAM_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
 STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                         reliability=ReliabilityPolicy.RELIABLE)
 

@@ -17,7 +17,7 @@ from .. import topics
 from ..dashboard.feed import Feeder, diagnostics_from_msg
 from ..dashboard.server import DashboardServer
 from ..dashboard.state import State
-from .common import STATUS_QOS, STREAM_QOS, ParamNode, run_node
+from .common import STATUS_QOS, STREAM_SUB_QOS, ParamNode, run_node
 
 # name: (default, description, range, read_only): --help, descriptors, config/params.
 PARAMETERS = {
@@ -77,9 +77,9 @@ class OrderDashboard(ParamNode):
         # raw subscriptions: the wire bytes go through the package's own CDR decoder, the
         # same path as a bag replayed by dmf-cpva view
         self.create_stream_subscription(Float64MultiArray, topics.ORDERS, self._on_orders,
-                                        STREAM_QOS, raw=True)
+                                        STREAM_SUB_QOS, raw=True)
         self.create_stream_subscription(Float64MultiArray, topics.SPEEDS, self._on_speeds,
-                                        STREAM_QOS, raw=True)
+                                        STREAM_SUB_QOS, raw=True)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  STATUS_QOS)
         self.server.start()

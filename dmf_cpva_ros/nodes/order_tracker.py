@@ -24,7 +24,14 @@ from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
 from ..paper.attenuation import estimates_from_rows, format_report
 from ..tracking import DualTracker
 from ..units import RPM_TO_RAD_S
-from .common import STATUS_QOS, STREAM_QOS, FirstSubscriberBacklog, ParamNode, run_node
+from .common import (
+    STATUS_QOS,
+    STREAM_QOS,
+    STREAM_SUB_QOS,
+    FirstSubscriberBacklog,
+    ParamNode,
+    run_node,
+)
 
 FS = 2000.0
 DAMPERS = ('dmf', 'bifilar', 'simple', 'none')
@@ -92,13 +99,13 @@ class OrderTracker(ParamNode):
             # raw: the serialized batch itself, read as a numpy view (no message object, no
             # conversion of 500 doubles into a Python array per batch)
             subs = [self.create_stream_subscription(
-                Float64MultiArray, topics.SPEEDS, self.guarded(self._on_speeds), STREAM_QOS,
+                Float64MultiArray, topics.SPEEDS, self.guarded(self._on_speeds), STREAM_SUB_QOS,
                 event_callbacks=events, raw=True)]
         else:
             self.tacho = {}
             subs = [self.create_stream_subscription(
                 Float64MultiArray, topics.EDGES[name],
-                self.guarded(lambda m, c=ch: self._on_edges(c, m)), STREAM_QOS,
+                self.guarded(lambda m, c=ch: self._on_edges(c, m)), STREAM_SUB_QOS,
                 event_callbacks=events) for ch, name in enumerate(('primary', 'gearbox'))]
             self._edge_out = [[], []]
         self.pub_orders = self.create_stream_publisher(Float64MultiArray, topics.ORDERS,
