@@ -335,7 +335,14 @@ class Recording:
             # (UFF data type 19 rpm, 17 time): a speed or edge times written without a label
             unit = UFF_DATA_TYPE_UNITS.get(int(s.get('ordinate_spec_data_type', 0) or 0),
                                            unit)
-        return _make_channel(name, unit, data, x, self.path, self.unit)
+        ch = _make_channel(name, unit, data, x, self.path, self.unit)
+        if int(s.get('abscissa_spacing', 1) or 0) == 0 and not int(s.get('binary', 0) or 0):
+            # an uneven abscissa in ASCII: each time in E13.5, 6 significant digits
+            ch.info['stamp_hint'] = ('; an ASCII UFF 58 writes each time of an uneven '
+                                     'abscissa with 6 significant digits (E13.5: 1 ms steps '
+                                     'from 100 s on, 10 ms from 1000 s): write such a record '
+                                     'with even spacing or as binary 58b')
+        return ch
 
     # -- CSV ------------------------------------------------------------------------------
     def _open_csv(self):
@@ -416,11 +423,42 @@ def lenient_hint(command='track'):
 LENIENT_HINT = lenient_hint('track')
 
 
+def _stamp_defect(t):
+    """What is wrong with time stamps ``t`` that are not finite and strictly increasing, at
+    the first sample where it is (the words of tracking.core.check_speed_signal)."""
+    bad = ~np.isfinite(t)
+    if bad.any():
+        return f'non-finite time at sample {int(np.argmax(bad))}, {int(bad.sum())} in the record'
+    d = np.diff(t)
+    k = int(np.nonzero(d <= 0)[0][0])
+    n = int(np.count_nonzero(d <= 0))
+    return (f'{"duplicate" if d[k] == 0 else "non-monotonic"} time stamp at sample {k + 1} '
+            f'(t = {t[k + 1]:.6f} s after {t[k]:.6f} s), {n} in the record')
+
+
+def _drop_stamps(ch):
+    """--lenient: drop the samples of a speed channel whose time stamp does not increase
+    (duplicates, time going back), as a CSV's are; the neighbourhood of each is flagged
+    (``info['dropped']``, :func:`_bridged`).  Returns the channel's new time stamps."""
+    t = ch.t
+    keep = t > np.maximum.accumulate(np.r_[-np.inf, t[:-1]])
+    gone = np.nonzero(~keep)[0]
+    kept = np.nonzero(keep)[0]
+    after = np.minimum(np.searchsorted(kept, gone), len(kept) - 1)
+    ch.info['dropped'] = [(float(t[kept[max(a - 1, 0)]]), float(t[kept[a]])) for a in after]
+    for key, value in list(ch.info.items()):       # per-sample marks follow their samples
+        if isinstance(value, np.ndarray) and value.shape[:1] == t.shape:
+            ch.info[key] = value[keep]
+    ch.values, ch.t = ch.values[keep], t[keep]
+    return ch.t
+
+
 def _checked(ch, path, lenient=False, command='track'):
     """Time base checks: finite, strictly increasing, uniform enough to be a sampled signal.
-    ``lenient`` (track / import --lenient) lets a speed channel through with non-finite values
-    and holes in its time stamps (dropped samples), marked in ``info['bad']`` /
-    ``info['holes']`` for :func:`channel_speed` to flag; ``command`` is the one named in the
+    ``lenient`` (track / import --lenient) lets a speed channel through with non-finite values,
+    holes in its time stamps (dropped samples) and stamps that do not increase (those samples
+    dropped), marked in ``info['bad']`` / ``info['holes']`` / ``info['dropped']`` for
+    :func:`channel_speed` to flag; ``command`` is the one named in the
     refusal's hint."""
     if ch.kind == 'edges':
         e = ch.values
@@ -442,8 +480,15 @@ def _checked(ch, path, lenient=False, command='track'):
                           f'samples)')
     d = np.diff(t)
     if not np.all(np.isfinite(t)) or np.any(d <= 0):
-        raise SignalError(f'{path}: channel {ch.name!r} has no usable time base (time stamps '
-                          f'not finite and strictly increasing)')
+        finite = bool(np.all(np.isfinite(t)))
+        if not (lenient and ch.kind == 'speed' and finite):
+            raise SignalError(f'{path}: channel {ch.name!r} has no usable time base '
+                              f'({_stamp_defect(t)}; expected strictly increasing time '
+                              f'stamps){ch.info.get("stamp_hint", "")}'
+                              + (lenient_hint(command) if ch.kind == 'speed' and finite
+                                 else ''))
+        t = _drop_stamps(ch)          # --lenient: as a CSV's (tracking.core.sanitize)
+        d = np.diff(t)
     med = float(np.median(d))
     speed_ok = lenient and ch.kind == 'speed'
     if speed_ok and np.min(d) >= 0.5 * med and np.max(d) > 1.5 * med:
@@ -584,7 +629,7 @@ def _bridged(ch):
     from ..measure.tacho import FLAG_BAD_INPUT, FLAG_NO_SIGNAL
     t, w = ch.t, ch.values
     bad, holes = ch.info.get('bad'), ch.info.get('holes') or []
-    spans = []
+    spans = [(span, FLAG_BAD_INPUT) for span in ch.info.get('dropped') or []]
     if bad is not None:
         w = np.interp(t, t[~bad], w[~bad])
         k = np.nonzero(bad)[0]
