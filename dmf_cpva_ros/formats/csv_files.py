@@ -54,6 +54,7 @@ def _cut_last_row(path, rows, window=20):
 
 
 _DECIMAL_COMMA = re.compile(r'^\s*[-+]?\d+,\d+([eE][-+]?\d+)?\s*$')
+_SEP_HINT = re.compile(r'^\ufeff?"?sep=(.)"?\s*$')      # Excel's first line naming the separator
 
 
 UNITS = {'t_s': ('s', 'sec'), 'omega_rad_s': ('rad/s', 'rad/sec', 'rad s^-1'),
@@ -95,14 +96,28 @@ def read_signal_csv(path):
     if not os.path.isfile(path):
         raise SignalError(f'{path}: no such file or bag directory (it does not exist)')
     try:
-        # utf-8-sig: a spreadsheet's UTF-8 export starts with a byte-order mark
-        with open(path, newline='', encoding='utf-8-sig') as fh:
-            delimiter = _delimiter(fh.readline())
+        with open(path, 'rb') as fh:
+            bom = fh.read(2)
+        # utf-8-sig: a spreadsheet's UTF-8 export starts with a byte-order mark; its
+        # "Unicode text" export is UTF-16 with one
+        encoding = 'utf-16' if bom in (b'\xff\xfe', b'\xfe\xff') else 'utf-8-sig'
+        with open(path, newline='', encoding=encoding) as fh:
+            first = fh.readline()
+            skip = 0
+            hint = _SEP_HINT.match(first)
+            if hint:                  # Excel's "sep=;" line: the separator, then the header
+                delimiter, skip = hint.group(1), 1
+                first = fh.readline()
+            else:
+                delimiter = _delimiter(first)
+            header_line = first.strip('\r\n')
             fh.seek(0)
             reader = csv.reader(fh, delimiter=delimiter)
+            for _ in range(skip):
+                next(reader, None)
             header = next(reader, None)
             rows = list(reader)
-    except (OSError, UnicodeDecodeError) as err:
+    except (OSError, UnicodeError) as err:
         raise SignalError(f'{path}: cannot read: {err}') from None
     if delimiter != ',':
         # a spreadsheet of a locale with a decimal comma (de, fr, ...) separates its cells
@@ -120,23 +135,24 @@ def read_signal_csv(path):
     if header is None:
         raise SignalError(f'{path}: empty file')
     header = [h.strip() for h in header]
-    if len(header) > 1 and header[-1] == '' and all(
+    while len(header) > 1 and header[-1] == '' and all(
             len(r) == len(header) and not r[-1].strip() for r in rows if r):
-        # a separator after every row's last cell (what some loggers and exports write):
-        # an empty last column, not a column of blank samples
+        # a separator after every row's last cell (what some loggers and exports write), or
+        # several (a spreadsheet's formatted but empty columns): empty last columns, not
+        # columns of blank samples
         header = header[:-1]
         rows = [r[:-1] if r else r for r in rows]
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise SignalError(f'{path}: column {dup[0]} appears twice in the header '
-                          f'{",".join(header)!r}; expected t_s[,tooth] or '
+                          f'{header_line!r}; expected t_s[,tooth] or '
                           f't_s,omega_rad_s[,flags]')
     if header[:1] != ['t_s']:
-        raise SignalError(f'{path}: header {",".join(header)!r}; expected t_s (tooth edges) or '
+        raise SignalError(f'{path}: header {header_line!r}; expected t_s (tooth edges) or '
                           f't_s,omega_rad_s (speeds)')
     if not rows:
         raise SignalError(f'{path}: no data rows after the header')
-    base = 2                                    # the file's row number of rows[0]
+    base = 2 + skip                             # the file's row number of rows[0]
     if _units_row(path, header, rows[0]):
         rows, base = rows[1:], 3
     cut = _cut_last_row(path, rows)
@@ -150,10 +166,11 @@ def read_signal_csv(path):
     # a blank speed cell is a missing sample (a logger's dropout, a spreadsheet's empty
     # cell): NaN, refused or bridged (--lenient) where the speeds are checked
     blank_ok = [h == 'omega_rad_s' for h in header]
-    values = []
+    values, row_of = [], []                     # row_of: the file's row of each value row
     for k, r in enumerate(rows):
         if not r:
             continue
+        row_of.append(k + base)
         if len(r) != len(header):
             raise SignalError(f'{path}: row {k + base}: {len(r)} columns; every row needs '
                               f'{len(header)} ({",".join(header)})')
@@ -167,7 +184,7 @@ def read_signal_csv(path):
     data = np.array(values, dtype=float)
     if not np.all(np.isfinite(data[:, 0])):
         k = int(np.nonzero(~np.isfinite(data[:, 0]))[0][0])
-        raise SignalError(f'{path}: row {k + 2}: t_s is not finite')
+        raise SignalError(f'{path}: row {row_of[k]}: t_s is not finite')
     if header in (['t_s'], ['t_s', 'tooth']):
         return 'edges', data[:, 0], None, None
     if header[:2] == ['t_s', 'omega_rad_s'] and header[2:] in ([], ['flags']):
@@ -177,12 +194,12 @@ def read_signal_csv(path):
             bad = ~np.isfinite(f) | (f < 0) | (f != np.floor(f)) | (f >= 2.0 ** 62)
             if bad.any():
                 k = int(np.nonzero(bad)[0][0])
-                raise SignalError(f'{path}: row {k + 2}: flags {f[k]:g} is not a flag word; '
+                raise SignalError(f'{path}: row {row_of[k]}: flags {f[k]:g} is not a flag word; '
                                   f'expected an integer >= 0 (bits: 0 dropout, 1 gap / no '
                                   f'signal, 2 bad input, 3 below minimum speed)')
             flags = f.astype(np.int64)
         return 'speed', data[:, 0], data[:, 1], flags
-    raise SignalError(f'{path}: header {",".join(header)!r}; expected t_s[,tooth] or '
+    raise SignalError(f'{path}: header {header_line!r}; expected t_s[,tooth] or '
                       f't_s,omega_rad_s[,flags]')
 
 

@@ -111,11 +111,15 @@ def detect_format(path):
             return 'uff'
     if head.lstrip(b'\xef\xbb\xbf').lstrip().startswith(b't_s'):
         return 'csv'
+    if head[:2] in (b'\xff\xfe', b'\xfe\xff'):
+        # UTF-16 with its byte-order mark: a spreadsheet's "Unicode text" export
+        return 'csv'
     try:
         text = head.decode('utf-8')
     except UnicodeDecodeError:
         text = None
-    if text is not None and (path.lower().endswith('.csv') or ',' in text.split('\n')[0]):
+    if text is not None and (path.lower().endswith('.csv') or ',' in text.split('\n')[0]
+                             or text.lstrip('\ufeff').startswith(('sep=', '"sep='))):
         return 'csv'          # a CSV with another header: io.read_signal_csv names it
     from ..bag.reader import ROS1_MAGIC, ros1_bag_error
     if head.startswith(ROS1_MAGIC):
