@@ -392,7 +392,10 @@ def _cmd_replay(args):
     rate_flag(args.rate)
     domain_flag(args.domain)
     from .topics import SPEEDS
-    speeds = open_bag_check(args.bag, SPEEDS, namespaced=True)
+    if args.topic is not None and not args.topic.startswith('/'):
+        raise DmfCpvaError(f'--topic {args.topic}: expected an absolute topic name '
+                           f'(/car1/dmf/speeds)')
+    speeds = open_bag_check(args.bag, args.topic or SPEEDS, namespaced=args.topic is None)
     inside = f' ({speeds} as {SPEEDS})' if speeds != SPEEDS else ''
     print(f'replaying {args.bag}{inside}: bag_player -> order_tracker ...', flush=True)
     text, _ = replay(args.bag, args.damper, domain=args.domain, rate=args.rate,
@@ -570,6 +573,10 @@ def build_parser():
                    help='replay rate, 1 = recorded timing (default 0: as fast as possible)')
     s.add_argument('--domain', type=int,
                    help='ROS_DOMAIN_ID (default: a free one, leased for the run)')
+    s.add_argument('--topic', metavar='NAME',
+                   help='the speeds topic to replay, laid out as /dmf/speeds (default: '
+                        '/dmf/speeds, or the one namespaced /car1/dmf/speeds); for a bag of '
+                        'several cars, one of theirs')
     s.set_defaults(func=_cmd_replay)
     s = sub.add_parser('bag', help='inspect or repair a bag directory')
     bsub = s.add_subparsers(dest='bag_command', required=True, metavar='{info,repair}')

@@ -836,8 +836,20 @@ def test_replay_of_a_bag_recorded_in_a_namespace(tmp_path):
         for car in ('car1', 'car2'):
             bag.add_topic(f'/{car}/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
             bag.write(f'/{car}/dmf/speeds', msgs[0][0], msgs[0][1])
-    res = cli('replay', two)
     for args in (['replay', two], ['track', two, '--out', str(tmp_path / 'two.csv')]):
         res = cli(*args)
         assert res.returncode == 2 and '2 namespaced /dmf/speeds topics' in res.stderr, \
             res.stderr
+        assert '--topic NAME' in res.stderr and 'replay' in res.stderr, res.stderr
+    # and replay takes the car it is told, as track does (--topic; it had no such option)
+    two = str(tmp_path / 'two_cars_whole')
+    with BagWriter(two) as bag:
+        for car in ('car1', 'car2'):
+            bag.add_topic(f'/{car}/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
+        for raw, ns in msgs:
+            for k, car in enumerate(('car1', 'car2')):
+                bag.write(f'/{car}/dmf/speeds', raw, ns + k)
+    res = cli('replay', two, '--topic', '/car2/dmf/speeds', '--damper', 'dmf')
+    assert res.returncode == 0, res.stderr
+    assert '(/car2/dmf/speeds as /dmf/speeds)' in res.stdout, res.stdout
+    assert res.stdout[res.stdout.index('Table 9 analog'):] == tables['shipped']

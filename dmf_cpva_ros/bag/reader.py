@@ -402,8 +402,8 @@ class BagReader:
         inside = sorted(t for t in self.topics if t.endswith(name))
         if len(inside) > 1:
             raise BagError(f'{self.path}: {len(inside)} namespaced {name} topics '
-                           f'({", ".join(inside)}): one car at a time, dmf-cpva track '
-                           f'{self.path} --topic NAME for each')
+                           f'({", ".join(inside)}): one car at a time, naming its topic: '
+                           f'dmf-cpva track (or replay) {self.path} --topic NAME')
         return inside[0] if inside else None
 
     def check_topics(self, names, doing=''):
