@@ -213,6 +213,17 @@ def require_data(trk, what):
 IDLE_FALLBACK = 60.0
 
 
+def config_label(path):
+    """A chain's name for a bag's metadata: its path below the nearest ``config`` directory
+    (``calibrated/driving_dmf.yaml``, the identified chain, apart from the documented
+    ``driving_dmf.yaml`` of the same name), else its file name."""
+    parts = os.path.abspath(path).split(os.sep)
+    if 'config' in parts[:-1]:
+        k = len(parts) - 1 - parts[::-1].index('config')
+        return '/'.join(parts[k + 1:])
+    return os.path.basename(path)
+
+
 def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, duration=0.0,
                      log_dir=None, timeout=600.0, extra_sim=None, progress=None):
     """Simulator + tracker + recorder as three processes; returns (tracker report, logs).
@@ -225,7 +236,7 @@ def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, durati
         env = ros_env(int(held), os.path.join(log_dir, 'ros'))
         what = f'vehicle test {os.path.basename(bag)}'
         custom = [f'damper={damper}', f'profile={profile}',
-                  f'config={os.path.basename(config)}']
+                  f'config={config_label(config)}']
         with started() as procs:
             rec = procs(Proc('bag_recorder', params(
                 output=bag, topics=BAG_TOPICS, compression='zstd', chunk_size=262144,

@@ -986,3 +986,18 @@ def test_an_empty_storage_file_is_named_without_a_repair_to_suggest(tmp_path):
         assert res.returncode == 2
         assert res.stderr == f'dmf-cpva: error: {named}: an empty file (0 bytes): nothing was ' \
                              f'recorded into it\n', res.stderr
+
+
+@pytest.mark.parametrize('name', ['idle_dmf', 'idle_bifilar', 'runup_dmf', 'runup_bifilar'])
+def test_a_shipped_bag_names_the_chain_it_was_recorded_from(name):
+    """`make bags` records the identified chains (config/calibrated/); a bag's custom_data
+    named `driving_dmf.yaml`, the documented 11-DOF chain of that name (session 20's audit).
+    The name is the chain's path below config/, and that chain is the one the vehicle tests
+    run (pipeline.vehicle_tests: the same damper and profile)."""
+    with BagReader(os.path.join(ROOT, 'bags', name)) as bag:
+        meta = bag.custom_data
+    assert meta['config'] == f'calibrated/{name.replace("runup", "driving")}.yaml', meta
+    assert os.path.isfile(os.path.join(ROOT, 'config', meta['config']))
+    assert pipeline.config_label(os.path.join(ROOT, 'config', meta['config'])) == \
+        meta['config']
+    assert pipeline.config_label('/elsewhere/my_chain.yaml') == 'my_chain.yaml'

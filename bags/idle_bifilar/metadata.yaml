@@ -88,5 +88,5 @@ rosbag2_bagfile_information:
     recorder: dmf_cpva_ros bag_recorder
     damper: bifilar
     profile: idle
-    config: idle_bifilar.yaml
+    config: calibrated/idle_bifilar.yaml
   ros_distro: jazzy

@@ -88,5 +88,5 @@ rosbag2_bagfile_information:
     recorder: dmf_cpva_ros bag_recorder
     damper: dmf
     profile: idle
-    config: idle_dmf.yaml
+    config: calibrated/idle_dmf.yaml
   ros_distro: jazzy

@@ -88,5 +88,5 @@ rosbag2_bagfile_information:
     recorder: dmf_cpva_ros bag_recorder
     damper: bifilar
     profile: runup
-    config: driving_bifilar.yaml
+    config: calibrated/driving_bifilar.yaml
   ros_distro: jazzy
