@@ -1001,3 +1001,49 @@ def test_a_shipped_bag_names_the_chain_it_was_recorded_from(name):
     assert pipeline.config_label(os.path.join(ROOT, 'config', meta['config'])) == \
         meta['config']
     assert pipeline.config_label('/elsewhere/my_chain.yaml') == 'my_chain.yaml'
+
+
+@pytest.mark.parametrize('writer', ['rosbags', 'own'])
+def test_repair_takes_the_whole_records_of_the_uncompressed_chunk_a_file_ends_in(tmp_path,
+                                                                                  writer):
+    """rosbag2 writes uncompressed chunks of 768 kB with a topic's schema and channel inside
+    the chunk that first uses it: a recording cut in its first chunk had 97 of its 160
+    messages byte-complete and `bag repair` salvaged none ('no intact channel record';
+    session 20's audit).  Now the complete records of such a chunk are taken: every message
+    the cut left whole, exactly; with smaller chunks (our writer, 64 kB, uncompressed) the
+    intact chunks' and then that part."""
+    from dmf_cpva_ros import topics
+    from dmf_cpva_ros.bag.writer import BagWriter
+    src = tmp_path / 'run'
+    raws = [topics.pack_speeds(*(np.full(100, float(k)) for _ in range(5))) for k in range(160)]
+    if writer == 'rosbags':
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+        with Writer(src, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+            c = w.add_connection('/dmf/speeds', topics.FLOAT_ARRAY,
+                                 typestore=get_typestore(Stores.ROS2_JAZZY))
+            for k, raw in enumerate(raws):
+                w.write(c, 10 ** 9 + k * 50_000_000, raw)
+    else:
+        with BagWriter(src, chunk_size=64 * 1024, compression='none') as w:
+            w.add_topic('/dmf/speeds', topics.FLOAT_ARRAY)
+            for k, raw in enumerate(raws):
+                w.write('/dmf/speeds', raw, 10 ** 9 + k * 50_000_000)
+    whole = open(glob.glob(str(src / '*.mcap'))[0], 'rb').read()
+    end = len(whole) * 5 // 8
+    cut = tmp_path / 'cut'
+    cut.mkdir()
+    (cut / 'cut_0.mcap').write_bytes(whole[:end])
+    # the messages the cut leaves whole: a message record ends in its payload
+    complete = sum(1 for raw in raws if whole.find(raw) + len(raw) <= end)
+    assert 0 < complete < len(raws)
+    rep = salvage(str(cut), str(tmp_path / 'fixed'))
+    assert rep.messages == complete and rep.partial_chunk > 0, rep.summary()
+    if writer == 'rosbags':
+        assert rep.partial_chunk == complete and rep.chunks == 0, rep.summary()
+    else:
+        assert rep.chunks > 1, rep.summary()
+    assert 'taken from the uncompressed chunk the file ends inside' in rep.summary()
+    with BagReader(rep.output) as bag:
+        got = [bytes(raw) for _, _, raw, _, _ in bag.messages(['/dmf/speeds'])]
+    assert got == raws[:complete]

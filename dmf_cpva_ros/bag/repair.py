@@ -25,9 +25,11 @@ end: a failure leaves no partial output behind.
 from dataclasses import dataclass, field
 import glob
 import heapq
+import io
 import json
 import os
 import shutil
+import struct
 import tempfile
 
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
@@ -53,6 +55,7 @@ class RepairReport:
     dropped: dict = field(default_factory=dict)        # topic -> (messages, why)
     custom_data: dict = field(default_factory=dict)   # kept from metadata.yaml or the file
     decompressed: int = 0                              # message-compressed payloads
+    partial_chunk: int = 0            # messages taken from the chunk the file ends inside
 
     def summary(self):
         lines = [f'salvaged {self.messages} messages from {self.source} into {self.output}',
@@ -62,6 +65,10 @@ class RepairReport:
                          f'the next intact chunk')
         if self.truncated:
             lines.append(f'  the file ends early: {self.stop_reason}')
+        if self.partial_chunk:
+            lines.append(f'  {self.partial_chunk} messages taken from the uncompressed chunk '
+                         f"the file ends inside (whole records; the chunk's CRC, over all "
+                         f'of it, cannot be checked)')
         if self.decompressed:
             lines.append(f'  {self.decompressed} messages were zstd-compressed one by one '
                          f'(compression_mode message): written decompressed')
@@ -138,6 +145,7 @@ class _Unit:
     chunk: bool
     messages: int = 0
     size: int = 0
+    partial: bool = False     # the records of an uncompressed chunk the file ends inside
 
 
 CHUNK_OPCODE = 0x06
@@ -188,6 +196,42 @@ def _next_intact_chunk(fh, start):
             i += 1
 
 
+def _partial_chunk(fh, start):
+    """The complete records of an uncompressed chunk that the file ends inside (a writer
+    killed while filling it; rosbag2 writes its chunks uncompressed by default, and its
+    schemas and channels inside them): (offset of its records in the file, [records]), or
+    None when no chunk starts at ``start``, it is compressed, or it holds no whole record.
+    A chunk's CRC covers the whole of it, so these records are checked only by their own
+    framing (opcode, length)."""
+    fh.seek(start)
+    head = fh.read(1 + 8 + 8 + 8 + 8 + 4 + 4)
+    if len(head) < 41 or head[0] != CHUNK_OPCODE:
+        return None
+    n = struct.unpack_from('<I', head, 37)[0]
+    comp = fh.read(n)
+    if comp != b'':
+        return None
+    if len(fh.read(8)) < 8:                    # the records' length
+        return None
+    offset = fh.tell()
+    data = fh.read()
+    records, pos = [], 0
+    while pos + 9 <= len(data):
+        length = struct.unpack_from('<Q', data, pos + 1)[0]
+        if pos + 9 + length > len(data):
+            break
+        pos += 9 + length
+    if not pos:
+        return None
+    try:
+        for r in StreamReader(io.BytesIO(data[:pos]), skip_magic=True,
+                              record_size_limit=1 << 30).records:
+            records.append(r)
+    except Exception:  # noqa: BLE001 - the end of the whole records (no footer), or garbage
+        pass
+    return (offset, records) if records else None
+
+
 def _walk(files, report, take):
     """Pass 1: every record of every file to ``take(fi, record)`` (those inside intact chunks
     too), each message counted; returns the units that hold messages, in reading order.  A
@@ -220,6 +264,19 @@ def _walk(files, report, take):
                     nxt = _next_intact_chunk(fh, max(after_chunk, 1))
                     while nxt is not None and nxt in tried:
                         nxt = _next_intact_chunk(fh, nxt + 1)
+                    part = _partial_chunk(fh, start) if nxt is None else None
+                    if part is not None:
+                        offset, records = part
+                        times = []
+                        for r in records:
+                            take(fi, r)
+                            if isinstance(r, Message):
+                                times.append(r.log_time)
+                        if times:
+                            units.append(_Unit(min(times), seq, fi, offset, False,
+                                               messages=len(times), partial=True))
+                            seq += len(times)
+                        report.partial_chunk = len(times)
                     if nxt is None:
                         report.truncated = True
                         report.stop_reason = f'{type(err).__name__}: {err}' if str(err) else \
@@ -283,6 +340,12 @@ def _unit_messages(fh, unit):
         if not isinstance(chunk, Chunk):
             raise ValueError(f'a {type(chunk).__name__} record where a chunk was')
         out = [r for r in breakup_chunk(chunk, validate_crc=True) if isinstance(r, Message)]
+    elif unit.partial:                     # a cut chunk's records: its schemas, channels too
+        out = []
+        while len(out) < unit.messages:
+            r = next(records)
+            if isinstance(r, Message):
+                out.append(r)
     else:
         out = [next(records) for _ in range(unit.messages)]
         if not all(isinstance(r, Message) for r in out):
