@@ -466,9 +466,9 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 # overwriting what was not yet taken (a keep-last 1000 tracker lost 45 % of a 180 s bag
 # played at rate 0, reporting it as dropped samples).  History does not decide QoS
 # compatibility: any publisher matches.
-STREAM_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
-                            reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.VOLATILE)
+STREAM_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,   # depth: for a
+                            reliability=ReliabilityPolicy.RELIABLE,   # history overridden
+                            durability=DurabilityPolicy.VOLATILE)     # to keep_last
 STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                         reliability=ReliabilityPolicy.RELIABLE)
 
