@@ -915,7 +915,7 @@ def test_a_full_disk_keeps_the_completed_chunks_and_says_so(tmp_path):
     """A write that fails (the disk full; here a file size limit): one error naming the bag,
     then at close metadata.yaml counting the messages of the completed chunks (it was not
     written at all, and the close raised an OSError the recorder reported as an internal
-    error), and bag repair salvages exactly those."""
+    error), and bag repair salvages those, and the whole records of the chunk cut short."""
     path = str(tmp_path / 'full')
     res = subprocess.run([sys.executable, '-c', FULL_DISK, path], capture_output=True,
                          text=True, timeout=120)
@@ -932,7 +932,10 @@ def test_a_full_disk_keeps_the_completed_chunks_and_says_so(tmp_path):
     assert info['message_count'] == kept
     assert info['topics_with_message_count'][0]['message_count'] == kept
     report = salvage(path, str(tmp_path / 'rep'))
-    assert report.messages == kept
+    # those, and the whole records of the uncompressed chunk the write failed in (as much
+    # of it as reached the file)
+    assert report.messages - report.partial_chunk == kept
+    assert report.messages <= accepted
 
 
 def test_repair_goes_on_after_a_damaged_record_between_chunks(tmp_path):

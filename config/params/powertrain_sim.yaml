@@ -34,5 +34,7 @@
     wait_for_edges: 0
     # how long to wait for them [s]; then exit with an error
     wait_timeout: 120.0
+    # publish /clock, the simulated time, for nodes on use_sim_time (false: another node is the time source)
+    clock: true
     # run the profile this many times back to back, time running on (0: forever)
     repeat: 1

@@ -25,7 +25,7 @@ from ..bag.qos import adapt_offer_to_recorded_offers
 from ..bag.reader import BagReader
 from ..errors import DmfCpvaError
 from .bag_qos import describe, profile
-from .common import ParamNode, _qos_override_errors, run_node
+from .common import ParamNode, _qos_override_errors, run_node, wait_acked
 
 PARAMETERS = {
     'bag': ('', 'bag directory or file (.mcap, .db3, a directory without metadata.yaml)',
@@ -296,13 +296,11 @@ class BagPlayer(ParamNode):
     ACK_TIMEOUT = 5.0          # [s] a subscriber stalled longer is not waited for
 
     def _window(self):
-        from rclpy.duration import Duration
-        from rclpy.qos import ReliabilityPolicy
+        import rclpy
         for topic, pub in self.pubs.items():
-            if pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE or \
-                    topic in self._stalled or not pub.get_subscription_count():
+            if topic in self._stalled:
                 continue
-            if not pub.wait_for_all_acked(Duration(seconds=self.ACK_TIMEOUT)):
+            if not wait_acked(pub, self.ACK_TIMEOUT) and rclpy.ok():
                 self._stalled.add(topic)
                 self.get_logger().warn(
                     f'{topic}: a subscriber did not acknowledge within {self.ACK_TIMEOUT:g} s '
@@ -310,13 +308,16 @@ class BagPlayer(ParamNode):
                     f'messages')
 
     def _drain(self):
-        """Let reliable subscribers acknowledge everything before the publishers go away."""
-        import rclpy
-        from rclpy.duration import Duration
-        from rclpy.qos import ReliabilityPolicy
-        for pub in self.pubs.values():
-            if rclpy.ok() and pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                pub.wait_for_all_acked(Duration(seconds=5.0))
+        """Let reliable subscribers acknowledge everything before the publishers go away (5 s
+        at most per topic; a signal ends the wait, :func:`common.wait_acked`); what was not
+        acknowledged is said."""
+        for topic, pub in self.pubs.items():
+            matched = pub.get_subscription_count()       # asked before a shutdown can come
+            if not wait_acked(pub, self.ACK_TIMEOUT):
+                print(f'bag_player: warning: {topic}: {matched} '
+                      f'subscriber(s) matched, not all acknowledged the last messages (a '
+                      f'stalled subscriber?): they may miss the end of the bag',
+                      file=sys.stderr, flush=True)
 
     def _publish_clock(self, ns):
         c = Clock()

@@ -5,6 +5,7 @@ import math
 import os
 import signal
 import sys
+import time
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
@@ -471,6 +472,27 @@ STREAM_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,   # dept
                             durability=DurabilityPolicy.VOLATILE)     # to keep_last
 STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                         reliability=ReliabilityPolicy.RELIABLE)
+
+
+def wait_acked(pub, timeout, step=0.1):
+    """Wait until every reliable subscriber of ``pub`` has acknowledged what it published:
+    True then (or with none to wait for), False when ``timeout`` [s] passes first or a
+    shutdown (a signal) cuts the wait short.  In slices of ``step``: one call of
+    ``wait_for_all_acked`` holds the process in rcl, deaf to Ctrl-C, for all of its timeout."""
+    import rclpy
+    from rclpy.duration import Duration
+    try:
+        if pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE or \
+                not pub.get_subscription_count():
+            return True
+        end = time.monotonic() + timeout
+        while True:
+            if pub.wait_for_all_acked(Duration(seconds=min(step, timeout))):
+                return True
+            if not rclpy.ok() or time.monotonic() >= end:
+                return False
+    except Exception:  # noqa: BLE001 - the publisher or context gone with a shutdown
+        return False
 
 
 class FirstSubscriberBacklog:

@@ -57,6 +57,8 @@ PARAMETERS = {
                           'tracker: wait_for counts /dmf/speeds only)', (0, 100), True),
     'wait_timeout': (120.0, 'how long to wait for them [s]; then exit with an error',
                      (0.0, 3600.0), True),
+    'clock': (True, 'publish /clock, the simulated time, for nodes on use_sim_time (false: '
+                    'another node is the time source)', None, True),
     'repeat': (1, 'run the profile this many times back to back, time running on '
                   '(0: forever; the first sample of each new run flagged bad input, 4)',
                (0, 1000000), True),
@@ -122,7 +124,11 @@ class PowertrainSim(ParamNode):
         # can come out of order, a round apart; hence /dmf/true_accel's backlog)
         self.pub_accel = self.create_stream_publisher(Float64MultiArray, topics.TRUE_ACCEL,
                                                       STREAM_QOS)
-        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        # /clock, unless another node is the time source (clock:=false); a second publisher
+        # of it is named (_check_clocks): a use_sim_time node would follow both
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS) \
+            if self.param('clock') else None
+        self._clock_warned = False
         self.pub_edges = None
         if self.param('publish_edges'):
             self.pub_edges = [self.create_stream_publisher(Float64MultiArray, topics.EDGES[c],
@@ -264,7 +270,8 @@ class PowertrainSim(ParamNode):
         # by each publisher's own name (its namespace and remapping applied) and its own QoS
         # (a user's qos_overrides applied)
         pubs = [(pub.topic_name, pub, pub.qos_profile)
-                for pub in [self.pub_accel, self.pub_clock] + list(self.pub_edges or [])]
+                for pub in [self.pub_accel, self.pub_clock] + list(self.pub_edges or [])
+                if pub is not None]
         end = time.monotonic() + timeout
         while rclpy.ok():
             short = []
@@ -308,8 +315,10 @@ class PowertrainSim(ParamNode):
         # /dmf/true_accel's first subscriber also gets the batches made before it came
         # (ACCEL_BACKLOG of them at most), then this batch.
         b, clock, speeds, accel, edges = item
-        if self.pub_clock.get_subscription_count():
+        if self.pub_clock is not None and self.pub_clock.get_subscription_count():
             self.pub_clock.publish(clock)              # the time first, then the data
+            if self.batches % 100 == 0:
+                self._check_clocks()
         self.pub_speeds.publish(speeds)
         if accel is not None:
             self.accel_out.publish((accel,))
@@ -320,18 +329,37 @@ class PowertrainSim(ParamNode):
         self.batches += 1
         self.samples += len(b.t)
 
-    def _drain(self):
-        """Hold on until every reliable subscriber has acknowledged the last batches."""
-        import rclpy
-        from rclpy.duration import Duration
-        if not rclpy.ok():
+    def _check_clocks(self):
+        """Name, once, another publisher of /clock (a simulator, Gazebo, a bag player with
+        clock:=true): two time sources, between which a use_sim_time node's time jumps (a
+        recorder's log times mix them)."""
+        if self._clock_warned:
             return
+        others = [f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                  if i.node_name != '_NODE_NAME_UNKNOWN_' else
+                  'a node (its name not discovered yet)'
+                  for i in self.get_publishers_info_by_topic(self.pub_clock.topic_name)
+                  if (i.node_name, i.node_namespace) != (self.get_name(),
+                                                         self.get_namespace())]
+        if others:
+            self._clock_warned = True
+            self.get_logger().warn(
+                f'{self.pub_clock.topic_name} is also published by {", ".join(others)}: two '
+                f'time sources, a use_sim_time node follows both (its time jumps between '
+                f'them); clock:=false on this simulator when another node is the time source')
+
+    def _drain(self):
+        """Hold on until every reliable subscriber has acknowledged the last batches (5 s at
+        most per topic), in slices, so that a signal (Ctrl-C) ends the wait; what was not
+        acknowledged is said also then."""
+        from .common import wait_acked
         for pub in [self.pub_speeds, self.pub_accel] + list(self.pub_edges or []):
-            if not pub.wait_for_all_acked(Duration(seconds=5.0)) and rclpy.ok():
-                self.get_logger().warn(
-                    f'{pub.topic_name}: {pub.get_subscription_count()} subscriber(s) matched, '
-                    f'not all acknowledged the last batches within 5 s (a stalled '
-                    f'subscriber?): they may miss the end of the stream')
+            topic, matched = pub.topic_name, pub.get_subscription_count()  # before a shutdown
+            if not wait_acked(pub, 5.0):
+                print(f'powertrain_sim: warning: {topic}: '
+                      f'{matched} subscriber(s) matched, not all '
+                      f'acknowledged the last batches (a stalled subscriber?): they may miss '
+                      f'the end of the stream', file=sys.stderr, flush=True)
 
     def _again(self):
         """Start the next repetition of the profile: a new model run from the profile's start,
