@@ -637,6 +637,9 @@ def read_rows(path, topic, rows=None):
     return np.array(times, dtype=np.int64), batches, labels
 
 
+NEW_RUN_BACK = 0.5      # [s] samples starting again by more: a new run (as the tracker's)
+
+
 def check_sample_order(path, topic, log_ns, batches, notes=None):
     """Batches of a speed topic (row 0 t_s) in log-time order must follow each other in
     sample time too.  Where they do not, but every batch is distinct and, in the order of
@@ -651,6 +654,16 @@ def check_sample_order(path, topic, log_ns, batches, notes=None):
         t = rows[0][np.isfinite(rows[0])] if rows.shape[1] else rows[0]
         if not t.size:
             continue
+        if last is not None and t[0] < last - NEW_RUN_BACK and ns >= log_ns[last_k]:
+            # the log times go on and the samples start again: a new run of the source (a
+            # simulator started again into one recording, docs/bags.md)
+            runs = 1 + sum(1 for a, b in zip(batches, batches[1:])
+                           if a.shape[1] and b.shape[1] and b[0][0] < a[0][-1] - NEW_RUN_BACK)
+            raise BagError(f'{path}: {topic} holds {runs} runs of its source: at message {k} '
+                           f'(log time {int(ns) / 1e9:.9f} s) its samples start again, from '
+                           f't = {t[0]:.6f} s after t = {last:.6f} s; track tracks one run: '
+                           f'dmf-cpva replay tracks each (the tracker starts afresh at each '
+                           f'run), or record one run per bag')
         if last is not None and t[0] <= last:
             same = next((j for j in range(k) if rows.shape == batches[j].shape and
                          np.array_equal(rows, batches[j], equal_nan=True)), None)

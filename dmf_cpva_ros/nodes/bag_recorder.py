@@ -50,6 +50,12 @@ CHECKS = {
 DISCOVERY_PERIOD = 0.1      # [s] on the steady clock (a ROS timer would stall under sim time)
 
 
+# use_sim_time: /clock going back by more than this is a new run of its source (as the
+# tracker's NEW_RUN_BACK); its log times then continue one batch after the last run's
+NEW_RUN_BACK_NS = 500_000_000
+CLOCK_STEP_NS = 50_000_000
+
+
 class BagRecorder(ParamNode):
     label = 'bag_recorder'
 
@@ -82,6 +88,8 @@ class BagRecorder(ParamNode):
             custom[key] = value
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self.sim_ns = None
+        self.clock_offset = 0            # [ns] added to /clock: runs after the first (_on_clock)
+        self.clock_runs = 1
         if self.sim_time:
             # the log time: the last /clock taken *in step with the messages*, by a deep
             # subscription of its own.  The node clock's /clock subscription keeps only the
@@ -210,22 +218,33 @@ class BagRecorder(ParamNode):
             ns = topics.clock_ns(raw)
         except (IndexError, ValueError, struct.error):
             return
-        if self.sim_ns is not None and ns < self.sim_ns and \
+        if self.sim_ns is not None and ns < self.sim_ns - NEW_RUN_BACK_NS:
+            # a new run of the time source (a simulator started again): its log times
+            # continue after the last run's, so that the bag holds the runs one after the
+            # other (followed back, the two interleaved in log-time order, and a replay lost
+            # half of its batches as reordered); the messages' own stamps keep their time
+            self.clock_offset += self.sim_ns + CLOCK_STEP_NS - ns
+            self.clock_runs += 1
+            self.get_logger().warning(
+                f'use_sim_time: /clock went back from {self.sim_ns * 1e-9:.6g} s to '
+                f'{ns * 1e-9:.6g} s, a new run of its source (run {self.clock_runs}): its log '
+                f"times continue after the last run's (+{self.clock_offset * 1e-9:.6g} s), so "
+                f'that the bag plays the runs one after the other', throttle_duration_sec=5.0)
+        elif self.sim_ns is not None and ns < self.sim_ns and \
                 not getattr(self, 'clock_back_said', False):
             self.clock_back_said = True
             self.get_logger().warning(
                 f'use_sim_time: /clock went back from {self.sim_ns * 1e-9:.6g} s to '
-                f'{ns * 1e-9:.6g} s (a new run, or a clock that jumped): log times follow it, '
-                f'as ros2 bag record --use-sim-time does, so they go back in the bag too '
-                f'(said once)')
-        self.sim_ns = ns                 # in arrival order: a clock going back (a new run) too
+                f'{ns * 1e-9:.6g} s (a clock that jumped): log times follow it, as ros2 bag '
+                f'record --use-sim-time does (said once)')
+        self.sim_ns = ns                 # in arrival order
 
     def _on_msg(self, topic, raw, info):
         if self.done:
             return
         send_ns = int(info['source_timestamp'])
         if self.sim_time:
-            recv_ns = self.sim_ns if self.sim_ns is not None else \
+            recv_ns = self.sim_ns + self.clock_offset if self.sim_ns is not None else \
                 self.get_clock().now().nanoseconds
             if self.sim_ns is None:
                 self._no_clock(topic, recv_ns)
@@ -273,6 +292,8 @@ class BagRecorder(ParamNode):
                 counts += (f'; {early} logged before any /clock arrived, at sim time 0'
                            if self.sim_ns is None else
                            f'; {early} logged before the first /clock')
+            if self.clock_runs > 1:
+                counts += f'; {self.clock_runs} runs of the time source, one after the other'
             print(f'bag_recorder: wrote {total} messages to {self.bag.path} '
                   f'({counts})', flush=True)
         if self.error:
