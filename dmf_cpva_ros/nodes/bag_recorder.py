@@ -90,6 +90,8 @@ class BagRecorder(ParamNode):
         self.sim_ns = None
         self.clock_offset = 0            # [ns] added to /clock: runs after the first (_on_clock)
         self.clock_runs = 1
+        self._held, self._held_since = [], None   # messages before the first /clock
+        self.held_to_clock = 0
         if self.sim_time:
             # the log time: the last /clock taken *in step with the messages*, by a deep
             # subscription of its own.  The node clock's /clock subscription keeps only the
@@ -198,6 +200,8 @@ class BagRecorder(ParamNode):
     def _tick(self):
         self._discover()
         now = time.monotonic()
+        if self._held and now - self._held_since >= self.HOLD_S:
+            self._release_held()        # no /clock came: written (at sim time 0), not held
         limit = self.param('max_duration')
         if limit > 0 and now - self.t_start > limit:
             self.done = True
@@ -237,26 +241,60 @@ class BagRecorder(ParamNode):
                 f'use_sim_time: /clock went back from {self.sim_ns * 1e-9:.6g} s to '
                 f'{ns * 1e-9:.6g} s (a clock that jumped): log times follow it, as ros2 bag '
                 f'record --use-sim-time does (said once)')
+        first = self.sim_ns is None
         self.sim_ns = ns                 # in arrival order
+        if first and self._held:         # what came before it: logged at its time
+            self._release_held()
+
+    # use_sim_time: messages that come before the first /clock (a recorder started while a
+    # simulation runs discovers its topics in no fixed order) are held this long, at most
+    # this many, and logged at the first /clock's time; past that (nothing publishes /clock?)
+    # they are written at sim time 0, so that a kill never loses more than that
+    HOLD_S, HOLD_MAX = 2.0, 4000
 
     def _on_msg(self, topic, raw, info):
         if self.done:
             return
         send_ns = int(info['source_timestamp'])
+        self.last_msg = time.monotonic()
         if self.sim_time:
-            recv_ns = self.sim_ns + self.clock_offset if self.sim_ns is not None else \
-                self.get_clock().now().nanoseconds
             if self.sim_ns is None:
+                if self._held_since is None:
+                    self._held_since = self.last_msg
+                if self.last_msg - self._held_since < self.HOLD_S and \
+                        len(self._held) < self.HOLD_MAX:
+                    self._held.append((topic, raw, send_ns))
+                    return
+                self._release_held()
+                recv_ns = self.get_clock().now().nanoseconds
                 self._no_clock(topic, recv_ns)
+            else:
+                recv_ns = self.sim_ns + self.clock_offset
         else:
             recv_ns = int(info['received_timestamp'])
+        self._write(topic, raw, recv_ns, send_ns)
+
+    def _write(self, topic, raw, recv_ns, send_ns):
         try:
             self.bag.write(topic, raw, recv_ns, send_ns)
         except BagError as err:
             self.error = err
             self.get_logger().error(str(err))
             self.done = True
-        self.last_msg = time.monotonic()
+
+    def _release_held(self):
+        """Write the messages held for the first /clock: at its time once it came, else (held
+        too long, or the recorder closing) at the node clock's, 0 before any /clock."""
+        held, self._held = self._held, []
+        if self.sim_ns is not None:
+            self.held_to_clock += len(held)
+        for topic, raw, send_ns in held:
+            if self.sim_ns is not None:
+                recv_ns = self.sim_ns + self.clock_offset
+            else:
+                recv_ns = self.get_clock().now().nanoseconds
+                self._no_clock(topic, recv_ns)
+            self._write(topic, raw, recv_ns, send_ns)
 
     def _no_clock(self, topic, recv_ns):
         """A message while use_sim_time has no /clock yet: logged at the sim clock's time
@@ -279,6 +317,8 @@ class BagRecorder(ParamNode):
         if getattr(self, 'bag', None) is None:           # stopped before the bag was opened
             return
         try:
+            if getattr(self, '_held', None):
+                self._release_held()
             self.bag.close()
         finally:
             total, per_topic = self.bag.kept_counts        # after a full disk: what it kept
@@ -287,6 +327,9 @@ class BagRecorder(ParamNode):
                 seen = [t for t in self.wanted if self.subs.get(t) is not None]
                 counts = (f'no message arrived on {", ".join(seen)}' if seen else
                           f'no publisher of {", ".join(self.wanted)} appeared')
+            if self.held_to_clock:
+                counts += (f'; {self.held_to_clock} that came before the first /clock logged '
+                           f'at its time')
             early = getattr(self, 'before_clock', 0)
             if early:
                 counts += (f'; {early} logged before any /clock arrived, at sim time 0'
