@@ -3,6 +3,7 @@ publisher in the domain it published a second, competing /clock without a word (
 sim time logged 9 of 100 batches at the other clock's time); `clock:=false` leaves the time to
 the other node.  And its end-of-run wait for acknowledgements, deaf to Ctrl-C for 5 s per
 topic, dropped its warning about a stalled subscriber when a signal came meanwhile."""
+import re
 import signal
 import subprocess
 import sys
@@ -105,5 +106,5 @@ def test_ctrl_c_during_the_end_wait_ends_it_and_says_what_was_not_acknowledged(r
         stalled.wait()
     assert code == 0, text
     assert 'Traceback' not in text
-    assert ('/dmf/speeds: 1 subscriber(s) matched, not all acknowledged the last batches'
-            in text), text
+    assert re.search(r'/dmf/speeds: (1 subscriber\(s\) matched, )?not all acknowledged the '
+                     r'last batches', text), text

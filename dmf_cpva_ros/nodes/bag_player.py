@@ -310,7 +310,10 @@ class BagPlayer(ParamNode):
     def _drain(self):
         """Let reliable subscribers acknowledge everything before the publishers go away (5 s
         at most per topic; a signal ends the wait, :func:`common.wait_acked`); what was not
-        acknowledged is said."""
+        acknowledged is said.  Not after a signal ended the play: nothing to wait for."""
+        import rclpy
+        if not rclpy.ok():
+            return
         for topic, pub in self.pubs.items():
             matched = pub.get_subscription_count()       # asked before a shutdown can come
             if not wait_acked(pub, self.ACK_TIMEOUT):

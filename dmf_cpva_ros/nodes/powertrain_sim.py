@@ -351,15 +351,20 @@ class PowertrainSim(ParamNode):
     def _drain(self):
         """Hold on until every reliable subscriber has acknowledged the last batches (5 s at
         most per topic), in slices, so that a signal (Ctrl-C) ends the wait; what was not
-        acknowledged is said also then."""
+        acknowledged is said also then.  Not after a signal ended the run mid-profile."""
         from .common import wait_acked
+        if not self.done:
+            return
         for pub in [self.pub_speeds, self.pub_accel] + list(self.pub_edges or []):
-            topic, matched = pub.topic_name, pub.get_subscription_count()  # before a shutdown
+            topic = pub.topic_name
+            try:
+                matched = f'{pub.get_subscription_count()} subscriber(s) matched, '
+            except Exception:  # noqa: BLE001 - a signal came meanwhile: the graph is gone
+                matched = ''
             if not wait_acked(pub, 5.0):
-                print(f'powertrain_sim: warning: {topic}: '
-                      f'{matched} subscriber(s) matched, not all '
-                      f'acknowledged the last batches (a stalled subscriber?): they may miss '
-                      f'the end of the stream', file=sys.stderr, flush=True)
+                print(f'powertrain_sim: warning: {topic}: {matched}not all acknowledged the '
+                      f'last batches (a stalled subscriber, or a signal ended the wait): they '
+                      f'may miss the end of the stream', file=sys.stderr, flush=True)
 
     def _again(self):
         """Start the next repetition of the profile: a new model run from the profile's start,
