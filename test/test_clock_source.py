@@ -62,28 +62,30 @@ def peer(env, own, want=20):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def test_another_clock_is_named_and_clock_false_leaves_the_time_to_it(ros_env):
-    other = peer(ros_env, 'own')
-    s = sim(ros_env)
+def run_with_peer(env, own, *params):
+    """A simulator run beside a peer (own: the peer publishes a /clock of its own); returns
+    (the simulator's status, its output, the peer's output)."""
+    other = peer(env, own)
+    s = sim(env, *params)
     try:
         code, text = s.finish(timeout=300)
     finally:
         s.signal(signal.SIGINT)
         out = other.communicate(timeout=180)[0]
+    return code, text, out
+
+
+def test_another_clock_is_named_and_clock_false_leaves_the_time_to_it(ros_env):
+    code, text, out = run_with_peer(ros_env, 'own')
     assert code == 0, text
+    assert 'speeds 20' in out, out
     # named once discovery has told the publisher's node (under load it may not have yet)
     assert ('/clock is also published by /ext_clock: two time sources' in text or
             '/clock is also published by a node (its name not discovered yet): two time '
             'sources' in text), text
     assert 'clock:=false on this simulator' in text
     # clock:=false: no /clock from the simulator (the peer publishes none now), data still
-    quiet = peer(ros_env, 'none')
-    s = sim(ros_env, '-p', 'clock:=false')
-    try:
-        code, text = s.finish(timeout=300)
-    finally:
-        s.signal(signal.SIGINT)
-        out = quiet.communicate(timeout=180)[0]
+    code, text, out = run_with_peer(ros_env, 'none', '-p', 'clock:=false')
     assert code == 0, text
     assert 'clock 0 speeds 20' in out, out
     assert 'also published by' not in text
