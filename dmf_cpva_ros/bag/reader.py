@@ -403,7 +403,7 @@ class BagReader:
         if len(inside) > 1:
             raise BagError(f'{self.path}: {len(inside)} namespaced {name} topics '
                            f'({", ".join(inside)}): one car at a time, naming its topic: '
-                           f'dmf-cpva track (or replay) {self.path} --topic NAME')
+                           f'dmf-cpva track (replay, view) {self.path} --topic NAME')
         return inside[0] if inside else None
 
     def check_topics(self, names, doing=''):

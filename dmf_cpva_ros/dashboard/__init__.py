@@ -22,6 +22,10 @@ def add_view_parser(sub):
                    help='orders to track, in (0, 24]: --orders 2 4 or --orders 2,4 '
                         "(default: those the bag's /dmf/orders estimates are labelled with, "
                         'else 2)')
+    s.add_argument('--topic', metavar='NAME',
+                   help='the speeds topic to show, laid out as /dmf/speeds (default: '
+                        '/dmf/speeds, or the one namespaced /car1/dmf/speeds); for a bag of '
+                        'several cars, one of theirs (its /car2/dmf/orders with it)')
     s.set_defaults(func=_cmd_view)
 
 
@@ -46,4 +50,5 @@ def _cmd_view(args):
     from .view import view
     damper = '' if args.damper == 'none' else args.damper
     view(args.bag, rate=0.0 if args.all else args.rate, port=args.port, host=args.host,
-         damper=damper, orders=orders_arg(args.orders) if args.orders else None)
+         damper=damper, orders=orders_arg(args.orders) if args.orders else None,
+         topic=args.topic)

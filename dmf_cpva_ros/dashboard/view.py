@@ -86,15 +86,34 @@ class InputCounters(StreamCounts):
         ]
 
 
-def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress=None):
-    """Read ``bag`` and feed ``state``; rate 0: all at once.  Returns the counters."""
-    stop = stop or threading.Event()
-    reader = BagReader(bag)
-    # the contract's names, or those of one namespace (a recording made in /car1)
-    speeds, orders_topic = reader.contract_topic(SPEEDS), reader.contract_topic(ORDERS)
-    if speeds is None and orders_topic is None:
+def view_topics(reader, topic=None):
+    """(speeds topic, orders topic) of a bag to show: the contract's names, or those of the
+    one namespace that holds them (a recording made in /car1); with ``topic`` (one car of a
+    bag of several, ``--topic /car2/dmf/speeds``) that topic and its namespace's /dmf/orders.
+    A DmfCpvaError when there is neither."""
+    if topic is None:
+        speeds, orders = reader.contract_topic(SPEEDS), reader.contract_topic(ORDERS)
+    elif topic not in reader.topics:
+        raise DmfCpvaError(f'--topic {topic}: not in {reader.path}; the bag has '
+                           f'{", ".join(sorted(reader.topics)) or "no topics"}')
+    else:
+        space = topic[:-len(SPEEDS)] if topic.endswith(SPEEDS) else None
+        speeds = topic
+        orders = space + ORDERS if space is not None and space + ORDERS in reader.topics \
+            else None
+    if speeds is None and orders is None:
         raise DmfCpvaError(f'{reader.path}: neither {SPEEDS} nor {ORDERS}; the bag has '
                            f'{", ".join(sorted(reader.topics)) or "no topics"}')
+    return speeds, orders
+
+
+def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress=None,
+                topic=None):
+    """Read ``bag`` and feed ``state``; rate 0: all at once; ``topic``: the speeds topic
+    (:func:`view_topics`).  Returns the counters."""
+    stop = stop or threading.Event()
+    reader = BagReader(bag)
+    speeds, orders_topic = view_topics(reader, topic)
     recorded = orders_topic is not None
     tracker = None if recorded else DualTracker(orders, min_speed=300.0 * RPM_TO_RAD_S)
     counters = InputCounters()
@@ -153,13 +172,13 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
     return counters
 
 
-def check_speed_rate(reader):
+def check_speed_rate(reader, topic=None):
     """The page tracks a bag's /dmf/speeds as 2 kHz samples (the topic contract): a bag of
     another rate (another tool's recording at 1 kHz) would show estimates of a wrong angle,
     or none.  Refused in one line, before the page is served, when its first batch is not;
     ``dmf-cpva replay`` and the tracker node refuse it as well."""
-    topic = reader.contract_topic(SPEEDS)
-    if topic is None or reader.contract_topic(ORDERS) is not None:
+    topic, orders = view_topics(reader, topic)
+    if topic is None or orders is not None:
         return                             # estimates recorded: shown as they are
     for _, _, raw, _, _ in reader.messages([topic]):
         t, _, _ = unpack_speeds(decode_rows(raw)[0], topic)
@@ -171,13 +190,13 @@ def check_speed_rate(reader):
             return
 
 
-def check_recorded_orders(reader, orders=None):
+def check_recorded_orders(reader, orders=None, speeds=None):
     """The orders to show a bag with; ``orders`` None: the ones its /dmf/orders estimates are
     labelled with (topics.order_label), else 2.  A bag that holds /dmf/orders is shown as
     recorded: its estimates must be of ``orders`` (the page would otherwise drop every one as
     malformed, or draw them as other orders).  Refused in one line, before the page is served,
-    when its first estimate is not."""
-    topic = reader.contract_topic(ORDERS)
+    when its first estimate is not.  ``speeds``: the speeds topic (:func:`view_topics`)."""
+    topic = view_topics(reader, speeds)[1]
     if topic is None:
         return orders or (2.0,)
     for _, _, raw, _, _ in reader.messages([topic]):
@@ -233,7 +252,7 @@ def _interrupt(signum, frame):
 
 
 def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
-         out=print):
+         out=print, topic=None):
     """The ``dmf-cpva view`` command: serve the page and replay ``bag`` into it."""
     if not (rate >= 0 and np.isfinite(rate)):
         raise DmfCpvaError(f'--rate {rate}: expected a real-time factor >= 0')
@@ -242,12 +261,9 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
     if orders is not None and (not orders or any(not (0 < k <= 24) for k in orders)):
         raise DmfCpvaError(f'--orders {list(orders)}: expected orders in (0, 24]')
     reader = BagReader(bag)                 # fails early, clearly, on a bad bag
-    if reader.contract_topic(SPEEDS) is None and reader.contract_topic(ORDERS) is None:
-        # before the page's address is printed (it was, then the refusal)
-        raise DmfCpvaError(f'{reader.path}: neither {SPEEDS} nor {ORDERS}; the bag has '
-                           f'{", ".join(sorted(reader.topics)) or "no topics"}')
-    orders = check_recorded_orders(reader, orders)
-    check_speed_rate(reader)
+    view_topics(reader, topic)              # before the page's address is printed
+    orders = check_recorded_orders(reader, orders, topic)
+    check_speed_rate(reader, topic)
     if damper is None:
         damper = damper_of(reader)
     state = State(orders=orders, damper=damper, map_orders=MAP_ORDERS,
@@ -266,7 +282,8 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
         if signal.getsignal(sig) is not signal.SIG_IGN:
             signal.signal(sig, _interrupt)
     try:
-        c = replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop)
+        c = replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop,
+                        topic=topic)
         state.finish('replay finished')
         out(f'dmf-cpva view: {c.samples} samples, {c.dropped} dropped, {c.gaps} gaps, '
             f'{c.estimates} estimates ({c.flagged} flagged); serving until Ctrl-C')
