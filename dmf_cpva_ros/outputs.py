@@ -371,3 +371,10 @@ def stop_pool(pool, procs=()):
     # not joined: a worker ended while it sent a result leaves the pool's manager thread in a
     # read that never returns (the command exits through os._exit: cli.main)
     pool.shutdown(wait=False, cancel_futures=True)
+    # the manager thread of a broken pool ends soon and closes its wake-up pipe; that close
+    # raced with concurrent.futures' exit hook, which writes to the pipe unguarded (Python
+    # 3.11: "OSError: [Errno 9] Bad file descriptor" printed after the one-line error, one
+    # loaded run in four).  Waited for briefly, so the close comes first; one stuck in a read
+    # (above) is left.
+    if manager is not None and manager.is_alive():
+        manager.join(5.0)
