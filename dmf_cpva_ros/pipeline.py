@@ -165,6 +165,20 @@ _STARTING = []          # the process lists of the started() blocks being run
 
 
 @contextlib.contextmanager
+def log_place(log_dir, prefix):
+    """Where the processes write their logs: ``log_dir`` if given (made, and kept), else a
+    temporary directory that is removed when the work succeeds and kept when it fails or
+    is interrupted (the error names the logs in it).  (Every replay left one in /tmp.)"""
+    if log_dir:
+        os.makedirs(log_dir, exist_ok=True)
+        yield log_dir
+        return
+    tmp = tempfile.mkdtemp(prefix=prefix)
+    yield tmp
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
 def started():
     """``with started() as keep: a = keep(Proc(...)); ...`` - an interrupt (or a failure)
     while the processes are being started stops those already running."""
@@ -226,13 +240,15 @@ def config_label(path):
 
 def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, duration=0.0,
                      log_dir=None, timeout=600.0, extra_sim=None, progress=None):
-    """Simulator + tracker + recorder as three processes; returns (tracker report, logs).
+    """Simulator + tracker + recorder as three processes; returns (tracker report, logs):
+    the processes' logs and the tracker's orders.csv in ``log_dir``, ``{}`` without one
+    (the temporary directory they were written to is gone then, as after every success).
     The recorder and the tracker start first; the simulator builds its model, waits until
     both are matched, runs the profile and waits for their acknowledgements; they end when
     its publishers are gone.  Everything within one deadline (``timeout`` s)."""
-    log_dir = log_dir or tempfile.mkdtemp(prefix='dmf_run_')
-    os.makedirs(log_dir, exist_ok=True)
-    with domains.lease() if domain is None else contextlib.nullcontext(domain) as held:
+    keep = bool(log_dir)
+    with log_place(log_dir, 'dmf_run_') as log_dir, \
+            domains.lease() if domain is None else contextlib.nullcontext(domain) as held:
         env = ros_env(int(held), os.path.join(log_dir, 'ros'))
         what = f'vehicle test {os.path.basename(bag)}'
         custom = [f'damper={damper}', f'profile={profile}',
@@ -253,7 +269,7 @@ def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, durati
         require_data(trk, what)
         logs = {p.name: p.log for p in (sim, trk, rec)}
         logs['orders'] = os.path.join(log_dir, 'orders.csv')
-        return report_lines(trk.output()), logs
+        return report_lines(trk.output()), logs if keep else {}
 
 
 def bag_labels(bag):
@@ -288,7 +304,8 @@ def _reliable_replay(bag, speeds_topic):
 
 def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
            timeout=600.0, record=None, speeds_topic=BAG_TOPICS[0]):
-    """bag_player -> order_tracker (-> bag_recorder if ``record``); returns the report.
+    """bag_player -> order_tracker (-> bag_recorder if ``record``); returns (the report,
+    the processes' logs in ``log_dir``; ``{}`` without one: see ``log_place``).
     ``damper`` / ``profile`` default to what the bag's metadata says it was recorded with.
     ``rate`` 0 replays as fast as the tracker takes it (the player waits for acknowledgements).
     ``speeds_topic``: the bag's /dmf/speeds, e.g. /car1/dmf/speeds of a recording made in a
@@ -298,9 +315,9 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
     rec_damper, rec_profile = bag_labels(bag) if os.path.isdir(bag) else ('', 'auto')
     damper = rec_damper if damper is None else damper
     profile = rec_profile if profile is None else profile
-    log_dir = log_dir or tempfile.mkdtemp(prefix='dmf_replay_')
-    os.makedirs(log_dir, exist_ok=True)
-    with domains.lease() if domain is None else contextlib.nullcontext(domain) as held:
+    kept_logs = bool(log_dir)
+    with log_place(log_dir, 'dmf_replay_') as log_dir, \
+            domains.lease() if domain is None else contextlib.nullcontext(domain) as held:
         env = ros_env(int(held), os.path.join(log_dir, 'ros'))
         what = f'replay of {bag}'
         procs = []
@@ -323,7 +340,8 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
         procs = [ply, trk] + procs
         run_all(procs, timeout, what)
         require_data(trk, what)
-        return report_lines(trk.output()), {p.name: p.log for p in procs}
+        return (report_lines(trk.output()),
+                {p.name: p.log for p in procs} if kept_logs else {})
 
 
 def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
@@ -342,19 +360,21 @@ def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
         progress(f'[{k + 1}/{len(VEHICLE_TESTS)}] {name}: powertrain_sim -> order_tracker + '
                  f'bag_recorder ...')
         t0 = time.monotonic()
-        try:
-            text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper, bag,
-                                          domain=domain, rate=rate, progress=progress)
-        except BaseException:         # interrupted or failed: the recording is not the test's
-            if os.path.exists(bag):
-                os.rename(bag, bag + PARTIAL)
-                kept(f'{bag}{PARTIAL} (the interrupted recording, incomplete)')
-            raise
-        kept(bag)
-        reports[name] = text
-        if os.path.isfile(logs['orders']):
-            rows = np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)
-            estimates[profile, damper] = estimates_from_rows(rows)
+        with log_place(None, 'dmf_run_') as log_dir:
+            try:
+                text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper,
+                                              bag, domain=domain, rate=rate, log_dir=log_dir,
+                                              progress=progress)
+            except BaseException:     # interrupted or failed: the recording is not the test's
+                if os.path.exists(bag):
+                    os.rename(bag, bag + PARTIAL)
+                    kept(f'{bag}{PARTIAL} (the interrupted recording, incomplete)')
+                raise
+            kept(bag)
+            reports[name] = text
+            if os.path.isfile(logs['orders']):
+                rows = np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)
+                estimates[profile, damper] = estimates_from_rows(rows)
         progress(text)
         progress(f'    ({time.monotonic() - t0:.1f} s wall; bag {bag})')
     progress(format_summary(estimates))
