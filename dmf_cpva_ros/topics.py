@@ -193,12 +193,13 @@ def check_estimate_orders(dims, orders):
     if len(dims) == 1 and dims[0][0] != 'field' and dims[0][0] != _label(tuple(orders)):
         theirs = orders_of_label(dims[0][0])
         if theirs is not None:
-            raise SignalError(f"an estimate of order {_names(theirs)} (its layout's labels), "
-                              f'expected order {_names(orders)}')
+            raise SignalError(f"an estimate of order {order_names(theirs)} (its layout's "
+                              f'labels), expected order {order_names(orders)}')
 
 
-def _names(orders):
-    return ', '.join(f'{k:g}' for k in orders)
+def order_names(orders, sep=', '):
+    """Orders as people write them: (2.0, 4.5) -> '2, 4.5'."""
+    return sep.join(f'{k:g}' for k in orders)
 
 
 _label = functools.lru_cache(maxsize=16)(order_label)

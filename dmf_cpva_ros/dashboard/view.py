@@ -28,6 +28,7 @@ from ..topics import (
     check_batch_rate,
     check_estimate_orders,
     order_fields,
+    order_names,
     orders_of_label,
     unpack_speeds,
 )
@@ -209,14 +210,14 @@ def check_recorded_orders(reader, orders=None, speeds=None):
     if theirs is not None and len(order_fields(theirs)) == n:
         if orders is None or tuple(orders) == theirs:
             return theirs
-        raise DmfCpvaError(f"--orders {_names(orders)}: the bag's {topic} holds estimates of "
-                           f"order {', '.join(f'{k:g}' for k in theirs)} (their layout's "
+        raise DmfCpvaError(f"--orders {order_names(orders, ' ')}: the bag's {topic} holds "
+                           f"estimates of order {order_names(theirs)} (their layout's "
                            f'labels); leave --orders out to show those')
     orders = orders or (2.0,)
     want = len(order_fields(orders))
     if n == want:
         return orders
-    ks = _names(orders)
+    ks = order_names(orders, ' ')
     k, rest = divmod(n - 5, 3)
     if n < 8 or rest:
         raise DmfCpvaError(f'{reader.path}: {topic} carries {n} values per estimate, not the '
@@ -224,10 +225,6 @@ def check_recorded_orders(reader, orders=None, speeds=None):
     raise DmfCpvaError(f"--orders {ks}: the bag's {topic} holds estimates of {k} order"
                        f'{"s" if k > 1 else ""} ({n} values each, {want} for --orders {ks}); '
                        f'name the {k} its tracker ran with: --orders {" ".join(["K"] * k)}')
-
-
-def _names(orders):
-    return ' '.join(f'{k:g}' for k in orders)
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
