@@ -1050,3 +1050,37 @@ def test_repair_takes_the_whole_records_of_the_uncompressed_chunk_a_file_ends_in
     with BagReader(rep.output) as bag:
         got = [bytes(raw) for _, _, raw, _, _ in bag.messages(['/dmf/speeds'])]
     assert got == raws[:complete]
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4'])
+@pytest.mark.parametrize('cut_at', [3 / 8, 5 / 8])
+def test_repair_takes_what_a_cut_compressed_chunk_decompresses_to(tmp_path, compression,
+                                                                  cut_at):
+    """A recording in compressed chunks (our recorder's zstd, or lz4) cut inside a chunk:
+    that chunk was lost whole (session 20's 'left' list), here every message, the file being
+    one 1.6 MB chunk.  Now the start of its cut stream is decompressed and its whole records
+    taken: the recording's first messages, in order, those of every compressed block before
+    the cut (zstd's blocks are 128 kB: a chunk cut in its first block still gives none)."""
+    from dmf_cpva_ros import topics
+    from dmf_cpva_ros.bag.writer import BagWriter
+    rng = np.random.default_rng(7)
+    src = tmp_path / 'run'
+    raws = [topics.pack_speeds(*(rng.normal(size=100) for _ in range(5))) for _ in range(400)]
+    with BagWriter(src, chunk_size=4 << 20, compression=compression) as w:
+        w.add_topic('/dmf/speeds', topics.FLOAT_ARRAY)
+        for k, raw in enumerate(raws):
+            w.write('/dmf/speeds', raw, 10 ** 9 + k * 50_000_000)
+    whole = open(glob.glob(str(src / '*.mcap'))[0], 'rb').read()
+    cut = tmp_path / 'cut'
+    cut.mkdir()
+    (cut / 'cut_0.mcap').write_bytes(whole[:int(len(whole) * cut_at)])
+    rep = salvage(str(cut), str(tmp_path / 'fixed'))
+    assert rep.chunks == 0 and rep.partial_compression == compression, rep.summary()
+    assert f'taken from the {compression}-compressed chunk the file ends inside' in \
+        rep.summary()
+    with BagReader(rep.output) as bag:
+        got = [bytes(raw) for _, _, raw, _, _ in bag.messages(['/dmf/speeds'])]
+    assert got == raws[:len(got)] and rep.messages == rep.partial_chunk == len(got)
+    # random samples hardly compress: the cut stream holds about cut_at of the messages, all
+    # but the last block's back
+    assert (cut_at - 0.1) * len(raws) < len(got) <= cut_at * len(raws), rep.summary()

@@ -56,6 +56,7 @@ class RepairReport:
     custom_data: dict = field(default_factory=dict)   # kept from metadata.yaml or the file
     decompressed: int = 0                              # message-compressed payloads
     partial_chunk: int = 0            # messages taken from the chunk the file ends inside
+    partial_compression: str = ''     # that chunk's compression ('' uncompressed)
 
     def summary(self):
         lines = [f'salvaged {self.messages} messages from {self.source} into {self.output}',
@@ -66,9 +67,12 @@ class RepairReport:
         if self.truncated:
             lines.append(f'  the file ends early: {self.stop_reason}')
         if self.partial_chunk:
-            lines.append(f'  {self.partial_chunk} messages taken from the uncompressed chunk '
-                         f"the file ends inside (whole records; the chunk's CRC, over all "
-                         f'of it, cannot be checked)')
+            how = (f'{self.partial_compression}-compressed chunk the file ends inside '
+                   f'(the whole records of what its cut stream decompresses to'
+                   if self.partial_compression else
+                   'uncompressed chunk the file ends inside (whole records')
+            lines.append(f'  {self.partial_chunk} messages taken from the {how}; the '
+                         f"chunk's CRC, over all of it, cannot be checked)")
         if self.decompressed:
             lines.append(f'  {self.decompressed} messages were zstd-compressed one by one '
                          f'(compression_mode message): written decompressed')
@@ -145,7 +149,8 @@ class _Unit:
     chunk: bool
     messages: int = 0
     size: int = 0
-    partial: bool = False     # the records of an uncompressed chunk the file ends inside
+    partial: bool = False     # the records of a chunk the file ends inside ...
+    raw: bytes = b''          # ... (those records' bytes, decompressed)
 
 
 CHUNK_OPCODE = 0x06
@@ -197,25 +202,25 @@ def _next_intact_chunk(fh, start):
 
 
 def _partial_chunk(fh, start):
-    """The complete records of an uncompressed chunk that the file ends inside (a writer
-    killed while filling it; rosbag2 writes its chunks uncompressed by default, and its
-    schemas and channels inside them): (offset of its records in the file, [records]), or
-    None when no chunk starts at ``start``, it is compressed, or it holds no whole record.
-    A chunk's CRC covers the whole of it, so these records are checked only by their own
-    framing (opcode, length)."""
+    """The complete records of a chunk that the file ends inside (a writer killed or out of
+    disk while writing it; rosbag2 writes its chunks uncompressed by default, and its schemas
+    and channels inside them): (its compression, [records], their bytes), or None when no
+    chunk starts at ``start`` or it holds no whole record.  A compressed chunk (zstd, lz4)
+    gives what the cut stream decompresses to.  A chunk's CRC covers the whole of it, so
+    these records are checked only by their own framing (opcode, length)."""
     fh.seek(start)
     head = fh.read(1 + 8 + 8 + 8 + 8 + 4 + 4)
     if len(head) < 41 or head[0] != CHUNK_OPCODE:
         return None
+    size = struct.unpack_from('<Q', head, 25)[0]           # its records, uncompressed
     n = struct.unpack_from('<I', head, 37)[0]
     comp = fh.read(n)
-    if comp != b'':
+    if comp not in COMPRESSIONS:
         return None
     if len(fh.read(8)) < 8:                    # the records' length
         return None
-    offset = fh.tell()
-    data = fh.read()
-    records, pos = [], 0
+    data = _decompressed_prefix(comp, fh.read(), size)
+    pos = 0
     while pos + 9 <= len(data):
         length = struct.unpack_from('<Q', data, pos + 1)[0]
         if pos + 9 + length > len(data):
@@ -223,13 +228,35 @@ def _partial_chunk(fh, start):
         pos += 9 + length
     if not pos:
         return None
+    records = _whole_records(bytes(data[:pos]))
+    return (comp.decode(), records, bytes(data[:pos])) if records else None
+
+
+def _whole_records(raw):
+    """The records of ``raw`` (a cut chunk's whole records) up to the first it cannot read."""
+    records = []
     try:
-        for r in StreamReader(io.BytesIO(data[:pos]), skip_magic=True,
+        for r in StreamReader(io.BytesIO(raw), skip_magic=True,
                               record_size_limit=1 << 30).records:
             records.append(r)
     except Exception:  # noqa: BLE001 - the end of the whole records (no footer), or garbage
         pass
-    return (offset, records) if records else None
+    return records
+
+
+def _decompressed_prefix(comp, data, size):
+    """What the start of a compressed stream that was cut short decompresses to (at most
+    ``size`` bytes, the chunk's uncompressed size); b'' where it cannot be read at all."""
+    if not comp:
+        return data[:size]
+    try:
+        if comp == b'zstd':
+            import zstandard
+            return zstandard.ZstdDecompressor().decompressobj().decompress(data)[:size]
+        import lz4.frame
+        return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size)
+    except Exception:  # noqa: BLE001 - damaged from its start: nothing to take
+        return b''
 
 
 def _walk(files, report, take):
@@ -266,17 +293,18 @@ def _walk(files, report, take):
                         nxt = _next_intact_chunk(fh, nxt + 1)
                     part = _partial_chunk(fh, start) if nxt is None else None
                     if part is not None:
-                        offset, records = part
+                        comp, records, raw = part
                         times = []
                         for r in records:
                             take(fi, r)
                             if isinstance(r, Message):
                                 times.append(r.log_time)
                         if times:
-                            units.append(_Unit(min(times), seq, fi, offset, False,
-                                               messages=len(times), partial=True))
+                            units.append(_Unit(min(times), seq, fi, start, False,
+                                               messages=len(times), partial=True, raw=raw))
                             seq += len(times)
                         report.partial_chunk = len(times)
+                        report.partial_compression = comp
                     if nxt is None:
                         report.truncated = True
                         report.stop_reason = f'{type(err).__name__}: {err}' if str(err) else \
@@ -331,7 +359,14 @@ def _take_record(fi, rec, start, loose, seq, units, report, take):
 
 
 def _unit_messages(fh, unit):
-    """Pass 2: the messages of one unit, in their order, read again from ``fh``."""
+    """Pass 2: the messages of one unit, in their order, read again from ``fh`` (those of a
+    cut chunk from the bytes pass 1 kept of it)."""
+    if unit.partial:                       # a cut chunk's records: its schemas, channels too
+        out = [r for r in _whole_records(unit.raw) if isinstance(r, Message)]
+        if len(out) != unit.messages:
+            raise ValueError(f'{len(out)} messages where the first reading found '
+                             f'{unit.messages}')
+        return out
     fh.seek(unit.offset)
     records = StreamReader(fh, skip_magic=True, emit_chunks=unit.chunk,
                            record_size_limit=1 << 30).records
@@ -340,12 +375,6 @@ def _unit_messages(fh, unit):
         if not isinstance(chunk, Chunk):
             raise ValueError(f'a {type(chunk).__name__} record where a chunk was')
         out = [r for r in breakup_chunk(chunk, validate_crc=True) if isinstance(r, Message)]
-    elif unit.partial:                     # a cut chunk's records: its schemas, channels too
-        out = []
-        while len(out) < unit.messages:
-            r = next(records)
-            if isinstance(r, Message):
-                out.append(r)
     else:
         out = [next(records) for _ in range(unit.messages)]
         if not all(isinstance(r, Message) for r in out):
