@@ -355,6 +355,14 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
             (['-p', 'qos_overrides./dmf/sped.publisher.depth:=5'],
              "unknown QoS override 'qos_overrides./dmf/sped.publisher.depth'; did you mean "
              'qos_overrides./dmf/speeds.publisher.depth?'),
+            # a misspelt policy ran silently (ROS ignores an override no one declares)
+            (['-p', 'qos_overrides./dmf/speeds.publisher.relability:=best_effort'],
+             'did you mean qos_overrides./dmf/speeds.publisher.reliability?'),
+            (['-p', 'qos_overrides./dmf/speeds.publsher.depth:=5'],
+             'expected qos_overrides.TOPIC.publisher|subscription.'),
+            # the edge streams exist only with publish_edges
+            (['-p', 'qos_overrides./dmf/edges/primary.publisher.depth:=5'],
+             "unknown QoS override 'qos_overrides./dmf/edges/primary.publisher.depth'"),
             (['-p', 'qos_overrides./dmf/speeds.publisher.reliability:=maybe'],
              'qos_overrides for /dmf/speeds: '),
             # a depth DDS cannot take: -5 was rcutils' multi-line error-state dump before the
@@ -368,6 +376,9 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
         errors = [ln for ln in out.splitlines() if 'error' in ln]
         assert code == 2 and len(errors) == 1 and needle in errors[0], out
         assert 'Traceback' not in out
+        if 'unknown QoS override' in needle or 'did you mean' in needle:
+            # refused before the model is built (a first run compiles for a minute)
+            assert 'model ready' not in out, out
 
 
 def test_a_second_node_of_the_same_name_is_warned_about(ros_env):
@@ -414,6 +425,32 @@ def test_a_shared_wildcard_params_file_serves_several_nodes(ros_env, tmp_path):
         proc = subprocess.run(pipeline.executable('powertrain_sim') + ['--ros-args'] + args +
                               idle, env=ros_env, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+
+
+def test_a_shared_params_file_may_hold_qos_overrides_for_both_ends(ros_env, tmp_path):
+    """A ``/**:`` file with the QoS of both ends of /dmf/speeds (best effort for the
+    simulator's publisher and the tracker's subscription): each node takes its own and
+    ignores the other end's with one line, as ROS ignores an override a node does not
+    declare (both refused the file: "unknown QoS override ...subscription.reliability").
+    Every batch arrives."""
+    shared = tmp_path / 'shared_qos.yaml'
+    shared.write_text('/**:\n  ros__parameters:\n    qos_overrides:\n      /dmf/speeds:\n'
+                      '        publisher: {reliability: best_effort}\n'
+                      '        subscription: {reliability: best_effort}\n')
+    files = ['--ros-args', '--params-file', str(shared)]
+    trk = procs.Node('order_tracker', files + ['-p', 'exit_at_end:=true',
+                                               '-p', 'exit_on_idle:=5.0'], ros_env)
+    trk.wait_line('tracking orders')
+    sim = procs.Node('powertrain_sim', files + [
+        '-p', 'profile:=steady', '-p', 'duration:=1.0', '-p', 'rate:=0.0',
+        '-p', 'wait_for:=1'], ros_env)
+    code, out = sim.finish(timeout=300)
+    assert code == 0, out
+    assert out.count('ignoring qos_overrides./dmf/speeds.subscription.reliability') == 1, out
+    code, out = trk.finish(timeout=120)
+    assert code == 0 and re.search(r'order_tracker: 19\d\d samples, 0 dropped', out), out
+    assert out.count('ignoring qos_overrides./dmf/speeds.publisher.reliability') == 1, out
+    assert 'Traceback' not in out
 
 
 NO_EVENTS_EXECUTOR = r"""

@@ -339,6 +339,10 @@ class ParamNode(Node):
         import difflib
         known = set(self._defaults) | {'use_sim_time', 'start_type_description_service'}
         qos = {n for n in self._parameters if n.startswith('qos_overrides.')}
+        if not qos_too:
+            # before any work (a first run compiles for a minute): what a QoS override can
+            # name at all, and the topics a node knows it will make
+            self._check_qos_names()
         for name in self._parameter_overrides:
             if name in known or name in qos:
                 continue
@@ -346,6 +350,14 @@ class ParamNode(Node):
                 continue
             if name.startswith('qos_overrides.'):
                 if not qos_too:
+                    continue
+                if self._shared_only(name):
+                    # a shared section's override of an entity this node does not make (the
+                    # tracker's subscription in a file for the simulator too): ignored, as
+                    # ROS ignores it (both nodes refused such a file)
+                    self.get_logger().info(
+                        f'{ARG_SOURCES["shared"][name]}: ignoring {name} of its shared '
+                        f'section ({self.get_name()} makes no such publisher or subscription)')
                     continue
                 near = difflib.get_close_matches(name, sorted(qos), n=1)
                 hint = (f'; did you mean {near[0]}?' if near else '') + (
@@ -357,6 +369,53 @@ class ParamNode(Node):
             hint = f'; did you mean {near[0]}?' if near else ''
             raise DmfCpvaError(f'unknown parameter {name!r} for {self.get_name()}{hint} '
                                f'(see --help)')
+
+    # the policies QoSOverridingOptions.with_default_policies() declares
+    QOS_POLICIES = ('history', 'depth', 'reliability')
+
+    def early_qos_topics(self):
+        """{'publisher' | 'subscription': full topic names} this node will make with
+        overridable QoS, when known before its work (None: known only once it made them)."""
+        return None
+
+    def _check_qos_names(self):
+        """Refuse, before any work, a QoS override no node could have
+        (``qos_overrides./dmf/speeds.publisher.relability``, ``.publsher.``) and, where the
+        node knows its topics already (:meth:`early_qos_topics`), one for another topic."""
+        import difflib
+        import re
+        early = self.early_qos_topics()
+        offered = set()
+        if early is not None:
+            offered = {f'qos_overrides.{t}.{kind}.{p}' for kind, names in early.items()
+                       for t in names for p in self.QOS_POLICIES}
+        for name in self._parameter_overrides:
+            if not name.startswith('qos_overrides.'):
+                continue
+            m = re.fullmatch(r'qos_overrides\.(/.+)\.(publisher|subscription)\.(\w+)', name)
+            if m is None or m.group(3) not in self.QOS_POLICIES:
+                policy = name.rsplit('.', 1)[-1]
+                near = difflib.get_close_matches(policy, self.QOS_POLICIES, n=1)
+                hint = (f'; did you mean {name[:-len(policy)]}{near[0]}?'
+                        if m is not None and near else '')
+                raise DmfCpvaError(
+                    f'unknown QoS override {name!r}{hint} (expected qos_overrides.TOPIC.'
+                    f'publisher|subscription.history|depth|reliability, TOPIC in full: '
+                    f'qos_overrides./dmf/speeds.publisher.reliability)')
+            if early is not None and name not in offered and not self._shared_only(name):
+                near = difflib.get_close_matches(name, sorted(offered), n=1)
+                hint = f'; did you mean {near[0]}?' if near else ''
+                topics_text = ', '.join(sorted({t for v in early.values() for t in v}))
+                raise DmfCpvaError(
+                    f'unknown QoS override {name!r}{hint} ({self.get_name()} takes QoS '
+                    f'overrides of history, depth and reliability for '
+                    f'{topics_text or "no topic"})')
+
+    @staticmethod
+    def _shared_only(name):
+        """True when ``name`` came only from a parameter file's wildcard section (``/**``),
+        not from -p nor a section of this node's own name."""
+        return name in ARG_SOURCES['shared'] and name not in ARG_SOURCES['cmdline']
 
     def _shared_elsewhere(self, name):
         """A name of a parameter file's wildcard section (``/**``) that another node of the

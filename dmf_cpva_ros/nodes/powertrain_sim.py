@@ -152,6 +152,14 @@ class PowertrainSim(ParamNode):
                  + f', {self.batch} samples per batch at {p.fs:g} Hz')
 
     # -- parameters ------------------------------------------------------------------------
+    def early_qos_topics(self):
+        """The streams it publishes, known from its parameters before the model is built."""
+        names = [topics.TRUE_ACCEL, topics.SPEEDS]
+        if self.param('publish_edges'):
+            names += [topics.EDGES[c] for c in ('primary', 'gearbox')]
+        # as rclpy names them: expanded in the namespace and remapped
+        return {'publisher': [self.resolve_topic_name(self.stream_topic(n)) for n in names]}
+
     def _on_params(self, params):
         try:
             values = self.validate_change(params)
