@@ -54,44 +54,45 @@ def main():
     ap.add_argument('--repeat', type=int, default=2)
     ap.add_argument('--dask', action='store_true', help='also time the Dask LocalCluster')
     args = ap.parse_args()
-    tmp = tempfile.mkdtemp(prefix='bench_sweep_')
-    spec = os.path.join(tmp, 'spec.yaml')
-    with open(spec, 'w') as fh:
-        fh.write(SPEC.format(config=os.path.join(ROOT, 'config', 'driving_bifilar.yaml'),
-                             n_order=max(1, args.cases // 4)))
-    one = os.path.join(tmp, 'one.yaml')
-    with open(one, 'w') as fh:
-        fh.write(SPEC.format(config=os.path.join(ROOT, 'config', 'driving_bifilar.yaml'),
-                             n_order=1).replace('[450.0, 550.0, 650.0, 750.0]', '[600.0]')
-                 .replace('range: [1.8, 2.2]', 'range: [2.0, 2.0]'))
-    n_cases = 4 * max(1, args.cases // 4)
-    print(f'machine: nproc {os.cpu_count()}, load average before {load()}; spec: '
-          f'{n_cases} steady cases of 3 s at 1500 rpm (order x DMF stiffness grid)')
-    start_up = min(run(one, os.path.join(tmp, f'one_{k}'), ['--workers', '1'])[0]
-                   for k in range(2))
-    print(f'  one case, 1 worker: {start_up:6.2f} s wall (process start, imports, kernel '
-          'load: the serial part of every run)', flush=True)
-    runs = {'1': [], '2': []}
-    csvs = set()
-    for k in range(args.repeat):
-        for w in ('1', '2'):
-            wall, text = run(spec, os.path.join(tmp, f'w{w}_{k}'), ['--workers', w])
-            runs[w].append(wall)
+    # the specs and every run's output: removed at the end, failed or not
+    with tempfile.TemporaryDirectory(prefix='bench_sweep_') as tmp:
+        spec = os.path.join(tmp, 'spec.yaml')
+        with open(spec, 'w') as fh:
+            fh.write(SPEC.format(config=os.path.join(ROOT, 'config', 'driving_bifilar.yaml'),
+                                 n_order=max(1, args.cases // 4)))
+        one = os.path.join(tmp, 'one.yaml')
+        with open(one, 'w') as fh:
+            fh.write(SPEC.format(config=os.path.join(ROOT, 'config', 'driving_bifilar.yaml'),
+                                 n_order=1).replace('[450.0, 550.0, 650.0, 750.0]', '[600.0]')
+                     .replace('range: [1.8, 2.2]', 'range: [2.0, 2.0]'))
+        n_cases = 4 * max(1, args.cases // 4)
+        print(f'machine: nproc {os.cpu_count()}, load average before {load()}; spec: '
+              f'{n_cases} steady cases of 3 s at 1500 rpm (order x DMF stiffness grid)')
+        start_up = min(run(one, os.path.join(tmp, f'one_{k}'), ['--workers', '1'])[0]
+                       for k in range(2))
+        print(f'  one case, 1 worker: {start_up:6.2f} s wall (process start, imports, kernel '
+              'load: the serial part of every run)', flush=True)
+        runs = {'1': [], '2': []}
+        csvs = set()
+        for k in range(args.repeat):
+            for w in ('1', '2'):
+                wall, text = run(spec, os.path.join(tmp, f'w{w}_{k}'), ['--workers', w])
+                runs[w].append(wall)
+                csvs.add(text)
+                print(f'  --workers {w}: {wall:6.2f} s wall (load {load()})', flush=True)
+        if args.dask:
+            wall, text = run(spec, os.path.join(tmp, 'dask'), ['--dask', '--workers', '2'])
             csvs.add(text)
-            print(f'  --workers {w}: {wall:6.2f} s wall (load {load()})', flush=True)
-    if args.dask:
-        wall, text = run(spec, os.path.join(tmp, 'dask'), ['--dask', '--workers', '2'])
-        csvs.add(text)
-        print(f'  --dask --workers 2: {wall:6.2f} s wall (LocalCluster start included)')
-    w1, w2 = min(runs['1']), min(runs['2'])
-    print(f'speed-up 2 workers / 1 worker = {w1 / w2:.2f}x (bar >= 1.7x); best of '
-          f'{args.repeat}: {w1:.2f} s vs {w2:.2f} s; load average after {load()}')
-    if w2 > start_up:
-        ratio = (w1 - start_up) / (w2 - start_up)
-        print(f'  the cases alone (the one-case run subtracted): {ratio:.2f}x')
-    print(f'CSV identical across all runs: {len(csvs) == 1}')
-    if len(csvs) != 1:
-        sys.exit(1)
+            print(f'  --dask --workers 2: {wall:6.2f} s wall (LocalCluster start included)')
+        w1, w2 = min(runs['1']), min(runs['2'])
+        print(f'speed-up 2 workers / 1 worker = {w1 / w2:.2f}x (bar >= 1.7x); best of '
+              f'{args.repeat}: {w1:.2f} s vs {w2:.2f} s; load average after {load()}')
+        if w2 > start_up:
+            ratio = (w1 - start_up) / (w2 - start_up)
+            print(f'  the cases alone (the one-case run subtracted): {ratio:.2f}x')
+        print(f'CSV identical across all runs: {len(csvs) == 1}')
+        if len(csvs) != 1:
+            sys.exit(1)
 
 
 if __name__ == '__main__':

@@ -8,6 +8,7 @@ the screenshot as the last estimate is drawn, while the streams still show as li
 import argparse
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -34,7 +35,8 @@ def main():
         m = re.search(r'(http://\S+/)', head)
         if not m:
             sys.exit(f'dmf-cpva view did not start: {head}{view.stdout.read()}')
-        browser = Chromium(tempfile.mkdtemp(prefix='dmf_dash_shot_'), width=1400, height=1250)
+        profile = tempfile.mkdtemp(prefix='dmf_dash_shot_')
+        browser = Chromium(profile, width=1400, height=1250)
         browser.navigate(m.group(1))
         browser.wait_for('window.__dash && __dash.plots.cut8', 60, 'the page')
         end = view.stdout.readline()          # the replay's summary: the last estimate is in
@@ -48,6 +50,7 @@ def main():
     finally:
         if browser is not None:
             browser.close()
+            shutil.rmtree(profile, ignore_errors=True)      # the browser's profile
         view.terminate()
         view.wait(10)
 
