@@ -283,14 +283,17 @@ def _cmd_track(args):
         from .measure.tacho import wheel_corrected, wheel_notes
         res.amplitude = wheel_corrected(res.amplitude, res.orders, args.teeth)
         notes = wheel_notes(res.orders, args.teeth, f"{args.input}'s wheel")
-    write_track_csv(args.out, res, orders)
     png = os.path.splitext(args.out)[0] + '.png'
     where = kind.split(', ', 1)[1] if ', ' in kind else os.path.basename(args.input)
     n_flag = int(np.sum(res.flags != 0))
     names = ', '.join(f'{k:g}' for k in orders)
     name = os.path.basename(args.input)
     head = name if where == name else f'{name}: {where}'
-    plot_order_cut(png, res, orders, f'{head}, order {names}{_condition(args.input)}')
+    from .outputs import atomic_set
+    # the estimates and their figure appear together, or neither (an old pair stays)
+    with atomic_set([args.out, png]) as (csv_tmp, png_tmp):
+        write_track_csv(csv_tmp, res, orders)
+        plot_order_cut(png_tmp, res, orders, f'{head}, order {names}{_condition(args.input)}')
     print(f'{kind}: {len(res.t)} estimates of order {names} ({args.method}), '
           f'{n_flag} flagged; wrote {args.out} and {png}')
     from .tracking.core import band_notes, sample_rate
@@ -659,7 +662,7 @@ def main(argv=None):
     import signal
 
     from .errors import Interrupted
-    from .outputs import HANDLED, handle_signals, release_signals
+    from .outputs import HANDLED, finished, handle_signals, release_signals
     previous = {s: signal.getsignal(s) for s in HANDLED}
     # no cyclic garbage collection while the modules load (their objects are not garbage;
     # the collections cost ~5 % of a run-up's `simulate`) nor during `simulate`, which makes
@@ -667,10 +670,13 @@ def main(argv=None):
     gc_was = gc.isenabled()
     gc.disable()
     try:
-        handle_signals(watchdog=argv is None)
-    except ValueError:                       # not the main thread (an embedding program)
-        pass
-    try:
+        try:
+            # inside the try: a signal that came while the early handler was in is run by
+            # the handler being installed (Python runs the one in place when it gets to it),
+            # and its Interrupted was raised out of main() as a traceback (1 CI run in ~20)
+            handle_signals(watchdog=argv is None)
+        except ValueError:                   # not the main thread (an embedding program)
+            pass
         parser = build_parser()
         args = parser.parse_args(argv)
         if gc_was and args.func is not _cmd_simulate:
@@ -702,7 +708,8 @@ def main(argv=None):
     finally:
         if argv is None:                     # what is left is the interpreter's exit: a signal
             # there ends it quietly (the early handler of dmf_cpva_ros/__init__.py, restored
-            # below)
+            # below, and ours until then)
+            finished()
             from . import _EARLY
             _EARLY[0] = 'cli-finished'
         if gc_was:

@@ -200,6 +200,37 @@ def atomic(path, report=True):
         raise
 
 
+@contextlib.contextmanager
+def atomic_set(paths):
+    """``with atomic_set([result, figure]) as (tmp_result, tmp_figure): write them`` - files
+    that belong together (a result and its figure) appear together: each written under its
+    temporary, all renamed in one block a signal cannot cut (it takes effect after the last
+    rename, and the line it prints names them kept); on an exception (an interrupt included)
+    the temporaries are removed and the old files stay as they were, the old pair."""
+    tmps = [partial_name(p) for p in paths]
+    try:
+        yield tmps
+        with signals_deferred():
+            for tmp, path in zip(tmps, paths):
+                os.replace(tmp, path)
+                kept(path)
+    except BaseException as err:
+        for tmp in tmps:
+            with contextlib.suppress(OSError):
+                os.remove(tmp)
+        if isinstance(err, OSError) and err.filename is None:
+            # a write that failed without a name (a full disk) named with its outputs
+            raise DmfCpvaError(f'{", ".join(map(str, paths))}: writing failed '
+                               f'({err.strerror or err}); nothing was written under those '
+                               f'names') from None
+        if isinstance(err, DmfCpvaError) and any(t in str(err) for t in tmps):
+            text = str(err)                     # a writer's error names the output, not
+            for tmp, path in zip(tmps, paths):  # its temporary
+                text = text.replace(tmp, str(path))
+            raise DmfCpvaError(text) from None
+        raise
+
+
 def atomic_open(path, mode='w', report=True, **kw):
     """``open`` for writing whose file appears under ``path`` only when closed complete."""
     @contextlib.contextmanager
@@ -219,7 +250,8 @@ def savefig(fig, path, **kw):
 # signals
 # ---------------------------------------------------------------------------------------------
 KEPT = []            # what a command completed so far, for the interrupt's line ("kept: ...")
-_state = {'stopping': None, 'deferred': 0, 'pending': None, 'told': False, 'watchdog': False}
+_state = {'stopping': None, 'deferred': 0, 'pending': None, 'told': False, 'watchdog': False,
+          'finished': False}
 # A command still running this long after its interrupt has lost it: a library that made an
 # ImportError of the KeyboardInterrupt raised in its C import, and caught that as an optional
 # dependency missing, runs on (a second Ctrl-C only says "still stopping").  The cleanup of an
@@ -241,6 +273,8 @@ def stopping():
 
 
 def _on_signal(signum, frame):
+    if _state['finished']:                        # the command is done, its outputs complete:
+        os._exit(128 + signum)                    # its end, quietly (as the early handler's)
     if _state['stopping'] is not None:            # a second Ctrl-C while the first is handled
         if not _state['told']:
             _state['told'] = True
@@ -287,6 +321,13 @@ def _unraisable(info):
 _hooks = {'unraisable': sys.unraisablehook}
 
 
+def finished():
+    """The command itself (not a caller in Python) is done and is putting its handlers back:
+    a signal now ends the process quietly with 128 + signum (its Interrupted, raised while the
+    handlers were put back, was a traceback and status 1)."""
+    _state['finished'] = True
+
+
 def release_signals():
     """The end of a command: the unraisable hook that was there before is back (the caller
     restores its signal handlers)."""
@@ -310,7 +351,8 @@ def handle_signals(watchdog=False):
     SIGHUP ignored on entry (nohup) stays ignored.
     ``watchdog`` (the command itself, not a caller in Python): a command still running
     :data:`WATCHDOG_S` after the interrupt ends then."""
-    _state.update(stopping=None, deferred=0, pending=None, told=False, watchdog=watchdog)
+    _state.update(stopping=None, deferred=0, pending=None, told=False, watchdog=watchdog,
+                  finished=False)
     KEPT.clear()
     if sys.unraisablehook is not _unraisable:
         _hooks['unraisable'] = sys.unraisablehook
@@ -375,6 +417,9 @@ def stop_pool(pool, procs=()):
     # raced with concurrent.futures' exit hook, which writes to the pipe unguarded (Python
     # 3.11: "OSError: [Errno 9] Bad file descriptor" printed after the one-line error, one
     # loaded run in four).  Waited for briefly, so the close comes first; one stuck in a read
-    # (above) is left.
-    if manager is not None and manager.is_alive():
+    # (above) is left.  Not on an interrupt of the command itself: it ends through os._exit,
+    # no exit hook runs, and the 5 s of a stuck thread were 5 s between Ctrl-C and the end
+    # (study --workers 2, 2 interrupts in 12)
+    interrupted = _state['stopping'] is not None and _state['watchdog']
+    if manager is not None and manager.is_alive() and not interrupted:
         manager.join(5.0)

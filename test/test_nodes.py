@@ -197,6 +197,7 @@ rclpy.shutdown()
     assert lines[2].startswith('teeth_primary 90 False') and 'read-only' in lines[2]
     assert lines[3].startswith('rate 2.0 True')
     assert 'commanded 1500 rpm' in out
+    assert 'rate 2 x real time from the next batch on' in out, out     # said, as rpm is
     assert code_sim == 0, out
 
 

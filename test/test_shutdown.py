@@ -9,6 +9,7 @@ import os
 import shutil
 import signal
 
+import numpy as np
 import pytest
 
 from dmf_cpva_ros.bag.reader import BagReader
@@ -208,6 +209,118 @@ def test_a_signal_while_dmf_cpva_starts_ends_it_with_one_line(ros_env, tmp_path,
         assert len(lines) == 1 and lines[0].startswith(f'dmf-cpva: interrupted ({name}); '), \
             where
     assert not os.path.exists(tmp_path / 'never.npz')
+
+
+# the signal comes just as main() installs its handler for it (the C-level signal caught
+# while the early handler was in: Python runs the handler in place when it gets to it), or
+# just as main() puts the former handlers back, the command done
+RACING_SIGNAL = r"""
+import os, signal, sys
+from dmf_cpva_ros import cli, outputs
+real, which, phase = signal.signal, int(sys.argv[1]), sys.argv[2]
+def racing(sig, handler):
+    ours = handler is outputs._on_signal
+    if sig == which and phase == 'restore' and not ours and \
+            signal.getsignal(sig) is outputs._on_signal:
+        os.kill(os.getpid(), sig)
+    old = real(sig, handler)
+    if sig == which and phase == 'install' and ours:
+        os.kill(os.getpid(), sig)
+    return old
+signal.signal = racing
+sys.argv = ['dmf-cpva'] + sys.argv[3:]
+sys.exit(cli.main())
+"""
+
+
+@pytest.mark.parametrize('phase', ['install', 'restore'])
+@pytest.mark.parametrize('sig', SIGNALS, ids=['SIGINT', 'SIGTERM'])
+def test_a_signal_as_dmf_cpva_swaps_its_handlers_ends_it_cleanly(ros_env, tmp_path, sig,
+                                                                  phase):
+    """A signal delivered while ``main()`` installs its handlers (one CI run in ~20: SIGINT
+    3 ms after the package's import) or puts the former ones back at its end (an audit: 1 in
+    7 signals 5-10 ms after the last line) was raised out of main() as an Interrupted
+    traceback, status 1.  Installing: 130 / 143 and the one interrupted line, nothing
+    written; putting back: 130 / 143, quietly, the command's output complete."""
+    import subprocess
+    import sys
+    out = tmp_path / 'run.npz'
+    proc = subprocess.run([sys.executable, '-c', RACING_SIGNAL, str(int(sig)), phase,
+                           'simulate', config_path('driving_dmf.yaml'), '--duration',
+                           '3600' if phase == 'install' else '0.05', '--out', str(out)],
+                          env=ros_env, capture_output=True, text=True, timeout=300)
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 128 + sig and 'Traceback' not in text, text
+    if phase == 'install':
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith(
+            f'dmf-cpva: interrupted ({signal.Signals(sig).name}); '), proc.stderr
+        assert not out.exists()
+    else:
+        assert 'simulated 0.050 s' in proc.stdout and proc.stderr.strip() == '', text
+        with np.load(out) as data:
+            assert len(data.files) > 1
+
+
+# a SIGINT right after track's figure is drawn (to its temporary: the results are not
+# renamed yet), or right after the first of its two outputs is renamed
+TRACK_CUT = r"""
+import os, signal, sys
+import matplotlib.figure
+from dmf_cpva_ros import cli
+where = sys.argv[1]
+if where == 'drawn':
+    draw = matplotlib.figure.Figure.savefig
+    def drawn(self, *a, **kw):
+        draw(self, *a, **kw)
+        os.kill(os.getpid(), signal.SIGINT)
+    matplotlib.figure.Figure.savefig = drawn
+else:
+    rename = os.replace
+    def renamed(src, dst, **kw):
+        rename(src, dst, **kw)
+        if str(dst).endswith(('o.csv', 'o.png')):
+            os.kill(os.getpid(), signal.SIGINT)
+    os.replace = renamed
+sys.argv = ['dmf-cpva'] + sys.argv[2:]
+sys.exit(cli.main())
+"""
+
+
+@pytest.mark.parametrize('reader', ['recording', 'speeds'])
+def test_an_interrupted_track_keeps_its_results_and_figure_together(ros_env, tmp_path,
+                                                                    reader):
+    """``track`` wrote its results, then drew its figure straight onto its name: a Ctrl-C
+    while it was drawn left a 0-byte PNG (destroying the last run's) beside the new results,
+    and said "none written".  Now the pair appears together or not at all: interrupted
+    before, the old pair stays as it was, nothing partial left; interrupted between the two
+    renames, both are renamed and the line names both kept."""
+    import subprocess
+    import sys
+    bag = os.path.join(ROOT, 'bags', 'runup_dmf')
+    out = tmp_path / 'o.csv'
+    png = tmp_path / 'o.png'
+    topic = [] if reader == 'recording' else ['--topic', '/dmf/speeds']
+
+    def track(order, where=None):
+        args = ['track', bag, '--order', order, '--out', str(out)] + topic
+        cmd = ([sys.executable, '-c', TRACK_CUT, where] if where else
+               [sys.executable, '-m', 'dmf_cpva_ros.cli']) + args
+        return subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=300)
+
+    first = track('4')
+    assert first.returncode == 0, first.stderr
+    old = out.read_bytes(), png.read_bytes()
+    cut = track('2', 'drawn')
+    assert cut.returncode == 130 and 'Traceback' not in cut.stderr, cut.stderr
+    assert 'none written' in cut.stderr, cut.stderr
+    assert (out.read_bytes(), png.read_bytes()) == old
+    assert sorted(os.listdir(tmp_path)) == ['o.csv', 'o.png']       # no temporary left
+    late = track('2', 'renamed')
+    assert late.returncode == 130 and 'Traceback' not in late.stderr, late.stderr
+    assert f'kept: 2 in {tmp_path}: o.csv, o.png' in late.stderr, late.stderr
+    assert out.read_bytes() != old[0] and png.read_bytes() != old[1]
+    assert sorted(os.listdir(tmp_path)) == ['o.csv', 'o.png']
 
 
 @pytest.mark.parametrize('how', ['console script', 'python -m'])
@@ -447,3 +560,42 @@ def test_a_signal_while_the_entities_are_made_is_a_clean_stop(ros_env, name, rea
         assert ready in text, text
         clean(proc.returncode, text, f'{name} ({sig.name}, try {i + 1})')
         assert 'error' not in text, text
+
+
+class _Manager:
+    """A pool's manager thread stuck in a read (a worker ended while it sent a result)."""
+
+    def __init__(self):
+        self.joins = []
+
+    def is_alive(self):
+        return True
+
+    def join(self, timeout=None):
+        self.joins.append(timeout)
+
+
+class _Pool:
+    def __init__(self):
+        self._executor_manager_thread = _Manager()
+        self._processes = {}
+        self.shut = []
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        self.shut.append((wait, cancel_futures))
+
+
+@pytest.mark.parametrize('interrupted', [False, True])
+def test_an_interrupted_pool_is_not_waited_for(interrupted, monkeypatch):
+    """stop_pool waited up to 5 s for the pool's manager thread, which one stuck in a read
+    takes in full: 5 s between Ctrl-C and the end of `study --workers 2` (2 interrupts in
+    12).  An interrupt of the command itself ends through os._exit, where no exit hook can
+    race the thread's clean-up: it is not waited for.  A pool stopped otherwise (a worker
+    killed: the command returns its error through the interpreter's exit) still is."""
+    from dmf_cpva_ros import outputs
+    monkeypatch.setitem(outputs._state, 'watchdog', True)
+    monkeypatch.setitem(outputs._state, 'stopping', signal.SIGINT if interrupted else None)
+    pool = _Pool()
+    outputs.stop_pool(pool)
+    assert pool.shut == [(False, True)]
+    assert pool._executor_manager_thread.joins == ([] if interrupted else [5.0])

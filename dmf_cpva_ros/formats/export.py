@@ -77,13 +77,19 @@ def write(path, res):
     ext = os.path.splitext(base)[1]
     part = os.path.join(folder, f'.{base}.{os.getpid()}.partial{ext}')
     try:
-        {'csv': write_csv, 'uff': write_uff, 'mdf': write_mdf}[fmt](part, res)
+        write_format(part, res, fmt)
         os.replace(part, path)
     except BaseException:
         if os.path.exists(part):
             os.remove(part)
         raise
     return fmt
+
+
+def write_format(path, res, fmt):
+    """Write ``res`` to ``path`` as ``fmt`` (csv, uff, mdf) directly, no temporary: for a
+    caller that writes through its own (:func:`..outputs.atomic_set`)."""
+    {'csv': write_csv, 'uff': write_uff, 'mdf': write_mdf}[fmt](path, res)
 
 
 def write_csv(path, res):

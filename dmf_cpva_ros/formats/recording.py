@@ -284,10 +284,13 @@ def track_recording(args):
     slow = sampling_limit(cols, meta, orders, args.input,
                           lenient=getattr(args, 'lenient', False))
     res = export.make_results(cols, meta)
-    export.write(args.out, res)
     png = os.path.splitext(args.out)[0] + '.png'
-    _plot(png, res, orders[0], f'{os.path.basename(args.input)}: order {orders[0]:g}, '
-                               f'J8 (primary) and J10 (gearbox)')
+    from ..outputs import atomic_set
+    # the results and their figure appear together, or neither (an old pair stays)
+    with atomic_set([args.out, png]) as (out_tmp, png_tmp):
+        export.write_format(out_tmp, res, fmt)
+        _plot(png_tmp, res, orders[0], f'{os.path.basename(args.input)}: order '
+                                       f'{orders[0]:g}, J8 (primary) and J10 (gearbox)')
     n_flag = int(np.sum(res.columns['flags'] != 0))
     names = ', '.join(f'{k:g}' for k in orders)
     print(f'{describe(meta) or meta["format"]}: {res.n} estimates of order {names} '

@@ -180,6 +180,9 @@ class PowertrainSim(ParamNode):
             self._anchor = None                  # re-anchor the pacing
             # from the next chunk on
             self.sim.chunk = chunk_for(self.sim.profile, self._rate, self._edges_out)
+            self.get_logger().info(
+                'rate ' + ('0: as fast as possible' if self._rate == 0 else
+                           f'{self._rate:g} x real time') + ' from the next batch on')
         if 'exit_at_end' in values:
             self._exit_at_end = values['exit_at_end']
         return SetParametersResult(successful=True)
