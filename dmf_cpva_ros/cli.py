@@ -402,7 +402,7 @@ def _cmd_replay(args):
     inside = f' ({speeds} as {SPEEDS})' if speeds != SPEEDS else ''
     print(f'replaying {args.bag}{inside}: bag_player -> order_tracker ...', flush=True)
     text, _ = replay(args.bag, args.damper, domain=args.domain, rate=args.rate,
-                     speeds_topic=speeds)
+                     speeds_topic=speeds, progress=lambda m: print(m, flush=True))
     print(text)
 
 

@@ -133,15 +133,22 @@ def run_all(procs, timeout, what, progress=None):
     model on a first run, waiting for subscribers) are passed on to ``progress``."""
     end = time.monotonic() + timeout
     told = set()
+    played = {}                # the player's progress lines passed on so far, per process
     try:
         while True:
             if progress is not None:
                 for p in procs:
+                    text = p.output()
                     for needle in ('compiling the', 'waited '):
-                        if (p.name, needle) not in told and needle in p.output():
+                        if (p.name, needle) not in told and needle in text:
                             told.add((p.name, needle))
-                            line = next(ln for ln in p.output().splitlines() if needle in ln)
+                            line = next(ln for ln in text.splitlines() if needle in ln)
                             progress(f'    {p.name}: {line.split("]: ")[-1]}')
+                    if ']: played ' in text:          # bag_player, every 5 s of a long play
+                        lines = [ln for ln in text.splitlines() if ']: played ' in ln]
+                        for line in lines[played.get(p.name, 0):]:
+                            progress(f'    {p.name}: {line.split("]: ")[-1]}')
+                        played[p.name] = len(lines)
             codes = [p.poll() for p in procs]
             for p, c in zip(procs, codes):
                 if c not in (None, 0):
@@ -303,13 +310,14 @@ def _reliable_replay(bag, speeds_topic):
 
 
 def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
-           timeout=600.0, record=None, speeds_topic=BAG_TOPICS[0]):
+           timeout=600.0, record=None, speeds_topic=BAG_TOPICS[0], progress=None):
     """bag_player -> order_tracker (-> bag_recorder if ``record``); returns (the report,
     the processes' logs in ``log_dir``; ``{}`` without one: see ``log_place``).
     ``damper`` / ``profile`` default to what the bag's metadata says it was recorded with.
     ``rate`` 0 replays as fast as the tracker takes it (the player waits for acknowledgements).
     ``speeds_topic``: the bag's /dmf/speeds, e.g. /car1/dmf/speeds of a recording made in a
-    namespace; the player publishes it remapped onto /dmf/speeds."""
+    namespace; the player publishes it remapped onto /dmf/speeds.  ``progress``: called with
+    the player's lines of where the play is (every 5 s), and a first run's compilation."""
     if not os.path.exists(bag):
         raise DmfCpvaError(f'{bag}: no such bag (a bag directory or .mcap file)')
     rec_damper, rec_profile = bag_labels(bag) if os.path.isdir(bag) else ('', 'auto')
@@ -338,7 +346,7 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
                             + _reliable_replay(bag, speeds_topic),
                             env, log_dir))
         procs = [ply, trk] + procs
-        run_all(procs, timeout, what)
+        run_all(procs, timeout, what, progress)
         require_data(trk, what)
         return (report_lines(trk.output()),
                 {p.name: p.log for p in procs} if kept_logs else {})

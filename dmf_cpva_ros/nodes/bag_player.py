@@ -249,6 +249,7 @@ class BagPlayer(ParamNode):
                 return
             if wall0 is None:
                 wall0 = time.monotonic()
+                self._next_progress = wall0 + self.PROGRESS_S
             while True:
                 if changed():                # ros2 param set rate: paced anew from here,
                     rate = self._rate        # the last message published as the anchor
@@ -282,9 +283,22 @@ class BagPlayer(ParamNode):
             self.err_sum += err
             self.sent += 1
             self.passes[-1] += 1
+            if now >= self._next_progress:
+                self._next_progress = now + self.PROGRESS_S
+                self._progress(log_ns)
             if rate == 0 and self.sent % self.WINDOW == 0:
                 self._window()
                 self.spin_once(timeout_sec=0.0)
+
+    PROGRESS_S = 5.0           # [s] of wall between the lines saying where the play is
+
+    def _progress(self, log_ns):
+        """Where the play is, in the bag's log time (as ``ros2 bag play`` shows it)."""
+        end = self.reader.end_ns
+        total = '' if end is None else f' of {(end - self.start_ns) * 1e-9:.1f} s'
+        passes = f' (pass {len(self.passes)})' if len(self.passes) > 1 else ''
+        self.get_logger().info(f'played {(log_ns - self.start_ns) * 1e-9:.1f} s{total} of '
+                               f'the bag{passes}, {self.sent} messages')
 
     # At rate 0, every WINDOW messages the player waits until its reliable subscribers have
     # acknowledged what went out, so that its publishers' keep-last histories (1000) never
