@@ -66,6 +66,10 @@ if _os.environ.get('DMF_CPVA_SWEEP_WORKER') == '1':
         except ValueError:                      # not the main thread
             pass
 if _EARLY[0] is not None:
+    # SIGUSR1 prints every thread's Python stack to stderr and the program goes on: what a
+    # process stuck before its first line is doing (the pipeline asks it so, then names it)
+    import faulthandler as _faulthandler
+    _faulthandler.register(_signal.SIGUSR1, all_threads=True, chain=False)
     for _sig in (_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP):
         try:
             if _signal.getsignal(_sig) is not _signal.SIG_IGN or \

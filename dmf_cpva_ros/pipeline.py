@@ -67,11 +67,26 @@ def params(**kw):
     return out
 
 
-class Proc:
-    """A node process with its output captured in a file."""
+class StuckStart(DmfCpvaError):
+    """A node that printed nothing long after its start (stuck before its first line)."""
 
-    def __init__(self, name, args, env, log_dir):
+
+# [s] after its start by which a node that speaks at once (the simulator, the tracker, the
+# player: a line before any wait or compilation) has said something.  Seen once, under a
+# loaded CI run with other ROS jobs on the machine: a tracker silent for the whole 600 s
+# of a vehicle test, its ROS log opened, no line (in its DDS participant's creation, as
+# far as could be told), the simulator waiting for it
+STUCK_S = 180.0
+
+
+class Proc:
+    """A node process with its output captured in a file.  ``prompt``: it prints a line soon
+    after its start (a recorder says nothing until a publisher appears)."""
+
+    def __init__(self, name, args, env, log_dir, prompt=True):
         self.name = name
+        self.prompt = prompt
+        self.started = time.monotonic()
         self.log = os.path.join(log_dir, f'{name}.log')
         self._fh = open(self.log, 'w')
         # a signal inside Popen would leave the child running with nobody to stop it: it acts
@@ -107,6 +122,28 @@ class Proc:
                 self.popen.kill()
                 self.popen.wait()
         self._fh.flush()
+
+    def stack(self):
+        """The innermost frame of the main thread of a running process, from the stack it
+        prints on SIGUSR1 (faulthandler, registered by the package's first lines), or ''."""
+        if self.popen.poll() is not None:
+            return ''
+        before = len(self.output())
+        try:
+            self.popen.send_signal(signal.SIGUSR1)
+        except OSError:
+            return ''
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and len(self.output()) == before:
+            time.sleep(0.05)
+        dump = self.output()[before:].splitlines()
+        current = next((k for k, ln in enumerate(dump) if ln.startswith('Current thread')),
+                       None)
+        if current is None:
+            return ''
+        frame = next((ln.strip() for ln in dump[current + 1:] if ln.strip().startswith('File')),
+                     '')
+        return frame
 
     def output(self):
         self._fh.flush()
@@ -157,11 +194,23 @@ def run_all(procs, timeout, what, progress=None):
                                        f'\n  (full log: {p.log})')
             if all(c == 0 for c in codes):
                 return
-            if time.monotonic() > end:
+            now = time.monotonic()
+            for p, c in zip(procs, codes):
+                if c is None and p.prompt and now - p.started > STUCK_S and \
+                        not p.output().strip():
+                    frame = p.stack()
+                    raise StuckStart(f'{what}: {p.name} printed nothing in {STUCK_S:.0f} s '
+                                     f'after its start (stuck while starting'
+                                     + (f', in {frame}' if frame else '')
+                                     + f'; its log: {p.log})')
+            if now > end:
                 running = [p for p, c in zip(procs, codes) if c is None]
                 said = '; '.join(f'{p.name} still running, last said: {p.last_line()}'
+                                 + (f' (now in {frame})' if (frame := p.stack()) else '')
                                  for p in running)
-                raise DmfCpvaError(f'{what}: not finished within {timeout:.0f} s: {said}')
+                logs = os.path.dirname(procs[0].log)
+                raise DmfCpvaError(f'{what}: not finished within {timeout:.0f} s: {said} '
+                                   f'(logs: {logs})')
             time.sleep(0.05)
     finally:
         for p in procs:
@@ -264,7 +313,7 @@ def run_vehicle_test(config, profile, damper, bag, domain=None, rate=0.0, durati
             rec = procs(Proc('bag_recorder', params(
                 output=bag, topics=BAG_TOPICS, compression='zstd', chunk_size=262144,
                 exit_on_idle=IDLE_FALLBACK, exit_at_end=True, custom_data=custom,
-                use_sim_time=True), env, log_dir))
+                use_sim_time=True), env, log_dir, prompt=False))
             trk = procs(Proc('order_tracker', params(
                 damper=damper or 'none', report=profile, exit_on_idle=IDLE_FALLBACK,
                 exit_at_end=True, report_csv=os.path.join(log_dir, 'orders.csv')),
@@ -320,6 +369,23 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
     the player's lines of where the play is (every 5 s), and a first run's compilation."""
     if not os.path.exists(bag):
         raise DmfCpvaError(f'{bag}: no such bag (a bag directory or .mcap file)')
+    for attempt in (1, 2):
+        try:
+            return _replay_once(bag, damper, profile, domain, rate,
+                                log_dir if attempt == 1 or not log_dir else
+                                os.path.join(log_dir, 'again'), timeout, record,
+                                speeds_topic, progress)
+        except StuckStart as err:       # a node that never came up: the replay again, once
+            if attempt == 2:
+                raise
+            if progress is not None:
+                progress(f'    {err}; replaying again (once)')
+            if record and os.path.exists(record):
+                shutil.rmtree(record)
+
+
+def _replay_once(bag, damper, profile, domain, rate, log_dir, timeout, record, speeds_topic,
+                 progress):
     rec_damper, rec_profile = bag_labels(bag) if os.path.isdir(bag) else ('', 'auto')
     damper = rec_damper if damper is None else damper
     profile = rec_profile if profile is None else profile
@@ -333,7 +399,7 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
             if record:
                 procs.append(keep(Proc('bag_recorder', params(
                     output=record, topics=BAG_TOPICS, exit_on_idle=IDLE_FALLBACK,
-                    exit_at_end=True), env, log_dir)))
+                    exit_at_end=True), env, log_dir, prompt=False)))
             trk = keep(Proc('order_tracker', params(
                 damper=damper or 'none', report=profile, exit_on_idle=IDLE_FALLBACK,
                 exit_at_end=True, report_csv=os.path.join(log_dir, 'orders.csv')),
@@ -352,6 +418,13 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
                 {p.name: p.log for p in procs} if kept_logs else {})
 
 
+def _set_aside(bag):
+    """A vehicle test's recording cut by an interrupt or a failure: not the test's."""
+    if os.path.exists(bag):
+        os.rename(bag, bag + PARTIAL)
+        kept(f'{bag}{PARTIAL} (the interrupted recording, incomplete)')
+
+
 def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
     """The four recordings of the paper's vehicle test, made by the live pipeline."""
     import numpy as np
@@ -368,21 +441,30 @@ def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
         progress(f'[{k + 1}/{len(VEHICLE_TESTS)}] {name}: powertrain_sim -> order_tracker + '
                  f'bag_recorder ...')
         t0 = time.monotonic()
-        with log_place(None, 'dmf_run_') as log_dir:
+        for attempt in (1, 2):
             try:
-                text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper,
-                                              bag, domain=domain, rate=rate, log_dir=log_dir,
-                                              progress=progress)
-            except BaseException:     # interrupted or failed: the recording is not the test's
+                # a failed attempt's logs stay where its error names them (log_place)
+                with log_place(None, 'dmf_run_') as log_dir:
+                    text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile,
+                                                  damper, bag, domain=domain, rate=rate,
+                                                  log_dir=log_dir, progress=progress)
+                    rows = (np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)
+                            if os.path.isfile(logs['orders']) else None)
+                break
+            except StuckStart as err:  # a node that never came up: the run again, once
+                if attempt == 2:
+                    _set_aside(bag)
+                    raise
+                progress(f'    {err}; running {name} again (once)')
                 if os.path.exists(bag):
-                    os.rename(bag, bag + PARTIAL)
-                    kept(f'{bag}{PARTIAL} (the interrupted recording, incomplete)')
+                    shutil.rmtree(bag)
+            except BaseException:     # interrupted or failed: the recording is not the test's
+                _set_aside(bag)
                 raise
-            kept(bag)
-            reports[name] = text
-            if os.path.isfile(logs['orders']):
-                rows = np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)
-                estimates[profile, damper] = estimates_from_rows(rows)
+        kept(bag)
+        reports[name] = text
+        if rows is not None:
+            estimates[profile, damper] = estimates_from_rows(rows)
         progress(text)
         progress(f'    ({time.monotonic() - t0:.1f} s wall; bag {bag})')
     progress(format_summary(estimates))

@@ -193,8 +193,10 @@ def check_estimate_orders(dims, orders):
     if len(dims) == 1 and dims[0][0] != 'field' and dims[0][0] != _label(tuple(orders)):
         theirs = orders_of_label(dims[0][0])
         if theirs is not None:
-            raise SignalError(f"an estimate of order {order_names(theirs)} (its layout's "
+            err = SignalError(f"an estimate of order {order_names(theirs)} (its layout's "
                               f'labels), expected order {order_names(orders)}')
+            err.orders = tuple(theirs)
+            raise err
 
 
 def order_names(orders, sep=', '):

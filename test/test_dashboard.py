@@ -507,6 +507,8 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
     page = page_on(stale_after=0.2)
     page.run([row(0.02 * k, 1000 + k) for k in range(50)])
     page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    page.state.add_diagnostics([{'name': 'order_tracker: input', 'level': 0,
+                                 'message': 'receiving', 'values': {}}])
     badges = ('[...["st-orders", "st-speeds"]].map(i => [document.getElementById(i)'
               '.textContent, document.getElementById(i).className])')
     # each badge 'no data (X s ago)': both streams seen, then stale.  The speeds come after
@@ -522,6 +524,11 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
                                 'the replay finished')
     assert got == [['estimates: replay finished', 'badge done'],
                    ['speeds: replay finished', 'badge done']]
+    # and its diagnostics, which ended with it (a red 'diagnostics: none')
+    diag = page.browser.wait_for('(() => { const e = document.getElementById("st-diag");'
+                                 ' return e.textContent.includes("finished") &&'
+                                 ' [e.textContent, e.className]; })()', 10, 'diagnostics')
+    assert diag == ['diagnostics: replay finished', 'badge done']
 
 
 # -- the chain in a browser --------------------------------------------------------------------
@@ -932,3 +939,24 @@ def test_view_of_a_bag_at_another_rate_is_refused_and_such_batches_dropped(tmp_p
     state = State(orders=(2.0,))
     counters = replay_into(state, Feeder(state, threaded=False), mixed, rate=0.0)
     assert counters.bad == 4 and counters.samples == 8 * 100, vars(counters)
+
+
+@needs_chromium
+def test_a_stretch_without_estimates_is_a_gap_not_a_line(page_on):
+    """A tracker restarted mid-run (an audit: 7 s, 1624 -> 2683 rpm of a run-up, without an
+    estimate): every curve joined the last estimate before to the first after with a straight
+    line, a speed range never measured drawn as data.  The run goes on (one run), its curves
+    break where the estimates' times jump; a run without a pause is one stroke."""
+    page = page_on()
+    before = [row(0.02 * k, 1000 + 2 * k) for k in range(50)]
+    page.run(before)
+    # the strokes of every curve with points: J8 cut, attenuation, overall J8 and J10
+    pieces = ('[__dash.plots.cut8, __dash.plots.att, __dash.plots.ov].flatMap(u => u.series'
+              '.filter((s, i) => i && u.data[i] && u.data[i][0].length).map(s => s.pieces))')
+    assert page.browser.evaluate(pieces) == [1, 1, 1, 1]
+    current = '__dash.runs[__dash.runs.length - 1].id'
+    run_id = page.browser.evaluate(current)
+    after = [row(8.0 + 0.02 * k, 2700 + 2 * k) for k in range(50)]
+    page.run(after, new=False)
+    assert page.browser.evaluate(current) == run_id                  # the same run goes on
+    assert page.browser.evaluate(pieces) == [2, 2, 2, 2]

@@ -88,3 +88,18 @@ def test_the_live_page_refuses_estimates_of_other_orders():
     feeder.orders_raw(tp.pack_order_estimate(est))               # unlabelled: taken
     assert state.counts['malformed'] == 1
     assert sum(len(r.est) for r in state.runs) == 2
+
+
+def test_a_live_dashboard_of_other_orders_than_the_tracker_says_the_fix():
+    """A tracker of orders 2 and 4 against a default dashboard (order 2): the page's header
+    said 'estimates: no data' while they came at 50 Hz, and the warning named the orders but
+    not what to do.  It names the parameter to set, with the tracker's orders."""
+    state = State(orders=(2.0,))
+    feeder = Feeder(state, threaded=False)
+    row = [0.1, 1500.0, 0, 2.0, 1.0, 1000.0, 100.0, 90.0, 500.0, 50.0, 90.0]
+    feeder.orders_raw(tp.pack_order_estimate(row, (2.0, 4.0)))
+    assert state.counts['malformed'] == 1 and not any(len(r.est) for r in state.runs)
+    assert state.errors[-1] == (
+        "/dmf/orders: an estimate of order 2, 4 (its layout's labels), expected order 2; "
+        "start the dashboard with the tracker's orders (order_dashboard -p "
+        "orders:=[2.0, 4.0])"), state.errors

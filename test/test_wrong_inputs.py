@@ -699,3 +699,20 @@ def test_sighup_ends_a_long_command_as_sigterm_and_nohup_keeps_it_running(tmp_pa
         proc.wait(2)                                # still integrating
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(40) == 143, proc.stderr.read()
+
+
+@pytest.mark.parametrize('node', ['powertrain_sim', 'order_tracker', 'bag_recorder',
+                                  'bag_player', 'order_dashboard'])
+def test_a_domain_id_dds_cannot_take_is_one_line(ros_env, node):
+    """ROS_DOMAIN_ID=233: Fast DDS ended the node itself, status 1, with its own two lines
+    (one in colour escapes) and no word of ours; `dmf-cpva --domain` was checked, the
+    environment was not.  Now one line naming it, status 2, before ROS starts."""
+    from dmf_cpva_ros import pipeline
+    env = dict(ros_env, ROS_DOMAIN_ID='233')
+    proc = subprocess.run(pipeline.executable(node) + ['--ros-args', '-p', 'exit_on_idle:=1.0']
+                          if node == 'order_tracker' else pipeline.executable(node), env=env,
+                          capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, (proc.returncode, lines)
+    assert lines[0] == (f'{node}: error: ROS_DOMAIN_ID=233: expected a domain in [0, 232] '
+                        f'(the DDS ports computed from it would pass 65535)'), lines

@@ -37,8 +37,13 @@ class Feeder:
             data, dims = decode_f64_array(raw)
             check_estimate_orders(dims, self.state.orders)
         except DmfCpvaError as err:
+            theirs = getattr(err, 'orders', None)
+            # the page showed 'no data' while the estimates came at 50 Hz: say the fix
+            fix = ('' if theirs is None else
+                   f"; start the dashboard with the tracker's orders (order_dashboard -p "
+                   f"orders:=[{', '.join(f'{float(k)!r}' for k in theirs)}])")
             with self.state.cond:
-                self.state._error(f'/dmf/orders: {err}')
+                self.state._error(f'/dmf/orders: {err}{fix}')
             return
         self.state.add_estimate(data, received)
 

@@ -671,6 +671,17 @@ def steady_timer(node, period, callback):
     return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
+def _check_domain_id():
+    """ROS_DOMAIN_ID above 232: Fast DDS's ports, computed from it, pass 65535, and it ended
+    the process itself (status 1, its own two lines, one in colour escapes); refused in one
+    line instead.  One that is not a number is rcl's to refuse (it does, in one line)."""
+    from ..domains import LAST
+    text = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    if text.isdigit() and int(text) > LAST:
+        raise DmfCpvaError(f'ROS_DOMAIN_ID={text}: expected a domain in [0, {LAST}] (the DDS '
+                           f'ports computed from it would pass 65535)')
+
+
 def check_ros_args(argv):
     """No argument outside ``--ros-args``, and ``-p NAME:=VALUE`` and ``--params-file FILE``
     checked before rcl parses them (rcl would print its own log line and a multi-line
@@ -898,6 +909,7 @@ def run_node(factory, args=None, doc=''):
     label = getattr(factory, 'label', 'dmf_cpva_ros')
     try:
         check_ros_args(argv)
+        _check_domain_id()
         with _rcl_log_held():
             rclpy.init(args=args)
         if early:                    # nothing opened yet: a quiet exit, as before the imports

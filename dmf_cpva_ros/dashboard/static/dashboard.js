@@ -66,21 +66,43 @@ const prev = () => (D.runs.length > 1 ? D.runs[0] : null);
 
 // ---- plotting --------------------------------------------------------------------------
 // lines in data order (order cuts are not sorted in rpm), broken at null / non-positive
+// and where the time between two points (the data's third array, when given) exceeds both
+// GAP_S and 4 times their usual spacing: a stretch with no estimates (a tracker restarted
+// mid-run, a paused source) is a gap, not a straight line across a speed range never
+// measured.  s.pieces: the strokes drawn
+const GAP_S = 0.5;
+function gapLimit(ts) {
+  const n = ts.length, step = Math.max(1, Math.floor(n / 200)), d = [];
+  for (let i = step; i < n; i += step) {
+    const a = ts[i - 1], b = ts[i];
+    if (a != null && b != null && b > a) d.push(b - a);
+  }
+  d.sort((a, b) => a - b);
+  return Math.max(GAP_S, d.length ? 4 * d[d.length >> 1] : 0);
+}
 function linePath(u, si) {
   const s = u.series[si];
-  const xs = u.data[si][0], ys = u.data[si][1];
+  const xs = u.data[si][0], ys = u.data[si][1], ts = u.data[si][2];
   const sx = s.facets[0].scale, sy = s.facets[1].scale;
   const log = u.scales[sy].distr === 3;
   const p = new Path2D();
-  let pen = false, lx = NaN, ly = NaN;
+  const gap = ts ? gapLimit(ts) : Infinity;
+  let pen = false, lx = NaN, ly = NaN, lt = null, pieces = 0;
   for (let i = 0; i < xs.length; i++) {
     const x = xs[i], y = ys[i];
+    if (ts) {
+      const t = ts[i];
+      if (t != null && lt != null && t - lt > gap) pen = false;
+      if (t != null) lt = t;
+    }
     if (x == null || y == null || (log && y <= 0)) { pen = false; continue; }
     const px = Math.round(u.valToPos(x, sx, true) * 2) / 2;
     const py = Math.round(u.valToPos(y, sy, true) * 2) / 2;
-    if (!pen) { p.moveTo(px, py); pen = true; } else if (px !== lx || py !== ly) p.lineTo(px, py);
+    if (!pen) { p.moveTo(px, py); pen = true; pieces++; }
+    else if (px !== lx || py !== ly) p.lineTo(px, py);
     lx = px; ly = py;
   }
+  s.pieces = pieces;
   return {stroke: p, fill: null, clip: null, band: null, gaps: null, flags: 0};
 }
 const noPath = () => null;
@@ -298,8 +320,8 @@ function plotData() {
   const cut = (key) => {
     const d = [null];
     orders.forEach((k, j) => {
-      if (old) d.push(old.orders.length > j ? [old[xk], old[key][j]] : [[], []]);
-      d.push([run[xk], run[key][j]]);
+      if (old) d.push(old.orders.length > j ? [old[xk], old[key][j], old.t] : [[], []]);
+      d.push([run[xk], run[key][j], run.t]);
     });
     return d;
   };
@@ -310,8 +332,10 @@ function plotData() {
   const d8 = cut('a8'), d10 = cut('a10'), dAtt = cut('att');
   if (D.plots.cut10.series.length > d10.length) d10.push(paper ? paper.j10 : [[], []]);
   if (D.plots.att.series.length > dAtt.length) dAtt.push(paper ? paper.att : [[], []]);
-  const two = (xs, a, b, o, oa, ob) => (old ? [null, [o, oa], [o, ob], [xs, a], [xs, b]]
-                                             : [null, [xs, a], [xs, b]]);
+  // (x is the time here: it is also what breaks the lines at a gap)
+  const two = (xs, a, b, o, oa, ob) => (old ? [null, [o, oa, o], [o, ob, o], [xs, a, xs],
+                                               [xs, b, xs]]
+                                             : [null, [xs, a, xs], [xs, b, xs]]);
   const dRpm = two(run.st, run.srp, run.srg, old && old.st, old && old.srp, old && old.srg);
   const dOv = two(run.t, run.ov8, run.ov10, old && old.t, old && old.ov8, old && old.ov10);
   const keys = [...run.map.keys()];
@@ -412,7 +436,10 @@ function showStatus() {
                                                                   : `${what}: no data` + age(s[k]));
   badge('st-orders', live('orders'), state('orders', 'estimates'), done('orders'));
   badge('st-speeds', live('speeds'), state('speeds', 'speeds'), done('speeds'));
-  badge('st-diag', live('diagnostics'), live('diagnostics') ? 'diagnostics live' : 'diagnostics: none');
+  // a bag replayed to its end: its diagnostics ended with it (it was a red 'none')
+  badge('st-diag', live('diagnostics'), live('diagnostics') ? 'diagnostics live'
+    : done('diagnostics') ? `diagnostics: ${st.finished}` : 'diagnostics: none',
+        done('diagnostics'));
   const stale = !live('orders') && !(st && st.source.startsWith('bag') && cur() && cur().t.length
                                      && connected);
   document.body.classList.toggle('stale', stale);

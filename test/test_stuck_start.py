@@ -1,0 +1,72 @@
+"""A node stuck before its first line.  Seen once, in a loaded CI run with other ROS jobs on
+the machine: `make demo`'s last vehicle test ended after its whole 600 s deadline,
+'order_tracker still running, last said: (no output)' (its ROS log opened, no line: in its
+DDS participant's creation as far as could be told), the simulator waiting for it, and CI
+failed.  Now the pipeline asks such a process for its Python stack (SIGUSR1, which the
+package's programs answer with faulthandler and go on), names where it is, and runs the
+vehicle test or the replay again, once."""
+import os
+import signal
+import sys
+
+import pytest
+
+from dmf_cpva_ros import pipeline
+
+import procs
+
+STUCK = r"""
+import faulthandler, signal, time
+faulthandler.register(signal.SIGUSR1, all_threads=True)
+def participant_creation():
+    time.sleep(600)
+participant_creation()
+"""
+
+
+def test_a_node_prints_its_stack_on_sigusr1_and_goes_on(ros_env):
+    trk = procs.Node('order_tracker', ['--ros-args', '-p', 'report:=none'], ros_env)
+    trk.wait_line('tracking orders', timeout=300)
+    trk.signal(signal.SIGUSR1)
+    trk.wait_line('Current thread')
+    trk.signal(signal.SIGINT)
+    code, out = trk.finish()
+    assert code == 0 and 'File "' in out and 'Traceback' not in out, out
+
+
+def test_a_silent_start_is_named_with_its_stack(tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, 'STUCK_S', 1.0)
+    monkeypatch.setattr(pipeline, 'executable', lambda name: [sys.executable, '-c', STUCK])
+    quiet = pipeline.Proc('bag_recorder', [], dict(os.environ), str(tmp_path), prompt=False)
+    stuck = pipeline.Proc('order_tracker', [], dict(os.environ), str(tmp_path))
+    with pytest.raises(pipeline.StuckStart) as err:
+        pipeline.run_all([quiet, stuck], 120.0, 'vehicle test x')
+    text = str(err.value)
+    # the tracker named, not the recorder (which says nothing until a publisher appears)
+    assert text.startswith('vehicle test x: order_tracker printed nothing in 1 s after its '
+                           'start (stuck while starting, in File "<string>", line 5 in '
+                           'participant_creation; its log: '), text
+    assert stuck.poll() is not None and quiet.poll() is not None      # both stopped
+
+
+def test_a_vehicle_test_stuck_at_its_start_runs_again_once(tmp_path, monkeypatch):
+    calls = []
+
+    def run(config, profile, damper, bag, **kw):
+        calls.append(os.path.basename(bag))
+        os.makedirs(bag, exist_ok=True)          # what the stuck attempt's recorder left
+        if len(calls) == 1 or os.path.basename(bag) == 'runup_dmf':
+            raise pipeline.StuckStart(f'vehicle test {os.path.basename(bag)}: order_tracker '
+                                      f'printed nothing')
+        return 'table', {'orders': str(tmp_path / 'none.csv')}
+    monkeypatch.setattr(pipeline, 'run_vehicle_test', run)
+    said = []
+    with pytest.raises(pipeline.StuckStart):
+        pipeline.vehicle_tests(str(tmp_path / 'vt'), str(tmp_path), progress=said.append)
+    # idle_dmf: stuck once, then run; idle_bifilar once; runup_dmf stuck twice: the error,
+    # its recording set aside
+    assert calls == ['idle_dmf', 'idle_dmf', 'idle_bifilar', 'runup_dmf', 'runup_dmf'], calls
+    assert any('order_tracker printed nothing; running idle_dmf again (once)' in s
+               for s in said), said
+    assert sorted(os.listdir(tmp_path / 'vt')) == ['idle_bifilar', 'idle_dmf',
+                                                  'runup_dmf.partial']
