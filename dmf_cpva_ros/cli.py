@@ -10,7 +10,7 @@ import os
 import sys
 
 from .errors import DmfCpvaError
-from .outputs import input_dir, not_an_input, output_dir, output_file
+from .outputs import input_dir, not_an_input, output_dir, output_file, say
 from .units import RPM_TO_RAD_S
 
 # The same ranges as the nodes' parameters (order_tracker: revs in [0.5, 64], orders (0, 24]).
@@ -428,7 +428,7 @@ def _cmd_calibrate(args):
     check_chains(config_dir, sorted(set(cal.TEST_SOURCES.values()) | set(cal.STUDY_CHAINS)))
     out = output_dir(args.out or os.path.join(config_dir, 'calibrated'))
     res = cal.run_calibration(config_dir, out, max_evals=args.max_evals, warm=not args.cold,
-                              progress=lambda m: print(m, file=sys.stderr, flush=True),
+                              progress=say,
                               free=free)
     print(cal.describe(res['values'], res['std']))
     print(f'{"point":28s} {"paper":>9s} {"model":>9s} {"error/tol":>9s}')

@@ -262,6 +262,14 @@ SIGNAL_NAMES = {signal.SIGINT: 'SIGINT', signal.SIGTERM: 'SIGTERM', signal.SIGHU
 HANDLED = tuple(SIGNAL_NAMES)
 
 
+def say(msg):
+    """A progress line on stderr, written whole: print writes a line and its newline apart,
+    and an interrupt between the two glued the interrupted line to it ("... about 24 s
+    left)dmf-cpva: interrupted (SIGINT); ...", a loaded CI run)."""
+    sys.stderr.write(f'{msg}\n')
+    sys.stderr.flush()
+
+
 def kept(what):
     """Record a complete output (a file, a bag) for the line an interrupt prints."""
     KEPT.append(str(what))

@@ -958,7 +958,8 @@ def describe_case(case, res):
 
 
 def _to_stderr(msg):
-    print(msg, file=sys.stderr, flush=True)
+    from .outputs import say
+    say(msg)
 
 
 # the package's sources a case's numbers come from: a partial file computed by other code

@@ -32,7 +32,6 @@ import copy
 import csv
 import math
 import os
-import sys
 import time
 
 import numpy as np
@@ -40,7 +39,7 @@ import yaml
 
 from ..config import build_config, read_raw
 from ..errors import ConfigError
-from ..outputs import atomic_open, signals_deferred, stop_pool, worker_signals
+from ..outputs import atomic_open, say, signals_deferred, stop_pool, worker_signals
 from ..sweep import eta_text
 from .attenuation import PAPER_IDLE, PAPER_RUNUP
 
@@ -412,7 +411,7 @@ def fit(config_dir, max_evals=100, progress=None, workers=None, names=NAMES, sta
     log-parameter), residuals, rms.  ``ties``: study-only parameters (TIES) that follow their
     shared parameter throughout (neither free nor held)."""
     from scipy.optimize import least_squares
-    progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
+    progress = progress or say
     raws = load_raws(config_dir)
     start = dict(defaults(raws), **(start or {}))
     names = tuple(names)
@@ -654,7 +653,7 @@ def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=No
     the uncertainty is still that of all of them."""
     names = tuple(free) if free else NAMES
     check_free(names)
-    progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
+    progress = progress or say
     start = None
     prev = os.path.join(out_dir, 'calibration.csv')
     if warm and os.path.isfile(prev):

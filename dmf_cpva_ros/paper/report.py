@@ -13,14 +13,13 @@ written to ``DIR/report.md`` with its figures and ``DIR/attenuation.csv``.
 import csv
 import datetime
 import os
-import sys
 import time
 
 import numpy as np
 
 from ..config import load_config
 from ..live import LiveSimulator
-from ..outputs import atomic_open, savefig
+from ..outputs import atomic_open, savefig, say
 from ..tracking import DualTracker, differentiate, track
 from ..units import RAD_S_TO_RPM
 from . import calibration as cal
@@ -180,7 +179,7 @@ def fig40_41(out, runs, second, attn):
 
 
 def run_report(out, config_dir=None, calibrated_dir=None, use_default=False, progress=None):
-    progress = progress or (lambda m: print(m, file=sys.stderr, flush=True))
+    progress = progress or say
     t0 = time.perf_counter()
     config_dir = config_dir or default_config_dir()
     calibrated_dir = calibrated_dir or os.path.join(config_dir, 'calibrated')

@@ -5,14 +5,13 @@ run is judged after its settling time over whole engine cycles of the primary fl
 """
 import csv
 import os
-import sys
 
 import numpy as np
 
 from ..config import build_config, read_raw
 from ..model.analysis import amplitude_spectrum, steady_amplitudes, whole_revolutions
 from ..model.chain import simulate
-from ..outputs import atomic_open, savefig
+from ..outputs import atomic_open, savefig, say
 
 DAMPERS = ('dmf', 'simple', 'bifilar')
 SPEEDS = (800, 1000, 1500, 2000, 2500, 3000)
@@ -98,7 +97,7 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
     return the tables.  The numbers do not depend on ``workers``."""
     from ..sweep import compile_notice, run_cases, warm_kernel
     config_dir = config_dir or default_study_dir()
-    progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    progress = progress or say
     os.makedirs(out_dir, exist_ok=True)
     keys = [(rpm, damper) for rpm in SPEEDS for damper in DAMPERS]
     cases = [('table', chain_path(config_dir, rpm, damper), rpm, plots) for rpm, damper in keys]
