@@ -89,6 +89,8 @@ class Proc:
         self.started = time.monotonic()
         self.log = os.path.join(log_dir, f'{name}.log')
         self._fh = open(self.log, 'w')
+        self._read = 0            # bytes of the log new_lines() has handed out
+        self.spoke = False        # a line that is not blank seen by new_lines()
         # a signal inside Popen would leave the child running with nobody to stop it: it acts
         # once the process is known to the started() block that stops it
         with signals_deferred():
@@ -150,6 +152,19 @@ class Proc:
         with open(self.log, encoding='utf-8', errors='replace') as fh:
             return fh.read()
 
+    def new_lines(self):
+        """The lines completed in the log since the last call (run_all scans each once; it
+        read every child's whole log every 50 ms)."""
+        self._fh.flush()
+        with open(self.log, 'rb') as fh:
+            fh.seek(self._read)
+            data = fh.read()
+        cut = data.rfind(b'\n') + 1
+        self._read += cut
+        lines = data[:cut].decode('utf-8', errors='replace').splitlines()
+        self.spoke = self.spoke or any(ln.strip() for ln in lines)
+        return lines
+
     def last_line(self):
         lines = [ln for ln in self.output().splitlines() if ln.strip()]
         return lines[-1][-300:] if lines else '(no output)'
@@ -170,23 +185,20 @@ def run_all(procs, timeout, what, progress=None):
     model on a first run, waiting for subscribers) are passed on to ``progress``."""
     end = time.monotonic() + timeout
     told = set()
-    played = {}                # the player's progress lines passed on so far, per process
     try:
         while True:
-            if progress is not None:
-                for p in procs:
-                    text = p.output()
+            codes = [p.poll() for p in procs]    # before the reading: an end's last lines read
+            for p in procs:                   # each line read once, as it is completed
+                for line in p.new_lines():
+                    if progress is None:
+                        continue
+                    said = line.split(']: ')[-1]
                     for needle in ('compiling the', 'waited '):
-                        if (p.name, needle) not in told and needle in text:
+                        if (p.name, needle) not in told and needle in line:
                             told.add((p.name, needle))
-                            line = next(ln for ln in text.splitlines() if needle in ln)
-                            progress(f'    {p.name}: {line.split("]: ")[-1]}')
-                    if ']: played ' in text:          # bag_player, every 5 s of a long play
-                        lines = [ln for ln in text.splitlines() if ']: played ' in ln]
-                        for line in lines[played.get(p.name, 0):]:
-                            progress(f'    {p.name}: {line.split("]: ")[-1]}')
-                        played[p.name] = len(lines)
-            codes = [p.poll() for p in procs]
+                            progress(f'    {p.name}: {said}')
+                    if ']: played ' in line:          # bag_player, every 5 s of a long play
+                        progress(f'    {p.name}: {said}')
             for p, c in zip(procs, codes):
                 if c not in (None, 0):
                     raise DmfCpvaError(f'{what}: {p.name} failed (exit {c}): '
@@ -196,8 +208,7 @@ def run_all(procs, timeout, what, progress=None):
                 return
             now = time.monotonic()
             for p, c in zip(procs, codes):
-                if c is None and p.prompt and now - p.started > STUCK_S and \
-                        not p.output().strip():
+                if c is None and p.prompt and now - p.started > STUCK_S and not p.spoke:
                     frame = p.stack()
                     raise StuckStart(f'{what}: {p.name} printed nothing in {STUCK_S:.0f} s '
                                      f'after its start (stuck while starting'
@@ -369,53 +380,58 @@ def replay(bag, damper=None, profile=None, domain=None, rate=0.0, log_dir=None,
     the player's lines of where the play is (every 5 s), and a first run's compilation."""
     if not os.path.exists(bag):
         raise DmfCpvaError(f'{bag}: no such bag (a bag directory or .mcap file)')
-    for attempt in (1, 2):
-        try:
-            return _replay_once(bag, damper, profile, domain, rate,
-                                log_dir if attempt == 1 or not log_dir else
-                                os.path.join(log_dir, 'again'), timeout, record,
-                                speeds_topic, progress)
-        except StuckStart as err:       # a node that never came up: the replay again, once
-            if attempt == 2:
-                raise
-            if progress is not None:
-                progress(f'    {err}; replaying again (once)')
-            if record and os.path.exists(record):
-                shutil.rmtree(record)
-
-
-def _replay_once(bag, damper, profile, domain, rate, log_dir, timeout, record, speeds_topic,
-                 progress):
     rec_damper, rec_profile = bag_labels(bag) if os.path.isdir(bag) else ('', 'auto')
     damper = rec_damper if damper is None else damper
     profile = rec_profile if profile is None else profile
-    kept_logs = bool(log_dir)
-    with log_place(log_dir, 'dmf_replay_') as log_dir, \
-            domains.lease() if domain is None else contextlib.nullcontext(domain) as held:
-        env = ros_env(int(held), os.path.join(log_dir, 'ros'))
-        what = f'replay of {bag}'
-        procs = []
-        with started() as keep:
-            if record:
-                procs.append(keep(Proc('bag_recorder', params(
-                    output=record, topics=BAG_TOPICS, exit_on_idle=IDLE_FALLBACK,
-                    exit_at_end=True), env, log_dir, prompt=False)))
-            trk = keep(Proc('order_tracker', params(
-                damper=damper or 'none', report=profile, exit_on_idle=IDLE_FALLBACK,
-                exit_at_end=True, report_csv=os.path.join(log_dir, 'orders.csv')),
-                env, log_dir))
-            remap = (['-r', f'{speeds_topic}:={BAG_TOPICS[0]}']
-                     if speeds_topic != BAG_TOPICS[0] else [])
-            ply = keep(Proc('bag_player', params(bag=bag, rate=float(rate),
-                                                 topics=[speeds_topic],
-                                                 wait_for=1 + bool(record)) + remap
-                            + _reliable_replay(bag, speeds_topic),
-                            env, log_dir))
-        procs = [ply, trk] + procs
-        run_all(procs, timeout, what, progress)
-        require_data(trk, what)
-        return (report_lines(trk.output()),
-                {p.name: p.log for p in procs} if kept_logs else {})
+
+    def once(attempt):
+        # the second attempt's logs beside the first's, which its error named
+        logs = log_dir if attempt == 1 or not log_dir else os.path.join(log_dir, 'again')
+        kept_logs = bool(logs)
+        with log_place(logs, 'dmf_replay_') as logs, \
+                domains.lease() if domain is None else contextlib.nullcontext(domain) as held:
+            env = ros_env(int(held), os.path.join(logs, 'ros'))
+            what = f'replay of {bag}'
+            procs = []
+            with started() as keep:
+                if record:
+                    procs.append(keep(Proc('bag_recorder', params(
+                        output=record, topics=BAG_TOPICS, exit_on_idle=IDLE_FALLBACK,
+                        exit_at_end=True), env, logs, prompt=False)))
+                trk = keep(Proc('order_tracker', params(
+                    damper=damper or 'none', report=profile, exit_on_idle=IDLE_FALLBACK,
+                    exit_at_end=True, report_csv=os.path.join(logs, 'orders.csv')),
+                    env, logs))
+                remap = (['-r', f'{speeds_topic}:={BAG_TOPICS[0]}']
+                         if speeds_topic != BAG_TOPICS[0] else [])
+                ply = keep(Proc('bag_player', params(bag=bag, rate=float(rate),
+                                                     topics=[speeds_topic],
+                                                     wait_for=1 + bool(record)) + remap
+                                + _reliable_replay(bag, speeds_topic),
+                                env, logs))
+            procs = [ply, trk] + procs
+            run_all(procs, timeout, what, progress)
+            require_data(trk, what)
+            return (report_lines(trk.output()),
+                    {p.name: p.log for p in procs} if kept_logs else {})
+
+    def clear():
+        if record and os.path.exists(record):
+            shutil.rmtree(record)
+    return again_if_stuck(once, 'replaying again', progress, clear)
+
+
+def again_if_stuck(run, again, progress, clear):
+    """``run(attempt)``, and once more if its first attempt raised StuckStart (a node that
+    never came up: seen once in a loaded CI run); ``clear()`` first removes what the stuck
+    attempt left, ``progress`` is told why (``again``: what is being done)."""
+    try:
+        return run(1)
+    except StuckStart as err:
+        if progress is not None:
+            progress(f'    {err}; {again} (once)')
+        clear()
+    return run(2)
 
 
 def _set_aside(bag):
@@ -441,26 +457,25 @@ def vehicle_tests(out_dir, config_dir, rate=0.0, progress=print, domain=None):
         progress(f'[{k + 1}/{len(VEHICLE_TESTS)}] {name}: powertrain_sim -> order_tracker + '
                  f'bag_recorder ...')
         t0 = time.monotonic()
-        for attempt in (1, 2):
-            try:
-                # a failed attempt's logs stay where its error names them (log_place)
-                with log_place(None, 'dmf_run_') as log_dir:
-                    text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile,
-                                                  damper, bag, domain=domain, rate=rate,
-                                                  log_dir=log_dir, progress=progress)
-                    rows = (np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)
-                            if os.path.isfile(logs['orders']) else None)
-                break
-            except StuckStart as err:  # a node that never came up: the run again, once
-                if attempt == 2:
-                    _set_aside(bag)
-                    raise
-                progress(f'    {err}; running {name} again (once)')
-                if os.path.exists(bag):
-                    shutil.rmtree(bag)
-            except BaseException:     # interrupted or failed: the recording is not the test's
-                _set_aside(bag)
-                raise
+
+        def once(attempt, cfg=cfg, profile=profile, damper=damper, bag=bag):
+            # a failed attempt's logs stay where its error names them (log_place)
+            with log_place(None, 'dmf_run_') as log_dir:
+                text, logs = run_vehicle_test(os.path.join(config_dir, cfg), profile, damper,
+                                              bag, domain=domain, rate=rate, log_dir=log_dir,
+                                              progress=progress)
+                rows = (np.loadtxt(logs['orders'], delimiter=',', skiprows=1, ndmin=2)
+                        if os.path.isfile(logs['orders']) else None)
+            return text, rows
+
+        def clear(bag=bag):           # what the stuck attempt's recorder left
+            if os.path.exists(bag):
+                shutil.rmtree(bag)
+        try:
+            text, rows = again_if_stuck(once, f'running {name} again', progress, clear)
+        except BaseException:         # interrupted or failed: the recording is not the test's
+            _set_aside(bag)
+            raise
         kept(bag)
         reports[name] = text
         if rows is not None:

@@ -70,3 +70,61 @@ def test_a_vehicle_test_stuck_at_its_start_runs_again_once(tmp_path, monkeypatch
                for s in said), said
     assert sorted(os.listdir(tmp_path / 'vt')) == ['idle_bifilar', 'idle_dmf',
                                                   'runup_dmf.partial']
+
+
+def test_a_replay_stuck_at_its_start_runs_again_once(tmp_path, monkeypatch):
+    bag = tmp_path / 'in.mcap'
+    bag.write_bytes(b'')
+    record = tmp_path / 'out'
+    said = 'import sys; print(sys.argv[1:]); print("order_tracker: 9 samples, 2 estimates")'
+    monkeypatch.setattr(pipeline, 'executable', lambda name: [sys.executable, '-c', said])
+    monkeypatch.setattr(pipeline, '_reliable_replay', lambda bag, topic: [])
+    real, calls = pipeline.run_all, []
+
+    def run_all(procs, timeout, what, progress=None):
+        calls.append(os.path.dirname(procs[0].log))
+        if len(calls) == 1:
+            record.mkdir()                       # what the stuck attempt's recorder left
+            raise pipeline.StuckStart(f'{what}: order_tracker printed nothing')
+        assert not record.exists()               # the stuck attempt's recording removed
+        return real(procs, timeout, what, progress)
+    monkeypatch.setattr(pipeline, 'run_all', run_all)
+    lines = []
+    report, logs = pipeline.replay(str(bag), domain=220, log_dir=str(tmp_path / 'logs'),
+                                   record=str(record), progress=lines.append)
+    assert calls == [str(tmp_path / 'logs'), str(tmp_path / 'logs' / 'again')], calls
+    assert lines == [f'    replay of {bag}: order_tracker printed nothing; replaying again '
+                     f'(once)'], lines
+    assert 'order_tracker: 9 samples, 2 estimates' in report
+    assert logs['order_tracker'] == str(tmp_path / 'logs' / 'again' / 'order_tracker.log')
+    # a second stuck start is the error
+    calls.clear()
+
+    def stuck(procs, *args, **kw):
+        calls.append(1)
+        raise pipeline.StuckStart('stuck')
+    monkeypatch.setattr(pipeline, 'run_all', stuck)
+    with pytest.raises(pipeline.StuckStart):
+        pipeline.replay(str(bag), domain=220, progress=lines.append)
+    assert len(calls) == 2
+
+
+def test_progress_lines_are_passed_on_once_each_and_whole(tmp_path, monkeypatch):
+    """run_all reads each child's new lines only (it read every whole log every 50 ms), and
+    a line is passed on once it is complete, not half-written."""
+    script = r"""
+import sys, time
+print('[INFO] [1] [bag_player]: played 5.0 s of 18.0 s of the bag, 100 messages', flush=True)
+sys.stdout.write('[INFO] [2] [bag_player]: played 10.0 s'); sys.stdout.flush()
+time.sleep(0.5)
+print(' of 18.0 s of the bag, 200 messages', flush=True)
+print('[INFO] [3] [bag_player]: compiling the model (a first run)', flush=True)
+print('[INFO] [4] [bag_player]: compiling the model again', flush=True)
+"""
+    monkeypatch.setattr(pipeline, 'executable', lambda name: [sys.executable, '-c', script])
+    ply = pipeline.Proc('bag_player', [], dict(os.environ), str(tmp_path))
+    said = []
+    pipeline.run_all([ply], 60.0, 'replay', said.append)
+    assert said == ['    bag_player: played 5.0 s of 18.0 s of the bag, 100 messages',
+                    '    bag_player: played 10.0 s of 18.0 s of the bag, 200 messages',
+                    '    bag_player: compiling the model (a first run)'], said
