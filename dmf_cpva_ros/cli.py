@@ -475,7 +475,7 @@ def build_parser():
                    'profiles.steady.rpm of the config; --profile steady only)')
     s.add_argument('--duration', type=float, help="simulated time [s], in (0, 3600] (default: "
                    "the profile's own duration in the config)")
-    s.add_argument('--out', required=True, help='output .npz')
+    s.add_argument('-o', '--out', required=True, help='output .npz')
     s.add_argument('--method', choices=('etd4', 'rk4', 'exp', 'verlet'),
                    help='integrator (default: solver.method of the config)')
     s.set_defaults(func=_cmd_simulate)
@@ -492,7 +492,7 @@ def build_parser():
                    help='engine order of the resonances to list (with --resonances; default 2)')
     s.set_defaults(func=_cmd_modal)
     s = sub.add_parser('study', help="the paper's simulation study: Tables 4, 5, R + l")
-    s.add_argument('--out', required=True, help='output directory')
+    s.add_argument('-o', '--out', required=True, help='output directory')
     s.add_argument('--config-dir', help="directory of the chain configs (default: the "
                                         "package's identified study chains)")
     s.add_argument('--no-plots', action='store_true', help='tables only, no figures')
@@ -523,13 +523,13 @@ def build_parser():
     s.add_argument('--min-rpm', type=in_range(0.0, 3000.0, 'rpm'), default=MIN_RPM,
                    help='flag estimates whose window holds a speed below this (bit 3; a '
                         'standstill, an engine stopping or starting), in [0, 3000] rpm')
-    s.add_argument('--out', required=True, help='output .csv, .uff / .unv or .mf4 / .mdf (a '
+    s.add_argument('-o', '--out', required=True, help='output .csv, .uff / .unv or .mf4 / .mdf (a '
                                                 'PNG is written beside it)')
     recording.add_input_args(s)
     s.set_defaults(func=_cmd_track)
     recording.add_import_parser(sub)
     s = sub.add_parser('calibrate', help='fit the unknown parameters to the test fit points')
-    s.add_argument('--out', help='directory of the calibrated chains (default config/calibrated)')
+    s.add_argument('-o', '--out', help='directory of the calibrated chains (default config/calibrated)')
     s.add_argument('--config-dir', help="directory of the chain configs to start from "
                                         "(default: the package's config/)")
     s.add_argument('--max-evals', type=int, default=40,
@@ -542,7 +542,7 @@ def build_parser():
     s.set_defaults(func=_cmd_calibrate)
     s = sub.add_parser('sweep', help='grid / Monte Carlo over config keys, cases in parallel')
     s.add_argument('spec', help='sweep spec YAML (docs/sweeps.md)')
-    s.add_argument('--out', help='output directory (default out/sweeps/NAME)')
+    s.add_argument('-o', '--out', help='output directory (default out/sweeps/NAME)')
     s.add_argument('--workers', type=int, help='worker processes (default: every core)')
     s.add_argument('--dask', action='store_true', help='run on a Dask LocalCluster')
     s.add_argument('--scheduler', help='address of a running Dask scheduler (tcp://host:port)')
@@ -551,14 +551,14 @@ def build_parser():
                    help="run only the cases an interrupted run's OUT/sweep.partial.csv lacks")
     s.set_defaults(func=_cmd_sweep)
     s = sub.add_parser('report', help='the paper end to end: report.md, figures, attenuation.csv')
-    s.add_argument('--out', required=True, help='output directory')
+    s.add_argument('-o', '--out', required=True, help='output directory')
     s.add_argument('--config-dir', help="directory of the chain configs (default: the "
                                         "package's config/)")
     s.add_argument('--default', action='store_true', help='ignore config/calibrated/')
     s.set_defaults(func=_cmd_report)
     s = sub.add_parser('vehicle-tests', help='record the four vehicle-test bags live and print '
                                              'the attenuation tables (Tables 6-11)')
-    s.add_argument('--out', required=True, help='directory for the four bags')
+    s.add_argument('-o', '--out', required=True, help='directory for the four bags')
     s.add_argument('--rate', type=float, default=0.0,
                    help='real-time factor of the simulator (0: as fast as possible)')
     s.add_argument('--config-dir', help="directory of the chain configs (default: the "
@@ -590,7 +590,7 @@ def build_parser():
                    'ros2 bag info)')
     b = bsub.add_parser('repair', help='salvage every intact message into a new valid bag')
     b.add_argument('path', help='bag directory (or .mcap file) to salvage')
-    b.add_argument('--out', help='new bag directory (default: PATH_repaired)')
+    b.add_argument('-o', '--out', help='new bag directory (default: PATH_repaired)')
     b.add_argument('--force', action='store_true', help='overwrite --out if it exists')
     s.set_defaults(func=_cmd_bag)
     from .dashboard import add_view_parser

@@ -70,3 +70,15 @@ def test_track_calibration_names_what_writes_the_pitches():
     text = dict(_commands()[1])['track'].format_help()
     flat = ' '.join(text.split())
     assert 'from calibrate' not in flat and 'measure.tacho.calibrate_pitches' in flat, flat
+
+
+@pytest.mark.parametrize('name', [n for n, s in _commands()[1]
+                                  if any('--out' in a.option_strings for a in s._actions)])
+def test_every_out_option_takes_the_short_o(name):
+    """`track RUN.mf4 -o o2.csv` was refused ('the following arguments are required:
+    --out'): every command writing somewhere takes -o for its --out, as tools do."""
+    sub = dict(_commands()[1])[name]
+    out = next(a for a in sub._actions if '--out' in a.option_strings)
+    assert out.option_strings == ['-o', '--out'], out.option_strings
+    others = [s for a in sub._actions if a is not out for s in a.option_strings]
+    assert '-o' not in others

@@ -397,7 +397,7 @@ def add_import_parser(sub):
     s = sub.add_parser('import', help='a vehicle-test recording (MDF4/MDF3, UFF58/58b, CSV) '
                                       '-> a rosbag2 bag in the topic contract')
     s.add_argument('input', help='MDF (.mf4/.mdf/.dat), UFF (.uff/.unv) or CSV file')
-    s.add_argument('--out', required=True, help='bag directory to create')
+    s.add_argument('-o', '--out', required=True, help='bag directory to create')
     s.add_argument('--force', action='store_true', help='overwrite --out if it exists')
     s.add_argument('--lenient', action='store_true',
                    help='bridge bad samples (NaN, blanks, MDF invalidation bits) and holes of a '
