@@ -529,7 +529,8 @@ def build_parser():
     s.set_defaults(func=_cmd_track)
     recording.add_import_parser(sub)
     s = sub.add_parser('calibrate', help='fit the unknown parameters to the test fit points')
-    s.add_argument('-o', '--out', help='directory of the calibrated chains (default config/calibrated)')
+    s.add_argument('-o', '--out',
+                   help='directory of the calibrated chains (default config/calibrated)')
     s.add_argument('--config-dir', help="directory of the chain configs to start from "
                                         "(default: the package's config/)")
     s.add_argument('--max-evals', type=int, default=40,
