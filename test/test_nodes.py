@@ -169,6 +169,7 @@ set_('rpm', 1500.0)
 set_('rpm', 9000.0)
 set_('teeth_primary', 90)
 set_('rate', 2.0)
+set_('rmp', 1500.0)
 from dmf_cpva_ros.nodes.exit_watchdog import arm
 arm(0)      # a teardown hung in rcl / Fast DDS ends at a deadline
 rclpy.shutdown()
@@ -196,6 +197,10 @@ rclpy.shutdown()
     assert '7000' in lines[1]
     assert lines[2].startswith('teeth_primary 90 False') and 'read-only' in lines[2]
     assert lines[3].startswith('rate 2.0 True')
+    # a misspelt name: named with the nearest (it was rclpy's "('Invalid access to undeclared
+    # parameter(s)', ['rmp'])")
+    assert lines[4] == ("rmp 1500.0 False powertrain_sim has no parameter 'rmp' (did you mean "
+                        "rpm?); its parameters: ros2 param list /powertrain_sim"), lines[4]
     assert 'commanded 1500 rpm' in out
     assert 'rate 2 x real time from the next batch on' in out, out     # said, as rpm is
     assert code_sim == 0, out

@@ -12,6 +12,7 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
 from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 import rclpy  # noqa: E402
+import rclpy.exceptions  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import (  # noqa
@@ -485,6 +486,16 @@ class ParamNode(Node):
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
+    def set_parameters_atomically(self, parameter_list):
+        """rclpy's, with a parameter the node does not have named as the start-up overrides
+        name it: ``ros2 param set /order_tracker revz 3`` was answered "('Invalid access to
+        undeclared parameter(s)', ['revz'])".  The parameter service puts the exception's
+        text in its refusal; called in the process it raises as rclpy's does."""
+        unknown = [p.name for p in parameter_list if not self.has_parameter(p.name)]
+        if unknown and not self._allow_undeclared_parameters:
+            raise UnknownParameter(self, unknown)
+        return super().set_parameters_atomically(parameter_list)
+
     def validate_change(self, params):
         """For on-set-parameters callbacks: the coerced values, or a DmfCpvaError."""
         values = {}
@@ -494,6 +505,24 @@ class ParamNode(Node):
             values[p.name] = coerce(p.name, p.value, self._defaults[p.name])
             self._check(p.name, values[p.name])
         return values
+
+
+class UnknownParameter(rclpy.exceptions.ParameterNotDeclaredException):
+    """A parameter set at run time that the node does not have, with the nearest name."""
+
+    def __init__(self, node, names):
+        import difflib
+        super().__init__(names)
+        known = sorted(node._parameters)
+        hints = []
+        for name in names:
+            near = difflib.get_close_matches(name, known, n=1)
+            hints.append(f'{name!r}' + (f' (did you mean {near[0]}?)' if near else ''))
+        self.text = (f'{node.get_name()} has no parameter {", ".join(hints)}; its '
+                     f'parameters: ros2 param list {node.get_fully_qualified_name()}')
+
+    def __str__(self):
+        return self.text
 
 
 @contextlib.contextmanager
