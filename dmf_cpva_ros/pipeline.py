@@ -425,11 +425,17 @@ def again_if_stuck(run, again, progress, clear):
     """``run(attempt)``, and once more if its first attempt raised StuckStart (a node that
     never came up: seen once in a loaded CI run); ``clear()`` first removes what the stuck
     attempt left, ``progress`` is told why (``again``: what is being done)."""
+    from . import shm
     try:
         return run(1)
     except StuckStart as err:
+        # a Fast DDS port file that a killed process left half-initialised hangs every
+        # participant that opens it (the one cause found): gone once nobody holds it
+        gone = shm.clean()
         if progress is not None:
-            progress(f'    {err}; {again} (once)')
+            progress(f'    {err}; {again} (once'
+                     + (f', {len(gone)} stale shared-memory file(s) of Fast DDS removed'
+                        if gone else '') + ')')
         clear()
     return run(2)
 

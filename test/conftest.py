@@ -13,6 +13,16 @@ os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 
+def pytest_sessionstart(session):
+    """Stale Fast DDS shared-memory files (a killed run's, nobody holds them) removed first:
+    one left half-initialised hangs every node that opens it (dmf_cpva_ros/shm.py)."""
+    from dmf_cpva_ros import shm
+    gone = shm.clean()
+    if gone:
+        print(f'removed {len(gone)} stale Fast DDS shared-memory file(s) from {shm.SHM}',
+              file=sys.stderr)
+
+
 def config_path(name):
     return os.path.join(CONFIG, name)
 

@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from dmf_cpva_ros import pipeline
+from dmf_cpva_ros import pipeline, shm
 
 import procs
 
@@ -60,6 +60,8 @@ def test_a_vehicle_test_stuck_at_its_start_runs_again_once(tmp_path, monkeypatch
                                       f'printed nothing')
         return 'table', {'orders': str(tmp_path / 'none.csv')}
     monkeypatch.setattr(pipeline, 'run_vehicle_test', run)
+    cleaned = []        # before each second attempt: the stale Fast DDS files removed
+    monkeypatch.setattr(shm, 'clean', lambda: cleaned.append(1) or [])
     said = []
     with pytest.raises(pipeline.StuckStart):
         pipeline.vehicle_tests(str(tmp_path / 'vt'), str(tmp_path), progress=said.append)
@@ -70,6 +72,7 @@ def test_a_vehicle_test_stuck_at_its_start_runs_again_once(tmp_path, monkeypatch
                for s in said), said
     assert sorted(os.listdir(tmp_path / 'vt')) == ['idle_bifilar', 'idle_dmf',
                                                   'runup_dmf.partial']
+    assert len(cleaned) == 2
 
 
 def test_a_replay_stuck_at_its_start_runs_again_once(tmp_path, monkeypatch):
@@ -89,12 +92,13 @@ def test_a_replay_stuck_at_its_start_runs_again_once(tmp_path, monkeypatch):
         assert not record.exists()               # the stuck attempt's recording removed
         return real(procs, timeout, what, progress)
     monkeypatch.setattr(pipeline, 'run_all', run_all)
+    monkeypatch.setattr(shm, 'clean', lambda: ['/dev/shm/fastrtps_port7411'])
     lines = []
     report, logs = pipeline.replay(str(bag), domain=220, log_dir=str(tmp_path / 'logs'),
                                    record=str(record), progress=lines.append)
     assert calls == [str(tmp_path / 'logs'), str(tmp_path / 'logs' / 'again')], calls
     assert lines == [f'    replay of {bag}: order_tracker printed nothing; replaying again '
-                     f'(once)'], lines
+                     f'(once, 1 stale shared-memory file(s) of Fast DDS removed)'], lines
     assert 'order_tracker: 9 samples, 2 estimates' in report
     assert logs['order_tracker'] == str(tmp_path / 'logs' / 'again' / 'order_tracker.log')
     # a second stuck start is the error
