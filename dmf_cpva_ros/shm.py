@@ -50,9 +50,19 @@ def referenced(shm=SHM):
     return paths
 
 
+def _group(name):
+    """The port or segment a file belongs to: ``fastrtps_port7411`` for the port's memory,
+    its ``_el`` lock file and its ``sem.fastrtps_port7411_mutex`` (a named mutex, which the
+    port's users open only while they use it: held by nobody while the port is alive)."""
+    base = name.removeprefix('sem.')
+    for suffix in ('_el', '_mutex'):
+        base = base.removesuffix(suffix)
+    return base
+
+
 def stale(shm=SHM, prefixes=PREFIXES, min_age=MIN_AGE_S):
-    """The Fast DDS files under ``shm`` nobody holds, older than ``min_age`` s (None: the
-    processes could not all be read)."""
+    """The Fast DDS files under ``shm`` of a port or segment whose files nobody holds, all
+    older than ``min_age`` s (None: the processes could not all be read)."""
     try:
         names = [n for n in os.listdir(shm) if n.startswith(prefixes)]
     except OSError:
@@ -63,15 +73,17 @@ def stale(shm=SHM, prefixes=PREFIXES, min_age=MIN_AGE_S):
     if held is None:
         return None
     now = time.time()
-    out = []
+    groups = {}
     for name in sorted(names):
-        path = os.path.join(shm, name)
+        groups.setdefault(_group(name), []).append(os.path.join(shm, name))
+    out = []
+    for paths in groups.values():
         try:
-            old = now - os.lstat(path).st_mtime > min_age
+            old = all(now - os.lstat(p).st_mtime > min_age for p in paths)
         except OSError:
             continue
-        if old and path not in held:
-            out.append(path)
+        if old and not any(p in held for p in paths):
+            out += paths
     return out
 
 

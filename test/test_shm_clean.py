@@ -23,6 +23,7 @@ def test_only_files_nobody_holds_are_removed(tmp_path):
         pytest.skip('the processes of other users cannot be read here (not root)')
     old = time.time() - 3600
     for name in ('fastrtps_port7411', 'fastrtps_port7411_el', 'sem.fastrtps_port7411_mutex',
+                 'fastrtps_port7412', 'fastrtps_port7412_el', 'sem.fastrtps_port7412_mutex',
                  'fastrtps_0123', 'fastrtps_new', 'other_program'):
         (tmp_path / name).write_bytes(b'\0' * 4096)
         if name != 'fastrtps_new':
@@ -37,10 +38,34 @@ def test_only_files_nobody_holds_are_removed(tmp_path):
         child.stdin.close()
         child.wait(30)
         opened.close()
+    # the port's lock held: its memory and its mutex stay with it (a live port's mutex is
+    # held by nobody between uses); an unheld old port goes whole
     assert sorted(os.path.basename(p) for p in removed) == [
-        'fastrtps_port7411', 'sem.fastrtps_port7411_mutex'], removed
+        'fastrtps_port7412', 'fastrtps_port7412_el', 'sem.fastrtps_port7412_mutex'], removed
     assert sorted(os.listdir(tmp_path)) == ['fastrtps_0123', 'fastrtps_new',
-                                            'fastrtps_port7411_el', 'other_program']
+                                            'fastrtps_port7411', 'fastrtps_port7411_el',
+                                            'other_program', 'sem.fastrtps_port7411_mutex']
     # once the holders are gone, what they held is stale too
     assert sorted(os.path.basename(p) for p in shm_clean.clean(str(tmp_path))) == [
-        'fastrtps_0123', 'fastrtps_port7411_el']
+        'fastrtps_0123', 'fastrtps_port7411', 'fastrtps_port7411_el',
+        'sem.fastrtps_port7411_mutex']
+
+
+def test_a_running_node_holds_every_fast_dds_file_it_made(ros_env):
+    """What a live participant uses is never taken for stale: every /dev/shm file that
+    appeared with a running tracker is mapped or open by a process (age aside)."""
+    import procs
+    if shm_clean.referenced() is None:
+        import pytest
+        pytest.skip('the processes of other users cannot be read here (not root)')
+    before = set(os.listdir(shm_clean.SHM))
+    trk = procs.Node('order_tracker', ['--ros-args', '-p', 'report:=none'], ros_env)
+    try:
+        trk.wait_line('tracking orders', timeout=300)
+        made = {os.path.join(shm_clean.SHM, n) for n in set(os.listdir(shm_clean.SHM)) - before
+                if n.startswith(shm_clean.PREFIXES)}
+        assert made, 'the tracker made no shared-memory file: nothing was checked'
+        assert not made & set(shm_clean.stale(min_age=0.0)), sorted(made)
+    finally:
+        trk.signal(2)
+        trk.finish()
