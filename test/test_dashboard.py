@@ -531,6 +531,56 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
     assert diag == ['diagnostics: replay finished', 'badge done']
 
 
+@needs_chromium
+def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
+    """A vertical scrollbar appearing (more content below) narrows the page by its width
+    without a window resize: the plots, sized on window resizes only, kept their old canvases
+    and overflowed their panels.  Now they follow their container (a ResizeObserver): after
+    the scrollbar, and after the container itself is narrowed, every plot is as wide as its
+    panel's plot area, its canvas's backing store as wide at the page's pixel ratio, and none
+    reaches past the container; no window resize event came."""
+    page = page_on()
+    page.run([row(0.02 * k, 1000 + 5 * k) for k in range(100)])
+    b = page.browser
+    b.evaluate("window.__resizes = 0; addEventListener('resize', () => { __resizes += 1; })")
+    # inside: the plot within its panel's content box, the panel within the container's
+    # (a plain 1fr grid column grew to its canvas: the right-hand panels reached under the
+    # scrollbar), and the page no wider than its window
+    fit = """(() => {
+        const right = (el) => { const s = getComputedStyle(el);
+          return el.getBoundingClientRect().right - parseFloat(s.paddingRight)
+                 - parseFloat(s.borderRightWidth); };
+        const main = document.querySelector('main'), doc = document.documentElement;
+        const got = Object.entries(__dash.plots).map(([id, u]) => {
+          const el = document.getElementById(id), c = u.ctx.canvas;
+          const panel = el.closest('.panel');
+          return {id, plot: u.width, panel: el.clientWidth, canvas: c.width,
+                  want: Math.round(el.clientWidth * devicePixelRatio),
+                  inside: u.root.getBoundingClientRect().right <= right(panel) + 0.5 &&
+                          panel.getBoundingClientRect().right <= right(main) + 0.5}; });
+        const ok = doc.scrollWidth <= doc.clientWidth &&
+                   got.every(g => g.plot === g.panel && g.canvas === g.want && g.inside);
+        return {main: main.getBoundingClientRect().width, page: doc.scrollWidth, ok, got};
+        })()"""
+    start = b.evaluate(fit)
+    assert start['ok'], start
+    b.evaluate("document.getElementById('p-diag').style.height = '4000px'")   # a scrollbar
+    wide = b.evaluate("document.querySelector('main').getBoundingClientRect().width")
+    assert wide < start['main'], 'no scrollbar appeared: the page did not narrow'
+    narrow = []
+    for step in ('scrollbar', '900px'):
+        if step == '900px':
+            b.evaluate("document.querySelector('main').style.width = '900px'")
+        try:
+            narrow.append(b.wait_for(f'(() => {{ const f = {fit}; return f.ok && f; }})()', 10,
+                                     f'the plots fitted to their panels ({step})'))
+        except DmfCpvaError:
+            raise AssertionError(f'{step}: {b.evaluate(fit)}') from None
+    assert narrow[0]['main'] == wide and narrow[1]['main'] < wide, narrow
+    assert narrow[1]['got'][0]['canvas'] < start['got'][0]['canvas'] - 100, narrow
+    assert b.evaluate('__resizes') == 0
+
+
 # -- the chain in a browser --------------------------------------------------------------------
 @needs_chromium
 @pytest.mark.flaky(reruns=1)    # one retry: the 200 ms budget is CPU time on a shared machine

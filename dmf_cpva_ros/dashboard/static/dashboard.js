@@ -510,11 +510,20 @@ function resync() { connect(); }
 
 document.getElementById('reset').onclick = () => fetch('/api/reset', {method: 'POST'});
 document.getElementById('map-ch').onchange = () => D.plots.map && D.plots.map.redraw();
-window.addEventListener('resize', () => {
+// the plots follow their panels' width.  A window resize is not the only change of it: a
+// vertical scrollbar appearing (the diagnostics table growing) narrows the page without one,
+// and the canvases kept their old width, overflowing their panels.  A ResizeObserver on the
+// plots' container sees every change; the window's resize stays as the fallback (a browser
+// without ResizeObserver).  Only a changed width is acted on, so a plot's own new size does
+// not go round again.
+function fitPlots() {
   for (const [id, u] of Object.entries(D.plots)) {
-    u.setSize({width: Math.max(300, document.getElementById(id).clientWidth), height: 260});
+    const width = Math.max(300, document.getElementById(id).clientWidth);
+    if (width !== u.width) u.setSize({width, height: 260});
   }
-});
+}
+if (window.ResizeObserver) new ResizeObserver(fitPlots).observe(document.querySelector('main'));
+window.addEventListener('resize', fitPlots);
 setInterval(() => { showStatus(); showNow(); showDiagnostics(); }, 250);   // text: 4 a second
 drawScale();
 connect();
