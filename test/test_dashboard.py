@@ -294,6 +294,62 @@ def test_export_csv_is_the_run_as_plotted(tmp_path):
     assert np.array_equal(prev['flags'], np.array(rows[:50])[:, 2])
 
 
+def test_an_unknown_run_or_query_parameter_is_refused_naming_it():
+    """GET /api/export.csv?run=bogus was the current run's CSV, as if asked for: now a 404
+    whose one line of text names the run and the runs there are.  A query parameter a route
+    does not take (the export's ?runs=, the snapshot's ?run=previous, a reset's ?label=), or
+    one given twice, is a 400 naming it, and the reset resets nothing; the routes answer as
+    before without one."""
+    st = State()
+    st.add_estimate(row(0.0, 1000.0))
+    server = DashboardServer(st, port=0).start()
+
+    def get(query, path='api/export.csv', method='GET'):
+        req = urllib.request.Request(server.url + path + query, method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=10) as r:
+                return r.status, r.headers['Content-Type'], r.read().decode()
+        except urllib.error.HTTPError as err:
+            return err.code, err.headers['Content-Type'], err.read().decode()
+    try:
+        got = {q: get(q) for q in ('?run=bogus', '?run=', '?runs=previous',
+                                   '?run=current&run=previous')}
+        got['no previous'] = get('?run=previous')
+        st.reset(label='second try')
+        got['?run=bogus 2'] = get('?run=bogus')
+        for q in ('', '?run=current', '?run=previous'):
+            got[q] = get(q)
+        for path in ('api/snapshot', 'api/status'):
+            got[path] = get('?run=previous', path)
+            got[path + ' plain'] = get('', path)
+        got['reset'] = get('?label=x', 'api/reset', 'POST')
+    finally:
+        server.stop()
+    code, ctype, text = got['?run=bogus']
+    assert (code, text) == (404, "run 'bogus': no such run; the runs are current ('run 1')\n")
+    assert ctype.startswith('text/plain')
+    assert got['?run=bogus 2'][::2] == (
+        404, "run 'bogus': no such run; the runs are current ('second try') and previous "
+             "('run 1')\n")
+    assert got['no previous'][::2] == (
+        404, "run 'previous': no previous run yet; the only run is current ('run 1')\n")
+    assert got['?run='][::2] == (404, "run '': no such run; the runs are current ('run 1')\n")
+    assert got['?runs=previous'][::2] == (
+        400, "/api/export.csv: no query parameter 'runs'; it takes run=\n")
+    assert got['?run=current&run=previous'][::2] == (
+        400, "/api/export.csv: query parameter 'run' given 2 times\n")
+    for q in ('', '?run=current', '?run=previous'):
+        assert got[q][0] == 200 and got[q][1].startswith('text/csv'), (q, got[q])
+    assert got[''] == got['?run=current'] and got['?run=previous'] != got['']
+    for path in ('api/snapshot', 'api/status'):
+        code, _, text = got[path]
+        assert code == 400 and json.loads(text) == {
+            'error': f"/{path}: no query parameter 'run'; it takes none"}, got[path]
+        assert got[path + ' plain'][0] == 200
+    assert got['reset'][0] == 400 and "no query parameter 'label'" in got['reset'][2]
+    assert st.counts['runs'] == 2                  # the refused reset started none
+
+
 def test_clients_that_go_away_or_send_nonsense_leave_no_traceback(capfd):
     """A page reloaded or closed while an answer is on its way (the connection reset), and a
     POST with a Content-Length that is no byte count: the server answers or drops them and

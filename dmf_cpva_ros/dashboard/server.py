@@ -12,6 +12,10 @@ Routes::
                              dashed one), a download named after the run
     POST /api/reset          start a new run (the page's button); the last one stays
 
+The API takes only the query parameters named here (``run`` of the export, nothing on the
+others): any other, or a run that is not ``current`` or ``previous``, is refused in one line
+naming it (the export of ``?run=bogus`` was the current run's CSV, as if asked for).
+
 Bound to 127.0.0.1 unless told otherwise.
 """
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -22,6 +26,7 @@ import socket
 import sys
 import threading
 import time
+from urllib.parse import parse_qsl
 
 from ..errors import DmfCpvaError
 
@@ -31,6 +36,10 @@ TYPES = {'.html': 'text/html; charset=utf-8', '.js': 'text/javascript; charset=u
          '.md': 'text/plain; charset=utf-8', '': 'text/plain; charset=utf-8'}
 HEARTBEAT = 0.25     # [s] a status event at least this often, data or not
 MAX_BODY = 65536     # [bytes] the most a POST may carry (the page's POSTs carry nothing)
+RUNS = ('current', 'previous')    # the runs an export names (State.export_csv)
+# the query parameters each API route takes; the page and its static files ignore theirs
+QUERY = {'/api/events': (), '/api/snapshot': (), '/api/status': (), '/api/reset': (),
+         '/api/export.csv': ('run',)}
 
 
 def static_files():
@@ -58,9 +67,42 @@ class Handler(BaseHTTPRequestHandler):
         self.end_headers()
         self.wfile.write(body)
 
+    def _query(self, path, text=False):
+        """The query parameters of a request to ``path`` ({name: value}), or None once it has
+        been answered 400: a parameter the route does not take, or one given twice, would
+        otherwise be ignored and the answer be another than asked for.  ``text``: the error
+        as a line of text (a CSV download), else as JSON."""
+        query = self.path.partition('?')[2]
+        pairs = parse_qsl(query, keep_blank_values=True)
+        takes = QUERY[path]
+        names = [k for k, _ in pairs]
+        problem = None
+        for name in names:
+            if name not in takes:
+                problem = (f'{path}: no query parameter {name!r}; it takes '
+                           + (', '.join(f'{t}=' for t in takes) if takes else 'none'))
+                break
+            if names.count(name) > 1:
+                problem = f'{path}: query parameter {name!r} given {names.count(name)} times'
+                break
+        if problem is None and query and not pairs:
+            problem = f'{path}: query {query!r} is no name=value; it takes ' + \
+                (', '.join(f'{t}=' for t in takes) if takes else 'none')
+        if problem is None:
+            return dict(pairs)
+        self._error(400, problem, text)
+        return None
+
+    def _error(self, code, message, text=False):
+        if text:
+            return self._send(code, message + '\n', 'text/plain; charset=utf-8')
+        return self._send(code, dumps({'error': message}))
+
     def do_GET(self):                              # noqa: N802 - http.server's name
         path = self.path.split('?', 1)[0]
         state = self.server.state
+        if path in QUERY and path != '/api/export.csv' and self._query(path) is None:
+            return None
         if path in ('/', '/index.html'):
             return self._file('index.html')
         if path.startswith('/static/'):
@@ -86,16 +128,29 @@ class Handler(BaseHTTPRequestHandler):
         if int(length):
             self.rfile.read(int(length))
         if path == '/api/reset':
+            if self._query(path) is None:
+                return None
             run = self.server.state.reset()
             return self._send(200, dumps({'run': run}))
         return self._send(404, dumps({'error': f'no such action: {path}'}))
 
     def _export(self):
-        query = self.path.partition('?')[2]
-        which = 'previous' if 'run=previous' in query.split('&') else 'current'
-        got = self.server.state.export_csv(which)
+        """The CSV of ``?run=current`` (the default) or ``?run=previous``; an unknown run is
+        a 404 naming it and the runs there are, in one line of text."""
+        query = self._query('/api/export.csv', text=True)
+        if query is None:
+            return None
+        which = query.get('run', 'current')
+        state = self.server.state
+        with state.cond:
+            labels = dict(zip(RUNS, [r.label for r in reversed(state.runs)]))
+        known = ' and '.join(f'{k} ({labels[k]!r})' for k in RUNS if k in labels)
+        if which not in RUNS:
+            return self._error(404, f'run {which!r}: no such run; the runs are {known}', True)
+        got = state.export_csv(which)
         if got is None:
-            return self._send(404, dumps({'error': f'no {which} run'}))
+            return self._error(404, f'run {which!r}: no {which} run yet; the only run is '
+                                    f'{known}', True)
         label, text = got
         name = re.sub(r'[^A-Za-z0-9_.-]+', '_', label).strip('_') or 'run'
         body = text.encode('utf-8')
