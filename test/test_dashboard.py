@@ -847,7 +847,14 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
             raise AssertionError('dmf-cpva view did not end within 90 s of SIGINT: '
                                  + proc.communicate()[0][-2000:]) from None
     assert proc.returncode == 0
+    # its end is one line saying what it served (there was none: nothing after the '^C')
+    n = re.search(r'(\d+) samples, .* (\d+) estimates \((\d+) flagged\)', done).groups()
+    last = proc.stdout.read().strip().splitlines()
+    assert last == [f'dmf-cpva view: stopped (SIGINT); served bag runup_dmf, replayed to its '
+                    f'end (17.9 s): {n[1]} estimates ({n[2]} flagged) from {n[0]} samples, '
+                    f'at {url}'], last
     run = snap['runs'][-1]
+    assert int(n[1]) == len(run['est'])
     assert snap['config']['paper']['damper'] == 'dmf'
     assert snap['status']['finished'] == 'replay finished'
     rows = np.array([[np.nan if v is None else v for v in r] for r in run['est']])
@@ -866,8 +873,8 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
                                            ('SIGTERM', 'SIGINT')])
 def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
     """A double Ctrl-C, or `timeout` / a service manager signalling the process and then its
-    group, while the replay runs and a page is connected: status 0, nothing printed (a second
-    signal used to cut the teardown: status 130 and 'interrupted (SIGINT)')."""
+    group, while the replay runs and a page is connected: status 0 and the one line saying it
+    stopped (a second signal used to cut the teardown: status 130 and 'interrupted (SIGINT)')."""
     import threading
     proc = subprocess.Popen(pipeline.executable('dmf-cpva') + [
         'view', os.path.join(ROOT, 'bags', 'runup_dmf'), '--port', '0'],
@@ -895,6 +902,11 @@ def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
             proc.kill()
     rest = proc.stdout.read()
     assert rc == 0 and 'interrupted' not in rest and 'Traceback' not in rest, (rc, rest)
+    # one closing line, of the signal taken (Python runs the handlers of two pending signals
+    # in the order of their numbers, not of their arrival), with how far the replay came
+    assert re.fullmatch(rf'dmf-cpva view: stopped \(({first}|{second})\); served bag '
+                        rf'runup_dmf, replayed \d+\.\d s of 17\.9 s: \d+ estimates \(0 '
+                        rf'flagged\) from \d+ samples, at {re.escape(url)}', rest.strip()), rest
 
 
 def test_bad_input_fails_in_one_line(ros_env, tmp_path):

@@ -6,7 +6,7 @@ the ``order_tracker`` node runs (the vehicle-test bags hold no ``/dmf/orders``; 
 does is shown as recorded), and the estimates, the speeds and the input counters feed the
 same :class:`State` and HTTP server as the live node.  ``--rate R`` paces the batches by
 their own sample times (R = 1 real time), ``--all`` ingests the whole run at once.  The page
-is served until Ctrl-C.
+is served until Ctrl-C (or SIGTERM, SIGHUP), which ends it with one line saying what it served.
 """
 import os
 import re
@@ -19,7 +19,7 @@ import numpy as np
 
 from ..bag.cdr import decode_f64_array, decode_rows
 from ..bag.reader import BagReader
-from ..errors import DmfCpvaError, SignalError
+from ..errors import DmfCpvaError, Interrupted, SignalError
 from ..measure.tacho import FLAG_BELOW_MIN
 from ..topics import (
     ORDERS,
@@ -63,6 +63,10 @@ class InputCounters(StreamCounts):
         super().__init__(FS)
         self.estimates = self.flagged = self.below_min = 0
         self.rpm = float('nan')
+        self.at_s = 0.0             # [s] how far into the bag (log time) the replay has come
+        self.span_s = 0.0           # [s] the bag's log-time span
+        self.recorded = False       # the bag's own /dmf/orders shown, not tracked here
+        self.done = False           # replayed to its end
 
     def batch(self, t):
         self.add(t)
@@ -109,22 +113,26 @@ def view_topics(reader, topic=None):
 
 
 def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress=None,
-                topic=None):
+                topic=None, counters=None):
     """Read ``bag`` and feed ``state``; rate 0: all at once; ``topic``: the speeds topic
-    (:func:`view_topics`).  Returns the counters."""
+    (:func:`view_topics`).  Returns the counters (``counters``, an :class:`InputCounters`
+    given, is filled as the replay goes: what an interrupted one had served)."""
     stop = stop or threading.Event()
     reader = BagReader(bag)
     speeds, orders_topic = view_topics(reader, topic)
     recorded = orders_topic is not None
     tracker = None if recorded else DualTracker(orders, min_speed=300.0 * RPM_TO_RAD_S)
-    counters = InputCounters()
+    counters = InputCounters() if counters is None else counters
+    counters.recorded = recorded
+    counters.span_s = max(reader.duration_ns, 0) / 1e9
     source = 'view ' + os.path.basename(reader.path)
     wall0 = t0 = None
     last_diag = 0.0
     n_fields = len(order_fields(orders))
-    for topic, _, raw, _, _ in reader.messages([x for x in (speeds, orders_topic) if x]):
+    for topic, _, raw, log_ns, _ in reader.messages([x for x in (speeds, orders_topic) if x]):
         if stop.is_set():
             break
+        counters.at_s = max(0.0, (log_ns - reader.start_ns) / 1e9)
         if topic == orders_topic:
             data, dims = decode_f64_array(raw)
             try:
@@ -168,9 +176,26 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
             last_diag = now
             if rate > 0:
                 state.add_diagnostics(counters.statuses(source))
+    else:
+        counters.done = True
+        counters.at_s = counters.span_s
     state.add_diagnostics(counters.statuses(source))
     feeder.drain()
     return counters
+
+
+def stopped_line(signum, counters, path, url):
+    """The line ``dmf-cpva view`` ends with on a stop signal: the signal, the bag and how far
+    it was replayed, the estimates the page was given, its address (Ctrl-C left the terminal
+    with nothing after the '^C')."""
+    from ..outputs import SIGNAL_NAMES
+    c = counters
+    name = SIGNAL_NAMES.get(signum, f'signal {signum}')
+    how = (f'replayed to its end ({c.span_s:.1f} s)' if c.done else
+           f'replayed {c.at_s:.1f} s of {c.span_s:.1f} s')
+    source = ' (recorded in the bag)' if c.recorded else f' from {c.samples} samples'
+    return (f'dmf-cpva view: stopped ({name}); served bag {os.path.basename(path)}, {how}: '
+            f'{c.estimates} estimates ({c.flagged} flagged){source}, at {url}')
 
 
 def check_speed_rate(reader, topic=None):
@@ -245,7 +270,7 @@ def _quiet():
 
 def _interrupt(signum, frame):
     _quiet()
-    raise KeyboardInterrupt
+    raise Interrupted(signum)
 
 
 def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
@@ -273,25 +298,32 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
         f'{", damper " + damper if damper else ""}); Ctrl-C to stop')
     sys.stdout.flush()
     stop = threading.Event()
-    # Ctrl-C, SIGTERM, SIGHUP end the page with status 0, the first one only (_interrupt);
-    # one ignored on entry (nohup, a background job) stays ignored
+    # Ctrl-C, SIGTERM, SIGHUP end the page with status 0 (its normal end, as the node's; README
+    # "Nodes"), the first one only (_interrupt), and one line saying what it served; one
+    # ignored on entry (nohup, a background job) stays ignored
     for sig in STOP_SIGNALS:
         if signal.getsignal(sig) is not signal.SIG_IGN:
             signal.signal(sig, _interrupt)
+    c = InputCounters()             # filled as the replay goes: what a stop had served
+    c.span_s = max(reader.duration_ns, 0) / 1e9
+    signum = None
     try:
-        c = replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop,
-                        topic=topic)
+        replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop,
+                    topic=topic, counters=c)
         state.finish('replay finished')
         out(f'dmf-cpva view: {c.samples} samples, {c.dropped} dropped, {c.gaps} gaps, '
             f'{c.estimates} estimates ({c.flagged} flagged); serving until Ctrl-C')
         sys.stdout.flush()
         while True:
             time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt as err:
+        signum = err.signum if isinstance(err, Interrupted) else signal.SIGINT
     finally:
         _quiet()
         stop.set()
         feeder.close()
         server.stop()
+    if signum is not None:
+        out(stopped_line(signum, c, reader.path, server.url))
+        sys.stdout.flush()
     return 0
