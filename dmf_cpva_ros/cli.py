@@ -7,6 +7,7 @@ Every failure the user can cause (bad config, file, signal, bag) ends with one l
 import argparse
 import math
 import os
+import re
 import sys
 
 from .errors import DmfCpvaError
@@ -30,6 +31,25 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+    def parse_known_args(self, args=None, namespace=None):
+        """Every command's own arguments (each sub-command parses its own): an empty one is
+        refused here.  ``dmf-cpva view ''`` (an unset shell variable, quoted) named the
+        current directory, read in its place ("/home/me: not a bag directory"); ``track ''``
+        said ": no such file"."""
+        namespace, extras = super().parse_known_args(args, namespace)
+        for action in self._actions:
+            value = getattr(namespace, action.dest, None)
+            # a string taken as given (no type, no choices: paths, names, topics, hosts)
+            if action.type is None and action.choices is None and isinstance(value, str) \
+                    and not value.strip() and value is not action.default:
+                name = '/'.join(action.option_strings) or action.metavar or action.dest
+                what = 'empty' if not value else f'blank ({value!r})'
+                # what the help says it is, without its default (there is none to fall back on)
+                help_ = re.split(r' \(default|; ', (action.help or '').replace('%%', '%'))[0]
+                expected = f'; expected {help_}' if help_ else ''
+                self.error(f'argument {name}: {what}{expected}')
+        return namespace, extras
 
 
 class Orders(argparse.Action):

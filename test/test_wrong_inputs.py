@@ -257,7 +257,8 @@ CLI_CASES = [
      'exists and is a file'),
     ('import-out-exists', 'import {d}/run.mf4 --primary engine_speed --out {d}/adir',
      '--force to overwrite'),
-    ('import-out-empty', 'import {d}/run.mf4 --primary engine_speed --out=', 'empty path'),
+    ('import-out-empty', 'import {d}/run.mf4 --primary engine_speed --out=',
+     'argument --out: empty; expected bag directory to create'),
     # sweep
     ('sweep-binary', 'sweep {d}/bin.dat', 'not a YAML text file'),
     ('sweep-malformed', 'sweep {d}/bad.yaml', 'not valid YAML at line'),
@@ -332,6 +333,52 @@ def test_cli_wrong_input(argv, needle, d, capsys, monkeypatch):
     assert len(lines) == 1, f'{argv}: expected one line on stderr, got:\n{out.err}'
     assert 'error:' in lines[0] and needle in lines[0], lines[0]
     assert not os.path.exists(os.path.join(d, 'short.npz')), 'a refused run wrote its output'
+
+
+# (argv, the start of its error line): an empty argument, as an unset shell variable quoted
+# gives it, named as empty; `view ''` named the current directory, read in its place
+EMPTY_CASES = [
+    (['view', ''], 'dmf-cpva view: error: argument bag: empty; expected bag directory (see '),
+    (['view', ' '], "dmf-cpva view: error: argument bag: blank (' '); expected bag directory"),
+    (['replay', ''], 'dmf-cpva replay: error: argument bag: empty; expected bag directory or '
+                     '.mcap file'),
+    (['bag', 'info', ''], 'dmf-cpva bag info: error: argument path: empty; expected bag '
+                          'directory, .mcap file or directory of .mcap files'),
+    (['bag', 'repair', ''], 'dmf-cpva bag repair: error: argument path: empty; expected bag '
+                            'directory'),
+    (['track', '', '--out', 'o.csv'], 'dmf-cpva track: error: argument input: empty; expected '
+                                      'MDF4/MDF3'),
+    (['import', '', '--out', 'b'], 'dmf-cpva import: error: argument input: empty; expected '
+                                   'MDF'),
+    (['simulate', '', '--out', 'o.npz'], 'dmf-cpva simulate: error: argument config: empty; '
+                                         'expected chain YAML file'),
+    (['modal', ''], 'dmf-cpva modal: error: argument config: empty; expected chain YAML file'),
+    (['sweep', ''], 'dmf-cpva sweep: error: argument spec: empty; expected sweep spec YAML'),
+    # options taken as given: an empty --host listened on every address
+    (['view', IDLE_BAG, '--host', ''], 'dmf-cpva view: error: argument --host: empty; '
+                                       'expected address to listen on (see'),
+    (['view', IDLE_BAG, '--topic', ''], 'dmf-cpva view: error: argument --topic: empty; '
+                                        'expected the speeds topic to show, laid out as '
+                                        '/dmf/speeds (see'),
+    (['study', '--out', 'st', '--config-dir', ''], 'dmf-cpva study: error: argument '
+                                                   '--config-dir: empty; expected directory '
+                                                   'of the chain configs (see'),
+    (['track', 'speed.csv', '--out='], 'dmf-cpva track: error: argument --out: empty; '
+                                       'expected output .csv'),
+]
+
+
+@pytest.mark.parametrize('argv,start', EMPTY_CASES, ids=[' '.join(c[0]) for c in EMPTY_CASES])
+def test_an_empty_argument_is_named_as_empty(argv, start, d, capsys, monkeypatch):
+    """`dmf-cpva view ''` said "/home/me: not a bag directory (it holds ...)": the empty path
+    read as the current directory; `track ''` said ": no such file".  Every command refuses an
+    empty (or blank) argument of its own in one line naming the argument, before any work."""
+    monkeypatch.chdir(d)
+    with pytest.raises(SystemExit) as stop:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count('\n') == 1 and err.startswith(start), err
+    assert d not in err and not os.path.exists(os.path.join(d, 'st')), err
 
 
 def _cli(*args, **kw):
