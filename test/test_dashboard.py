@@ -294,6 +294,62 @@ def test_export_csv_is_the_run_as_plotted(tmp_path):
     assert np.array_equal(prev['flags'], np.array(rows[:50])[:, 2])
 
 
+def test_an_unknown_run_or_query_parameter_is_refused_naming_it():
+    """GET /api/export.csv?run=bogus was the current run's CSV, as if asked for: now a 404
+    whose one line of text names the run and the runs there are.  A query parameter a route
+    does not take (the export's ?runs=, the snapshot's ?run=previous, a reset's ?label=), or
+    one given twice, is a 400 naming it, and the reset resets nothing; the routes answer as
+    before without one."""
+    st = State()
+    st.add_estimate(row(0.0, 1000.0))
+    server = DashboardServer(st, port=0).start()
+
+    def get(query, path='api/export.csv', method='GET'):
+        req = urllib.request.Request(server.url + path + query, method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=10) as r:
+                return r.status, r.headers['Content-Type'], r.read().decode()
+        except urllib.error.HTTPError as err:
+            return err.code, err.headers['Content-Type'], err.read().decode()
+    try:
+        got = {q: get(q) for q in ('?run=bogus', '?run=', '?runs=previous',
+                                   '?run=current&run=previous')}
+        got['no previous'] = get('?run=previous')
+        st.reset(label='second try')
+        got['?run=bogus 2'] = get('?run=bogus')
+        for q in ('', '?run=current', '?run=previous'):
+            got[q] = get(q)
+        for path in ('api/snapshot', 'api/status'):
+            got[path] = get('?run=previous', path)
+            got[path + ' plain'] = get('', path)
+        got['reset'] = get('?label=x', 'api/reset', 'POST')
+    finally:
+        server.stop()
+    code, ctype, text = got['?run=bogus']
+    assert (code, text) == (404, "run 'bogus': no such run; the runs are current ('run 1')\n")
+    assert ctype.startswith('text/plain')
+    assert got['?run=bogus 2'][::2] == (
+        404, "run 'bogus': no such run; the runs are current ('second try') and previous "
+             "('run 1')\n")
+    assert got['no previous'][::2] == (
+        404, "run 'previous': no previous run yet; the only run is current ('run 1')\n")
+    assert got['?run='][::2] == (404, "run '': no such run; the runs are current ('run 1')\n")
+    assert got['?runs=previous'][::2] == (
+        400, "/api/export.csv: no query parameter 'runs'; it takes run=\n")
+    assert got['?run=current&run=previous'][::2] == (
+        400, "/api/export.csv: query parameter 'run' given 2 times\n")
+    for q in ('', '?run=current', '?run=previous'):
+        assert got[q][0] == 200 and got[q][1].startswith('text/csv'), (q, got[q])
+    assert got[''] == got['?run=current'] and got['?run=previous'] != got['']
+    for path in ('api/snapshot', 'api/status'):
+        code, _, text = got[path]
+        assert code == 400 and json.loads(text) == {
+            'error': f"/{path}: no query parameter 'run'; it takes none"}, got[path]
+        assert got[path + ' plain'][0] == 200
+    assert got['reset'][0] == 400 and "no query parameter 'label'" in got['reset'][2]
+    assert st.counts['runs'] == 2                  # the refused reset started none
+
+
 def test_clients_that_go_away_or_send_nonsense_leave_no_traceback(capfd):
     """A page reloaded or closed while an answer is on its way (the connection reset), and a
     POST with a Content-Length that is no byte count: the server answers or drops them and
@@ -531,6 +587,56 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
     assert diag == ['diagnostics: replay finished', 'badge done']
 
 
+@needs_chromium
+def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
+    """A vertical scrollbar appearing (more content below) narrows the page by its width
+    without a window resize: the plots, sized on window resizes only, kept their old canvases
+    and overflowed their panels.  Now they follow their container (a ResizeObserver): after
+    the scrollbar, and after the container itself is narrowed, every plot is as wide as its
+    panel's plot area, its canvas's backing store as wide at the page's pixel ratio, and none
+    reaches past the container; no window resize event came."""
+    page = page_on()
+    page.run([row(0.02 * k, 1000 + 5 * k) for k in range(100)])
+    b = page.browser
+    b.evaluate("window.__resizes = 0; addEventListener('resize', () => { __resizes += 1; })")
+    # inside: the plot within its panel's content box, the panel within the container's
+    # (a plain 1fr grid column grew to its canvas: the right-hand panels reached under the
+    # scrollbar), and the page no wider than its window
+    fit = """(() => {
+        const right = (el) => { const s = getComputedStyle(el);
+          return el.getBoundingClientRect().right - parseFloat(s.paddingRight)
+                 - parseFloat(s.borderRightWidth); };
+        const main = document.querySelector('main'), doc = document.documentElement;
+        const got = Object.entries(__dash.plots).map(([id, u]) => {
+          const el = document.getElementById(id), c = u.ctx.canvas;
+          const panel = el.closest('.panel');
+          return {id, plot: u.width, panel: el.clientWidth, canvas: c.width,
+                  want: Math.round(el.clientWidth * devicePixelRatio),
+                  inside: u.root.getBoundingClientRect().right <= right(panel) + 0.5 &&
+                          panel.getBoundingClientRect().right <= right(main) + 0.5}; });
+        const ok = doc.scrollWidth <= doc.clientWidth &&
+                   got.every(g => g.plot === g.panel && g.canvas === g.want && g.inside);
+        return {main: main.getBoundingClientRect().width, page: doc.scrollWidth, ok, got};
+        })()"""
+    start = b.evaluate(fit)
+    assert start['ok'], start
+    b.evaluate("document.getElementById('p-diag').style.height = '4000px'")   # a scrollbar
+    wide = b.evaluate("document.querySelector('main').getBoundingClientRect().width")
+    assert wide < start['main'], 'no scrollbar appeared: the page did not narrow'
+    narrow = []
+    for step in ('scrollbar', '900px'):
+        if step == '900px':
+            b.evaluate("document.querySelector('main').style.width = '900px'")
+        try:
+            narrow.append(b.wait_for(f'(() => {{ const f = {fit}; return f.ok && f; }})()', 10,
+                                     f'the plots fitted to their panels ({step})'))
+        except DmfCpvaError:
+            raise AssertionError(f'{step}: {b.evaluate(fit)}') from None
+    assert narrow[0]['main'] == wide and narrow[1]['main'] < wide, narrow
+    assert narrow[1]['got'][0]['canvas'] < start['got'][0]['canvas'] - 100, narrow
+    assert b.evaluate('__resizes') == 0
+
+
 # -- the chain in a browser --------------------------------------------------------------------
 @needs_chromium
 @pytest.mark.flaky(reruns=1)    # one retry: the 200 ms budget is CPU time on a shared machine
@@ -741,7 +847,14 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
             raise AssertionError('dmf-cpva view did not end within 90 s of SIGINT: '
                                  + proc.communicate()[0][-2000:]) from None
     assert proc.returncode == 0
+    # its end is one line saying what it served (there was none: nothing after the '^C')
+    n = re.search(r'(\d+) samples, .* (\d+) estimates \((\d+) flagged\)', done).groups()
+    last = proc.stdout.read().strip().splitlines()
+    assert last == [f'dmf-cpva view: stopped (SIGINT); served bag runup_dmf, replayed to its '
+                    f'end (17.9 s): {n[1]} estimates ({n[2]} flagged) from {n[0]} samples, '
+                    f'at {url}'], last
     run = snap['runs'][-1]
+    assert int(n[1]) == len(run['est'])
     assert snap['config']['paper']['damper'] == 'dmf'
     assert snap['status']['finished'] == 'replay finished'
     rows = np.array([[np.nan if v is None else v for v in r] for r in run['est']])
@@ -760,8 +873,8 @@ def test_view_replays_a_bag_into_the_page(tmp_path):
                                            ('SIGTERM', 'SIGINT')])
 def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
     """A double Ctrl-C, or `timeout` / a service manager signalling the process and then its
-    group, while the replay runs and a page is connected: status 0, nothing printed (a second
-    signal used to cut the teardown: status 130 and 'interrupted (SIGINT)')."""
+    group, while the replay runs and a page is connected: status 0 and the one line saying it
+    stopped (a second signal used to cut the teardown: status 130 and 'interrupted (SIGINT)')."""
     import threading
     proc = subprocess.Popen(pipeline.executable('dmf-cpva') + [
         'view', os.path.join(ROOT, 'bags', 'runup_dmf'), '--port', '0'],
@@ -789,6 +902,11 @@ def test_view_ends_with_status_0_on_a_second_signal_too(first, second):
             proc.kill()
     rest = proc.stdout.read()
     assert rc == 0 and 'interrupted' not in rest and 'Traceback' not in rest, (rc, rest)
+    # one closing line, of the signal taken (Python runs the handlers of two pending signals
+    # in the order of their numbers, not of their arrival), with how far the replay came
+    assert re.fullmatch(rf'dmf-cpva view: stopped \(({first}|{second})\); served bag '
+                        rf'runup_dmf, replayed \d+\.\d s of 17\.9 s: \d+ estimates \(0 '
+                        rf'flagged\) from \d+ samples, at {re.escape(url)}', rest.strip()), rest
 
 
 def test_bad_input_fails_in_one_line(ros_env, tmp_path):
