@@ -43,7 +43,8 @@ class Parser(argparse.ArgumentParser):
             # a string taken as given (no type, no choices: paths, names, topics, hosts)
             if action.type is None and action.choices is None and isinstance(value, str) \
                     and not value.strip() and value is not action.default:
-                name = '/'.join(action.option_strings) or action.metavar or action.dest
+                name = (max(action.option_strings, key=len) if action.option_strings
+                        else action.metavar or action.dest)      # --out, not -o/--out
                 what = 'empty' if not value else f'blank ({value!r})'
                 # what the help says it is, without its default (there is none to fall back on)
                 help_ = re.split(r' \(default|; ', (action.help or '').replace('%%', '%'))[0]
