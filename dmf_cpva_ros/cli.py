@@ -179,7 +179,10 @@ def _cmd_modal(args):
         print(f'{f:.4f}')
     if args.resonances:
         # on stdout with the frequencies (results there, messages on stderr), as comment
-        # lines: numpy.loadtxt and the like still read the frequencies alone
+        # lines: numpy.loadtxt and the like still read the frequencies alone.  Each mode's
+        # frequency at the resonance's own speed, not at --rpm (the pendulums' stiffness is
+        # centrifugal: 312 rpm's 10.42 Hz is the mode listed as 15.6 Hz at 800 rpm)
+        print(f'# order {args.order:g} resonances over 300-7000 rpm (each mode at that speed):')
         for mode, rpm, f in resonance_speeds(model, args.order, stick=args.stick):
             print(f'# mode {mode}: order {args.order:g} resonance at {rpm:.0f} rpm ({f:.2f} Hz)')
 

@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Figure 40 analog from the recorded run-up bags: 2nd-order amplitude of J8 and J10 against
 rpm, DMF against DMF + bifilar CPVA (offline angle-domain tracking of /dmf/speeds, both
-channels on the primary-flywheel angle).  Usage: plot_runup_bags.py [BAGS_DIR] [OUT.png]"""
+channels on the primary-flywheel angle).  Usage: plot_runup_bags.py [BAGS_DIR] [OUT.png]
+(default: bags/ -> docs/fig40_runup_bags.png, the figure of the README)."""
+import argparse
 import os
 import sys
 
@@ -12,15 +14,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 from dmf_cpva_ros.bag.reader import read_speed_topic  # noqa: E402
+from dmf_cpva_ros.errors import DmfCpvaError  # noqa: E402
 from dmf_cpva_ros.tracking import track  # noqa: E402
 
-bags = sys.argv[1] if len(sys.argv) > 1 else 'bags'
-out = sys.argv[2] if len(sys.argv) > 2 else 'docs/fig40_runup_bags.png'
+ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument('bags', nargs='?', default='bags',
+                help='directory holding runup_dmf and runup_bifilar (default: bags)')
+ap.add_argument('out', nargs='?', default='docs/fig40_runup_bags.png',
+                help='the PNG to write (default: docs/fig40_runup_bags.png)')
+args = ap.parse_args()
+bags, out = args.bags, args.out
 fig, ax = plt.subplots(figsize=(8, 4.5))
 for name, colour in (('runup_dmf', 'tab:green'), ('runup_bifilar', 'black')):
     path = os.path.join(bags, name)
-    t, w8, _ = read_speed_topic(path, '/dmf/speeds', 0)
-    _, w10, _ = read_speed_topic(path, '/dmf/speeds', 1)
+    try:
+        t, w8, _ = read_speed_topic(path, '/dmf/speeds', 0)
+        _, w10, _ = read_speed_topic(path, '/dmf/speeds', 1)
+    except DmfCpvaError as err:
+        sys.exit(f'plot_runup_bags: error: {err}')
     r8 = track(t, w8, hop_revs=1.0)
     r10 = track(t, w10, omega_ref=w8, hop_revs=1.0)
     label = name.split('_')[1].upper() if 'dmf' in name else 'DMF + bifilar'

@@ -3,9 +3,10 @@
 recorder as three processes.  Samples each process's resident memory every few seconds and
 reports its growth after warm-up (the first 20 % of the run), the tracker's dropped samples,
 and whether the bag opens and reads message for message with rosbags.
-Usage: python scripts/soak.py [--hours 1] [--out DIR]
+Usage: .venv/bin/python scripts/soak.py [--hours 1] [--out DIR] [--domain N]
 """
 import argparse
+import contextlib
 import os
 import re
 import shutil
@@ -14,7 +15,8 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
-from dmf_cpva_ros import pipeline  # noqa: E402
+from dmf_cpva_ros import domains, pipeline  # noqa: E402
+from dmf_cpva_ros.errors import DmfCpvaError  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 RUNUP_S = 18.0          # one run-up profile: 1 s settle + 17 s ramp
@@ -32,15 +34,29 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--hours', type=float, default=1.0)
     ap.add_argument('--out', default=None)
-    ap.add_argument('--domain', type=int, default=171)
+    ap.add_argument('--domain', type=int, default=None,
+                    help='ROS_DOMAIN_ID (default: one leased, free of other runs)')
     args = ap.parse_args()
+    import importlib.util
+    if importlib.util.find_spec('rclpy') is None:
+        raise SystemExit(f'soak: error: this Python ({sys.executable}) has no rclpy: run it '
+                         f"with the venv's, .venv/bin/python scripts/soak.py")
+    try:
+        with domains.lease() if args.domain is None else \
+                contextlib.nullcontext(args.domain) as held:
+            soak(args, int(held))
+    except DmfCpvaError as err:
+        raise SystemExit(f'soak: error: {err}') from None
+
+
+def soak(args, domain):
     out = args.out or tempfile.mkdtemp(prefix='dmf_soak_')
     bag = os.path.join(out, 'soak_bag')
     if os.path.exists(bag):
         shutil.rmtree(bag)
     logs = os.path.join(out, 'logs')
     os.makedirs(logs, exist_ok=True)
-    env = pipeline.ros_env(args.domain, os.path.join(logs, 'ros'))
+    env = pipeline.ros_env(domain, os.path.join(logs, 'ros'))
     repeats = max(1, int(round(args.hours * 3600.0 / RUNUP_S)))
     rec = pipeline.Proc('bag_recorder', pipeline.params(
         output=bag, topics=['/dmf/speeds', '/clock'], compression='zstd', exit_on_idle=3.0),
