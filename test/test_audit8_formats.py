@@ -656,3 +656,23 @@ def test_an_import_too_short_for_a_batch_names_its_recording(tmp_path, capsys):
     one_line_error(['import', str(src), '--out', str(tmp_path / 'bag')], capsys,
                    f'{src}: 50 speed samples; need at least one batch of 100')
     assert not os.path.exists(tmp_path / 'bag')
+
+
+def test_import_of_tooth_edges_takes_teeth_as_track_does(tmp_path, capsys):
+    """``track edges.csv --teeth 60`` tracked; ``import edges.csv --teeth 60`` was refused
+    ('unrecognized arguments'), import taking only --teeth-primary: both now take --teeth,
+    the same speeds in the bag either way."""
+    from dmf_cpva_ros.bag.reader import read_speed_topic
+
+    from vehicle_data import Truth
+    edges = Truth(t0=1.0, t_ramp=2.0, t1=1.0).edges('primary', 60)
+    src = tmp_path / 'edges.csv'
+    src.write_text('t_s\n' + ''.join(f'{e:.9f}\n' for e in edges))
+    speeds = {}
+    for flag in ('--teeth', '--teeth-primary'):
+        bag = str(tmp_path / flag.strip('-'))
+        code, _, err = run(['import', str(src), flag, '60', '--out', bag], capsys)
+        assert code == 0, err
+        speeds[flag] = read_speed_topic(bag, '/dmf/speeds')[1]
+    assert len(speeds['--teeth']) > 1000
+    np.testing.assert_array_equal(speeds['--teeth'], speeds['--teeth-primary'])

@@ -399,6 +399,8 @@ def add_import_parser(sub):
     s.add_argument('input', help='MDF (.mf4/.mdf/.dat), UFF (.uff/.unv) or CSV file')
     s.add_argument('-o', '--out', required=True, help='bag directory to create')
     s.add_argument('--force', action='store_true', help='overwrite --out if it exists')
+    s.add_argument('--teeth', type=int, help="teeth of the wheel of a tooth-edge CSV, as for "
+                                             "track (the primary's: --teeth-primary)")
     s.add_argument('--lenient', action='store_true',
                    help='bridge bad samples (NaN, blanks, MDF invalidation bits) and holes of a '
                         "speed channel, flagging them in the bag's flags rows (default: refuse "
