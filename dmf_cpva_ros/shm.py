@@ -88,9 +88,14 @@ def stale(shm=SHM, prefixes=PREFIXES, min_age=MIN_AGE_S):
 
 
 def clean(shm=SHM, prefixes=PREFIXES, min_age=MIN_AGE_S):
-    """Remove the stale files; returns the removed paths."""
+    """Remove the stale files; returns the removed paths.  A clean-up that cannot read what
+    it needs removes nothing (it only ever helps; it must never be why a run fails)."""
+    try:
+        gone = stale(shm, prefixes, min_age) or []
+    except OSError:
+        return []
     removed = []
-    for path in stale(shm, prefixes, min_age) or []:
+    for path in gone:
         try:
             os.unlink(path)
             removed.append(path)
