@@ -51,6 +51,46 @@ def test_only_files_nobody_holds_are_removed(tmp_path):
         'sem.fastrtps_port7411_mutex']
 
 
+LOCKER = r"""
+import fcntl, sys
+fh = open(sys.argv[1], 'rb')
+fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)     # what a live Fast DDS owner holds
+print('locked', flush=True)
+sys.stdin.read()
+"""
+
+
+def test_a_port_whose_lock_is_held_stays_though_its_owner_is_out_of_sight(tmp_path,
+                                                                          monkeypatch):
+    """An owner /proc does not show (another PID namespace sharing /dev/shm: a container run
+    with --ipc=host, a node as a container's pid 1) had its live files removed: an audit
+    saw a running tracker deaf to a new simulator after the clean-up.  Fast DDS's own test,
+    the flock on the port's or segment's _el / _sl file, now keeps them."""
+    monkeypatch.setattr(shm_clean, 'referenced', lambda shm=None: set())     # nobody seen
+    old = time.time() - 3600
+    names = ('fastrtps_port7411', 'fastrtps_port7411_el', 'sem.fastrtps_port7411_mutex',
+             'fastrtps_abcd', 'fastrtps_abcd_sl', 'fastrtps_port7412', 'fastrtps_port7412_el')
+    for name in names:
+        (tmp_path / name).write_bytes(b'')
+        os.utime(tmp_path / name, (old, old))
+    owners = [subprocess.Popen([sys.executable, '-c', LOCKER, str(tmp_path / lock)],
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+              for lock in ('fastrtps_port7411_el', 'fastrtps_abcd_sl')]
+    try:
+        for owner in owners:
+            assert owner.stdout.readline().strip() == 'locked'
+        removed = shm_clean.clean(str(tmp_path))
+    finally:
+        for owner in owners:
+            owner.stdin.close()
+            owner.wait(30)
+    assert sorted(os.path.basename(p) for p in removed) == ['fastrtps_port7412',
+                                                            'fastrtps_port7412_el'], removed
+    # the owners gone, their locks are free: stale now
+    assert sorted(os.path.basename(p) for p in shm_clean.clean(str(tmp_path))) == sorted(
+        n for n in names if '7412' not in n)
+
+
 def test_a_running_node_holds_every_fast_dds_file_it_made(ros_env):
     """What a live participant uses is never taken for stale: every /dev/shm file that
     appeared with a running tracker is mapped or open by a process (age aside)."""
