@@ -7,7 +7,11 @@ import argparse
 import os
 import sys
 
-import matplotlib
+try:
+    import matplotlib
+except ImportError:
+    sys.exit(f'plot_runup_bags: error: this Python ({sys.executable}) has no matplotlib: run '
+             f"it with the venv's, .venv/bin/python scripts/plot_runup_bags.py")
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
@@ -17,7 +21,8 @@ from dmf_cpva_ros.bag.reader import read_speed_topic  # noqa: E402
 from dmf_cpva_ros.errors import DmfCpvaError  # noqa: E402
 from dmf_cpva_ros.tracking import track  # noqa: E402
 
-ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap = argparse.ArgumentParser(description=__doc__.split('  Usage:')[0],
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument('bags', nargs='?', default='bags',
                 help='directory holding runup_dmf and runup_bifilar (default: bags)')
 ap.add_argument('out', nargs='?', default='docs/fig40_runup_bags.png',
@@ -44,5 +49,6 @@ ax.set_title('Run-up 1000 -> 3500 rpm in 17 s, through the 133/60-tooth pickup c
 ax.grid(alpha=0.3, which='both')
 ax.legend()
 fig.tight_layout()
+os.makedirs(os.path.dirname(out) or '.', exist_ok=True)
 fig.savefig(out, dpi=90)
 print(f'wrote {out}')

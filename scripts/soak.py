@@ -31,7 +31,8 @@ def rss_mb(pid):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split('\nUsage:')[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--hours', type=float, default=1.0)
     ap.add_argument('--out', default=None)
     ap.add_argument('--domain', type=int, default=None,
@@ -69,7 +70,8 @@ def soak(args, domain):
     procs = {'powertrain_sim': sim, 'order_tracker': trk, 'bag_recorder': rec}
     mem = {k: [] for k in procs}
     t0 = time.monotonic()
-    print(f'soak: {repeats} run-ups ({repeats * RUNUP_S / 3600:.2f} h simulated) ...', flush=True)
+    print(f'soak: {repeats} run-up(s) of {RUNUP_S:g} s ({repeats * RUNUP_S / 3600:.3f} h '
+          f'simulated; --hours {args.hours:g} in whole run-ups) ...', flush=True)
     while sim.popen.poll() is None:
         time.sleep(5.0)
         for name, p in procs.items():

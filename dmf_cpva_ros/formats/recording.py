@@ -86,8 +86,12 @@ def load(args):
                                f'shafts as speeds)')
         return _load_bag(args)
     teeth = (args.teeth_primary, args.teeth_gearbox)
-    if getattr(args, 'teeth', None) and teeth[0] is None:
-        teeth = (args.teeth, teeth[1])            # track's own --teeth for the CSV edges
+    given = getattr(args, 'teeth', None)          # track's (and import's) --teeth: the primary's
+    if given is not None and teeth[0] is not None and given != teeth[0]:
+        raise DmfCpvaError(f'--teeth {given} and --teeth-primary {teeth[0]} both count the '
+                           f"primary wheel's teeth; give one")
+    if given is not None:
+        teeth = (given, teeth[1])
     pitches = None
     if calibration:                 # the primary wheel's tooth calibration (it was ignored)
         if teeth[0] is None:
