@@ -354,7 +354,7 @@ EMPTY_CASES = [
                                          'expected chain YAML file'),
     (['modal', ''], 'dmf-cpva modal: error: argument config: empty; expected chain YAML file'),
     (['sweep', ''], 'dmf-cpva sweep: error: argument spec: empty; expected sweep spec YAML'),
-    # options taken as given: an empty --host listened on every address
+    # options taken as given (an empty --host was refused later, as not an address here)
     (['view', IDLE_BAG, '--host', ''], 'dmf-cpva view: error: argument --host: empty; '
                                        'expected address to listen on (see'),
     (['view', IDLE_BAG, '--topic', ''], 'dmf-cpva view: error: argument --topic: empty; '
