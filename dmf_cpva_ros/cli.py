@@ -46,8 +46,10 @@ class Parser(argparse.ArgumentParser):
                 name = (max(action.option_strings, key=len) if action.option_strings
                         else action.metavar or action.dest)      # --out, not -o/--out
                 what = 'empty' if not value else f'blank ({value!r})'
-                # what the help says it is, without its default (there is none to fall back on)
-                help_ = re.split(r' \(default|; ', (action.help or '').replace('%%', '%'))[0]
+                # what it is: an option's metavar (NAME[,NAME...]), else its help's first
+                # words, without its default (there is none to fall back on) or explanation
+                help_ = (action.metavar if action.option_strings and action.metavar else
+                         re.split(r' \(default|; |: ', (action.help or '').replace('%%', '%'))[0])
                 expected = f'; expected {help_}' if help_ else ''
                 self.error(f'argument {name}: {what}{expected}')
         return namespace, extras
