@@ -46,10 +46,9 @@ class Parser(argparse.ArgumentParser):
                 name = (max(action.option_strings, key=len) if action.option_strings
                         else action.metavar or action.dest)      # --out, not -o/--out
                 what = 'empty' if not value else f'blank ({value!r})'
-                # what it is: an option's metavar (NAME[,NAME...]), else its help's first
-                # words, without its default (there is none to fall back on) or explanation
-                help_ = (action.metavar if action.option_strings and action.metavar else
-                         re.split(r' \(default|; |: ', (action.help or '').replace('%%', '%'))[0])
+                # what it is: its help's first words, without its default (there is none to
+                # fall back on) or its explanation
+                help_ = re.split(r' \(default|; |: ', (action.help or '').replace('%%', '%'))[0]
                 expected = f'; expected {help_}' if help_ else ''
                 self.error(f'argument {name}: {what}{expected}')
         return namespace, extras
@@ -562,8 +561,8 @@ def build_parser():
     s.add_argument('--max-evals', type=int, default=40,
                    help='evaluation budget of the fit (each: 20 steady simulations)')
     s.add_argument('--free', metavar='NAME[,NAME...]',
-                   help='fit only these parameters (names of calibration.csv); the others stay '
-                        'at the start values, the uncertainty is that of all')
+                   help='the parameters to fit, names of calibration.csv; the others stay at '
+                        'the start values, the uncertainty is that of all')
     s.add_argument('--cold', action='store_true',
                    help='start from the documented defaults, not from OUT/calibration.csv')
     s.set_defaults(func=_cmd_calibrate)
