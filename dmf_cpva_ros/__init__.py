@@ -39,8 +39,10 @@ def _early_signal(signum, frame):
         _os._exit(128 + signum)
     if _EARLY[0] == 'cli':
         name = _signal.Signals(signum).name
-        _os.write(2, f'dmf-cpva: interrupted ({name}); no output was complete yet: none '
-                     f'written (outputs of earlier runs left as they were)\n'.encode())
+        # on a line of its own after the '^C' a terminal echoed (as outputs.own_line)
+        first = '\n' if signum == _signal.SIGINT and _os.isatty(2) else ''
+        _os.write(2, f'{first}dmf-cpva: interrupted ({name}); no output was complete yet: '
+                     f'none written (outputs of earlier runs left as they were)\n'.encode())
         _os._exit(128 + signum)
     _os._exit(0)
 

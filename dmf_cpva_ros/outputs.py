@@ -270,6 +270,15 @@ def say(msg):
     sys.stderr.flush()
 
 
+def own_line(signum, stream):
+    """'\n' before the line that ends a Ctrl-C in a terminal, which echoed '^C' and no newline
+    ("^Cdmf-cpva: interrupted (SIGINT); ..."); '' for another signal or a pipe or file."""
+    try:
+        return '\n' if signum == signal.SIGINT and stream.isatty() else ''
+    except (AttributeError, ValueError, OSError):      # closed, or no stream at all
+        return ''
+
+
 def kept(what):
     """Record a complete output (a file, a bag) for the line an interrupt prints."""
     KEPT.append(str(what))

@@ -1078,3 +1078,60 @@ def test_a_stretch_without_estimates_is_a_gap_not_a_line(page_on):
     page.run(after, new=False)
     assert page.browser.evaluate(current) == run_id                  # the same run goes on
     assert page.browser.evaluate(pieces) == [2, 2, 2, 2]
+
+
+def test_a_ctrl_c_in_a_terminal_ends_view_on_a_line_of_its_own():
+    """In a terminal, Ctrl-C echoes '^C' and no newline: the closing line followed it on the
+    same line ('^Cdmf-cpva view: stopped (SIGINT); ...').  Now it starts a line of its own
+    when its stream is a terminal (the '^C' from a real terminal driver: a pty)."""
+    import pty
+    import select
+
+    from dmf_cpva_ros.outputs import own_line
+    pid, fd = pty.fork()
+    if pid == 0:                                          # the child: view in the pty
+        try:
+            os.execv(pipeline.executable('dmf-cpva')[0], pipeline.executable('dmf-cpva') + [
+                'view', os.path.join(ROOT, 'bags', 'idle_dmf'), '--port', '0', '--all'])
+        finally:
+            os._exit(127)
+    out = b''
+
+    def read_until(needle, timeout):
+        nonlocal out
+        end = time.monotonic() + timeout
+        while needle not in out and time.monotonic() < end:
+            ready, _, _ = select.select([fd], [], [], 0.5)
+            if ready:
+                try:
+                    chunk = os.read(fd, 4096)
+                except OSError:           # the child ended: EIO on Linux
+                    break
+                if not chunk:
+                    break
+                out += chunk
+        return needle in out
+    try:
+        assert read_until(b'serving until Ctrl-C', 300), out
+        os.write(fd, b'\x03')                             # Ctrl-C, as typed
+        read_until(b'from ', 120)
+        read_until(b'/\r\n', 10)
+        _, status = os.waitpid(pid, 0)
+    finally:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        os.close(fd)
+    text = out.decode(errors='replace')
+    assert os.waitstatus_to_exitcode(status) == 0, text
+    assert re.search(r'\^C\r?\n\r?dmf-cpva view: stopped \(SIGINT\); served bag idle_dmf', text), \
+        text
+    # a pipe or a file: no empty line first
+    assert own_line(signal.SIGINT, sys.stderr if not sys.stderr.isatty() else None) == ''
+    with open(os.devnull, 'w') as null:
+        assert own_line(signal.SIGINT, null) == ''
+    master, slave = pty.openpty()
+    with open(slave, 'w') as tty:
+        assert own_line(signal.SIGINT, tty) == '\n' and own_line(signal.SIGTERM, tty) == ''
+    os.close(master)

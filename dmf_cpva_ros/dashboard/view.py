@@ -324,6 +324,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
         feeder.close()
         server.stop()
     if signum is not None:
-        out(stopped_line(signum, c, reader.path, server.url))
+        from ..outputs import own_line
+        out(own_line(signum, sys.stdout) + stopped_line(signum, c, reader.path, server.url))
         sys.stdout.flush()
     return 0
