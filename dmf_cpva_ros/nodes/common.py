@@ -22,7 +22,7 @@ from rclpy.qos import (  # noqa
     ReliabilityPolicy,
 )
 
-from ..errors import DmfCpvaError  # noqa: E402
+from ..errors import DmfCpvaError, did_you_mean  # noqa: E402
 from .entry import limit_text  # noqa: E402
 
 
@@ -337,7 +337,6 @@ class ParamNode(Node):
         """Refuse ``-p NAME:=...`` for a parameter this node does not have (``qos_too``: a
         QoS override of a topic or policy it does not offer one for included; it was ignored
         without a word)."""
-        import difflib
         known = set(self._defaults) | {'use_sim_time', 'start_type_description_service'}
         qos = {n for n in self._parameters if n.startswith('qos_overrides.')}
         if not qos_too:
@@ -360,14 +359,12 @@ class ParamNode(Node):
                         f'{ARG_SOURCES["shared"][name]}: ignoring {name} of its shared '
                         f'section ({self.get_name()} makes no such publisher or subscription)')
                     continue
-                near = difflib.get_close_matches(name, sorted(qos), n=1)
-                hint = (f'; did you mean {near[0]}?' if near else '') + (
+                hint = did_you_mean(name, sorted(qos)) + (
                     f' ({self.get_name()} takes QoS overrides of history, depth and '
                     f'reliability for {", ".join(sorted({q.split(".")[1] for q in qos}))})'
                     if qos else f' ({self.get_name()} takes no QoS overrides)')
                 raise DmfCpvaError(f'unknown QoS override {name!r}{hint}')
-            near = difflib.get_close_matches(name, sorted(known), n=1)
-            hint = f'; did you mean {near[0]}?' if near else ''
+            hint = did_you_mean(name, sorted(known))
             raise DmfCpvaError(f'unknown parameter {name!r} for {self.get_name()}{hint} '
                                f'(see --help)')
 
@@ -404,8 +401,7 @@ class ParamNode(Node):
                     f'publisher|subscription.history|depth|reliability, TOPIC in full: '
                     f'qos_overrides./dmf/speeds.publisher.reliability)')
             if early is not None and name not in offered and not self._shared_only(name):
-                near = difflib.get_close_matches(name, sorted(offered), n=1)
-                hint = f'; did you mean {near[0]}?' if near else ''
+                hint = did_you_mean(name, sorted(offered))
                 topics_text = ', '.join(sorted({t for v in early.values() for t in v}))
                 raise DmfCpvaError(
                     f'unknown QoS override {name!r}{hint} ({self.get_name()} takes QoS '
@@ -511,13 +507,12 @@ class UnknownParameter(rclpy.exceptions.ParameterNotDeclaredException):
     """A parameter set at run time that the node does not have, with the nearest name."""
 
     def __init__(self, node, names):
-        import difflib
         super().__init__(names)
         known = sorted(node._parameters)
         hints = []
         for name in names:
-            near = difflib.get_close_matches(name, known, n=1)
-            hints.append(f'{name!r}' + (f' (did you mean {near[0]}?)' if near else ''))
+            near = did_you_mean(name, known)           # '; did you mean X?', or ''
+            hints.append(f'{name!r}' + (f' ({near[2:]})' if near else ''))
         self.text = (f'{node.get_name()} has no parameter {", ".join(hints)}; its '
                      f'parameters: ros2 param list {node.get_fully_qualified_name()}')
 
