@@ -163,6 +163,35 @@ def write_uff(path, res):
         pyuff.UFF(path).write_sets(sets, mode='add')
     except Exception as err:          # pyuff raises bare Exceptions on bad values
         raise DmfCpvaError(f'{path}: writing UFF failed ({err})') from None
+    _fix_58b_sizes(path, [len(s['data']) for s in sets])
+
+
+def _fix_58b_sizes(path, points):
+    """Put the true byte count into each 58b header pyuff wrote.
+
+    The 58b identifier line (``    58b     1     2          11        3136 ...``) gives the
+    number of binary bytes that follow the 11 ASCII lines; a reader that follows the format
+    (the closing ``    -1`` right after that many bytes) reads exactly those.  pyuff 2.5.8
+    writes ``num_pts * 8`` there for real double data, but an uneven abscissa stores each
+    point as an (abscissa, ordinate) pair of doubles, 16 bytes: every record said it held
+    half its data.  ``points`` are the records' point counts, in file order."""
+    with open(path, 'rb') as fh:
+        data = bytearray(fh.read())
+    pos = 0
+    for n in points:
+        start = data.index(b'    58b', pos)
+        line_end = data.index(b'\n', start)
+        body = start
+        for _ in range(12):                       # the 58b line and the 11 ASCII lines
+            body = data.index(b'\n', body) + 1
+        size = 16 * n                             # (x, y) doubles per point, uneven
+        if data[body + size:body + size + 6] != b'    -1' or line_end - start < 43:
+            raise DmfCpvaError(f'{path}: writing UFF failed (a 58b record of {n} points is '
+                               f'not {size} bytes long)')
+        data[start + 31:start + 43] = b'%12d' % size
+        pos = body + size
+    with open(path, 'wb') as fh:
+        fh.write(data)
 
 
 def write_mdf(path, res):
