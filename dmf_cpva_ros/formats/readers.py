@@ -7,7 +7,7 @@ by its extension.  A channel is picked by name and becomes a :class:`Channel` of
 kinds, decided by its unit (read from the file's metadata):
 
 - ``speed``: rpm (``rpm``, ``1/min``, ``rev/min``, ``U/min``), rad/s, rev/s, deg/s -> rad/s;
-- ``edges``: tooth-edge times (``s``, ``ms``, ``us``) -> s;
+- ``edges``: tooth-edge times (``s``, ``ms``, ``us``, ``ns``) -> s;
 - ``voltage``: an analog pickup / tacho (``V``, ``mV``) -> V, edges found by
   :mod:`..measure.analog`.
 
@@ -36,7 +36,8 @@ SPEED_UNITS = {'rpm': RPM_TO_RAD_S, '1/min': RPM_TO_RAD_S, 'rev/min': RPM_TO_RAD
                'min-1': RPM_TO_RAD_S, 'rad/s': 1.0, 'rad/sec': 1.0, 'rad s^-1': 1.0,
                'rad*s^-1': 1.0, 'rev/s': 2.0 * math.pi, 'rps': 2.0 * math.pi,
                'deg/s': DEG_TO_RAD, '°/s': DEG_TO_RAD}
-TIME_UNITS = {'s': 1.0, 'sec': 1.0, 'ms': 1e-3, 'us': 1e-6, 'µs': 1e-6, 'μs': 1e-6}
+TIME_UNITS = {'s': 1.0, 'sec': 1.0, 'ms': 1e-3, 'us': 1e-6, 'µs': 1e-6, 'μs': 1e-6,
+              'ns': 1e-9}    # ns: counter cards' edge stamps, int64 time masters
 VOLT_UNITS = {'v': 1.0, 'mv': 1e-3, 'volt': 1.0}
 UFF_FUNCTIONS = {2: 'an auto spectrum', 3: 'a cross spectrum', 4: 'a frequency response '
                  'function', 5: 'a transmissibility', 6: 'a coherence', 7: 'an auto '
@@ -50,7 +51,8 @@ UFF_FUNCTIONS = {2: 'an auto spectrum', 3: 'a cross spectrum', 4: 'a frequency r
                  26: 'a multiple coherence', 27: 'an order function', 28: 'a phase '
                  'compensation'}
 UFF_DATA_TYPE_UNITS = {19: 'rpm', 17: 's'}     # UFF specific data types with one unit
-KNOWN_UNITS = 'rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us (edge times), V, mV (voltage)'
+KNOWN_UNITS = ('rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us, ns (edge times), V, mV '
+               '(voltage)')
 
 
 @dataclass
