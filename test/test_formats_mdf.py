@@ -40,3 +40,17 @@ def test_mdf_tooth_edges_in_ns(tmp_path, capsys):
     ok = res['flags'] == 0
     assert ok.sum() > 100
     np.testing.assert_allclose(res['o2_J8_rad_s2'][ok], a8.AMP, rtol=2e-3)
+
+
+def test_units_in_brackets_and_din_superscripts(tmp_path, capsys):
+    """'(rpm)' and 'min⁻¹' (how loggers bracket a unit and DIN writes 1/min) were refused as
+    'unit ... cannot be converted'; '[rpm]' was already read."""
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, a8.DURATION, 1.0 / a8.FS)
+    for k, unit in enumerate(('(rpm)', 'min⁻¹', '[U/min]')):
+        m = MDF(version='4.10')
+        m.append([Signal(a8.rpm_of(t), t, name='EngSpd', unit=unit)])
+        a8.tracked(a8.save(m, str(tmp_path / f'u{k}.mf4')), 'EngSpd', capsys, tmp_path)
+    m = MDF(version='4.10')
+    m.append([Signal(a8.rpm_of(t) * np.pi / 30.0, t, name='w', unit='rad·s⁻¹')])
+    a8.tracked(a8.save(m, str(tmp_path / 'w.mf4')), 'w', capsys, tmp_path)

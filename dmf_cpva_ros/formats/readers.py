@@ -72,7 +72,8 @@ class Channel:
 def unit_kind(unit):
     """(kind, factor to SI) for a unit string, or None."""
     u = (unit or '').strip().lower().replace(' ', '')
-    u = u.strip('[]')
+    # '[rpm]' and '(rpm)' as loggers bracket units; 'min⁻¹', 'rad·s⁻¹' as DIN writes them
+    u = u.strip('[]()').replace('⁻¹', '^-1').replace('·', '*')
     for table, kind in ((SPEED_UNITS, 'speed'), (TIME_UNITS, 'edges'), (VOLT_UNITS, 'voltage')):
         if u in {k.replace(' ', '') for k in table}:
             return kind, {k.replace(' ', ''): v for k, v in table.items()}[u]
