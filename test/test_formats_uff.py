@@ -8,6 +8,7 @@ right after them.  pyuff's own reader splits records at the ``-1`` lines and nev
 import struct
 
 import numpy as np
+import pytest
 import pyuff
 
 from dmf_cpva_ros.formats import export
@@ -78,3 +79,34 @@ def test_uff_58b_byte_counts_match_the_data(tmp_path):
     for s, (_, x, y) in zip(sets, records):
         assert np.array_equal(s['x'], x) and np.array_equal(s['data'], y)
         assert int(s['n_bytes']) == 16 * len(s['data'])
+
+
+def _ascii_58_uneven(t, y, pair_fmt, per_line):
+    head = ['    -1', '    58', 'EngSpd', 'another tool', '20-07-24T07:23:45Z', 'NONE', 'NONE',
+            '    1         0    0         0 Channel_11         1   0 NONE               0   0',
+            '         4%10d         0  0.00000E+00  0.00000E+00  0.00000E+00' % len(t),
+            '        17    0    0    0 Time                 s                   ',
+            '        19    0    0    0 Speed                rpm                 ',
+            '         0    0    0    0 NONE                 NONE                ',
+            '         0    0    0    0 NONE                 NONE                ']
+    pairs = [pair_fmt % (a, b) for a, b in zip(t, y)]
+    body = [''.join(pairs[k:k + per_line]) for k in range(0, len(pairs), per_line)]
+    return ('\n'.join(head + body + ['    -1']) + '\n').encode()
+
+
+@pytest.mark.parametrize('pair_fmt, per_line', [('%20.12E%20.12E', 2), ('%20.12E%20.12E', 1),
+                                                ('%25.16D%25.16D', 1)])
+def test_ascii_uneven_records_with_wide_abscissa_fields(pair_fmt, per_line, tmp_path,
+                                                        capsys):
+    """An uneven ASCII 58 record whose abscissa is written E20.12 like its ordinate (not the
+    format's E13.5), two or one pair a line, as some tools export (pyuff issue 31), was
+    refused as 'not a readable UFF file (Exception: Error when reading data-set(s).)'."""
+    import test_audit8_formats as a8  # noqa: E402 - audit 8's signal and checks
+    t = np.arange(0.0, a8.DURATION, 1.0 / a8.FS)
+    text = _ascii_58_uneven(t, a8.rpm_of(t), pair_fmt.replace('D', 'E'), per_line)
+    if 'D' in pair_fmt:                      # Fortran's D exponent in the data lines
+        head, _, body = text.partition(b'NONE                \n' * 2)
+        text = head + b'NONE                \n' * 2 + body.replace(b'E', b'D')
+    path = tmp_path / 'wide.unv'
+    path.write_bytes(text)
+    a8.tracked(str(path), 'EngSpd', capsys, tmp_path)

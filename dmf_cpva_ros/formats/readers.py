@@ -289,7 +289,7 @@ class Recording:
             import pyuff
             uff = pyuff.UFF(self.path)
             types = list(uff.get_set_types())
-            sets = [(k, uff.read_sets(k)) for k, t in enumerate(types) if int(t) == 58]
+            sets = [(k, _uff58(uff, k)) for k, t in enumerate(types) if int(t) == 58]
         except Exception as err:
             raise SignalError(f'{self.path}: not a readable UFF file ({type(err).__name__}: '
                               f'{str(err)[:120]})') from None
@@ -360,6 +360,55 @@ class Recording:
         else:
             self._entries['omega_rad_s'] = lambda: Channel(
                 'omega_rad_s', 'speed', 'rad/s', omega, t, info={'flags': flags})
+
+
+def _uff58(uff, k):
+    """Data set ``k`` (a 58) as pyuff reads it, or, where pyuff cannot, an ASCII record whose
+    numbers are laid out otherwise than the format's fixed fields: some tools write an
+    uneven abscissa as E20.12 like the ordinate, or one pair a line (pyuff slices the
+    2(E13.5,E20.12) columns and fails on those).  The numbers are then read as the
+    blank-separated fields they are (Fortran D exponents too); pyuff's error stands when
+    that does not give the record's point count either."""
+    try:
+        return uff.read_sets(k)
+    except Exception:
+        try:
+            s = uff.read_sets(k, header_only=True)
+            values = None if int(s.get('binary', 0) or 0) else _uff58_numbers(uff, k, s)
+        except Exception:
+            values = None
+        if values is None:
+            raise
+    n = int(s['num_pts'])
+    if int(s['abscissa_spacing']):
+        s['x'] = float(s['abscissa_min']) + np.arange(n) * float(s['abscissa_inc'])
+        s['data'] = values[:n]
+    else:
+        s['x'], s['data'] = values[0:2 * n:2], values[1:2 * n:2]
+    return s
+
+
+def _uff58_numbers(uff, k, s):
+    """The data values of ASCII 58 record ``k`` (header ``s``) split at blanks, or None."""
+    if int(s.get('ord_data_type', 0)) not in (2, 4):
+        return None                          # complex data: refused as not a time signal
+    start, end = (int(v) for v in uff._block_ind[k])
+    with open(uff._filename, 'rb') as fh:
+        fh.seek(start)
+        block = fh.read(end - start + 1)
+    lines = block.decode('latin-1').splitlines()[13:]
+    while lines and lines[-1].strip() in ('', '-1'):
+        lines.pop()
+    try:
+        values = np.array([float(v.replace('D', 'E').replace('d', 'e'))
+                           for ln in lines for v in ln.split()])
+    except ValueError:
+        return None
+    need = int(s['num_pts']) * (1 if int(s['abscissa_spacing']) else 2)
+    # a record may end in padding zeros up to a full line (pyuff issue 22), never short
+    if values.size < need or values.size >= need + 6:
+        return None
+    return values
 
 
 def _uff_incomplete_tail(path, uff):
