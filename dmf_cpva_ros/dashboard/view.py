@@ -109,7 +109,26 @@ def view_topics(reader, topic=None):
     if speeds is None and orders is None:
         raise DmfCpvaError(f'{reader.path}: neither {SPEEDS} nor {ORDERS}; the bag has '
                            f'{", ".join(sorted(reader.topics)) or "no topics"}')
+    # A topic recorded without messages (a tracker that advertised /dmf/orders and never
+    # estimated, an empty recording) is as good as absent: an empty /dmf/orders beside the
+    # speeds showed a page of no estimates 'recorded in the bag'; an empty /dmf/speeds an
+    # empty page, where track refuses it
+    if orders is not None and not _has_messages(reader, orders):
+        if speeds is None:
+            raise DmfCpvaError(f'{reader.path}: topic {orders} has no messages (and the bag '
+                               f'has no {SPEEDS} to track)')
+        orders = None
+    if orders is None and not _has_messages(reader, speeds):
+        raise DmfCpvaError(f'{reader.path}: topic {speeds} has no messages')
     return speeds, orders
+
+
+def _has_messages(reader, topic):
+    """Whether ``topic`` holds a message in the file (not the metadata's count, which
+    another tool may have written wrong)."""
+    for _ in reader.messages([topic]):
+        return True
+    return False
 
 
 def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress=None,
