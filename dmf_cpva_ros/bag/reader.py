@@ -214,6 +214,8 @@ class BagReader:
                 self._readers.append(r)
                 for storage in getattr(r.storage, 'storages', None) or [r.storage]:
                     _complete_mcap_index(storage)
+                if self.source == 'metadata.yaml':
+                    self._check_listed_topics(r)
         except ReaderError as err:
             self.close()
             raise _rosbags_error(self.path, err, self._storage) from None
@@ -262,10 +264,26 @@ class BagReader:
         if storage not in ('mcap', 'sqlite3'):
             raise BagError(f'{meta_path}: storage {storage!r} is not supported; expected mcap '
                            f'or sqlite3')
+        if not files:
+            # rosbags said 'damaged MCAP file (Invalid bag metadata: 'NoneType' object is not
+            # iterable)' and suggested a repair of a file that is intact
+            held = [os.path.basename(f) for f in sorted(glob.glob(os.path.join(
+                self.path, '*.mcap')) + glob.glob(os.path.join(self.path, '*.db3')), key=_natural)]
+            raise BagError(f'{meta_path}: relative_file_paths lists no storage file' + (
+                f', but the directory holds {", ".join(held[:5])}; move metadata.yaml aside and '
+                f'they are read by their own summary' if held else
+                ' (rosbag2 lists one even for an empty bag)'))
         for f in files:
             if not os.path.isfile(os.path.join(self.path, os.path.basename(f))):
                 raise BagError(f'{self.path}: {os.path.basename(f)} listed in metadata.yaml '
                                f'is missing')
+            kind = _storage_magic(os.path.join(self.path, os.path.basename(f)))
+            if kind and {'MCAP': 'mcap', 'SQLite': 'sqlite3'}[kind[0]] != storage:
+                # rosbags opened an MCAP file as sqlite3 ('damaged sqlite3 bag (... file is
+                # not a database)') and the line suggested a repair
+                raise BagError(f'{meta_path}: storage_identifier {storage}, but '
+                               f'{os.path.basename(f)} is an {kind[0]} file; move metadata.yaml '
+                               f'aside and it is read by its content')
         mode = str(info.get('compression_mode') or '').lower()
         fmt = str(info.get('compression_format') or '')
         if mode and mode != 'none':
@@ -277,6 +295,27 @@ class BagReader:
                 for t in info.get('topics_with_message_count') or []
                 if isinstance(t, dict) and isinstance(t.get('topic_metadata'), dict)
                 and t['topic_metadata'].get('serialization_format', 'cdr') != 'cdr']
+
+    def _check_listed_topics(self, reader):
+        """rosbags reads the topics metadata.yaml lists and matches the MCAP files' channels to
+        them by name: a channel with messages that metadata.yaml does not list (a topic renamed
+        or left out by a tool that rewrote metadata.yaml) was never read, the bag said 'no topic
+        /dmf/speeds' and the listed one 'has no messages'.  A BagError naming them."""
+        listed = {c.topic for c in reader.connections}
+        held = {}
+        for storage in getattr(reader.storage, 'storages', None) or []:
+            for c in getattr(storage, 'connections', None) or []:
+                if c.topic not in listed and c.msgcount:
+                    held[c.topic] = held.get(c.topic, 0) + c.msgcount
+        if held:
+            unheld = sorted(t for t in listed if not any(
+                c.topic == t for s in reader.storage.storages for c in s.connections))
+            raise BagError(
+                f'{os.path.join(self.path, "metadata.yaml")}: does not list '
+                + ', '.join(f'{t} ({n} messages)' for t, n in sorted(held.items()))
+                + ', which the storage files hold'
+                + (f' (it lists {", ".join(unheld)}, which they do not)' if unheld else '')
+                + '; move metadata.yaml aside and they are read by their own summary')
 
     def _storage_files(self, path):
         found = sorted(glob.glob(os.path.join(path, '*.mcap')), key=_natural)
