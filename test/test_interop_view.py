@@ -79,3 +79,46 @@ def test_speeds_beside_other_topics_are_tracked(tmp_path):
     bag = _rewrite(tmp_path / 'b', topics=('/dmf/speeds', '/clock'))
     with BagReader(bag) as r:
         assert view_topics(r) == ('/dmf/speeds', None)
+
+
+def _float32_speeds(path, also_orders=False):
+    """40 batches of /dmf/speeds as Float32MultiArray (another tool's bridge); with
+    ``also_orders`` those go to /dmf/orders instead, beside the shipped Float64 speeds."""
+    import numpy as np
+    from rosbags.rosbag2 import Reader, Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    f32 = 'std_msgs/msg/Float32MultiArray'
+    w = Writer(str(path), version=9)
+    w.open()
+    out = w.add_connection('/dmf/orders' if also_orders else '/dmf/speeds', f32, typestore=ts)
+    keep = w.add_connection('/dmf/speeds', F64, typestore=ts) if also_orders else None
+    with Reader(SHIPPED) as r:
+        speeds = [c for c in r.connections if c.topic == '/dmf/speeds']
+        for k, (c, t, raw) in enumerate(r.messages(speeds)):
+            if k == 40:
+                break
+            m = ts.deserialize_cdr(raw, c.msgtype)
+            w.write(out, t, ts.serialize_cdr(ts.types[f32](
+                layout=m.layout, data=m.data.astype(np.float32)), f32))
+            if keep is not None:
+                w.write(keep, t, raw)
+    w.close()
+    return str(path)
+
+
+def test_speeds_of_another_type_are_named_with_the_bag_and_topic(tmp_path):
+    """'dmf-cpva: error: truncated Float64MultiArray' (no bag, no topic, and not the cause);
+    track says the line below."""
+    bag = _float32_speeds(tmp_path / 'b')
+    with pytest.raises(DmfCpvaError) as err:
+        with BagReader(bag) as r:
+            view_topics(r)
+    assert str(err.value) == (f'{bag}: /dmf/speeds is std_msgs/msg/Float32MultiArray, '
+                              f'expected std_msgs/msg/Float64MultiArray')
+
+
+def test_orders_of_another_type_beside_the_speeds_leave_the_speeds_tracked(tmp_path):
+    bag = _float32_speeds(tmp_path / 'b', also_orders=True)
+    with BagReader(bag) as r:
+        assert view_topics(r) == ('/dmf/speeds', None)

@@ -39,6 +39,7 @@ from .server import DashboardServer
 from .state import State
 
 FS = 2000.0
+F64 = 'std_msgs/msg/Float64MultiArray'      # the type of the contract's /dmf/speeds, /dmf/orders
 MAP_ORDERS = tuple(np.arange(0.5, 8.01, 0.5))
 
 
@@ -109,6 +110,15 @@ def view_topics(reader, topic=None):
     if speeds is None and orders is None:
         raise DmfCpvaError(f'{reader.path}: neither {SPEEDS} nor {ORDERS}; the bag has '
                            f'{", ".join(sorted(reader.topics)) or "no topics"}')
+    # another type under the contract's name (Float32MultiArray from another tool's bridge):
+    # the page said only 'truncated Float64MultiArray', without bag or topic; an /dmf/orders
+    # of another type (another tool's) beside the speeds is not ours to show: they are tracked
+    if orders is not None and speeds is not None and reader.topics.get(orders) != F64:
+        orders = None
+    for name in (speeds, orders):
+        if name is not None and reader.topics.get(name) != F64:
+            raise DmfCpvaError(f'{reader.path}: {name} is {reader.topics.get(name)}, expected '
+                               f'{F64}')
     # A topic recorded without messages (a tracker that advertised /dmf/orders and never
     # estimated, an empty recording) is as good as absent: an empty /dmf/orders beside the
     # speeds showed a page of no estimates 'recorded in the bag'; an empty /dmf/speeds an
