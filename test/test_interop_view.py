@@ -122,3 +122,16 @@ def test_orders_of_another_type_beside_the_speeds_leave_the_speeds_tracked(tmp_p
     bag = _float32_speeds(tmp_path / 'b', also_orders=True)
     with BagReader(bag) as r:
         assert view_topics(r) == ('/dmf/speeds', None)
+
+
+def test_replay_of_an_empty_speeds_topic_starts_no_process_and_says_why(tmp_path):
+    """'dmf-cpva: error: replay of BAG: order_tracker received no speeds on /dmf/speeds (see
+    /tmp/dmf_replay_.../order_tracker.log)', after starting the player and the tracker; now
+    track's line, before any process (so no ROS domain is needed here)."""
+    bag = _rewrite(tmp_path / 'b', topics=('/clock',), empty=('/dmf/speeds',))
+    p = subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', 'replay', bag],
+                       capture_output=True, text=True, timeout=60,
+                       env={**os.environ, 'PYTHONPATH': ROOT})
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert p.stderr.strip() == f'dmf-cpva: error: {bag}: topic /dmf/speeds has no messages'
+    assert 'bag_player' not in p.stdout, p.stdout

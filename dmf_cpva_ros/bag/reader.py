@@ -636,6 +636,10 @@ def open_bag_check(path, topic=None, namespaced=False):
         if topic is not None and bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
             raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
                            f'std_msgs/msg/Float64MultiArray')
+        # a topic recorded without messages: the player and the tracker were started, and
+        # the replay ended with 'order_tracker received no speeds on /dmf/speeds (see LOG)'
+        if topic is not None and next(iter(bag.messages([topic])), None) is None:
+            raise BagError(f'{path}: topic {topic} has no messages')
     return topic
 
 
