@@ -107,3 +107,20 @@ def test_consistent_bags_read_as_before(tmp_path, storage):
     with BagReader(bag) as r:
         assert r.topic_info['/dmf/speeds'].count == 40
     shutil.rmtree(bag)
+
+
+def test_a_damaged_sqlite3_bag_does_not_suggest_the_mcap_only_repair(tmp_path):
+    """A .db3 cut short: the line said 'salvage the intact messages with "dmf-cpva bag repair
+    BAG"', which then refused it ('bag repair rebuilds MCAP files only')."""
+    bag = _rosbags_bag(tmp_path / 'b', storage='sqlite3')
+    db = os.path.join(bag, 'b.db3')
+    with open(db, 'rb') as fh:
+        data = fh.read()
+    with open(db, 'wb') as fh:
+        fh.write(data[:len(data) * 55 // 100])
+    p = _track(bag)
+    assert p.returncode == 2
+    line = p.stderr.strip()
+    assert line.startswith(f'dmf-cpva: error: {bag}: damaged sqlite3 bag (') and '\n' not in line
+    assert line.endswith('); it cannot be salvaged here ("dmf-cpva bag repair" rebuilds '
+                         'MCAP files only)'), line

@@ -92,6 +92,10 @@ def _rosbags_error(path, err, storage=''):
                         f'nothing was recorded into it')
     kind = 'damaged sqlite3 bag' if storage == 'sqlite3' or path.endswith('.db3') else \
         'damaged MCAP file'
+    if kind == 'damaged sqlite3 bag':
+        # 'bag repair', which this line suggested, rebuilds MCAP files only and refuses a .db3
+        return BagError(f'{path}: {kind} ({text}); it cannot be salvaged here ("dmf-cpva '
+                        f'bag repair" rebuilds MCAP files only)')
     if os.path.isdir(path) and not os.path.isfile(os.path.join(path, 'metadata.yaml')):
         kind = 'metadata.yaml is missing and the ' + kind[len('damaged '):] + ' is damaged'
     return BagError(f'{path}: {kind} ({text}); if the recording was interrupted, salvage '
