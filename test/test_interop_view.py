@@ -135,3 +135,45 @@ def test_replay_of_an_empty_speeds_topic_starts_no_process_and_says_why(tmp_path
     assert p.returncode == 2, p.stdout + p.stderr
     assert p.stderr.strip() == f'dmf-cpva: error: {bag}: topic /dmf/speeds has no messages'
     assert 'bag_player' not in p.stdout, p.stdout
+
+
+def test_batches_of_one_log_time_stored_the_other_way_round_are_not_dropped(tmp_path):
+    """The shipped run-up holds 16 pairs of /dmf/speeds batches logged at one time (its
+    recorder's clock a batch ahead); the python mcap writer stores them as it is given them,
+    here each pair the other way round (what a tool that rewrote the bag may do: equal log
+    times have no order).  The page dropped those batches as reordered (700 samples, 7 gaps,
+    43 estimates flagged), where track reads them in sample order."""
+    from mcap_ros2.writer import Writer as McapRos2Writer
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from dmf_cpva_ros.bag.msgdefs import definition
+    from dmf_cpva_ros.dashboard.feed import Feeder
+    from dmf_cpva_ros.dashboard.state import State
+    from dmf_cpva_ros.dashboard.view import replay_into
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(SHIPPED) as r:
+        batches = [(t, ts.deserialize_cdr(raw, c.msgtype)) for c, t, raw in
+                   r.messages([c for c in r.connections if c.topic == '/dmf/speeds'])]
+    ties = {t for (t, _), (u, _) in zip(batches, batches[1:]) if t == u}
+    assert len(ties) >= 5
+    swapped = []
+    for t, m in batches:
+        if t in ties and swapped and swapped[-1][0] == t:
+            swapped.insert(len(swapped) - 1, (t, m))
+        else:
+            swapped.append((t, m))
+    assert [m.data[0] for _, m in swapped] != [m.data[0] for _, m in batches]
+    bag = str(tmp_path / 'swapped.mcap')
+    with open(bag, 'wb') as fh:
+        w = McapRos2Writer(fh)
+        schema = w.register_msgdef(F64, definition(F64))
+        for t, m in swapped:
+            w.write_message('/dmf/speeds', schema, {
+                'layout': {'dim': [{'label': d.label, 'size': d.size, 'stride': d.stride}
+                                   for d in m.layout.dim], 'data_offset': 0},
+                'data': m.data.tolist()}, log_time=t, publish_time=t)
+        w.finish()
+    state = State(orders=(2.0,))
+    c = replay_into(state, Feeder(state, threaded=False), bag, rate=0.0)
+    assert (c.samples, c.dropped, c.gaps, c.bad, c.flagged) == (35983, 0, 0, 0, 0)
