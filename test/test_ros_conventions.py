@@ -364,7 +364,7 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
             (['-p', 'qos_overrides./dmf/edges/primary.publisher.depth:=5'],
              "unknown QoS override 'qos_overrides./dmf/edges/primary.publisher.depth'"),
             (['-p', 'qos_overrides./dmf/speeds.publisher.reliability:=maybe'],
-             'qos_overrides for /dmf/speeds: '),
+             "reliability = 'maybe': expected reliable, best_effort"),
             # a depth DDS cannot take: -5 was rcutils' multi-line error-state dump before the
             # failure, 0 ran on the system default after a UserWarning
             (['-p', 'qos_overrides./dmf/speeds.publisher.depth:=-5'],
@@ -376,7 +376,8 @@ def test_qos_overrides_apply_and_a_wrong_one_is_one_line(ros_env):
         errors = [ln for ln in out.splitlines() if 'error' in ln]
         assert code == 2 and len(errors) == 1 and needle in errors[0], out
         assert 'Traceback' not in out
-        if 'unknown QoS override' in needle or 'did you mean' in needle:
+        if 'unknown QoS override' in needle or 'did you mean' in needle or \
+                'expected reliable' in needle:
             # refused before the model is built (a first run compiles for a minute)
             assert 'model ready' not in out, out
 

@@ -265,12 +265,29 @@ class ParamNode(Node):
         self.check_overrides(qos_too=False)
         self._check_qos_depths()
 
+    # the values of the policies rclpy maps (case-insensitive) to one DDS can take: its
+    # enums' UNKNOWN member passed on to rmw printed rcutils' error-state dump
+    QOS_VALUES = {'history': ('keep_last', 'keep_all', 'system_default'),
+                  'reliability': ('reliable', 'best_effort', 'best_available',
+                                  'system_default')}
+
     def _check_qos_depths(self):
         """``qos_overrides.TOPIC.publisher.depth`` as DDS can take it, in [1, 2^31 - 1]: rclpy
         passed -5 on (rcutils' multi-line error-state dump, then the failure), took 0 as the
-        system default after a UserWarning, and 3e9 was a pybind signature error."""
+        system default after a UserWarning, and 3e9 was a pybind signature error.  History
+        and reliability likewise, before the node's work (a first run compiles for a
+        minute): ``unknown`` was that dump too, ``bogus`` refused only once the model was
+        built."""
         import re
         for name, over in self._parameter_overrides.items():
+            m = re.fullmatch(r'qos_overrides\..+\.(publisher|subscription)\.(history|'
+                             r'reliability)', name)
+            if m is not None:
+                value, valid = over.value, self.QOS_VALUES[m.group(2)]
+                if not isinstance(value, str) or value.lower() not in valid:
+                    raise DmfCpvaError(f'parameter {name} = {value!r}: expected '
+                                       f'{", ".join(valid[:-1])} or {valid[-1]}')
+                continue
             if not re.fullmatch(r'qos_overrides\..+\.(publisher|subscription)\.depth', name):
                 continue
             value = over.value
