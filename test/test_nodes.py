@@ -399,6 +399,44 @@ def test_a_wait_for_a_subscriber_of_another_type_names_it(ros_env):
         'the topic is std_msgs/msg/Float64MultiArray)' in errors[0], out
 
 
+TRANSIENT_LOCAL_LISTENER = r"""
+import time, rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node('late_joiner')
+node.create_subscription(Float64MultiArray, '/dmf/speeds', lambda m: None,
+                         QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+print('READY', flush=True)
+end = time.monotonic() + 120.0
+try:
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+except Exception:
+    pass
+"""
+
+
+def test_a_wait_for_a_subscriber_of_an_incompatible_qos_names_it(ros_env):
+    """A transient-local subscriber (a late joiner asking for the last messages) never
+    matches the volatile streams: the simulator's wait_for time-out said only '0 matched'
+    (rclpy's warning, lines above, named no node).  The line names it and what it asks."""
+    lst = subprocess.Popen([sys.executable, '-c', TRANSIENT_LOCAL_LISTENER], env=ros_env,
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        procs.wait_ready(lst, 'the transient-local listener')
+        sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'wait_for:=1',
+                                            '-p', 'wait_timeout:=10.0'], ros_env)
+        code, out = sim.finish(timeout=300)
+    finally:
+        lst.kill()
+        lst.wait()
+    errors = [ln for ln in out.splitlines() if 'error' in ln]
+    assert code == 2 and len(errors) == 1, out
+    assert '0 matched (/late_joiner requests transient_local durability; the topic offers ' \
+        'volatile)' in errors[0], out
+
+
 def test_serialized_messages_match_rclpys_own_serialization():
     """The nodes publish pre-serialized bytes (a cached CDR prefix + the samples' bytes) and
     the tracker reads raw batches: every encoding has the length of rclpy's serialize_message

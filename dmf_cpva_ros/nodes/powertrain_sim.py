@@ -257,19 +257,37 @@ class PowertrainSim(ParamNode):
             if time.monotonic() > end:
                 raise DmfCpvaError(f'waited {timeout:g} s for ' + ', '.join(
                     f'{n} subscriber(s) on {p.topic_name}; {have} matched'
-                    + self._other_types(p.topic_name) for p, n, have in short))
+                    + self._unmatchable(p) for p, n, have in short))
             self.spin_once(timeout_sec=0.05)
 
-    def _other_types(self, topic):
-        """For the wait's time-out: subscribers of ``topic`` of another type than its
-        Float64MultiArray, which never match (DDS says nothing of them)."""
-        other = sorted({(i.node_namespace.rstrip('/') + '/' + i.node_name, i.topic_type)
-                        for i in self.get_subscriptions_info_by_topic(topic)
-                        if i.topic_type != 'std_msgs/msg/Float64MultiArray'})
-        if not other:
-            return ''
-        return (' (' + ', '.join(f'{node} subscribes with {kind}' for node, kind in other)
-                + '; the topic is std_msgs/msg/Float64MultiArray)')
+    def _unmatchable(self, pub):
+        """For the wait's time-out: the subscribers of ``pub``'s topic that never match it
+        (DDS says nothing of another type; rclpy's incompatible-QoS warning names no node):
+        another type than its Float64MultiArray, or a request its offer cannot meet (a
+        transient-local late joiner of the volatile streams, reliable of a best-effort
+        override)."""
+        offer = pub.qos_profile
+        other, asks = set(), set()
+        for i in self.get_subscriptions_info_by_topic(pub.topic_name):
+            node = i.node_namespace.rstrip('/') + '/' + i.node_name
+            if i.topic_type != 'std_msgs/msg/Float64MultiArray':
+                other.add((node, i.topic_type))
+            elif not _can_match(offer, i.qos_profile):
+                asks.add((node, 'reliable reliability'
+                          if i.qos_profile.reliability == ReliabilityPolicy.RELIABLE and
+                          offer.reliability == ReliabilityPolicy.BEST_EFFORT else
+                          'transient_local durability'))
+        parts = [f'{node} subscribes with {kind}' for node, kind in sorted(other)]
+        if other:
+            parts[-1] += '; the topic is std_msgs/msg/Float64MultiArray'
+        if asks:
+            kinds = {kind for _, kind in asks}
+            what = ' and '.join(offered for policy, offered in (
+                ('reliability', 'best_effort'), ('durability', 'volatile'))
+                if any(policy in k for k in kinds))
+            parts += [f'{node} requests {kind}' for node, kind in sorted(asks)]
+            parts[-1] += f'; the topic offers {what}'
+        return f' ({", ".join(parts)})' if parts else ''
 
     def _wait_for_other_subscribers(self, timeout):
         """Then every subscriber the graph shows on each of the other topics published here
