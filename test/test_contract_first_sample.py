@@ -1,0 +1,42 @@
+"""The README's topic table says when a simulated stream's first sample comes: it said 7.5 ms
+(steady) or 8.5 ms (idle, run-up), and an independent subscriber of the default chain's idle
+profile got 9.5 ms (the measurement chain's first speed needs its first tooth edges, so the
+time depends on the speed and the wheels: 13.5 ms at 300 rpm).  The numbers the README gives
+are those of the default chain, computed here as powertrain_sim does (no node, no DDS)."""
+import os
+
+import pytest
+
+from dmf_cpva_ros.config import load_config
+from dmf_cpva_ros.live import LiveSimulator
+from dmf_cpva_ros.measure.pickup import WheelSpec
+from dmf_cpva_ros.nodes.common import default_config
+from dmf_cpva_ros.nodes.powertrain_sim import PARAMETERS
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def first_sample_ms(profile, rpm):
+    wheels = (WheelSpec(teeth=PARAMETERS['teeth_primary'][0], clock_hz=PARAMETERS['clock_hz'][0],
+                        seed=1),
+              WheelSpec(teeth=PARAMETERS['teeth_gearbox'][0], clock_hz=PARAMETERS['clock_hz'][0],
+                        seed=2))
+    sim = LiveSimulator(load_config(default_config()), profile, rpm=rpm, duration=0.5,
+                        wheels=wheels, chunk=0.25)
+    return round(float(sim.next_batches(PARAMETERS['batch'][0])[0].t[0]) * 1e3, 3)
+
+
+def speeds_row():
+    with open(os.path.join(ROOT, 'README.md'), encoding='utf-8') as fh:
+        return next(ln for ln in fh if ln.startswith('| `/dmf/speeds`'))
+
+
+@pytest.mark.parametrize('profile,rpm,text', [
+    ('steady', 2000.0, '7.5 ms steady at 2000 rpm'),
+    ('runup', 2000.0, '8.5 ms run-up'),
+    ('idle', 2000.0, '9.5 ms idle'),
+    ('steady', 300.0, '13.5 ms at 300 rpm')])
+def test_the_readme_gives_the_default_chains_first_sample(profile, rpm, text):
+    row = speeds_row()
+    assert text in row, row
+    assert f'{first_sample_ms(profile, rpm):g} ms' in text
