@@ -7,6 +7,7 @@ never leaves a half-written file under the final name; the command-line's signal
 live here too."""
 import _thread
 import contextlib
+import errno
 import os
 import signal
 import sys
@@ -265,9 +266,31 @@ HANDLED = tuple(SIGNAL_NAMES)
 def say(msg):
     """A progress line on stderr, written whole: print writes a line and its newline apart,
     and an interrupt between the two glued the interrupted line to it ("... about 24 s
-    left)dmf-cpva: interrupted (SIGINT); ...", a loaded CI run)."""
-    sys.stderr.write(f'{msg}\n')
-    sys.stderr.flush()
+    left)dmf-cpva: interrupted (SIGINT); ...", a loaded CI run).
+
+    A reader that went away (`dmf-cpva sweep SPEC 2>&1 | less` quit, `| head`, the terminal
+    closed: EPIPE, EIO) does not stop the work: the progress goes to /dev/null from then on.
+    The BrokenPipeError had reached the CLI, which ends `modal | head` with status 0, and a
+    sweep stopped after a screenful of cases as if it had finished (no sweep.csv)."""
+    try:
+        sys.stderr.write(f'{msg}\n')
+        sys.stderr.flush()
+    except OSError as err:
+        if not isinstance(err, BrokenPipeError) and err.errno != errno.EIO:
+            raise
+        _quiet_stderr()
+
+
+def _quiet_stderr():
+    """fd 2 onto /dev/null, so that the line the closed pipe still holds in sys.stderr's
+    buffer, and every later one, is written to nothing instead of raising again."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stderr.fileno())
+        os.close(null)
+        sys.stderr.flush()
+    except (OSError, ValueError):            # no fd (an embedding program's stream)
+        pass
 
 
 def own_line(signum, stream):
