@@ -540,6 +540,17 @@ class Spec:
                         what = f'{other}{under} and {key} are the same config key ({name})'
                     raise SweepError(f'{where}.{key}: {what}; give it once')
                 seen[name] = (str(key), where)
+        # absorbers[i].order sets the absorber's l from its R (after the plain keys): an l
+        # given beside it was overwritten in silence, its CSV column showing values of no effect
+        for name, (key, where) in seen.items():
+            m = re.fullmatch(r'absorbers\[(\d+)\]\.order', name)
+            l_name = f'absorbers[{m.group(1)}].l' if m else None
+            if l_name in seen and not (seen[l_name][1] == 'set' and
+                                       self.fixed.get(seen[l_name][0]) is None):
+                l_key, l_where = seen[l_name]
+                raise SweepError(f'{l_where}.{l_key}: {key} (under {where}) sets the l of '
+                                 f'absorbers[{m.group(1)}] from its R; give the order or l, '
+                                 'not both')
 
     def _steady_profile_keys(self, rpm_given):
         """profiles.steady.rpm / duration / settle under set or parameters act through the

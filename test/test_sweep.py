@@ -955,6 +955,14 @@ parameters:
      r'set\.rpm: the speed is given twice'),
     ('set:\n  rpm: 2000\nparameters:\n  rpm: [1500]\n',
      r'parameters\.rpm: rpm is both under set and parameters'),
+    # absorbers[0].order sets l: an l beside it was overwritten, its CSV column of no effect
+    ('parameters:\n  absorbers[0].order: [2.0]\n  absorbers[0].l: [0.026, 0.03]\n',
+     r'parameters\.absorbers\[0\]\.l: absorbers\[0\]\.order \(under parameters\) sets '
+     r'the l of absorbers\[0\] from its R; give the order or l, not both$'),
+    ('set:\n  absorbers[0].order: 2.0\nparameters:\n  absorbers[0].l: [0.026]\n',
+     r'parameters\.absorbers\[0\]\.l: absorbers\[0\]\.order \(under set\) sets the l'),
+    ('set:\n  absorbers[0].l: 0.03\nparameters:\n  absorbers[0].order: [2.0]\n',
+     r'set\.absorbers\[0\]\.l: absorbers\[0\]\.order \(under parameters\) sets the l'),
 ])
 def test_one_key_given_twice_is_refused(tmp_path, body, match):
     """dmf.K1 swept and couplings[7].K1 (its other name) swept too: the last applied won in
