@@ -508,7 +508,8 @@ class Spec:
         if isinstance(responses, str):
             responses = [responses]
         if not isinstance(responses, list) or not responses:
-            raise SweepError('responses: expected a list')
+            raise SweepError(f'responses: {responses!r}; expected a non-empty list of '
+                             f'{", ".join(RESPONSES)}')
         for r in responses:
             if not isinstance(r, str) or r not in RESPONSES:    # [[a]]: unhashable
                 raise SweepError(f'responses: unknown response {r!r}; expected one of '

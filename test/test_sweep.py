@@ -232,6 +232,8 @@ def test_bad_spec_gets_one_clear_line(tmp_path, capsys, line, match):
     ('responses: [{j10_order: 1}]', r"unknown response \{'j10_order': 1\}"),
     ('plots:\n  - {x: dmf.K1, y: []}', r'plots\[0\]\.y: \[\]; expected a response'),
     ('name: [a]', r"name: \['a'\]; expected a plain name"),        # was out/sweeps/['a']
+    # was 'responses: expected a list' of a list
+    ('responses: []', r'responses: \[\]; expected a non-empty list of j8_overall, j8_order, '),
 ])
 def test_bad_spec_top_level(tmp_path, extra, match):
     path = write_spec(tmp_path, f'config: {CONFIG}\nparameters:\n  dmf.K1: [600]\n{extra}\n')
