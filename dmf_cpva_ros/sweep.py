@@ -929,7 +929,8 @@ def _run_dask(fn, cases, workers, scheduler, finished):
             # (the package is imported in a spawned worker before a nanny's env= applies)
             worker_env = os.environ.get(WORKER_ENV)
             os.environ[WORKER_ENV] = '1'
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+            cluster = LocalCluster(n_workers=min(workers, max(1, len(cases))),
+                                   threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
         with client:
@@ -1085,12 +1086,18 @@ def run_sweep(spec_path, out_dir, workers=None, dask=False, scheduler=None, plot
     spec = spec_path if isinstance(spec_path, Spec) else Spec(spec_path)
     progress = progress or _to_stderr
     done = read_partial(out_dir, spec) if resume else {}
+    todo = [c for c in spec.cases if c['index'] not in done]
+    # one worker a case at most: `--dask --workers 100` of 12 cases had started 100 worker
+    # processes (a load average of 66 on 2 cores, minutes before the first case), and the
+    # local pool's header named 100000 processes where it started one a case
+    asked = workers or default_workers()
+    workers = min(asked, max(1, len(todo)))
+    capped = f' (one a case; --workers {asked})' if workers < asked else ''
     engine = (f'Dask scheduler {scheduler}' if scheduler else
-              f'Dask LocalCluster of {workers or default_workers()} workers' if dask else
-              f'{workers or default_workers()} local worker process(es)')
+              f'Dask LocalCluster of {workers} workers{capped}' if dask else
+              f'{workers} local worker process(es){capped}')
     progress(f'sweep {spec.name}: {len(spec.cases)} cases ({spec.mode}) of '
              f'{", ".join(spec.keys)} on {os.path.basename(spec.config_path)}; {engine}')
-    todo = [c for c in spec.cases if c['index'] not in done]
     partial = os.path.join(out_dir, PARTIAL_CSV)
     partial_id = os.path.join(out_dir, PARTIAL_ID)
     if resume:
