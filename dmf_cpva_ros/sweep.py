@@ -1277,6 +1277,11 @@ def main(args):
             raise SweepError(f'--workers {args.workers} with --scheduler {args.scheduler}: '
                              'the cluster runs the cases on its own workers; start them '
                              'with the cluster (dask worker ...) and drop --workers')
+        if args.dask:
+            # the scheduler ran the cases: the --dask asked for was dropped in silence
+            raise SweepError(f'--dask with --scheduler {args.scheduler}: --dask starts a '
+                             'LocalCluster on this machine, --scheduler uses a running one; '
+                             'give one of them')
     spec = Spec(args.spec, progress=_to_stderr)
     from .outputs import output_dir
     out = output_dir(args.out or os.path.join('out', 'sweeps', spec.name))

@@ -56,3 +56,18 @@ def test_a_local_pool_header_names_the_workers_it_starts(tmp_path):
                               progress=lines.append, plots=False)
     assert len(results) == 3 and not any(r['error'] for r in results)
     assert lines[0].endswith('; 3 local worker process(es) (one a case; --workers 100000)')
+
+
+def test_dask_with_a_scheduler_is_refused_not_ignored(tmp_path, capsys):
+    """`--dask --scheduler ADDRESS` ran on the scheduler, the --dask (a LocalCluster of this
+    machine) dropped in silence, as --workers beside --scheduler had been."""
+    from dmf_cpva_ros import cli
+    spec = tmp_path / 'spec.yaml'
+    spec.write_text(SPEC)
+    assert cli.main(['sweep', str(spec), '--out', str(tmp_path / 'out'), '--dask',
+                     '--scheduler', 'tcp://127.0.0.1:1']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ['dmf-cpva: error: --dask with --scheduler tcp://127.0.0.1:1: --dask starts '
+                   'a LocalCluster on this machine, --scheduler uses a running one; give one '
+                   'of them'], err
+    assert not (tmp_path / 'out').exists()
