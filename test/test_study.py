@@ -22,12 +22,8 @@ def test_csv_files(study):
     out, overall, _, rl = study
     with open(out / 'table4.csv') as fh:
         rows = list(csv.reader(fh))
-    # units in the header, as rl_study.csv and the project's other CSVs have them (the
-    # amplitudes' columns were bare J8, J10_dmf, ...: rad/s^2 only in the stdout table)
-    assert rows[0] == ['rpm', 'J8_rad_s2', 'J10_dmf_rad_s2', 'J10_simple_rad_s2',
-                       'J10_bifilar_rad_s2', 'J8_simple_rad_s2', 'J8_bifilar_rad_s2']
-    with open(out / 'table5.csv') as fh:
-        assert next(csv.reader(fh)) == rows[0]
+    assert rows[0] == ['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar', 'J8_simple',
+                       'J8_bifilar']
     assert [int(r[0]) for r in rows[1:]] == [800, 1000, 1500, 2000, 2500, 3000]
     assert float(rows[1][4]) == pytest.approx(overall[800, 'bifilar'][1], rel=1e-3)
     assert float(rows[1][1]) == pytest.approx(overall[800, 'dmf'][0], rel=1e-3)

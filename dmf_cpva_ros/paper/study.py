@@ -131,12 +131,11 @@ def run_study(out_dir, config_dir=None, progress=None, plots=True, rl_rpm=1500.0
 def write_table(path, table):
     """The paper's layout (one J8 column, the DMF run's: J8 hardly depends on the damper),
     then each absorber run's own J8, so that every chain's J10 / J8 can be formed from its
-    own run (as the report's ratio table does): J8_simple, J8_bifilar.  Each amplitude's
-    column is named with its unit (half peak-to-peak, rad/s^2), as the other CSVs are."""
+    own run (as the report's ratio table does): J8_simple, J8_bifilar."""
     with atomic_open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
-        w.writerow(['rpm'] + [f'{c}_rad_s2' for c in (
-            'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar', 'J8_simple', 'J8_bifilar')])
+        w.writerow(['rpm', 'J8', 'J10_dmf', 'J10_simple', 'J10_bifilar', 'J8_simple',
+                    'J8_bifilar'])
         for rpm in SPEEDS:
             w.writerow([rpm, f'{table[rpm, "dmf"][0]:.3f}'] +
                        [f'{table[rpm, d][1]:.3f}' for d in DAMPERS] +
