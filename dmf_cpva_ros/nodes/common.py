@@ -1,5 +1,6 @@
 """Shared node plumbing: environment, QoS, the Jazzy main() pattern, parameter checks."""
 import contextlib
+import errno
 import importlib
 import math
 import os
@@ -909,7 +910,61 @@ def _rcl_log_held():
                     os.write(2, text)
 
 
+class _GoneReader:
+    """A node's ``sys.stdout`` / ``sys.stderr`` whose reader may go away while it runs: the
+    terminal closed (a write gives EIO; SIGHUP comes with it) or the pipe's reader ended
+    (``order_tracker | head``: EPIPE).  Such a write raised in the middle of ``close()``, so
+    the tracker's ``report_csv`` (written after its summary line) was lost and the node ended
+    with status 1 ("internal error while closing: OSError: [Errno 5]").  Nobody can read that
+    text any more: the descriptor is pointed at /dev/null and the node carries on, its
+    outputs complete.  Any other error (a full disk under ``> log``) still raises."""
+
+    GONE = (errno.EIO, errno.EPIPE)
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def _gone(self, err):
+        if err.errno not in self.GONE:
+            raise err
+        try:
+            fd = self._stream.fileno()
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, fd)
+            os.close(null)
+            self._stream.flush()          # the text it held goes to /dev/null
+        except (OSError, ValueError):
+            pass
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except OSError as err:
+            self._gone(err)
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except OSError as err:
+            self._gone(err)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def run_node(factory, args=None, doc=''):
+    """:func:`_run_node` with stdout and stderr that survive their reader (:class:`_GoneReader`),
+    put back as they were at the end (the tests run nodes in-process)."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _GoneReader(sys.stdout), _GoneReader(sys.stderr)
+    try:
+        return _run_node(factory, args, doc)
+    finally:
+        sys.stdout, sys.stderr = saved
+
+
+def _run_node(factory, args=None, doc=''):
     """The Jazzy main(): init, spin, clean shutdown on SIGINT / SIGTERM / SIGHUP / external
     shutdown.
 
