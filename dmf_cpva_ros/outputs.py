@@ -7,6 +7,7 @@ never leaves a half-written file under the final name; the command-line's signal
 live here too."""
 import _thread
 import contextlib
+import errno
 import os
 import signal
 import sys
@@ -268,6 +269,34 @@ def say(msg):
     left)dmf-cpva: interrupted (SIGINT); ...", a loaded CI run)."""
     sys.stderr.write(f'{msg}\n')
     sys.stderr.flush()
+
+
+def reader_gone(stream, err):
+    """Whether ``err``, raised by a write to ``stream``, says nobody reads it any more: the
+    terminal closed (EIO; its SIGHUP comes with it) or the pipe's reader ended (EPIPE).  Then
+    the descriptor is pointed at /dev/null, so that what the process still writes (its closing
+    line, the interpreter's last flush) goes nowhere instead of raising: a closed terminal
+    ended ``dmf-cpva study`` with status 1 instead of 129, ``view`` with 1 instead of 0."""
+    if getattr(err, 'errno', None) not in (errno.EIO, errno.EPIPE):
+        return False
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, stream.fileno())
+        os.close(null)
+        stream.flush()                    # the text it held goes to /dev/null
+    except (OSError, ValueError, AttributeError):
+        pass
+    return True
+
+
+def closing_line(text, stream):
+    """The last line of a command or node on ``stream``, dropped if nobody can read it."""
+    try:
+        stream.write(f'{text}\n')
+        stream.flush()
+    except OSError as err:
+        if not reader_gone(stream, err):
+            raise
 
 
 def own_line(signum, stream):

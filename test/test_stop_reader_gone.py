@@ -79,3 +79,22 @@ def test_a_tracker_piped_into_head_writes_its_report_csv_on_ctrl_c(ros_env, tmp_
     proc.stderr.close()
     assert b'error' not in err, err.decode()
     assert (tmp_path / 'orders.csv').read_text().startswith('t_s,rpm,flags')
+
+
+@pytest.mark.parametrize('cmd, ready, status', [
+    (['study', '-o', 'study', '--workers', '1', '--no-plots'], b'[ 1/', 129),
+    (['view', 'BAG', '--port', '0'], b'Ctrl-C to stop', 0),      # a stop is its normal end
+])
+def test_a_closed_terminal_ends_dmf_cpva_with_its_status(cmd, ready, status, ros_env,
+                                                         tmp_path):
+    """The closing line ("dmf-cpva: interrupted (SIGHUP); ...", view's "stopped") to a
+    terminal that is gone raised EIO out of main(): status 1 instead of 129 / 0."""
+    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'runup_dmf')
+    argv = pipeline.executable('dmf-cpva') + [bag if a == 'BAG' else a for a in cmd]
+    proc, master = _start_on_pty(argv, ros_env, tmp_path)
+    try:
+        _read_until(master, ready)
+    finally:
+        os.close(master)
+    proc.send_signal(signal.SIGHUP)
+    assert proc.wait(60) == status

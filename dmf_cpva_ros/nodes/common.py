@@ -1,6 +1,5 @@
 """Shared node plumbing: environment, QoS, the Jazzy main() pattern, parameter checks."""
 import contextlib
-import errno
 import importlib
 import math
 import os
@@ -919,22 +918,13 @@ class _GoneReader:
     text any more: the descriptor is pointed at /dev/null and the node carries on, its
     outputs complete.  Any other error (a full disk under ``> log``) still raises."""
 
-    GONE = (errno.EIO, errno.EPIPE)
-
     def __init__(self, stream):
         self._stream = stream
 
     def _gone(self, err):
-        if err.errno not in self.GONE:
+        from ..outputs import reader_gone
+        if not reader_gone(self._stream, err):
             raise err
-        try:
-            fd = self._stream.fileno()
-            null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(null, fd)
-            os.close(null)
-            self._stream.flush()          # the text it held goes to /dev/null
-        except (OSError, ValueError):
-            pass
 
     def write(self, text):
         try:
