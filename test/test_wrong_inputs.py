@@ -521,6 +521,9 @@ NODE_CASES = [
      '-p rate:=2'),
     ('sim-params-file-bad', 'powertrain_sim', ['--params-file', '{d}/bad.yaml'],
      'not a ROS 2 parameter file'),
+    # a directory was "no such file", which it is not
+    ('sim-params-file-a-directory', 'powertrain_sim', ['--params-file', '{d}'],
+     ': a directory, not a file; expected a YAML file'),
     # an option rcl does not know inside --ros-args was rclpy's UnknownROSArgsError traceback
     ('sim-unknown-ros-argument', 'powertrain_sim', ['--rate', '2'],
      "unknown ROS argument(s) ['--rate', '2']; expected -p NAME:=VALUE"),

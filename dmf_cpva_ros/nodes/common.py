@@ -746,7 +746,9 @@ def check_ros_args(argv):
             _check_log_level(nxt)
         elif tok == '--params-file':
             if nxt is None or not os.path.isfile(nxt):
-                raise DmfCpvaError(f'--params-file {nxt or ""}: no such file; expected a YAML '
+                # a directory (`--params-file config/params`) is there, and is not a file
+                what = 'a directory, not a file' if nxt and os.path.isdir(nxt) else 'no such file'
+                raise DmfCpvaError(f'--params-file {nxt or ""}: {what}; expected a YAML '
                                    f'file like config/params/<node>.yaml')
             why = ''
             try:
