@@ -722,6 +722,12 @@ def main(argv=None):
             return 2
         if isinstance(err, BrokenPipeError):  # `dmf-cpva modal ... | head`
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            if argv is None:
+                # `dmf-cpva study 2>&1 | head -2`: the pool was stopped mid-case, and its
+                # manager thread, left reading a result a killed worker never finished,
+                # held the interpreter's exit for ever (1 run in ~5); as _end_interrupted
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stderr.fileno())
+                os._exit(0)
             return 0
         if isinstance(err, OSError):          # a file the checks above could not foresee
             where = f'{err.filename}: ' if err.filename else ''

@@ -98,3 +98,26 @@ def test_a_closed_terminal_ends_dmf_cpva_with_its_status(cmd, ready, status, ros
         os.close(master)
     proc.send_signal(signal.SIGHUP)
     assert proc.wait(60) == status
+
+
+def test_study_piped_into_head_ends_at_once(tmp_path):
+    """`dmf-cpva study 2>&1 | head -2`: its progress lines then had no reader (EPIPE) while
+    the pool ran; in about 1 run in 5 the stopped pool's manager thread held the exit for
+    ever (status 124 under `timeout`).  Now it ends with status 0 within seconds, each time."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS='1')
+    for attempt in range(10):
+        out = tmp_path / f'study{attempt}'
+        proc = subprocess.Popen(pipeline.executable('dmf-cpva')
+                                + ['study', '-o', str(out), '--workers', '2'],
+                                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT)
+        _read_until(proc.stdout.fileno(), b'[ 2/')
+        proc.stdout.close()                 # `head -2` had its lines
+        try:
+            code = proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            raise AssertionError(f'attempt {attempt}: still running 30 s after its reader '
+                                 f'ended') from None
+        assert code == 0, (attempt, code)
