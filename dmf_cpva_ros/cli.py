@@ -673,8 +673,8 @@ def _end_interrupted(signum, argv):
     in Python) an immediate exit with 128 + signum; its cleanup is done (children ended,
     partial files removed), and an interrupted process pool's threads would hold the
     interpreter's exit."""
-    from .outputs import own_line
-    print(own_line(signum, sys.stderr) + interrupted_line(signum), file=sys.stderr, flush=True)
+    from .outputs import closing_line, own_line
+    closing_line(own_line(signum, sys.stderr) + interrupted_line(signum), sys.stderr)
     if argv is None:
         try:
             sys.stdout.flush()
@@ -722,6 +722,12 @@ def main(argv=None):
             return 2
         if isinstance(err, BrokenPipeError):  # `dmf-cpva modal ... | head`
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            if argv is None:
+                # `dmf-cpva study 2>&1 | head -2`: the pool was stopped mid-case, and its
+                # manager thread, left reading a result a killed worker never finished,
+                # held the interpreter's exit for ever (1 run in ~5); as _end_interrupted
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stderr.fileno())
+                os._exit(0)
             return 0
         if isinstance(err, OSError):          # a file the checks above could not foresee
             where = f'{err.filename}: ' if err.filename else ''

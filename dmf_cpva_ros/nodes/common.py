@@ -763,7 +763,9 @@ def check_ros_args(argv):
             _check_log_level(nxt)
         elif tok == '--params-file':
             if nxt is None or not os.path.isfile(nxt):
-                raise DmfCpvaError(f'--params-file {nxt or ""}: no such file; expected a YAML '
+                # a directory (`--params-file config/params`) is there, and is not a file
+                what = 'a directory, not a file' if nxt and os.path.isdir(nxt) else 'no such file'
+                raise DmfCpvaError(f'--params-file {nxt or ""}: {what}; expected a YAML '
                                    f'file like config/params/<node>.yaml')
             why = ''
             try:
@@ -926,7 +928,52 @@ def _rcl_log_held():
                     os.write(2, text)
 
 
+class _GoneReader:
+    """A node's ``sys.stdout`` / ``sys.stderr`` whose reader may go away while it runs: the
+    terminal closed (a write gives EIO; SIGHUP comes with it) or the pipe's reader ended
+    (``order_tracker | head``: EPIPE).  Such a write raised in the middle of ``close()``, so
+    the tracker's ``report_csv`` (written after its summary line) was lost and the node ended
+    with status 1 ("internal error while closing: OSError: [Errno 5]").  Nobody can read that
+    text any more: the descriptor is pointed at /dev/null and the node carries on, its
+    outputs complete.  Any other error (a full disk under ``> log``) still raises."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def _gone(self, err):
+        from ..outputs import reader_gone
+        if not reader_gone(self._stream, err):
+            raise err
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except OSError as err:
+            self._gone(err)
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except OSError as err:
+            self._gone(err)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def run_node(factory, args=None, doc=''):
+    """:func:`_run_node` with stdout and stderr that survive their reader (:class:`_GoneReader`),
+    put back as they were at the end (the tests run nodes in-process)."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _GoneReader(sys.stdout), _GoneReader(sys.stderr)
+    try:
+        return _run_node(factory, args, doc)
+    finally:
+        sys.stdout, sys.stderr = saved
+
+
+def _run_node(factory, args=None, doc=''):
     """The Jazzy main(): init, spin, clean shutdown on SIGINT / SIGTERM / SIGHUP / external
     shutdown.
 
