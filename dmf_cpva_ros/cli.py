@@ -673,8 +673,8 @@ def _end_interrupted(signum, argv):
     in Python) an immediate exit with 128 + signum; its cleanup is done (children ended,
     partial files removed), and an interrupted process pool's threads would hold the
     interpreter's exit."""
-    from .outputs import closing_line, own_line
-    closing_line(own_line(signum, sys.stderr) + interrupted_line(signum), sys.stderr)
+    from .outputs import own_line, write_line
+    write_line(own_line(signum, sys.stderr) + interrupted_line(signum), sys.stderr)
     if argv is None:
         try:
             sys.stdout.flush()

@@ -272,25 +272,7 @@ def say(msg):
     closed: EPIPE, EIO) does not stop the work: the progress goes to /dev/null from then on.
     The BrokenPipeError had reached the CLI, which ends `modal | head` with status 0, and a
     sweep stopped after a screenful of cases as if it had finished (no sweep.csv)."""
-    try:
-        sys.stderr.write(f'{msg}\n')
-        sys.stderr.flush()
-    except OSError as err:
-        if not isinstance(err, BrokenPipeError) and err.errno != errno.EIO:
-            raise
-        _quiet_stderr()
-
-
-def _quiet_stderr():
-    """fd 2 onto /dev/null, so that the line the closed pipe still holds in sys.stderr's
-    buffer, and every later one, is written to nothing instead of raising again."""
-    try:
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, sys.stderr.fileno())
-        os.close(null)
-        sys.stderr.flush()
-    except (OSError, ValueError):            # no fd (an embedding program's stream)
-        pass
+    write_line(msg, sys.stderr)
 
 
 def reader_gone(stream, err):
@@ -311,8 +293,9 @@ def reader_gone(stream, err):
     return True
 
 
-def closing_line(text, stream):
-    """The last line of a command or node on ``stream``, dropped if nobody can read it."""
+def write_line(text, stream):
+    """A line on ``stream``, written whole, and dropped (with all that follows on it) if
+    nobody can read it any more (:func:`reader_gone`): a progress line or a closing line."""
     try:
         stream.write(f'{text}\n')
         stream.flush()

@@ -388,7 +388,7 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
         feeder.close()
         server.stop()
     if signum is not None:
-        from ..outputs import closing_line, own_line
-        closing_line(own_line(signum, sys.stdout) + stopped_line(signum, c, reader.path,
+        from ..outputs import own_line, write_line
+        write_line(own_line(signum, sys.stdout) + stopped_line(signum, c, reader.path,
                                                                  server.url), sys.stdout)
     return 0
