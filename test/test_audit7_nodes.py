@@ -199,3 +199,29 @@ def test_use_sim_time_set_while_recording_is_refused(ros_env, tmp_path):
     assert rec.returncode == 0, text
     assert 'set use_sim_time True False use_sim_time is fixed while recording' in said, said
     assert 'set max_duration 0.5 True' in said, said
+
+
+def _empty_bag(path):
+    """A bag of /dmf/speeds without a message, as another tool's writer leaves it."""
+    from pathlib import Path
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        writer.add_connection('/dmf/speeds', 'std_msgs/msg/Float64MultiArray', typestore=store)
+
+
+def test_a_player_of_an_empty_bag_says_there_is_nothing_to_replay(ros_env, tmp_path):
+    """It said 'replaying /dmf/speeds from BAG' and ended without a word; with loop:=true it
+    spun a core for ever, each pass publishing nothing."""
+    bag = str(tmp_path / 'empty')
+    _empty_bag(bag)
+    for loop in ('false', 'true'):
+        res = subprocess.run(pipeline.executable('bag_player') + [
+            '--ros-args', '-p', f'bag:={bag}', '-p', f'loop:={loop}'], env=ros_env,
+            capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        err = res.stderr + res.stdout
+        assert f'{bag}: nothing to replay (/dmf/speeds holds no messages)' in err, err
+        assert 'replaying /dmf/speeds' not in err

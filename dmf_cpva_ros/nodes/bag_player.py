@@ -151,6 +151,15 @@ class BagPlayer(ParamNode):
         if not self.pubs:
             log.warning(f'{self.reader.path}: nothing to replay (no topic with an installed '
                         f'type among {", ".join(wanted) or "none"})')
+        elif next(iter(self.reader.messages(list(self.pubs), start_ns=self.start_ns)),
+                  None) is None:
+            # an empty recording (or topics recorded without messages): the player said
+            # 'replaying ...' and ended without a word, and with loop:=true it spun a core
+            # at 100 % for ever, each pass publishing nothing
+            after = f' from start_offset {g("start_offset"):g} s on' if g('start_offset') else ''
+            log.warning(f'{self.reader.path}: nothing to replay ({", ".join(self.pubs)} '
+                        f'{"holds" if len(self.pubs) == 1 else "hold"} no messages{after})')
+            self.pubs = {}
         else:
             rate = g('rate')
             log.info(f'replaying {", ".join(self.pubs)} from {self.reader.path} at '
@@ -227,7 +236,7 @@ class BagPlayer(ParamNode):
         names = list(self.pubs)
         while rclpy.ok():
             self._play_once(names)
-            if not self.param('loop'):
+            if not self.param('loop') or not self.passes[-1]:    # a pass of nothing: done
                 break
         self._drain()
         self.done = True
