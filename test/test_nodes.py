@@ -380,25 +380,6 @@ except Exception:
 """
 
 
-def test_a_wait_for_a_subscriber_of_another_type_names_it(ros_env):
-    """The simulator's wait_for time-out said '0 matched' of a subscriber that the graph shows
-    with another type (it never matches); the line names it and its type."""
-    lst = subprocess.Popen([sys.executable, '-c', WRONG_TYPE_LISTENER], env=ros_env,
-                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        procs.wait_ready(lst, 'the Float32MultiArray listener')
-        sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'wait_for:=1',
-                                            '-p', 'wait_timeout:=10.0'], ros_env)
-        code, out = sim.finish(timeout=300)
-    finally:
-        lst.kill()
-        lst.wait()
-    errors = [ln for ln in out.splitlines() if 'error' in ln]
-    assert code == 2 and len(errors) == 1, out
-    assert '0 matched (/float32_listener subscribes with std_msgs/msg/Float32MultiArray; ' \
-        'the topic is std_msgs/msg/Float64MultiArray)' in errors[0], out
-
-
 TRANSIENT_LOCAL_LISTENER = r"""
 import time, rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -417,14 +398,22 @@ except Exception:
 """
 
 
-def test_a_wait_for_a_subscriber_of_an_incompatible_qos_names_it(ros_env):
-    """A transient-local subscriber (a late joiner asking for the last messages) never
-    matches the volatile streams: the simulator's wait_for time-out said only '0 matched'
-    (rclpy's warning, lines above, named no node).  The line names it and what it asks."""
-    lst = subprocess.Popen([sys.executable, '-c', TRANSIENT_LOCAL_LISTENER], env=ros_env,
+@pytest.mark.parametrize('listener,what,named', [
+    (WRONG_TYPE_LISTENER, 'the Float32MultiArray listener',
+     '0 matched (/float32_listener subscribes with std_msgs/msg/Float32MultiArray; '
+     'the topic is std_msgs/msg/Float64MultiArray)'),
+    (TRANSIENT_LOCAL_LISTENER, 'the transient-local listener',
+     '0 matched (/late_joiner requests transient_local durability; the topic offers '
+     'volatile)')], ids=['another-type', 'transient-local'])
+def test_a_wait_for_a_subscriber_that_never_matches_names_it(ros_env, listener, what, named):
+    """The simulator's wait_for time-out said '0 matched' of a subscriber that can never match:
+    one the graph shows with another type, or a transient-local one (a late joiner asking for
+    the last messages) of the volatile streams (rclpy's incompatible-QoS warning, lines above,
+    names no node).  The line names it and its type, or what it asks."""
+    lst = subprocess.Popen([sys.executable, '-c', listener], env=ros_env,
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
-        procs.wait_ready(lst, 'the transient-local listener')
+        procs.wait_ready(lst, what)
         sim = procs.Node('powertrain_sim', ['--ros-args', '-p', 'wait_for:=1',
                                             '-p', 'wait_timeout:=10.0'], ros_env)
         code, out = sim.finish(timeout=300)
@@ -433,8 +422,7 @@ def test_a_wait_for_a_subscriber_of_an_incompatible_qos_names_it(ros_env):
         lst.wait()
     errors = [ln for ln in out.splitlines() if 'error' in ln]
     assert code == 2 and len(errors) == 1, out
-    assert '0 matched (/late_joiner requests transient_local durability; the topic offers ' \
-        'volatile)' in errors[0], out
+    assert named in errors[0], out
 
 
 def test_serialized_messages_match_rclpys_own_serialization():
