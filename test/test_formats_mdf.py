@@ -54,3 +54,28 @@ def test_units_in_brackets_and_din_superscripts(tmp_path, capsys):
     m = MDF(version='4.10')
     m.append([Signal(a8.rpm_of(t) * np.pi / 30.0, t, name='w', unit='rad·s⁻¹')])
     a8.tracked(a8.save(m, str(tmp_path / 'w.mf4')), 'w', capsys, tmp_path)
+
+
+def test_a_cut_mdf_is_named_cut_short(tmp_path, capsys):
+    """An MDF 4 or 3 file cut short (a logger that did not finish, a partial copy) said 'not a
+    readable MDF file (ValueError: seek out of range)'; it says cut short, and where (MDF 4:
+    anywhere, its blocks walked; MDF 3: in the data, which asammdf writes before the header's
+    links to it)."""
+    import os
+
+    from asammdf import MDF, Signal
+    t = np.arange(0.0, a8.DURATION, 1.0 / a8.FS)
+    for version, ext, cuts in (('4.10', 'mf4', (3, 2, 1.001)), ('3.30', 'mdf', (3,))):
+        m = MDF(version=version)
+        m.append([Signal(a8.rpm_of(t), t, name='EngSpd', unit='rpm')])
+        path = a8.save(m, str(tmp_path / f'whole.{ext}'))
+        data = open(path, 'rb').read()
+        for cut in (int(len(data) / c) for c in cuts):
+            (tmp_path / f'cut.{ext}').write_bytes(data[:cut])
+            out = tmp_path / 'o.csv'
+            code, _, err = run(['track', str(tmp_path / f'cut.{ext}'), '--primary', 'EngSpd',
+                                '--out', str(out)], capsys)
+            assert code == 2 and len(err.strip().splitlines()) == 1, err
+            assert f'cut.{ext}: not a readable MDF file, cut short: it links to byte' \
+                in err and f'the file ends at byte {cut}' in err, err
+            assert not os.path.exists(out)

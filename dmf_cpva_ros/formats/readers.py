@@ -197,8 +197,9 @@ class Recording:
             try:
                 self._mdf = MDF(self.path)
             except Exception as err:       # asammdf raises many kinds on a damaged file
-                msg = (f'{self.path}: not a readable MDF file ({type(err).__name__}: '
-                       f'{str(err)[:120]})')
+                msg = f'{self.path}: not a readable MDF file' + (
+                    _mdf_cut_short(self.path) or
+                    f' ({type(err).__name__}: {str(err)[:120]})')
         if msg:
             raise SignalError(msg)
         try:
@@ -360,6 +361,57 @@ class Recording:
         else:
             self._entries['omega_rad_s'] = lambda: Channel(
                 'omega_rad_s', 'speed', 'rad/s', omega, t, info={'flags': flags})
+
+
+def _mdf_cut_short(path):
+    """', cut short (...)' when the MDF file links to a block beyond its end, '' otherwise.
+    A logger or a copy that did not finish leaves such a file: asammdf said only 'seek out
+    of range'.  MDF 4: every block reachable from the header (id, length, links: the format's
+    common block header) must lie inside the file; MDF 3, whose blocks' links differ by
+    type: the header's (asammdf and most loggers write the data groups last)."""
+    import struct
+    try:
+        size = os.path.getsize(path)
+        with open(path, 'rb') as fh:
+            head = fh.read(64 + 24)
+            if head[64:68] == b'##HD':
+                return _mdf4_beyond(fh, size)
+            if head[64:66] == b'HD':
+                beyond = max(struct.unpack_from('<3I', head, 68))
+                return _cut_line(beyond, size) if beyond >= size else ''
+    except (OSError, struct.error):
+        pass
+    return ''
+
+
+def _cut_line(beyond, size):
+    return (f', cut short: it links to byte {beyond} and the file ends at byte {size} (a '
+            f'recording that did not finish, or a partial copy)')
+
+
+def _mdf4_beyond(fh, size, limit=200000):
+    """:func:`_mdf_cut_short` of an MDF 4 file: its blocks walked from the header along their
+    links (at most ``limit`` blocks: a huge file is not read through for an error line)."""
+    import struct
+    todo, seen = [64], set()
+    while todo and len(seen) < limit:
+        at = todo.pop()
+        if at in seen:
+            continue
+        seen.add(at)
+        if at + 24 > size:
+            return _cut_line(at, size)
+        fh.seek(at)
+        head = fh.read(24)
+        if head[:2] != b'##':
+            return ''                     # not a block where a link points: damaged, not cut
+        length, n = struct.unpack_from('<QQ', head, 8)
+        if at + length > size:
+            return _cut_line(at + length - 1, size)
+        if n > (length - 24) // 8:
+            return ''
+        todo.extend(x for x in struct.unpack(f'<{n}Q', fh.read(8 * n)) if x)
+    return ''
 
 
 def _uff58(uff, k):
