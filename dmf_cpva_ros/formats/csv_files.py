@@ -104,11 +104,18 @@ def read_signal_csv(path):
         with open(path, newline='', encoding=encoding) as fh:
             first = fh.readline()
             skip = 0
-            hint = _SEP_HINT.match(first)
-            if hint:                  # Excel's "sep=;" line: the separator, then the header
-                delimiter, skip = hint.group(1), 1
+            delimiter = None
+            while True:
+                hint = _SEP_HINT.match(first)
+                if hint and delimiter is None:   # Excel's "sep=;" line: the separator
+                    delimiter = hint.group(1)
+                elif not first.lstrip().startswith('#'):
+                    break
+                # a comment line above the header ('# logger X v1.2, 2026-12-25'), as loggers
+                # and scripts write them: skipped (it was refused as the header)
+                skip += 1
                 first = fh.readline()
-            else:
+            if delimiter is None:
                 delimiter = _delimiter(first)
             header_line = first.strip('\r\n')
             fh.seek(0)
@@ -119,6 +126,10 @@ def read_signal_csv(path):
             rows = list(reader)
     except (OSError, UnicodeError) as err:
         raise SignalError(f'{path}: cannot read: {err}') from None
+    # a comment line among the rows ('# gear change', as a logger marks an event) is passed
+    # over as a blank line is (a '#' is no number, so no sample is lost); the rows keep their
+    # places, so that a message's row number is the file's
+    rows = [[] if r and r[0].lstrip().startswith('#') else r for r in rows]
     if delimiter != ',':
         # a spreadsheet of a locale with a decimal comma (de, fr, ...) separates its cells
         # with ';' (or a tab) and writes 0,0005: the comma is the decimal point there
@@ -154,7 +165,7 @@ def read_signal_csv(path):
         raise SignalError(f'{path}: no data rows after the header')
     base = 2 + skip                             # the file's row number of rows[0]
     if _units_row(path, header, rows[0]):
-        rows, base = rows[1:], 3
+        rows, base = rows[1:], base + 1
     cut = _cut_last_row(path, rows)
     if cut is not None:
         print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
