@@ -91,8 +91,11 @@ def _delimiter(first_line):
     return ','
 
 
-def read_signal_csv(path):
-    """Return ('edges', times, None) or ('speed', t, omega, flags) from a CSV file."""
+def _read_table(path):
+    """(header_line, header cells, rows, lines skipped above the header, delimiter) of a CSV:
+    its dialect read (a BOM or UTF-16, Excel's sep= line, ';' or tab with decimal commas,
+    quoted decimal commas), comment lines above the header skipped and among the rows
+    blanked (their places kept, so that a row's number is the file's)."""
     if not os.path.isfile(path):
         raise SignalError(f'{path}: no such file or bag directory (it does not exist)')
     try:
@@ -153,6 +156,77 @@ def read_signal_csv(path):
         # columns of blank samples
         header = header[:-1]
         rows = [r[:-1] if r else r for r in rows]
+    return header_line, header, rows, skip, delimiter
+
+
+_NAME_UNIT = re.compile(r'^(.*?)\s*[\[(]([^\[\]()]*)[\])]\s*$')     # 'EngSpd [rpm]', 'Zeit (s)'
+
+
+def is_project_csv(path):
+    """Whether ``path`` is one of the project's CSVs (header ``t_s...``), or unreadable (its
+    reader names the fault); False for another tool's table of channels."""
+    try:
+        header = _read_table(path)[1]
+    except SignalError:
+        return True
+    return header[:1] == ['t_s']
+
+
+def read_table_csv(path):
+    """Another tool's CSV: a table of columns, each named ``name [unit]`` or ``name (unit)`` in
+    the header or with a units row under it (``Time,EngSpd`` then ``s,rpm``), as loggers and
+    DAQ exports write them.  -> (names, units ('' where none is given), values [rows x
+    columns], blanks NaN).  Which column is the time and what each unit means is the
+    reader's (formats/readers.py)."""
+    header_line, header, rows, skip, _ = _read_table(path)
+    split = [_NAME_UNIT.match(h) for h in header]
+    names = [m.group(1).strip() if m else h for m, h in zip(split, header)]
+    units = [m.group(2).strip() if m else '' for m in split]
+    if any(not n for n in names):
+        raise SignalError(f'{path}: header {header_line!r}: column {names.index("") + 1} has '
+                          f'no name')
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise SignalError(f'{path}: column {dup[0]!r} appears twice in the header '
+                          f'{header_line!r}')
+    base = 2 + skip                             # the file's row number of rows[0]
+    first = next((k for k, r in enumerate(rows) if r), None)
+    if first is None:
+        raise SignalError(f'{path}: no data rows after the header')
+    cells = [c.strip() for c in rows[first]]
+    if not any(units) and len(cells) == len(names) and not any(
+            _is_number(c) for c in cells if c):
+        # a units row under the header ('s;rpm;rpm', '[s],[rpm]')
+        units = [c.strip('[]()').strip() for c in cells]
+        rows = rows[first + 1:]
+        base += first + 1
+    cut = _cut_last_row(path, rows)
+    if cut is not None:
+        print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
+              f'ends inside it without a line break, as a write cut off does (its values are '
+              f'shorter than those of the rows before)', file=sys.stderr)
+        del rows[cut]
+    values = []
+    for k, r in enumerate(rows):
+        if not r:
+            continue
+        if len(r) != len(names):
+            raise SignalError(f'{path}: row {k + base}: {len(r)} columns; every row needs '
+                              f'{len(names)} ({",".join(names)})')
+        try:
+            values.append([math.nan if not x.strip() else float(x) for x in r])
+        except ValueError:
+            col = next(j for j, x in enumerate(r) if not _is_number(x, True))
+            raise SignalError(f'{path}: row {k + base}: a value is not a number '
+                              f'({names[col]} {r[col]!r})') from None
+    if len(values) < 2:
+        raise SignalError(f'{path}: {len(values)} data row(s); a signal needs many samples')
+    return names, units, np.array(values, dtype=float)
+
+
+def read_signal_csv(path):
+    """Return ('edges', times, None) or ('speed', t, omega, flags) from a CSV file."""
+    header_line, header, rows, skip, _ = _read_table(path)
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise SignalError(f'{path}: column {dup[0]} appears twice in the header '

@@ -51,6 +51,7 @@ UFF_FUNCTIONS = {2: 'an auto spectrum', 3: 'a cross spectrum', 4: 'a frequency r
                  26: 'a multiple coherence', 27: 'an order function', 28: 'a phase '
                  'compensation'}
 UFF_DATA_TYPE_UNITS = {19: 'rpm', 17: 's'}     # UFF specific data types with one unit
+TIME_COLUMNS = ('time', 't', 'zeit', 'timestamp', 'times')   # a CSV's time column, no unit
 KNOWN_UNITS = ('rpm, 1/min, rad/s, rev/s, deg/s (speed), s, ms, us, ns (edge times), V, mV '
                '(voltage)')
 
@@ -354,13 +355,37 @@ class Recording:
 
     # -- CSV ------------------------------------------------------------------------------
     def _open_csv(self):
-        from .csv_files import read_signal_csv
+        from .csv_files import is_project_csv, read_signal_csv
+        if not is_project_csv(self.path):
+            return self._open_csv_table()
         kind, t, omega, flags = read_signal_csv(self.path)
         if kind == 'edges':
             self._entries['t_s'] = lambda: Channel('t_s', 'edges', 's', t)
         else:
             self._entries['omega_rad_s'] = lambda: Channel(
                 'omega_rad_s', 'speed', 'rad/s', omega, t, info={'flags': flags})
+
+    def _open_csv_table(self):
+        """Another tool's table (``Time [s],EngSpd [rpm],GbxSpd [rpm]``): its time column
+        (the first in a time unit, or one named time / t / Zeit without a unit, in s) and
+        every other column a channel of its unit, as an MDF group's."""
+        from .csv_files import read_table_csv
+        names, units, data = read_table_csv(self.path)
+        k = next((i for i, u in enumerate(units) if u and (unit_kind(u) or ('',))[0] ==
+                  'edges'), None)
+        if k is None:
+            k = next((i for i, (n, u) in enumerate(zip(names, units))
+                      if not u and n.lower() in TIME_COLUMNS), None)
+        if k is None:
+            shown = ', '.join(f'{n} [{u}]' if u else n for n, u in zip(names, units))
+            raise SignalError(f'{self.path}: no time column among {shown}; expected one in '
+                              f's, ms, us or ns (Time [s]), or the header t_s,omega_rad_s '
+                              f'the package writes')
+        t = data[:, k] * (unit_kind(units[k])[1] if units[k] else 1.0)
+        for i, (name, unit) in enumerate(zip(names, units)):
+            if i != k:
+                self._entries[name] = (lambda n=name, u=unit, i=i: _make_channel(
+                    n, u, data[:, i], t, self.path, self.unit))
 
 
 def _mdf_cut_short(path):

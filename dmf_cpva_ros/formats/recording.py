@@ -37,7 +37,8 @@ CHANNEL_OPTIONS = ('primary', 'gearbox', 'teeth_primary', 'teeth_gearbox', 'leve
 
 
 def wants_recording(args):
-    """Whether ``track`` goes through this module: an MDF / UFF input, a channel option, an
+    """Whether ``track`` goes through this module: an MDF / UFF input or another tool's CSV
+    table of channels, a channel option, an
     output that is not a CSV, or a bag without ``--topic`` (both shafts of /dmf/speeds).  The
     plain CSV -> CSV and bag --topic -> CSV paths of ``track`` stay as they are."""
     from .readers import detect_format, is_bag
@@ -48,7 +49,11 @@ def wants_recording(args):
     if is_bag(args.input) and not getattr(args, 'topic', None):
         return True
     try:
-        return detect_format(args.input) in ('mdf', 'uff')
+        fmt = detect_format(args.input)
+        if fmt == 'csv':                      # another tool's table of named channels
+            from .csv_files import is_project_csv
+            return not is_project_csv(args.input)
+        return fmt in ('mdf', 'uff')
     except DmfCpvaError:
         return True           # reported there in one line (another format, no such file)
 
