@@ -91,11 +91,12 @@ def _delimiter(first_line):
     return ','
 
 
-def _read_table(path):
+def _read_table(path, header_only=False):
     """(header_line, header cells, rows, lines skipped above the header, delimiter) of a CSV:
     its dialect read (a BOM or UTF-16, Excel's sep= line, ';' or tab with decimal commas,
     quoted decimal commas), comment lines above the header skipped and among the rows
-    blanked (their places kept, so that a row's number is the file's)."""
+    blanked (their places kept, so that a row's number is the file's); ``header_only``: the
+    rows not read."""
     if not os.path.isfile(path):
         raise SignalError(f'{path}: no such file or bag directory (it does not exist)')
     try:
@@ -126,7 +127,7 @@ def _read_table(path):
             for _ in range(skip):
                 next(reader, None)
             header = next(reader, None)
-            rows = list(reader)
+            rows = [] if header_only else list(reader)
     except (OSError, UnicodeError) as err:
         raise SignalError(f'{path}: cannot read: {err}') from None
     # a comment line among the rows ('# gear change', as a logger marks an event) is passed
@@ -166,7 +167,7 @@ def is_project_csv(path):
     """Whether ``path`` is one of the project's CSVs (header ``t_s...``), or unreadable (its
     reader names the fault); False for another tool's table of channels."""
     try:
-        header = _read_table(path)[1]
+        header = _read_table(path, header_only=True)[1]
     except SignalError:
         return True
     return header[:1] == ['t_s']
