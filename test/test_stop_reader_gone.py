@@ -14,6 +14,8 @@ import pytest
 
 from dmf_cpva_ros import pipeline
 
+import procs  # noqa: E402 - the suite's process helpers (test/procs.py)
+
 
 def _read_until(fd, needle, timeout=120.0):
     """What ``fd`` gave until ``needle`` came; fails on the deadline or at its end."""
@@ -32,10 +34,25 @@ def _read_until(fd, needle, timeout=120.0):
     return buf
 
 
+def _wait(proc, timeout=60.0):
+    """The exit status; a process still running at the deadline is killed (not left behind
+    to the rest of the suite) and reported as None."""
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return None
+
+
 def _start_on_pty(argv, env, cwd):
     master, slave = pty.openpty()
     proc = subprocess.Popen(argv, env=env, cwd=cwd, stdin=slave, stdout=slave, stderr=slave,
-                            start_new_session=True)
+                            start_new_session=True,
+                            # a terminal's session: SIGHUP at its default, not the ignored
+                            # one a suite run under nohup hands down (which the nodes keep,
+                            # as nohup asks: the first CI run under nohup waited 60 s here)
+                            preexec_fn=procs.ctrl_c_default)
     os.close(slave)
     return proc, master
 
@@ -54,7 +71,7 @@ def test_a_closed_terminal_ends_the_node_with_status_0_and_its_outputs(node, ros
     finally:
         os.close(master)                    # the terminal window closed ...
     proc.send_signal(signal.SIGHUP)         # ... and the kernel's hang-up
-    assert proc.wait(60) == 0
+    assert _wait(proc) == 0
     if node == 'order_tracker':
         assert (tmp_path / 'orders.csv').read_text().startswith('t_s,rpm,flags')
     else:
@@ -70,7 +87,7 @@ def test_a_tracker_piped_into_head_writes_its_report_csv_on_ctrl_c(ros_env, tmp_
     proc = subprocess.Popen(pipeline.executable('order_tracker')
                             + ['--ros-args', '-p', 'report_csv:=orders.csv'], env=ros_env,
                             cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+                            stderr=subprocess.PIPE, preexec_fn=procs.ctrl_c_default)
     err = _read_until(proc.stderr.fileno(), b'tracking orders')
     proc.stdout.close()                     # `| head` had what it wanted
     proc.send_signal(signal.SIGINT)
@@ -97,7 +114,7 @@ def test_a_closed_terminal_ends_dmf_cpva_with_its_status(cmd, ready, status, ros
     finally:
         os.close(master)
     proc.send_signal(signal.SIGHUP)
-    assert proc.wait(60) == status
+    assert _wait(proc) == status
 
 
 def test_study_piped_into_head_ends_at_once(tmp_path):

@@ -358,20 +358,22 @@ def view(bag, rate=1.0, port=8080, host='127.0.0.1', damper=None, orders=None,
     feeder = Feeder(state, threaded=rate > 0)
     server = DashboardServer(state, host=host, port=port).start()
     how = 'all at once' if rate == 0 else f'at {rate:g} x real time'
-    out(f'dmf-cpva view: {server.url} (bag {reader.path}, {how}'
-        f'{", damper " + damper if damper else ""}); Ctrl-C to stop')
-    sys.stdout.flush()
     stop = threading.Event()
-    # Ctrl-C, SIGTERM, SIGHUP end the page with status 0 (its normal end, as the node's; README
-    # "Nodes"), the first one only (_interrupt), and one line saying what it served; one
-    # ignored on entry (nohup, a background job) stays ignored
-    for sig in STOP_SIGNALS:
-        if signal.getsignal(sig) is not signal.SIG_IGN:
-            signal.signal(sig, _interrupt)
     c = InputCounters()             # filled as the replay goes: what a stop had served
     c.span_s = max(reader.duration_ns, 0) / 1e9
     signum = None
+    # Ctrl-C, SIGTERM, SIGHUP end the page with status 0 (its normal end, as the node's; README
+    # "Nodes"), the first one only (_interrupt), and one line saying what it served; one
+    # ignored on entry (nohup, a background job) stays ignored.  In place before the line
+    # that says 'Ctrl-C to stop': a signal sent as soon as it shows (a script, a test) had
+    # met the command's generic handler, status 129 and no closing line
+    for sig in STOP_SIGNALS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, _interrupt)
     try:
+        out(f'dmf-cpva view: {server.url} (bag {reader.path}, {how}'
+            f'{", damper " + damper if damper else ""}); Ctrl-C to stop')
+        sys.stdout.flush()
         replay_into(state, feeder, reader.path, rate=rate, orders=orders, stop=stop,
                     topic=topic, counters=c)
         state.finish('replay finished')
