@@ -637,6 +637,36 @@ def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
     assert b.evaluate('__resizes') == 0
 
 
+@needs_chromium
+@pytest.mark.parametrize('width', [400, 320])
+def test_on_a_phone_the_panels_stack_and_every_plot_fits_its_panel(page_on, width):
+    """At a phone's width (400 px) the two columns of panels were 180 px each while every
+    plot kept a 300 px minimum: the left plots ran under the right panels, the page scrolled
+    sideways and the axes' labels were cut.  Below 700 px the panels now stack in one column
+    and each plot is as wide as its panel, however narrow."""
+    page = page_on()
+    page.run([row(0.02 * k, 1000 + 5 * k) for k in range(100)])
+    b = page.browser
+    b.call('Emulation.setDeviceMetricsOverride', width=width, height=800,
+           deviceScaleFactor=1, mobile=False)
+    fit = """(() => {
+        const doc = document.documentElement;
+        const got = Object.entries(__dash.plots).map(([id, u]) => {
+          const el = document.getElementById(id), panel = el.closest('.panel');
+          const p = panel.getBoundingClientRect(), r = u.root.getBoundingClientRect();
+          return {id, plot: u.width, panel: el.clientWidth, left: Math.round(p.left),
+                  inside: r.right <= p.right + 0.5 && p.right <= doc.clientWidth + 0.5}; });
+        return {ok: doc.scrollWidth <= doc.clientWidth &&
+                    got.every(g => g.plot === g.panel && g.inside) &&
+                    new Set(got.map(g => g.left)).size === 1,
+                page: doc.scrollWidth, window: doc.clientWidth, got}; })()"""
+    try:
+        b.wait_for(f'(() => {{ const f = {fit}; return f.ok && f; }})()', 10,
+                   f'every plot within its panel at {width} px')
+    except DmfCpvaError:
+        raise AssertionError(f'{width} px: {b.evaluate(fit)}') from None
+
+
 # -- the chain in a browser --------------------------------------------------------------------
 @needs_chromium
 @pytest.mark.flaky(reruns=1)    # one retry: the 200 ms budget is CPU time on a shared machine

@@ -134,7 +134,8 @@ function markerSeries(label, colour, fill) {
 
 function makePlot(id, xlabel, ylabel, series, opts) {
   const el = document.getElementById(id);
-  const width = Math.max(300, el.clientWidth || 600);
+  // as wide as its panel, however narrow (a 300 px minimum ran under the next panel)
+  const width = el.clientWidth || 600;
   const o = Object.assign({
     mode: 2, width, height: 260, series: [{}].concat(series),
     scales: {x: {time: false}, y: {}}, legend: {live: false},
@@ -518,8 +519,8 @@ document.getElementById('map-ch').onchange = () => D.plots.map && D.plots.map.re
 // not go round again.
 function fitPlots() {
   for (const [id, u] of Object.entries(D.plots)) {
-    const width = Math.max(300, document.getElementById(id).clientWidth);
-    if (width !== u.width) u.setSize({width, height: 260});
+    const width = document.getElementById(id).clientWidth;
+    if (width && width !== u.width) u.setSize({width, height: 260});   // 0: not laid out
   }
 }
 if (window.ResizeObserver) new ResizeObserver(fitPlots).observe(document.querySelector('main'));
