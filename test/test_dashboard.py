@@ -233,6 +233,33 @@ def test_diagnostics_of_two_trackers_are_shown_together_not_in_turn():
                                                    'order_tracker: estimates']
 
 
+def test_a_tracker_gone_silent_is_dropped_from_the_table_without_another_status():
+    """A killed tracker's last statuses ('OK, receiving') stayed in the diagnostics table for
+    ever: a status not repeated for DIAG_EXPIRE was dropped only when another status arrived,
+    and with the only tracker gone none ever did.  Now the table is brought up to date
+    whenever it is read (a snapshot, an event), and the status gives each name's age (the
+    page marks one silent for 3 stale_after as STALE)."""
+    from dmf_cpva_ros.dashboard.state import DIAG_EXPIRE
+    clock = [0.0]
+    st = State(clock=lambda: clock[0], stale_after=1.0)
+    st.add_diagnostics([{'name': 'order_tracker: input', 'level': 0, 'message': 'receiving',
+                         'values': {}}])
+    event, cursor = st.payload(None)
+    assert [d['name'] for d in event['diagnostics']] == ['order_tracker: input']
+    clock[0] = 2500.0
+    assert st.status()['diag_age_s'] == {'order_tracker: input': 2.5}
+    clock[0] = 1000.0 * (DIAG_EXPIRE + 1)                # the tracker was killed: nothing more
+    event, cursor = st.payload(cursor)
+    assert event['type'] == 'delta' and event['diagnostics'] == [], event
+    assert st.snapshot()['diagnostics'] == [] and st.status()['diag_age_s'] == {}
+    # a bag replayed to its end keeps its last counters: they are its result
+    st.add_diagnostics([{'name': 'view bag: input', 'level': 0, 'message': 'receiving',
+                         'values': {}}])
+    st.finish('replay finished')
+    clock[0] += 1000.0 * (DIAG_EXPIRE + 1)
+    assert [d['name'] for d in st.snapshot()['diagnostics']] == ['view bag: input']
+
+
 def test_a_wrong_layout_is_reported_not_plotted():
     st = State(orders=(2.0,))
     st.add_estimate(row(0.0, 1000) + [1.0, 2.0, 3.0])
@@ -585,6 +612,31 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
                                  ' return e.textContent.includes("finished") &&'
                                  ' [e.textContent, e.className]; })()', 10, 'diagnostics')
     assert diag == ['diagnostics: replay finished', 'badge done']
+
+
+@needs_chromium
+def test_a_status_not_repeated_is_shown_stale_not_ok(page_on):
+    """The tracker killed, its last status stayed 'OK receiving' in green under a red
+    'diagnostics: none' badge.  A status not repeated for 3 stale_after (the diagnostics
+    stream's own limit) now reads STALE, with its age and what it last said."""
+    page = page_on(stale_after=0.2)
+    page.run([row(0.02 * k, 1000 + k) for k in range(10)])
+    page.state.add_diagnostics([{'name': 'order_tracker: input', 'level': 0,
+                                 'message': 'receiving', 'values': {'samples': '100'}}])
+    cells = ('[...document.querySelectorAll("#diag tr")].map(r => [...r.cells]'
+             '.map(c => c.textContent)).find(c => c[0] === "order_tracker: input")')
+    try:
+        got = page.browser.wait_for(f'(() => {{ const c = {cells};'
+                                    ' return c && c[1] === "STALE" && c; })()', 10,
+                                    'the silent status shown STALE')
+    except DmfCpvaError:
+        raise AssertionError(page.browser.evaluate(cells)) from None
+    assert re.match(r'no update for \d+ s \(last: receiving\)$', got[2]), got
+    page.state.finish('replay finished')      # a bag's last counters are its result: not STALE
+    got = page.browser.wait_for(f'(() => {{ const c = {cells};'
+                                ' return c && c[1] === "OK" && c; })()', 10,
+                                "a finished replay's status shown as it was")
+    assert got[2] == 'receiving'
 
 
 @needs_chromium

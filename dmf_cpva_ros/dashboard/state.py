@@ -249,13 +249,28 @@ class State:
             # in the root one), each replaced by its next; one silent for DIAG_EXPIRE is gone
             for st in statuses:
                 self._statuses[st['name']] = (now, st)
-            limit = max(DIAG_EXPIRE, 5.0 * self.stale_after) * 1000.0
-            self._statuses = {k: v for k, v in self._statuses.items() if now - v[0] <= limit}
+            self._expire_diagnostics(now)
             self.diagnostics = [v[1] for v in self._statuses.values()]   # first seen first
             self.counts['diagnostics'] += 1
             self.version += 1
             self.diag_version = self.version
             self.cond.notify_all()
+
+    def _expire_diagnostics(self, now=None):
+        """Drop the statuses not repeated for DIAG_EXPIRE (cond held).  Also on every read:
+        done on arrival only, the last statuses of the only tracker, killed, stayed in the
+        table ('OK, receiving') for ever, since no other status ever came to drop them."""
+        if self.finished:           # a bag replayed to its end: its last counters are its
+            return                  # result, shown for as long as the page is
+        now = self.age_clock() if now is None else now
+        limit = max(DIAG_EXPIRE, 5.0 * self.stale_after) * 1000.0
+        kept = {k: v for k, v in self._statuses.items() if now - v[0] <= limit}
+        if len(kept) == len(self._statuses):
+            return
+        self._statuses = kept
+        self.diagnostics = [v[1] for v in kept.values()]
+        self.version += 1
+        self.diag_version = self.version
 
     # -- consumers ------------------------------------------------------------------------
     def export_csv(self, which='current'):
@@ -286,7 +301,11 @@ class State:
             limit = self.stale_after * (3.0 if name == 'diagnostics' else 1.0)
             streams[name] = {'age_s': age,
                              'live': age is not None and age <= limit}
+        # each status's age: the page marks one not repeated for as long as the diagnostics
+        # stream takes to go stale as STALE (a killed tracker's last 'OK' is no news)
+        ages = {name: (now - v[0]) / 1000.0 for name, v in self._statuses.items()}
         return {'now_ms': self.clock(), 'streams': streams, 'counts': dict(self.counts),
+                'diag_age_s': ages,
                 'errors': list(self.errors), 'source': self.source, 'damper': self.damper,
                 'finished': self.finished,
                 'stale_after_s': self.stale_after}
@@ -304,6 +323,7 @@ class State:
             return self._snapshot()
 
     def _snapshot(self):
+        self._expire_diagnostics()
         return {'type': 'snapshot', 'config': self.config(),
                 'runs': [r.full() for r in self.runs], 'diagnostics': self.diagnostics,
                 'status': self.status(), 'version': self.version, 'sent_ms': self.clock()}
@@ -312,6 +332,7 @@ class State:
         """(event dict, new cursor): a snapshot for a new client or a new run, else the delta
         since ``cursor`` (a dict the caller keeps); call with :attr:`cond` held or not."""
         with self.cond:
+            self._expire_diagnostics()
             run = self.current
             if not cursor or cursor.get('run') != run.id or \
                     cursor.get('prev') != self.runs[0].id:

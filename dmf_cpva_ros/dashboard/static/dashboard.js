@@ -474,12 +474,21 @@ function showNow() {
     flagged;
 }
 
+// a status not repeated for as long as the diagnostics stream takes to go stale is STALE, with
+// its age: a killed tracker's last 'OK receiving' stayed green under a red 'diagnostics: none'
+// (not so a bag replayed to its end: its last counters are its result)
 function showDiagnostics() {
-  const rows = (D.diagnostics || []).map(s =>
-    `<tr><td>${esc(s.name)}</td><td class="lvl${s.level}">${['OK', 'WARN', 'ERROR', 'STALE'][s.level] || s.level}</td>` +
-    `<td>${esc(s.message)}</td><td>${Object.entries(s.values).map(([k, v]) =>
-      `<span class="kv">${esc(k)} <b>${esc(v)}</b></span>`).join('')}</td></tr>`);
   const st = D.status;
+  const ages = (st && st.diag_age_s) || {}, limit = 3 * ((st && st.stale_after_s) || 1);
+  const rows = (D.diagnostics || []).map(s => {
+    const age = ages[s.name], old = age != null && age > limit && !st.finished;
+    const level = old ? 3 : s.level;
+    const message = old ? `no update for ${age.toFixed(0)} s (last: ${esc(s.message)})`
+      : esc(s.message);
+    return `<tr><td>${esc(s.name)}</td><td class="lvl${level}">${['OK', 'WARN', 'ERROR', 'STALE'][level] || level}</td>` +
+      `<td>${message}</td><td>${Object.entries(s.values).map(([k, v]) =>
+        `<span class="kv">${esc(k)} <b>${esc(v)}</b></span>`).join('')}</td></tr>`;
+  });
   if (st) {
     const c = st.counts;
     rows.push(`<tr><td>order_dashboard</td><td class="lvl${c.malformed ? 1 : 0}">${c.malformed ? 'WARN' : 'OK'}</td>` +
