@@ -377,6 +377,40 @@ def test_an_unknown_run_or_query_parameter_is_refused_naming_it():
     assert st.counts['runs'] == 2                  # the refused reset started none
 
 
+def test_a_route_asked_with_another_method_is_a_405_naming_the_one_it_takes():
+    """GET /api/reset was 'no such page' (it is one: a POST), and PUT, DELETE, PATCH on any
+    route answered http.server's HTML 'Unsupported method' page (501).  Now a route asked
+    with a method it does not take is a 405 whose one JSON line names the method and those
+    it takes (an Allow header too), as the API's other errors are; nothing is reset."""
+    st = State()
+    st.add_estimate(row(0.0, 1000.0))
+    server = DashboardServer(st, port=0).start()
+
+    def ask(method, path):
+        req = urllib.request.Request(server.url + path, method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=10) as r:
+                return r.status, r.headers, r.read().decode()
+        except urllib.error.HTTPError as err:
+            return err.code, err.headers, err.read().decode()
+    try:
+        got = {(m, p): ask(m, p) for m, p in (('GET', 'api/reset'), ('PUT', 'api/reset'),
+                                              ('DELETE', 'api/snapshot'), ('PATCH', ''),
+                                              ('PUT', 'api/nope'))}
+    finally:
+        server.stop()
+    for (method, path), (code, head, text) in got.items():
+        if path == 'api/nope':
+            assert code == 404 and json.loads(text)['error'].startswith('no such'), text
+            continue
+        allow = 'POST' if path == 'api/reset' else 'GET'
+        assert code == 405 and head['Allow'] == allow, (method, path, code, text)
+        assert head['Content-Type'] == 'application/json', text
+        assert json.loads(text) == {'error': f'/{path}: method {method} not allowed; it takes '
+                                             f'{allow}'}, text
+    assert st.counts['runs'] == 1
+
+
 def test_clients_that_go_away_or_send_nonsense_leave_no_traceback(capfd):
     """A page reloaded or closed while an answer is on its way (the connection reset), and a
     POST with a Content-Length that is no byte count: the server answers or drops them and

@@ -12,6 +12,9 @@ Routes::
                              dashed one), a download named after the run
     POST /api/reset          start a new run (the page's button); the last one stays
 
+A route asked with another method (GET /api/reset, PUT, DELETE, PATCH) is a 405 naming the one
+it takes; no such route a 404.
+
 The API takes only the query parameters named here (``run`` of the export, nothing on the
 others): any other, or a run that is not ``current`` or ``previous``, is refused in one line
 naming it (the export of ``?run=bogus`` was the current run's CSV, as if asked for).
@@ -98,9 +101,41 @@ class Handler(BaseHTTPRequestHandler):
             return self._send(code, message + '\n', 'text/plain; charset=utf-8')
         return self._send(code, dumps({'error': message}))
 
+    def _allowed(self, path):
+        """The method ``path`` takes ('GET', 'POST'), None for no such route."""
+        if path == '/api/reset':
+            return 'POST'
+        if path in QUERY or path in ('/', '/index.html') or path.startswith('/static/'):
+            return 'GET'
+        return None
+
+    def _wrong_method(self, path):
+        """A route asked with a method it does not take: 405 naming the one it takes (GET
+        /api/reset was 'no such page'; PUT, DELETE, PATCH answered http.server's HTML 501
+        page), else the 404 of no such route.  The connection closes: a body is not read."""
+        self.close_connection = True
+        allow = self._allowed(path)
+        if allow is None:
+            return self._send(404, dumps({'error': f'no such page: {path}'}))
+        body = dumps({'error': f'{path}: method {self.command} not allowed; it takes {allow}'})
+        self.send_response(405)
+        self.send_header('Allow', allow)
+        self.send_header('Content-Type', 'application/json')
+        self.send_header('Content-Length', str(len(body)))
+        self.send_header('Cache-Control', 'no-store')
+        self.end_headers()
+        self.wfile.write(body.encode('utf-8'))
+
+    def _other_method(self):
+        return self._wrong_method(self.path.split('?', 1)[0])
+
+    do_PUT = do_DELETE = do_PATCH = _other_method       # noqa: N815 - http.server's names
+
     def do_GET(self):                              # noqa: N802 - http.server's name
         path = self.path.split('?', 1)[0]
         state = self.server.state
+        if self._allowed(path) == 'POST':
+            return self._wrong_method(path)
         if path in QUERY and path != '/api/export.csv' and self._query(path) is None:
             return None
         if path in ('/', '/index.html'):
@@ -132,6 +167,8 @@ class Handler(BaseHTTPRequestHandler):
                 return None
             run = self.server.state.reset()
             return self._send(200, dumps({'run': run}))
+        if self._allowed(path) == 'GET':
+            return self._wrong_method(path)
         return self._send(404, dumps({'error': f'no such action: {path}'}))
 
     def _export(self):
