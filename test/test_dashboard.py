@@ -674,6 +674,49 @@ def test_a_status_not_repeated_is_shown_stale_not_ok(page_on):
 
 
 @needs_chromium
+def test_with_the_tracker_gone_the_speed_and_order_map_panels_stay_live(page_on):
+    """The tracker killed while the simulator runs on: every panel faded and said "no data",
+    the speed trace and the order map (the node's own, from /dmf/speeds) too, though they
+    went on updating under it.  Now the panels fed by the estimates go "no data" with them,
+    the speed and order-map panels with the speeds."""
+    import threading
+    page = page_on(stale_after=0.2, map_orders=(1.0, 2.0))
+    page.run([row(0.02 * k, 1000 + k) for k in range(50)])
+    done = threading.Event()
+
+    def speeds():                          # the simulator, on; 20 batches a second
+        k = 0
+        while not done.is_set():
+            page.state.add_speeds(0.05 * k + np.arange(100) / 2000.0,
+                                  np.full((2, 100), 100.0))
+            k += 1
+            done.wait(0.05)
+    feed = threading.Thread(target=speeds, daemon=True)
+    feed.start()
+    shown = ('(() => { const s = (id) => getComputedStyle(document.querySelector('
+             '"#" + id + " .nodata")).display !== "none";'
+             ' return Object.fromEntries(["p-cut8", "p-cut10", "p-att", "p-ov", "p-rpm",'
+             ' "p-map"].map(id => [id, s(id)])); })()')
+    want = {'p-cut8': True, 'p-cut10': True, 'p-att': True, 'p-ov': True, 'p-rpm': False,
+            'p-map': False}
+    want_js = json.dumps(json.dumps(want, separators=(',', ':')))
+    try:
+        try:
+            page.browser.wait_for('document.body.classList.contains("stale")', 10,
+                                  'the estimates stale')
+            page.browser.wait_for(f'(() => {{ const g = {shown};'
+                                  f' return JSON.stringify(g) === {want_js}'
+                                  ' && g; })()', 10, 'the speed-fed panels live')
+        except DmfCpvaError:
+            raise AssertionError(page.browser.evaluate(shown)) from None
+    finally:
+        done.set()
+        feed.join(10)
+    page.browser.wait_for(f'(() => {{ const g = {shown}; return g["p-rpm"] && g["p-map"]; }})()',
+                          10, 'the speed panels "no data" once the speeds stopped too')
+
+
+@needs_chromium
 def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
     """A vertical scrollbar appearing (more content below) narrows the page by its width
     without a window resize: the plots, sized on window resizes only, kept their old canvases

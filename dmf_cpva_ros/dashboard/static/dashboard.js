@@ -441,9 +441,11 @@ function showStatus() {
   badge('st-diag', live('diagnostics'), live('diagnostics') ? 'diagnostics live'
     : done('diagnostics') ? `diagnostics: ${st.finished}` : 'diagnostics: none',
         done('diagnostics'));
-  const stale = !live('orders') && !(st && st.source.startsWith('bag') && cur() && cur().t.length
-                                     && connected);
+  const bag = st && st.source.startsWith('bag') && cur() && connected;
+  const stale = !live('orders') && !(bag && cur().t.length);
   document.body.classList.toggle('stale', stale);
+  // the speed and order-map panels follow /dmf/speeds (a tracker gone, the simulator on)
+  document.body.classList.toggle('speeds-stale', !live('speeds') && !(bag && cur().st.length));
   if (st) document.getElementById('source').textContent =
     `source: ${st.source}${st.damper ? ', damper ' + st.damper : ''}`;
   const run = cur(), old = prev();
