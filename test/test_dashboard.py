@@ -717,6 +717,27 @@ def test_with_the_tracker_gone_the_speed_and_order_map_panels_stay_live(page_on)
 
 
 @needs_chromium
+def test_with_the_node_gone_the_streams_ages_go_on(page_on):
+    """The node gone (killed, its machine asleep), the header said 'estimates: no data (0.4 s
+    ago)' for ever: the ages were the last status's, which no longer came.  They now count on
+    from it by the page's own clock."""
+    page = page_on(stale_after=0.2)
+    page.run([row(0.02 * k, 1000 + k) for k in range(10)])
+    page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    age = ('(() => { const m = /no data \\(([0-9.]+) s ago\\)/.exec('
+           'document.getElementById("st-orders").textContent); return m && +m[1]; })()')
+    page.browser.wait_for(f'{age} > 0', 10, 'the estimates shown stale')
+    page.server.stop()
+    page.browser.wait_for('!__dash.connected || document.getElementById("st-conn")'
+                          '.textContent === "no connection"', 10, 'the connection lost')
+    first = page.browser.evaluate(age)
+    try:
+        page.browser.wait_for(f'{age} >= {first} + 2', 10, 'the age counting on')
+    except DmfCpvaError:
+        raise AssertionError(f'{first} s, then {page.browser.evaluate(age)} s') from None
+
+
+@needs_chromium
 def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
     """A vertical scrollbar appearing (more content below) narrows the page by its width
     without a window resize: the plots, sized on window resizes only, kept their old canvases

@@ -429,7 +429,10 @@ function showStatus() {
   const connected = D.connected && now() - D.lastEventMs < 1500;
   badge('st-conn', connected, connected ? 'connected' : 'no connection');
   const s = st ? st.streams : {};
-  const age = (x) => (x && x.age_s != null ? ` (${x.age_s.toFixed(1)} s ago)` : '');
+  // the ages of the last status, counted on since it came: with the node gone they stood still
+  // ('no data (0.4 s ago)' for ever)
+  const since = D.lastEventMs ? (now() - D.lastEventMs) / 1000 : 0;
+  const age = (x) => (x && x.age_s != null ? ` (${(x.age_s + since).toFixed(1)} s ago)` : '');
   const live = (k) => connected && s[k] && s[k].live;
   // a bag replayed to its end: its streams ended, nothing is missing
   const done = (k) => connected && st && st.finished && s[k] && s[k].age_s != null;
@@ -483,7 +486,9 @@ function showDiagnostics() {
   const st = D.status;
   const ages = (st && st.diag_age_s) || {}, limit = 3 * ((st && st.stale_after_s) || 1);
   const rows = (D.diagnostics || []).map(s => {
-    const age = ages[s.name], old = age != null && age > limit && !st.finished;
+    const since = D.lastEventMs ? (now() - D.lastEventMs) / 1000 : 0;   // as showStatus
+    const age = ages[s.name] == null ? null : ages[s.name] + since;
+    const old = age != null && age > limit && !st.finished;
     const level = old ? 3 : s.level;
     const message = old ? `no update for ${age.toFixed(0)} s (last: ${esc(s.message)})`
       : esc(s.message);
