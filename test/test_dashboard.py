@@ -738,6 +738,21 @@ def test_with_the_node_gone_the_streams_ages_go_on(page_on):
 
 
 @needs_chromium
+def test_the_order_map_scale_reads_in_plain_numbers(page_on):
+    """The order map's colour scale read '0.32 ... 3.2e+2 rad/s²' (toPrecision): now the two
+    significant figures of its ends are plain numbers, '0.32 ... 320'."""
+    page = page_on(map_orders=(1.0, 2.0))
+    page.run([row(0.02 * k, 1000 + 5 * k) for k in range(20)])
+    rows = [[0.1 * k, 1000.0 + 50 * k, 0, 1.0, 1.0, 10.0, 32.0, 0.0, 50.0, 320.0, 0.0]
+            for k in range(5)]
+    page.state.add_map_rows(page.state.current, rows)
+    got = page.browser.wait_for('(() => { const t = ["map-lo", "map-hi"].map(i => '
+                                'document.getElementById(i).textContent); return t[1] && t; })()',
+                                10, 'the map drawn')
+    assert got == ['0.32', '320'], got
+
+
+@needs_chromium
 def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
     """A vertical scrollbar appearing (more content below) narrows the page by its width
     without a window resize: the plots, sized on window resizes only, kept their old canvases

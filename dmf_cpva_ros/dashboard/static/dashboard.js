@@ -304,8 +304,10 @@ function drawMap(u) {
     }
   }
   ctx.restore();
-  document.getElementById('map-lo').textContent = `${Math.pow(10, lo).toPrecision(2)}`;
-  document.getElementById('map-hi').textContent = `${Math.pow(10, hi).toPrecision(2)}`;
+  // two significant figures as a plain number: toPrecision alone read '3.2e+2'
+  const sig2 = (v) => String(Number(v.toPrecision(2)));
+  document.getElementById('map-lo').textContent = sig2(Math.pow(10, lo));
+  document.getElementById('map-hi').textContent = sig2(Math.pow(10, hi));
 }
 
 function drawScale() {
