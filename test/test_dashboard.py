@@ -753,6 +753,26 @@ def test_the_order_map_scale_reads_in_plain_numbers(page_on):
 
 
 @needs_chromium
+def test_a_reload_mid_run_does_not_count_the_history_as_latency(page_on):
+    """Reloaded mid-run, the page read 'receive -> screen 1630 ms' for seconds: the estimates
+    of the snapshot it starts from, received by the node before the page was there, counted
+    as late.  Those of a page's first snapshot are history; only what arrives after it is
+    timed (a new run's snapshot to a page already connected still is)."""
+    page = page_on()
+    rows = [row(0.02 * k, 1000 + k) for k in range(50)]
+    page.run(rows[:25])
+    assert page.browser.evaluate('__dash.lat.length') == 25       # live: every one timed
+    page.browser.navigate(page.server.url)                          # a reload
+    page.browser.wait_for('window.__dash && __dash.connected && __dash.runs.length &&'
+                          ' __dash.runs[__dash.runs.length - 1].t.length === 25 &&'
+                          ' __dash.pending.length === 0 && !frame', 30, 'the page reloaded')
+    page.run(rows[25:], new=False)
+    got = page.browser.wait_for('__dash.lat.length >= 25 && __dash.lat.map(x => x[0])', 10,
+                                'the new estimates timed')
+    assert got == [r[0] for r in rows[25:]], got
+
+
+@needs_chromium
 def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
     """A vertical scrollbar appearing (more content below) narrows the page by its width
     without a window resize: the plots, sized on window resizes only, kept their old canvases

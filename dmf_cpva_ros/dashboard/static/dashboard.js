@@ -389,14 +389,17 @@ function drawNow() {
 }
 setInterval(() => { if (dirty.map && !frame) frame = setTimeout(drawNow, 0); }, 250);
 
-function onSnapshot(ev) {
+// history: the first snapshot of a connection (a page loaded or reloaded mid-run) holds what
+// the node received before the page was there; timed, it read 'receive -> screen 1630 ms'
+// for seconds after a reload.  A new run's snapshot to a connected page is timed.
+function onSnapshot(ev, history) {
   D.cfg = ev.config;
   D.runs = ev.runs.map(newRun);
   D.diagnostics = ev.diagnostics;
   buildPlots();
   const rows = [];
   const run = cur();
-  run.t.forEach((t, i) => rows.push([t, run.recv[i]]));
+  if (!history) run.t.forEach((t, i) => rows.push([t, run.recv[i]]));
   mapDrawn = 0;
   schedule(rows, D.lastEventMs, ['est', 'speed', 'map']);
 }
@@ -514,7 +517,9 @@ let source = null;
 function connect() {
   if (source) source.close();
   source = new EventSource('/api/events');
-  source.onopen = () => { D.connected = true; };
+  // the first event of a connection (also of the browser's own reconnection): history
+  let first = true;
+  source.onopen = () => { D.connected = true; first = true; };
   source.onerror = () => { D.connected = false; showStatus(); };
   source.onmessage = (m) => {
     const ev = JSON.parse(m.data);
@@ -522,7 +527,8 @@ function connect() {
     D.lastEventMs = now();
     D.connected = true;
     D.status = ev.status;
-    if (ev.type === 'snapshot') onSnapshot(ev); else onDelta(ev);
+    if (ev.type === 'snapshot') onSnapshot(ev, first); else onDelta(ev);
+    first = false;
   };
 }
 function resync() { connect(); }
