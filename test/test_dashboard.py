@@ -397,8 +397,17 @@ def test_a_route_asked_with_another_method_is_a_405_naming_the_one_it_takes():
         got = {(m, p): ask(m, p) for m, p in (('GET', 'api/reset'), ('PUT', 'api/reset'),
                                               ('DELETE', 'api/snapshot'), ('PATCH', ''),
                                               ('PUT', 'api/nope'))}
+        # HEAD (curl -I: is the page up?) was the HTML 501 too: a GET's headers, no body
+        heads = {p: ask('HEAD', p) for p in ('', 'api/status', 'api/export.csv',
+                                             'api/events', 'api/nope', 'api/reset')}
     finally:
         server.stop()
+    for path, (code, _, text) in heads.items():
+        want = {'api/nope': 404, 'api/reset': 405}.get(path, 200)
+        assert code == want and text == '', (path, code, text)
+    assert heads['api/status'][1]['Content-Type'] == 'application/json'
+    assert heads['api/events'][1]['Content-Type'] == 'text/event-stream'
+    assert int(heads[''][1]['Content-Length']) > 1000
     for (method, path), (code, head, text) in got.items():
         if path == 'api/nope':
             assert code == 404 and json.loads(text)['error'].startswith('no such'), text

@@ -13,7 +13,7 @@ Routes::
     POST /api/reset          start a new run (the page's button); the last one stays
 
 A route asked with another method (GET /api/reset, PUT, DELETE, PATCH) is a 405 naming the one
-it takes; no such route a 404.
+it takes; no such route a 404; HEAD is a GET's headers.
 
 The API takes only the query parameters named here (``run`` of the export, nothing on the
 others): any other, or a run that is not ``current`` or ``previous``, is refused in one line
@@ -68,7 +68,13 @@ class Handler(BaseHTTPRequestHandler):
         self.send_header('Content-Length', str(len(body)))
         self.send_header('Cache-Control', 'max-age=3600' if cache else 'no-store')
         self.end_headers()
-        self.wfile.write(body)
+        self._body(body)
+
+    def _body(self, body):
+        """Write ``body``, unless the request is a HEAD: a GET's headers only (curl -I, is the
+        page up?), where it was http.server's HTML 501 page."""
+        if self.command != 'HEAD':
+            self.wfile.write(body)
 
     def _query(self, path, text=False):
         """The query parameters of a request to ``path`` ({name: value}), or None once it has
@@ -124,12 +130,15 @@ class Handler(BaseHTTPRequestHandler):
         self.send_header('Content-Length', str(len(body)))
         self.send_header('Cache-Control', 'no-store')
         self.end_headers()
-        self.wfile.write(body.encode('utf-8'))
+        self._body(body.encode('utf-8'))
 
     def _other_method(self):
         return self._wrong_method(self.path.split('?', 1)[0])
 
     do_PUT = do_DELETE = do_PATCH = _other_method       # noqa: N815 - http.server's names
+
+    def do_HEAD(self):                             # noqa: N802
+        return self.do_GET()                       # with the bodies left out (_body)
 
     def do_GET(self):                              # noqa: N802 - http.server's name
         path = self.path.split('?', 1)[0]
@@ -197,7 +206,7 @@ class Handler(BaseHTTPRequestHandler):
         self.send_header('Content-Length', str(len(body)))
         self.send_header('Cache-Control', 'no-store')
         self.end_headers()
-        self.wfile.write(body)
+        self._body(body)
 
     def _file(self, name):
         if name not in self.server.files:          # a fixed list: no path tricks
@@ -217,6 +226,8 @@ class Handler(BaseHTTPRequestHandler):
         self.send_header('Connection', 'close')
         self.end_headers()
         self.close_connection = True
+        if self.command == 'HEAD':
+            return
         try:
             self.wfile.write(b'retry: 1000\n\n')      # reconnect after 1 s if cut
         except OSError:
