@@ -837,7 +837,7 @@ def test_on_a_phone_the_panels_stack_and_every_plot_fits_its_panel(page_on, widt
     """At a phone's width (400 px) the two columns of panels were 180 px each while every
     plot kept a 300 px minimum: the left plots ran under the right panels, the page scrolled
     sideways and the axes' labels were cut.  Below 700 px the panels now stack in one column
-    and each plot is as wide as its panel, however narrow."""
+    and each plot is as wide as its panel, however narrow; the header's badges wrap whole."""
     page = page_on()
     page.run([row(0.02 * k, 1000 + 5 * k) for k in range(100)])
     b = page.browser
@@ -859,6 +859,16 @@ def test_on_a_phone_the_panels_stack_and_every_plot_fits_its_panel(page_on, widt
                    f'every plot within its panel at {width} px')
     except DmfCpvaError:
         raise AssertionError(f'{width} px: {b.evaluate(fit)}') from None
+    # a badge wraps as a whole ('speeds: replay' at one line's end, 'finished' on the next)
+    page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    page.state.add_diagnostics([{'name': 'view: input', 'level': 0, 'message': 'receiving',
+                                 'values': {}}])
+    page.state.finish('replay finished')
+    split = ('[...document.querySelectorAll(".badge")].filter(e => e.getClientRects().length'
+             ' > 1).map(e => e.textContent)')
+    b.wait_for('[...document.querySelectorAll(".badge")].filter(e => e.textContent'
+               '.includes("finished")).length === 3', 10, 'the replay finished')
+    assert b.evaluate(split) == []
 
 
 # -- the chain in a browser --------------------------------------------------------------------
