@@ -233,6 +233,33 @@ def test_diagnostics_of_two_trackers_are_shown_together_not_in_turn():
                                                    'order_tracker: estimates']
 
 
+def test_a_tracker_gone_silent_is_dropped_from_the_table_without_another_status():
+    """A killed tracker's last statuses ('OK, receiving') stayed in the diagnostics table for
+    ever: a status not repeated for DIAG_EXPIRE was dropped only when another status arrived,
+    and with the only tracker gone none ever did.  Now the table is brought up to date
+    whenever it is read (a snapshot, an event), and the status gives each name's age (the
+    page marks one silent for 3 stale_after as STALE)."""
+    from dmf_cpva_ros.dashboard.state import DIAG_EXPIRE
+    clock = [0.0]
+    st = State(clock=lambda: clock[0], stale_after=1.0)
+    st.add_diagnostics([{'name': 'order_tracker: input', 'level': 0, 'message': 'receiving',
+                         'values': {}}])
+    event, cursor = st.payload(None)
+    assert [d['name'] for d in event['diagnostics']] == ['order_tracker: input']
+    clock[0] = 2500.0
+    assert st.status()['diag_age_s'] == {'order_tracker: input': 2.5}
+    clock[0] = 1000.0 * (DIAG_EXPIRE + 1)                # the tracker was killed: nothing more
+    event, cursor = st.payload(cursor)
+    assert event['type'] == 'delta' and event['diagnostics'] == [], event
+    assert st.snapshot()['diagnostics'] == [] and st.status()['diag_age_s'] == {}
+    # a bag replayed to its end keeps its last counters: they are its result
+    st.add_diagnostics([{'name': 'view bag: input', 'level': 0, 'message': 'receiving',
+                         'values': {}}])
+    st.finish('replay finished')
+    clock[0] += 1000.0 * (DIAG_EXPIRE + 1)
+    assert [d['name'] for d in st.snapshot()['diagnostics']] == ['view bag: input']
+
+
 def test_a_wrong_layout_is_reported_not_plotted():
     st = State(orders=(2.0,))
     st.add_estimate(row(0.0, 1000) + [1.0, 2.0, 3.0])
@@ -348,6 +375,49 @@ def test_an_unknown_run_or_query_parameter_is_refused_naming_it():
         assert got[path + ' plain'][0] == 200
     assert got['reset'][0] == 400 and "no query parameter 'label'" in got['reset'][2]
     assert st.counts['runs'] == 2                  # the refused reset started none
+
+
+def test_a_route_asked_with_another_method_is_a_405_naming_the_one_it_takes():
+    """GET /api/reset was 'no such page' (it is one: a POST), and PUT, DELETE, PATCH on any
+    route answered http.server's HTML 'Unsupported method' page (501).  Now a route asked
+    with a method it does not take is a 405 whose one JSON line names the method and those
+    it takes (an Allow header too), as the API's other errors are; nothing is reset."""
+    st = State()
+    st.add_estimate(row(0.0, 1000.0))
+    server = DashboardServer(st, port=0).start()
+
+    def ask(method, path):
+        req = urllib.request.Request(server.url + path, method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=10) as r:
+                return r.status, r.headers, r.read().decode()
+        except urllib.error.HTTPError as err:
+            return err.code, err.headers, err.read().decode()
+    try:
+        got = {(m, p): ask(m, p) for m, p in (('GET', 'api/reset'), ('PUT', 'api/reset'),
+                                              ('DELETE', 'api/snapshot'), ('PATCH', ''),
+                                              ('PUT', 'api/nope'))}
+        # HEAD (curl -I: is the page up?) was the HTML 501 too: a GET's headers, no body
+        heads = {p: ask('HEAD', p) for p in ('', 'api/status', 'api/export.csv',
+                                             'api/events', 'api/nope', 'api/reset')}
+    finally:
+        server.stop()
+    for path, (code, _, text) in heads.items():
+        want = {'api/nope': 404, 'api/reset': 405}.get(path, 200)
+        assert code == want and text == '', (path, code, text)
+    assert heads['api/status'][1]['Content-Type'] == 'application/json'
+    assert heads['api/events'][1]['Content-Type'] == 'text/event-stream'
+    assert int(heads[''][1]['Content-Length']) > 1000
+    for (method, path), (code, head, text) in got.items():
+        if path == 'api/nope':
+            assert code == 404 and json.loads(text)['error'].startswith('no such'), text
+            continue
+        allow = 'POST' if path == 'api/reset' else 'GET'
+        assert code == 405 and head['Allow'] == allow, (method, path, code, text)
+        assert head['Content-Type'] == 'application/json', text
+        assert json.loads(text) == {'error': f'/{path}: method {method} not allowed; it takes '
+                                             f'{allow}'}, text
+    assert st.counts['runs'] == 1
 
 
 def test_clients_that_go_away_or_send_nonsense_leave_no_traceback(capfd):
@@ -588,6 +658,130 @@ def test_a_bag_replayed_to_its_end_says_so_not_no_data(page_on):
 
 
 @needs_chromium
+def test_a_status_not_repeated_is_shown_stale_not_ok(page_on):
+    """The tracker killed, its last status stayed 'OK receiving' in green under a red
+    'diagnostics: none' badge.  A status not repeated for 3 stale_after (the diagnostics
+    stream's own limit) now reads STALE, with its age and what it last said."""
+    page = page_on(stale_after=0.2)
+    page.run([row(0.02 * k, 1000 + k) for k in range(10)])
+    page.state.add_diagnostics([{'name': 'order_tracker: input', 'level': 0,
+                                 'message': 'receiving', 'values': {'samples': '100'}}])
+    cells = ('[...document.querySelectorAll("#diag tr")].map(r => [...r.cells]'
+             '.map(c => c.textContent)).find(c => c[0] === "order_tracker: input")')
+    try:
+        got = page.browser.wait_for(f'(() => {{ const c = {cells};'
+                                    ' return c && c[1] === "STALE" && c; })()', 10,
+                                    'the silent status shown STALE')
+    except DmfCpvaError:
+        raise AssertionError(page.browser.evaluate(cells)) from None
+    assert re.match(r'no update for \d+ s \(last: receiving\)$', got[2]), got
+    page.state.finish('replay finished')      # a bag's last counters are its result: not STALE
+    got = page.browser.wait_for(f'(() => {{ const c = {cells};'
+                                ' return c && c[1] === "OK" && c; })()', 10,
+                                "a finished replay's status shown as it was")
+    assert got[2] == 'receiving'
+
+
+@needs_chromium
+def test_with_the_tracker_gone_the_speed_and_order_map_panels_stay_live(page_on):
+    """The tracker killed while the simulator runs on: every panel faded and said "no data",
+    the speed trace and the order map (the node's own, from /dmf/speeds) too, though they
+    went on updating under it.  Now the panels fed by the estimates go "no data" with them,
+    the speed and order-map panels with the speeds."""
+    import threading
+    page = page_on(stale_after=0.2, map_orders=(1.0, 2.0))
+    page.run([row(0.02 * k, 1000 + k) for k in range(50)])
+    done = threading.Event()
+
+    def speeds():                          # the simulator, on; 20 batches a second
+        k = 0
+        while not done.is_set():
+            page.state.add_speeds(0.05 * k + np.arange(100) / 2000.0,
+                                  np.full((2, 100), 100.0))
+            k += 1
+            done.wait(0.05)
+    feed = threading.Thread(target=speeds, daemon=True)
+    feed.start()
+    shown = ('(() => { const s = (id) => getComputedStyle(document.querySelector('
+             '"#" + id + " .nodata")).display !== "none";'
+             ' return Object.fromEntries(["p-cut8", "p-cut10", "p-att", "p-ov", "p-rpm",'
+             ' "p-map"].map(id => [id, s(id)])); })()')
+    want = {'p-cut8': True, 'p-cut10': True, 'p-att': True, 'p-ov': True, 'p-rpm': False,
+            'p-map': False}
+    want_js = json.dumps(json.dumps(want, separators=(',', ':')))
+    try:
+        try:
+            page.browser.wait_for('document.body.classList.contains("stale")', 10,
+                                  'the estimates stale')
+            page.browser.wait_for(f'(() => {{ const g = {shown};'
+                                  f' return JSON.stringify(g) === {want_js}'
+                                  ' && g; })()', 10, 'the speed-fed panels live')
+        except DmfCpvaError:
+            raise AssertionError(page.browser.evaluate(shown)) from None
+    finally:
+        done.set()
+        feed.join(10)
+    page.browser.wait_for(f'(() => {{ const g = {shown}; return g["p-rpm"] && g["p-map"]; }})()',
+                          10, 'the speed panels "no data" once the speeds stopped too')
+
+
+@needs_chromium
+def test_with_the_node_gone_the_streams_ages_go_on(page_on):
+    """The node gone (killed, its machine asleep), the header said 'estimates: no data (0.4 s
+    ago)' for ever: the ages were the last status's, which no longer came.  They now count on
+    from it by the page's own clock."""
+    page = page_on(stale_after=0.2)
+    page.run([row(0.02 * k, 1000 + k) for k in range(10)])
+    page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    age = ('(() => { const m = /no data \\(([0-9.]+) s ago\\)/.exec('
+           'document.getElementById("st-orders").textContent); return m && +m[1]; })()')
+    page.browser.wait_for(f'{age} > 0', 10, 'the estimates shown stale')
+    page.server.stop()
+    page.browser.wait_for('!__dash.connected || document.getElementById("st-conn")'
+                          '.textContent === "no connection"', 10, 'the connection lost')
+    first = page.browser.evaluate(age)
+    try:
+        page.browser.wait_for(f'{age} >= {first} + 2', 10, 'the age counting on')
+    except DmfCpvaError:
+        raise AssertionError(f'{first} s, then {page.browser.evaluate(age)} s') from None
+
+
+@needs_chromium
+def test_the_order_map_scale_reads_in_plain_numbers(page_on):
+    """The order map's colour scale read '0.32 ... 3.2e+2 rad/s²' (toPrecision): now the two
+    significant figures of its ends are plain numbers, '0.32 ... 320'."""
+    page = page_on(map_orders=(1.0, 2.0))
+    page.run([row(0.02 * k, 1000 + 5 * k) for k in range(20)])
+    rows = [[0.1 * k, 1000.0 + 50 * k, 0, 1.0, 1.0, 10.0, 32.0, 0.0, 50.0, 320.0, 0.0]
+            for k in range(5)]
+    page.state.add_map_rows(page.state.current, rows)
+    got = page.browser.wait_for('(() => { const t = ["map-lo", "map-hi"].map(i => '
+                                'document.getElementById(i).textContent); return t[1] && t; })()',
+                                10, 'the map drawn')
+    assert got == ['0.32', '320'], got
+
+
+@needs_chromium
+def test_a_reload_mid_run_does_not_count_the_history_as_latency(page_on):
+    """Reloaded mid-run, the page read 'receive -> screen 1630 ms' for seconds: the estimates
+    of the snapshot it starts from, received by the node before the page was there, counted
+    as late.  Those of a page's first snapshot are history; only what arrives after it is
+    timed (a new run's snapshot to a page already connected still is)."""
+    page = page_on()
+    rows = [row(0.02 * k, 1000 + k) for k in range(50)]
+    page.run(rows[:25])
+    assert page.browser.evaluate('__dash.lat.length') == 25       # live: every one timed
+    page.browser.navigate(page.server.url)                          # a reload
+    page.browser.wait_for('window.__dash && __dash.connected && __dash.runs.length &&'
+                          ' __dash.runs[__dash.runs.length - 1].t.length === 25 &&'
+                          ' __dash.pending.length === 0 && !frame', 30, 'the page reloaded')
+    page.run(rows[25:], new=False)
+    got = page.browser.wait_for('__dash.lat.length >= 25 && __dash.lat.map(x => x[0])', 10,
+                                'the new estimates timed')
+    assert got == [r[0] for r in rows[25:]], got
+
+
+@needs_chromium
 def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
     """A vertical scrollbar appearing (more content below) narrows the page by its width
     without a window resize: the plots, sized on window resizes only, kept their old canvases
@@ -635,6 +829,46 @@ def test_the_plots_follow_their_panels_width_without_a_window_resize(page_on):
     assert narrow[0]['main'] == wide and narrow[1]['main'] < wide, narrow
     assert narrow[1]['got'][0]['canvas'] < start['got'][0]['canvas'] - 100, narrow
     assert b.evaluate('__resizes') == 0
+
+
+@needs_chromium
+@pytest.mark.parametrize('width', [400, 320])
+def test_on_a_phone_the_panels_stack_and_every_plot_fits_its_panel(page_on, width):
+    """At a phone's width (400 px) the two columns of panels were 180 px each while every
+    plot kept a 300 px minimum: the left plots ran under the right panels, the page scrolled
+    sideways and the axes' labels were cut.  Below 700 px the panels now stack in one column
+    and each plot is as wide as its panel, however narrow; the header's badges wrap whole."""
+    page = page_on()
+    page.run([row(0.02 * k, 1000 + 5 * k) for k in range(100)])
+    b = page.browser
+    b.call('Emulation.setDeviceMetricsOverride', width=width, height=800,
+           deviceScaleFactor=1, mobile=False)
+    fit = """(() => {
+        const doc = document.documentElement;
+        const got = Object.entries(__dash.plots).map(([id, u]) => {
+          const el = document.getElementById(id), panel = el.closest('.panel');
+          const p = panel.getBoundingClientRect(), r = u.root.getBoundingClientRect();
+          return {id, plot: u.width, panel: el.clientWidth, left: Math.round(p.left),
+                  inside: r.right <= p.right + 0.5 && p.right <= doc.clientWidth + 0.5}; });
+        return {ok: doc.scrollWidth <= doc.clientWidth &&
+                    got.every(g => g.plot === g.panel && g.inside) &&
+                    new Set(got.map(g => g.left)).size === 1,
+                page: doc.scrollWidth, window: doc.clientWidth, got}; })()"""
+    try:
+        b.wait_for(f'(() => {{ const f = {fit}; return f.ok && f; }})()', 10,
+                   f'every plot within its panel at {width} px')
+    except DmfCpvaError:
+        raise AssertionError(f'{width} px: {b.evaluate(fit)}') from None
+    # a badge wraps as a whole ('speeds: replay' at one line's end, 'finished' on the next)
+    page.state.add_speeds(np.arange(100) / 2000.0, np.full((2, 100), 100.0))
+    page.state.add_diagnostics([{'name': 'view: input', 'level': 0, 'message': 'receiving',
+                                 'values': {}}])
+    page.state.finish('replay finished')
+    split = ('[...document.querySelectorAll(".badge")].filter(e => e.getClientRects().length'
+             ' > 1).map(e => e.textContent)')
+    b.wait_for('[...document.querySelectorAll(".badge")].filter(e => e.textContent'
+               '.includes("finished")).length === 3', 10, 'the replay finished')
+    assert b.evaluate(split) == []
 
 
 # -- the chain in a browser --------------------------------------------------------------------

@@ -134,7 +134,8 @@ function markerSeries(label, colour, fill) {
 
 function makePlot(id, xlabel, ylabel, series, opts) {
   const el = document.getElementById(id);
-  const width = Math.max(300, el.clientWidth || 600);
+  // as wide as its panel, however narrow (a 300 px minimum ran under the next panel)
+  const width = el.clientWidth || 600;
   const o = Object.assign({
     mode: 2, width, height: 260, series: [{}].concat(series),
     scales: {x: {time: false}, y: {}}, legend: {live: false},
@@ -303,8 +304,10 @@ function drawMap(u) {
     }
   }
   ctx.restore();
-  document.getElementById('map-lo').textContent = `${Math.pow(10, lo).toPrecision(2)}`;
-  document.getElementById('map-hi').textContent = `${Math.pow(10, hi).toPrecision(2)}`;
+  // two significant figures as a plain number: toPrecision alone read '3.2e+2'
+  const sig2 = (v) => String(Number(v.toPrecision(2)));
+  document.getElementById('map-lo').textContent = sig2(Math.pow(10, lo));
+  document.getElementById('map-hi').textContent = sig2(Math.pow(10, hi));
 }
 
 function drawScale() {
@@ -386,14 +389,17 @@ function drawNow() {
 }
 setInterval(() => { if (dirty.map && !frame) frame = setTimeout(drawNow, 0); }, 250);
 
-function onSnapshot(ev) {
+// history: the first snapshot of a connection (a page loaded or reloaded mid-run) holds what
+// the node received before the page was there; timed, it read 'receive -> screen 1630 ms'
+// for seconds after a reload.  A new run's snapshot to a connected page is timed.
+function onSnapshot(ev, history) {
   D.cfg = ev.config;
   D.runs = ev.runs.map(newRun);
   D.diagnostics = ev.diagnostics;
   buildPlots();
   const rows = [];
   const run = cur();
-  run.t.forEach((t, i) => rows.push([t, run.recv[i]]));
+  if (!history) run.t.forEach((t, i) => rows.push([t, run.recv[i]]));
   mapDrawn = 0;
   schedule(rows, D.lastEventMs, ['est', 'speed', 'map']);
 }
@@ -428,7 +434,10 @@ function showStatus() {
   const connected = D.connected && now() - D.lastEventMs < 1500;
   badge('st-conn', connected, connected ? 'connected' : 'no connection');
   const s = st ? st.streams : {};
-  const age = (x) => (x && x.age_s != null ? ` (${x.age_s.toFixed(1)} s ago)` : '');
+  // the ages of the last status, counted on since it came: with the node gone they stood still
+  // ('no data (0.4 s ago)' for ever)
+  const since = D.lastEventMs ? (now() - D.lastEventMs) / 1000 : 0;
+  const age = (x) => (x && x.age_s != null ? ` (${(x.age_s + since).toFixed(1)} s ago)` : '');
   const live = (k) => connected && s[k] && s[k].live;
   // a bag replayed to its end: its streams ended, nothing is missing
   const done = (k) => connected && st && st.finished && s[k] && s[k].age_s != null;
@@ -440,9 +449,11 @@ function showStatus() {
   badge('st-diag', live('diagnostics'), live('diagnostics') ? 'diagnostics live'
     : done('diagnostics') ? `diagnostics: ${st.finished}` : 'diagnostics: none',
         done('diagnostics'));
-  const stale = !live('orders') && !(st && st.source.startsWith('bag') && cur() && cur().t.length
-                                     && connected);
+  const bag = st && st.source.startsWith('bag') && cur() && connected;
+  const stale = !live('orders') && !(bag && cur().t.length);
   document.body.classList.toggle('stale', stale);
+  // the speed and order-map panels follow /dmf/speeds (a tracker gone, the simulator on)
+  document.body.classList.toggle('speeds-stale', !live('speeds') && !(bag && cur().st.length));
   if (st) document.getElementById('source').textContent =
     `source: ${st.source}${st.damper ? ', damper ' + st.damper : ''}`;
   const run = cur(), old = prev();
@@ -473,12 +484,23 @@ function showNow() {
     flagged;
 }
 
+// a status not repeated for as long as the diagnostics stream takes to go stale is STALE, with
+// its age: a killed tracker's last 'OK receiving' stayed green under a red 'diagnostics: none'
+// (not so a bag replayed to its end: its last counters are its result)
 function showDiagnostics() {
-  const rows = (D.diagnostics || []).map(s =>
-    `<tr><td>${esc(s.name)}</td><td class="lvl${s.level}">${['OK', 'WARN', 'ERROR', 'STALE'][s.level] || s.level}</td>` +
-    `<td>${esc(s.message)}</td><td>${Object.entries(s.values).map(([k, v]) =>
-      `<span class="kv">${esc(k)} <b>${esc(v)}</b></span>`).join('')}</td></tr>`);
   const st = D.status;
+  const ages = (st && st.diag_age_s) || {}, limit = 3 * ((st && st.stale_after_s) || 1);
+  const rows = (D.diagnostics || []).map(s => {
+    const since = D.lastEventMs ? (now() - D.lastEventMs) / 1000 : 0;   // as showStatus
+    const age = ages[s.name] == null ? null : ages[s.name] + since;
+    const old = age != null && age > limit && !st.finished;
+    const level = old ? 3 : s.level;
+    const message = old ? `no update for ${age.toFixed(0)} s (last: ${esc(s.message)})`
+      : esc(s.message);
+    return `<tr><td>${esc(s.name)}</td><td class="lvl${level}">${['OK', 'WARN', 'ERROR', 'STALE'][level] || level}</td>` +
+      `<td>${message}</td><td>${Object.entries(s.values).map(([k, v]) =>
+        `<span class="kv">${esc(k)} <b>${esc(v)}</b></span>`).join('')}</td></tr>`;
+  });
   if (st) {
     const c = st.counts;
     rows.push(`<tr><td>order_dashboard</td><td class="lvl${c.malformed ? 1 : 0}">${c.malformed ? 'WARN' : 'OK'}</td>` +
@@ -495,7 +517,9 @@ let source = null;
 function connect() {
   if (source) source.close();
   source = new EventSource('/api/events');
-  source.onopen = () => { D.connected = true; };
+  // the first event of a connection (also of the browser's own reconnection): history
+  let first = true;
+  source.onopen = () => { D.connected = true; first = true; };
   source.onerror = () => { D.connected = false; showStatus(); };
   source.onmessage = (m) => {
     const ev = JSON.parse(m.data);
@@ -503,7 +527,8 @@ function connect() {
     D.lastEventMs = now();
     D.connected = true;
     D.status = ev.status;
-    if (ev.type === 'snapshot') onSnapshot(ev); else onDelta(ev);
+    if (ev.type === 'snapshot') onSnapshot(ev, first); else onDelta(ev);
+    first = false;
   };
 }
 function resync() { connect(); }
@@ -518,8 +543,8 @@ document.getElementById('map-ch').onchange = () => D.plots.map && D.plots.map.re
 // not go round again.
 function fitPlots() {
   for (const [id, u] of Object.entries(D.plots)) {
-    const width = Math.max(300, document.getElementById(id).clientWidth);
-    if (width !== u.width) u.setSize({width, height: 260});
+    const width = document.getElementById(id).clientWidth;
+    if (width && width !== u.width) u.setSize({width, height: 260});   // 0: not laid out
   }
 }
 if (window.ResizeObserver) new ResizeObserver(fitPlots).observe(document.querySelector('main'));
