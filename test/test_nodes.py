@@ -364,30 +364,13 @@ def test_a_publisher_of_another_type_is_named(ros_env):
         'Float32MultiArray; this tracker takes std_msgs/msg/Float64MultiArray' in out, out
 
 
-WRONG_TYPE_LISTENER = r"""
-import time, rclpy
-from std_msgs.msg import Float32MultiArray
-rclpy.init()
-node = rclpy.create_node('float32_listener')
-node.create_subscription(Float32MultiArray, '/dmf/speeds', lambda m: None, 10)
-print('READY', flush=True)
-end = time.monotonic() + 120.0
-try:
-    while time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.1)
-except Exception:
-    pass
-"""
-
-
-TRANSIENT_LOCAL_LISTENER = r"""
+_LISTENER = r"""
 import time, rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float32MultiArray, Float64MultiArray
 rclpy.init()
-node = rclpy.create_node('late_joiner')
-node.create_subscription(Float64MultiArray, '/dmf/speeds', lambda m: None,
-                         QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+node = rclpy.create_node('{name}')
+node.create_subscription({kind}, '/dmf/speeds', lambda m: None, {qos})
 print('READY', flush=True)
 end = time.monotonic() + 120.0
 try:
@@ -396,6 +379,13 @@ try:
 except Exception:
     pass
 """
+# a subscriber of another type; a transient-local one (a late joiner asking for the last
+# messages), which the volatile streams never match
+WRONG_TYPE_LISTENER = _LISTENER.format(name='float32_listener', kind='Float32MultiArray',
+                                       qos='10')
+TRANSIENT_LOCAL_LISTENER = _LISTENER.format(
+    name='late_joiner', kind='Float64MultiArray',
+    qos='QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)')
 
 
 @pytest.mark.parametrize('listener,what,named', [

@@ -61,6 +61,17 @@ UNITS = {'t_s': ('s', 'sec'), 'omega_rad_s': ('rad/s', 'rad/sec', 'rad s^-1'),
          'flags': ('', '-', '1'), 'tooth': ('', '-', '1')}
 
 
+def _drop_cut_row(path, rows, base):
+    """The last row taken out of ``rows`` (numbered from ``base`` in the file) when the file
+    ends inside it (:func:`_cut_last_row`), with a note saying so."""
+    cut = _cut_last_row(path, rows)
+    if cut is not None:
+        print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
+              f'ends inside it without a line break, as a write cut off does (its values are '
+              f'shorter than those of the rows before)', file=sys.stderr)
+        del rows[cut]
+
+
 def _units_row(path, header, row):
     """Whether the first row after the header is a units row (``s,rad/s``, ``[s];[rad/s]``, as
     loggers and spreadsheets add one): its units must be those the header names; a row of
@@ -201,12 +212,7 @@ def read_table_csv(path):
         units = [c.strip('[]()').strip() for c in cells]
         rows = rows[first + 1:]
         base += first + 1
-    cut = _cut_last_row(path, rows)
-    if cut is not None:
-        print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
-              f'ends inside it without a line break, as a write cut off does (its values are '
-              f'shorter than those of the rows before)', file=sys.stderr)
-        del rows[cut]
+    _drop_cut_row(path, rows, base)
     values = []
     for k, r in enumerate(rows):
         if not r:
@@ -241,12 +247,7 @@ def read_signal_csv(path):
     base = 2 + skip                             # the file's row number of rows[0]
     if _units_row(path, header, rows[0]):
         rows, base = rows[1:], base + 1
-    cut = _cut_last_row(path, rows)
-    if cut is not None:
-        print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
-              f'ends inside it without a line break, as a write cut off does (its values are '
-              f'shorter than those of the rows before)', file=sys.stderr)
-        del rows[cut]
+    _drop_cut_row(path, rows, base)
     if sum(1 for r in rows if r) < 2:
         raise SignalError(f'{path}: a single data row; a signal needs many samples')
     # a blank speed cell is a missing sample (a logger's dropout, a spreadsheet's empty
