@@ -49,12 +49,13 @@ def _early_signal(signum, frame):
 
 # First of all: a signal during the imports would otherwise end in a KeyboardInterrupt
 # traceback (SIGINT) or kill the process without a word (SIGTERM).  A SIGINT ignored on entry
-# (a background job of a shell without job control: `order_tracker &` in a script) stays
-# ignored in dmf-cpva, as SIGHUP does under nohup; a node takes it from here on, as rclpy's
-# handler does from its init on (a SIGINT 0.1 s into a node's start was lost and the node ran
-# on, one 0.3 s in ended it).  SIGHUP (the terminal or ssh session closed) is taken as SIGTERM
-# everywhere: by default it
-# killed a recorder without its metadata.yaml, a simulator or a command without its line.
+# (a background job of a shell without job control: `order_tracker &`, `dmf-cpva view BAG &`
+# in a script) is taken from here on: by a node, as rclpy's handler takes it from its init on
+# (a SIGINT 0.1 s into a node's start was lost and the node ran on, one 0.3 s in ended it),
+# and by dmf-cpva, as its main() takes it (outputs.handle_signals; a SIGINT in the command's
+# first ~0.15 s was lost).  SIGHUP (the terminal or ssh session closed) is taken as SIGTERM
+# everywhere, except under nohup, where it stays ignored: by default it killed a recorder
+# without its metadata.yaml, a simulator or a command without its line.
 _EARLY = [_program()]
 if _os.environ.get('DMF_CPVA_SWEEP_WORKER') == '1':
     # a worker process of a sweep's Dask LocalCluster (its nanny sets this): it has the
@@ -75,7 +76,7 @@ if _EARLY[0] is not None:
     for _sig in (_signal.SIGINT, _signal.SIGTERM, _signal.SIGHUP):
         try:
             if _signal.getsignal(_sig) is not _signal.SIG_IGN or \
-                    (_sig == _signal.SIGINT and _EARLY[0] == 'node'):
+                    (_sig == _signal.SIGINT and _EARLY[0] in ('node', 'cli')):
                 _signal.signal(_sig, _early_signal)
         except ValueError:                      # not the main thread
             pass

@@ -359,6 +359,26 @@ def test_a_node_started_with_sigint_ignored_takes_it_from_its_first_lines(ros_en
         assert not any('Traceback' in ln for ln in lines), where
 
 
+def test_dmf_cpva_started_with_sigint_ignored_takes_it_from_its_first_lines(ros_env, tmp_path):
+    """`dmf-cpva view BAG &` in a script starts it with SIGINT ignored: main() takes it all the
+    same (README: "So does every dmf-cpva command"), but the package's first lines kept it
+    ignored for dmf-cpva, so a SIGINT in the first ~0.15 s (the imports) was lost and the
+    command ran on (a view served its page until a SIGTERM).  Now 130 and the one interrupted
+    line at every delay after the package is imported, as without SIG_IGN."""
+    from dmf_cpva_ros import pipeline
+    cmd = pipeline.executable('dmf-cpva') + [
+        'simulate', config_path('driving_dmf.yaml'), '--duration', '3600',
+        '--out', str(tmp_path / 'never.npz')]
+    for delay in START_DELAYS_MS:
+        code, lines = _started(cmd, ros_env, signal.SIGINT, delay / 1000.0, deadline=60.0,
+                               preexec=_sigint_ignored)
+        where = f'{delay} ms: {lines[-12:]}'
+        assert code == 130, where
+        assert len(lines) == 1 and lines[0].startswith('dmf-cpva: interrupted (SIGINT); '), \
+            where
+    assert not os.path.exists(tmp_path / 'never.npz')
+
+
 def test_an_interrupt_that_the_code_it_cut_turned_into_another_error(monkeypatch, capsys):
     """SIGTERM during numpy's first import (the command's lazy imports): numpy's C module
     init turned the KeyboardInterrupt raised in it into "ImportError: ... PyCapsule_Import
