@@ -524,6 +524,9 @@ NODE_CASES = [
     # a directory was "no such file", which it is not
     ('sim-params-file-a-directory', 'powertrain_sim', ['--params-file', '{d}'],
      ': a directory, not a file; expected a YAML file'),
+    # a pipe or a device (/dev/null, <(...), /dev/stdin) was "no such file" too
+    ('sim-params-file-not-regular', 'powertrain_sim', ['--params-file', '/dev/null'],
+     '--params-file /dev/null: not a regular file (a pipe or a device'),
     # an option rcl does not know inside --ros-args was rclpy's UnknownROSArgsError traceback
     ('sim-unknown-ros-argument', 'powertrain_sim', ['--rate', '2'],
      "unknown ROS argument(s) ['--rate', '2']; expected -p NAME:=VALUE"),

@@ -763,8 +763,13 @@ def check_ros_args(argv):
             _check_log_level(nxt)
         elif tok == '--params-file':
             if nxt is None or not os.path.isfile(nxt):
-                # a directory (`--params-file config/params`) is there, and is not a file
-                what = 'a directory, not a file' if nxt and os.path.isdir(nxt) else 'no such file'
+                # a directory (`--params-file config/params`) is there, and is not a file; nor
+                # is a pipe or a device (`<(...)`, /dev/stdin), which cannot be read twice
+                # (here, then by rcl): 'no such file' of either sent users looking for a path
+                what = ('no such file' if not nxt or not os.path.exists(nxt) else
+                        'a directory, not a file' if os.path.isdir(nxt) else
+                        'not a regular file (a pipe or a device: it is read twice, here and '
+                        'by rcl)')
                 raise DmfCpvaError(f'--params-file {nxt or ""}: {what}; expected a YAML '
                                    f'file like config/params/<node>.yaml')
             why = ''
