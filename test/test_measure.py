@@ -220,7 +220,10 @@ def test_track_command_on_edge_and_speed_csvs(tmp_path):
 @pytest.mark.parametrize('content,args,match', [
     ('', [], 'empty file'),
     ('t_s\n', ['--teeth', '60'], 'no data rows'),
-    ('time,speed\n1,2\n', [], "header 'time,speed'; expected t_s"),
+    # another tool's table (a time column and named channels) is read as one since
+    # 2026-12-25: what is wrong with it is named instead of its header
+    ('time,speed\n1,2\n', [], '1 data row(s); a signal needs many samples'),
+    ('speed,rpm\n1,2\n3,4\n', [], 'no time column among speed, rpm; expected one in s'),
     ('t_s\n0.1\n0.2\n', [], '--teeth is required'),
     ('t_s,omega_rad_s\n0,1\n0,2\n0.1,3\n', [], 'duplicate time stamp at sample 1'),
     ('t_s,omega_rad_s\n0,1\nx,2\n', [], 'not a number'),
