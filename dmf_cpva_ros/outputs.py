@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import threading
+import time
 
 from .errors import DmfCpvaError, Interrupted
 
@@ -252,7 +253,7 @@ def savefig(fig, path, **kw):
 # ---------------------------------------------------------------------------------------------
 KEPT = []            # what a command completed so far, for the interrupt's line ("kept: ...")
 _state = {'stopping': None, 'deferred': 0, 'pending': None, 'told': False, 'watchdog': False,
-          'finished': False}
+          'finished': False, 'seen': 0, 'deliverer': None}
 # A command still running this long after its interrupt has lost it: a library that made an
 # ImportError of the KeyboardInterrupt raised in its C import, and caught that as an optional
 # dependency missing, runs on (a second Ctrl-C only says "still stopping").  The cleanup of an
@@ -324,6 +325,7 @@ def stopping():
 
 
 def _on_signal(signum, frame):
+    _state['seen'] += 1                           # for _deliver: this handler has run
     if _state['finished']:                        # the command is done, its outputs complete:
         os._exit(128 + signum)                    # its end, quietly (as the early handler's)
     if _state['stopping'] is not None:            # a second Ctrl-C while the first is handled
@@ -335,7 +337,53 @@ def _on_signal(signum, frame):
     if _state['deferred']:                        # finishing a set of files: right after it
         _state['pending'] = signum
         return
+    if _runs_in(frame, _unraisable):
+        # the interrupt delivered again (_deliver) arrived while the unraisable hook still
+        # runs (a loaded machine: the delivery fired while the hook started its thread):
+        # raised here it is "Exception ignored in sys.unraisablehook" and lost, the command
+        # running on to its watchdog.  The deliverer sends it once more, later (one started
+        # here for a first signal that came while another tool's unraisable hook ran)
+        if _state['deliverer'] is None:
+            _start_deliverer(signum)
+        return
     _stop(signum)
+
+
+def _runs_in(frame, func):
+    """Whether ``frame`` or one of its callers runs ``func``."""
+    while frame is not None:
+        if frame.f_code is func.__code__:
+            return True
+        frame = frame.f_back
+    return False
+
+
+REDELIVER_S = 0.001     # [s] between the tries of delivering an interrupt again
+_delivery = threading.Lock()
+
+
+def _start_deliverer(signum):
+    deliverer = threading.Thread(target=_deliver, args=(signum,), name='dmf-cpva-interrupt',
+                                 daemon=True)
+    _state['deliverer'] = deliverer           # before start: a signal inside start() sees it
+    deliverer.start()
+
+
+def _deliver(signum):
+    """The thread that delivers an interrupt lost in an unraisable place to the main
+    thread again: it sends it, waits until the main thread's handler has run, and sends it
+    again until that handler took it (not inside the unraisable hook).  One try at a time,
+    so a delivery is never seen twice (a second Ctrl-C)."""
+    while not _state['finished']:
+        time.sleep(REDELIVER_S)
+        with _delivery:
+            if _state['stopping'] == signum:          # taken by the main thread
+                _state['deliverer'] = None
+                return
+        seen = _state['seen']
+        _thread.interrupt_main(signum)
+        while _state['seen'] == seen and not _state['finished']:
+            time.sleep(REDELIVER_S or 0.0001)         # the main thread in a long C call
 
 
 def _stop(signum):
@@ -354,17 +402,18 @@ def _unraisable(info):
     dmf-cpva's imports landed in importlib's module-lock clean-up; a ``__del__``), was
     printed as "Exception ignored in ..." with its traceback and then lost: the command ran
     on until the watchdog ended it 30 s later.  It is delivered again instead, silently, to
-    the main thread 1 ms later, when that callback has returned (if it lands in another such
-    place, again).  Anything else goes to the hook that was there before."""
+    the main thread by :func:`_deliver`, once that callback and this hook have returned (if
+    it lands in another such place, again).  Anything else goes to the hook that was there
+    before."""
     exc = info.exc_value
     if isinstance(exc, Interrupted) and _state['stopping'] == exc.signum:
         timer = _state.pop('timer', None)
         if timer is not None:
             timer.cancel()
-        _state['stopping'] = None
-        again = threading.Timer(0.001, _thread.interrupt_main, (exc.signum,))
-        again.daemon = True
-        again.start()
+        with _delivery:
+            _state['stopping'] = None
+            if _state['deliverer'] is None:
+                _start_deliverer(exc.signum)
         return
     _hooks['unraisable'](info)
 
@@ -403,7 +452,7 @@ def handle_signals(watchdog=False):
     ``watchdog`` (the command itself, not a caller in Python): a command still running
     :data:`WATCHDOG_S` after the interrupt ends then."""
     _state.update(stopping=None, deferred=0, pending=None, told=False, watchdog=watchdog,
-                  finished=False)
+                  finished=False, seen=0, deliverer=None)
     KEPT.clear()
     if sys.unraisablehook is not _unraisable:
         _hooks['unraisable'] = sys.unraisablehook

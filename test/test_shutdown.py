@@ -523,7 +523,8 @@ except KeyboardInterrupt as stop:
 """
 
 
-def test_an_interrupt_raised_inside_a_callback_is_delivered_again():
+@pytest.mark.parametrize('delay', [None, 0.0], ids=['as-shipped', 'at-once'])
+def test_an_interrupt_raised_inside_a_callback_is_delivered_again(delay):
     """A signal whose handler ran inside a weakref callback (an exception there cannot
     propagate: Python prints "Exception ignored in ..." with a traceback and drops it) was
     lost: seen in CI as a traceback 30 ms into dmf-cpva's start-up and the command running on
@@ -533,12 +534,62 @@ def test_an_interrupt_raised_inside_a_callback_is_delivered_again():
     import sys
     import time
     t0 = time.monotonic()
-    done = subprocess.run([sys.executable, '-c', LOST_IN_A_CALLBACK], capture_output=True,
+    # at once: the delivery again lands while the unraisable hook still runs (its timer's
+    # thread starting), as a loaded CI machine had it with the 1 ms delay ("Exception ignored
+    # in sys.unraisablehook", the interrupt lost, 'ran on')
+    script = LOST_IN_A_CALLBACK if delay is None else LOST_IN_A_CALLBACK.replace(
+        'handle_signals(watchdog=True)',
+        f'import dmf_cpva_ros.outputs as o; o.REDELIVER_S = {delay}; '
+        'handle_signals(watchdog=True)')
+    done = subprocess.run([sys.executable, '-c', script], capture_output=True,
                           text=True, timeout=120, preexec_fn=procs.ctrl_c_default)
     took = time.monotonic() - t0
     assert done.stdout.strip() == f'interrupted {int(signal.SIGINT)}', (done.stdout, done.stderr)
     assert 'Traceback' not in done.stderr and 'Exception ignored' not in done.stderr, done.stderr
     assert done.returncode == 0 and took < 15, (done.returncode, took)
+
+
+SIGNAL_IN_ANOTHER_HOOK = r"""
+import os, signal, sys, time, weakref
+def their_hook(info):
+    # another tool's unraisable hook (a logger's), printing an error raised in a __del__;
+    # the Ctrl-C comes while it runs
+    os.kill(os.getpid(), signal.SIGINT)
+    for _ in range(100000):
+        pass
+    print('their hook:', type(info.exc_value).__name__, file=sys.stderr, flush=True)
+sys.unraisablehook = their_hook
+from dmf_cpva_ros.outputs import handle_signals
+handle_signals(watchdog=True)
+class Thing:
+    def __del__(self):
+        raise ValueError('closing a file failed')
+try:
+    thing = Thing()
+    del thing
+    end = time.monotonic() + 20
+    while time.monotonic() < end:         # the command going on
+        sum(range(1000))
+    print('ran on', flush=True)
+except KeyboardInterrupt as stop:
+    print('interrupted', getattr(stop, 'signum', None), flush=True)
+"""
+
+
+def test_a_signal_while_another_unraisable_hook_runs_is_not_lost():
+    """A Ctrl-C that arrived while the hook dmf-cpva hands other unraisable errors to (the
+    caller's or a library's) was running was raised inside it: "Exception ignored in
+    sys.unraisablehook", and the command ran on (to its watchdog).  Now it is delivered to
+    the main thread once that hook has returned, and that hook still did its work."""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, '-c', SIGNAL_IN_ANOTHER_HOOK], capture_output=True,
+                          text=True, timeout=120, preexec_fn=procs.ctrl_c_default)
+    assert done.stdout.strip() == f'interrupted {int(signal.SIGINT)}', (done.stdout, done.stderr)
+    assert 'their hook: ValueError' in done.stderr, done.stderr
+    assert 'Exception ignored' not in done.stderr and 'Traceback' not in done.stderr, \
+        done.stderr
+    assert done.returncode == 0
 
 
 def test_a_command_called_from_python_leaves_the_unraisable_hook_as_it_was(tmp_path):
