@@ -8,34 +8,13 @@ import subprocess
 import sys
 
 import pytest
+from rosbags_copy import rosbags_copy
 
 from dmf_cpva_ros.bag.reader import BagReader, read_speed_topic
 from dmf_cpva_ros.errors import BagError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-SHIPPED = os.path.join(ROOT, 'bags', 'runup_dmf')
-
-
-def _rosbags_bag(path, storage='mcap', limit=40):
-    """The first ``limit`` messages of each topic of the shipped run-up, by rosbags' Writer."""
-    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    plugin = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}[storage]
-    w = Writer(str(path), version=9, storage_plugin=plugin)
-    w.open()
-    conns, n = {}, {}
-    with Reader(SHIPPED) as r:
-        for c, t, raw in r.messages():
-            if n.get(c.topic, 0) >= limit:
-                continue
-            if c.topic not in conns:
-                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
-            w.write(conns[c.topic], t, raw)
-            n[c.topic] = n.get(c.topic, 0) + 1
-    w.close()
-    return str(path)
 
 
 def _edit(bag, old, new):
@@ -46,6 +25,13 @@ def _edit(bag, old, new):
     with open(meta, 'w', encoding='utf-8') as fh:
         fh.write(text.replace(old, new))
     return meta
+
+
+def _refused(bag):
+    """The line BagReader refuses ``bag`` with."""
+    with pytest.raises(BagError) as err:
+        BagReader(bag)
+    return str(err.value)
 
 
 def _track(bag):
@@ -60,50 +46,47 @@ def test_a_topic_metadata_yaml_renamed_is_named_not_lost(tmp_path):
     """metadata.yaml names /dmf/speedz, the MCAP file's channel is /dmf/speeds: the bag said
     'no topic /dmf/speeds; the bag has ... /dmf/speedz' and --topic /dmf/speedz 'has no
     messages', the 40 batches in the file unread."""
-    bag = _rosbags_bag(tmp_path / 'b')
+    bag = rosbags_copy(tmp_path / 'b')
     meta = _edit(bag, 'name: /dmf/speeds', 'name: /dmf/speedz')
-    with pytest.raises(BagError) as err:
-        BagReader(bag)
-    assert str(err.value) == (
+    line = _refused(bag)
+    assert line == (
         f'{meta}: does not list /dmf/speeds (40 messages), which the storage files hold (it '
         f'lists /dmf/speedz, which they do not); move metadata.yaml aside and they are read '
         f'by their own summary')
     p = _track(bag)
-    assert p.returncode == 2 and p.stderr.strip() == f'dmf-cpva: error: {err.value}'
+    assert p.returncode == 2 and p.stderr.strip() == f'dmf-cpva: error: {line}'
     os.rename(meta, meta + '.aside')              # what the line says: then it reads
     t, _, _ = read_speed_topic(bag, '/dmf/speeds')
     assert len(t) == 40 * 100
 
 
 def test_an_empty_relative_file_paths_is_named_not_a_damaged_file(tmp_path):
-    bag = _rosbags_bag(tmp_path / 'b')
+    bag = rosbags_copy(tmp_path / 'b')
     meta = _edit(bag, 'relative_file_paths:\n  - b.mcap\n', 'relative_file_paths:\n')
-    with pytest.raises(BagError) as err:
-        BagReader(bag)
-    assert str(err.value) == (
+    said = _refused(bag)
+    assert said == (
         f'{meta}: relative_file_paths lists no storage file, but the directory holds b.mcap; '
         f'move metadata.yaml aside and they are read by their own summary')
-    assert 'damaged' not in str(err.value) and 'repair' not in str(err.value)
+    assert 'damaged' not in said and 'repair' not in said
 
 
 @pytest.mark.parametrize('written, said', [('mcap', 'sqlite3'), ('sqlite3', 'mcap')])
 def test_a_storage_identifier_other_than_the_files_is_named(tmp_path, written, said):
     """storage_identifier sqlite3 over an MCAP file: 'damaged sqlite3 bag (Cannot open
     database ...: file is not a database); ... salvage ... with "dmf-cpva bag repair"'."""
-    bag = _rosbags_bag(tmp_path / 'b', storage=written)
+    bag = rosbags_copy(tmp_path / 'b', storage=written)
     meta = _edit(bag, f'storage_identifier: {written}', f'storage_identifier: {said}')
     name, kind = ('b.mcap', 'MCAP') if written == 'mcap' else ('b.db3', 'SQLite')
-    with pytest.raises(BagError) as err:
-        BagReader(bag)
-    assert str(err.value) == (f'{meta}: storage_identifier {said}, but {name} is an {kind} '
-                              f'file; move metadata.yaml aside and it is read by its content')
+    line = _refused(bag)
+    assert line == (f'{meta}: storage_identifier {said}, but {name} is an {kind} '
+                    f'file; move metadata.yaml aside and it is read by its content')
     p = _track(bag)
-    assert p.returncode == 2 and p.stderr.strip() == f'dmf-cpva: error: {err.value}'
+    assert p.returncode == 2 and p.stderr.strip() == f'dmf-cpva: error: {line}'
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_consistent_bags_read_as_before(tmp_path, storage):
-    bag = _rosbags_bag(tmp_path / 'b', storage=storage)
+    bag = rosbags_copy(tmp_path / 'b', storage=storage)
     with BagReader(bag) as r:
         assert r.topic_info['/dmf/speeds'].count == 40
     shutil.rmtree(bag)
@@ -112,7 +95,7 @@ def test_consistent_bags_read_as_before(tmp_path, storage):
 def test_a_damaged_sqlite3_bag_does_not_suggest_the_mcap_only_repair(tmp_path):
     """A .db3 cut short: the line said 'salvage the intact messages with "dmf-cpva bag repair
     BAG"', which then refused it ('bag repair rebuilds MCAP files only')."""
-    bag = _rosbags_bag(tmp_path / 'b', storage='sqlite3')
+    bag = rosbags_copy(tmp_path / 'b', storage='sqlite3')
     db = os.path.join(bag, 'b.db3')
     with open(db, 'rb') as fh:
         data = fh.read()

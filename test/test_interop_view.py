@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import pytest
+from rosbags_copy import F64, SHIPPED, rosbags_copy
 
 from dmf_cpva_ros.bag.reader import BagReader
 from dmf_cpva_ros.dashboard.view import view_topics
@@ -13,33 +14,12 @@ from dmf_cpva_ros.errors import DmfCpvaError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-SHIPPED = os.path.join(ROOT, 'bags', 'runup_dmf')
-F64 = 'std_msgs/msg/Float64MultiArray'
 
 
-def _rewrite(path, topics=('/dmf/speeds',), empty=(), limit=60):
-    """The first ``limit`` batches of the shipped run-up's ``topics`` rewritten by rosbags'
-    Writer, plus the ``empty`` topics (of Float64MultiArray) with a connection and no
-    message."""
-    from rosbags.rosbag2 import Reader, Writer
-    from rosbags.typesys import Stores, get_typestore
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    w = Writer(str(path), version=9)
-    w.open()
-    conns, n = {}, {}
-    with Reader(SHIPPED) as r:
-        wanted = [c for c in r.connections if c.topic in topics]
-        for c, t, raw in r.messages(wanted) if wanted else ():
-            if n.get(c.topic, 0) >= limit:
-                continue
-            if c.topic not in conns:
-                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
-            w.write(conns[c.topic], t, raw)
-            n[c.topic] = n.get(c.topic, 0) + 1
-    for topic in empty:
-        w.add_connection(topic, F64, typestore=ts)
-    w.close()
-    return str(path)
+def _rewrite(path, topics=('/dmf/speeds',), empty=()):
+    """The shipped run-up's first 60 batches of ``topics``, rewritten by rosbags, plus the
+    ``empty`` topics with a connection and no message."""
+    return rosbags_copy(path, topics, empty, limit=60)
 
 
 def test_an_empty_orders_topic_beside_the_speeds_is_tracked_not_shown_as_recorded(tmp_path):

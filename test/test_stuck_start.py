@@ -28,7 +28,9 @@ def test_a_node_prints_its_stack_on_sigusr1_and_goes_on(ros_env):
     trk = procs.Node('order_tracker', ['--ros-args', '-p', 'report:=none'], ros_env)
     trk.wait_line('tracking orders', timeout=300)
     trk.signal(signal.SIGUSR1)
-    trk.wait_line('Current thread')
+    # the main thread's stack, headed 'Current thread' when the kernel handed the signal to
+    # it and 'Thread' when one of DDS's threads took it (seen under load)
+    trk.wait_line('in _run_node')
     trk.signal(signal.SIGINT)
     code, out = trk.finish()
     assert code == 0 and 'File "' in out and 'Traceback' not in out, out

@@ -1059,3 +1059,57 @@ def test_a_seed_on_a_grid_is_refused_not_ignored(tmp_path, mode):
     Spec(write_spec(tmp_path, body))                          # without the seed: a grid
     with pytest.raises(SweepError, match=r'^seed: only for mode monte_carlo'):
         Spec(write_spec(tmp_path, body + 'seed: 5\n', 'seeded.yaml'))
+
+
+# --workers N above the number of cases: one worker a case, and said so
+
+def test_a_local_cluster_starts_no_more_workers_than_cases(tmp_path, monkeypatch):
+    """`--dask --workers 100` of a 12-case spec started a LocalCluster of 100 worker
+    processes on a 2-core machine (a load average of 66, gigabytes of memory, minutes
+    before the first case) to run 12 cases; the header said 100 workers."""
+    distributed = pytest.importorskip('distributed')
+    seen = {}
+
+    class Started(Exception):
+        pass
+
+    def cluster(n_workers=None, **kw):
+        seen['n'] = n_workers
+        raise Started('stop here')
+
+    monkeypatch.setattr(distributed, 'LocalCluster', cluster)
+    spec = tmp_path / 'spec.yaml'
+    spec.write_text(SMALL)
+    lines = []
+    with pytest.raises(Exception) as got:  # noqa: B017 (the engine may wrap it)
+        run_sweep(str(spec), str(tmp_path / 'out'), workers=100, dask=True,
+                  progress=lines.append, plots=False)
+    assert seen['n'] == 4, got.value
+    assert lines[0].endswith('; Dask LocalCluster of 4 workers (one a case; --workers 100)')
+
+
+def test_a_local_pool_header_names_the_workers_it_starts(tmp_path):
+    """The local pool started one a case already, but the header said '100000 local worker
+    process(es)'."""
+    spec = tmp_path / 'spec.yaml'
+    spec.write_text(SMALL)
+    lines = []
+    _, results, _ = run_sweep(str(spec), str(tmp_path / 'out'), workers=100000,
+                              progress=lines.append, plots=False)
+    assert len(results) == 4 and not any(r['error'] for r in results)
+    assert lines[0].endswith('; 4 local worker process(es) (one a case; --workers 100000)')
+
+
+def test_dask_with_a_scheduler_is_refused_not_ignored(tmp_path, capsys):
+    """`--dask --scheduler ADDRESS` ran on the scheduler, the --dask (a LocalCluster of this
+    machine) dropped in silence, as --workers beside --scheduler had been."""
+    from dmf_cpva_ros import cli
+    spec = tmp_path / 'spec.yaml'
+    spec.write_text(SMALL)
+    assert cli.main(['sweep', str(spec), '--out', str(tmp_path / 'out'), '--dask',
+                     '--scheduler', 'tcp://127.0.0.1:1']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ['dmf-cpva: error: --dask with --scheduler tcp://127.0.0.1:1: --dask starts '
+                   'a LocalCluster on this machine, --scheduler uses a running one; give one '
+                   'of them'], err
+    assert not (tmp_path / 'out').exists()
