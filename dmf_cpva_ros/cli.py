@@ -650,10 +650,16 @@ def _defaults_shown(parser):
                 _defaults_shown(child)
 
 
+_RUNNING = {}        # no_files: None, or the command that writes none (replay, bag info)
+
+
 def interrupted_line(signum):
     """The one line an interrupt ends with: the signal, and what was kept."""
     from .outputs import KEPT, SIGNAL_NAMES
     name = SIGNAL_NAMES.get(signum, f'signal {signum}')
+    if not KEPT and _RUNNING.get('no_files'):       # nothing written, and nothing to be:
+        return (f'dmf-cpva: interrupted ({name}); {_RUNNING["no_files"]} stopped before its '
+                f'end (it writes no files)')
     if KEPT:
         folders = {}
         for path in KEPT:
@@ -691,6 +697,7 @@ def main(argv=None):
     from .errors import Interrupted
     from .outputs import HANDLED, finished, handle_signals, release_signals
     previous = {s: signal.getsignal(s) for s in HANDLED}
+    _RUNNING['no_files'] = None
     # no cyclic garbage collection while the modules load (their objects are not garbage;
     # the collections cost ~5 % of a run-up's `simulate`) nor during `simulate`, which makes
     # no reference cycles to speak of; back on for the other commands and the caller
@@ -708,6 +715,11 @@ def main(argv=None):
         args = parser.parse_args(argv)
         if gc_was and args.func is not _cmd_simulate:
             gc.enable()
+        # "no output was complete yet: none written" said of replay, which writes none
+        writes = args.func not in (_cmd_modal, _cmd_replay) and not (
+            args.func is _cmd_bag and args.bag_command == 'info')
+        _RUNNING['no_files'] = None if writes else ' '.join(
+            filter(None, (args.command, getattr(args, 'bag_command', None))))
         args.func(args)
         sys.stdout.flush()                   # a closed pipe shows here, not at exit
     except KeyboardInterrupt as stop:        # SIGINT 130, SIGTERM 143, SIGHUP 129

@@ -670,3 +670,17 @@ def test_an_interrupted_pool_is_not_waited_for(interrupted, monkeypatch):
     outputs.stop_pool(pool)
     assert pool.shut == [(False, True)]
     assert pool._executor_manager_thread.joins == ([] if interrupted else [5.0])
+
+
+def test_an_interrupted_replay_says_it_writes_no_files(ros_env):
+    """Ctrl-C in `dmf-cpva replay BAG` ended with "no output was complete yet: none written
+    (outputs of earlier runs left as they were)", of a command that writes no file at all."""
+    run = procs.Node('dmf-cpva', ['replay', os.path.join(ROOT, 'bags', 'runup_dmf')], ros_env,
+                     preexec_fn=procs.ctrl_c_default)
+    run.wait_line('replaying')                    # its nodes starting, the table seconds away
+    run.signal(signal.SIGINT)
+    code, out = run.finish()
+    lines = out.strip().splitlines()
+    assert code == 130, out
+    assert lines[-1] == ('dmf-cpva: interrupted (SIGINT); replay stopped before its end (it '
+                         'writes no files)'), out
