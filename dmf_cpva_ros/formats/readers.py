@@ -302,8 +302,7 @@ class Recording:
         if not sets:
             raise SignalError(f'{self.path}: UFF without type-58 data sets (types '
                               f'{sorted({int(t) for t in types})})')
-        named = [(str(s.get('id1', '')).strip() or f'node {s.get("rsp_node")}', k, s)
-                 for k, s in sets]
+        named = [(name, k, s) for name, (k, s) in zip(_uff_names([s for _, s in sets]), sets)]
         names = [n for n, _, _ in named]
         for name, k, s in named:
             if names.count(name) == 1:
@@ -338,6 +337,7 @@ class Recording:
         if np.iscomplexobj(data):
             raise SignalError(f'{self.path}: channel {name!r} holds complex values, not a '
                               f'time signal')
+        x, data = _uff_points(self.path, name, s, x, data)
         unit = str(s.get('ordinate_axis_units_lab', '')).strip()
         if not unit or unit.upper() == 'NONE':
             # no unit label: the ordinate's specific data type may still say what it is
@@ -437,6 +437,58 @@ def _mdf4_beyond(fh, size, limit=200000):
             return ''
         todo.extend(x for x in struct.unpack(f'<{n}Q', fh.read(8 * n)) if x)
     return ''
+
+
+def _uff_names(sets):
+    """The channel name of each 58 record: its ID line 1, or where that is blank or UFF's
+    ``NONE`` (pyuff's default, and test-lab exports that name a channel only by its point)
+    ``node N`` by its response node, ``node N:D`` with its direction code D where that node
+    has records in several directions.  They were all called ``NONE`` (``NONE@0``,
+    ``NONE@1``: the two shafts told apart by their order in the file only)."""
+    def id1(s):
+        text = str(s.get('id1', '') or '').strip()
+        return '' if text.upper() == 'NONE' else text
+    def node(s):
+        return s.get('rsp_node'), s.get('rsp_dir')
+    dirs = {}
+    for s in sets:
+        if not id1(s):
+            dirs.setdefault(node(s)[0], set()).add(node(s)[1])
+    names = []
+    for s in sets:
+        n, d = node(s)
+        names.append(id1(s) or (f'node {n}' if len(dirs[n]) == 1 else f'node {n}:{d}'))
+    return names
+
+
+def _uff_points(path, name, s, x, data):
+    """A record's values checked against the point count of its header: pyuff reads
+    whatever the data block holds, so a 58b record whose bytes are not those its header
+    describes (doubles under a single-precision header, as pyuff 2.5.8 itself writes 58b with
+    ``force_double=False``; a damaged block) came back with twice the points, a time axis twice
+    as long and values made of half doubles: tracked, or refused for a 'non-finite value'.
+    Padding zeros short of a line after the last point (pyuff issue 22) are dropped."""
+    try:
+        n = int(s.get('num_pts'))
+    except (TypeError, ValueError):
+        return x, data
+    if data.size == n:
+        return x, data
+    if n < data.size < n + 6 and not np.any(data[n:]) and x.size >= n:
+        return x[:n], data[:n]
+    what = ''
+    if int(s.get('binary', 0) or 0):
+        ord_type = int(s.get('ord_data_type', 0) or 0)
+        width = 4 if ord_type in (2, 5) else 8
+        per = width * (1 if int(s.get('abscissa_spacing', 1) or 0) else 2)
+        size = data.size * per
+        what = (f' (its 58b data block is {size} bytes, {size / n:g} a point, where ordinate '
+                f'data type {ord_type}, {"single" if width == 4 else "double"} precision, '
+                f'is {per}' + (': doubles under a single-precision header, as pyuff 2.5.8 '
+                               'writes 58b' if width == 4 and data.size == 2 * n else '') + ')')
+    raise SignalError(f'{path}: channel {name!r}: the UFF 58 record holds {data.size} '
+                      f'values where its header says {n} points{what}; the file is damaged '
+                      f'or its header does not describe its data')
 
 
 def _uff58(uff, k):
