@@ -78,14 +78,14 @@ def same_as_csv(res, ref, rtol):
 # UFF from pyuff's writer
 # -------------------------------------------------------------------------------------------
 def uff_record(x, y, unit='rpm', even=True, binary=0, single=False, id1='EngSpd', node=1,
-               direction=1, func=1, complex_=False):
+               direction=1, func=1, complex_=False, x_unit='s', x_type=17):
     import pyuff
     return pyuff.prepare_58(
         binary=binary, id1=id1, func_type=func, rsp_node=node, rsp_dir=direction, ref_node=0,
         ref_dir=0, ord_data_type=(5 if single else 6) if complex_ else (2 if single else 4),
         num_pts=len(y), abscissa_spacing=1 if even else 0, abscissa_min=float(x[0]),
-        abscissa_inc=float(x[1] - x[0]), abscissa_spec_data_type=17,
-        abscissa_axis_units_lab='s', ordinate_spec_data_type=0, ordinate_axis_units_lab=unit,
+        abscissa_inc=float(x[1] - x[0]), abscissa_spec_data_type=x_type,
+        abscissa_axis_units_lab=x_unit, ordinate_spec_data_type=0, ordinate_axis_units_lab=unit,
         orddenom_spec_data_type=0, z_axis_spec_data_type=0, data=y, x=x)
 
 
@@ -137,6 +137,22 @@ def test_uff_records_named_by_their_response_node(tmp_path, capsys, csv_referenc
         uff_record(t, speed(t, AMP_G, 1.0), unit='rad/s', id1='  ', node=8, direction=5)])
     res = tracked(path, capsys, tmp_path, 'node 8:4', 'node 8:5')
     same_as_csv(res, csv_reference, 1e-6)
+
+
+def test_uff_time_axis_labelled_none(tmp_path, capsys, csv_reference):
+    """pyuff writes an abscissa given no unit label as 'NONE' (UFF's null, as test-lab
+    exports write it where the data type says time): refused as "no usable time base
+    (abscissa unit 'NONE'; expected s)", where a blank label was read as s.  Now 'NONE' is
+    no label, as it already was for the ordinate."""
+    t = np.arange(0.0, T, 1.0 / 2000.0)
+    for x_type in (17, 0):
+        path = write_uff(tmp_path / f'x{x_type}.uff', [uff_record(
+            t, speed(t) * 30.0 / math.pi, x_unit='NONE', x_type=x_type)])
+        same_as_csv(tracked(path, capsys, tmp_path, 'EngSpd'), csv_reference, 1e-6)
+    path = write_uff(tmp_path / 'hz.uff', [uff_record(t, speed(t) / (2 * math.pi),
+                                                      x_unit='Hz', x_type=18)])
+    one_line_error(['track', path, '--primary', 'EngSpd', '--out', str(tmp_path / 'o.csv')],
+                   capsys, ['hz.uff', "channel 'EngSpd' has no usable time base"])
 
 
 UFF_FORMS = {'ascii even double rpm': dict(), 'ascii uneven double RPM': dict(even=False,

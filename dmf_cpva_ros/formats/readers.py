@@ -321,7 +321,10 @@ class Recording:
                               f'{str(s.get("abscissa_axis_units_lab", "")).strip()!r}; '
                               f'expected time in s)')
         x_unit = str(s.get('abscissa_axis_units_lab', '')).strip()
-        xk = unit_kind(x_unit) if x_unit else ('edges', 1.0)
+        # UFF's 'NONE' is no label, as blank is (pyuff writes it when given none): the
+        # abscissa is then the time in s of a time response (data type 17 or 0); it was
+        # refused as 'abscissa unit 'NONE'; expected s'
+        xk = unit_kind(x_unit) if x_unit.upper() not in ('', 'NONE') else ('edges', 1.0)
         if xk is None or xk[0] != 'edges':
             raise SignalError(f'{self.path}: channel {name!r} has no usable time base (abscissa '
                               f'unit {x_unit!r}; expected s)')
