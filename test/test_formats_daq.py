@@ -228,3 +228,40 @@ def test_mdf_as_a_logger_writes_it(version, tmp_path, capsys, csv_reference):
         same_as_csv(tracked(path, capsys, tmp_path, name), csv_reference, rtol)
     for p in paths[1:]:
         same_as_csv(tracked(p, capsys, tmp_path, 'n_off', 'GbxSpd'), csv_reference, 1e-3)
+
+
+def test_mdf_channel_by_name_and_source(tmp_path, capsys, csv_reference):
+    """A speed logged in two groups by two sources (the ECU's at 2 kHz, CAN2's at 1 kHz):
+    ``EngSpd\\ECU``, the way INCA, MDA and CANape show a channel and its source, was 'no
+    channel' (only asammdf's ``ECU.EngSpd`` was), and the refusal of ``EngSpd`` offered only
+    EngSpd@0 / EngSpd@1.  Now NAME\\SOURCE picks it, and the refusal offers the source names
+    too (INCA's own ``EngSpd\\ETK:1`` names likewise)."""
+    from asammdf import MDF, Signal
+    from asammdf.blocks.source_utils import Source
+    t = np.arange(0.0, T, 1.0 / 2000.0)
+    t_c = np.arange(0.0, T, 1.0 / 1000.0)
+    m = MDF(version='4.10')
+    for name, tt in (('ECU', t), ('CAN2', t_c)):
+        src = Source(name=name, path=name, comment='', source_type=2, bus_type=2)
+        m.append([Signal(speed(tt) * 30.0 / math.pi, tt, name='EngSpd', unit='rpm',
+                         source=src)], acq_name=name, acq_source=src)
+    path = save(m, str(tmp_path / 'two_sources.mf4'))
+    one_line_error(['track', path, '--primary', 'EngSpd', '--out', str(tmp_path / 'o.csv')],
+                   capsys, ['two_sources.mf4', "channel 'EngSpd' is in 2 groups",
+                            'EngSpd@0, EngSpd@1 (NAME@GROUP)',
+                            'or by its source: ECU.EngSpd, CAN2.EngSpd'])
+    same_as_csv(tracked(path, capsys, tmp_path, 'EngSpd\\ECU'), csv_reference, 1e-6)
+    res = tracked(path, capsys, tmp_path, 'EngSpd\\CAN2')
+    assert np.all(np.diff(res['t_s']) > 0)
+    code, _, err = run(['import', path, '--primary', 'EngSpd\\ECU', '--gearbox',
+                        'EngSpd\\CAN2', '--out', str(tmp_path / 'bag')], capsys)
+    assert code == 0, err
+    one_line_error(['track', path, '--primary', 'EngSpd\\CAN3', '--out',
+                    str(tmp_path / 'o.csv')], capsys, "no channel 'EngSpd\\\\CAN3'")
+    m = MDF(version='4.10')
+    m.append([Signal(speed(t) * 30.0 / math.pi, t, name='EngSpd\\ETK:1', unit='rpm')])
+    m.append([Signal(speed(t_c), t_c, name='EngSpd\\CCP:1', unit='rad/s')])
+    path = save(m, str(tmp_path / 'inca.mf4'))
+    one_line_error(['track', path, '--primary', 'EngSpd', '--out', str(tmp_path / 'o.csv')],
+                   capsys, 'or by its source: EngSpd\\ETK:1, EngSpd\\CCP:1')
+    same_as_csv(tracked(path, capsys, tmp_path, 'EngSpd\\ETK:1'), csv_reference, 1e-6)

@@ -159,6 +159,8 @@ class Recording:
                               f'replay it (dmf-cpva replay)')
         self._entries = {}             # name -> loader
         self._ambiguous = {}           # MDF: a name in several groups -> its NAME@GROUP keys
+        self._aliases = {}             # MDF: NAME\\SOURCE -> SOURCE.NAME, not listed
+        self._by_source = {}           # MDF: an ambiguous name -> its SOURCE.NAME keys
         self.start_time = ''
         getattr(self, f'_open_{self.format}')()
         self.names = list(self._entries)
@@ -170,12 +172,15 @@ class Recording:
             else:
                 raise SignalError(f'{self.path}: choose the {role} by name (--{role} NAME); '
                                   f'channels: {", ".join(self.names)}')
+        name = self._aliases.get(name, name)
         if name in self._ambiguous:
             where = ('groups', 'NAME@GROUP') if self.format == 'mdf' else \
                 ('records', 'NAME@RECORD')
             raise SignalError(f'{self.path}: channel {name!r} is in '
                               f'{len(self._ambiguous[name])} {where[0]}; choose one of '
-                              f'{", ".join(self._ambiguous[name])} ({where[1]})')
+                              f'{", ".join(self._ambiguous[name])} ({where[1]})'
+                              + (f', or by its source: {", ".join(self._by_source[name])}'
+                                 if name in self._by_source else ''))
         if name not in self._entries:
             cut = getattr(self, '_incomplete_set', None)
             if cut is not None and name == cut:
@@ -226,6 +231,29 @@ class Recording:
                 self._entries[key] = (lambda n=name, g=g, i=i, k=key:
                                       self._mdf_channel(n, g, i, k))
             self._ambiguous[name] = keys
+        self._mdf_source_names(masters)
+
+    def _mdf_source_names(self, masters):
+        """``NAME\\SOURCE`` for asammdf's ``SOURCE.NAME`` (the channel's or its group's
+        acquisition source), as INCA, MDA and CANape show a channel: ``EngSpd\\ECU`` was
+        'no channel' in a file that stores ``EngSpd`` with the source ``ECU``.  Not listed
+        (the channel list has ``SOURCE.NAME`` already).  A name in several groups is refused
+        offering those, and INCA's own ``NAME\\SOURCE`` names (which asammdf also files under
+        ``NAME``), as well as ``NAME@GROUP``."""
+        db = self._mdf.channels_db
+        for key, places in db.items():
+            src, dot, name = key.partition('.')
+            if '\\' in key:                # INCA's own NAME\\SOURCE, also found as NAME
+                name, dot = key.partition('\\')[0], None
+            if dot == '' or key not in self._entries or name not in db:
+                continue
+            places = {(g, i) for g, i in places if masters.get(g) != i}
+            if not places or not places <= set(db[name]):
+                continue
+            if dot:
+                self._aliases.setdefault(f'{name}\\{src}', key)
+            if name in self._ambiguous:
+                self._by_source.setdefault(name, []).append(key)
 
     def _mdf_channel(self, name, group, index, key=None):
         label = key or name
