@@ -265,3 +265,52 @@ def test_mdf_channel_by_name_and_source(tmp_path, capsys, csv_reference):
     one_line_error(['track', path, '--primary', 'EngSpd', '--out', str(tmp_path / 'o.csv')],
                    capsys, 'or by its source: EngSpd\\ETK:1, EngSpd\\CCP:1')
     same_as_csv(tracked(path, capsys, tmp_path, 'EngSpd\\ETK:1'), csv_reference, 1e-6)
+
+
+
+def _unsorted_mdf3(path, groups):
+    """An unsorted MDF 3.30 file, as older loggers write it (asammdf writes sorted files
+    only): one data group, a channel group per rate with a 1-byte record ID before each
+    record, the records of all groups in one block in time order.  ``groups``: (time,
+    values, name, unit, 'd' | 'f') per group; the time master is a double in s."""
+    import struct
+    buf = bytearray(struct.pack('<8s8s8sHHHH', b'MDF     ', b'3.30    ', b'handmade', 0, 0,
+                                330, 0).ljust(64, b'\0') + b'\0' * 208)   # HD: filled last
+
+    def add(block):
+        buf.extend(block)
+        return len(buf) - len(block)
+
+    def cn(name, master, bits, dtype, unit, nxt=0):
+        cc = add(struct.pack('<2sHHdd20sHH', b'CC', 46, 0, 0, 0, unit.encode(), 65535, 0))
+        return add(struct.pack('<2sHIIIIIH32s128sHHHHdddIIH', b'CN', 228, nxt, cc, 0, 0, 0,
+                               1 if master else 0, name.encode(), b'', 0 if master else 64,
+                               bits, dtype, 0, 0, 0, 0, 0, 0, 0))
+    cg, recs = 0, []
+    for rid, (t, v, name, unit, fmt) in reversed(list(enumerate(groups, 1))):
+        value = cn(name, False, 64 if fmt == 'd' else 32, 3 if fmt == 'd' else 2, unit)
+        master = cn('time', True, 64, 3, 's', nxt=value)
+        cg = add(struct.pack('<2sHIIIHHHII', b'CG', 30, cg, master, 0, rid, 2,
+                             8 + struct.calcsize(fmt), len(t), 0))
+        recs += [(a, struct.pack(f'<Bd{fmt}', rid, a, b)) for a, b in zip(t, v)]
+    data = add(b''.join(r for _, r in sorted(recs, key=lambda r: r[0])))
+    dg = add(struct.pack('<2sHIIIIHHI', b'DG', 28, 0, cg, 0, data, len(groups), 1, 0))
+    buf[64:272] = struct.pack('<2sHIIIH10s8s32s32s32s32sQhH32s', b'HD', 208, dg, 0, 0, 1,
+                              b'25:12:2026', b'12:00:00', b'', b'', b'', b'', 0, 0, 0, b'')
+    with open(path, 'wb') as fh:
+        fh.write(bytes(buf))
+    return str(path)
+
+
+def test_unsorted_mdf3_with_two_rates(tmp_path, capsys, csv_reference):
+    """An unsorted MDF 3 (two channel groups, 2 kHz and 1 kHz, records interleaved in one
+    data block): asammdf sorts it on reading; both shafts are tracked to the truth."""
+    t = np.arange(0.0, T, 1.0 / 2000.0)
+    t_g = np.arange(0.0, T, 1.0 / 1000.0) + 2e-4
+    path = _unsorted_mdf3(tmp_path / 'unsorted.mdf', [
+        (t, speed(t) * 30.0 / math.pi, 'EngSpd', 'rpm', 'd'),
+        (t_g, speed(t_g, AMP_G, 1.0), 'GbxSpd', 'rad/s', 'f')])
+    with open(path, 'rb') as fh:
+        assert fh.read(8) == b'MDF     '
+    res = tracked(path, capsys, tmp_path, 'EngSpd', 'GbxSpd')
+    same_as_csv(res, csv_reference, 1e-4)
