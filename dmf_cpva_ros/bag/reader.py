@@ -516,6 +516,47 @@ class BagReader:
                            f'{self.path}"') from None
 
 
+def first_value(raw):
+    """The first element of a Float64MultiArray's data (row 0 = ``t_s`` of the contract's
+    topics: a batch's first sample time, an estimate's time); +inf when it has none or is not
+    one (sorted last)."""
+    from .cdr import decode_f64_array
+    try:
+        data, _ = decode_f64_array(raw)
+    except BagError:
+        return float('inf')
+    return float(data[0]) if data.size and np.isfinite(data[0]) else float('inf')
+
+
+def ties_in_sample_order(messages, topics):
+    """``messages`` (:meth:`BagReader.messages`) with the messages of each of ``topics``
+    (Float64MultiArray topics whose data start with a time, as the contract's) that share one
+    log time put in the order of their first values, in the places those messages had.
+    Equal log times have no order in rosbag2: a recorder whose clock was a batch ahead logs
+    two batches at one time (the shipped bags hold 5 - 17 such pairs) and a tool that rewrote
+    the bag may store them the other way round; ``track`` reads such a bag in sample order,
+    but replayed in file order the tracker dropped both batches of each pair as reordered
+    (1700 samples, 98 estimates flagged of a run-up).  Only ties are decoded."""
+    topics = set(topics)
+    group = []
+
+    def flush():
+        for name in topics:
+            idx = [i for i, m in enumerate(group) if m[0] == name]
+            if len(idx) > 1:
+                ordered = sorted((group[i] for i in idx), key=lambda m: first_value(m[2]))
+                for i, m in zip(idx, ordered):
+                    group[i] = m
+        yield from group
+        group.clear()
+
+    for m in messages:
+        if group and m[3] != group[0][3]:
+            yield from flush()
+        group.append(m)
+    yield from flush()
+
+
 def _complete_mcap_index(storage):
     """What rosbags (0.11) takes from an MCAP summary that a valid writer may leave out.
 

@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from ..bag.cdr import decode_f64_array, decode_rows
-from ..bag.reader import BagReader
-from ..errors import BagError, DmfCpvaError, Interrupted, SignalError
+from ..bag.reader import BagReader, ties_in_sample_order
+from ..errors import DmfCpvaError, Interrupted, SignalError
 from ..measure.tacho import FLAG_BELOW_MIN
 from ..topics import (
     ORDERS,
@@ -158,8 +158,9 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
     wall0 = t0 = None
     last_diag = 0.0
     n_fields = len(order_fields(orders))
-    for topic, _, raw, log_ns, _ in _ties_in_sample_order(
-            reader.messages([x for x in (speeds, orders_topic) if x]), speeds):
+    # batches of one log time in the order of their samples (rosbag2 gives ties no order)
+    for topic, _, raw, log_ns, _ in ties_in_sample_order(
+            reader.messages([x for x in (speeds, orders_topic) if x]), [speeds]):
         if stop.is_set():
             break
         counters.at_s = max(0.0, (log_ns - reader.start_ns) / 1e9)
@@ -212,40 +213,6 @@ def replay_into(state, feeder, bag, rate=1.0, orders=(2.0,), stop=None, progress
     state.add_diagnostics(counters.statuses(source))
     feeder.drain()
     return counters
-
-
-def _first_sample(raw):
-    """t_s of a batch's first sample; a malformed one sorts last (the replay names it)."""
-    try:
-        rows = decode_rows(raw)[0]
-    except BagError:
-        return float('inf')
-    return float(rows[0][0]) if rows.ndim == 2 and rows.shape[1] else float('inf')
-
-
-def _ties_in_sample_order(messages, speeds):
-    """``messages`` (BagReader.messages) with the ``speeds`` batches of one log time in the
-    order of their samples.  A recorder whose clock was a batch ahead logs two batches at one
-    time (the shipped bags hold 5 - 16 such pairs); a tool that rewrote the bag may store them
-    the other way round (equal log times have no order in rosbag2), and the page then dropped
-    both as reordered (700 samples, 43 estimates flagged of a run-up) where ``track`` reads
-    them in sample order."""
-    group = []
-
-    def flush():
-        idx = [i for i, m in enumerate(group) if m[0] == speeds]
-        if len(idx) > 1:
-            ordered = sorted((group[i] for i in idx), key=lambda m: _first_sample(m[2]))
-            for i, m in zip(idx, ordered):
-                group[i] = m
-        yield from group
-        group.clear()
-
-    for m in messages:
-        if group and m[3] != group[0][3]:
-            yield from flush()
-        group.append(m)
-    yield from flush()
 
 
 def stopped_line(signum, counters, path, url):

@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 
 from .. import topics as tp
 from ..bag.qos import adapt_offer_to_recorded_offers
-from ..bag.reader import BagReader
+from ..bag.reader import BagReader, ties_in_sample_order
 from ..errors import DmfCpvaError
 from .bag_qos import describe, profile
 from .common import ParamNode, _qos_override_errors, run_node, wait_acked
@@ -53,6 +53,7 @@ CHECKS = {
     'start_delay': (lambda v: 0 <= v <= 3600, 'seconds in [0, 3600]'),
 }
 CLOCK_HZ = 100.0
+F64 = 'std_msgs/msg/Float64MultiArray'
 # Timing-error histogram: 10 us bins up to 1 s (constant memory whatever the bag's length).
 _BIN_S = 1e-5
 _NBINS = 100_000
@@ -253,7 +254,11 @@ class BagPlayer(ParamNode):
         next_clock = log0
         self.passes.append(0)
         last_ns = None                       # the log time of the last message published
-        for topic, _, raw, log_ns, _ in self.reader.messages(names, start_ns=self.start_ns):
+        # the batches of a topic that share one log time in the order of their samples, as
+        # track reads them (a rewritten bag may store such ties either way)
+        timed = [t for t in names if self.reader.topic_info[t].type == F64]
+        for topic, _, raw, log_ns, _ in ties_in_sample_order(
+                self.reader.messages(names, start_ns=self.start_ns), timed):
             if not rclpy.ok():
                 return
             if wall0 is None:
