@@ -148,11 +148,13 @@ class LiveSimulator:
                 self.tacho[ch] = TachoChannel(self.wheels[ch].teeth, fs=self.fs,
                                               tooth0=int(tooth[0]))
             self._out_channel(ch, *self.tacho[ch].push(edges))
-        # true accelerations on the fs grid
+        # true accelerations on the fs grid, stamped with the grid's times k / fs as the
+        # speeds are (the solver's own times differ from them in the last bit: 1468 of a
+        # run-up's 35983 /dmf/true_accel stamps were not those of their /dmf/speeds samples)
         x = res.t * self.fs
         on_grid = np.flatnonzero(np.abs(x - np.round(x)) < 1e-6)
         a = res.a[on_grid]
-        self._acc.append(res.t[on_grid], a[:, self.eng], a[:, self.gbx])
+        self._acc.append(np.round(x[on_grid]) / self.fs, a[:, self.eng], a[:, self.gbx])
         return True
 
     def _out_channel(self, ch, t, w, f):

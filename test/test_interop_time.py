@@ -100,3 +100,27 @@ def test_ties_in_sample_order_keeps_the_other_topics_places():
     assert [m[0] for m in out] == [m[0] for m in msgs]
     assert [m[2] for m in out] == [b'c1', batch(0.1), batch(0.2), batch(0.2), batch(0.1),
                                    batch(0.3), batch(0.4), b'junk']
+
+
+@pytest.mark.parametrize('profile', ['runup', 'idle'])
+def test_true_accel_carries_exactly_the_times_of_its_speeds(profile):
+    """docs/ros_integration.md: "/dmf/true_accel batches carry exactly the times of the
+    /dmf/speeds batch they belong to".  A subscriber joining the two on t_s (as the shipped
+    bags' readers would) found 1468 of the run-up's 35983 stamps one bit off (16.514499999999998
+    against 16.5145): the accelerations were stamped with the solver's times, the speeds with
+    the 2 kHz grid's.  Computed as powertrain_sim does (no node, no DDS)."""
+    import numpy as np
+
+    from dmf_cpva_ros.config import load_config
+    from dmf_cpva_ros.live import LiveSimulator
+    from dmf_cpva_ros.nodes.common import default_config
+    sim = LiveSimulator(load_config(default_config()), profile, duration=6.0)
+    n = 0
+    while True:
+        batches = sim.next_batches(100)
+        if not batches:
+            break
+        for b in batches:
+            assert b.accel_t.tobytes() == b.t.tobytes(), (b.t[0], np.abs(b.accel_t - b.t).max())
+            n += len(b.t)
+    assert n > 11000
