@@ -13,7 +13,7 @@ import signal
 import sys
 import threading
 
-from .errors import DmfCpvaError, Interrupted
+from .errors import BagError, DmfCpvaError, Interrupted
 
 
 def _writable_parent(path, flag, shown=None):
@@ -138,13 +138,28 @@ def staged_dir(path):
     the earlier ``path`` as it was and nothing else behind."""
     import shutil
     import tempfile
-    path = os.path.abspath(path)
+    shown, path = path, os.path.abspath(path)
     parent, base = os.path.split(path)
     os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=f'.{base}.partial-', dir=parent)
+    try:
+        tmp = tempfile.mkdtemp(prefix=f'.{base}.partial-', dir=parent)
+    except OSError as err:
+        raise DmfCpvaError(f'{shown}: cannot create a directory in {parent} '
+                           f'({err.strerror})') from None
     try:
         staged = os.path.join(tmp, base)
-        yield staged
+        try:
+            yield staged
+        except (OSError, DmfCpvaError) as err:
+            # a full disk while the bag was written: the writer's error named the temporary
+            # and what it kept there ("the bag keeps the 509 of 636 messages ... readable as
+            # it is"), which is removed below; said of the bag asked for instead
+            cause = err if isinstance(err, OSError) else getattr(err, 'oserror', None)
+            if cause is None or (isinstance(err, DmfCpvaError) and staged not in str(err)):
+                raise
+            earlier = '; the earlier one left as it was' if os.path.exists(path) else ''
+            raise BagError(f'{shown}: writing failed ({cause.strerror or cause}); no bag '
+                           f'was written under that name{earlier}') from None
         if os.path.exists(path):
             shutil.rmtree(path)
         os.rename(staged, path)

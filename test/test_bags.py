@@ -924,18 +924,17 @@ def test_a_full_disk_keeps_the_completed_chunks_and_says_so(tmp_path):
     assert f'write: {path}: writing failed (File too large)' in out, out
     accepted, kept = (int(x) for x in re.search(r'accepted (\d+) kept (\d+)', out).groups())
     assert 0 < kept <= accepted
+    # the file is cut back to its last completed chunk and finished there: it reads as it
+    # is (test_outputs_full.py); bag repair still takes it
     assert re.search(rf'close: {re.escape(path)}: writing failed \(File too large\); the bag '
-                     rf'keeps the {kept} of {accepted} messages in its completed chunks '
-                     r'\(metadata.yaml counts them\); "dmf-cpva bag repair', out), out
+                     rf'keeps the {kept} of {accepted} messages in its completed chunks, '
+                     r'readable as it is', out), out
     with open(os.path.join(path, 'metadata.yaml')) as fh:
         info = yaml.safe_load(fh)['rosbag2_bagfile_information']
     assert info['message_count'] == kept
     assert info['topics_with_message_count'][0]['message_count'] == kept
     report = salvage(path, str(tmp_path / 'rep'))
-    # those, and the whole records of the uncompressed chunk the write failed in (as much
-    # of it as reached the file)
-    assert report.messages - report.partial_chunk == kept
-    assert report.messages <= accepted
+    assert report.messages == kept and report.partial_chunk == 0
 
 
 def test_repair_goes_on_after_a_damaged_record_between_chunks(tmp_path):

@@ -7,6 +7,7 @@ bytes given (``sequence`` 0, ``log_time`` = receive time, ``publish_time`` = sen
 indexes.  The file is flushed after every completed chunk, so a recorder killed with SIGKILL
 loses at most the chunk being filled; ``dmf-cpva bag repair`` rebuilds the rest.
 """
+import contextlib
 import json
 import os
 
@@ -30,6 +31,14 @@ COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD,
                'lz4': CompressionType.LZ4}
 LIBRARY = 'dmf_cpva_ros bag writer (mcap-python)'
 TOPICS_RECORD = 'dmf_cpva_ros.topic'
+
+
+def _failed(error, oserror):
+    """``error`` carrying the OSError it reports as ``oserror``: a
+    caller that wrote the bag under a temporary name (:func:`..outputs.staged_dir`) says it
+    in its own words, naming the bag the user asked for."""
+    error.oserror = oserror
+    return error
 
 
 class _PlainDumper(yaml.SafeDumper):
@@ -84,23 +93,35 @@ class BagWriter:
         self.message_count = 0
         self.closed = False
         self.failed = None          # the OSError that ended the writing (a full disk)
+        self._good = 0              # the file's length up to its last completed flush
         self._kept = (0, {}, None, None)   # count, per topic, first and last log time of the
         #                                    messages in completed, flushed chunks
         self.empty_definitions = []   # types whose definition was not found (left empty)
 
     # -- lifecycle ----------------------------------------------------------------------------
     def open(self):
+        created = not os.path.exists(self.path)
         try:
             os.makedirs(self.path, exist_ok=True)
             self._fh = open(os.path.join(self.path, self.file_name), 'wb')
-        except OSError as err:
-            raise BagError(f'{self.path}: cannot create the bag: {err.strerror}') from None
-        self._writer = Writer(self._fh, chunk_size=self.chunk_size,
-                              compression=COMPRESSION[self.compression])
-        self._writer.start(profile='ros2', library=LIBRARY)
-        self._writer.add_metadata('rosbag2', {'serialized_metadata': self._metadata_yaml(
-            inner=True, opening=True)})
-        self._flush()
+            self._writer = Writer(self._fh, chunk_size=self.chunk_size,
+                                  compression=COMPRESSION[self.compression])
+            self._writer.start(profile='ros2', library=LIBRARY)
+            self._writer.add_metadata('rosbag2', {'serialized_metadata': self._metadata_yaml(
+                inner=True, opening=True)})
+            self._flush()
+        except OSError as err:          # a full disk already: no bag, not a traceback
+            if self._fh is not None:
+                with contextlib.suppress(OSError):
+                    self._fh.close()
+                self._fh = self._writer = None
+                # nothing of a bag was written: no empty file left looking like one
+                with contextlib.suppress(OSError):
+                    os.remove(os.path.join(self.path, self.file_name))
+                    if created:
+                        os.rmdir(self.path)
+            raise _failed(BagError(f'{self.path}: cannot create the bag: {err.strerror}'),
+                          err) from None
         return self
 
     def __enter__(self):
@@ -171,8 +192,16 @@ class BagWriter:
         else:
             sch = self._schema_copy[type_name]
             copy.update(schema_encoding=sch[0], schema=bytes(sch[1]).decode('utf-8', 'replace'))
-        self._writer.add_metadata(TOPICS_RECORD, {topic: json.dumps(copy)})
-        self._flush()
+        if self.failed is not None:     # nothing more goes into the file (see write)
+            return
+        try:
+            self._writer.add_metadata(TOPICS_RECORD, {topic: json.dumps(copy)})
+            self._flush()
+        except OSError as err:          # the disk filled while a topic was added
+            self.failed = err
+            raise _failed(BagError(f'{self.path}: writing failed ({err.strerror}); the bag '
+                                   f'holds every chunk before this one ({self._kept[0]} '
+                                   f'messages)'), err) from None
 
     def update_qos(self, topic, qos_profiles):
         """The offered profiles of a topic as finally seen (publishers that joined later);
@@ -199,8 +228,9 @@ class BagWriter:
                 self._flush()
         except OSError as err:
             self.failed = err
-            raise BagError(f'{self.path}: writing failed ({err.strerror}); the bag holds every '
-                           f'chunk before this one ({self._kept[0]} messages)') from None
+            raise _failed(BagError(f'{self.path}: writing failed ({err.strerror}); the bag '
+                                   f'holds every chunk before this one ({self._kept[0]} '
+                                   f'messages)'), err) from None
         info['count'] += 1
         self.message_count += 1
         self._start = recv_ns if self._start is None else min(self._start, recv_ns)
@@ -219,6 +249,7 @@ class BagWriter:
 
     def _flush(self):
         self._fh.flush()
+        self._good = self._fh.tell()
 
     def close(self):
         """Finish the MCAP (summary, indexes) and write metadata.yaml.  Idempotent."""
@@ -239,25 +270,84 @@ class BagWriter:
         except OSError as err:
             self.failed = self.failed or err
         if self.failed is None:
-            with open(os.path.join(self.path, 'metadata.yaml'), 'w', encoding='utf-8') as fh:
-                fh.write(self._metadata_yaml())
+            meta = os.path.join(self.path, 'metadata.yaml')
+            try:
+                with open(meta, 'w', encoding='utf-8') as fh:
+                    fh.write(self._metadata_yaml())
+            except OSError as err:      # the MCAP file is complete and reads without it
+                with contextlib.suppress(OSError):
+                    os.remove(meta)     # an empty or cut one was refused by every reader
+                raise _failed(BagError(f'{self.path}: metadata.yaml could not be written '
+                                       f'({err.strerror}); {self.file_name} is complete, all '
+                                       f'{self.message_count} messages'), err) from None
             return
-        # The MCAP file ends in the chunk that could not be written, without its summary:
-        # metadata.yaml (a small file, which a full disk or a size limit may still take) counts
-        # what the completed chunks hold, and the error says how to make the bag readable.
+        # The MCAP file ends in the chunk that could not be written: it is cut back to its last
+        # completed chunk (which frees the space the cut one took) and finished there with a
+        # summary of what it holds, so that it reads as it is, here and in rosbags (it ended
+        # without one, and both refused it until `bag repair`); metadata.yaml counts the same.
         count, per_topic, start, end = self._kept
         kept = {t: dict(i, count=per_topic.get(t, 0)) for t, i in self._topics.items()}
-        said = ''
+        finished = self._finish_kept(kept, count, start, end)
+        meta = os.path.join(self.path, 'metadata.yaml')
         try:
-            with open(os.path.join(self.path, 'metadata.yaml'), 'w', encoding='utf-8') as fh:
+            with open(meta, 'w', encoding='utf-8') as fh:
                 fh.write(metadata_yaml(kept, start, end, count, self.file_name,
                                        self.custom_data))
-            said = ' (metadata.yaml counts them)'
+            said = ''
         except OSError as err:
-            said = f' (metadata.yaml could not be written either: {err.strerror})'
-        raise BagError(f'{self.path}: writing failed ({self.failed.strerror}); the bag keeps '
-                       f'the {count} of {self.message_count} messages in its completed chunks'
-                       f'{said}; "dmf-cpva bag repair {self.path}" makes them readable')
+            # an empty or cut metadata.yaml was refused by every reader; none is read
+            with contextlib.suppress(OSError):
+                os.remove(meta)
+            said = f'; metadata.yaml could not be written ({err.strerror})'
+        how = ('readable as it is' if finished else
+               f'"dmf-cpva bag repair {self.path}" makes them readable')
+        raise _failed(BagError(f'{self.path}: writing failed ({self.failed.strerror}); the bag '
+                               f'keeps the {count} of {self.message_count} messages in its '
+                               f'completed chunks, {how}{said}'), self.failed)
+
+    def _finish_kept(self, kept, count, start, end):
+        """After a failed write: cut the MCAP file back to its last completed flush and end it
+        there with the summary (schemas, channels, statistics and indexes of the chunks it
+        holds) and footer the mcap writer keeps in memory, the chunk it could not write and
+        the messages after it left out.  False if even that could not be written (then the
+        file is cut back again, for ``bag repair``)."""
+        file = os.path.join(self.path, self.file_name)
+        w, good = self._writer, self._good
+        try:
+            os.truncate(file, good)
+            with open(file, 'r+b') as fh:
+                fh.seek(good)
+                # the writer's state, by its private names (mcap 1.x): its stream, its cut
+                # chunk dropped, its indexes and statistics those of what the file keeps
+                w._Writer__stream = fh
+                w._Writer__record_builder.end()
+                if w._Writer__chunk_builder is not None:
+                    w._Writer__chunk_builder.reset()
+                chunks = [c for c in w._Writer__chunk_indices
+                          if c.chunk_start_offset + c.chunk_length <= good]
+                w._Writer__chunk_indices[:] = chunks
+                w._Writer__metadata_indexes[:] = [m for m in w._Writer__metadata_indexes
+                                                  if m.offset + m.length <= good]
+                stats = w._Writer__statistics
+                stats.message_count = count
+                stats.chunk_count = len(chunks)
+                stats.metadata_count = len(w._Writer__metadata_indexes)
+                stats.channel_message_counts.clear()
+                for info in kept.values():
+                    if info['count']:
+                        stats.channel_message_counts[info['channel']] = info['count']
+                stats.message_start_time = start or 0
+                stats.message_end_time = end or 0
+                w.add_metadata('rosbag2', {'serialized_metadata': metadata_yaml(
+                    kept, start, end, count, self.file_name, self.custom_data, inner=True)})
+                w.finish()
+                fh.flush()
+                os.fsync(fh.fileno())
+            return True
+        except (OSError, AttributeError):
+            with contextlib.suppress(OSError):
+                os.truncate(file, good)
+            return False
 
     # -- metadata -------------------------------------------------------------------------------
     def _metadata_yaml(self, inner=False, opening=False):

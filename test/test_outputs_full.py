@@ -1,0 +1,143 @@
+"""Outputs that cannot be written: a disk that fills up during the work, here a file size
+limit (RLIMIT_FSIZE in the child, as `ulimit -f`: EFBIG "File too large", the same path
+through the code as ENOSPC; unprivileged, so it runs everywhere) or a write patched to fail
+with ENOSPC.  Each ends with one line naming the output, a non-zero exit, no traceback; what
+was recorded is kept readable, an earlier output of the same name is left as it was."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+resource = pytest.importorskip('resource')
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BAGS = os.path.join(ROOT, 'bags')
+
+
+def _limit(size):
+    """preexec_fn: a file size limit of ``size`` bytes (Python ignores SIGXFSZ: EFBIG)."""
+    def apply():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+    return apply
+
+
+def _cli(args, limit, cwd=None):
+    env = dict(os.environ, PYTHONPATH=ROOT, OPENBLAS_NUM_THREADS='1', MPLBACKEND='Agg')
+    return subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', *args],
+                          capture_output=True, text=True, timeout=300, env=env, cwd=cwd,
+                          preexec_fn=_limit(limit))
+
+
+def _one_error_line(res):
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    assert 'Traceback' not in res.stderr, res.stderr
+    errors = [ln for ln in res.stderr.splitlines() if 'error' in ln]
+    assert len(errors) == 1, res.stderr
+    return errors[0]
+
+
+RECORD = r"""
+import sys
+from dmf_cpva_ros.bag.writer import BagWriter
+from dmf_cpva_ros.errors import BagError
+bag = BagWriter(sys.argv[1], chunk_size=16_384, custom_data={'run': 'full'}).open()
+bag.add_topic('/chatter', 'std_msgs/msg/String')
+bag.add_topic('/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
+written = 0
+try:
+    for k in range(100_000):
+        bag.write('/chatter', b'\x00\x01\x00\x00' + (996).to_bytes(4, 'little') + b'x' * 996,
+                  1_000_000 * (k + 1))
+        written += 1
+except BagError as err:
+    print('write:', err)
+try:
+    bag.close()
+except BagError as err:
+    print('close:', err)
+print('accepted', written, 'kept', bag.kept_counts[0])
+"""
+
+
+def test_a_bag_cut_by_a_full_disk_reads_as_it_is_in_both_readers(tmp_path):
+    """The recorder's bag when the disk fills: every message of its completed chunks, and
+    readable as it is by the project's reader and by rosbags (the MCAP file ended inside
+    the chunk that could not be written, without summary or footer: "File end magic is
+    invalid" from both, until `bag repair`).  The file is cut back to its last completed
+    chunk, which frees the space for the summary, and finished there."""
+    from pathlib import Path
+    import re
+
+    from rosbags.highlevel import AnyReader
+
+    from dmf_cpva_ros.bag.reader import BagReader
+    path = str(tmp_path / 'full')
+    res = subprocess.run([sys.executable, '-c', RECORD, path], capture_output=True, text=True,
+                         timeout=120, preexec_fn=_limit(150_000),
+                         env=dict(os.environ, PYTHONPATH=ROOT))
+    assert res.returncode == 0 and 'Traceback' not in res.stderr, res.stderr
+    accepted, kept = (int(x) for x in re.search(r'accepted (\d+) kept (\d+)',
+                                                res.stdout).groups())
+    assert 0 < kept < accepted
+    assert (f'close: {path}: writing failed (File too large); the bag keeps the {kept} of '
+            f'{accepted} messages in its completed chunks, readable as it is') in res.stdout
+    with open(os.path.join(path, 'metadata.yaml')) as fh:
+        info = yaml.safe_load(fh)['rosbag2_bagfile_information']
+    assert info['message_count'] == kept and info['custom_data'] == {'run': 'full'}
+    with AnyReader([Path(path)]) as reader:
+        theirs = [raw for _, _, raw in reader.messages()]
+    assert len(theirs) == kept
+    with BagReader(path) as bag:
+        ours = [bytes(raw) for _, _, raw, _, _ in bag.messages(['/chatter'])]
+    assert ours == [bytes(r) for r in theirs]
+
+
+def test_a_bag_on_a_disk_full_from_the_start_is_one_line_and_no_bag(tmp_path):
+    """Not even the MCAP header fits: one BagError (it was the OSError of the header's write,
+    "bag_recorder: internal error: OSError: [Errno 28] No space left on device"), and no
+    empty bag directory left behind that looks like a recording."""
+    code = ('import sys\nfrom dmf_cpva_ros.bag.writer import BagWriter\n'
+            'from dmf_cpva_ros.errors import BagError\n'
+            'try:\n    BagWriter(sys.argv[1]).open()\n'
+            'except BagError as err:\n    print("refused:", err)\n')
+    path = str(tmp_path / 'none')
+    res = subprocess.run([sys.executable, '-c', code, path], capture_output=True, text=True,
+                         timeout=120, preexec_fn=_limit(0),
+                         env=dict(os.environ, PYTHONPATH=ROOT))
+    assert res.returncode == 0 and 'Traceback' not in res.stderr, res.stderr
+    assert f'refused: {path}: cannot create the bag: File too large' in res.stdout
+    assert not os.path.exists(path)
+
+
+@pytest.fixture(scope='module')
+def speed_csv(tmp_path_factory):
+    t = np.arange(0.0, 30.0, 1 / 4000.0)
+    rpm = 1000 + 100 * t + 30 * np.sin(2 * np.pi * 40 * t)
+    path = tmp_path_factory.mktemp('in') / 'speed.csv'
+    np.savetxt(path, np.c_[t, rpm, 0.99 * rpm], delimiter=',', fmt='%.6f', comments='',
+               header='Time [s],primary [rpm],gearbox [rpm]')
+    return str(path)
+
+
+def test_import_on_a_full_disk_names_the_bag_not_its_temporary(tmp_path, speed_csv):
+    """`import` writes its bag under a hidden temporary and renames it when complete; a
+    full disk ended it with the writer's line about that temporary ("dmf-cpva: error:
+    .../.imp.partial-nq1gvyr6/imp: writing failed ...; the bag keeps the 509 of 636 messages
+    ..., readable as it is"), a bag that was then deleted.  Now the line names --out and says
+    that nothing was written under it, and an earlier bag replaced with --force stays."""
+    args = ['import', speed_csv, '--primary', 'primary', '--gearbox', 'gearbox']
+    res = _cli(args + ['-o', 'imp'], 300_000, cwd=tmp_path)
+    line = _one_error_line(res)
+    assert line == ('dmf-cpva: error: imp: writing failed (File too large); no bag was '
+                    'written under that name'), line
+    assert os.listdir(tmp_path) == []
+    good = tmp_path / 'good'
+    assert _cli(args + ['-o', str(good)], 2 ** 30).returncode == 0
+    before = {p: (good / p).read_bytes() for p in os.listdir(good)}
+    line = _one_error_line(_cli(args + ['-o', str(good), '--force'], 300_000))
+    assert line.endswith('no bag was written under that name; the earlier one left as it '
+                         'was'), line
+    assert {p: (good / p).read_bytes() for p in os.listdir(good)} == before
+    assert sorted(os.listdir(tmp_path)) == ['good']
