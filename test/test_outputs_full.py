@@ -141,3 +141,21 @@ def test_import_on_a_full_disk_names_the_bag_not_its_temporary(tmp_path, speed_c
                          'was'), line
     assert {p: (good / p).read_bytes() for p in os.listdir(good)} == before
     assert sorted(os.listdir(tmp_path)) == ['good']
+
+
+def test_uff_export_on_a_full_disk_says_why(tmp_path):
+    """`track --out x.uff` when the disk fills: pyuff turns the OSError into "Error writing
+    data-set #58", and the line said only that ("writing UFF failed (Error writing data-set
+    #58)"), not that the disk is full.  It now says so as the CSV and MDF exports do, and
+    the earlier result and its figure stay as they were."""
+    out = tmp_path / 'x.uff'
+    out.write_text('earlier\n')
+    (tmp_path / 'x.png').write_text('earlier figure\n')
+    res = _cli(['track', os.path.join(BAGS, 'runup_bifilar'), '--topic', '/dmf/speeds',
+                '-o', str(out)], 200_000)
+    line = _one_error_line(res)
+    assert line == (f'dmf-cpva: error: {out}, {tmp_path / "x.png"}: writing failed (File too '
+                    f'large); nothing was written under those names'), line
+    assert out.read_text() == 'earlier\n'
+    assert (tmp_path / 'x.png').read_text() == 'earlier figure\n'
+    assert sorted(os.listdir(tmp_path)) == ['x.png', 'x.uff']

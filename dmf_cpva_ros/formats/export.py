@@ -162,6 +162,13 @@ def write_uff(path, res):
     try:
         pyuff.UFF(path).write_sets(sets, mode='add')
     except Exception as err:          # pyuff raises bare Exceptions on bad values
+        cause = err
+        while cause is not None and not isinstance(cause, OSError):
+            cause = cause.__context__
+        if cause is not None:
+            # and on a full disk too ("Error writing data-set #58", its OSError as the
+            # context): that one, for the caller's "writing failed (No space left on device)"
+            raise cause from None
         raise DmfCpvaError(f'{path}: writing UFF failed ({err})') from None
     _fix_58b_sizes(path, [len(s['data']) for s in sets])
 
