@@ -3,6 +3,7 @@ limit (RLIMIT_FSIZE in the child, as `ulimit -f`: EFBIG "File too large", the sa
 through the code as ENOSPC; unprivileged, so it runs everywhere) or a write patched to fail
 with ENOSPC.  Each ends with one line naming the output, a non-zero exit, no traceback; what
 was recorded is kept readable, an earlier output of the same name is left as it was."""
+import errno
 import os
 import subprocess
 import sys
@@ -10,6 +11,8 @@ import sys
 import numpy as np
 import pytest
 import yaml
+
+from conftest import config_path
 
 resource = pytest.importorskip('resource')
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -159,3 +162,39 @@ def test_uff_export_on_a_full_disk_says_why(tmp_path):
     assert out.read_text() == 'earlier\n'
     assert (tmp_path / 'x.png').read_text() == 'earlier figure\n'
     assert sorted(os.listdir(tmp_path)) == ['x.png', 'x.uff']
+
+
+def test_a_full_disk_while_calibrate_writes_keeps_the_earlier_set(tmp_path, monkeypatch):
+    """The calibrated chains and the three CSVs are one fit: a disk that filled after some
+    of them (each file atomic, the set not) left the new chains and calibration.csv beside
+    the earlier fit's ablation.csv.  Written as a set now: the earlier set stays whole, and
+    one line.  (The fit, the points and the ablation stubbed: only the writing is run.)"""
+    from dmf_cpva_ros.errors import DmfCpvaError
+    from dmf_cpva_ros.paper import calibration as cal
+    config_dir = os.path.dirname(config_path('driving_bifilar.yaml'))
+    fitted = {}
+
+    def fit(config_dir, **kw):
+        return {'values': dict(fitted), 'history': [], 'wall': 0.0, 'rms': 0.0, 'std': {},
+                'raws': cal.load_raws(config_dir)}
+    monkeypatch.setattr(cal, 'fit', fit)
+    monkeypatch.setattr(cal, 'evaluate_points', lambda *a, **kw: {})
+    monkeypatch.setattr(cal, 'run_ablation', lambda *a, **kw: [])
+    out = str(tmp_path / 'calibrated')
+    fitted.update({n: 0.5 * (lo + hi) for n, (lo, hi) in cal.BOUNDS.items()})
+    cal.run_calibration(config_dir, out, warm=False, progress=lambda msg: None)
+
+    def files():
+        return {os.path.relpath(os.path.join(d, f), out): open(os.path.join(d, f), 'rb').read()
+                for d, _, names in os.walk(out) for f in names}
+    earlier = files()
+    assert {'calibration.csv', 'ablation.csv', 'fit_points.csv'} < set(earlier)
+
+    def full(*a, **kw):
+        raise OSError(errno.ENOSPC, 'No space left on device')
+    monkeypatch.setattr(cal, 'write_ablation_csv', full)     # the last of the set
+    fitted.update({n: lo for n, (lo, hi) in cal.BOUNDS.items()})
+    with pytest.raises(DmfCpvaError, match=r'writing failed \(No space left on device\); '
+                                           r'nothing was written under those names'):
+        cal.run_calibration(config_dir, out, warm=False, progress=lambda msg: None)
+    assert files() == earlier

@@ -39,7 +39,7 @@ import yaml
 
 from ..config import build_config, read_raw
 from ..errors import ConfigError
-from ..outputs import atomic_open, say, signals_deferred, stop_pool, worker_signals
+from ..outputs import atomic_open, say, stop_pool, worker_signals
 from ..sweep import eta_text
 from .attenuation import PAPER_IDLE, PAPER_RUNUP
 
@@ -701,32 +701,51 @@ def run_calibration(config_dir, out_dir, max_evals=40, workers=None, progress=No
     os.makedirs(out_dir, exist_ok=True)
     note = (f'{len(res["history"])} evaluations, rms {res["rms"]:.3f} tolerances at the fit '
             f'points')
-    with signals_deferred():        # the chains and CSVs belong together: all or none new
-        paths = write_calibrated(raws, values, out_dir, note=note)
-        write_calibration_csv(os.path.join(out_dir, 'calibration.csv'), values, res['std'])
-        write_points_csv(os.path.join(out_dir, 'fit_points.csv'), pred)
-        write_ablation_csv(os.path.join(out_dir, 'ablation.csv'), abl)
+    paths = write_results(raws, values, res['std'], pred, abl, out_dir, note=note)
     res.update(pred=pred, ablation=abl, paths=paths)
     return res
 
 
-def write_calibrated(raws, values, out_dir, note=''):
+def write_results(raws, values, std, pred, abl, out_dir, note=''):
+    """The calibrated chains and calibration.csv, fit_points.csv, ablation.csv: a set, written
+    under temporaries and renamed together (:func:`..outputs.atomic_set`), so that a full disk
+    half-way leaves the earlier fit's set whole (each file was atomic, the set was not: the
+    chains written before the disk filled were new, the rest and calibration.csv old, a mix
+    of two fits that read as one).  Returns the chains' paths."""
+    from ..outputs import atomic_set
+    chains = write_calibrated(raws, values, out_dir, note=note, write=False)
+    csvs = [os.path.join(out_dir, n) for n in ('calibration.csv', 'fit_points.csv',
+                                               'ablation.csv')]
+    with atomic_set(list(chains) + csvs) as tmps:
+        for tmp, text in zip(tmps, chains.values()):
+            with open(tmp, 'w', encoding='utf-8') as fh:
+                fh.write(text)
+        cal, points, ablation = tmps[len(chains):]
+        write_calibration_csv(cal, values, std)
+        write_points_csv(points, pred)
+        write_ablation_csv(ablation, abl)
+    return list(chains)
+
+
+def write_calibrated(raws, values, out_dir, note='', write=True):
     """The calibrated chains as full config files: the vehicle-test chains in ``out_dir``, the
-    study chains in ``out_dir/study``."""
+    study chains in ``out_dir/study``.  ``write`` False: {path: text}, nothing written."""
     os.makedirs(os.path.join(out_dir, STUDY_SUBDIR), exist_ok=True)
-    paths = []
+    texts = {}
     for name, raw in apply(raws, values).items():
         raw = dict(raw)
         raw['name'] = f'{name.replace("/", "_")}_calibrated'
         raw.pop('base', None)
-        path = os.path.join(out_dir, f'{name}.yaml')
+        texts[os.path.join(out_dir, f'{name}.yaml')] = (
+            f'# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): {note}\n'
+            f'# fitted values: ' + ', '.join(f'{k} = {v:.6g}' for k, v in values.items())
+            + '\n' + yaml.safe_dump(raw, sort_keys=False, default_flow_style=None))
+    if not write:
+        return texts
+    for path, text in texts.items():
         with atomic_open(path, 'w', encoding='utf-8') as fh:
-            fh.write(f'# Calibrated chain (dmf-cpva calibrate; docs/model.md section 9): '
-                     f'{note}\n# fitted values: ' +
-                     ', '.join(f'{k} = {v:.6g}' for k, v in values.items()) + '\n')
-            yaml.safe_dump(raw, fh, sort_keys=False, default_flow_style=None)
-        paths.append(path)
-    return paths
+            fh.write(text)
+    return list(texts)
 
 
 CSV_HEADER = ['parameter', 'value', 'lower', 'upper', 'unit', 'std']
