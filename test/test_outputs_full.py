@@ -198,3 +198,48 @@ def test_a_full_disk_while_calibrate_writes_keeps_the_earlier_set(tmp_path, monk
                                            r'nothing was written under those names'):
         cal.run_calibration(config_dir, out, warm=False, progress=lambda msg: None)
     assert files() == earlier
+
+
+TRACKER = r"""
+import errno, sys
+import numpy
+def full(*a, **kw):
+    raise OSError(errno.ENOSPC, 'No space left on device')
+numpy.savetxt = full               # report_csv's write: the disk is full
+from dmf_cpva_ros.nodes.order_tracker import main
+sys.argv = ['order_tracker'] + sys.argv[1:]
+main()
+"""
+
+
+def test_tracker_prints_its_table_when_report_csv_cannot_be_written(ros_env, tmp_path):
+    """order_tracker at its end: report_csv on a full disk raised before the attenuation
+    table was printed, so the run's only other result was lost with the CSV.  The table is
+    printed, then the one error line (exit 2), and an earlier CSV stays as it was."""
+    import procs
+    csv = tmp_path / 'orders.csv'
+    csv.write_text('earlier\n')
+    env = dict(ros_env, PYTHONPATH=ROOT)
+    trk = subprocess.Popen([sys.executable, '-c', TRACKER, '--ros-args', '-p',
+                            'damper:=bifilar', '-p', 'exit_at_end:=true', '-p',
+                            f'report_csv:={csv}'], env=env, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    try:
+        sim = procs.Node('powertrain_sim', [
+            '--ros-args', '-p', f'config:={config_path("calibrated/driving_bifilar.yaml")}',
+            '-p', 'profile:=runup', '-p', 'rate:=0.0', '-p', 'wait_for:=1'], ros_env)
+        code, sim_out = sim.finish(timeout=300)
+        assert code == 0, sim_out
+        out, _ = trk.communicate(timeout=120)
+    finally:
+        if trk.poll() is None:
+            trk.kill()
+            trk.wait()
+    assert trk.returncode == 2, out
+    assert 'Traceback' not in out, out
+    assert 'attenuation J8 -> J10' in out, out
+    assert (f'order_tracker: error while closing: {csv}: writing failed (No space left on '
+            f'device); nothing was written under that name') in out, out
+    assert out.index('attenuation J8 -> J10') < out.index('error while closing')
+    assert csv.read_text() == 'earlier\n'
+    assert sorted(os.listdir(tmp_path)) == ['orders.csv', 'ros_log']

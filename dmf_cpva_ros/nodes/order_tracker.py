@@ -446,19 +446,27 @@ class OrderTracker(ParamNode):
                  else ''), flush=True)
         mode = self.param('report')
         path = self.param('report_csv')
+        failed = None
         if path:            # also without an estimate: the header (it wrote no file), and
             from ..outputs import atomic  # complete or not at all under its name
             from ..topics import order_fields
             names = order_fields(self.orders)
-            with atomic(path, report=False) as tmp:
-                # %.17g: every double as it was (round trip), without %.18e's padding
-                np.savetxt(tmp, np.array(self.rows).reshape(-1, len(names)), delimiter=',',
-                           header=','.join(names), comments='', fmt='%.17g')
+            try:
+                with atomic(path, report=False) as tmp:
+                    # %.17g: every double as it was (round trip), without %.18e's padding
+                    np.savetxt(tmp, np.array(self.rows).reshape(-1, len(names)),
+                               delimiter=',', header=','.join(names), comments='', fmt='%.17g')
+            except DmfCpvaError as err:
+                # a full disk: the table below is still printed (it had been lost with the
+                # CSV, the run's only result), then the error ends the node
+                failed = err
         if mode != 'none' and self.rows and 2.0 in self.orders:
             est = estimates_from_rows(self.rows, self.orders)
             damper = self.param('damper')
             print(format_report(est, '' if damper == 'none' else damper,
                                 'auto' if mode == 'auto' else mode), flush=True)
+        if failed is not None:
+            raise failed
 
 
 def main(args=None):
