@@ -39,6 +39,11 @@ TYPES = {'.html': 'text/html; charset=utf-8', '.js': 'text/javascript; charset=u
          '.md': 'text/plain; charset=utf-8', '': 'text/plain; charset=utf-8'}
 HEARTBEAT = 0.25     # [s] a status event at least this often, data or not
 MAX_BODY = 65536     # [bytes] the most a POST may carry (the page's POSTs carry nothing)
+# [s] a connection that takes nothing for this long is closed: a client that stopped reading
+# its event stream without closing it (a frozen tab, a script that stopped) held its thread
+# and socket blocked in a write for as long as the node ran, one more each time, and an idle
+# keep-alive connection that never sent its next request did the same
+STALL_TIMEOUT = 30.0
 RUNS = ('current', 'previous')    # the runs an export names (State.export_csv)
 # the query parameters each API route takes; the page and its static files ignore theirs
 QUERY = {'/api/events': (), '/api/snapshot': (), '/api/status': (), '/api/reset': (),
@@ -59,6 +64,11 @@ class Handler(BaseHTTPRequestHandler):
 
     def log_message(self, fmt, *args):     # quiet: the node logs what matters
         pass
+
+    def setup(self):
+        # the socket's timeout bounds every read and every write (STALL_TIMEOUT)
+        self.timeout = self.server.stall_timeout
+        super().setup()
 
     def _send(self, code, body, ctype='application/json', cache=False):
         if isinstance(body, str):
@@ -260,6 +270,7 @@ class DashboardServer(ThreadingHTTPServer):
         self.update_hz = float(update_hz)
         self.files = set(static_files())
         self.stopping = threading.Event()
+        self.stall_timeout = STALL_TIMEOUT
         try:
             infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
         except socket.gaierror as err:

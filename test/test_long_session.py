@@ -1,0 +1,61 @@
+"""A live pipeline left running for a long session (a soak of 13 min at rate 1, README
+"Soak"): what grew there without bound, each shown here in seconds by driving the code that
+grew many times in-process."""
+import socket
+import threading
+import time
+
+from dmf_cpva_ros.dashboard.server import DashboardServer
+from dmf_cpva_ros.dashboard.state import State
+from dmf_cpva_ros.topics import order_fields
+
+
+def _handlers():
+    """The dashboard's request threads alive now (socketserver names them after their
+    target)."""
+    return [t for t in threading.enumerate() if 'process_request' in t.name and t.is_alive()]
+
+
+def test_a_client_that_stops_reading_its_stream_does_not_hold_a_thread_for_ever():
+    """A client that stopped reading /api/events without closing it (a frozen tab, a script
+    that stopped reading) held its handler thread and its socket blocked in a write for as
+    long as the dashboard ran: in the soak one more thread and fd per such client (+1 each,
+    never released).  So did a keep-alive connection that never sent its next request.  A
+    connection that takes or sends nothing for the stall timeout is closed now."""
+    st = State(max_points=20000)
+    width = len(order_fields((2.0,)))
+    server = DashboardServer(st, port=0, update_hz=50.0)
+    server.stall_timeout = 1.0
+    server.start()
+    port = server.server_address[1]
+    before = len(_handlers())
+    held = []
+    try:
+        idle = socket.create_connection(('127.0.0.1', port), timeout=5)       # sends nothing
+        stalled = socket.create_connection(('127.0.0.1', port), timeout=5)
+        stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        stalled.sendall(b'GET /api/events HTTP/1.1\r\nHost: x\r\n\r\n')
+        assert stalled.recv(1024).startswith(b'HTTP/1.1 200')
+        held += [idle, stalled]          # never read again, never closed
+        row = [0.0, 2000.0, 0.0, 1.0, 1.0] + [1234.5678901234, 250.12345678, 79.7] * \
+            ((width - 5) // 3)
+        t, deadline = 0.0, time.monotonic() + 20.0
+        # the stream's deltas fill both socket buffers, then the server's write blocks
+        while time.monotonic() < deadline:
+            for _ in range(200):
+                t += 0.02
+                st.add_estimate([t] + row[1:])
+            time.sleep(0.02)
+            if len(_handlers()) == before and time.monotonic() > deadline - 15.0:
+                break
+        assert len(_handlers()) == before, \
+            f'{len(_handlers()) - before} handler thread(s) still blocked on silent clients'
+        # and the page still answers
+        fresh = socket.create_connection(('127.0.0.1', port), timeout=5)
+        fresh.sendall(b'GET /api/status HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n')
+        assert fresh.recv(1024).startswith(b'HTTP/1.1 200')
+        fresh.close()
+    finally:
+        server.stop()
+        for s in held:
+            s.close()
