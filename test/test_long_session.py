@@ -4,6 +4,9 @@ grew many times in-process."""
 import socket
 import threading
 import time
+import tracemalloc
+
+import numpy as np
 
 from dmf_cpva_ros.dashboard.server import DashboardServer
 from dmf_cpva_ros.dashboard.state import State
@@ -59,3 +62,43 @@ def test_a_client_that_stops_reading_its_stream_does_not_hold_a_thread_for_ever(
         server.stop()
         for s in held:
             s.close()
+
+
+def test_the_trackers_report_keeps_its_estimates_packed():
+    """order_tracker keeps the last max_rows estimates for its closing report.  They were a
+    deque of one numpy view per estimate row: about 250 bytes each for 64 bytes of numbers,
+    so the tracker's RSS grew by 45 MB an hour at 50 estimates a second (the soak: +0.8 MB a
+    minute), up to 50 MB at the default 200000.  Packed in blocks now: under 100 bytes an
+    estimate, the same rows, oldest first, as the deque kept them."""
+    from collections import deque
+
+    from dmf_cpva_ros.tracking.rows import RowBuffer
+    width = len(order_fields((2.0,)))
+    rng = np.random.default_rng(3)
+    batches = [rng.normal(size=(int(rng.integers(0, 4)), width)) for _ in range(3000)]
+    for maxlen in (1, 7, 100, 5000, 10 ** 6):
+        store, ref = RowBuffer(maxlen, block=64), deque(maxlen=maxlen)
+        for b in batches:
+            store.extend(b)
+            ref.extend(b)
+            assert len(store) == len(ref)
+        np.testing.assert_array_equal(store.array(), np.array(ref).reshape(-1, width))
+    none = RowBuffer(0)
+    none.extend(batches[1])
+    assert len(none) == 0 and not none and none.array().shape[0] == 0
+    with np.testing.assert_raises(ValueError):
+        store.extend(np.zeros((1, width + 1)))
+
+    n = 200000                     # the default max_rows, in the node's batches of 2-3 rows
+    tracemalloc.start()
+    try:
+        store = RowBuffer(n)
+        base = tracemalloc.get_traced_memory()[0]
+        out = np.zeros((5, width))
+        for i in range(2 * n // 5):
+            store.extend(out[:2 + i % 2])
+        per_row = (tracemalloc.get_traced_memory()[0] - base) / len(store)
+    finally:
+        tracemalloc.stop()
+    assert len(store) == n
+    assert per_row < 100, f'{per_row:.0f} bytes per kept estimate of {8 * width} bytes'

@@ -23,6 +23,7 @@ from ..errors import DmfCpvaError, SignalError
 from ..measure.tacho import FLAG_BELOW_MIN, TachoChannel
 from ..paper.attenuation import estimates_from_rows, format_report
 from ..tracking import DualTracker
+from ..tracking.rows import RowBuffer
 from ..units import RPM_TO_RAD_S
 from .common import (
     STATUS_QOS,
@@ -124,11 +125,11 @@ class OrderTracker(ParamNode):
         # the input's names as subscribed (namespace and remapping applied), for the graph
         # queries and the messages
         self._input_topics = [s.topic_name for s in subs]
-        from collections import deque
         keep = (self.param('report') != 'none' or
                 bool(self.param('report_csv')))
-        # estimates kept for the closing report: bounded, none at all without a report
-        self.rows = deque(maxlen=int(self.param('max_rows')) if keep else 0)
+        # estimates kept for the closing report: bounded, none at all without a report;
+        # packed (a deque of one numpy view per row took 4 x the numbers: 45 MB an hour)
+        self.rows = RowBuffer(int(self.param('max_rows')) if keep else 0)
         self.n_estimates = 0
         self.stream = topics.StreamCounts(FS)
         self.runs = 1                          # runs of the source (its time going back)
@@ -452,10 +453,10 @@ class OrderTracker(ParamNode):
             names = order_fields(self.orders)
             with atomic(path, report=False) as tmp:
                 # %.17g: every double as it was (round trip), without %.18e's padding
-                np.savetxt(tmp, np.array(self.rows).reshape(-1, len(names)), delimiter=',',
+                np.savetxt(tmp, self.rows.array().reshape(-1, len(names)), delimiter=',',
                            header=','.join(names), comments='', fmt='%.17g')
         if mode != 'none' and self.rows and 2.0 in self.orders:
-            est = estimates_from_rows(self.rows, self.orders)
+            est = estimates_from_rows(self.rows.array(), self.orders)
             damper = self.param('damper')
             print(format_report(est, '' if damper == 'none' else damper,
                                 'auto' if mode == 'auto' else mode), flush=True)
