@@ -102,3 +102,23 @@ def test_the_trackers_report_keeps_its_estimates_packed():
         tracemalloc.stop()
     assert len(store) == n
     assert per_row < 100, f'{per_row:.0f} bytes per kept estimate of {8 * width} bytes'
+
+
+def test_the_closing_report_spans_every_run_of_a_restarted_source():
+    """The simulator stopped and started twice in a session (its time back to 0 each
+    time): the tracker's closing report said 'over 235.8 s' for 745 s of data, the last
+    run's end minus the first one's start.  Each run's span is summed now, and the line says
+    how many runs of the source there were; a single run reads as before."""
+    from dmf_cpva_ros.paper.attenuation import describe_run
+
+    def est(t):
+        t = np.asarray(t, dtype=float)
+        return {'t': t, 'rpm': np.full(len(t), 2000.0), 'flags': np.zeros(len(t), int)}
+    one = np.arange(0.07, 240.0, 0.02)
+    three = np.concatenate([np.arange(0.07, 240.0, 0.02), np.arange(0.07, 240.0, 0.02),
+                            np.arange(0.07, 236.0, 0.02)])
+    assert 'over 239.9 s, 2000-2000 rpm' in describe_run(est(one))
+    line = describe_run(est(three))
+    assert 'over 715.8 s in 3 runs of the source, ' in line, line
+    # a reordered estimate (time back by less than 0.5 s) is no new run
+    assert 'runs of the source' not in describe_run(est(np.r_[one[:100], one[98:]]))

@@ -63,6 +63,9 @@ def detect_condition(est):
     return 'idle' if IDLE_RPM[0] <= mean <= IDLE_RPM[1] else 'steady'
 
 
+RUN_BACK_S = 0.5     # [s] time going back by more than this: a new run (the tracker's rule)
+
+
 def describe_run(est):
     """One line: what the run was (estimates, speeds covered, time span)."""
     n = len(est['t'])
@@ -70,8 +73,15 @@ def describe_run(est):
     if not n:
         return '  run: no estimates'
     rpm = est['rpm'][ok] if ok.any() else est['rpm']
+    # a source restarted (a simulator stopped and started again in a long session: its time
+    # back to 0) makes several runs; the span was the last one's end minus the first one's
+    # start (235.8 s for a 745 s session of three runs): each run's span, summed
+    t = np.asarray(est['t'], dtype=float)
+    cuts = np.flatnonzero(np.diff(t) < -RUN_BACK_S) + 1
+    span = sum(float(seg[-1] - seg[0]) for seg in np.split(t, cuts))
+    runs = f' in {len(cuts) + 1} runs of the source' if len(cuts) else ''
     return (f'  run: {n} estimates ({n - int(ok.sum())} flagged) over '
-            f'{est["t"][-1] - est["t"][0]:.1f} s, {np.min(rpm):.0f}-{np.max(rpm):.0f} rpm')
+            f'{span:.1f} s{runs}, {np.min(rpm):.0f}-{np.max(rpm):.0f} rpm')
 
 
 def one_shaft(est):
