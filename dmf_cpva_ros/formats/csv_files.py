@@ -306,49 +306,29 @@ def write_track_csv(path, result, orders):
                        + [int(result.flags[i])])
 
 
-def plot_order_cut(path, result, orders, title):
-    """Order cut(s) against rpm (a run-up or coast-down) or against time (a steady record: the
-    clean estimates span less than 5 % of their median speed and less than 200 rpm).  The
-    axis is scaled to the clean estimates; flagged ones are drawn apart (crosses in the
-    order's colour) and clipped to it; the legend sits below the axes."""
+def order_cut_figure(result, orders, title):
+    """The Figure of :func:`plot_order_cut` (:func:`..figures.order_cut`: against rpm, or
+    time for a steady record; clean estimates scale the axis, log where they span a decade;
+    flagged ones drawn apart)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+
+    from ..figures import order_cut
     orders = [orders] if np.isscalar(orders) else list(orders)
-    ok = result.flags == 0
-    rpm_ok = result.rpm[ok & np.isfinite(result.rpm)]
-    steady = (rpm_ok.size == 0 or
-              np.ptp(rpm_ok) < min(200.0, 0.05 * max(float(np.median(rpm_ok)), 1.0)))
-    x = result.t if steady else result.rpm
     fig, ax = plt.subplots(figsize=(8, 4.6))
-    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
-    top = 0.0
-    for k, color in zip(orders, colors):
-        amp = result.amplitude[:, result.orders.index(float(k))]
-        ax.plot(x[ok], amp[ok], '.', ms=2, color=color,
-                label=f'order {k:g} ({int(ok.sum())} clean estimates)')
-        good = ok & np.isfinite(amp)
-        if good.any():
-            top = max(top, float(np.max(amp[good])))
-    if top > 0:
-        ax.set_ylim(0.0, 1.15 * top)
-    for k, color in zip(orders, colors):
-        amp = result.amplitude[:, result.orders.index(float(k))]
-        bad = ~ok & np.isfinite(amp)
-        if bad.any():
-            shown = np.clip(amp[bad], 0.0, 1.1 * top) if top > 0 else amp[bad]
-            ax.plot(x[bad], shown, 'x', ms=4, color=color, alpha=0.6,
-                    label=f'flagged, order {k:g} ({int(bad.sum())}; clipped to the axis)')
-    if steady and rpm_ok.size:
-        ax.set_xlabel(f'time [s] (steady, {float(np.median(rpm_ok)):.0f} rpm)')
-    else:
-        ax.set_xlabel('time [s]' if steady else 'speed [rpm]')
-    ax.set_ylabel('order amplitude of the angular acceleration [rad/s$^2$]')
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=8,
-              frameon=False)
+    order_cut(ax, result.t, result.rpm, result.flags,
+              [(f'order {k:g}', result.amplitude[:, result.orders.index(float(k))])
+               for k in orders], title)
     fig.tight_layout()
+    return fig
+
+
+def plot_order_cut(path, result, orders, title):
+    """Order cut(s) against rpm (a run-up or coast-down) or against time (a steady record),
+    written to ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+    fig = order_cut_figure(result, orders, title)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 

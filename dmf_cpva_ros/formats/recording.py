@@ -298,8 +298,7 @@ def track_recording(args):
     # the results and their figure appear together, or neither (an old pair stays)
     with atomic_set([args.out, png]) as (out_tmp, png_tmp):
         export.write_format(out_tmp, res, fmt)
-        _plot(png_tmp, res, orders[0], f'{os.path.basename(args.input)}: order '
-                                       f'{orders[0]:g}, J8 (primary) and J10 (gearbox)')
+        _plot(png_tmp, res, orders, os.path.basename(args.input))
     n_flag = int(np.sum(res.columns['flags'] != 0))
     names = ', '.join(f'{k:g}' for k in orders)
     print(f'{describe(meta) or meta["format"]}: {res.n} estimates of order {names} '
@@ -378,23 +377,31 @@ def sampling_limit(cols, meta, orders, source, lenient=False):
     return '\n'.join(notes)
 
 
-def _plot(path, res, order, title):
+def figure(res, orders, name):
+    """The order cut of a tracked recording: every tracked order of each shaft it has (one
+    shaft: J8 only, and the title says so), as ``track``'s CSV figure draws one shaft
+    (:func:`..figures.order_cut`: against time when steady, flagged estimates apart)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    ok = res.columns['flags'] == 0
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for shaft, color in (('J8', 'tab:blue'), ('J10', 'tab:orange')):
-        key = f'o{order:g}_{shaft}_rad_s2'
-        if key in res.columns:
-            ax.plot(res.columns['rpm'][ok], res.columns[key][ok], '.', ms=2, color=color,
-                    label=f'{shaft} order {order:g}')
-    ax.set_xlabel('speed [rpm]')
-    ax.set_ylabel(f'order {order:g} amplitude [rad/s$^2$]')
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
+
+    from ..figures import order_cut
+    cols = res.columns
+    shafts = [s for s in ('J8', 'J10') if f'o{orders[0]:g}_{s}_rad_s2' in cols]
+    series = [(f'{s} order {k:g}', cols[f'o{k:g}_{s}_rad_s2'])
+              for k in orders for s in shafts if f'o{k:g}_{s}_rad_s2' in cols]
+    which = {('J8',): 'J8 (primary) only', ('J8', 'J10'): 'J8 (primary) and J10 (gearbox)'}
+    names = ', '.join(f'{k:g}' for k in orders)
+    fig, ax = plt.subplots(figsize=(8, 4.6))
+    order_cut(ax, cols['t_s'], cols['rpm'], cols['flags'], series,
+              f'{name}: order {names}, {which.get(tuple(shafts), " and ".join(shafts))}')
     fig.tight_layout()
+    return fig
+
+
+def _plot(path, res, orders, name):
+    import matplotlib.pyplot as plt
+    fig = figure(res, orders, name)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 

@@ -1,0 +1,160 @@
+"""The figures as an NVH engineer reads them: the axes, scales, legends, colours and line data
+of every PNG the package writes, checked on the matplotlib objects (captured as they are
+saved), not on pixels."""
+import math
+import os
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.figure  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from dmf_cpva_ros import cli  # noqa: E402
+
+FS = 2000.0
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+
+
+@pytest.fixture
+def saved(monkeypatch):
+    """Every Figure saved while the test runs (the file is written as usual)."""
+    figs = []
+    original = matplotlib.figure.Figure.savefig
+
+    def capture(self, *args, **kw):
+        figs.append(self)
+        return original(self, *args, **kw)
+    monkeypatch.setattr(matplotlib.figure.Figure, 'savefig', capture)
+    return figs
+
+
+def speeds(t, rpm, a2=300.0, a4=0.0, phase=0.0):
+    """A speed [rad/s] whose angular acceleration has orders 2 and 4 of amplitude a2, a4."""
+    w = np.asarray(rpm, float) * math.pi / 30.0
+    th = np.cumsum(w) / FS
+    return (w + a2 / (2 * w) * np.sin(2 * th + phase)
+            + a4 / (4 * w) * np.sin(4 * th + phase))
+
+
+def table(path, t, w8, w10=None):
+    """Another tool's CSV table of channels in rpm (a recording for ``track``)."""
+    with open(path, 'w') as fh:
+        fh.write('Time [s];EngSpd [rpm]' + (';GbxSpd [rpm]' if w10 is not None else '') + '\n')
+        for k in range(len(t)):
+            row = [f'{t[k]:.6f}', f'{w8[k] * 30 / math.pi:.5f}']
+            if w10 is not None:
+                row.append(f'{w10[k] * 30 / math.pi:.5f}')
+            fh.write(';'.join(row) + '\n')
+    return str(path)
+
+
+def speed_csv(path, t, w, flags=None):
+    with open(path, 'w') as fh:
+        fh.write('t_s,omega_rad_s' + (',flags' if flags is not None else '') + '\n')
+        for k in range(len(t)):
+            fh.write(f'{t[k]:.6f},{w[k]:.6f}' + (f',{int(flags[k])}' if flags is not None
+                                                  else '') + '\n')
+    return str(path)
+
+
+def offsets(ax):
+    """The offset / scientific texts of the axis' tick labels after a draw ('' when none)."""
+    ax.figure.canvas.draw()
+    return [a.get_major_formatter().get_offset() for a in (ax.xaxis, ax.yaxis)]
+
+
+def legend_texts(ax):
+    leg = ax.get_legend()
+    return [t.get_text() for t in leg.get_texts()] if leg else []
+
+
+def test_track_steady_recording_is_drawn_against_time_without_offset(tmp_path, saved):
+    """A steady 2000 rpm recording: against rpm it was two columns of dots over an axis
+    labelled '1e-5+2e3'; against time, plain labels, as track's CSV figure does."""
+    t = np.arange(0, 2.0, 1 / FS)
+    src = table(tmp_path / 'steady.csv', t, speeds(t, 2000 + 0 * t),
+                speeds(t, 2000 + 0 * t, 90.0, phase=1.0))
+    cli.main(['track', src, '--primary', 'EngSpd', '--gearbox', 'GbxSpd',
+              '-o', str(tmp_path / 'o.csv')])
+    ax = saved[-1].axes[0]
+    assert ax.get_xlabel().startswith('time [s]')
+    assert '2000 rpm' in ax.get_xlabel()
+    assert offsets(ax) == ['', '']
+
+
+def test_track_one_shaft_recording_says_so(tmp_path, saved):
+    """Only --primary: the title had claimed 'J8 (primary) and J10 (gearbox)'."""
+    t = np.arange(0, 4.0, 1 / FS)
+    src = table(tmp_path / 'one.csv', t, speeds(t, 1000 + 250 * t))
+    cli.main(['track', src, '--primary', 'EngSpd', '-o', str(tmp_path / 'o.csv')])
+    ax = saved[-1].axes[0]
+    assert 'J10' not in ax.get_title()
+    assert 'J8' in ax.get_title()
+    assert all('J8' in s for s in legend_texts(ax))
+
+
+def test_track_recording_draws_every_order_on_a_log_axis(tmp_path, saved):
+    """--order 2,4: only order 2 had been drawn (linear); both now, log (they span decades)."""
+    t = np.arange(0, 4.0, 1 / FS)
+    rpm = 1000 + 250 * t
+    src = table(tmp_path / 'runup.csv', t, speeds(t, rpm, 300.0, 3.0),
+                speeds(t, rpm, 90.0, 1.0, phase=1.0))
+    cli.main(['track', src, '--primary', 'EngSpd', '--gearbox', 'GbxSpd', '--order', '2,4',
+              '-o', str(tmp_path / 'o.csv')])
+    ax = saved[-1].axes[0]
+    texts = ' | '.join(legend_texts(ax))
+    for name in ('J8 order 2', 'J10 order 2', 'J8 order 4', 'J10 order 4'):
+        assert name in texts
+    assert ax.get_yscale() == 'log'
+    assert ax.get_xlabel() == 'speed [rpm]'
+
+
+def test_track_recording_flagged_estimates_drawn_apart_and_match_the_csv(tmp_path, saved):
+    """--min-rpm 1500 flags the start of the run-up: those estimates had vanished from the
+    figure; now crosses.  The clean dots are the CSV's numbers."""
+    t = np.arange(0, 4.0, 1 / FS)
+    rpm = 1000 + 250 * t
+    src = table(tmp_path / 'runup.csv', t, speeds(t, rpm), speeds(t, rpm, 90.0, phase=1.0))
+    out = tmp_path / 'o.csv'
+    cli.main(['track', src, '--primary', 'EngSpd', '--gearbox', 'GbxSpd', '--min-rpm', '1500',
+              '-o', str(out)])
+    ax = saved[-1].axes[0]
+    flagged = [ln for ln in ax.get_lines() if ln.get_label().startswith('flagged')]
+    assert flagged and all(ln.get_marker() == 'x' for ln in flagged)
+    import csv
+    with open(out) as fh:
+        rows = list(csv.DictReader(fh))
+    clean = [r for r in rows if int(float(r['flags'])) == 0]
+    j8 = next(ln for ln in ax.get_lines() if ln.get_label().startswith('J8 order 2'))
+    assert len(j8.get_xdata()) == len(clean)
+    k = len(clean) // 2
+    assert j8.get_xdata()[k] == pytest.approx(float(clean[k]['rpm']), abs=0.01)
+    key = next(c for c in rows[0] if c.startswith('o2_J8'))
+    assert j8.get_ydata()[k] == pytest.approx(float(clean[k][key]), rel=1e-4)
+
+
+def test_track_all_flagged_run_up_is_against_rpm_and_says_so(tmp_path, saved):
+    """Every estimate flagged: the run-up had been drawn against time with a '+3e2' offset
+    over the amplitude axis; now against rpm, from zero, the title saying all are flagged."""
+    t = np.arange(0, 4.0, 1 / FS)
+    src = speed_csv(tmp_path / 'flagged.csv', t, speeds(t, 1000 + 500 * t),
+                    np.full(len(t), 2))
+    cli.main(['track', src, '--lenient', '-o', str(tmp_path / 'o.csv')])
+    ax = saved[-1].axes[0]
+    assert ax.get_xlabel() == 'speed [rpm]'
+    assert 'flagged' in ax.get_title()
+    assert ax.get_ylim()[0] == 0.0
+    assert offsets(ax) == ['', '']
+
+
+def test_track_csv_orders_a_decade_apart_on_a_log_axis(tmp_path, saved):
+    """Order 2 at 300 and order 4 at 3 rad/s^2: on a linear axis order 4 lay on zero."""
+    t = np.arange(0, 4.0, 1 / FS)
+    src = speed_csv(tmp_path / 's.csv', t, speeds(t, 1000 + 500 * t, 300.0, 3.0))
+    cli.main(['track', src, '--order', '2,4', '-o', str(tmp_path / 'o.csv')])
+    ax = saved[-1].axes[0]
+    assert ax.get_yscale() == 'log'
+    lo, hi = ax.get_ylim()
+    assert lo < 3.0 and hi > 300.0
