@@ -7,6 +7,7 @@ import os
 import matplotlib
 
 matplotlib.use('Agg')
+import matplotlib.colors as mcolors  # noqa: E402
 import matplotlib.figure  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -158,3 +159,65 @@ def test_track_csv_orders_a_decade_apart_on_a_log_axis(tmp_path, saved):
     assert ax.get_yscale() == 'log'
     lo, hi = ax.get_ylim()
     assert lo < 3.0 and hi > 300.0
+
+
+def _run(damper, profile='runup', n=4000, flagged=slice(100, 150)):
+    """A synthetic vehicle test for the report's figures: 2 s run-up, 400 estimates of which
+    50 flagged (100-149)."""
+    t = np.arange(n) / FS
+    rpm = 1000 + 500 * t
+    w8, w10 = speeds(t, rpm), speeds(t, rpm, 90.0, phase=1.0)
+    m = 400
+    est = {'t': np.linspace(0.1, 1.9, m), 'rpm': np.linspace(1050, 1950, m),
+           'flags': np.zeros(m, int), 'o2_J8': np.full(m, 300.0), 'o2_J10': np.full(m, 90.0)}
+    est['flags'][flagged] = 1
+    return {'t': t, 'omega': np.vstack([w8, w10]), 'est': est}
+
+
+def _hex(c):
+    return mcolors.to_hex(c)
+
+
+def test_report_vehicle_test_colours_per_damper_and_gaps(tmp_path, saved):
+    """J8 red and J10 green whatever the damper (green is the DMF's, red the simple
+    pendulum's in the study's figures); and the 2nd-order line had bridged flagged
+    estimates."""
+    from dmf_cpva_ros.paper import report
+    report.run_figures(str(tmp_path), {('runup', 'bifilar', 32): _run('bifilar')})
+    fig = next(f for f in saved if any('Fig. 34' in a.get_title() for a in f.axes))
+    ax = next(a for a in fig.axes if 'Fig. 34' in a.get_title())
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert _hex(lines['J8 2nd order'].get_color()) == _hex('tab:blue')
+    assert _hex(lines['J10 2nd order'].get_color()) == _hex('black')
+    y = np.asarray(lines['J10 2nd order'].get_ydata(), float)
+    assert len(y) == 400 and np.isnan(y[100:150]).all() and np.isfinite(y[:100]).all()
+
+
+def test_report_order_map_shares_one_colour_scale(tmp_path, saved):
+    """J8 and J10 order maps side by side had each their own colour scale."""
+    from dmf_cpva_ros.paper import report
+    report.waterfall(str(tmp_path), _run('dmf'), 'dmf')
+    fig = saved[-1]
+    maps = [a for a in fig.axes if 'order map' in a.get_title()]
+    meshes = [c for a in maps for c in a.collections
+              if isinstance(c, matplotlib.collections.QuadMesh)]
+    assert len(meshes) == 2
+    assert meshes[0].get_clim() == pytest.approx(meshes[1].get_clim())
+
+
+def test_report_fig40_breaks_lines_at_flagged_estimates(tmp_path, saved):
+    from dmf_cpva_ros.paper import report
+    from dmf_cpva_ros.paper.study import SPEEDS
+    runs = {('runup', 'dmf', 36): _run('dmf'), ('runup', 'bifilar', 32): _run('bifilar')}
+    second = {(r, d): (300.0, 90.0) for r in SPEEDS for d in ('dmf', 'simple', 'bifilar')}
+    report.fig40_41(str(tmp_path), runs, second, None)
+    fig = saved[-1]
+    for ax in (fig.axes[0], fig.axes[2]):
+        model = [ln for ln in ax.get_lines() if ln.get_label() in
+                 ('J10 dmf', 'J10 bifilar', 'model dmf', 'model bifilar')]
+        assert len(model) == 2
+        for ln in model:
+            y = np.asarray(ln.get_ydata(), float)
+            assert len(y) == 400 and np.isnan(y[100:150]).all() and np.isfinite(y[:100]).all()
+    colours = {ln.get_label(): _hex(ln.get_color()) for ln in fig.axes[0].get_lines()}
+    assert colours == {'J10 dmf': _hex('tab:green'), 'J10 bifilar': _hex('black')}

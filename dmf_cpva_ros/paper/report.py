@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from ..config import load_config
+from ..figures import COLOURS, gapped
 from ..live import LiveSimulator
 from ..outputs import atomic_open, savefig, say
 from ..tracking import DualTracker, differentiate, track
@@ -82,20 +83,26 @@ def run_figures(out, runs):
         label = (f'{"idle ~750 rpm" if profile == "idle" else "run-up 1000 -> 3500 rpm"}, '
                  f'{"DMF" if damper == "dmf" else "DMF + bifilar CPVA"}')
         fig, axes = plt.subplots(3, 1, figsize=(11, 8.5))
-        _band(axes[0], t, w[0] * RAD_S_TO_RPM, 'tab:red', 'J8 primary (engine side)')
-        _band(axes[0], t, w[1] * RAD_S_TO_RPM, 'tab:green', 'J10 gearbox input')
+        # J8 blue and J10 in its damper's colour, as in the study's and the bags' figures
+        # (J8 had been red, the simple pendulum's colour there, and J10 green whatever
+        # the damper, the DMF's colour there)
+        c8, c10 = COLOURS['J8'], COLOURS[damper]
+        _band(axes[0], t, w[0] * RAD_S_TO_RPM, c8, 'J8 primary (engine side)')
+        _band(axes[0], t, w[1] * RAD_S_TO_RPM, c10, 'J10 gearbox input')
         axes[0].set_ylabel('speed [rpm]')
         axes[0].set_title(f'Fig. {fig_no} analog: speeds of J8 and J10, {label}')
         acc8, acc10 = differentiate(w[0], 2000.0), differentiate(w[1], 2000.0)
-        _band(axes[1], t, acc8, 'tab:red', 'J8')
-        _band(axes[1], t, acc10, 'tab:green', 'J10')
+        _band(axes[1], t, acc8, c8, 'J8')
+        _band(axes[1], t, acc10, c10, 'J10')
         axes[1].set_ylabel('angular acceleration [rad/s$^2$]')
         axes[1].set_title(f'Fig. {fig_no + 1} analog: overall angular acceleration of J8 and '
                           f'J10, {label}')
         ok = est['flags'] == 0
         x = est['t'] if profile == 'idle' else est['rpm']
-        axes[2].plot(x[ok], est['o2_J8'][ok], color='tab:red', lw=0.8, label='J8 2nd order')
-        axes[2].plot(x[ok], est['o2_J10'][ok], color='tab:green', lw=0.8, label='J10 2nd order')
+        # broken where flagged (a line through the clean ones only bridged a dropout)
+        axes[2].plot(x, gapped(est['o2_J8'], ok), color=c8, lw=0.8, label='J8 2nd order')
+        axes[2].plot(x, gapped(est['o2_J10'], ok), color=c10, lw=0.8,
+                     label='J10 2nd order')
         both = np.concatenate([est['o2_J8'][ok], est['o2_J10'][ok]])
         if len(both) and np.nanmin(both) > 0 and np.nanmax(both) / np.nanmin(both) > 10:
             axes[2].set_yscale('log')          # linear where the data span less than a decade
@@ -124,11 +131,19 @@ def waterfall(out, data, damper):
     orders = tuple(np.arange(0.5, 10.01, 0.5))
     t, w = data['t'], data['omega']
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for ax, ch, name in ((axes[0], 0, 'J8'), (axes[1], 1, 'J10')):
+    maps = []
+    for ch in (0, 1):
         res = track(t, w[ch], orders=orders, omega_ref=w[0], revs=2.0, hop_revs=2.0)
         amp = np.maximum(res.amplitude.T, 1e-2)
         rpm = np.maximum.accumulate(res.rpm)          # the run-up's speed axis, monotonic
-        mesh = ax.pcolormesh(rpm, orders, np.log10(amp), shading='nearest', cmap='viridis')
+        maps.append((rpm, np.log10(amp)))
+    # one colour scale for both: J8 and J10 side by side are compared colour for colour (each
+    # had been scaled to its own maximum, J10's yellow a fifth of J8's)
+    lo = min(float(np.nanmin(m)) for _, m in maps)
+    hi = max(float(np.nanmax(m)) for _, m in maps)
+    for ax, (rpm, level), name in zip(axes, maps, ('J8', 'J10')):
+        mesh = ax.pcolormesh(rpm, orders, level, shading='nearest', cmap='viridis',
+                             vmin=lo, vmax=hi)
         ax.set_xlabel('engine speed [rpm]')
         ax.set_title(f'{name} order map, run-up 1000 -> 3500 rpm, '
                      f'{"DMF" if damper == "dmf" else "DMF + bifilar CPVA"}')
@@ -144,13 +159,16 @@ def waterfall(out, data, damper):
 def fig40_41(out, runs, second, attn):
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(15, 5))
-    for damper, colour in (('dmf', 'tab:green'), ('bifilar', 'black')):
+    for damper in ('dmf', 'bifilar'):
+        colour = COLOURS[damper]
         est = runs['runup', damper, 36 if damper == 'dmf' else 32]['est']
         ok = est['flags'] == 0
-        axes[0].semilogy(est['rpm'][ok], est['o2_J10'][ok], color=colour, lw=0.8,
+        # broken where flagged (a line through the clean ones only bridged a dropout)
+        axes[0].semilogy(est['rpm'], gapped(est['o2_J10'], ok), color=colour, lw=0.8,
                          label=f'J10 {damper}')
-        axes[2].plot(est['rpm'][ok], 100 * (1 - est['o2_J10'][ok] / est['o2_J8'][ok]),
-                     color=colour, lw=0.6, label=f'model {damper}')
+        with np.errstate(divide='ignore', invalid='ignore'):
+            attn = 100 * (1 - gapped(est['o2_J10'], ok) / est['o2_J8'])
+        axes[2].plot(est['rpm'], attn, color=colour, lw=0.6, label=f'model {damper}')
         fit = [r for r in RUNUP_RPM if r in cal.FIT_RPM]
         held = [r for r in RUNUP_RPM if r not in cal.FIT_RPM]
         axes[2].plot(fit, [PAPER_RUNUP[damper][r] for r in fit], 'o', color=colour,

@@ -9,6 +9,7 @@ import os
 import numpy as np
 
 from ..config import build_config, read_raw
+from ..figures import COLOURS
 from ..model.analysis import amplitude_spectrum, steady_amplitudes, whole_revolutions
 from ..model.chain import simulate
 from ..outputs import atomic_open, savefig, say
@@ -161,12 +162,12 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    colours = {'dmf': 'tab:green', 'simple': 'tab:red', 'bifilar': 'black'}
+    colours = COLOURS
     def per_damper(rpm, path, xlabel, ylabel, title, curve, xlim=None):
         """J8 of the DMF run and J10 of every damper, one figure."""
         fig, ax = plt.subplots(figsize=(9.2, 4))
         cfg, res = runs[rpm, 'dmf']
-        ax.plot(*curve(cfg, res, cfg.role('engine')), color='tab:blue', lw=0.8,
+        ax.plot(*curve(cfg, res, cfg.role('engine')), color=colours['J8'], lw=0.8,
                 label='J8 primary')
         for damper in DAMPERS:
             c2, r2 = runs[rpm, damper]
@@ -203,14 +204,14 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     names = {'dmf': 'DMF', 'simple': 'DMF + simple', 'bifilar': 'DMF + bifilar'}
     for ax, table, label in ((axes[0], overall, 'overall'), (axes[1], second, '2nd order')):
-        ax.semilogy(SPEEDS, [table[r, 'dmf'][0] for r in SPEEDS], 'o-', color='tab:blue',
+        ax.semilogy(SPEEDS, [table[r, 'dmf'][0] for r in SPEEDS], 'o-', color=colours['J8'],
                     label='J8 primary, model (DMF)')
         for damper in DAMPERS:
             ax.semilogy(SPEEDS, [table[r, damper][1] for r in SPEEDS], 'o-',
                         color=colours[damper], label=f'J10 gearbox, model, {names[damper]}')
         if label == 'overall':              # the paper's Table 4: J8 and the three J10 columns
-            ax.semilogy(SPEEDS, [PAPER_TABLE4[r][0] for r in SPEEDS], 's--', color='tab:blue',
-                        mfc='none', label='J8 primary, paper')
+            ax.semilogy(SPEEDS, [PAPER_TABLE4[r][0] for r in SPEEDS], 's--',
+                        color=colours['J8'], mfc='none', label='J8 primary, paper')
             for k, damper in enumerate(DAMPERS):
                 ax.semilogy(SPEEDS, [PAPER_TABLE4[r][k + 1] for r in SPEEDS], 's--',
                             color=colours[damper], mfc='none',
