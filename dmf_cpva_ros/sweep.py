@@ -1230,22 +1230,28 @@ def write_plots(out_dir, spec, results):
                 sel = (np.ones(len(x), bool) if g is None else
                        np.array([v[p['group']] == g for v in spec.values]))
                 order = np.argsort(x[sel], kind='stable')
-                kw = ({'label': None if g is None else f'{p["group"]} = {g:.5g}'}
+                kw = ({'label': None if g is None else _group_label(p['group'], g, spec.raw)}
                       if scale is None else {'color': scale[1](scale[0](g))})
                 # a line only through one value per x (other keys fixed): where other swept
                 # keys vary too, a line would zig-zag between them
                 style = 'o-' if spec.mode == 'grid' and len(set(x[sel])) == sel.sum() else '.'
                 ax.plot(x[sel][order], y[sel][order], style, ms=4, **kw)
-            ax.set_xlabel(axis_label(p['x'], spec.raw))
+            # a failed case (NaN in the CSV) is a dotted line at its x, not a silent gap
+            failed = np.array([bool(res['error']) for res in results])
+            for k, xf in enumerate(sorted(set(x[failed]))):
+                ax.axvline(xf, color='tab:red', ls=':', lw=1,
+                           label=f'failed case ({int(failed.sum())}; no result)' if k == 0
+                           else None)
+            ax.set_xlabel(_tex(axis_label(p['x'], spec.raw)))
             name, unit = RESPONSES[r]
-            ax.set_ylabel(f'{name} [{unit}]')
+            ax.set_ylabel(f'{name} [{_tex(unit)}]')
             ax.set_title(f'{spec.name}: {name}, steady runs at {_rpm_text(spec)}',
                          fontsize=10)
             ax.grid(alpha=0.3)
             if scale is not None:
                 fig.colorbar(matplotlib.cm.ScalarMappable(*scale), ax=ax,
                              label=axis_label(p['group'], spec.raw))
-            elif p['group'] is not None:
+            if (scale is None and p['group'] is not None) or failed.any():
                 ax.legend(fontsize=8)
             fig.tight_layout()
             path = os.path.join(out_dir, f'{r}_vs_{_safe(p["x"])}.png')
@@ -1253,6 +1259,17 @@ def write_plots(out_dir, spec, results):
             plt.close(fig)
             paths.append(path)
     return paths
+
+
+def _tex(text):
+    """``rad/s^2`` as the other figures write it (rad/s with a raised 2, not a caret)."""
+    return re.sub(r'\^(-?\d+)', r'$^{\1}$', text)
+
+
+def _group_label(key, value, raw):
+    """A legend entry of a group, with its unit: ``dmf.K1 = 400 N m/rad``."""
+    unit = unit_of(key, raw)
+    return f'{key} = {value:.5g}' + (f' {_tex(unit)}' if unit and unit != '-' else '')
 
 
 def _rpm_text(spec):

@@ -221,3 +221,46 @@ def test_report_fig40_breaks_lines_at_flagged_estimates(tmp_path, saved):
             assert len(y) == 400 and np.isnan(y[100:150]).all() and np.isfinite(y[:100]).all()
     colours = {ln.get_label(): _hex(ln.get_color()) for ln in fig.axes[0].get_lines()}
     assert colours == {'J10 dmf': _hex('tab:green'), 'J10 bifilar': _hex('black')}
+
+
+SPEC = """
+name: figs
+config: {config}
+rpm: 2000
+duration: 0.8
+settle: 0.4
+set:
+  absorbers[0].order: 2.0
+parameters:
+  absorbers[0].R: [0.11, 0.115, 0.12]
+  dmf.K1: [500.0, 700.0]
+responses: [j10_order]
+"""
+
+
+def test_sweep_plot_units_in_legend_and_failed_cases_marked(tmp_path, saved):
+    """Two swept keys: the legend had named dmf.K1 = 500 without its unit, the amplitude
+    axis read 'rad/s^2' (a caret), and a failed case was a silent hole in its line."""
+    from dmf_cpva_ros import sweep
+    from dmf_cpva_ros.paper.study import default_config_dir
+    path = tmp_path / 'spec.yaml'
+    path.write_text(SPEC.format(config=os.path.join(default_config_dir(),
+                                                    'driving_bifilar.yaml')))
+    spec = sweep.Spec(str(path))
+    results = []
+    for k, v in enumerate(spec.values):
+        res = {r: 10.0 + v['absorbers[0].R'] + v['dmf.K1'] / 100 for r in sweep.RESPONSES}
+        res['error'] = ''
+        if k == 2:
+            res = {r: math.nan for r in sweep.RESPONSES}
+            res['error'] = 'case 2: refused'
+        results.append(res)
+    sweep.write_plots(str(tmp_path), spec, results)
+    ax = saved[-1].axes[0]
+    unit = sweep.unit_of('dmf.K1', spec.raw)
+    assert unit
+    texts = legend_texts(ax)
+    assert any(s.startswith('dmf.K1 = 500') and s.endswith(unit) for s in texts)
+    assert '^2' not in ax.get_ylabel().replace('$^{2}$', '')
+    failed = [ln for ln in ax.get_lines() if ln.get_label().startswith('failed')]
+    assert failed and failed[0].get_xdata()[0] == pytest.approx(spec.values[2]['absorbers[0].R'])
