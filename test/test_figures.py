@@ -3,6 +3,7 @@ of every PNG the package writes, checked on the matplotlib objects (captured as 
 saved), not on pixels."""
 import math
 import os
+import runpy
 
 import matplotlib
 
@@ -264,3 +265,27 @@ def test_sweep_plot_units_in_legend_and_failed_cases_marked(tmp_path, saved):
     assert '^2' not in ax.get_ylabel().replace('$^{2}$', '')
     failed = [ln for ln in ax.get_lines() if ln.get_label().startswith('failed')]
     assert failed and failed[0].get_xdata()[0] == pytest.approx(spec.values[2]['absorbers[0].R'])
+
+
+def test_plot_runup_bags_breaks_at_the_bags_flags(tmp_path, saved, monkeypatch):
+    """The script had tracked the bag's flagged samples (a dropout) as data."""
+    import dmf_cpva_ros.bag.reader as reader
+    n = int(6 * FS)
+    t = np.arange(n) / FS
+    rpm = 1000 + 400 * t
+    flags = np.zeros(n, np.uint8)
+    flags[int(3 * FS):int(3.5 * FS)] = 1
+
+    def fake(path, topic, channel=0, notes=None):
+        w = speeds(t, rpm) if channel == 0 else speeds(t, rpm, 90.0, phase=1.0)
+        return t, w, flags
+    monkeypatch.setattr(reader, 'read_speed_topic', fake)
+    monkeypatch.setattr('sys.argv', ['plot_runup_bags.py', str(tmp_path),
+                                     str(tmp_path / 'f.png')])
+    runpy.run_path(os.path.join(ROOT, 'scripts', 'plot_runup_bags.py'), run_name='__main__')
+    ax = saved[-1].axes[0]
+    for ln in ax.get_lines():
+        y = np.asarray(ln.get_ydata(), float)
+        x = np.asarray(ln.get_xdata(), float)
+        inside = (x > 1000 + 400 * 3.1) & (x < 1000 + 400 * 3.4)
+        assert inside.any() and np.isnan(y[inside]).all(), ln.get_label()
