@@ -1237,7 +1237,7 @@ def write_plots(out_dir, spec, results):
                 style = 'o-' if spec.mode == 'grid' and len(set(x[sel])) == sel.sum() else '.'
                 ax.plot(x[sel][order], y[sel][order], style, ms=4, **kw)
             # a failed case (NaN in the CSV) is a dotted line at its x, not a silent gap
-            failed = np.array([bool(res['error']) for res in results])
+            failed = np.array([bool(res.get('error')) for res in results])
             for k, xf in enumerate(sorted(set(x[failed]))):
                 ax.axvline(xf, color='tab:red', ls=':', lw=1,
                            label=f'failed case ({int(failed.sum())}; no result)' if k == 0
