@@ -289,3 +289,33 @@ def test_plot_runup_bags_breaks_at_the_bags_flags(tmp_path, saved, monkeypatch):
         x = np.asarray(ln.get_xdata(), float)
         inside = (x > 1000 + 400 * 3.1) & (x < 1000 + 400 * 3.4)
         assert inside.any() and np.isnan(y[inside]).all(), ln.get_label()
+
+
+def test_study_spectra_on_a_log_amplitude_axis(tmp_path, saved):
+    """fft_RPMrpm.png: J8's 2nd order at 600 rad/s^2 on a linear axis left the bifilar's J10
+    (20) and every higher order as a line on zero; the spectra span decades: log."""
+    from types import SimpleNamespace
+
+    from dmf_cpva_ros.paper import study
+    fs = 4000.0
+    t = np.arange(0, 1.0, 1 / fs)
+    runs = {}
+    for rpm in study.SPEEDS:
+        w = rpm * math.pi / 30
+        q = np.column_stack([w * t, w * t])
+        for j10, damper in ((150.0, 'dmf'), (100.0, 'simple'), (20.0, 'bifilar')):
+            a = np.column_stack([600 * np.sin(2 * w * t) + 60 * np.sin(6 * w * t),
+                                 j10 * np.sin(2 * w * t) + 0.5 * np.sin(6 * w * t)])
+            cfg = SimpleNamespace(role=lambda name: 0 if name == 'engine' else 1,
+                                  profiles={'steady': {'settle': 0.2}})
+            runs[rpm, damper] = (cfg, SimpleNamespace(t=t, q=q, a=a))
+    table = {(r, d): (600.0, 50.0) for r in study.SPEEDS for d in study.DAMPERS}
+    study.write_figures(str(tmp_path), runs, table, table, [(0.14, 30.0), (0.15, 27.0)], 1500)
+    spectra = [a for f in saved for a in f.axes if 'FFT' in a.get_title()]
+    assert len(spectra) == len(study.SPEEDS)
+    for ax in spectra:
+        assert ax.get_yscale() == 'log'
+        lo, hi = ax.get_ylim()
+        assert lo < 2.0 < 20.0 < 600.0 < hi       # 60 dB under the largest peak
+    times = [a for f in saved for a in f.axes if 'angular acceleration (paper' in a.get_title()]
+    assert times and all(a.get_yscale() == 'linear' for a in times)   # a signal: linear

@@ -163,8 +163,10 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     colours = COLOURS
-    def per_damper(rpm, path, xlabel, ylabel, title, curve, xlim=None):
-        """J8 of the DMF run and J10 of every damper, one figure."""
+    def per_damper(rpm, path, xlabel, ylabel, title, curve, xlim=None, log=False):
+        """J8 of the DMF run and J10 of every damper, one figure; ``log``: a log amplitude
+        axis down to 1e-3 of the largest peak (a spectrum: on a linear one the bifilar's
+        J10 and every order above the 4th lay on zero under J8's 2nd)."""
         fig, ax = plt.subplots(figsize=(9.2, 4))
         cfg, res = runs[rpm, 'dmf']
         ax.plot(*curve(cfg, res, cfg.role('engine')), color=colours['J8'], lw=0.8,
@@ -175,6 +177,10 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
                     label=f'J10 {damper}')
         if xlim:
             ax.set_xlim(*xlim)
+        if log:
+            top = max(np.nanmax(ln.get_ydata()) for ln in ax.get_lines())
+            ax.set_yscale('log')
+            ax.set_ylim(1e-3 * top, 2.0 * top)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.set_title(title)
@@ -200,7 +206,7 @@ def write_figures(out_dir, runs, overall, second, rl_rows, rl_rpm):
                    last_quarter_second)
         per_damper(rpm, f'fft_{rpm}rpm.png', 'frequency [Hz]', 'amplitude [rad/s$^2$]',
                    f'{rpm} rpm: FFT of angular acceleration (order 2 at {2 * rpm / 60:.1f} Hz)',
-                   spectrum, xlim=(0, min(800, 12 * rpm / 60)))
+                   spectrum, xlim=(0, min(800, 12 * rpm / 60)), log=True)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     names = {'dmf': 'DMF', 'simple': 'DMF + simple', 'bifilar': 'DMF + bifilar'}
     for ax, table, label in ((axes[0], overall, 'overall'), (axes[1], second, '2nd order')):
