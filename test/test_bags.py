@@ -22,6 +22,7 @@ import sqlite3
 import subprocess
 import sys
 
+from full_disk import write_until_full
 import numpy as np
 import pytest
 import yaml
@@ -888,41 +889,14 @@ def test_a_publisher_joining_later_keeps_the_bag_readable_by_rosbags(ros_env, tm
     assert sorted(theirs) == sorted(d for _, d, _, _ in ours)
 
 
-FULL_DISK = r"""
-import resource, sys
-resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))   # as `ulimit -f`: a full disk
-from dmf_cpva_ros.bag.writer import BagWriter
-from dmf_cpva_ros.errors import BagError
-bag = BagWriter(sys.argv[1], chunk_size=16_384).open()
-bag.add_topic('/chatter', 'std_msgs/msg/String')
-written = 0
-try:
-    for k in range(100_000):
-        bag.write('/chatter', b'\x00\x01\x00\x00' + (996).to_bytes(4, 'little') + b'x' * 996,
-                  1_000_000 * (k + 1))
-        written += 1
-except BagError as err:
-    print('write:', err)
-try:
-    bag.close()
-except BagError as err:
-    print('close:', err)
-print('accepted', written, 'kept', bag.kept_counts[0])
-"""
-
-
 def test_a_full_disk_keeps_the_completed_chunks_and_says_so(tmp_path):
     """A write that fails (the disk full; here a file size limit): one error naming the bag,
     then at close metadata.yaml counting the messages of the completed chunks (it was not
     written at all, and the close raised an OSError the recorder reported as an internal
     error), and bag repair salvages those, and the whole records of the chunk cut short."""
     path = str(tmp_path / 'full')
-    res = subprocess.run([sys.executable, '-c', FULL_DISK, path], capture_output=True,
-                         text=True, timeout=120)
-    assert res.returncode == 0 and 'Traceback' not in res.stderr, res.stderr
-    out = res.stdout
+    out, accepted, kept = write_until_full(path)
     assert f'write: {path}: writing failed (File too large)' in out, out
-    accepted, kept = (int(x) for x in re.search(r'accepted (\d+) kept (\d+)', out).groups())
     assert 0 < kept <= accepted
     # the file is cut back to its last completed chunk and finished there: it reads as it
     # is (test_outputs_full.py); bag repair still takes it

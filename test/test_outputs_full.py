@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+from full_disk import file_size_limit, write_until_full
 import numpy as np
 import pytest
 import yaml
@@ -19,18 +20,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BAGS = os.path.join(ROOT, 'bags')
 
 
-def _limit(size):
-    """preexec_fn: a file size limit of ``size`` bytes (Python ignores SIGXFSZ: EFBIG)."""
-    def apply():
-        resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
-    return apply
-
-
 def _cli(args, limit, cwd=None):
     env = dict(os.environ, PYTHONPATH=ROOT, OPENBLAS_NUM_THREADS='1', MPLBACKEND='Agg')
     return subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli', *args],
                           capture_output=True, text=True, timeout=300, env=env, cwd=cwd,
-                          preexec_fn=_limit(limit))
+                          preexec_fn=file_size_limit(limit))
 
 
 def _one_error_line(res):
@@ -41,29 +35,6 @@ def _one_error_line(res):
     return errors[0]
 
 
-RECORD = r"""
-import sys
-from dmf_cpva_ros.bag.writer import BagWriter
-from dmf_cpva_ros.errors import BagError
-bag = BagWriter(sys.argv[1], chunk_size=16_384, custom_data={'run': 'full'}).open()
-bag.add_topic('/chatter', 'std_msgs/msg/String')
-bag.add_topic('/dmf/speeds', 'std_msgs/msg/Float64MultiArray')
-written = 0
-try:
-    for k in range(100_000):
-        bag.write('/chatter', b'\x00\x01\x00\x00' + (996).to_bytes(4, 'little') + b'x' * 996,
-                  1_000_000 * (k + 1))
-        written += 1
-except BagError as err:
-    print('write:', err)
-try:
-    bag.close()
-except BagError as err:
-    print('close:', err)
-print('accepted', written, 'kept', bag.kept_counts[0])
-"""
-
-
 def test_a_bag_cut_by_a_full_disk_reads_as_it_is_in_both_readers(tmp_path):
     """The recorder's bag when the disk fills: every message of its completed chunks, and
     readable as it is by the project's reader and by rosbags (the MCAP file ended inside
@@ -71,21 +42,15 @@ def test_a_bag_cut_by_a_full_disk_reads_as_it_is_in_both_readers(tmp_path):
     invalid" from both, until `bag repair`).  The file is cut back to its last completed
     chunk, which frees the space for the summary, and finished there."""
     from pathlib import Path
-    import re
 
     from rosbags.highlevel import AnyReader
 
     from dmf_cpva_ros.bag.reader import BagReader
     path = str(tmp_path / 'full')
-    res = subprocess.run([sys.executable, '-c', RECORD, path], capture_output=True, text=True,
-                         timeout=120, preexec_fn=_limit(150_000),
-                         env=dict(os.environ, PYTHONPATH=ROOT))
-    assert res.returncode == 0 and 'Traceback' not in res.stderr, res.stderr
-    accepted, kept = (int(x) for x in re.search(r'accepted (\d+) kept (\d+)',
-                                                res.stdout).groups())
+    out, accepted, kept = write_until_full(path)
     assert 0 < kept < accepted
     assert (f'close: {path}: writing failed (File too large); the bag keeps the {kept} of '
-            f'{accepted} messages in its completed chunks, readable as it is') in res.stdout
+            f'{accepted} messages in its completed chunks, readable as it is') in out
     with open(os.path.join(path, 'metadata.yaml')) as fh:
         info = yaml.safe_load(fh)['rosbag2_bagfile_information']
     assert info['message_count'] == kept and info['custom_data'] == {'run': 'full'}
@@ -107,7 +72,7 @@ def test_a_bag_on_a_disk_full_from_the_start_is_one_line_and_no_bag(tmp_path):
             'except BagError as err:\n    print("refused:", err)\n')
     path = str(tmp_path / 'none')
     res = subprocess.run([sys.executable, '-c', code, path], capture_output=True, text=True,
-                         timeout=120, preexec_fn=_limit(0),
+                         timeout=120, preexec_fn=file_size_limit(0),
                          env=dict(os.environ, PYTHONPATH=ROOT))
     assert res.returncode == 0 and 'Traceback' not in res.stderr, res.stderr
     assert f'refused: {path}: cannot create the bag: File too large' in res.stdout
