@@ -498,6 +498,18 @@ def test_an_executor_cut_short_by_a_signal_leaves_no_traceback(ros_env):
     assert lines[3] == 'QuietExecutor unraisable: []', lines
 
 
+# the end of a script whose signal must reach the main thread: the command going on for 20 s,
+# or ended by the signal as a KeyboardInterrupt
+GOES_ON = r"""
+    end = time.monotonic() + 20
+    while time.monotonic() < end:         # the command going on
+        sum(range(1000))
+    print('ran on', flush=True)
+except KeyboardInterrupt as stop:
+    print('interrupted', getattr(stop, 'signum', None), flush=True)
+"""
+
+
 LOST_IN_A_CALLBACK = r"""
 import os, signal, sys, time, weakref
 from dmf_cpva_ros.outputs import handle_signals
@@ -514,13 +526,7 @@ thing = Thing()
 ref = weakref.ref(thing, callback)
 try:
     del thing
-    end = time.monotonic() + 20
-    while time.monotonic() < end:         # the command going on
-        sum(range(1000))
-    print('ran on', flush=True)
-except KeyboardInterrupt as stop:
-    print('interrupted', getattr(stop, 'signum', None), flush=True)
-"""
+""" + GOES_ON
 
 
 @pytest.mark.parametrize('delay', [None, 0.0], ids=['as-shipped', 'at-once'])
@@ -567,13 +573,7 @@ class Thing:
 try:
     thing = Thing()
     del thing
-    end = time.monotonic() + 20
-    while time.monotonic() < end:         # the command going on
-        sum(range(1000))
-    print('ran on', flush=True)
-except KeyboardInterrupt as stop:
-    print('interrupted', getattr(stop, 'signum', None), flush=True)
-"""
+""" + GOES_ON
 
 
 def test_a_signal_while_another_unraisable_hook_runs_is_not_lost():
