@@ -9,10 +9,14 @@ import struct
 
 import numpy as np
 
-from .bag.cdr import HEADER, decode_f64_array, encode_f64_array
+from .bag.cdr import (
+    FLOAT_ARRAY,  # noqa: F401  (the contract's stream type, named here too)
+    HEADER,
+    decode_f64_array,
+    encode_f64_array,
+)
 from .errors import BagError, SignalError
 
-FLOAT_ARRAY = 'std_msgs/msg/Float64MultiArray'
 SPEEDS = '/dmf/speeds'            # rows: t_s, omega_primary, omega_gearbox, flags_p, flags_g
 TRUE_ACCEL = '/dmf/true_accel'    # rows: t_s, a_J8, a_J10 [rad/s^2] from the model itself
 ORDERS = '/dmf/orders'            # one estimate per message, see ORDER_FIELDS

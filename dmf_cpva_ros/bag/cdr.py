@@ -14,6 +14,7 @@ import numpy as np
 
 from ..errors import BagError
 
+FLOAT_ARRAY = 'std_msgs/msg/Float64MultiArray'   # the type of every stream of the contract
 HEADER = b'\x00\x01\x00\x00'
 
 

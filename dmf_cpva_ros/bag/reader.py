@@ -21,7 +21,7 @@ import tempfile
 import numpy as np
 
 from ..errors import BagError
-from .cdr import decode_rows
+from .cdr import FLOAT_ARRAY, decode_rows
 
 INF_SEC = 9223372036
 INF_NSEC = 854775807
@@ -678,14 +678,19 @@ def open_bag_check(path, topic=None, namespaced=False):
             topic = bag.contract_topic(topic) or topic
         if topic is not None:
             bag.check_topics([topic], ' to replay')
-        if topic is not None and bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
-            raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
-                           f'std_msgs/msg/Float64MultiArray')
+        if topic is not None:
+            _require_float_array(bag, path, topic)
         # a topic recorded without messages: the player and the tracker were started, and
         # the replay ended with 'order_tracker received no speeds on /dmf/speeds (see LOG)'
         if topic is not None and next(iter(bag.messages([topic])), None) is None:
             raise BagError(f'{path}: topic {topic} has no messages')
     return topic
+
+
+def _require_float_array(bag, path, topic):
+    """A BagError unless ``topic`` of the open ``bag`` carries the contract's stream type."""
+    if bag.topics[topic] != FLOAT_ARRAY:
+        raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected {FLOAT_ARRAY}')
 
 
 def read_rows(path, topic, rows=None):
@@ -698,9 +703,7 @@ def read_rows(path, topic, rows=None):
     times, batches, labels = [], [], ()
     with BagReader(path) as bag:
         bag.check_topics([topic])
-        if bag.topics[topic] != 'std_msgs/msg/Float64MultiArray':
-            raise BagError(f'{path}: {topic} is {bag.topics[topic]}, expected '
-                           f'std_msgs/msg/Float64MultiArray')
+        _require_float_array(bag, path, topic)
         for k, (_, _, raw, log_ns, _) in enumerate(bag.messages([topic])):
             try:
                 r, labels = decode_rows(raw)

@@ -22,6 +22,7 @@ from ..bag.reader import BagReader, ties_in_sample_order
 from ..errors import DmfCpvaError, Interrupted, SignalError
 from ..measure.tacho import FLAG_BELOW_MIN
 from ..topics import (
+    FLOAT_ARRAY,
     ORDERS,
     SPEEDS,
     StreamCounts,
@@ -39,7 +40,6 @@ from .server import DashboardServer
 from .state import State
 
 FS = 2000.0
-F64 = 'std_msgs/msg/Float64MultiArray'      # the type of the contract's /dmf/speeds, /dmf/orders
 MAP_ORDERS = tuple(np.arange(0.5, 8.01, 0.5))
 
 
@@ -113,12 +113,12 @@ def view_topics(reader, topic=None):
     # another type under the contract's name (Float32MultiArray from another tool's bridge):
     # the page said only 'truncated Float64MultiArray', without bag or topic; an /dmf/orders
     # of another type (another tool's) beside the speeds is not ours to show: they are tracked
-    if orders is not None and speeds is not None and reader.topics.get(orders) != F64:
+    if orders is not None and speeds is not None and reader.topics.get(orders) != FLOAT_ARRAY:
         orders = None
     for name in (speeds, orders):
-        if name is not None and reader.topics.get(name) != F64:
+        if name is not None and reader.topics.get(name) != FLOAT_ARRAY:
             raise DmfCpvaError(f'{reader.path}: {name} is {reader.topics.get(name)}, expected '
-                               f'{F64}')
+                               f'{FLOAT_ARRAY}')
     # A topic recorded without messages (a tracker that advertised /dmf/orders and never
     # estimated, an empty recording) is as good as absent: an empty /dmf/orders beside the
     # speeds showed a page of no estimates 'recorded in the bag'; an empty /dmf/speeds an

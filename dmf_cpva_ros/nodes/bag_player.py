@@ -53,7 +53,6 @@ CHECKS = {
     'start_delay': (lambda v: 0 <= v <= 3600, 'seconds in [0, 3600]'),
 }
 CLOCK_HZ = 100.0
-F64 = 'std_msgs/msg/Float64MultiArray'
 # Timing-error histogram: 10 us bins up to 1 s (constant memory whatever the bag's length).
 _BIN_S = 1e-5
 _NBINS = 100_000
@@ -256,7 +255,7 @@ class BagPlayer(ParamNode):
         last_ns = None                       # the log time of the last message published
         # the batches of a topic that share one log time in the order of their samples, as
         # track reads them (a rewritten bag may store such ties either way)
-        timed = [t for t in names if self.reader.topic_info[t].type == F64]
+        timed = [t for t in names if self.reader.topic_info[t].type == tp.FLOAT_ARRAY]
         for topic, _, raw, log_ns, _ in ties_in_sample_order(
                 self.reader.messages(names, start_ns=self.start_ns), timed):
             if not rclpy.ok():

@@ -356,7 +356,7 @@ class OrderTracker(ParamNode):
                 f'domain')
         return publishers
 
-    INPUT_TYPE = 'std_msgs/msg/Float64MultiArray'
+    INPUT_TYPE = topics.FLOAT_ARRAY
 
     def _check_publisher_types(self):
         """A publisher of the input of another type (Float32MultiArray, say) never matches

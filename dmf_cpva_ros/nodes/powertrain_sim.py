@@ -270,7 +270,7 @@ class PowertrainSim(ParamNode):
         other, asks = set(), set()
         for i in self.get_subscriptions_info_by_topic(pub.topic_name):
             node = i.node_namespace.rstrip('/') + '/' + i.node_name
-            if i.topic_type != 'std_msgs/msg/Float64MultiArray':
+            if i.topic_type != topics.FLOAT_ARRAY:
                 other.add((node, i.topic_type))
             elif not _can_match(offer, i.qos_profile):
                 asks.add((node, 'reliable reliability'
@@ -279,7 +279,7 @@ class PowertrainSim(ParamNode):
                           'transient_local durability'))
         parts = [f'{node} subscribes with {kind}' for node, kind in sorted(other)]
         if other:
-            parts[-1] += '; the topic is std_msgs/msg/Float64MultiArray'
+            parts[-1] += f'; the topic is {topics.FLOAT_ARRAY}'
         if asks:
             kinds = {kind for _, kind in asks}
             what = ' and '.join(offered for policy, offered in (
