@@ -404,6 +404,20 @@ def plausibility(name, value, std, lower, upper):
     return f'{where}; {det}'
 
 
+def _paper(row):
+    """The paper's number of a fit_points.csv / ablation.csv row, from the constants (the
+    CSVs keep five digits: 0.11165 of 115 / 1030 would read 0.1116 at four)."""
+    return cal.paper_value((row['point'], int(row['rpm']), row['damper']))
+
+
+def goal_error(row):
+    """The goals' measure of a row (Table 4 in % of the paper's value, the tests in
+    %-points), from its model value: both tables of the report round this one number once
+    (ablation.csv's own two-decimal error, rounded again, could read -3.5 beside -3.4)."""
+    paper, model = _paper(row), float(row['model'])
+    return 100.0 * (model / paper - 1.0) if row['point'].startswith('t4') else model - paper
+
+
 def identification_markdown(ident):
     L = ['## Identification (`dmf-cpva calibrate`, docs/model.md section 9)\n']
     if not ident or not ident.get('params'):
@@ -439,9 +453,8 @@ def identification_markdown(ident):
         L.append('|---|---|---|---|---|---|---|---|')
         for r in sorted(ident['points'], key=lambda r: (r['role'], r['point'], int(r['rpm']),
                                                        r['damper'])):
-            paper, model = float(r['paper']), float(r['model'])
-            err = (f'{100.0 * (model / paper - 1.0):+.1f} %' if r['point'].startswith('t4')
-                   else f'{model - paper:+.1f} pts')
+            paper, model = _paper(r), float(r['model'])
+            err = f'{goal_error(r):+.1f} ' + ('%' if r['point'].startswith('t4') else 'pts')
             L.append(f'| {r["point"]} | {r["rpm"]} | {r["damper"]} | {r["role"]} | '
                      f'{paper:.4g} | {model:.4g} | {err} | {r["error_tolerances"]} |')
     if ident.get('ablation'):
@@ -451,7 +464,7 @@ def identification_markdown(ident):
         labels = list(dict.fromkeys(r['ablation'] for r in ident['ablation']))
         keys = list(dict.fromkeys((r['point'], r['rpm'], r['damper'])
                                   for r in ident['ablation']))
-        val = {(r['ablation'], r['point'], r['rpm'], r['damper']): float(r['error'])
+        val = {(r['ablation'], r['point'], r['rpm'], r['damper']): goal_error(r)
                for r in ident['ablation']}
         L.append('| point | ' + ' | '.join(labels) + ' |')
         L.append('|---' * (len(labels) + 1) + '|')
