@@ -176,6 +176,16 @@ def test_report_writes_markdown_figures_and_attenuation_csv(report):
             assert ('runup_order2', rpm, damper) in keys
 
 
+def test_the_ratio_table_does_not_call_the_simples_own_ratio_fitted(report):
+    """The fit table of the same report.md lists the simple's J10 / J8 at 800 / 1000 /
+    2000 / 3000 rpm as "not fitted" (it enters by its J10 over the DMF chain's); the Table 4
+    ratio table's heading said every ratio of those rows was what the fit fits."""
+    text = (report[0] / 'report.md').read_text()
+    heading = next(ln for ln in text.splitlines() if ln.startswith('### Table 4 as ratios'))
+    assert "the simple's own ratio not fitted" in heading, heading
+    assert '| t4_ratio | 2000 | simple | not fitted |' in text
+
+
 def test_report_bifilar_beats_dmf_at_every_test_point(report):
     out, _ = report
     with open(out / 'attenuation.csv') as fh:

@@ -308,7 +308,8 @@ def markdown(overall, second, rl_rows, attn, files, f4041, ident, use_cal, test_
             cells += [f'{v:.1f}', f'{p[k + 1]}', f'{v - p[k + 1]:+.1f}']
         L.append(f'| {rpm} | ' + ' | '.join(cells) + ' |')
     L.append('\n### Table 4 as ratios J10 / J8 (what the identification fits; 1500 and 2500 rpm '
-             "held out; each chain's J10 over the J8 of its own run)\n")
+             "held out; each chain's J10 over the J8 of its own run; the simple's own ratio not "
+             "fitted: it enters by its J10 over the DMF chain's, t4_simple_dmf below)\n")
     L.append('| rpm | role | ' + ' | '.join(f'{d} model | paper | error %' for d in DAMPERS) +
              ' |')
     L.append('|---' * 11 + '|')
