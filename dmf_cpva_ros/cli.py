@@ -218,6 +218,12 @@ def _cmd_track(args):
                            f'fixed)')
     if args.revs is None:
         args.revs = 2.0
+    if args.window is not None and args.method == 'vold_kalman':
+        raise DmfCpvaError(f'--window {args.window} weights the window of the angle and '
+                           f'streaming methods; --method vold_kalman has none (it smooths in '
+                           f'time)')
+    if args.window is None:
+        args.window = 'rect'
 
     from .formats.csv_files import plot_order_cut, read_pitches, read_signal_csv, write_track_csv
     from .measure.tacho import reconstruct_speed
@@ -301,7 +307,7 @@ def _cmd_track(args):
             raise min(faults, key=lambda f: f[0])[1]
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
                 strict=not args.lenient, min_speed=args.min_rpm * RPM_TO_RAD_S,
-                max_hz=max_hz)
+                max_hz=max_hz, window=args.window)
     notes = []
     if wheel_teeth:
         # the wheel's own response to each order (tooth average, resampling) divided out
@@ -542,6 +548,12 @@ def build_parser():
     s.add_argument('--revs', type=in_range(*REVS_RANGE, 'revolutions'), default=None,
                    help='analysis window in revolutions, in [0.5, 64] (default 2; angle and '
                         'streaming methods)')
+    s.add_argument('--window', choices=('rect', 'hann'), default=None,
+                   help="window weighting, as the order_tracker node's window parameter: "
+                        'rect (default; cancels every order a whole number of cycles away '
+                        'at steady speed) or hann (far less leakage from neighbours that '
+                        'sweep or from non-order tones; give --revs 4 for half orders); '
+                        'angle and streaming methods')
     s.add_argument('--lenient', action='store_true',
                    help='flag bad samples and holes and track through them (default: refuse '
                         'them, naming the sample)')

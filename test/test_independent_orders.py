@@ -294,6 +294,55 @@ def test_the_libraries_hann_window_against_the_reference():
         assert np.all(err < 1e-3 * truth[:, j] + 2e-4 * truth[:, 3]), (k, err.max())
 
 
+@pytest.mark.parametrize('method', ['angle', 'streaming'])
+def test_track_window_hann_keeps_the_half_orders_of_a_fast_runup(method, tmp_path, capsys):
+    """The weak half orders beside a strong 2nd in the 4 s run-up: the rectangular window
+    (track's only one before ``--window``) reads the 0.5th order 9 % and the 1.5th 8.5 % off
+    the truth at 950 - 1000 rpm (the sweeping neighbours leak delta / (2 pi m) into it, a
+    property of that window, reproduced by the reference's rectangular window to 0.1 %);
+    ``--window hann --revs 4`` (the node's ``window``; 4 revolutions put the half orders two
+    bins apart, on the Hann window's zeros) reads them to the implementations' error."""
+    motion, orders, _ = CASES['runup_4s_orders']
+    t, w = speed_record(motion)
+    src, out = tmp_path / 's.csv', tmp_path / 'o.csv'
+    np.savetxt(src, np.c_[t, w], header='t_s,omega_rad_s', comments='', delimiter=',',
+               fmt='%.12g')
+    track_cli(['track', str(src), '--order', '0.5,1,1.5,2,4', '--method', method, '--window',
+               'hann', '--revs', '4', '-o', str(out)], capsys)
+    d = read_csv(out)
+    ok = inside(d, t, 0.2)
+    assert ok.sum() > 0.9 * len(ok)
+    rpm_true, truth = reference(motion, t, orders, d['t_s'][ok], 4.0, 'hann')
+    assert np.abs(d['rpm'][ok] / rpm_true - 1.0).max() < 2e-5
+    for j, k in enumerate(orders):
+        got = d[f'o{k:g}_rad_s2'][ok]
+        err = np.abs(got - truth[:, j])
+        assert np.all(err < 1e-3 * truth[:, j] + 5e-4 * truth[:, 3]), (k, err.max())
+
+
+def test_track_window_applies_to_bags_and_is_refused_where_it_does_not_apply(tmp_path,
+                                                                             capsys):
+    """A bag tracked on both shafts takes ``--window`` as a speed CSV does (the library's
+    Hann estimates, J8 and J10); ``--method vold_kalman`` has no window: refused in one
+    line, nothing written."""
+    from dmf_cpva_ros.tracking import track
+    out = tmp_path / 'o.csv'
+    bag = os.path.join(BAGS, 'idle_dmf')
+    track_cli(['track', bag, '--window', 'hann', '--revs', '4', '-o', str(out)], capsys)
+    d = read_csv(out)
+    sp, _ = bag_streams(bag)
+    for ch, name in ((1, 'J8'), (2, 'J10')):
+        lib = track(sp[0], sp[ch], (2.0,), window='hann', revs=4.0, omega_ref=sp[1],
+                    min_speed=100.0 * math.pi / 30.0)
+        assert np.allclose(d[f'o2_{name}_rad_s2'], lib.amplitude[:, 0], rtol=1e-8)
+    out2 = tmp_path / 'vk.csv'
+    code = cli.main(['track', bag, '--method', 'vold_kalman', '--window', 'hann', '-o',
+                     str(out2)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and '--window hann' in err[0], err
+    assert 'Traceback' not in err[0] and not out2.exists()
+
+
 def test_the_units_at_the_edges(tmp_path, capsys):
     """The same run-up as rad/s (``t_s,omega_rad_s``) and as another tool's table in rpm
     (``Time [s];EngSpd [rpm]``): the same amplitudes [rad/s^2] and the same rpm axis; a

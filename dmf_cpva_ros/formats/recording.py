@@ -215,13 +215,16 @@ def imported_slow_speeds(custom):
     return out
 
 
-def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_speed=0.0):
+def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_speed=0.0,
+               window='rect'):
     """Offline tracking of one or two shafts -> the results columns (see :mod:`.export`);
-    an estimate whose window holds a primary speed below ``min_speed`` [rad/s] is flagged."""
+    an estimate whose window holds a primary speed below ``min_speed`` [rad/s] is flagged;
+    ``window`` rect or hann (:func:`..tracking.track`)."""
     from ..tracking import attenuation, differentiate, track
     wp, wg = omega
     fp, fg = flags
-    rp = track(t, wp, orders=orders, method=method, flags=fp, revs=revs, min_speed=min_speed)
+    rp = track(t, wp, orders=orders, method=method, flags=fp, revs=revs, min_speed=min_speed,
+               window=window)
     cols = {'t_s': rp.t, 'rpm': rp.rpm}
     from ..tracking.core import sample_rate
     fs = sample_rate(t)
@@ -230,7 +233,7 @@ def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_spe
     rg = None
     if wg is not None:
         rg = track(t, wg, orders=orders, method=method, flags=fg, omega_ref=wp, revs=revs,
-                   min_speed=min_speed)
+                   min_speed=min_speed, window=window)
         if len(rg.t) != len(rp.t) or not np.allclose(rg.t, rp.t):
             raise DmfCpvaError('the gearbox estimates do not line up with the primary ones')
         cols['flags'] = cols['flags'] | rg.flags
@@ -288,7 +291,8 @@ def track_recording(args):
     t, omega, flags, meta, _ = load(args)
     from ..units import RPM_TO_RAD_S
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
-                      revs=args.revs, min_speed=getattr(args, 'min_rpm', 0.0) * RPM_TO_RAD_S)
+                      revs=args.revs, min_speed=getattr(args, 'min_rpm', 0.0) * RPM_TO_RAD_S,
+                      window=getattr(args, 'window', None) or 'rect')
     wheel = wheel_correction(cols, meta, orders)
     slow = sampling_limit(cols, meta, orders, args.input,
                           lenient=getattr(args, 'lenient', False))
