@@ -224,6 +224,12 @@ def _cmd_track(args):
                            f'time)')
     if args.window is None:
         args.window = 'rect'
+    if args.hop is not None and args.method != 'streaming':
+        raise DmfCpvaError(f'--hop {args.hop:g} spaces the estimates of --method streaming; '
+                           f'--method {args.method} places its own (angle: every quarter '
+                           f'revolution, vold_kalman: every 10 ms)')
+    if args.hop is None:
+        args.hop = 0.01
 
     from .formats.csv_files import plot_order_cut, read_pitches, read_signal_csv, write_track_csv
     from .measure.tacho import reconstruct_speed
@@ -307,7 +313,7 @@ def _cmd_track(args):
             raise min(faults, key=lambda f: f[0])[1]
     res = track(t, omega, orders=orders, method=args.method, flags=flags, revs=args.revs,
                 strict=not args.lenient, min_speed=args.min_rpm * RPM_TO_RAD_S,
-                max_hz=max_hz, window=args.window)
+                max_hz=max_hz, window=args.window, hop=args.hop)
     notes = []
     if wheel_teeth:
         # the wheel's own response to each order (tooth average, resampling) divided out
@@ -554,6 +560,10 @@ def build_parser():
                         'at steady speed) or hann (far less leakage from neighbours that '
                         'sweep or from non-order tones; give --revs 4 for half orders); '
                         'angle and streaming methods')
+    s.add_argument('--hop', type=in_range(0.001, 0.05, 's'), default=None,
+                   help="time between the streaming method's estimates [s], in [0.001, 0.05] "
+                        "as the order_tracker node's hop (default 0.01; the node's 0.02 and "
+                        '--min-rpm 300 give its estimates)')
     s.add_argument('--lenient', action='store_true',
                    help='flag bad samples and holes and track through them (default: refuse '
                         'them, naming the sample)')

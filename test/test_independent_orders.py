@@ -343,6 +343,32 @@ def test_track_window_applies_to_bags_and_is_refused_where_it_does_not_apply(tmp
     assert 'Traceback' not in err[0] and not out2.exists()
 
 
+def test_track_streaming_with_the_nodes_hop_gives_the_nodes_estimates(tmp_path, capsys):
+    """``track --method streaming --hop 0.02 --min-rpm 300`` of a bag is the library's
+    streaming track with the node's hop and min_rpm, which the live node reproduces (the
+    test below): the command at its default hop (0.01 s) put 115 of the node's 894
+    run-up estimates one sample off, and had no way to take the node's.  ``--hop`` with
+    another method is refused in one line, nothing written."""
+    from dmf_cpva_ros.tracking import track
+    out = tmp_path / 's.csv'
+    bag = os.path.join(BAGS, 'idle_dmf')
+    track_cli(['track', bag, '--method', 'streaming', '--hop', '0.02', '--min-rpm', '300',
+               '--order', '2,4', '-o', str(out)], capsys)
+    d = read_csv(out)
+    sp, _ = bag_streams(bag)
+    for ch, name in ((1, 'J8'), (2, 'J10')):
+        lib = track(sp[0], sp[ch], (2.0, 4.0), method='streaming', hop=0.02, omega_ref=sp[1],
+                    min_speed=300.0 * math.pi / 30.0)
+        assert len(d['t_s']) == len(lib.t) and np.abs(d['t_s'] - lib.t).max() < 1e-9
+        for j, k in enumerate((2.0, 4.0)):
+            assert np.allclose(d[f'o{k:g}_{name}_rad_s2'], lib.amplitude[:, j], rtol=1e-8)
+    out2 = tmp_path / 'a.csv'
+    code = cli.main(['track', bag, '--hop', '0.02', '-o', str(out2)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and '--hop 0.02' in err[0], err
+    assert 'Traceback' not in err[0] and not out2.exists()
+
+
 def test_the_units_at_the_edges(tmp_path, capsys):
     """The same run-up as rad/s (``t_s,omega_rad_s``) and as another tool's table in rpm
     (``Time [s];EngSpd [rpm]``): the same amplitudes [rad/s^2] and the same rpm axis; a

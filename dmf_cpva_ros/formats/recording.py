@@ -216,15 +216,15 @@ def imported_slow_speeds(custom):
 
 
 def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_speed=0.0,
-               window='rect'):
+               window='rect', hop=0.01):
     """Offline tracking of one or two shafts -> the results columns (see :mod:`.export`);
     an estimate whose window holds a primary speed below ``min_speed`` [rad/s] is flagged;
-    ``window`` rect or hann (:func:`..tracking.track`)."""
+    ``window`` rect or hann, ``hop`` [s] of the streaming method (:func:`..tracking.track`)."""
     from ..tracking import attenuation, differentiate, track
     wp, wg = omega
     fp, fg = flags
     rp = track(t, wp, orders=orders, method=method, flags=fp, revs=revs, min_speed=min_speed,
-               window=window)
+               window=window, hop=hop)
     cols = {'t_s': rp.t, 'rpm': rp.rpm}
     from ..tracking.core import sample_rate
     fs = sample_rate(t)
@@ -233,7 +233,7 @@ def track_both(t, omega, flags, orders=(2.0,), method='angle', revs=2.0, min_spe
     rg = None
     if wg is not None:
         rg = track(t, wg, orders=orders, method=method, flags=fg, omega_ref=wp, revs=revs,
-                   min_speed=min_speed, window=window)
+                   min_speed=min_speed, window=window, hop=hop)
         if len(rg.t) != len(rp.t) or not np.allclose(rg.t, rp.t):
             raise DmfCpvaError('the gearbox estimates do not line up with the primary ones')
         cols['flags'] = cols['flags'] | rg.flags
@@ -292,7 +292,8 @@ def track_recording(args):
     from ..units import RPM_TO_RAD_S
     cols = track_both(t, omega, flags, orders=orders, method=args.method,
                       revs=args.revs, min_speed=getattr(args, 'min_rpm', 0.0) * RPM_TO_RAD_S,
-                      window=getattr(args, 'window', None) or 'rect')
+                      window=getattr(args, 'window', None) or 'rect',
+                      hop=getattr(args, 'hop', None) or 0.01)
     wheel = wheel_correction(cols, meta, orders)
     slow = sampling_limit(cols, meta, orders, args.input,
                           lenient=getattr(args, 'lenient', False))
