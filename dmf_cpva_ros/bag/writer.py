@@ -218,11 +218,18 @@ class BagWriter:
             raise BagError(f'{self.path}: writing failed before ({self.failed.strerror}); '
                            f'nothing more is written')
         recv_ns = int(recv_ns)
+        send_ns = recv_ns if send_ns is None else int(send_ns)
+        # MCAP stores both times as unsigned 64-bit nanoseconds: one outside that, let through,
+        # stopped the MCAP library half-way through the record, and the file could then not
+        # be finished either (no summary, no metadata.yaml: "argument out of range")
+        for what, ns in (('log time', recv_ns), ('publish time', send_ns)):
+            if not 0 <= ns < 1 << 64:
+                raise BagError(f'{self.path}: {topic}: {what} {ns} ns is outside what a bag '
+                               f'stores (0 to 2^64 - 1 ns); the message is not written')
         before = self._fh.tell()
         try:
             self._writer.add_message(info['channel'], log_time=recv_ns, data=bytes(data),
-                                     publish_time=int(send_ns if send_ns is not None else recv_ns),
-                                     sequence=0)
+                                     publish_time=send_ns, sequence=0)
             completed = self._fh.tell() != before
             if completed:                           # a chunk was completed: make it durable
                 self._flush()

@@ -222,23 +222,55 @@ class BagRecorder(ParamNode):
             ns = topics.clock_ns(raw)
         except (IndexError, ValueError, struct.error):
             return
-        if self.sim_ns is not None and ns < self.sim_ns - NEW_RUN_BACK_NS:
+        if ns < 0:
+            # int32 seconds allow a time before 0, which no log time can be (it reached the
+            # MCAP writer and broke the bag): passed over, the log times stay at the last one
+            if not getattr(self, 'negative_said', False):
+                self.negative_said = True
+                self.get_logger().warning(
+                    f'use_sim_time: /clock at {ns * 1e-9:g} s (before 0) passed over: a log '
+                    f'time cannot be negative; the messages are logged at the last valid '
+                    f'/clock (said once)')
+            return
+        last = self.sim_ns
+        run = getattr(self, '_run', None)     # (last run's end, its offset, new run's start)
+        if last is not None and run is not None and ns > last + NEW_RUN_BACK_NS and \
+                ns >= run[0] - NEW_RUN_BACK_NS and ns - last > last - run[2] and \
+                not getattr(self, 'two_sources', False):
+            # back on the last run's time line in one step, before the "new run" got that far
+            # by itself: no new run but a second publisher of /clock, alternating with the
+            # first (a simulator at clock:=true beside another time source).  Taken for runs,
+            # each switch back added the other source's time to the log times (1.7e9 s for an
+            # epoch clock: past 2^64 ns within a second, and the recorder died).  The offset
+            # of that "run" is undone and the clock followed as rosbag2 follows it.
+            self.two_sources = True
+            self.clock_offset, self.clock_runs = run[1], self.clock_runs - 1
+            self.get_logger().warning(
+                f'use_sim_time: /clock comes from two sources (it went back from '
+                f'{run[0] * 1e-9:.6g} s to {run[2] * 1e-9:.6g} s and returned to '
+                f'{ns * 1e-9:.6g} s): log times follow the last /clock received, as ros2 bag '
+                f'record --use-sim-time does, and jump between the two; record one time source '
+                f'(clock:=false on powertrain_sim beside another, or a domain of its own)')
+        elif last is not None and ns < last - NEW_RUN_BACK_NS and \
+                not getattr(self, 'two_sources', False):
             # a new run of the time source (a simulator started again): its log times
             # continue after the last run's, so that the bag holds the runs one after the
             # other (followed back, the two interleaved in log-time order, and a replay lost
             # half of its batches as reordered); the messages' own stamps keep their time
-            self.clock_offset += self.sim_ns + CLOCK_STEP_NS - ns
+            self._run = (last, self.clock_offset, ns)
+            self.clock_offset += last + CLOCK_STEP_NS - ns
             self.clock_runs += 1
             self.get_logger().warning(
-                f'use_sim_time: /clock went back from {self.sim_ns * 1e-9:.6g} s to '
+                f'use_sim_time: /clock went back from {last * 1e-9:.6g} s to '
                 f'{ns * 1e-9:.6g} s, a new run of its source (run {self.clock_runs}): its log '
                 f"times continue after the last run's (+{self.clock_offset * 1e-9:.6g} s), so "
                 f'that the bag plays the runs one after the other', throttle_duration_sec=5.0)
-        elif self.sim_ns is not None and ns < self.sim_ns and \
-                not getattr(self, 'clock_back_said', False):
+        elif last is not None and ns < last and \
+                not getattr(self, 'clock_back_said', False) and \
+                not getattr(self, 'two_sources', False):
             self.clock_back_said = True
             self.get_logger().warning(
-                f'use_sim_time: /clock went back from {self.sim_ns * 1e-9:.6g} s to '
+                f'use_sim_time: /clock went back from {last * 1e-9:.6g} s to '
                 f'{ns * 1e-9:.6g} s (a clock that jumped): log times follow it, as ros2 bag '
                 f'record --use-sim-time does (said once)')
         first = self.sim_ns is None
@@ -337,6 +369,8 @@ class BagRecorder(ParamNode):
                            f'; {early} logged before the first /clock')
             if self.clock_runs > 1:
                 counts += f'; {self.clock_runs} runs of the time source, one after the other'
+            if getattr(self, 'two_sources', False):
+                counts += '; /clock from two sources, its log times jumping between them'
             print(f'bag_recorder: wrote {total} messages to {self.bag.path} '
                   f'({counts})', flush=True)
         if self.error:

@@ -1,0 +1,112 @@
+"""Time that does not go as the suite's own runs make it (session 27's audit of the nodes in a
+stack with a foreign /clock).  Two publishers of /clock (a simulator left at clock:=true beside
+a time source at the epoch, 1.7e9 s) made the recorder on sim time take every switch back for
+a new run of its source and add 1.7e9 s to its log times each time: after 11 switches, within
+a second, a log time past 2^64 ns ended it with "internal error: error: argument out of range",
+its bag without metadata.yaml and its MCAP file damaged.  The writer also let such a time
+through to the MCAP library, which left the file unfinishable.  The recorder's methods are
+driven by hand, as in test_recorder_first_clock (which source comes when is not something a
+process test can choose)."""
+import types
+
+import pytest
+
+from dmf_cpva_ros import topics
+from dmf_cpva_ros.bag.reader import BagReader
+from dmf_cpva_ros.bag.writer import BagWriter
+from dmf_cpva_ros.errors import BagError
+from dmf_cpva_ros.nodes.bag_recorder import BagRecorder
+
+EPOCH = 1_700_000_000.0
+
+
+def recorder():
+    node = BagRecorder.__new__(BagRecorder)       # the methods, without a ROS context
+    written, said = [], []
+    node.__dict__.update(
+        done=False, sim_time=True, sim_ns=None, clock_offset=0, clock_runs=1, _held=[],
+        _held_since=None, held_to_clock=0, last_msg=0.0,
+        bag=types.SimpleNamespace(write=lambda t, raw, recv, send: written.append(recv)))
+    logger = types.SimpleNamespace(warning=lambda m, **k: said.append(m),
+                                   info=lambda *a, **k: None)
+    node.get_logger = lambda: logger
+    return node, written, said
+
+
+def test_two_clocks_alternating_are_followed_not_taken_for_new_runs():
+    """The simulator's /clock (0.05 s a batch) and a foreign one at the epoch, alternating:
+    log times follow the last /clock, as ros2 bag record --use-sim-time does, and stay
+    within the two time lines; it is said once, naming the two."""
+    node, written, said = recorder()
+    for k in range(40):
+        node._on_clock(topics.clock_cdr(0.05 * (k + 1)))
+        node._on_msg('/dmf/speeds', b'raw', {'source_timestamp': 1})
+        node._on_clock(topics.clock_cdr(EPOCH + 0.01 * k))
+        node._on_msg('/clock', b'raw', {'source_timestamp': 1})
+    assert max(written) < EPOCH * 1e9 + 10e9, max(written) * 1e-9   # not 40 x 1.7e9 s
+    assert written[-2:] == [2_000_000_000, int(round((EPOCH + 0.39) * 1e9))]
+    assert node.clock_runs == 1
+    two = [m for m in said if 'two sources' in m]
+    assert len(two) == 1, said
+    assert '/clock comes from two sources' in two[0] and '1.7e+09 s' in two[0], two[0]
+    assert 'clock:=false' in two[0]
+
+
+def test_a_source_started_again_is_still_a_new_run():
+    """A simulator run again from 0, longer than the first run (so that its clock passes the
+    first run's end), stays a new run: its log times continue after the first run's."""
+    node, written, said = recorder()
+    for k in range(80):                                   # run 1: 0.05 .. 4.0 s
+        node._on_clock(topics.clock_cdr(0.05 * (k + 1)))
+        node._on_msg('/dmf/speeds', b'raw', {'source_timestamp': 1})
+    for k in range(200):                                  # run 2: 0.05 .. 10.0 s
+        node._on_clock(topics.clock_cdr(0.05 * (k + 1)))
+        node._on_msg('/dmf/speeds', b'raw', {'source_timestamp': 1})
+    assert node.clock_runs == 2
+    assert all(b > a for a, b in zip(written, written[1:]))
+    assert not [m for m in said if 'two sources' in m]
+
+
+def test_a_player_looping_at_a_high_rate_is_a_new_run_each_pass():
+    """bag_player clock:=true at rate:=100 steps its /clock by 1 s; looped, every pass is a
+    new run, also where its last 1 s step lands on the previous pass's end."""
+    node, written, said = recorder()
+    for _ in range(3):
+        for k in range(19):                               # 0.058 .. 18.058 s in 1 s steps
+            node._on_clock(topics.clock_cdr(0.058 + k))
+            node._on_msg('/dmf/speeds', b'raw', {'source_timestamp': 1})
+    assert node.clock_runs == 3
+    assert all(b > a for a, b in zip(written, written[1:]))
+
+
+def test_a_negative_clock_is_passed_over_and_said_once():
+    """A /clock before 0 (int32 seconds allow it) cannot be a log time: passed over with one
+    warning; the log times go on at the last valid one."""
+    node, written, said = recorder()
+    node._on_clock(topics.clock_cdr(2.0))
+    for _ in range(3):
+        node._on_clock(topics.clock_cdr(-5.0))
+        node._on_msg('/dmf/speeds', b'raw', {'source_timestamp': 1})
+    assert written == [2_000_000_000] * 3
+    neg = [m for m in said if 'before 0' in m]
+    assert len(neg) == 1 and '-5 s' in neg[0], said
+
+
+@pytest.mark.parametrize('bad', [2 ** 64, -1])
+def test_the_writer_refuses_a_time_it_cannot_store_and_the_bag_stays_whole(tmp_path, bad):
+    """A log time outside MCAP's unsigned 64-bit nanoseconds is a BagError naming the topic
+    and the time, before the MCAP library sees it: the bag closes whole and reads."""
+    raw = topics.clock_cdr(1.0)
+    w = BagWriter(str(tmp_path / 'b')).open()
+    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    w.write('/clock', raw, 1_000_000_000)
+    with pytest.raises(BagError) as err:
+        w.write('/clock', raw, bad)
+    text = str(err.value)
+    assert '\n' not in text and '/clock' in text and 'log time' in text, text
+    with pytest.raises(BagError):
+        w.write('/clock', raw, 5, send_ns=bad)
+    w.write('/clock', raw, 2_000_000_000)
+    w.close()
+    with BagReader(str(tmp_path / 'b')) as b:
+        assert [n for _, _, _, n, _ in b.messages(['/clock'])] == [1_000_000_000, 2_000_000_000]
