@@ -6,16 +6,24 @@ a second, a log time past 2^64 ns ended it with "internal error: error: argument
 its bag without metadata.yaml and its MCAP file damaged.  The writer also let such a time
 through to the MCAP library, which left the file unfinishable.  The recorder's methods are
 driven by hand, as in test_recorder_first_clock (which source comes when is not something a
-process test can choose)."""
+process test can choose).  And a /clock before 0 from another publisher ended every node on
+use_sim_time with an internal error, inside rclpy's time source."""
+import os
+import re
+import subprocess
+import sys
 import types
 
 import pytest
 
-from dmf_cpva_ros import topics
+from dmf_cpva_ros import domains, topics
 from dmf_cpva_ros.bag.reader import BagReader
 from dmf_cpva_ros.bag.writer import BagWriter
 from dmf_cpva_ros.errors import BagError
 from dmf_cpva_ros.nodes.bag_recorder import BagRecorder
+
+from conftest import config_path
+import procs
 
 EPOCH = 1_700_000_000.0
 
@@ -110,3 +118,83 @@ def test_the_writer_refuses_a_time_it_cannot_store_and_the_bag_stays_whole(tmp_p
     w.close()
     with BagReader(str(tmp_path / 'b')) as b:
         assert [n for _, _, _, n, _ in b.messages(['/clock'])] == [1_000_000_000, 2_000_000_000]
+
+
+def test_rclpy_time_source_passes_a_negative_clock_over():
+    """The nodes' guard of rclpy's time source: a /clock before 0 leaves ROS time as it was
+    (rclpy raised "Seconds value must not be negative" in the executor), a later valid one
+    is taken."""
+    from builtin_interfaces.msg import Time as TimeMsg
+    from rclpy.time_source import TimeSource
+    from rosgraph_msgs.msg import Clock
+
+    from dmf_cpva_ros.nodes import common
+    common.guard_clock_source()
+    ts = TimeSource()
+    ts.clock_callback(Clock(clock=TimeMsg(sec=-5)))
+    assert ts._last_time_set.nanoseconds == 0                 # as it was
+    ts.clock_callback(Clock(clock=TimeMsg(sec=3, nanosec=5)))
+    assert ts._last_time_set.nanoseconds == 3_000_000_005
+
+
+NEGATIVE_CLOCK = r"""
+import sys, time
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+rclpy.init()
+node = rclpy.create_node('negative_clock')
+pub = node.create_publisher(Clock, '/clock',
+                            QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+print('up', flush=True)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    c = Clock()
+    c.clock.sec = -5
+    pub.publish(c)
+    rclpy.spin_once(node, timeout_sec=0.05)
+"""
+
+
+@pytest.fixture
+def domain_env(tmp_path):
+    """A domain from ROS_DOMAIN_ID on when that is set (a developer's range on a shared
+    machine), else any free one."""
+    start = os.environ.get('ROS_DOMAIN_ID')
+    held = domains.lease(int(start) if start and domains.FIRST <= int(start) <= domains.LAST
+                         else None)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_DOMAIN_ID=str(held.domain), ROS_LOG_DIR=str(tmp_path / 'ros_log'),
+               PYTHONUNBUFFERED='1')
+    yield env
+    held.release()
+
+
+def test_a_negative_clock_from_another_publisher_ends_no_node(domain_env):
+    """A tracker and a simulator on use_sim_time beside a publisher of /clock at -5 s: both
+    run to their end (status 0) and each says once that it passed the clock over (both ended
+    with an internal error on its first message)."""
+    peer = subprocess.Popen([sys.executable, '-c', NEGATIVE_CLOCK, '120'], env=domain_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert peer.stdout.readline().strip() == 'up'
+        trk = procs.Node('order_tracker', ['--ros-args', '-p', 'use_sim_time:=true',
+                                           '-p', 'exit_at_end:=true', '-p', 'report:=none'],
+                         domain_env)
+        trk.wait_line('passed over', timeout=120)   # it has the clock before the data
+        sim = procs.Node('powertrain_sim', [
+            '--ros-args', '-p', f'config:={config_path("idle_dmf.yaml")}', '-p', 'profile:=idle',
+            '-p', 'duration:=1.0', '-p', 'rate:=4.0', '-p', 'wait_for:=1', '-p', 'clock:=false',
+            '-p', 'use_sim_time:=true'], domain_env)
+        code, text = sim.finish(timeout=300)
+        assert code == 0, text
+        assert text.count('(before 0) passed over') == 1, text
+        code, text = trk.finish(timeout=120)
+    finally:
+        peer.kill()
+        peer.wait()
+    assert code == 0, text
+    assert 'internal error' not in text and 'Traceback' not in text, text
+    assert text.count('use_sim_time: /clock at -5 s (before 0) passed over') == 1, text
+    assert re.search(r'order_tracker: \d+ samples, 0 dropped, 0 gaps, [1-9]\d* estimates',
+                     text), text

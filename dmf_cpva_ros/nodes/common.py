@@ -109,6 +109,7 @@ class ParamNode(Node):
         with warnings.catch_warnings():      # a signal during the node's creation: rclpy
             warnings.filterwarnings(          # warns while it unwinds; the exit says enough
                 'ignore', 'Failed to fini rosout publisher', RuntimeWarning)
+            guard_clock_source()
             try:
                 super().__init__(name, **kw)
             except InvalidParameterTypeException as err:
@@ -704,6 +705,37 @@ def qos_to_dicts(infos):
             'avoid_ros_namespace_conventions': bool(q.avoid_ros_namespace_conventions),
         })
     return out
+
+
+def guard_clock_source():
+    """rclpy's time source (use_sim_time) with a /clock before 0 passed over, said once per
+    node.  int32 seconds allow one; rclpy's callback raised "Seconds value must not be
+    negative" inside the executor, and every node on use_sim_time in the domain (simulator,
+    tracker, recorder, dashboard) ended with an internal error on one such message from
+    another publisher (session 27's audit).  ROS time stays at the last valid /clock."""
+    from rclpy.time_source import TimeSource
+    if getattr(TimeSource, '_dmf_cpva_guarded', False):
+        return
+    original = TimeSource.clock_callback
+
+    def clock_callback(self, msg):
+        if msg.clock.sec >= 0:
+            return original(self, msg)
+        if getattr(self, '_dmf_cpva_negative_said', False):
+            return None
+        self._dmf_cpva_negative_said = True
+        node = self._get_node()
+        text = (f'use_sim_time: /clock at {msg.clock.sec + msg.clock.nanosec * 1e-9:g} s '
+                f'(before 0) passed over: ROS time cannot be negative; the node keeps the '
+                f'last valid /clock (said once)')
+        if node is not None:
+            node.get_logger().warning(text)
+        else:
+            print(text, file=sys.stderr, flush=True)
+        return None
+
+    TimeSource.clock_callback = clock_callback
+    TimeSource._dmf_cpva_guarded = True
 
 
 def steady_timer(node, period, callback):
