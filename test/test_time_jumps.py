@@ -87,17 +87,16 @@ def test_a_player_looping_at_a_high_rate_is_a_new_run_each_pass():
     assert all(b > a for a, b in zip(written, written[1:]))
 
 
-def test_a_negative_clock_is_passed_over_and_said_once():
-    """A /clock before 0 (int32 seconds allow it) cannot be a log time: passed over with one
-    warning; the log times go on at the last valid one."""
+def test_a_negative_clock_is_passed_over_and_counted():
+    """A /clock before 0 (int32 seconds allow it) cannot be a log time: passed over (rclpy's
+    guarded time source says so), counted; the log times go on at the last valid one."""
     node, written, said = recorder()
     node._on_clock(topics.clock_cdr(2.0))
     for _ in range(3):
         node._on_clock(topics.clock_cdr(-5.0))
         node._on_msg('/dmf/speeds', b'raw', {'source_timestamp': 1})
     assert written == [2_000_000_000] * 3
-    neg = [m for m in said if 'before 0' in m]
-    assert len(neg) == 1 and '-5 s' in neg[0], said
+    assert node.negative_clocks == 3 and not said
 
 
 @pytest.mark.parametrize('bad', [2 ** 64, -1])

@@ -224,13 +224,10 @@ class BagRecorder(ParamNode):
             return
         if ns < 0:
             # int32 seconds allow a time before 0, which no log time can be (it reached the
-            # MCAP writer and broke the bag): passed over, the log times stay at the last one
-            if not getattr(self, 'negative_said', False):
-                self.negative_said = True
-                self.get_logger().warning(
-                    f'use_sim_time: /clock at {ns * 1e-9:g} s (before 0) passed over: a log '
-                    f'time cannot be negative; the messages are logged at the last valid '
-                    f'/clock (said once)')
+            # MCAP writer and broke the bag): passed over, the log times stay at the last
+            # valid one; counted for the closing line (rclpy's guarded time source, which
+            # this node also has on use_sim_time, says it once: common.guard_clock_source)
+            self.negative_clocks = getattr(self, 'negative_clocks', 0) + 1
             return
         last = self.sim_ns
         run = getattr(self, '_run', None)     # (last run's end, its offset, new run's start)
@@ -369,6 +366,9 @@ class BagRecorder(ParamNode):
                            f'; {early} logged before the first /clock')
             if self.clock_runs > 1:
                 counts += f'; {self.clock_runs} runs of the time source, one after the other'
+            if getattr(self, 'negative_clocks', 0):
+                counts += (f'; {self.negative_clocks} /clock before 0 passed over as log '
+                           f'times')
             if getattr(self, 'two_sources', False):
                 counts += '; /clock from two sources, its log times jumping between them'
             print(f'bag_recorder: wrote {total} messages to {self.bag.path} '
