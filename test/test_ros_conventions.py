@@ -158,14 +158,24 @@ def test_params_file_lists_every_parameter_at_its_default(node):
         assert value == table[name][0], name
 
 
+def test_an_empty_config_is_the_default_chain():
+    """``config: ''`` (the simulator's params file, so the launch file) is the default chain,
+    as the parameter's description says; it read the current directory ('cannot read: Is a
+    directory')."""
+    from dmf_cpva_ros.nodes.common import config_path as node_config_path
+    from dmf_cpva_ros.nodes.common import default_config
+    assert node_config_path('') == default_config()
+    assert os.path.basename(default_config()) == 'driving_bifilar.yaml'
+
+
 def test_params_files_are_accepted_by_their_nodes(ros_env, tmp_path):
+    # the file as shipped, its config '' included (the launch file gives it so)
     sim = procs.Node('powertrain_sim', [
         '--ros-args', '--params-file', os.path.join(ROOT, 'config', 'params',
                                                     'powertrain_sim.yaml'),
-        '-p', 'duration:=0.3', '-p', 'rate:=0.0',
-        '-p', f'config:={config_path("idle_dmf.yaml")}'], ros_env)
+        '-p', 'duration:=0.3', '-p', 'rate:=0.0'], ros_env)
     code, out = sim.finish(timeout=300)
-    assert code == 0 and 'profile finished' in out, out
+    assert code == 0 and 'profile finished' in out and 'driving_bifilar:' in out, out
     trk = procs.Node('order_tracker', [
         '--ros-args', '--params-file', os.path.join(ROOT, 'config', 'params',
                                                     'order_tracker.yaml')], ros_env)

@@ -664,8 +664,13 @@ def config_path(name):
     current directory), or else a file of the package's config directory
     (``idle_dmf.yaml``, ``calibrated/idle_dmf.yaml``: share/dmf_cpva_ros/config on an
     install, config/ of the source tree), so that ``ros2 run`` from any directory can name a
-    shipped chain (it was 'HOME/idle_dmf.yaml: config file not found')."""
-    if not name or os.path.isabs(name) or os.path.exists(name):
+    shipped chain (it was 'HOME/idle_dmf.yaml: config file not found').  Empty is the
+    default chain, as the parameter's description says: config/params/powertrain_sim.yaml
+    (and so the launch file) gives ``config: ''``, which read the current directory
+    ('cannot read: Is a directory')."""
+    if not name:
+        return default_config()
+    if os.path.isabs(name) or os.path.exists(name):
         return name
     found = default_config(name)
     if os.path.isfile(found):
