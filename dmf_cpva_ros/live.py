@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, SignalError
 from .measure.pickup import WheelSpec, edge_times
 from .measure.tacho import TachoChannel
 from .model.chain import Model, profile_table
@@ -139,8 +139,13 @@ class LiveSimulator:
             cols = tuple(np.concatenate([[self._last[k + 1]], c]) for k, c in enumerate(cols))
         self._last = (t[-1],) + tuple(c[-1] for c in cols)
         for ch, (q, w) in enumerate(((cols[0], cols[1]), (cols[2], cols[3]))):
-            edges, tooth = edge_times(t, q, w, self.wheels[ch], rng=self._rng[ch],
-                                      state=self._trigger[ch])
+            try:
+                edges, tooth = edge_times(t, q, w, self.wheels[ch], rng=self._rng[ch],
+                                          state=self._trigger[ch])
+            except SignalError:
+                if not np.any(np.diff(q) < 0):
+                    raise
+                raise SignalError(self._backwards(ch, t, q, w)) from None
             if not len(edges):
                 continue
             self._edges[ch].append(edges)
@@ -156,6 +161,21 @@ class LiveSimulator:
         a = res.a[on_grid]
         self._acc.append(np.round(x[on_grid]) / self.fs, a[:, self.eng], a[:, self.gbx])
         return True
+
+    SHAFTS = ('the primary flywheel (J8)', 'the gearbox input shaft (J10)')
+
+    def _backwards(self, ch, t, q, w):
+        """Which shaft turned backwards, when and how far: the pickup's bare 'the shaft turns
+        backwards' named neither, and a user who gave ``rpm:=300`` (inside its range) to a
+        driving chain, whose vibration there swings its shafts through zero, could not tell
+        what to change."""
+        k = int(np.argmax(np.diff(q) < 0))
+        mean_rpm = (q[-1] - q[0]) / (t[-1] - t[0]) / RPM_TO_RAD_S
+        return (f'{self.SHAFTS[ch]} turns backwards at t = {t[k]:.3f} s (speed down to '
+                f'{w.min():.1f} rad/s, {mean_rpm:.0f} rpm on average over {t[0]:.3f} - '
+                f'{t[-1]:.3f} s): its torsional '
+                f'vibration exceeds its mean speed, which a tooth-wheel pickup cannot follow; '
+                f'run {self.config.name} at a higher speed')
 
     def _out_channel(self, ch, t, w, f):
         if len(t):

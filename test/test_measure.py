@@ -711,3 +711,21 @@ def test_live_batches_do_not_depend_on_the_chunk_or_on_taking_a_chunk_at_once():
         np.testing.assert_allclose(np.concatenate([b.edges[ch] for b in batches]),
                                    np.concatenate([b.edges[ch] for b in singles]),
                                    rtol=0, atol=1e-9)
+
+
+def test_live_shaft_turning_backwards_is_named_with_its_time():
+    """The driving chain at the simulator's lowest rpm (300, inside its range) swings the
+    primary through zero speed; the pickup's bare 'the shaft turns backwards' named neither
+    the shaft nor the time nor what to change."""
+    from dmf_cpva_ros.config import load_config
+    from dmf_cpva_ros.live import LiveSimulator
+    cfg = load_config(os.path.join(os.path.dirname(__file__), '..', 'config',
+                                   'driving_bifilar.yaml'))
+    sim = LiveSimulator(cfg, 'steady', rpm=300.0, duration=1.0)
+    with pytest.raises(SignalError) as err:
+        while sim.next_batch(100) is not None:
+            pass
+    text = str(err.value)
+    assert '\n' not in text
+    assert text.startswith('the primary flywheel (J8) turns backwards at t = '), text
+    assert 'rad/s' in text and 'driving_bifilar at a higher speed' in text, text
