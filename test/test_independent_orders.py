@@ -216,7 +216,7 @@ def test_track_against_an_independent_reference_and_the_truth(name, method, tmp_
     rpm_ref, ref = reference(Spline(t, w), t, orders, d['t_s'][ok], 2.0)
     rpm_true, truth = reference(motion, t, orders, d['t_s'][ok], 2.0)
     # the order axis: the same mean speed as the reference's windows, and the motion's
-    # (the CSV's 0.01 rpm: 1.2e-5 at 800 rpm); white speed noise moves the window's angle
+    # (to the CSV's 9 digits); white speed noise moves the window's angle
     # by a random walk, 5 sigma: 5 noise sqrt(N) / FS of the 2 x 2 pi over N samples (the
     # reference's spline integrates each sample's noise differently from the trapezoid, by
     # as much)
@@ -386,9 +386,10 @@ def test_the_units_at_the_edges(tmp_path, capsys):
     da, db = read_csv(tmp_path / 'a.csv'), read_csv(tmp_path / 'b.csv')
     amp_b = db.get('amplitude_rad_s2', db.get('o2_J8_rad_s2'))
     assert len(da['t_s']) == len(db['t_s'])
-    # (a speed CSV's result is written to 0.01 rpm and 6 significant digits, a table's to 9)
-    assert np.allclose(da['rpm'], db['rpm'], rtol=1e-5, atol=0.0)
-    assert np.allclose(da['amplitude_rad_s2'], amp_b, rtol=2e-6, atol=0.0)
+    # (both results to 9 significant digits: a speed CSV's was written to 0.01 rpm and 6
+    # digits, a table's to 9; the one conversion of rpm to rad/s differs by rounding)
+    assert np.allclose(da['rpm'], db['rpm'], rtol=1e-8, atol=0.0)
+    assert np.allclose(da['amplitude_rad_s2'], amp_b, rtol=1e-7, atol=0.0)
     ok = inside(da, t)
     assert np.abs(da['amplitude_rad_s2'][ok] / A2 - 1.0).max() < 1e-3
 

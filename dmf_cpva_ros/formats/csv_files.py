@@ -292,18 +292,20 @@ def read_signal_csv(path):
 
 def write_track_csv(path, result, orders):
     """``t_s,rpm,amplitude_rad_s2,flags`` for one order; ``t_s,rpm,o2_rad_s2,o4_rad_s2,...,
-    flags`` for several."""
+    flags`` for several; times in full, the rest to 9 significant digits (it wrote 0.01 rpm
+    and 6 digits, where a bag's track wrote 9)."""
     orders = [orders] if np.isscalar(orders) else list(orders)
     cols = [result.orders.index(float(k)) for k in orders]
     names = (['amplitude_rad_s2'] if len(orders) == 1 else
              [f'o{k:g}_rad_s2' for k in orders])
+    from .export import _csv_value  # as a bag's or recording's track writes its columns
     with open(path, 'w', newline='') as fh:
         w = csv.writer(fh, lineterminator='\n')
         w.writerow(['t_s', 'rpm'] + names + ['flags'])
         for i in range(len(result.t)):
-            w.writerow([f'{result.t[i]:.6f}', f'{result.rpm[i]:.2f}']
-                       + [f'{result.amplitude[i, c]:.6g}' for c in cols]
-                       + [int(result.flags[i])])
+            w.writerow([_csv_value('t_s', result.t[i]), _csv_value('rpm', result.rpm[i])]
+                       + [_csv_value(n, result.amplitude[i, c]) for n, c in zip(names, cols)]
+                       + [_csv_value('flags', result.flags[i])])
 
 
 def order_cut_figure(result, orders, title):
