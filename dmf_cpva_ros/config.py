@@ -714,7 +714,11 @@ def _build_engine(raw, names, path):
     if firing is None:
         raise ConfigError(f'engine.firing_order: missing; expected the cylinders 1..{n_cyl} in '
                           'firing order, e.g. [1, 3, 4, 2]')
-    if (not isinstance(firing, list) or sorted(firing) != list(range(1, n_cyl + 1))):
+    # each entry an integer first: sorted() of [1, null, 4, 2] or [1, 'a', ...] was a TypeError
+    # traceback
+    if (not isinstance(firing, list)
+            or not all(isinstance(x, int) and not isinstance(x, bool) for x in firing)
+            or sorted(firing) != list(range(1, n_cyl + 1))):
         raise ConfigError(f'engine.firing_order: {firing!r} is not a permutation of cylinders '
                           f'1..{n_cyl}')
     if p['strokes'] not in (2, 4):
