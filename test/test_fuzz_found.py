@@ -29,3 +29,60 @@ def test_a_firing_order_entry_that_is_no_integer_is_named(firing, tmp_path, caps
     path.write_text(text.replace('firing_order: [1, 3, 4, 2]', f'firing_order: {firing}'))
     line = _one_error(capsys, ['modal', str(path)])
     assert 'engine.firing_order' in line and 'permutation of cylinders 1..4' in line
+
+
+def _small_bag(tmp_path, capsys):
+    """A bag of /dmf/speeds and /clock written by `dmf-cpva import` of a 1500 rpm speed CSV."""
+    src = tmp_path / 'speed.csv'
+    t = [k / 2000.0 for k in range(4000)]
+    src.write_text('t_s,omega_rad_s\n' + ''.join(f'{a:.6f},157.0\n' for a in t))
+    bag = tmp_path / 'bag'
+    assert cli.main(['import', str(src), '-o', str(bag)]) == 0
+    capsys.readouterr()
+    return bag
+
+
+@pytest.mark.parametrize('command', [['bag', 'info'], ['track']])
+@pytest.mark.parametrize('edit', [('depth: 0', 'depth: {}'),
+                                  ('sec: 9223372036', 'sec: forever')])
+def test_a_metadata_qos_profile_of_the_wrong_type_is_named(command, edit, tmp_path, capsys):
+    """`depth: {}` or a duration's `sec: forever` in metadata.yaml was a TypeError /
+    ValueError traceback out of int() (bag info, track, replay); now one line naming the
+    topic, and `bag repair` (which reads the MCAP file itself) writes the bag anew."""
+    bag = _small_bag(tmp_path, capsys)
+    meta = bag / 'metadata.yaml'
+    text = meta.read_text()
+    assert edit[0] in text
+    meta.write_text(text.replace(edit[0], edit[1]))
+    argv = command + [str(bag)] + (['-o', str(tmp_path / 'o.csv')] if command == ['track']
+                                   else [])
+    line = _one_error(capsys, argv)
+    assert 'offered QoS profiles of /' in line and 'metadata.yaml' in line
+    assert 'dmf-cpva bag repair' in line
+
+
+@pytest.mark.parametrize('command', [['bag', 'info'], ['track']])
+def test_an_mcap_summary_record_of_an_impossible_length_is_a_damaged_file(command, tmp_path,
+                                                                          capsys):
+    """A flipped length byte of the first summary record (2**64 - 16 bytes) was
+    "OverflowError: cannot fit 'int' into an index-sized integer" out of rosbags, a
+    traceback; now the damaged-MCAP line that names `bag repair`."""
+    import struct
+    bag = _small_bag(tmp_path, capsys)
+    mcap = next(bag.glob('*.mcap'))
+    data = bytearray(mcap.read_bytes())
+    # footer: opcode 0x02, u64 length 20, u64 summary_start, u64 summary_offset_start,
+    # u32 crc, then the 8-byte magic
+    footer = len(data) - 8 - 29
+    assert data[footer] == 0x02
+    summary_start = struct.unpack_from('<Q', data, footer + 9)[0]
+    # the index rosbags reads starts at the data end: the DataEnd record (0x0F, 13 bytes)
+    # just before the summary section
+    data_end = summary_start - 13
+    assert data[data_end] == 0x0F
+    struct.pack_into('<Q', data, summary_start + 1, 2 ** 64 - 16)
+    mcap.write_bytes(bytes(data))
+    argv = command + [str(bag)] + (['-o', str(tmp_path / 'o.csv')] if command == ['track']
+                                   else [])
+    line = _one_error(capsys, argv)
+    assert 'damaged MCAP file' in line and 'dmf-cpva bag repair' in line

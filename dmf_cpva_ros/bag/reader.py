@@ -228,7 +228,8 @@ class BagReader:
             raise BagError(f'{self.path}: not a ROS 2 bag this reader takes (encoding {err} is '
                            f'not supported; expected ros2msg / ros2idl schemas and cdr '
                            f'messages)') from None
-        except (OSError, ValueError, TypeError, EOFError) as err:
+        # OverflowError: a damaged record length past 2**63 (rosbags reads it as a size)
+        except (OSError, ValueError, TypeError, EOFError, OverflowError) as err:
             self.close()
             raise _rosbags_error(self.path, err, self._storage) from None
         except BaseException:
@@ -396,8 +397,18 @@ class BagReader:
                 if t is None:
                     enc = {MessageDefinitionFormat.MSG: 'ros2msg',
                            MessageDefinitionFormat.IDL: 'ros2idl'}.get(c.msgdef.format, '')
+                    try:
+                        qos = qos_dicts(getattr(ext, 'offered_qos_profiles', ()))
+                    except (TypeError, ValueError, AttributeError, OverflowError) as err:
+                        # a hand-edited metadata.yaml ('depth: {}', a duration in words)
+                        # was a traceback of int()
+                        self.close()
+                        raise BagError(f'{self.path}: the offered QoS profiles of {c.topic} '
+                                       f'(in {self.source}) are not rosbag2 QoS ({err}); '
+                                       f'"dmf-cpva bag repair {self.path}" writes the bag '
+                                       f'anew') from None
                     t = Topic(c.topic, name, getattr(ext, 'serialization_format', 'cdr'),
-                              qos=qos_dicts(getattr(ext, 'offered_qos_profiles', ())),
+                              qos=qos,
                               type_hash=c.digest or '', schema_encoding=enc,
                               schema=c.msgdef.data if enc else '')
                     self.topic_info[c.topic] = t
@@ -503,7 +514,7 @@ class BagReader:
             # by side): merged on log time; equal times keep the files' order.
             yield from streams[0] if len(streams) == 1 else \
                 heapq.merge(*streams, key=lambda m: m[3])
-        except (ReaderError, OSError, ValueError, EOFError, KeyError,
+        except (ReaderError, OSError, ValueError, EOFError, KeyError, OverflowError,
                 *_decompression_errors()) as err:
             text = str(err) or type(err).__name__
             if 'not in timestamp order' in text:
