@@ -62,11 +62,14 @@ def test_a_metadata_qos_profile_of_the_wrong_type_is_named(command, edit, tmp_pa
 
 
 @pytest.mark.parametrize('command', [['bag', 'info'], ['track']])
-def test_an_mcap_summary_record_of_an_impossible_length_is_a_damaged_file(command, tmp_path,
-                                                                          capsys):
-    """A flipped length byte of the first summary record (2**64 - 16 bytes) was
-    "OverflowError: cannot fit 'int' into an index-sized integer" out of rosbags, a
-    traceback; now the damaged-MCAP line that names `bag repair`."""
+@pytest.mark.parametrize('length,was', [(2 ** 64 - 16, 'index-sized integer'),
+                                        (2 ** 62, 'the memory')])
+def test_an_mcap_summary_record_of_an_impossible_length_is_a_damaged_file(command, length, was,
+                                                                          tmp_path, capsys):
+    """A damaged length of the first summary record: 2**64 - 16 bytes was "OverflowError:
+    cannot fit 'int' into an index-sized integer" out of rosbags, a traceback; 2**62 bytes
+    was 'out of memory (a shorter --duration or fewer cases?)', of a file of 50 kB.  Now the
+    damaged-MCAP line that names `bag repair`."""
     import struct
     bag = _small_bag(tmp_path, capsys)
     mcap = next(bag.glob('*.mcap'))
@@ -80,9 +83,10 @@ def test_an_mcap_summary_record_of_an_impossible_length_is_a_damaged_file(comman
     # just before the summary section
     data_end = summary_start - 13
     assert data[data_end] == 0x0F
-    struct.pack_into('<Q', data, summary_start + 1, 2 ** 64 - 16)
+    struct.pack_into('<Q', data, summary_start + 1, length)
     mcap.write_bytes(bytes(data))
     argv = command + [str(bag)] + (['-o', str(tmp_path / 'o.csv')] if command == ['track']
                                    else [])
     line = _one_error(capsys, argv)
     assert 'damaged MCAP file' in line and 'dmf-cpva bag repair' in line
+    assert was in line or length < 2 ** 63

@@ -228,9 +228,13 @@ class BagReader:
             raise BagError(f'{self.path}: not a ROS 2 bag this reader takes (encoding {err} is '
                            f'not supported; expected ros2msg / ros2idl schemas and cdr '
                            f'messages)') from None
-        # OverflowError: a damaged record length past 2**63 (rosbags reads it as a size)
-        except (OSError, ValueError, TypeError, EOFError, OverflowError) as err:
+        # OverflowError, MemoryError: a damaged record length past 2**63, or past the memory
+        # (rosbags reads that many bytes; it was a traceback, or 'out of memory (a shorter
+        # --duration ...)'); the index records read here are small in a whole file
+        except (OSError, ValueError, TypeError, EOFError, OverflowError, MemoryError) as err:
             self.close()
+            if isinstance(err, MemoryError):
+                err = ValueError('a record longer than the memory')
             raise _rosbags_error(self.path, err, self._storage) from None
         except BaseException:
             self.close()
@@ -515,8 +519,10 @@ class BagReader:
             yield from streams[0] if len(streams) == 1 else \
                 heapq.merge(*streams, key=lambda m: m[3])
         except (ReaderError, OSError, ValueError, EOFError, KeyError, OverflowError,
-                *_decompression_errors()) as err:
-            text = str(err) or type(err).__name__
+                MemoryError, *_decompression_errors()) as err:
+            # the records streamed here are chunks of at most chunk_size bytes
+            text = 'a record longer than the memory' if isinstance(err, MemoryError) else \
+                str(err) or type(err).__name__
             if 'not in timestamp order' in text:
                 raise BagError(f'{self.path}: an MCAP file without message indexes whose '
                                f'messages are not in log-time order (valid, but this reader '
