@@ -90,3 +90,22 @@ def test_an_mcap_summary_record_of_an_impossible_length_is_a_damaged_file(comman
     line = _one_error(capsys, argv)
     assert 'damaged MCAP file' in line and 'dmf-cpva bag repair' in line
     assert was in line or length < 2 ** 63
+
+
+@pytest.mark.parametrize('node,extra', [('order_tracker', []),
+                                        ('bag_recorder', ['-p', 'output:={d}/rec'])])
+@pytest.mark.parametrize('param', ['use_sim_time', 'start_type_description_service'])
+def test_an_empty_list_for_an_rclpy_parameter_is_one_line(node, extra, param, ros_env,
+                                                          tmp_path):
+    """`-p use_sim_time:=[]` (rcl reads an empty list as no value) was "internal error:
+    ParameterUninitializedException: The parameter 'use_sim_time' is not initialized",
+    status 1; now one line naming the parameter, status 2, and no bag is created."""
+    from procs import Node
+    args = ['--ros-args', '-p', f'{param}:=[]'] + [a.replace('{d}', str(tmp_path))
+                                                   for a in extra]
+    code, text = Node(node, args, ros_env).finish(timeout=120)
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    assert code == 2 and 'Traceback' not in text and len(lines) == 1, text
+    assert lines[0] == (f'{node}: error: parameter {param}: no value (an empty list?); '
+                        f'expected true or false'), text
+    assert not (tmp_path / 'rec').exists()

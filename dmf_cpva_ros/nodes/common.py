@@ -105,7 +105,7 @@ class ParamNode(Node):
     def __init__(self, name, **kw):
         import warnings
 
-        from rclpy.exceptions import InvalidParameterTypeException
+        from rclpy.exceptions import InvalidParameterTypeException, ParameterUninitializedException
         with warnings.catch_warnings():      # a signal during the node's creation: rclpy
             warnings.filterwarnings(          # warns while it unwinds; the exit says enough
                 'ignore', 'Failed to fini rosout publisher', RuntimeWarning)
@@ -126,6 +126,15 @@ class ParamNode(Node):
                 kind = {'BOOL': 'true or false'}.get(kind, f'a value of type {kind.lower()}')
                 raise DmfCpvaError(f'parameter {pname} = {value!r}: expected {kind}') \
                     from None
+            except ParameterUninitializedException as err:
+                # -p use_sim_time:=[] (rcl: an empty list, no type): rclpy's own boolean
+                # parameters read back unset; it was 'internal error:
+                # ParameterUninitializedException ...', status 1
+                import re
+                found = re.search(r"parameter '([^']*)'", str(err))
+                pname = found.group(1) if found else str(err)
+                raise DmfCpvaError(f'parameter {pname}: no value (an empty list?); expected '
+                                   f'true or false') from None
         type(self).instance = self          # run_node closes it even if __init__ is cut short
         # an executor of its own: the global one is reset when a signal shuts the context
         # down, and re-creating it on a dead context fails noisily
