@@ -109,3 +109,18 @@ def test_an_empty_list_for_an_rclpy_parameter_is_one_line(node, extra, param, ro
     assert lines[0] == (f'{node}: error: parameter {param}: no value (an empty list?); '
                         f'expected true or false'), text
     assert not (tmp_path / 'rec').exists()
+
+
+@pytest.mark.parametrize('command', ['track', 'import'])
+def test_lenient_of_a_csv_whose_time_stamps_all_repeat_is_one_line(command, tmp_path, capsys):
+    """Every time stamp the same (a logger that wrote its start time on each row): with
+    --lenient, `track` was "ZeroDivisionError: float division by zero" in sample_rate() and
+    `import` "ValueError: zero-size array to reduction operation minimum", tracebacks; both
+    keep one sample after dropping the others.  Now one line saying so."""
+    src = tmp_path / 'speed.csv'
+    src.write_text('t_s,omega_rad_s\n' + ''.join(f'1.0,{157.0 + 0.01 * k:.3f}\n'
+                                                 for k in range(400)))
+    out = tmp_path / ('o.csv' if command == 'track' else 'bag')
+    line = _one_error(capsys, [command, str(src), '-o', str(out), '--lenient'])
+    assert 'of its 400 time stamps increase' in line and 'at least 8' in line
+    assert not out.exists()

@@ -703,7 +703,12 @@ def _checked(ch, path, lenient=False, command='track'):
                               f'stamps){ch.info.get("stamp_hint", "")}'
                               + (lenient_hint(command) if ch.kind == 'speed' and finite
                                  else ''))
+        n = t.size
         t = _drop_stamps(ch)          # --lenient: as a CSV's (tracking.core.sanitize)
+        if t.size < 8:                # every stamp equal: np.min of no intervals, a traceback
+            raise SignalError(f'{path}: channel {ch.name!r} has no usable time base (only '
+                              f'{t.size} of its {n} time stamps increase; a sampled signal '
+                              f'needs at least 8)')
         d = np.diff(t)
     med = float(np.median(d))
     speed_ok = lenient and ch.kind == 'speed'

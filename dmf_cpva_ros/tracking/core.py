@@ -59,6 +59,10 @@ def check_speed_signal(t, omega):
         raise SignalError('speed signal: t and omega must be 1-D arrays of equal length')
     if t.size == 0:
         raise SignalError('speed signal: empty')
+    if t.size == 1:     # no interval: sample_rate() divided by zero (track --lenient of a
+        # CSV whose time stamps all repeat keeps one sample), a traceback
+        raise SignalError(f'speed signal: one sample (t = {t[0]:.6f} s); a sampled signal '
+                          f'needs at least 8')
     if not np.all(np.isfinite(t)):
         k = int(np.argmin(np.isfinite(t)))
         raise SignalError(f'speed signal: non-finite time at sample {k}')

@@ -41,7 +41,12 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
         omega = np.asarray(omega, dtype=float)
         ref0 = omega if omega_ref is None else np.asarray(omega_ref, dtype=float)
         fl0 = np.zeros(len(t), dtype=np.int64) if flags is None else np.asarray(flags)
+        n = len(t)
         t, omega, omega_ref, flags = sanitize(t, omega, ref0, fl0)
+        if len(t) < 8 <= n:
+            raise SignalError(f'speed signal: only {len(t)} of its {n} time stamps increase '
+                              f'(the others repeat or go back, dropped); a sampled signal '
+                              f'needs at least 8')
     t, omega = check_speed_signal(t, omega)
     orders = tuple(float(k) for k in orders)
     if not orders or any(k <= 0 for k in orders):
