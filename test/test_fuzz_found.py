@@ -124,3 +124,16 @@ def test_lenient_of_a_csv_whose_time_stamps_all_repeat_is_one_line(command, tmp_
     line = _one_error(capsys, [command, str(src), '-o', str(out), '--lenient'])
     assert 'of its 400 time stamps increase' in line and 'at least 8' in line
     assert not out.exists()
+
+
+def test_a_csv_whose_tail_a_crash_left_as_nul_bytes_is_named_in_a_short_line(tmp_path, capsys):
+    """A logger's file cut by a power loss ends in a block of NUL bytes (the file system
+    allocated it, the data never came): the refusal quoted the whole cell, a line of 150 kB
+    of '\\x00'.  Now the cell's start and its length."""
+    text = 't_s,omega_rad_s\n' + ''.join(f'{k / 2000.0:.6f},157.0\n' for k in range(4000))
+    data = text.encode()
+    src = tmp_path / 'speed.csv'
+    src.write_bytes(data[:len(data) - 20000] + b'\0' * 20000)
+    line = _one_error(capsys, ['track', str(src), '-o', str(tmp_path / 'o.csv')])
+    assert 'a value is not a number' in line and 'characters)' in line
+    assert len(line) < 300 + len(str(src)), len(line)

@@ -61,14 +61,26 @@ UNITS = {'t_s': ('s', 'sec'), 'omega_rad_s': ('rad/s', 'rad/sec', 'rad s^-1'),
          'flags': ('', '-', '1'), 'tooth': ('', '-', '1')}
 
 
+def _shown(text, limit=60):
+    """``text`` quoted for a message, cut to ``limit`` characters: a row of a file whose tail
+    a crash left as NUL bytes (37 kB of them) was a message line of 150 kB of '\\x00'."""
+    text = str(text)
+    if len(repr(text)) <= limit + 2:
+        return repr(text)
+    cut = limit
+    while cut > 1 and len(repr(text[:cut])) > limit + 2:   # '\x00' is 4 characters
+        cut //= 2
+    return f'{text[:cut]!r}... ({len(text)} characters)'
+
+
 def _drop_cut_row(path, rows, base):
     """The last row taken out of ``rows`` (numbered from ``base`` in the file) when the file
     ends inside it (:func:`_cut_last_row`), with a note saying so."""
     cut = _cut_last_row(path, rows)
     if cut is not None:
-        print(f'note: {path}: row {cut + base} ({",".join(rows[cut])!r}) is not used: the file '
-              f'ends inside it without a line break, as a write cut off does (its values are '
-              f'shorter than those of the rows before)', file=sys.stderr)
+        print(f'note: {path}: row {cut + base} ({_shown(",".join(rows[cut]))}) is not used: '
+              f'the file ends inside it without a line break, as a write cut off does (its '
+              f'values are shorter than those of the rows before)', file=sys.stderr)
         del rows[cut]
 
 
@@ -195,12 +207,12 @@ def read_table_csv(path):
     names = [m.group(1).strip() if m else h for m, h in zip(split, header)]
     units = [m.group(2).strip() if m else '' for m in split]
     if any(not n for n in names):
-        raise SignalError(f'{path}: header {header_line!r}: column {names.index("") + 1} has '
-                          f'no name')
+        raise SignalError(f'{path}: header {_shown(header_line)}: column '
+                          f'{names.index("") + 1} has no name')
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise SignalError(f'{path}: column {dup[0]!r} appears twice in the header '
-                          f'{header_line!r}')
+                          f'{_shown(header_line)}')
     base = 2 + skip                             # the file's row number of rows[0]
     first = next((k for k, r in enumerate(rows) if r), None)
     if first is None:
@@ -225,7 +237,7 @@ def read_table_csv(path):
         except ValueError:
             col = next(j for j, x in enumerate(r) if not _is_number(x, True))
             raise SignalError(f'{path}: row {k + base}: a value is not a number '
-                              f'({names[col]} {r[col]!r})') from None
+                              f'({names[col]} {_shown(r[col])})') from None
     if len(values) < 2:
         raise SignalError(f'{path}: {len(values)} data row(s); a signal needs many samples')
     return names, units, np.array(values, dtype=float)
@@ -237,10 +249,10 @@ def read_signal_csv(path):
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise SignalError(f'{path}: column {dup[0]} appears twice in the header '
-                          f'{header_line!r}; expected t_s[,tooth] or '
+                          f'{_shown(header_line)}; expected t_s[,tooth] or '
                           f't_s,omega_rad_s[,flags]')
     if header[:1] != ['t_s']:
-        raise SignalError(f'{path}: header {header_line!r}; expected t_s (tooth edges) or '
+        raise SignalError(f'{path}: header {_shown(header_line)}; expected t_s (tooth edges) or '
                           f't_s,omega_rad_s (speeds)')
     if not rows:
         raise SignalError(f'{path}: no data rows after the header')
@@ -267,7 +279,7 @@ def read_signal_csv(path):
         except ValueError:
             col = next(j for j, x in enumerate(r) if not _is_number(x, blank_ok[j]))
             raise SignalError(f'{path}: row {k + base}: a value is not a number ({header[col]} '
-                              f'{r[col]!r})') from None
+                              f'{_shown(r[col])})') from None
     data = np.array(values, dtype=float)
     if not np.all(np.isfinite(data[:, 0])):
         k = int(np.nonzero(~np.isfinite(data[:, 0]))[0][0])
@@ -286,7 +298,7 @@ def read_signal_csv(path):
                                   f'signal, 2 bad input, 3 below minimum speed)')
             flags = f.astype(np.int64)
         return 'speed', data[:, 0], data[:, 1], flags
-    raise SignalError(f'{path}: header {header_line!r}; expected t_s[,tooth] or '
+    raise SignalError(f'{path}: header {_shown(header_line)}; expected t_s[,tooth] or '
                       f't_s,omega_rad_s[,flags]')
 
 
