@@ -137,3 +137,51 @@ def test_a_csv_whose_tail_a_crash_left_as_nul_bytes_is_named_in_a_short_line(tmp
     line = _one_error(capsys, ['track', str(src), '-o', str(tmp_path / 'o.csv')])
     assert 'a value is not a number' in line and 'characters)' in line
     assert len(line) < 300 + len(str(src)), len(line)
+
+
+def _limited(argv, tmp_path):
+    """`dmf-cpva ARGV` in a child of at most 4 GB of address space: the cases below asked
+    for 16 GB to 477 GiB before they were refused (the first drew the OOM killer)."""
+    import resource
+    import subprocess
+    import sys
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+    root = os.path.dirname(CONFIG)
+    env = dict(os.environ, OPENBLAS_NUM_THREADS='1',
+               PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get('PYTHONPATH')])))
+    proc = subprocess.run([sys.executable, '-m', 'dmf_cpva_ros.cli'] + argv, cwd=tmp_path,
+                          env=env, preexec_fn=limit, capture_output=True, text=True,
+                          timeout=300)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and 'Traceback' not in proc.stderr, proc.stderr[-2000:]
+    assert len(lines) == 1 and lines[0].startswith('dmf-cpva: error: '), proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize('kind,flags', [
+    ('speed', ['track', '--lenient']),
+    ('speed', ['track', '--lenient', '--method', 'streaming']),
+    ('speed', ['import', '--lenient']),
+    ('edges', ['track', '--teeth', '60']),
+    ('edges', ['import', '--teeth', '60'])])
+def test_a_time_stamp_far_off_the_others_is_named_not_out_of_memory(kind, flags, tmp_path):
+    """One time stamp 1e6 s off a 2 s record (the rows after it shifted): `import --lenient`
+    filled the hole at 2 kHz (16 GB: the OOM killer ended it, SIGKILL), `track --lenient`
+    asked for a 477 GiB angle grid, the streaming method worked through 5e7 hops, and an
+    edge file 2e9 samples: 'out of memory (a shorter --duration or fewer cases?)', an option
+    track has not.  Now one line naming the hole."""
+    if kind == 'speed':
+        rows = [(k / 2000.0, 157.0) for k in range(4000)]
+        text = 't_s,omega_rad_s\n' + ''.join(
+            f'{t + (1e6 if k >= 600 else 0.0):.6f},{w:.3f}\n' for k, (t, w) in enumerate(rows))
+    else:
+        rows = [k * 2.0 * 3.141592653589793 / 60 / 157.0 for k in range(1, 1800)]
+        text = 't_s\n' + ''.join(f'{t + (1e6 if k >= 900 else 0.0):.9f}\n'
+                                 for k, t in enumerate(rows))
+    (tmp_path / 'in.csv').write_text(text)
+    out = 'o.csv' if flags[0] == 'track' else 'bag'
+    line = _limited([flags[0], 'in.csv', '-o', out] + flags[1:], tmp_path)
+    assert 'resampling grid' in line and 'largest hole is 1e+06 s' in line, line
+    assert not (tmp_path / out).exists()

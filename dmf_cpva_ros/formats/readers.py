@@ -847,7 +847,7 @@ def _bridged(ch):
     """A lenient speed channel made whole for resampling: non-finite values replaced by the
     line between their neighbours, holes in the time stamps filled on the channel's own step.
     Returns (t, w, [((t_from, t_to), flag bit), ...]) of what was bridged."""
-    from ..measure.tacho import FLAG_BAD_INPUT, FLAG_NO_SIGNAL
+    from ..measure.tacho import FLAG_BAD_INPUT, FLAG_NO_SIGNAL, check_grid
     t, w = ch.t, ch.values
     bad, holes = ch.info.get('bad'), ch.info.get('holes') or []
     spans = [(span, FLAG_BAD_INPUT) for span in ch.info.get('dropped') or []]
@@ -860,6 +860,8 @@ def _bridged(ch):
                   for a, b in zip(starts, ends)]
     if holes:
         step = 1.0 / ch.info['fs_hz']
+        # a hole of 1e6 s (one stamp off) filled at 2 kHz was 16 GB: the machine's OOM killer
+        check_grid(t, (t[-1] - t[0]) / step, f'{ch.source}: channel {ch.name!r}')
         n = int(round((t[-1] - t[0]) / step)) + 1
         grid = t[0] + np.arange(n) * step
         w = np.interp(grid, t, w)

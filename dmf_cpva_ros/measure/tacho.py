@@ -38,6 +38,23 @@ FIR_TAPS = 97
 GAP_FACTOR = 1.5          # an interval this much longer than the previous one lost edges
 MAX_MISSING = 4           # longer holes are a loss of signal, not counted dropouts
 LEARN_FACTOR = 1.1        # the reference interval follows intervals this close to it only
+# samples an offline resampling grid may hold (1.6 GB of float64): more is a time stamp far
+# off the others, bridged as a hole, that ran out of memory as 'a shorter --duration?'
+MAX_GRID = 2e8
+
+
+def check_grid(t, n, what):
+    """A SignalError when a uniform grid over times ``t`` [s] would hold ``n`` > MAX_GRID
+    samples, naming the record's largest hole (the usual cause: one time stamp far off)."""
+    if n <= MAX_GRID:
+        return
+    t = np.asarray(t, dtype=float)
+    d = np.diff(t)
+    k = int(np.argmax(d))
+    raise SignalError(f'{what}: {t[-1] - t[0]:.6g} s would be {n:.3g} samples on the '
+                      f'resampling grid, more than {MAX_GRID:.0e}; its largest hole is '
+                      f'{d[k]:.6g} s after t = {t[k]:.6f} s (sample {k}): a time stamp off '
+                      f'the others? Cut the recording there')
 
 
 def lowpass_taps(numtaps, cutoff, fs, beta=8.0):
@@ -416,6 +433,8 @@ def reconstruct_speed(edges, teeth, fs=2000.0, bandwidth=800.0, pitches=None, to
     edges = np.asarray(edges, dtype=float)
     if edges.size < 8:
         raise SignalError(f'edge times: {edges.size} edges; need at least 8')
+    if np.all(np.isfinite(edges)):
+        check_grid(edges, (edges[-1] - edges[0]) * fs, 'edge times')
     chan = TachoChannel(teeth, fs, bandwidth, pitches, tooth0, strict=strict)
     parts = [chan.push(edges), chan.flush()]
     return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))

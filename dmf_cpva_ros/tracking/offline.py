@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from ..errors import SignalError
-from ..measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL, lowpass_taps
+from ..measure.tacho import FLAG_BELOW_MIN, FLAG_NO_SIGNAL, check_grid, lowpass_taps
 from ..units import RAD_S_TO_RPM
 from .core import (
     TrackResult,
@@ -53,6 +53,10 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
         raise SignalError(f'orders {orders}: expected positive orders')
     ref = omega if omega_ref is None else check_speed_signal(t, omega_ref)[1]
     fs = fs or sample_rate(t)
+    # a hole of 1e6 s (--lenient, one time stamp off the others): the angle grid asked for
+    # 477 GiB ('out of memory (a shorter --duration ...)'), the streaming tracker made one
+    # estimate per hop through it, without end to see
+    check_grid(t, (t[-1] - t[0]) * fs, 'speed signal')
     flags = np.zeros(len(t), dtype=np.int64) if flags is None else np.asarray(flags).astype(
         np.int64)
     flags = flags | np.where(ref < min_speed, FLAG_BELOW_MIN, 0)
