@@ -185,3 +185,30 @@ def test_a_time_stamp_far_off_the_others_is_named_not_out_of_memory(kind, flags,
     line = _limited([flags[0], 'in.csv', '-o', out] + flags[1:], tmp_path)
     assert 'resampling grid' in line and 'largest hole is 1e+06 s' in line, line
     assert not (tmp_path / out).exists()
+
+
+@pytest.mark.parametrize('command', [['simulate', '--method', m] for m in
+                                     ('rk4', 'etd4', 'exp', 'verlet')] + [['modal']])
+@pytest.mark.parametrize('key', ['K', 'c'])
+def test_a_shaft_value_of_1e308_is_named_not_a_linalg_traceback(command, key, tmp_path,
+                                                                capsys):
+    """`K: 1e308` (or `c:`) is in the schema's range (> 0) but overflows the chain's
+    matrices: simulate was "numpy.linalg.LinAlgError: Array must not contain infs or NaNs"
+    (rk4, verlet) or "OverflowError: cannot convert float infinity to integer" in expm (etd4,
+    exp), modal "LinAlgError: The algorithm failed to compute an eigenvalue", tracebacks.
+    Now one line naming the config's largest value."""
+    text = open(os.path.join(CONFIG, 'idle_dmf.yaml')).read()
+    old = '{type: shaft, between: [cyl1, cyl2], K: 3.0e5, c: 6.0}'
+    assert old in text
+    new = old.replace('K: 3.0e5', 'K: 1.0e308') if key == 'K' else old.replace('c: 6.0',
+                                                                                 'c: 1.0e308')
+    path = tmp_path / 'chain.yaml'
+    path.write_text(text.replace(old, new))
+    if command[0] == 'modal' and key == 'c':
+        assert cli.main(['modal', str(path)]) == 0       # the damping is not in the modes
+        return
+    out = ['--duration', '0.05', '-o', str(tmp_path / 'x.npz')] if command[0] == 'simulate' \
+        else []
+    line = _one_error(capsys, [command[0], str(path)] + command[1:] + out)
+    assert 'the linearised chain overflows' in line, line
+    assert f'its largest value is couplings[2].{key} = 1e+308' in line, line

@@ -96,9 +96,13 @@ def natural_frequencies(model, omega=0.0, stick=False):
     here (omega^2 of the ~4.4 kHz crank modes).  The cut is 1e-10 of it, 1e-5 of the highest
     frequency (0.04 Hz here), so that the slow modes stay: the car chain's driveline
     shuffle near 3 Hz is 5e-7 of it, and a cut of 1e-6 once dropped it."""
-    from scipy.linalg import eigh
+    from scipy.linalg import LinAlgError, eigh
     M, K, _ = model.linear_matrices(omega=omega, stick=stick)
-    vals, vecs = eigh(K, M)
+    try:
+        vals, vecs = eigh(K, M)
+    except LinAlgError as err:       # finite but far out of scale (K of 1e300)
+        from ..errors import ConfigError
+        raise ConfigError(model.overflow_line(f'no eigenvalues: {err}')) from None
     keep = vals > 1e-10 * vals.max()
     return np.sqrt(vals[keep]) / (2.0 * math.pi), vecs[:, keep]
 

@@ -303,7 +303,32 @@ class Model:
             M[p, p] = a.m * a.l ** 2 + s * a.I
             K[p, p] = a.m * a.R * a.l * omega ** 2
             C[p, p] = a.Ca
+        for name, mat in (('mass', M), ('stiffness', K), ('damping', C)):
+            if not np.all(np.isfinite(mat)):
+                raise ConfigError(self.overflow_line(f'its {name} matrix is not finite'))
         return M, K, C
+
+    def _finite_generator(self, m0, K, C, dt):
+        """:func:`block_generator` of a shaft subsystem, refused when it (times the step)
+        overflows: expm's int(log2(inf)) was an OverflowError traceback."""
+        with np.errstate(over='ignore', invalid='ignore'):
+            L = block_generator(m0, K, C)
+            scale = np.linalg.norm(L, 1) * dt
+        if not math.isfinite(scale):
+            raise ConfigError(self.overflow_line('the shaft subsystem is not finite'))
+        return L
+
+    def overflow_line(self, what):
+        """The line for a chain whose matrices overflow (a value typed as 1e308 is in range
+        for the schema, > 0, and its sum on a diagonal is inf; the eigenvalue routines' own
+        LinAlgError was a traceback): the config's largest value named as the likely typo."""
+        values = [(f'inertias[{k}].J', x.J) for k, x in enumerate(self.config.inertias)]
+        values += [(f'couplings[{k}].{key}', v) for k, c in enumerate(self.config.couplings)
+                   for key, v in c.params.items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        key, value = max(values, key=lambda kv: abs(kv[1]))
+        return (f'{self.config.path}: the linearised chain overflows ({what}); its largest '
+                f'value is {key} = {value:g}: a typing error?')
 
     def stable_step(self, method):
         """Largest stable fixed step [s] of ``method`` for the linearised chain.
@@ -319,8 +344,11 @@ class Model:
             return limit / (2.0 * math.pi * f) if f > 0 else math.inf
         M, K, C = self.linear_matrices(omega=0.0, stick=True)
         d = M.shape[0]
-        A = np.block([[np.zeros((d, d)), np.eye(d)],
-                      [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+        with np.errstate(over='ignore', invalid='ignore'):
+            A = np.block([[np.zeros((d, d)), np.eye(d)],
+                          [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+        if not np.all(np.isfinite(A)):
+            raise ConfigError(self.overflow_line('M^-1 K or M^-1 C is not finite'))
         lam = np.linalg.eigvals(A)
         wn = np.abs(lam)
         keep = wn > 1e-6
@@ -509,7 +537,7 @@ class Model:
             m = len(comp)
             act = [j for j, i in enumerate(comp) if i in active]
             p = len(act)
-            L = block_generator(m0[ix], K[np.ix_(ix, ix)], C[np.ix_(ix, ix)])
+            L = self._finite_generator(m0[ix], K[np.ix_(ix, ix)], C[np.ix_(ix, ix)], dt)
             E2, (Q,) = phi_matrices(L, 0.5 * dt, p=1)
             E, (P1, P2, P3) = phi_matrices(L, dt, p=3)
             Q = Q[:, act]
@@ -566,7 +594,7 @@ class Model:
         for k, comp in enumerate(comps):
             ix = np.array(comp)
             m = len(comp)
-            L = block_generator(m0[ix], K[np.ix_(ix, ix)], C[np.ix_(ix, ix)])
+            L = self._finite_generator(m0[ix], K[np.ix_(ix, ix)], C[np.ix_(ix, ix)], dt)
             E, Ps = phi_matrices(L, dt, p=4)
             blocks.append(np.hstack([E, Ps[0]]).ravel())
             blocks.append(Ps[1].ravel())
