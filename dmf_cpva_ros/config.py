@@ -160,7 +160,8 @@ DMF_SCHEMA = {
     'mu_arc': _nonneg('-', 'friction coefficient of the arc springs on their guide (speed '
                       'dependent hysteresis: T_f = mu_arc m_arc r_arc^2 Omega_primary^2)', 0.0),
     'm_arc': _nonneg('kg', 'total mass of the arc springs', 0.0),
-    'r_arc': _nonneg('m', 'radius of the arc-spring centre line', 0.0),
+    # at most 1 m, as engine.bore: 1e308 overflowed r_arc^2 (an OverflowError traceback)
+    'r_arc': Field('m', lo=0.0, hi=1.0, default=0.0, doc='radius of the arc-spring centre line'),
     'wrap_angle': Field('rad', lo=0.0, hi=2.0 * math.pi, default=0.0,
                         doc='angle the arc springs span on their guide: friction '
                         '(1 - exp(-mu_arc wrap_angle)) |spring torque| (0: none)'),

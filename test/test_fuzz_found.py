@@ -212,3 +212,27 @@ def test_a_shaft_value_of_1e308_is_named_not_a_linalg_traceback(command, key, tm
     line = _one_error(capsys, [command[0], str(path)] + command[1:] + out)
     assert 'the linearised chain overflows' in line, line
     assert f'its largest value is couplings[2].{key} = 1e+308' in line, line
+
+
+@pytest.mark.parametrize('edit,needle', [
+    (('r_arc: 0.1 ', 'r_arc: 1.0e308 '), 'couplings[7].r_arc: 1e+308 m is out of range; '
+                                         'expected >= 0 m and <= 1 m'),
+    (('output_rate: 4000.0', 'output_rate: 1.0e-308'),
+     'solver.output_rate: 1e-308 Hz stores one sample every 1e+308 s')])
+@pytest.mark.parametrize('command', ['modal', 'simulate'])
+def test_an_arc_radius_or_output_rate_past_the_floats_is_one_line(edit, needle, command,
+                                                                  tmp_path, capsys):
+    """Each numeric key of idle_dmf.yaml set to 1e308, 1e-308, -0 and 1e15 in turn: two were
+    tracebacks.  `r_arc: 1e308` overflowed r_arc^2 ("OverflowError: (34, 'Numerical result
+    out of range')", modal and simulate); it is a radius in m, at most 1 m as engine.bore.
+    `output_rate: 1e-308` was math.ceil(inf) in the step choice (simulate)."""
+    text = open(os.path.join(CONFIG, 'idle_dmf.yaml')).read()
+    assert edit[0] in text
+    path = tmp_path / 'chain.yaml'
+    path.write_text(text.replace(edit[0], edit[1]))
+    argv = [command, str(path)] + (['--duration', '0.05', '-o', str(tmp_path / 'x.npz')]
+                                   if command == 'simulate' else [])
+    if command == 'modal' and 'output_rate' in edit[0]:
+        assert cli.main(argv) == 0                      # no time step in the modes
+        return
+    assert needle in _one_error(capsys, argv)
