@@ -236,3 +236,15 @@ def test_an_arc_radius_or_output_rate_past_the_floats_is_one_line(edit, needle, 
         assert cli.main(argv) == 0                      # no time step in the modes
         return
     assert needle in _one_error(capsys, argv)
+
+
+def test_the_shipped_simulator_params_file_runs_the_default_chain(ros_env, tmp_path):
+    """config/params/powertrain_sim.yaml, "every parameter at its default", sets
+    `config: ''` ("empty: driving_bifilar.yaml"): the node took '' for the current directory
+    and refused with 'cannot read: Is a directory', status 2, whatever the directory."""
+    from procs import Node
+    params = os.path.join(CONFIG, 'params', 'powertrain_sim.yaml')
+    args = ['--ros-args', '--params-file', params, '-p', 'duration:=0.2', '-p', 'rate:=0.0']
+    code, text = Node('powertrain_sim', args, ros_env).finish(timeout=120)
+    assert code == 0 and 'Is a directory' not in text, text
+    assert 'driving_bifilar: profile runup' in text, text

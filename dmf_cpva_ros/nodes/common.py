@@ -674,7 +674,11 @@ def config_path(name):
     (``idle_dmf.yaml``, ``calibrated/idle_dmf.yaml``: share/dmf_cpva_ros/config on an
     install, config/ of the source tree), so that ``ros2 run`` from any directory can name a
     shipped chain (it was 'HOME/idle_dmf.yaml: config file not found')."""
-    if not name or os.path.isabs(name) or os.path.exists(name):
+    if not name:
+        # '' is the documented "empty: driving_bifilar.yaml" (config/params/powertrain_sim.yaml
+        # sets it): it was the current directory, 'cannot read: Is a directory'
+        return default_config()
+    if os.path.isabs(name) or os.path.exists(name):
         return name
     found = default_config(name)
     if os.path.isfile(found):
