@@ -160,7 +160,8 @@ DMF_SCHEMA = {
     'mu_arc': _nonneg('-', 'friction coefficient of the arc springs on their guide (speed '
                       'dependent hysteresis: T_f = mu_arc m_arc r_arc^2 Omega_primary^2)', 0.0),
     'm_arc': _nonneg('kg', 'total mass of the arc springs', 0.0),
-    'r_arc': _nonneg('m', 'radius of the arc-spring centre line', 0.0),
+    # at most 1 m, as engine.bore: 1e308 overflowed r_arc^2 (an OverflowError traceback)
+    'r_arc': Field('m', lo=0.0, hi=1.0, default=0.0, doc='radius of the arc-spring centre line'),
     'wrap_angle': Field('rad', lo=0.0, hi=2.0 * math.pi, default=0.0,
                         doc='angle the arc springs span on their guide: friction '
                         '(1 - exp(-mu_arc wrap_angle)) |spring torque| (0: none)'),
@@ -714,7 +715,11 @@ def _build_engine(raw, names, path):
     if firing is None:
         raise ConfigError(f'engine.firing_order: missing; expected the cylinders 1..{n_cyl} in '
                           'firing order, e.g. [1, 3, 4, 2]')
-    if (not isinstance(firing, list) or sorted(firing) != list(range(1, n_cyl + 1))):
+    # each entry an integer first: sorted() of [1, null, 4, 2] or [1, 'a', ...] was a TypeError
+    # traceback
+    if (not isinstance(firing, list)
+            or not all(isinstance(x, int) and not isinstance(x, bool) for x in firing)
+            or sorted(firing) != list(range(1, n_cyl + 1))):
         raise ConfigError(f'engine.firing_order: {firing!r} is not a permutation of cylinders '
                           f'1..{n_cyl}')
     if p['strokes'] not in (2, 4):
