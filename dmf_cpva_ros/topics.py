@@ -219,6 +219,27 @@ def unpack_order_estimate(data, orders):
     return dict(zip(names, data))
 
 
+# A stream's time going back by more than NEW_RUN_BACK is a new run of its source (a restarted
+# simulator, a bag played again); less is a reordered batch.  Jumping ahead by more than
+# NEW_RUN_AHEAD is one too: no window spans such a hole, and tracked through it one batch 1e6 s
+# ahead (a source switched to epoch time stamps) made 5e7 flagged estimates, 19 s of CPU and
+# gigabytes in the tracker (session 27's fuzzing).  Both the tracker node and the live page.
+NEW_RUN_BACK = 0.5       # [s]
+NEW_RUN_AHEAD = 10.0     # [s]
+
+
+def run_break(last, t0):
+    """'went back' / 'jumped ahead' when a batch starting at ``t0`` [s] after one ending at
+    ``last`` starts a new run of its source, else None."""
+    if last is None:
+        return None
+    if t0 < last - NEW_RUN_BACK:
+        return 'went back'
+    if t0 > last + NEW_RUN_AHEAD:
+        return 'jumped ahead'
+    return None
+
+
 class StreamCounts:
     """Continuity of a sample stream delivered batch by batch (what order_tracker reports on
     /diagnostics): samples, dropped samples and the gaps they make, malformed or reordered

@@ -8,12 +8,14 @@ through to the MCAP library, which left the file unfinishable.  The recorder's m
 driven by hand, as in test_recorder_first_clock (which source comes when is not something a
 process test can choose).  And a /clock before 0 from another publisher ended every node on
 use_sim_time with an internal error, inside rclpy's time source."""
+import math
 import os
 import re
 import subprocess
 import sys
 import types
 
+import numpy as np
 import pytest
 
 from dmf_cpva_ros import domains, topics
@@ -197,3 +199,70 @@ def test_a_negative_clock_from_another_publisher_ends_no_node(domain_env):
     assert text.count('use_sim_time: /clock at -5 s (before 0) passed over') == 1, text
     assert re.search(r'order_tracker: \d+ samples, 0 dropped, 0 gaps, [1-9]\d* estimates',
                      text), text
+
+
+# -- the data's own time (t_s) jumping ahead ---------------------------------------------------
+FS = 2000.0
+
+
+def steady(t):
+    w = 2000.0 * math.pi / 30.0
+    return np.vstack([w + 5.0 * np.sin(2.0 * w * t), w + 1.0 * np.sin(2.0 * w * t)])
+
+
+def test_a_tracker_input_jumping_ahead_is_a_new_run_not_a_flood_of_estimates():
+    """/dmf/speeds whose t_s jumps 1000 s ahead (a source switched to epoch stamps, a DAQ
+    bridge stopped and started): the tracker node takes it as a new run, as it takes time
+    going back, instead of tracking through the hole (50 000 flagged estimates here; a jump
+    of 1e6 s made 5e7, 19 s of CPU and gigabytes); a hole of 2 s is tracked through, its
+    estimates flagged, as before."""
+    from types import SimpleNamespace
+
+    from dmf_cpva_ros.nodes.common import FirstSubscriberBacklog
+    from dmf_cpva_ros.nodes.order_tracker import OrderTracker
+    from dmf_cpva_ros.topics import StreamCounts, pack_order_estimate
+    from dmf_cpva_ros.tracking.streaming import DualTracker
+
+    said = []
+    pub = SimpleNamespace(get_subscription_count=lambda: 0, publish=lambda m: None)
+    node = SimpleNamespace(
+        stream=StreamCounts(FS), rows=[], n_estimates=0, runs=1, flagged=0, below_min=0,
+        last_rpm=float('nan'), last_wall=None, NEW_RUN_BACK=OrderTracker.NEW_RUN_BACK,
+        pub_orders=pub, orders_out=FirstSubscriberBacklog(pub, 30, pack_order_estimate),
+        get_logger=lambda: SimpleNamespace(info=lambda m: None,
+                                           warn=lambda m, **k: said.append(m)))
+    node._make_trackers = lambda: setattr(node, 'tracker', DualTracker((2.0,), fs=FS))
+    node._new_run = lambda *a: OrderTracker._new_run(node, *a)
+    node._make_trackers()
+
+    def feed(t0, seconds):
+        t = t0 + np.arange(int(seconds * FS)) / FS
+        omega = steady(t)
+        for i in range(0, len(t), 100):
+            OrderTracker._ingest(node, t[i:i + 100], omega[:, i:i + 100],
+                                 np.zeros((2, len(t[i:i + 100])), dtype=np.uint8))
+    feed(0.0, 2.0)
+    before = node.n_estimates
+    feed(1002.0, 2.0)
+    assert node.runs == 2 and node.n_estimates < 2 * before + 10, (node.runs, node.n_estimates)
+    assert len(said) == 1 and 'jumped ahead from 1.9995 s to 1002.0000 s' in said[0], said
+    assert 'new run of the source (run 2)' in said[0]
+    made = node.n_estimates
+    feed(1006.0, 1.0)                        # a hole of 2 s: the same run, tracked through
+    assert node.runs == 2 and node.n_estimates - made > 100
+    assert node.stream.gaps == 1
+
+
+def test_the_live_page_takes_time_jumping_ahead_as_a_new_run():
+    """The live page's runs (and with them its order map's tracker) follow the same rule as
+    the tracker node: 1000 s ahead is a new run, 2 s ahead the same one."""
+    from dmf_cpva_ros.dashboard.state import State
+    st = State()
+    t = np.arange(200) / FS
+    for t0 in (0.0, 2.0):
+        st.add_speeds(t0 + t, steady(t0 + t))
+    assert len(st.runs) == 1
+    st.add_speeds(1000.0 + t, steady(1000.0 + t))
+    assert len(st.runs) == 2
+    st.add_speeds(1002.0 + t, steady(1002.0 + t))
+    assert len(st.runs) == 2

@@ -6,7 +6,8 @@ HTTP server's event streams wait on :attr:`State.cond` and take :meth:`State.pay
 
 A *run* holds the estimates (one row of :func:`topics.order_fields` each, stamped with the
 wall time the dashboard received it), the speed trace (one point per speed batch) and the
-order map (amplitudes binned by rpm).  A new run starts when a stream's time goes back, on
+order map (amplitudes binned by rpm).  A new run starts when a stream's time goes back (or
+jumps ahead past any window, :func:`..topics.run_break`), on
 :meth:`State.reset` (the page's button) or when a run reaches ``max_points`` estimates or
 speed points (its continuation); the previous run is kept for comparison.
 """
@@ -17,10 +18,9 @@ import time
 import numpy as np
 
 from ..paper.attenuation import IDLE_RPM, PAPER_IDLE, PAPER_RUNUP, STEADY_SPAN_RPM
-from ..topics import order_fields
+from ..topics import order_fields, run_break
 from ..units import RAD_S_TO_RPM
 
-BACK_TOLERANCE = 0.5   # [s] a stream's time going back by more than this starts a new run
 DIAG_EXPIRE = 10.0     # [s] a diagnostic status not repeated for this long is dropped
 
 
@@ -156,10 +156,10 @@ class State:
             return run.id
 
     def _run_for(self, stream, t):
-        """The run a sample of ``stream`` at time t belongs to: a new one if time went back."""
+        """The run a sample of ``stream`` at time t belongs to: a new one if time went back
+        or jumped ahead (:func:`..topics.run_break`; the map's tracker starts afresh with it)."""
         run = self.current
-        last = run.last_t.get(stream)
-        if last is not None and t < last - BACK_TOLERANCE:
+        if run_break(run.last_t.get(stream), t) is not None:
             run = self._new_run()
         run.last_t[stream] = t
         return run

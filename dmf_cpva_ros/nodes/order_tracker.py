@@ -269,15 +269,16 @@ class OrderTracker(ParamNode):
         self._edge_out = [[(t0[k0 > last], w0[k0 > last], f0[k0 > last])],
                           [(t1[k1 > last], w1[k1 > last], f1[k1 > last])]]
 
-    # the input's time going back by more than this is a new run of its source (a restarted
-    # simulator, a bag played again), as on the live page; less is a reordered batch, dropped
-    NEW_RUN_BACK = 0.5       # [s]
+    # the input's time going back (or jumping ahead) by more than this is a new run of its
+    # source, as on the live page (topics.run_break); less back is a reordered batch, dropped
+    NEW_RUN_BACK = topics.NEW_RUN_BACK
 
     def _ingest(self, t, omega, flags):
         self.last_wall = time.monotonic()
         last = self.stream.last_t
-        if last is not None and len(t) and t[0] < last - self.NEW_RUN_BACK:
-            self._new_run(last, t[0])
+        how = topics.run_break(last, t[0]) if len(t) else None
+        if how is not None:
+            self._new_run(last, t[0], how)
         first = self.stream.first_t is None
         self.stream.add(t)
         if first and len(t):
@@ -296,12 +297,13 @@ class OrderTracker(ParamNode):
             self.last_rpm = float(rows[-1, 1])
         self.last_wall = time.monotonic()      # idle counts from the end of the work
 
-    def _new_run(self, last, t0):
-        """The source started again: fresh trackers (clean estimates two revolutions into
-        the new run), continuity counted from it; every estimate stays in the report."""
+    def _new_run(self, last, t0, how='went back'):
+        """The source started again (its time went back, or jumped ahead past any window):
+        fresh trackers (clean estimates two revolutions into the new run), continuity
+        counted from it; every estimate stays in the report."""
         self.runs += 1
         self.get_logger().warn(
-            f'input time went back from {last:.4f} s to {t0:.4f} s: a new run of the source '
+            f'input time {how} from {last:.4f} s to {t0:.4f} s: a new run of the source '
             f'(run {self.runs}); tracking starts afresh', throttle_duration_sec=5.0)
         self._make_trackers()
         self.stream.restart()
