@@ -431,7 +431,10 @@ class Model:
                 cache[method] = self.stable_step(method)
             dt = min(s['dt_max'], s['stability_factor'] * cache[method])
         per = 1.0 / s['output_rate']
-        if not per / dt <= 2e9:        # 1e-308 Hz: math.ceil(inf), an OverflowError traceback
+        # 1e-308 Hz: math.ceil(inf), an OverflowError traceback.  A rate that is fine beside a
+        # step that is not (a tiny inertia) is left to the step count's message, which names
+        # solver.dt_max and the stiffest mode
+        if not math.isfinite(per / dt) or (per / dt > 2e9 and per > 1.0):
             raise ConfigError(f'{self.config.path}: solver.output_rate: '
                               f'{s["output_rate"]:g} Hz stores one sample every {per:.3g} s, '
                               f'more than 2e9 time steps of {dt:.3g} s apart')
