@@ -236,3 +236,17 @@ def test_an_arc_radius_or_output_rate_past_the_floats_is_one_line(edit, needle, 
         assert cli.main(argv) == 0                      # no time step in the modes
         return
     assert needle in _one_error(capsys, argv)
+
+
+@pytest.mark.parametrize('value', [-1e308, 1e19, 2.0 ** 63])
+def test_an_integer_parameter_past_64_bits_is_named_as_given(value):
+    """``-p teeth_primary:=-1e308`` (a float that is a whole number) was converted to its
+    integer and refused for its range with all 309 digits of it; ROS's integers have 64 bits,
+    so it is refused as it was given."""
+    from dmf_cpva_ros.errors import DmfCpvaError
+    from dmf_cpva_ros.nodes.common import coerce
+    with pytest.raises(DmfCpvaError) as err:
+        coerce('teeth_primary', value, 133)
+    text = str(err.value)
+    assert text == f"parameter teeth_primary = {value!r}: expected an integer of ROS's 64 bits"
+    assert coerce('teeth_primary', 60.0, 133) == 60

@@ -51,6 +51,8 @@ def coerce(name, value, default):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or \
                 not math.isfinite(value) or int(value) != value:
             fail('an integer')
+        if not -2 ** 63 <= value < 2 ** 63:    # -1e308 was taken for its 309-digit integer
+            fail("an integer of ROS's 64 bits")
         return int(value)
     if isinstance(default, str):
         if isinstance(value, (bool, int, float)):     # -p output:=20261224 is a YAML integer
