@@ -60,6 +60,7 @@ CHECKS = {
 
 class OrderDashboard(ParamNode):
     label = 'order_dashboard'
+    EVENTS_EXECUTOR = True
     PARAMETERS = PARAMETERS
 
     def __init__(self):
@@ -76,12 +77,14 @@ class OrderDashboard(ParamNode):
                                       update_hz=p['update_hz'])
         # raw subscriptions: the wire bytes go through the package's own CDR decoder, the
         # same path as a bag replayed by dmf-cpva view
-        self.create_stream_subscription(Float64MultiArray, topics.ORDERS, self._on_orders,
-                                        STREAM_SUB_QOS, raw=True)
-        self.create_stream_subscription(Float64MultiArray, topics.SPEEDS, self._on_speeds,
-                                        STREAM_SUB_QOS, raw=True)
-        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
-                                 STATUS_QOS)
+        self.create_stream_subscription(Float64MultiArray, topics.ORDERS,
+                                        self.guarded(self._on_orders), STREAM_SUB_QOS,
+                                        raw=True)
+        self.create_stream_subscription(Float64MultiArray, topics.SPEEDS,
+                                        self.guarded(self._on_speeds), STREAM_SUB_QOS,
+                                        raw=True)
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                 self.guarded(self._on_diagnostics), STATUS_QOS)
         self.server.start()
         self.get_logger().info(f'serving {self.server.url} (orders '
                                f'{", ".join(f"{k:g}" for k in p["orders"])}'
