@@ -266,3 +266,25 @@ def test_the_live_page_takes_time_jumping_ahead_as_a_new_run():
     assert len(st.runs) == 2
     st.add_speeds(1002.0 + t, steady(1002.0 + t))
     assert len(st.runs) == 2
+
+
+def test_the_live_page_keeps_one_run_across_a_tracker_restarted_for_long():
+    """A tracker down for 15 s mid-run (stopped, a parameter changed, started again) while the
+    speeds ran on: its estimates' time jumped ahead past 10 s, which the page took for a new
+    run, and it split the run-up in two (docs/dashboard.md: a tracker restarted mid-run
+    continues the same run).  The speeds went on through the hole, so it is the same run;
+    the speeds themselves jumping ahead still is a new one."""
+    from dmf_cpva_ros.dashboard.state import State
+    st = State()
+    fields = len(st.current.fields)
+    t = np.arange(100) / FS
+    for k in range(600):                     # 30 s of speeds, the estimates missing 5 - 20 s
+        t0 = 0.05 * k
+        st.add_speeds(t0 + t, steady(t0 + t))
+        if t0 < 5.0 or t0 >= 20.0:
+            st.add_estimate([t0, 1900.0, 0.0] + [1.0] * (fields - 3))
+    assert len(st.runs) == 1 and len(st.current.est) == 300
+    st.add_speeds(1000.0 + t, steady(1000.0 + t))
+    assert len(st.runs) == 2
+    st.add_estimate([1000.0, 1900.0, 0.0] + [1.0] * (fields - 3))
+    assert len(st.runs) == 2

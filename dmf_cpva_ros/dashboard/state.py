@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from ..paper.attenuation import IDLE_RPM, PAPER_IDLE, PAPER_RUNUP, STEADY_SPAN_RPM
-from ..topics import order_fields, run_break
+from ..topics import NEW_RUN_AHEAD, order_fields, run_break
 from ..units import RAD_S_TO_RPM
 
 DIAG_EXPIRE = 10.0     # [s] a diagnostic status not repeated for this long is dropped
@@ -159,7 +159,14 @@ class State:
         """The run a sample of ``stream`` at time t belongs to: a new one if time went back
         or jumped ahead (:func:`..topics.run_break`; the map's tracker starts afresh with it)."""
         run = self.current
-        if run_break(run.last_t.get(stream), t) is not None:
+        how = run_break(run.last_t.get(stream), t)
+        if how == 'jumped ahead' and any(abs(t - last) <= NEW_RUN_AHEAD for name, last in
+                                         run.last_t.items() if name != stream):
+            # another stream of the run went on through the hole (the speeds while the
+            # tracker was restarted, 15 s down): this one was away, the run is the same one;
+            # split there, the page's comparison run was the first half of the run-up
+            how = None
+        if how is not None:
             run = self._new_run()
         run.last_t[stream] = t
         return run
