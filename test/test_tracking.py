@@ -335,3 +335,23 @@ def test_dual_tracker_rows_divide_out_the_wheels_exactly():
                                                                np.nan))
     np.testing.assert_array_equal(rows[:, :5], np.column_stack(
         [a.t, a.rpm, a.flags | b.flags, a.overall, b.overall]))
+
+
+@pytest.mark.parametrize('method', ['angle', 'streaming'])
+def test_hann_refuses_orders_within_its_main_lobe(method):
+    """``--window hann`` (today's option) over the default 2 revolutions: the Hann main lobe
+    is two bins either side, so order 1.5 took in half of a strong 2nd order beside it and
+    order 0.5 the mean acceleration of a run-up (16 rad/s^2 of a true 0.5 on the shipped
+    run-up bag), silently.  Refused in one line naming the window that fits; there it reads
+    the truth."""
+    t, _, omega, truth = steady(2000, 4.0, [(2, 1.0, 0.3), (1.5, 0.02, 1.0)])
+    for orders in ((1.5, 2.0), (0.5,)):
+        with pytest.raises(SignalError, match=r'Hann window: .* main lobe .*--revs 4 fits'):
+            track(t, omega, orders=orders, method=method, window='hann')
+    with pytest.raises(SignalError, match=r'revs 4 fits'):
+        StreamingTracker(orders=(0.5,), window='hann')
+    res = track(t, omega, orders=(1.5, 2.0), method=method, window='hann', revs=4.0)
+    ok = res.flags == 0
+    assert ok.sum() > 10
+    assert np.allclose(res.order(1.5)[ok], truth[1.5], rtol=0.02)
+    assert np.allclose(res.order(2.0)[ok], truth[2], rtol=0.02)

@@ -172,27 +172,46 @@ def sample_rate(t):
     return span if abs(span / med - 1.0) < 1e-3 else med
 
 
-def check_window(orders, revs, what='--revs'):
+def check_window(orders, revs, what='--revs', window='rect'):
     """A SignalError unless every order makes a whole number of cycles in the ``revs``-
     revolution window: the window's DFT reads an order between its bins with the leakage of
     its neighbours (order 1.5 in a 1-revolution window read 615 rad/s^2 of a true 50 beside
-    a 2nd order of 1000), for the rectangular and the Hann window alike.  The line names the
-    smallest window from ``revs`` on that fits every order."""
+    a 2nd order of 1000), for the rectangular and the Hann window alike.  The Hann window's
+    main lobe is two bins either side: an order under 2 cycles in it, or two orders asked
+    for less than 2 cycles apart, take each other in (or the mean acceleration of a run-up:
+    order 0.5 over the default 2 revolutions read 16 rad/s^2 where the rectangle and Hann
+    over 4 read 0.5).  The line names the smallest window from ``revs`` on that fits every
+    order."""
     def whole(cycles):
         return abs(cycles - round(cycles)) <= 1e-6 * max(1.0, cycles)
 
+    def lobe(r):            # (order, what it runs into) within the Hann main lobe, or None
+        if window != 'hann':
+            return None
+        ks = sorted(orders)
+        if ks[0] * r < 2.0 - 1e-6:
+            return ks[0], 'the mean acceleration'
+        near = [(a, b) for a, b in zip(ks, ks[1:]) if (b - a) * r < 2.0 - 1e-6]
+        return (near[0][0], f'order {near[0][1]:g}') if near else None
+
     bad = [k for k in orders if not whole(k * revs)]
-    if not bad:
+    if not bad and lobe(revs) is None:
         return
     fit = next((r / 2.0 for r in range(max(1, math.ceil(2.0 * revs)), int(2 * MAX_REVS) + 1)
-                if all(whole(k * r / 2.0) for k in orders)), None)
-    k = bad[0]
+                if all(whole(k * r / 2.0) for k in orders) and lobe(r / 2.0) is None), None)
+    hint = (f'{what} {fit:g} fits every order asked for' if fit else
+            f'no window up to {MAX_REVS:g} revolutions fits orders '
+            f'{", ".join(f"{o:g}" for o in orders)}')
+    if bad:
+        k = bad[0]
+        raise SignalError(
+            f'order {k:g} makes {k * revs:g} cycles in the {revs:g}-revolution window: read '
+            f"between the DFT bins, it would take in its neighbours' leakage; " + hint)
+    k, other = lobe(revs)
     raise SignalError(
-        f'order {k:g} makes {k * revs:g} cycles in the {revs:g}-revolution window: read '
-        f"between the DFT bins, it would take in its neighbours' leakage; "
-        + (f'{what} {fit:g} fits every order asked for' if fit else
-           f'no window up to {MAX_REVS:g} revolutions fits orders '
-           f'{", ".join(f"{o:g}" for o in orders)}'))
+        f'order {k:g} in the {revs:g}-revolution Hann window: {other} lies within its main '
+        f'lobe (less than 2 cycles of the window away) and leaks into it by up to half; '
+        + hint)
 
 
 def band_error(t, omega, orders, max_hz=None, source='the speed signal'):

@@ -34,7 +34,7 @@ def track(t, omega, orders=(2.0,), method='angle', revs=2.0, hop_revs=0.25, flag
     frequency; an order above ``max_hz`` (default 0.3 fs, :func:`.core.band_limited`) has no
     value (NaN) in that estimate."""
     if method in ('angle', 'streaming'):
-        check_window(orders, revs)
+        check_window(orders, revs, window=window)
     if not strict:
         # keep going on bad samples: sanitise, flag, and mark gaps in the time stamps
         t = np.asarray(t, dtype=float)

@@ -71,7 +71,7 @@ class StreamingTracker:
             raise SignalError(f'orders {orders}: expected positive orders')
         if not (revs > 0 and hop > 0 and fs > 0):
             raise SignalError('streaming tracker: revs, hop and fs must be positive')
-        check_window(self.orders, revs, what='revs')
+        check_window(self.orders, revs, what='revs', window=window)
         self.revs = float(revs)
         self.window = 2.0 * math.pi * self.revs
         self.hop = float(hop)
