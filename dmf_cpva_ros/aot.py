@@ -29,6 +29,7 @@ Where: ``$NUMBA_CACHE_DIR/dmf_cpva_aot`` when that is set (CI empties it for a c
 else ``__pycache__/aot`` beside the kernel's source when writable, else
 ``$XDG_CACHE_HOME/dmf_cpva_ros/aot`` (``~/.cache``).
 """
+import contextlib
 import hashlib
 import importlib.util
 import os
@@ -42,6 +43,20 @@ import numpy as np
 ENV = 'DMF_CPVA_AOT'
 EXT = sysconfig.get_config_var('EXT_SUFFIX') or '.so'
 _loaded = {}                      # module name -> module (one load per process)
+_checks = []                      # callables run before each build (while_building)
+
+
+@contextlib.contextmanager
+def while_building(check):
+    """A block in which ``check()`` runs before each kernel build starts: what it raises (a
+    node's ExternalShutdownException once a signal shut its context down) goes up instead of
+    the next build.  A build under way is not cut (numba's compiler cannot be), and one
+    stopped before it starts leaves nothing in the cache, no '.failed' note either."""
+    _checks.append(check)
+    try:
+        yield
+    finally:
+        _checks.remove(check)
 
 
 def enabled():
@@ -198,6 +213,8 @@ class Entry:
         name = self.module_name(key)
         path = self._find(name)
         if path is None:
+            for check in list(_checks):      # a node stopped meanwhile: no further build
+                check()
             path = self._build(name, args)
         if path is None:
             return self.jit()

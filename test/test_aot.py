@@ -174,3 +174,42 @@ def test_a_module_built_for_another_processor_is_not_loaded(tmp_path, monkeypatc
             monkeypatch.setenv('NUMBA_CPU_NAME', env)
         names.add(aot.Entry('aot_probe', 'scale', [str(src)]).module_name(('f8[:]',)))
     assert len(names) == 3
+
+
+def test_ctrl_c_during_a_first_run_compile_is_said_at_once_and_stops_the_builds(tmp_path,
+                                                                                ros_env):
+    """A Ctrl-C while powertrain_sim built its kernels on a fresh machine took effect when
+    all four builds had ended (39 - 51 s later: rclpy's handler only shuts the context down,
+    and nothing looked at it inside the builds), and the node then ended without a word.
+    Now it says at once that it stops once the build under way is compiled (numba's
+    compiler cannot be cut), starts no further build, and ends saying it was stopped while
+    compiling; nothing failed is noted in the cache, and the next run builds the rest and
+    runs.  One cold compile and a bit: slow."""
+    import signal
+    import time
+
+    import procs
+    cache = tmp_path / 'numba'
+    aot_dir = cache / 'dmf_cpva_aot'
+    env = dict(ros_env, NUMBA_CACHE_DIR=str(cache))
+    args = ['--ros-args', '-p', 'duration:=0.2', '-p', 'rate:=0.0']
+    node = procs.Node('powertrain_sim', args, env)
+    node.wait_line('compiling the model (first run only)', timeout=120)
+    end = time.monotonic() + 120           # the first build under way: its lock taken
+    while not (aot_dir.is_dir() and any(f.suffix == '.lock' for f in aot_dir.iterdir())):
+        assert time.monotonic() < end and node.popen.poll() is None, node.text
+        time.sleep(0.05)
+    node.signal(signal.SIGINT)
+    code, text = node.finish(timeout=300)
+    assert code == 0 and 'Traceback' not in text, text
+    ack = text.find('stopping once the kernel being built for the model is compiled')
+    stop = text.find('stopped by a signal while compiling the model')
+    assert 0 <= ack < stop, text
+    built = {f.name for f in aot_dir.iterdir() if f.name.endswith(aot.EXT)}
+    assert not any(f.name.endswith('.failed') for f in aot_dir.iterdir())
+    again = procs.Node('powertrain_sim', args, env)
+    code, text = again.finish(timeout=400)
+    assert code == 0 and 'model ready' in text, text
+    assert 'compiling the model (first run only)' in text, text
+    full = {f.name for f in aot_dir.iterdir() if f.name.endswith(aot.EXT)}
+    assert built < full, (built, full)          # the interrupted run built fewer

@@ -185,6 +185,43 @@ class ParamNode(Node):
         if not self.context.ok():
             raise ExternalShutdownException()
 
+    @contextlib.contextmanager
+    def compiling(self, what, cold):
+        """A block that loads compiled kernels, building them when ``cold`` (a first run on
+        this machine: said).  A signal shuts the context down at once, but nothing looked at
+        it until every build (four, up to a minute here) had ended: a Ctrl-C took effect 39 -
+        51 s later, and the node then ended without a word.  Now a thread says within a
+        second that the node stops once the build under way has ended (numba's compiler
+        cannot be cut), no further build starts (aot.while_building), and the node says it
+        stopped while compiling."""
+        import threading
+
+        from .. import aot
+        done = threading.Event()
+
+        def acknowledge():
+            while not done.wait(0.1):
+                if not self.context.ok():
+                    print(f'{self.label}: stopping once the kernel being built for the '
+                          f'{what} is compiled (first run only; it cannot be cut) ...',
+                          file=sys.stderr, flush=True)
+                    return
+        if cold:
+            self.get_logger().info(f'compiling the {what} (first run only) ...')
+            threading.Thread(target=acknowledge, name='compile-ack', daemon=True).start()
+        try:
+            with aot.while_building(self.check_alive):
+                yield
+            self.check_alive()
+        except ExternalShutdownException:
+            if cold:
+                print(f'{self.label}: stopped by a signal while compiling the {what} (the '
+                      f'kernels built so far are kept; the next run builds the rest)',
+                      file=sys.stderr, flush=True)
+            raise
+        finally:
+            done.set()
+
     def spin_once(self, timeout_sec=None):
         """Handle one callback or wait up to ``timeout_sec``; raises ExternalShutdownException
         once the context is shut down (SIGINT, SIGTERM), and what a callback raised."""

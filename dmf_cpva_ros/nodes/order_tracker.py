@@ -199,10 +199,8 @@ class OrderTracker(ParamNode):
         data waits for it and the simulator's wait for matched subscribers covers it."""
         from .. import tracking
         t0 = time.monotonic()
-        if not tracking.kernels_built():
-            self.get_logger().info('compiling the tracker (first run only) ...')
-        tracking.warm_kernel()
-        self.check_alive()
+        with self.compiling('tracker', not tracking.kernels_built()):
+            tracking.warm_kernel()
         self.get_logger().info(f'tracker ready in {time.monotonic() - t0:.1f} s')
 
     def _make_trackers(self):

@@ -90,9 +90,14 @@ RESTART = ('config', 'profile', 'duration', 'batch', 'teeth_primary', 'teeth_gea
 
 
 def kernels_are_cold(method):
-    """True when the model's compiled integrator is not built yet (the first run compiles)."""
+    """True when the model's compiled integrator or the pickup and tacho kernels are not
+    built yet (the first run compiles; a run stopped during its builds leaves some unbuilt,
+    and the next one said nothing while it built them)."""
+    from ..measure import pickup, tacho
     from ..model.chain import KERNELS
-    return not KERNELS[method].is_built()
+    return not (KERNELS[method].is_built() and
+                all(pickup._jit(fn).is_built()
+                    for fn in (pickup._edge_kernel, tacho._intervals, tacho._resample)))
 
 
 class PowertrainSim(ParamNode):
@@ -112,11 +117,9 @@ class PowertrainSim(ParamNode):
         log = self.get_logger()
         t0 = time.monotonic()
         self.sim = self._build()
-        if kernels_are_cold(self.sim.config.solver['method']):
-            log.info('compiling the model (first run only) ...')
         # the first chunk's batches, ready to publish (compiles / loads the kernels)
-        self._queue = deque(self._prepare(b) for b in self.sim.next_batches(self.batch))
-        self.check_alive()
+        with self.compiling('model', kernels_are_cold(self.sim.config.solver['method'])):
+            self._queue = deque(self._prepare(b) for b in self.sim.next_batches(self.batch))
         log.info(f'model ready in {time.monotonic() - t0:.1f} s')
         # publishers only now: a subscriber that sees them will get data without delay
         # /dmf/speeds last: a recorder that has seen it has mostly seen the others too and
