@@ -185,8 +185,11 @@ def test_a_negative_clock_from_another_publisher_ends_no_node(domain_env):
         trk.wait_line('passed over', timeout=120)   # it has the clock before the data
         sim = procs.Node('powertrain_sim', [
             '--ros-args', '-p', f'config:={config_path("idle_dmf.yaml")}', '-p', 'profile:=idle',
-            '-p', 'duration:=1.0', '-p', 'rate:=4.0', '-p', 'wait_for:=1', '-p', 'clock:=false',
+            '-p', 'duration:=3.0', '-p', 'rate:=1.0', '-p', 'wait_for:=1', '-p', 'clock:=false',
             '-p', 'use_sim_time:=true'], domain_env)
+        # the simulator meets the peer's /clock (20 Hz, best effort) only once discovery is
+        # done: at rate 4 over 1 s it ran 0.25 s, which a loaded machine's discovery outlasted
+        sim.wait_line('passed over', timeout=120)
         code, text = sim.finish(timeout=300)
         assert code == 0, text
         assert text.count('(before 0) passed over') == 1, text
